@@ -1,0 +1,1 @@
+"""bridge: the offboard commander that flies the safe field over MAVLink."""

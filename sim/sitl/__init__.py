@@ -1,0 +1,1 @@
+"""sim.sitl: the MAVLink 2 vehicle endpoint that makes a simulated vehicle behave like PX4 SITL."""
