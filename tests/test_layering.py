@@ -20,6 +20,11 @@ def _imports(path: pathlib.Path) -> set[str]:
     return names
 
 
+def _is_beside(module: str) -> bool:
+    # reproduce_* modules are experiment drivers, beside the math like reproduce itself.
+    return module in BESIDE_MATH or module.startswith("reproduce")
+
+
 def _top(name: str) -> str:
     return name.split(".")[0]
 
@@ -27,13 +32,13 @@ def _top(name: str) -> str:
 def test_math_imports_no_io_and_no_sim_or_bridge():
     for path in (ROOT / "flightvf").rglob("*.py"):
         rel = path.relative_to(ROOT / "flightvf").parts
-        if rel[0].removesuffix(".py") in BESIDE_MATH:
+        if _is_beside(rel[0].removesuffix(".py")):
             continue
         for name in _imports(path):
             assert _top(name) not in FORBIDDEN_FOR_MATH, f"{path} imports {name}"
             parts = name.split(".")
             if parts[0] == "flightvf" and len(parts) > 1:
-                assert parts[1] not in BESIDE_MATH, f"math module {path} imports {name}"
+                assert not _is_beside(parts[1]), f"math module {path} imports {name}"
 
 
 def test_sim_never_imports_bridge():
