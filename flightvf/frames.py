@@ -73,6 +73,6 @@ def quat_enu_flu_to_ned_frd(q_wxyz: np.ndarray) -> np.ndarray:
 
 
 def quat_ned_frd_to_enu_flu(q_wxyz: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`quat_enu_flu_to_ned_frd` (the same sandwich: both factors are involutions)."""
+    """Inverse of :func:`quat_enu_flu_to_ned_frd`: both factors are involutions."""
     q = _quat_mul(_quat_mul(_Q_SWAP, np.asarray(q_wxyz, dtype=float)), _Q_FLIP_X)
     return q if q[0] >= 0.0 else -q
