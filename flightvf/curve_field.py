@@ -1,0 +1,216 @@
+"""The curve-following vector field Φ(p, t) of reference [19] (spec §1).
+
+Given a closed curve c(s, t), the field Φ drives a point p to the curve and
+then along it at speed v_r, even while the curve moves.
+
+Witness point (7)–(8)
+    s*(p, t) = argmin_s ‖p − c(s, t)‖², D = p − c(s*, t), d = ‖D‖.
+    The first-order condition is g(s) = −(p − c)·c_s = 0, with
+    g'(s) = ‖c_s‖² − (p − c)·c_ss. We search globally over K equally spaced
+    samples and refine the best one by safeguarded Newton steps
+    s ← s − g/g' (clipped to one sample spacing, with the Gauss–Newton
+    curvature ‖c_s‖² where g' is not safely positive) until |Δs| < 1e-12.
+
+Static part
+    N = −D/d (toward the curve), T = c_s/‖c_s‖ (along increasing s),
+    G = (2/π)·atan(k_G·d), H = √(1 − G²), Φ_S = G·N + H·T, ‖Φ_S‖ = 1.
+    Far from the curve G → 1 (converge), on it G = 0 (circulate).
+
+Feed-forward of a moving curve
+    Φ_T = −∂D/∂t at fixed p = d/dt c(s*(p, t), t) = c_t + c_s·ṡ*, where
+    implicit differentiation of g(s*, t) = 0 gives
+    ṡ* = (c_t·c_s − D·c_st) / (D·c_ss − ‖c_s‖²).
+
+Normalisation
+    η = −Φ_S·Φ_T + √((Φ_S·Φ_T)² + v_r² − ‖Φ_T‖²) is the positive root of
+    ‖η·Φ_S + Φ_T‖ = v_r, so Φ = η·Φ_S + Φ_T has ‖Φ‖ = v_r whenever
+    ‖Φ_T‖ ≤ v_r; otherwise η = 0 (the robot can only chase the curve).
+    With V = ½‖D‖², V̇ = −η·G·d ≤ 0 (Proposition 2 of [19]).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightvf.curves import TWO_PI, Curve
+from flightvf.params import FieldParams
+
+__all__ = ["witness_parameter", "curve_field", "CurveFieldTerms", "coarse_samples"]
+
+_NEWTON_TOL = 1e-12
+_NEWTON_MAX_ITER = 40
+_TWO_OVER_PI = 2.0 / np.pi
+
+
+def coarse_samples(curve: Curve, t: float, K: int | None = None):
+    """(s_k, c(s_k, t), ‖c(s_k, t)‖²) for the global witness search.
+
+    Cached on the curve for the last t (for every t if the curve is static):
+    the field is evaluated many times at one t (grids, RK4 stages of one step
+    share none, but the vectorised grid and the logging calls do).
+    """
+    K = int(curve.coarse_samples if K is None else K)
+    t = float(t)
+    cache = curve.__dict__.get("_flightvf_coarse")
+    if cache is not None and cache[1] == K and (curve.static or cache[0] == t):
+        return cache[2], cache[3], cache[4]
+    s = np.linspace(0.0, TWO_PI, K, endpoint=False)
+    C = curve._value(s, t)
+    C2 = np.einsum("ij,ij->i", C, C)
+    curve.__dict__["_flightvf_coarse"] = (t, K, s, C, C2)
+    return s, C, C2
+
+
+def _newton(P: np.ndarray, t: float, curve: Curve, s: np.ndarray, step_max: float):
+    """Safeguarded Newton on g(s) = −(p − c)·c_s; returns (s, ‖p − c(s)‖²) of the best iterate."""
+    s = s.copy()
+    s_best = s.copy()
+    phi_best = np.full(s.shape, np.inf)
+    for _ in range(_NEWTON_MAX_ITER):
+        c, c_s, c_ss = curve._jet(s, t)
+        D = P - c
+        phi = np.einsum("ij,ij->i", D, D)
+        better = phi <= phi_best
+        s_best = np.where(better, s, s_best)
+        phi_best = np.where(better, phi, phi_best)
+        g = -np.einsum("ij,ij->i", D, c_s)
+        cs2 = np.einsum("ij,ij->i", c_s, c_s)
+        gp = cs2 - np.einsum("ij,ij->i", D, c_ss)
+        gp = np.where(gp > 1e-3 * cs2, gp, cs2)
+        step = np.zeros_like(s)
+        np.divide(-g, gp, out=step, where=gp > 1e-300)
+        np.clip(step, -step_max, step_max, out=step)
+        if np.all(np.abs(step) < _NEWTON_TOL):
+            break
+        s += step
+    return s_best, phi_best
+
+
+def witness_parameter(
+    p,
+    t: float,
+    curve: Curve,
+    *,
+    s_prev=None,
+    K: int | None = None,
+) -> float | np.ndarray:
+    """Parameter s* of the nearest curve point, s* = argmin_s ‖p − c(s, t)‖² (7).
+
+    Global: the best of K samples is refined by Newton to |Δs| < 1e-12.
+    ``s_prev`` (previous s*, float or (P,)) is a warm start that is only
+    accepted if its refined distance is no larger than the best coarse
+    sample's (the global check: the nearest branch can jump).
+
+    ``p`` is (n,) -> float, or (P, n) -> (P,). Result in [0, 2π).
+    """
+    P = np.asarray(p, dtype=float)
+    single = P.ndim == 1
+    P2 = np.atleast_2d(P)
+    s_grid, C, C2 = coarse_samples(curve, t, K)
+    step_max = TWO_PI / s_grid.shape[0]
+    # ‖p − c_k‖² = ‖p‖² − 2 p·c_k + ‖c_k‖²; ‖p‖² does not change the argmin.
+    dist = C2[None, :] - 2.0 * (P2 @ C.T)
+    k = np.argmin(dist, axis=1)
+    s0 = s_grid[k]
+    if s_prev is not None:
+        p2 = np.einsum("ij,ij->i", P2, P2)
+        phi_coarse = dist[np.arange(P2.shape[0]), k] + p2
+        s_w, phi_w = _newton(
+            P2, t, curve, np.broadcast_to(np.asarray(s_prev, float), s0.shape), step_max
+        )
+        redo = phi_w > phi_coarse * (1.0 + 1e-12) + 1e-300
+        s_star = s_w
+        if np.any(redo):
+            s_r, _ = _newton(P2[redo], t, curve, s0[redo], step_max)
+            s_star = s_star.copy()
+            s_star[redo] = s_r
+    else:
+        s_star, _ = _newton(P2, t, curve, s0, step_max)
+    s_star = np.mod(s_star, TWO_PI)
+    return float(s_star[0]) if single else s_star
+
+
+@dataclass
+class CurveFieldTerms:
+    """Every intermediate of Φ (spec §1); leading axis P for many query points."""
+
+    Phi: np.ndarray
+    Phi_S: np.ndarray
+    Phi_T: np.ndarray
+    eta: np.ndarray | float
+    G: np.ndarray | float
+    H: np.ndarray | float
+    N: np.ndarray
+    T: np.ndarray
+    D: np.ndarray
+    d: np.ndarray | float
+    s_star: np.ndarray | float
+    witness: np.ndarray
+
+
+def _unit_rows(X: np.ndarray, norm: np.ndarray, floor: float = 0.0) -> np.ndarray:
+    out = np.zeros_like(X)
+    np.divide(X, norm[:, None], out=out, where=(norm > floor)[:, None])
+    return out
+
+
+def curve_field(
+    p,
+    t: float,
+    curve: Curve,
+    params: FieldParams,
+    *,
+    reverse: bool = False,
+    s_prev=None,
+    terms: bool = False,
+) -> np.ndarray | CurveFieldTerms:
+    """The curve field Φ(p, t) = η·Φ_S + Φ_T of [19] (spec §1).
+
+    ``p`` is (n,) or (P, n); returns Φ of the same shape, or
+    :class:`CurveFieldTerms` if ``terms``. ``reverse`` flips the tangent
+    (circulate toward decreasing s).
+    """
+    P = np.asarray(p, dtype=float)
+    single = P.ndim == 1
+    P2 = np.atleast_2d(P)
+    t = float(t)
+    s_star = np.atleast_1d(witness_parameter(P2, t, curve, s_prev=s_prev))
+    c, c_s, c_ss = curve._jet(s_star, t)
+    D = P2 - c  # (8)
+    d = np.sqrt(np.einsum("ij,ij->i", D, D))
+    N = -_unit_rows(D, d)
+    cs2 = np.einsum("ij,ij->i", c_s, c_s)
+    T = _unit_rows(c_s, np.sqrt(cs2))
+    if reverse:
+        T = -T
+    G = _TWO_OVER_PI * np.arctan(params.k_G * d)
+    H = np.sqrt(np.maximum(1.0 - G * G, 0.0))
+    Phi_S = G[:, None] * N + H[:, None] * T
+    if curve.static:
+        Phi_T = np.zeros_like(Phi_S)
+    else:
+        c_t = curve._c_t(s_star, t)
+        c_st = curve._c_st(s_star, t)
+        num = np.einsum("ij,ij->i", c_t, c_s) - np.einsum("ij,ij->i", D, c_st)
+        den = np.einsum("ij,ij->i", D, c_ss) - cs2
+        # den = −g'(s*) < 0 at a strict minimum; it vanishes only at a focal
+        # point (p at the centre of curvature) where s* itself is not smooth.
+        ok = np.abs(den) > 1e-12 * np.maximum(cs2, 1e-300)
+        s_dot = np.zeros_like(num)
+        np.divide(num, den, out=s_dot, where=ok)
+        Phi_T = c_t + c_s * s_dot[:, None]
+    a = np.einsum("ij,ij->i", Phi_S, Phi_T)
+    b2 = np.einsum("ij,ij->i", Phi_T, Phi_T)
+    v2 = params.v_r**2
+    eta = np.where(b2 <= v2, -a + np.sqrt(np.maximum(a * a + v2 - b2, 0.0)), 0.0)
+    Phi = eta[:, None] * Phi_S + Phi_T
+    if not terms:
+        return Phi[0] if single else Phi
+    out = CurveFieldTerms(Phi, Phi_S, Phi_T, eta, G, H, N, T, D, d, s_star, c)
+    if single:
+        out = CurveFieldTerms(*(x[0] for x in out.__dict__.values()))
+        for name in ("eta", "G", "H", "d", "s_star"):
+            setattr(out, name, float(getattr(out, name)))
+    return out

@@ -1,0 +1,108 @@
+"""The obstacle (avoidance) field Ψ^h (spec §3, (17)–(25)).
+
+Ψ^h makes the boundary of the smoothed safe set S^h = {B ≥ 0},
+B = D^h − λ²/2 (13), attractive and circulates along it:
+
+    D^{h,λ} = B·∇D^h/‖∇D^h‖                                       (17)
+    T_O = M·∇D^h, M skew-symmetric (18)–(19)  ⇒ T_O ⊥ ∇D^h
+    G = (2/π)·atan(k_G·‖D^{h,λ}‖), H = √(1 − G²)                   (23)
+    Ψ_S = −G·D^{h,λ}/‖D^{h,λ}‖ + H·T_O/‖T_O‖                       (22)
+    Ψ_T = −∇D^h/‖∇D^h‖² · ∂D^h/∂t                                 (22)
+    η = −Ψ_S·Ψ_T + √((Ψ_S·Ψ_T)² + v_r² − ‖Ψ_T‖²)                  (25)
+    Ψ^h = η·Ψ_S + Ψ_T                                             (24)
+
+Ψ_T cancels the motion of the obstacles: ∇D^h·Ψ_T = −∂D^h/∂t, so with
+C^h(p, v, t) = ∇D^h·v + ∂D^h/∂t (26), at B = 0 the first term of Ψ_S is
+0, T_O ⊥ ∇D^h, and C^h(p, Ψ^h, t) = 0 (Lemma 3, (27)).
+
+Degenerate cases, all finite: ∇D^h = 0 (Assumption 1 fails) gives Ψ_S = H·0
+and Ψ_T = 0; T_O = 0 (odd n, ∇D^h in the kernel of M: Assumption 2 fails)
+drops the circulation term, so ‖Ψ_S‖ = G < 1; ‖Ψ_T‖ > v_r (Assumption 3
+fails) sets η = 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightvf.params import FieldParams
+from flightvf.smooth_distance import smooth_distance
+
+__all__ = ["obstacle_field", "obstacle_field_from_distance", "ObstacleFieldTerms"]
+
+_TWO_OVER_PI = 2.0 / np.pi
+_GRAD_FLOOR = 1e-150  # below this ‖∇D^h‖ the normal direction is undefined
+_TO_REL_FLOOR = 1e-12  # ‖T_O‖ < 1e-12·‖∇D^h‖ counts as T_O = 0
+
+
+@dataclass
+class ObstacleFieldTerms:
+    """Every intermediate of Ψ^h (spec §3); leading axis P for many query points."""
+
+    Psi: np.ndarray
+    Psi_S: np.ndarray
+    Psi_T: np.ndarray
+    eta: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+    T_O: np.ndarray
+    B: np.ndarray
+
+
+def obstacle_field_from_distance(
+    B: np.ndarray,
+    grad_D_h: np.ndarray,
+    dD_h_dt: np.ndarray,
+    M: np.ndarray,
+    params: FieldParams,
+) -> ObstacleFieldTerms:
+    """Ψ^h (24) from the barrier B (P,), ∇D^h (P, n), ∂D^h/∂t (P,) and the skew M."""
+    gn = np.sqrt(np.einsum("ij,ij->i", grad_D_h, grad_D_h))
+    ok = gn > _GRAD_FLOOR
+    n_hat = np.zeros_like(grad_D_h)
+    np.divide(grad_D_h, gn[:, None], out=n_hat, where=ok[:, None])
+    T_O = grad_D_h @ M.T  # rows M·∇D^h (18)
+    tn = np.sqrt(np.einsum("ij,ij->i", T_O, T_O))
+    t_hat = np.zeros_like(T_O)
+    np.divide(T_O, tn[:, None], out=t_hat, where=(ok & (tn > _TO_REL_FLOOR * gn))[:, None])
+    G = _TWO_OVER_PI * np.arctan(params.k_G * np.abs(B))  # ‖D^{h,λ}‖ = |B|
+    H = np.sqrt(np.maximum(1.0 - G * G, 0.0))
+    # D^{h,λ}/‖D^{h,λ}‖ = sign(B)·n̂ (0 at B = 0, where G = 0 as well).
+    Psi_S = -(G * np.sign(B))[:, None] * n_hat + H[:, None] * t_hat
+    rate = np.zeros_like(gn)
+    np.divide(dD_h_dt, gn, out=rate, where=ok)
+    Psi_T = -n_hat * rate[:, None]  # −∇D^h/‖∇D^h‖²·∂D^h/∂t
+    a = np.einsum("ij,ij->i", Psi_S, Psi_T)
+    b2 = rate * rate
+    v2 = params.v_r**2
+    eta = np.where(b2 <= v2, -a + np.sqrt(np.maximum(a * a + v2 - b2, 0.0)), 0.0)
+    Psi = eta[:, None] * Psi_S + Psi_T
+    return ObstacleFieldTerms(Psi, Psi_S, Psi_T, eta, G, H, T_O, B)
+
+
+def obstacle_field(
+    p,
+    points,
+    velocities,
+    params: FieldParams,
+    *,
+    terms: bool = False,
+) -> np.ndarray | ObstacleFieldTerms:
+    """Ψ^h(p, t) (24) for obstacle points o_i(t) moving with velocities ȯ_i(t).
+
+    ``p`` is (n,) or (P, n); returns Ψ^h of the same shape, or
+    :class:`ObstacleFieldTerms` (leading axis P, also for one point) if ``terms``.
+    ``velocities`` may be None (static obstacles).
+    """
+    P = np.asarray(p, dtype=float)
+    single = P.ndim == 1
+    P2 = np.atleast_2d(P)
+    M = params.skew(P2.shape[1])
+    sd = smooth_distance(P2, points, params.h, velocities)
+    B = sd.D_h - 0.5 * params.lam**2  # (13)
+    out = obstacle_field_from_distance(B, sd.grad, sd.dD_dt, M, params)
+    if terms:
+        return out
+    return out.Psi[0] if single else out.Psi
