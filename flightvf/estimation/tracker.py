@@ -1,0 +1,428 @@
+"""``ObstacleTracker``: obstacle measurements in, points and velocities for the field out.
+
+The safe field needs the obstacle points o_i(t) and their velocities ȯ_i(t)
+(the ∂D^h/∂t feed-forward, spec §2, and Ψ_T, spec §3). Sensors give noisy,
+late, sometimes missing or wrong positions. The tracker keeps one track per
+obstacle id:
+
+- point ids (``update_points``): a Kalman filter per point, CV or CA, batched
+  (``BatchedPointTracks``, vectorised, isotropic noise) or one filterpy
+  ``KalmanFilter`` each (``PointTracks``, any R);
+- rigid-body ids (``update_pose``): a ``RigidBodyTrack`` (pose + twist); the
+  body's registered surface points come out with velocities v + ω × r.
+
+Life cycle. A track starts at its first measurement with the position known
+to the sensor noise and the velocity to a large prior (``sigma_v0``). Between
+measurements it coasts: ``estimate(t)`` extrapolates every track to the asked
+time and its covariance grows with the silence. A track silent for more than
+``max_silence`` seconds is dropped, counted in ``stats["dropped"]`` and listed
+in ``dropped`` (id -> time); ``track_ages(t)`` and ``ObstacleEstimate.ages``
+tell the caller how old every track's information is, so a stale track never
+vanishes unnoticed. A later measurement of a dropped id re-acquires it.
+
+Robustness. Every measurement is checked before it can touch a track and,
+when refused, counted by reason in ``stats`` and logged in ``rejections``:
+
+- ``non_finite``: NaN/inf in the position or quaternion, or a zero quaternion;
+- ``non_finite_time``: NaN/inf timestamp;
+- ``out_of_order``: older than the track's last accepted measurement;
+- ``duplicate_timestamp``: same time as the last accepted one (or a second
+  measurement of one id in one call);
+- ``gated``: squared Mahalanobis distance of the innovation beyond the χ²
+  quantile ``gate_probability`` (an outlier). After ``max_rejections``
+  gated measurements in a row the track is restarted at the latest one
+  (``stats["restarted"]``): a track that lost its target must not refuse it
+  forever.
+
+A refused measurement changes nothing in any track.
+
+Ids of bodies and points live in separate name spaces; bodies appear in
+``track_ages`` as ``("body", body_id)`` and their surface points in
+``ObstacleEstimate.ids`` as ``(body_id, index)``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from . import rotations as so
+from .batch import BatchedPointTracks
+from .models import KinematicModel
+from .point_tracks import PointTracks
+from .rigid_body import RigidBodyTrack
+
+NON_FINITE = "non_finite"
+NON_FINITE_TIME = "non_finite_time"
+OUT_OF_ORDER = "out_of_order"
+DUPLICATE = "duplicate_timestamp"
+GATED = "gated"
+REASONS = (NON_FINITE, NON_FINITE_TIME, OUT_OF_ORDER, DUPLICATE, GATED)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracker parameters, validated here (``ValueError`` names the field).
+
+    dimension: n (2 or 3). model: ``"cv"`` or ``"ca"``.
+    q: white-noise spectral density of the point model, m²/s³ (CV acceleration)
+       or m²/s⁵ (CA jerk); ``models.tune_q`` picks it from the expected manoeuvre.
+    sigma: position noise std of the sensor, m (isotropic); R: full (n, n) sensor
+       covariance instead (then ``batched`` must be False).
+    sigma_v0, sigma_a0: prior std of the unknown velocity (m/s) and acceleration
+       (m/s², CA) of a new track. gate_probability: χ² gate quantile.
+    max_rejections: gated measurements in a row before a track restarts.
+    max_silence: seconds without an accepted measurement before a track is dropped.
+    body_q: white-noise acceleration density of body translation (None: q).
+    q_omega: white-noise angular acceleration density, rad²/s³.
+    sigma_theta: orientation noise std, rad. sigma_omega0: prior std of ω, rad/s.
+    bodies: body id -> surface points in the body frame (N, n).
+    """
+
+    dimension: int = 3
+    model: str = "cv"
+    q: float = 1.0
+    sigma: float = 0.01
+    R: np.ndarray | None = None
+    sigma_v0: float = 5.0
+    sigma_a0: float = 10.0
+    gate_probability: float = 0.9999
+    max_rejections: int = 5
+    max_silence: float = 1.0
+    batched: bool = True
+    body_q: float | None = None
+    q_omega: float = 1.0
+    sigma_theta: float = 0.01
+    sigma_omega0: float = 5.0
+    bodies: Mapping[Hashable, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        def positive(name: str) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (np.isscalar(v) and np.isfinite(v) and v > 0):
+                raise ValueError(f"TrackerConfig.{name} must be a finite number > 0, got {v!r}")
+
+        if self.dimension not in (2, 3):
+            raise ValueError(f"TrackerConfig.dimension must be 2 or 3, got {self.dimension!r}")
+        KinematicModel.named(self.model, 1.0)
+        for name in ("q", "sigma", "sigma_v0", "sigma_a0", "max_silence", "q_omega",
+                     "sigma_theta", "sigma_omega0"):  # fmt: skip
+            positive(name)
+        if self.body_q is not None:
+            positive("body_q")
+        if not 0.0 < self.gate_probability <= 1.0:
+            raise ValueError(
+                f"TrackerConfig.gate_probability must be in (0, 1], got {self.gate_probability}"
+            )
+        if not (isinstance(self.max_rejections, int) and self.max_rejections >= 1):
+            raise ValueError(f"TrackerConfig.max_rejections must be an int >= 1, got "
+                             f"{self.max_rejections!r}")  # fmt: skip
+        if self.R is not None:
+            R = np.asarray(self.R, dtype=float)
+            n = self.dimension
+            if R.shape != (n, n) or not np.all(np.isfinite(R)) or not np.allclose(R, R.T):
+                raise ValueError(f"TrackerConfig.R must be a finite symmetric ({n}, {n}) matrix")
+            if np.linalg.eigvalsh(R).min() <= 0:
+                raise ValueError("TrackerConfig.R must be positive definite")
+            if self.batched:
+                raise ValueError("TrackerConfig.R (anisotropic noise) needs batched=False")
+        for body_id, pts in self.bodies.items():
+            a = np.asarray(pts, dtype=float)
+            if a.ndim != 2 or a.shape[1] != self.dimension or not np.all(np.isfinite(a)):
+                raise ValueError(
+                    f"TrackerConfig.bodies[{body_id!r}] must be finite (N, {self.dimension})"
+                )
+
+    def gate(self, dof: int) -> float:
+        """χ² threshold on the squared Mahalanobis distance for ``dof`` degrees of freedom."""
+        return (
+            float("inf")
+            if self.gate_probability >= 1.0
+            else float(chi2.ppf(self.gate_probability, dof))
+        )
+
+
+@dataclass
+class ObstacleEstimate:
+    """Obstacle points and velocities at time ``t``, for the field.
+
+    points, velocities: (N, n); cov: (N, 2n, 2n) covariance of [point, velocity];
+    ages: (N,) seconds since the producing track's last accepted measurement;
+    ids: the point id (or (body_id, index)) of each row.
+    """
+
+    t: float
+    points: np.ndarray
+    velocities: np.ndarray
+    cov: np.ndarray
+    ages: np.ndarray
+    ids: list
+
+    @property
+    def position_cov(self) -> np.ndarray:
+        n = self.points.shape[1]
+        return self.cov[:, :n, :n]
+
+    @property
+    def velocity_cov(self) -> np.ndarray:
+        n = self.points.shape[1]
+        return self.cov[:, n:, n:]
+
+
+@dataclass
+class Rejection:
+    t: float
+    id: Hashable
+    reason: str
+
+
+@dataclass
+class UpdateReport:
+    """What one ``update_*`` call did: accepted count and refused (id, reason) pairs."""
+
+    accepted: int = 0
+    rejected: list[tuple[Hashable, str]] = field(default_factory=list)
+    created: list[Hashable] = field(default_factory=list)
+    restarted: list[Hashable] = field(default_factory=list)
+
+
+class ObstacleTracker:
+    """Tracks of obstacle points and rigid bodies; see the module docstring."""
+
+    def __init__(self, config: TrackerConfig | None = None, **overrides) -> None:
+        if config is None:
+            config = TrackerConfig(**overrides)
+        elif overrides:
+            raise TypeError("give a TrackerConfig or keyword overrides, not both")
+        self.config = config
+        c = config
+        n = c.dimension
+        self.n = n
+        model = KinematicModel.named(c.model, c.q)
+        if c.batched:
+            self.points = BatchedPointTracks(
+                n, model, c.sigma, c.sigma_v0, c.sigma_a0, c.gate(n), c.max_rejections
+            )
+        else:
+            R = c.sigma**2 * np.eye(n) if c.R is None else np.asarray(c.R, dtype=float)
+            self.points = PointTracks(
+                n, model, R, c.sigma_v0, c.sigma_a0, c.gate(n), c.max_rejections
+            )
+        self.body_model = KinematicModel.named(c.model, c.q if c.body_q is None else c.body_q)
+        self.body_points: dict[Hashable, np.ndarray] = {
+            k: np.asarray(v, dtype=float) for k, v in c.bodies.items()
+        }
+        self.bodies: dict[Hashable, RigidBodyTrack] = {}
+        self._body_gate = c.gate(n + so.tangent_dim(n))
+        self._stats: Counter = Counter()
+        self.rejections: deque[Rejection] = deque(maxlen=1000)
+        self.dropped: dict[Hashable, float] = {}
+
+    # --- bookkeeping --------------------------------------------------------------------
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counts: accepted, created, reacquired, restarted, dropped and one per reason."""
+        out = {k: 0 for k in ("accepted", "created", "reacquired", "restarted", "dropped")}
+        out.update({r: 0 for r in REASONS})
+        out.update(self._stats)
+        return out
+
+    def _reject(self, t: float, ids: Sequence[Hashable], reason: str, report: UpdateReport) -> None:
+        self._stats[reason] += len(ids)
+        for i in ids:
+            self.rejections.append(Rejection(t, i, reason))
+            report.rejected.append((i, reason))
+
+    def _created(self, key: Hashable, report: UpdateReport) -> None:
+        self._stats["created"] += 1
+        if self.dropped.pop(key, None) is not None:
+            self._stats["reacquired"] += 1
+        report.created.append(key)
+
+    def register_body(self, body_id: Hashable, body_points: np.ndarray) -> None:
+        """Surface points (N, n) of a body in its own frame (o = c + R r)."""
+        a = np.asarray(body_points, dtype=float)
+        if a.ndim != 2 or a.shape[1] != self.n or not np.all(np.isfinite(a)):
+            raise ValueError(f"body_points must be finite (N, {self.n}), got shape {a.shape}")
+        self.body_points[body_id] = a
+        if body_id in self.bodies:
+            self.bodies[body_id].body_points = a
+
+    def prune(self, t: float) -> list[Hashable]:
+        """Drop tracks silent for more than ``max_silence`` at ``t``; returns their keys."""
+        limit = self.config.max_silence
+        gone: list[Hashable] = []
+        if len(self.points):
+            ids = self.points.ids
+            old = (t - self.points.last_time(ids)) > limit
+            if old.any():
+                gone_points = [i for i, o in zip(ids, old) if o]
+                self.points.remove(gone_points)
+                gone.extend(gone_points)
+        for b in [b for b, tr in self.bodies.items() if t - tr.t > limit]:
+            del self.bodies[b]
+            gone.append(("body", b))
+        for k in gone:
+            self.dropped[k] = float(t)
+        self._stats["dropped"] += len(gone)
+        return gone
+
+    def track_ages(self, t: float) -> dict[Hashable, float]:
+        """Seconds since each live track's last accepted measurement (bodies as ("body", id))."""
+        ages: dict[Hashable, float] = {}
+        if len(self.points):
+            ids = self.points.ids
+            ages.update(zip(ids, (t - self.points.last_time(ids)).tolist()))
+        ages.update({("body", b): t - tr.t for b, tr in self.bodies.items()})
+        return ages
+
+    # --- measurements -------------------------------------------------------------------
+    def update_points(
+        self, t: float, ids: Sequence[Hashable], positions: np.ndarray
+    ) -> UpdateReport:
+        """Positions (M, n) of points ``ids`` measured at time ``t``."""
+        ids = list(ids.tolist() if isinstance(ids, np.ndarray) else ids)
+        z = np.asarray(positions, dtype=float)
+        if z.ndim != 2 or z.shape != (len(ids), self.n):
+            raise ValueError(
+                f"positions must have shape ({len(ids)}, {self.n}) for {len(ids)} ids, "
+                f"got {z.shape}"
+            )
+        report = UpdateReport()
+        t = float(t)
+        if not np.isfinite(t):
+            self._reject(t, ids, NON_FINITE_TIME, report)
+            return report
+        self.prune(t)
+
+        finite = np.isfinite(z).all(axis=1)
+        keep = finite.copy()
+        if not finite.all():
+            self._reject(t, [i for i, f in zip(ids, finite) if not f], NON_FINITE, report)
+        if len(set(ids)) != len(ids):
+            seen: set = set()
+            dup = []
+            for j, i in enumerate(ids):
+                if not keep[j]:
+                    continue
+                if i in seen:
+                    keep[j] = False
+                    dup.append(i)
+                seen.add(i)
+            self._reject(t, dup, DUPLICATE, report)
+
+        known = np.fromiter((i in self.points for i in ids), dtype=bool, count=len(ids))
+        new = keep & ~known
+        upd = keep & known
+        if upd.any():
+            uid = [i for i, u in zip(ids, upd) if u]
+            last = self.points.last_time(uid)
+            late, same = last > t, last == t
+            if late.any() or same.any():
+                self._reject(t, [i for i, b in zip(uid, late) if b], OUT_OF_ORDER, report)
+                self._reject(t, [i for i, b in zip(uid, same) if b], DUPLICATE, report)
+                fresh = ~(late | same)
+                upd[np.flatnonzero(upd)[~fresh]] = False
+                uid = [i for i, f in zip(uid, fresh) if f]
+            if uid:
+                ok, restart = self.points.update(t, uid, z[upd])
+                report.accepted += int(ok.sum())
+                self._stats["accepted"] += int(ok.sum())
+                if not ok.all():
+                    self._reject(t, [i for i, o in zip(uid, ok) if not o], GATED, report)
+                if restart.any():
+                    r = [i for i, s in zip(uid, restart) if s]
+                    self._stats["restarted"] += len(r)
+                    report.restarted.extend(r)
+        if new.any():
+            nid = [i for i, u in zip(ids, new) if u]
+            self.points.initiate(t, nid, z[new])
+            for i in nid:
+                self._created(i, report)
+            report.accepted += len(nid)
+            self._stats["accepted"] += len(nid)
+        return report
+
+    def update_pose(
+        self, t: float, body_id: Hashable, position: np.ndarray, quat_xyzw: np.ndarray
+    ) -> UpdateReport:
+        """Pose of body ``body_id`` at ``t``: origin ``position`` (n,), orientation
+        quaternion (x, y, z, w) body -> world (in 2-D only its yaw is used)."""
+        c = np.asarray(position, dtype=float)
+        q = np.asarray(quat_xyzw, dtype=float)
+        if c.shape != (self.n,) or q.shape != (4,):
+            raise ValueError(f"position must be ({self.n},) and quat_xyzw (4,), "
+                             f"got {c.shape} and {q.shape}")  # fmt: skip
+        report = UpdateReport()
+        t = float(t)
+        key = ("body", body_id)
+        if not np.isfinite(t):
+            self._reject(t, [key], NON_FINITE_TIME, report)
+            return report
+        self.prune(t)
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(q)) and q @ q > 1e-12):
+            self._reject(t, [key], NON_FINITE, report)
+            return report
+        R = so.quat_to_rotation(q, self.n)
+        tr = self.bodies.get(body_id)
+        if tr is None:
+            cfg = self.config
+            pts = self.body_points.get(body_id, np.zeros((1, self.n)))
+            self.bodies[body_id] = RigidBodyTrack(
+                t, c, R, pts, self.body_model, cfg.sigma, cfg.sigma_v0, cfg.sigma_a0,
+                cfg.q_omega, cfg.sigma_theta, cfg.sigma_omega0,
+            )  # fmt: skip
+            self._created(key, report)
+        elif t < tr.t:
+            self._reject(t, [key], OUT_OF_ORDER, report)
+            return report
+        elif t == tr.t:
+            self._reject(t, [key], DUPLICATE, report)
+            return report
+        elif tr.mahalanobis2(t, c, R) <= self._body_gate:
+            tr.update(t, c, R)
+        else:
+            self._reject(t, [key], GATED, report)
+            tr.rejections += 1
+            if tr.rejections < self.config.max_rejections:
+                return report
+            tr.restart(t, c, R)
+            self._stats["restarted"] += 1
+            report.restarted.append(key)
+            return report
+        report.accepted += 1
+        self._stats["accepted"] += 1
+        return report
+
+    # --- output -------------------------------------------------------------------------
+    def estimate(self, t: float) -> ObstacleEstimate:
+        """Every live track's points and velocities extrapolated to ``t`` (silent tracks
+        beyond ``max_silence`` are dropped first)."""
+        t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"estimate time must be finite, got {t}")
+        self.prune(t)
+        n = self.n
+        ids, pos, vel, cov, t_last = self.points.estimate(t)
+        parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [t - t_last]
+        for b, tr in self.bodies.items():
+            p, v, cv = tr.estimate(t)
+            parts_p.append(p)
+            parts_v.append(v)
+            parts_c.append(cv)
+            parts_a.append(np.full(len(p), t - tr.t))
+            ids.extend((b, j) for j in range(len(p)))
+        if len(parts_p) == 1:
+            return ObstacleEstimate(t, pos, vel, cov, parts_a[0], ids)
+        return ObstacleEstimate(
+            t,
+            np.concatenate(parts_p).reshape(-1, n),
+            np.concatenate(parts_v).reshape(-1, n),
+            np.concatenate(parts_c).reshape(-1, 2 * n, 2 * n),
+            np.concatenate(parts_a),
+            ids,
+        )
