@@ -1,0 +1,159 @@
+"""Where runs execute: a local process pool (default, all cores) or a Ray cluster.
+
+Both backends take the campaign and a list of run indices and *yield result rows
+as runs finish* (in completion order, not index order; the store and the
+report sort by index). Runs are sent in small chunks so that a 10 000-run
+campaign costs a few thousand messages, not ten thousand, while the progress
+bar still moves every few runs.
+
+``execute_run`` is a pure function of (campaign, index), so a row does not
+depend on the backend, the worker, the chunking or the order.
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing
+import os
+from collections.abc import Iterator, Sequence
+
+from flightvf.campaign.execute import execute_run
+from flightvf.campaign.spec import CampaignSpec
+
+
+def _chunks(indices: Sequence[int], size: int) -> list[list[int]]:
+    return [list(indices[i : i + size]) for i in range(0, len(indices), size)]
+
+
+def chunk_size(n_runs: int, workers: int) -> int:
+    """About 8 chunks per worker, at most 16 runs each (progress stays live)."""
+    return max(1, min(16, n_runs // max(1, 8 * workers)))
+
+
+def run_chunk(spec: CampaignSpec, indices: list[int]) -> list[dict]:
+    return [execute_run(spec, i) for i in indices]
+
+
+def _limit_threads() -> None:
+    # One BLAS thread per worker: the pool already uses every core.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
+def run_serial(spec: CampaignSpec, indices: Sequence[int]) -> Iterator[dict]:
+    """In this process, one after the other (debugging, replay)."""
+    for i in indices:
+        yield execute_run(spec, i)
+
+
+def run_local(
+    spec: CampaignSpec, indices: Sequence[int], workers: int | None = None
+) -> Iterator[dict]:
+    """A local process pool with ``workers`` processes (default: every core)."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    indices = list(indices)
+    if not indices:
+        return
+    workers = max(1, workers or os.cpu_count() or 1)
+    if workers == 1:
+        yield from run_serial(spec, indices)
+        return
+    # forkserver: safe even if this process holds threads (Ray, tqdm); the server
+    # imports the campaign code once and forks cheap workers from it.
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["flightvf.campaign.execute"])
+    chunks = _chunks(indices, chunk_size(len(indices), workers))
+    window = 4 * workers
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads)
+    try:
+        pending = set()
+        todo = iter(chunks)
+        for chunk in todo:
+            pending.add(pool.submit(run_chunk, spec, chunk))
+            if len(pending) >= window:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield from fut.result()
+                nxt = next(todo, None)
+                if nxt is not None:
+                    pending.add(pool.submit(run_chunk, spec, nxt))
+    finally:
+        # On interruption (Ctrl-C, a consumer that stops early) drop queued chunks.
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray_chunk(spec: CampaignSpec, indices: list[int]) -> list[dict]:
+    _limit_threads()
+    return run_chunk(spec, indices)
+
+
+def run_ray(
+    spec: CampaignSpec,
+    indices: Sequence[int],
+    address: str | None = "auto",
+    *,
+    chunk: int | None = None,
+    num_cpus: int | None = None,
+) -> Iterator[dict]:
+    """Ray tasks, one per chunk of runs, streamed back with ``ray.wait``.
+
+    ``address``: ``"auto"`` (a running cluster, e.g. after ``ray start --head``),
+    ``"ray://host:10001"`` or ``host:port``; ``"local"`` starts a private local
+    instance; ``None`` uses the instance this process already initialised. The
+    worker nodes need ``flightvf`` importable (``pip install flightvf`` there).
+    If this call started Ray, it shuts it down at the end.
+    """
+    try:
+        import ray
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise RuntimeError("the Ray backend needs ray: pip install 'flightvf[ray]'") from exc
+
+    indices = list(indices)
+    started = False
+    if not ray.is_initialized():
+        if address == "local" or address is None:
+            ray.init(num_cpus=num_cpus, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+        started = True
+    try:
+        if not indices:
+            return
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        remote = ray.remote(num_cpus=1, max_retries=2)(_ray_chunk)
+        spec_ref = ray.put(spec)
+        chunks = _chunks(indices, chunk or chunk_size(len(indices), cpus))
+        window = 4 * cpus
+        todo = iter(chunks)
+        pending = [remote.remote(spec_ref, c) for c in itertools.islice(todo, window)]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield from ray.get(ref)
+                nxt = next(todo, None)
+                if nxt is not None:
+                    pending.append(remote.remote(spec_ref, nxt))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_backend(
+    spec: CampaignSpec,
+    indices: Sequence[int],
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+) -> Iterator[dict]:
+    """Dispatch on ``backend`` in {"local", "serial", "ray"}."""
+    if backend == "ray":
+        return run_ray(spec, indices, ray_address)
+    if backend == "serial":
+        return run_serial(spec, indices)
+    if backend == "local":
+        return run_local(spec, indices, workers)
+    raise ValueError(f"unknown backend {backend!r} (local, serial, ray)")

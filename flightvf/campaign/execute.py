@@ -1,0 +1,159 @@
+"""Flying one campaign run and reducing it to one result row.
+
+``execute_run(spec, index)`` is a pure function of the campaign and the index
+(apart from ``wall_time``): the backends only decide *where* it runs. A run that
+raises is not dropped: it comes back with ``status = "error"`` and the message,
+and the report lists it.
+
+Safety figures of a row (λ is the run's safety distance):
+
+* ``min_true_distance`` — to the true obstacle geometry; ``margin`` = that − λ;
+  ``lambda_violation`` = margin < 0; ``collision`` = true distance ≤ 0.
+* ``min_point_distance`` — to the sampled obstacle points the field sees (with a
+  perfect sensor, the set the theorem protects: S = {D_O ≥ λ²/2}).
+* ``min_B`` and ``left_safe_set`` (min_B < 0): the barrier B = D^h − λ²/2 of
+  what the field saw (S^h of Theorem 1).
+* ``psi_T_max`` — the largest ‖Ψ_T^h‖ = |∂D^h/∂t| / ‖∇D^h‖ while the avoidance
+  term was active (Θ < 1). ``assumption3_measured`` is ``broken`` when it
+  exceeded v_r: Assumption 3 failed where it mattered.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from flightvf.campaign.sampling import RunSample, SamplingError, run_streams, sample_run
+from flightvf.campaign.spec import CampaignSpec
+
+# Θ below this counts as "avoidance active" for the Assumption 3 measurement.
+ACTIVE_THETA = 1.0 - 1e-9
+
+
+def _base_record(spec: CampaignSpec, index: int) -> dict:
+    return {
+        "index": int(index),
+        "status": "ok",
+        "error": "",
+        "mode": spec.mode,
+        "method": spec.method,
+        "lambda_violation": False,
+        "collision": False,
+        "left_safe_set": False,
+        "assumption_broken": False,
+    }
+
+
+def _describe(sample: RunSample) -> dict:
+    sc = sample.scenario
+    p = sc["params"]
+    return {
+        "dimension": sc["dimension"],
+        "curve_kind": sc["curve"]["kind"],
+        "n_obstacles": len(sc["obstacles"]),
+        "duration": sc["duration"],
+        "v_r": p["v_r"],
+        "lam": p["lam"],
+        "h": p["h"],
+        "k_B": p["k_B"],
+        "k_G": p["k_G"],
+        "noise": sample.sensor["noise"],
+        "velocity_noise": sample.sensor["velocity_noise"],
+        "dropout": sample.sensor["dropout"],
+        "max_obstacle_speed": sample.labels["max_obstacle_speed"],
+        "speed_ratio": sample.labels["speed_ratio"],
+        "assumption3_declared": sample.labels["assumption3_declared"],
+    }
+
+
+def execute_run(spec: CampaignSpec, index: int) -> dict:
+    """Draw and fly run ``index``; return its result row (see module docstring)."""
+    t0 = time.perf_counter()
+    rec = _base_record(spec, index)
+    try:
+        sample = sample_run(spec, index)
+    except SamplingError as exc:
+        rec.update(status="invalid", error=str(exc), wall_time=time.perf_counter() - t0)
+        return rec
+    except Exception as exc:  # a bug or a bad family: reported, never hidden
+        rec.update(status="error", error=f"sampling: {type(exc).__name__}: {exc}")
+        rec["wall_time"] = time.perf_counter() - t0
+        return rec
+    rec.update(_describe(sample))
+    try:
+        if spec.mode == "sitl":
+            from flightvf.campaign.sitl import fly_sitl
+
+            rec.update(fly_sitl(sample))
+        else:
+            rec.update(fly_kinematic(sample))
+    except Exception as exc:
+        rec.update(status="error", error=f"{type(exc).__name__}: {exc}")
+    lam = rec.get("lam", math.nan)
+    if rec["status"] == "ok":
+        rec["margin"] = rec["min_true_distance"] - lam
+        rec["lambda_violation"] = bool(rec["margin"] < 0.0)
+        rec["collision"] = bool(rec["min_true_distance"] <= 0.0)
+        rec["left_safe_set"] = bool(rec.get("min_B", math.inf) < 0.0)
+        measured = rec.get("assumption3_measured", "n/a")
+        rec["assumption_broken"] = bool(
+            rec["assumption3_declared"] == "beyond" or measured == "broken"
+        )
+    rec["wall_time"] = time.perf_counter() - t0
+    return rec
+
+
+def build_scenario(sample: RunSample):
+    from flightvf.scenario import scenario_from_dict
+
+    return scenario_from_dict(sample.scenario, file=f"{sample.campaign}#{sample.index}")
+
+
+def fly_kinematic(sample: RunSample, *, return_result: bool = False):
+    """The single-integrator run of ``flightvf.runner`` (ṗ = F(p, t)), with the sensor model."""
+    from flightvf.campaign.sensor import NoisySensor
+    from flightvf.runner import run_kinematic
+
+    scenario = build_scenario(sample)
+    source = None
+    if sample.noisy:
+        _, sensor_rng = run_streams(sample.seed, sample.index)
+        source = NoisySensor(scenario.obstacles, scenario.dimension, sensor_rng, sample.sensor)
+    result = run_kinematic(scenario, method=sample.method, dt=sample.dt, obstacle_source=source)
+    row = kinematic_metrics(scenario, result)
+    return (row, result) if return_result else row
+
+
+def kinematic_metrics(scenario, result) -> dict:
+    """Reduce a ``flightvf.runner.RunResult`` to the safety columns of a row."""
+    m = result.metrics
+    v_r = scenario.params.v_r
+    row = {
+        "min_true_distance": float(m["min_true_distance"]),
+        "min_point_distance": float(m["min_sample_distance"]),
+        "min_B": float(m["min_B"]),
+        "time_below_lambda": float(m["time_below_lambda"]),
+        "path_error": float(m["path_error_last10s"]),
+        "max_dFdt": float(m["max_dFdt"]),
+        "steps": int(len(result.t)),
+    }
+    row["psi_T_max"] = psi_T_max(result.p, result.series)
+    row["assumption3_measured"] = "broken" if row["psi_T_max"] > v_r else "held"
+    return row
+
+
+def psi_T_max(P: np.ndarray, series: dict) -> float:
+    """max ‖Ψ_T^h‖ (22) over the steps with Θ < 1 (avoidance active); 0 if never active.
+
+    ‖Ψ_T^h‖ = |∂D^h/∂t| / ‖∇D^h‖, and ∇D^h = p − o*^h (16) from the logged witness.
+    """
+    theta = np.asarray(series["Theta"], dtype=float)
+    grad = np.asarray(P, dtype=float) - np.asarray(series["witness_obstacle"], dtype=float)
+    gnorm = np.sqrt((grad * grad).sum(axis=1))
+    ddt = np.abs(np.asarray(series["dD_h_dt"], dtype=float))
+    active = (theta < ACTIVE_THETA) & np.isfinite(gnorm) & (gnorm > 0.0) & np.isfinite(ddt)
+    if not active.any():
+        return 0.0
+    return float((ddt[active] / gnorm[active]).max())
