@@ -647,8 +647,8 @@ class MultiRobotSystem:
             )
         self.space = space
         self.curve = curve
-        self.rho = float(rho) if not isinstance(rho, bool) else rho
         self.lam = rho_to_lambda(rho)
+        self.rho = float(rho)
         base = params if params is not None else FieldParams()
         if not isinstance(base, FieldParams):
             raise MultiRobotError(f"params must be a FieldParams, got {type(base).__name__}")
@@ -772,7 +772,7 @@ class MultiRobotSystem:
         if x.shape != (self.space.n,):
             raise MultiRobotError(
                 f"configuration must be ({self.space.n},) or positions "
-                f"({self.space.k}, {self.space.m}), got {x.shape}"
+                f"({self.space.k}, {self.space.m}), got shape {x.shape}"
             )
         if not np.all(np.isfinite(x)):
             raise MultiRobotError("positions must be finite")
