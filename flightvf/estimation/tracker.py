@@ -109,8 +109,16 @@ class TrackerConfig:
         if self.dimension not in (2, 3):
             raise ValueError(f"TrackerConfig.dimension must be 2 or 3, got {self.dimension!r}")
         KinematicModel.named(self.model, 1.0)
-        for name in ("q", "sigma", "sigma_v0", "sigma_a0", "max_silence", "q_omega",
-                     "sigma_theta", "sigma_omega0"):  # fmt: skip
+        for name in (
+            "q",
+            "sigma",
+            "sigma_v0",
+            "sigma_a0",
+            "max_silence",
+            "q_omega",
+            "sigma_theta",
+            "sigma_omega0",
+        ):
             positive(name)
         if self.body_q is not None:
             positive("body_q")
@@ -119,8 +127,9 @@ class TrackerConfig:
                 f"TrackerConfig.gate_probability must be in (0, 1], got {self.gate_probability}"
             )
         if not (isinstance(self.max_rejections, int) and self.max_rejections >= 1):
-            raise ValueError(f"TrackerConfig.max_rejections must be an int >= 1, got "
-                             f"{self.max_rejections!r}")  # fmt: skip
+            raise ValueError(
+                f"TrackerConfig.max_rejections must be an int >= 1, got {self.max_rejections!r}"
+            )
         if self.R is not None:
             R = np.asarray(self.R, dtype=float)
             n = self.dimension
@@ -355,8 +364,9 @@ class ObstacleTracker:
         c = np.asarray(position, dtype=float)
         q = np.asarray(quat_xyzw, dtype=float)
         if c.shape != (self.n,) or q.shape != (4,):
-            raise ValueError(f"position must be ({self.n},) and quat_xyzw (4,), "
-                             f"got {c.shape} and {q.shape}")  # fmt: skip
+            raise ValueError(
+                f"position must be ({self.n},) and quat_xyzw (4,), got {c.shape} and {q.shape}"
+            )
         report = UpdateReport()
         t = float(t)
         key = ("body", body_id)
@@ -373,9 +383,18 @@ class ObstacleTracker:
             cfg = self.config
             pts = self.body_points.get(body_id, np.zeros((1, self.n)))
             self.bodies[body_id] = RigidBodyTrack(
-                t, c, R, pts, self.body_model, cfg.sigma, cfg.sigma_v0, cfg.sigma_a0,
-                cfg.q_omega, cfg.sigma_theta, cfg.sigma_omega0,
-            )  # fmt: skip
+                t,
+                c,
+                R,
+                pts,
+                self.body_model,
+                cfg.sigma,
+                cfg.sigma_v0,
+                cfg.sigma_a0,
+                cfg.q_omega,
+                cfg.sigma_theta,
+                cfg.sigma_omega0,
+            )
             self._created(key, report)
         elif t < tr.t:
             self._reject(t, [key], OUT_OF_ORDER, report)
