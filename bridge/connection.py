@@ -1,0 +1,314 @@
+"""One MAVLink link to one vehicle: connect, heartbeat, flavour, signing, .tlog, the vehicle clock.
+
+pymavlink does the wire format (ardupilotmega dialect, MAVLink 2). This module adds
+what a commander needs around it: waiting for the autopilot's heartbeat (not a
+GCS's, not the obstacle component's), telling PX4 from ArduPilot, MAVLink 2
+signing from a passphrase or a hex key, a telemetry log of both directions that
+pymavlink's tools read, and :class:`VehicleClock` -- the vehicle's time
+extrapolated between messages, so that a simulator running faster than real
+time is flown on its own clock.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import os
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
+
+mavutil.set_dialect("ardupilotmega")
+mavlink = mavutil.mavlink
+
+# Our own identity on the link: an onboard computer (MAVSDK uses a similar pair).
+COMMANDER_SYSTEM_ID = 245
+COMMANDER_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+
+PX4 = "px4"
+ARDUPILOT = "ardupilot"
+FLAVOURS = (PX4, ARDUPILOT)
+
+
+class LinkError(RuntimeError):
+    """The link could not be opened, or the vehicle did not answer in time."""
+
+
+@dataclass(frozen=True)
+class VehicleIdentity:
+    """Who answered the heartbeat wait."""
+
+    system_id: int
+    component_id: int
+    autopilot: int  # MAV_AUTOPILOT_*
+    vehicle_type: int  # MAV_TYPE_*
+    flavour: str  # "px4" | "ardupilot"
+
+
+def flavour_from_heartbeat(autopilot: int) -> str:
+    """PX4 or ArduPilot from HEARTBEAT.autopilot; anything else is refused by name."""
+    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return PX4
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ARDUPILOT
+    name = mavlink.enums["MAV_AUTOPILOT"].get(autopilot)
+    label = name.name if name is not None else str(autopilot)
+    raise LinkError(
+        f"autopilot {label} is neither PX4 nor ArduPilot; "
+        "pass --autopilot px4|ardupilot to force one"
+    )
+
+
+def signing_key(text: str) -> bytes:
+    """A 32-byte MAVLink 2 signing key: 64 hex digits taken as is, anything else hashed.
+
+    SHA-256 of a passphrase is the convention of MAVProxy's ``signing setup``,
+    so a key set up there with the same passphrase matches.
+    """
+    s = text.strip()
+    if len(s) == 64:
+        try:
+            return bytes.fromhex(s)
+        except ValueError:
+            pass
+    if not s:
+        raise ValueError("--signing-key: empty key")
+    return hashlib.sha256(s.encode("utf-8")).digest()
+
+
+class TlogWriter:
+    """A .tlog: each message as an 8-byte big-endian wall-clock microsecond stamp + its bytes.
+
+    This is the format of ``mavutil.setup_logfile`` (read back by
+    ``mavutil.mavlink_connection(path)``, mavlogdump, ground stations); we write
+    both directions because pymavlink's UDP reader logs neither.
+    """
+
+    def __init__(self, path: str) -> None:
+        self._f = open(path, "wb")  # noqa: SIM115 (closed by close())
+
+    def write(self, msgbuf: bytes | bytearray) -> None:
+        if self._f is None:
+            return
+        usec = int(time.time() * 1.0e6) & ~3
+        self._f.write(struct.pack(">Q", usec) + bytes(msgbuf))
+
+    def flush(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+
+class VehicleClock:
+    """The vehicle's time (seconds since its boot) extrapolated between timestamped messages.
+
+    The rate of vehicle time per wall second is estimated over a sliding window,
+    so a simulator at N x real time is followed; a backward jump (reboot,
+    simulator restart) resets the estimate.
+    """
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self._samples: collections.deque[tuple[float, float]] = collections.deque()
+        self._window = window_s
+        self.rate = 1.0
+        self.t_last: float | None = None
+        self.wall_last: float | None = None
+
+    def observe(self, t_vehicle: float, wall: float | None = None) -> None:
+        wall = time.monotonic() if wall is None else wall
+        if self.t_last is not None and t_vehicle < self.t_last - 1.0:
+            self._samples.clear()
+            self.rate = 1.0
+        if self.t_last is not None and t_vehicle < self.t_last:
+            return  # late duplicate / reordered packet: keep the newest
+        self._samples.append((wall, t_vehicle))
+        while len(self._samples) > 2 and wall - self._samples[0][0] > self._window:
+            self._samples.popleft()
+        w0, t0 = self._samples[0]
+        if wall - w0 > 0.1 and t_vehicle > t0:
+            self.rate = min(max((t_vehicle - t0) / (wall - w0), 1e-3), 1e4)
+        self.t_last, self.wall_last = t_vehicle, wall
+
+    @property
+    def valid(self) -> bool:
+        return self.t_last is not None
+
+    def now(self, wall: float | None = None) -> float:
+        """Vehicle time now; raises LinkError before the first timestamp."""
+        if self.t_last is None or self.wall_last is None:
+            raise LinkError("no timestamped message from the vehicle yet")
+        wall = time.monotonic() if wall is None else wall
+        return self.t_last + self.rate * max(wall - self.wall_last, 0.0)
+
+    def wall_for(self, dt_vehicle: float) -> float:
+        """Wall seconds that ``dt_vehicle`` of vehicle time takes at the current rate."""
+        return dt_vehicle / self.rate
+
+
+MessageHandler = Callable[[object], None]
+
+
+class Link:
+    """A pymavlink connection with handlers per message type and a .tlog of both directions."""
+
+    def __init__(
+        self,
+        connect: str,
+        *,
+        key: bytes | None = None,
+        allow_unsigned: bool = False,
+        tlog_path: str | None = None,
+        source_system: int = COMMANDER_SYSTEM_ID,
+        source_component: int = COMMANDER_COMPONENT_ID,
+    ) -> None:
+        try:
+            self.conn = mavutil.mavlink_connection(
+                connect,
+                source_system=source_system,
+                source_component=source_component,
+                dialect="ardupilotmega",
+                autoreconnect=True,
+            )
+        except OSError as exc:
+            raise LinkError(f"cannot open {connect!r}: {exc}") from exc
+        self.connect = connect
+        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
+        self.mav = self.conn.mav
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        if self.tlog is not None:
+            self.mav.set_send_callback(self._log_sent)
+        self.signed = key is not None
+        if key is not None:
+            allow = (lambda _mav, _msgid: True) if allow_unsigned else None
+            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow)
+        self._handlers: dict[str, list[MessageHandler]] = collections.defaultdict(list)
+        self._any: list[MessageHandler] = []
+        self.received = 0
+        self.bad = 0
+        self.last_rx_wall: float | None = None
+
+    def _log_sent(self, msg: object) -> None:
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+
+    def on(self, msg_type: str, handler: MessageHandler) -> None:
+        self._handlers[msg_type].append(handler)
+
+    def on_any(self, handler: MessageHandler) -> None:
+        self._any.append(handler)
+
+    def pump(self, max_messages: int = 10000) -> int:
+        """Read every message waiting, dispatch it; returns how many were read."""
+        n = 0
+        while n < max_messages:
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, struct.error, ValueError, IndexError) as exc:
+                # A garbage datagram must not kill the commander: count it and go on.
+                self.bad += 1
+                if self.bad <= 3:
+                    print(f"[link {self.connect}] dropped malformed input: {exc}", flush=True)
+                continue
+            if msg is None:
+                break
+            n += 1
+            mtype = msg.get_type()
+            if mtype == "BAD_DATA":
+                self.bad += 1
+                continue
+            self.received += 1
+            self.last_rx_wall = time.monotonic()
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+            for h in self._handlers.get(mtype, ()):
+                h(msg)
+            for h in self._any:
+                h(msg)
+        return n
+
+    def wait(self, timeout: float) -> None:
+        """Block until data arrives or ``timeout`` wall seconds pass."""
+        if timeout > 0:
+            self.conn.select(timeout)
+
+    def send(self, msg: object) -> None:
+        self.mav.send(msg)
+
+    def send_heartbeat(self) -> None:
+        self.mav.heartbeat_send(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+        )
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        finally:
+            if self.tlog is not None:
+                self.tlog.close()
+
+
+def is_autopilot_heartbeat(msg: object, system_id: int | None = None) -> bool:
+    """A vehicle's autopilot heartbeat: not a GCS, not an onboard computer, not a sensor."""
+    if msg.get_type() != "HEARTBEAT":
+        return False
+    if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+        return False
+    if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
+        return False
+    src = msg.get_srcSystem()
+    if system_id is not None and src != system_id:
+        return False
+    return msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+
+
+def wait_heartbeat(
+    link: Link,
+    timeout: float,
+    *,
+    system_id: int | None = None,
+    flavour: str | None = None,
+    keepalive: Callable[[], None] | None = None,
+) -> VehicleIdentity:
+    """Wait up to ``timeout`` wall seconds for an autopilot heartbeat; send ours meanwhile."""
+    found: list[object] = []
+
+    def grab(msg: object) -> None:
+        if not found and is_autopilot_heartbeat(msg, system_id):
+            found.append(msg)
+
+    link.on("HEARTBEAT", grab)
+    deadline = time.monotonic() + timeout
+    next_hb = 0.0
+    while not found:
+        now = time.monotonic()
+        if now >= deadline:
+            who = f"system {system_id}" if system_id is not None else "any vehicle"
+            raise LinkError(
+                f"no autopilot heartbeat from {who} on {link.connect!r} within {timeout:.0f} s"
+                + (" (is signing configured the same on both sides?)" if link.signed else "")
+            )
+        if now >= next_hb:
+            link.send_heartbeat()
+            next_hb = now + 1.0
+        if keepalive is not None:
+            keepalive()
+        link.wait(min(0.05, deadline - now))
+        link.pump()
+    hb = found[0]
+    fl = flavour if flavour is not None else flavour_from_heartbeat(hb.autopilot)
+    return VehicleIdentity(
+        system_id=hb.get_srcSystem(),
+        component_id=hb.get_srcComponent(),
+        autopilot=hb.autopilot,
+        vehicle_type=hb.type,
+        flavour=fl,
+    )

@@ -1,0 +1,798 @@
+"""The control loop: state in, F(p, t) from flightvf, a velocity setpoint out, on the vehicle clock.
+
+Two layers:
+
+- :class:`FieldController` / :class:`JointFieldController` -- the pure per-tick
+  computation (what ``bench/bench_commander.py`` times): world position and
+  obstacle points in, a finite velocity (+ optional acceleration
+  feed-forward dF/dt along the flow) out, or an error naming the inputs.
+- :class:`Commander` -- the process: links, the PX4/ArduPilot flows, the tick
+  paced by the vehicle's clock, the holds of a degraded link, landing on the
+  way out, logs.
+
+Holds (zero velocity, said once when they start and when they end):
+
+- vehicle state older than ``link.state_timeout`` vehicle seconds;
+- obstacle data older than ``obstacles.hold_after`` (after ``coast_after``
+  the tracks coast: they are extrapolated and the commander says so);
+- a field evaluation that raised or returned a non-finite value (its inputs
+  are saved to the run directory).
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import signal
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge.action import (
+    COPTER_GUIDED,
+    PX4_MAIN_OFFBOARD,
+    Action,
+    VehicleRefused,
+)
+from bridge.connection import (
+    PX4,
+    Link,
+    LinkError,
+    VehicleIdentity,
+    wait_heartbeat,
+)
+from bridge.logs import RunLog
+from bridge.mission import Mission, VehicleSpec
+from bridge.obstacles import MavlinkObstacles, NoObstacles, StaticObstacles
+from bridge.offboard import Offboard, Setpoint, clamp_norm
+from bridge.telemetry import Telemetry
+from flightvf.curves import Curve
+from flightvf.multirobot import JointCurve, LiftedObstacle, MultiRobotSystem
+from flightvf.safe_field import METHODS, FieldTerms
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2  # bad command line or mission file
+EXIT_LINK = 3  # no vehicle, or the link was lost
+EXIT_REFUSED = 4  # the vehicle refused a step (arm, mode, takeoff)
+EXIT_LANDING = 5  # landing was commanded but not confirmed
+
+ALTITUDE_GAIN = 1.5  # 1/s, P gain holding a 2-D mission's flight height
+DFDT_STEP = 0.02  # s, step of the dF/dt finite difference along the flow
+
+
+@dataclass
+class TickOutput:
+    """One vehicle's result of one tick."""
+
+    velocity: np.ndarray | None  # (3,) world frame, finite; None on error
+    accel: np.ndarray | None = None
+    F: np.ndarray | None = None  # the field itself (n,)
+    terms: FieldTerms | None = None
+    error: str | None = None
+
+
+def _finite(*arrays: np.ndarray | float | None) -> bool:
+    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+class _LapCounter:
+    """Laps along the curve from the witness parameter s* (unwrapped)."""
+
+    def __init__(self) -> None:
+        self.s_prev: float | None = None
+        self.travel = 0.0
+
+    def update(self, s: float) -> float:
+        if self.s_prev is not None and math.isfinite(s):
+            ds = (s - self.s_prev + math.pi) % (2 * math.pi) - math.pi
+            self.travel += ds
+        if math.isfinite(s):
+            self.s_prev = s
+        return abs(self.travel) / (2 * math.pi)
+
+
+class FieldController:
+    """F(p, t) for one vehicle, turned into a bounded, finite world-frame velocity."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        curve: Curve | None = None,
+        reverse: bool | None = None,
+    ) -> None:
+        self.m = mission
+        self.n = mission.dimension
+        self.curve = curve if curve is not None else mission.curve
+        self.reverse = mission.reverse if reverse is None else reverse
+        self.field = METHODS[mission.method]
+        self.params = mission.params
+        self.laps = _LapCounter()
+        self.s_prev: float | None = None
+
+    def _F(self, p: np.ndarray, t: float, pts: np.ndarray, vel: np.ndarray, terms: bool):
+        return self.field(
+            p, t, self.curve, pts, vel, self.params, reverse=self.reverse, s_prev=self.s_prev,
+            terms=terms,
+        )  # fmt: skip
+
+    def compute(
+        self, t: float, pos: np.ndarray, points: np.ndarray, velocities: np.ndarray
+    ) -> TickOutput:
+        n = self.n
+        p = np.asarray(pos, dtype=float)[:n]
+        try:
+            ft = self._F(p, t, points, velocities, True)
+            F = np.asarray(ft.F, dtype=float)
+            if not _finite(F):
+                raise FloatingPointError(f"F is not finite: {F!r}")
+            accel = None
+            if self.m.accel_feedforward:
+                # dF/dt along the flow: d/dτ F(p + τF, t + τ) with the obstacles moving on.
+                h = DFDT_STEP
+                F2 = self._F(p + h * F, t + h, points + h * velocities, velocities, False)
+                accel = (np.asarray(F2, dtype=float) - F) / h
+                if not _finite(accel):
+                    raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
+        except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
+            return TickOutput(None, error=f"{type(exc).__name__}: {exc}")
+        s = float(np.asarray(ft.s_star))
+        if math.isfinite(s):
+            self.s_prev = s
+        self.laps.update(s)
+        v = self._lift(F, pos)
+        a3 = None
+        if accel is not None:
+            a3 = np.zeros(3)
+            a3[:n] = accel
+        v, a3 = self._fence(pos, v, a3)
+        return TickOutput(v, a3, F, ft)
+
+    def _lift(self, F: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        v = np.zeros(3)
+        v[: self.n] = F
+        if self.n == 2:
+            # A 2-D field is flown at the mission's altitude: hold it with a P loop.
+            vz = ALTITUDE_GAIN * (self.m.altitude - float(pos[2]))
+            v[2] = float(np.clip(vz, -0.5 * self.m.max_speed, 0.5 * self.m.max_speed))
+        return clamp_norm(v, self.m.max_speed)
+
+    def _fence(
+        self, pos: np.ndarray, v: np.ndarray, a: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        if self.m.geofence is None:
+            return v, a
+        lo, hi = self.m.geofence
+        v = v.copy()
+        for j in range(3):
+            if (pos[j] >= hi[j] and v[j] > 0) or (pos[j] <= lo[j] and v[j] < 0):
+                v[j] = 0.0
+                if a is not None:
+                    a[j] = 0.0
+        return v, a
+
+
+class _PointsHolder:
+    """The tracker's latest estimate as a LiftedObstacle source (``sample(t)``)."""
+
+    def __init__(self) -> None:
+        self.points = np.zeros((0, 3))
+        self.velocities = np.zeros((0, 3))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        return self.points, self.velocities
+
+
+class JointFieldController:
+    """One configuration-space field for k vehicles (flightvf.multirobot); per-vehicle setpoints."""
+
+    def __init__(self, mission: Mission) -> None:
+        self.m = mission
+        self.n = mission.dimension
+        self.k = len(mission.vehicles)
+        curves = [v.curve if v.curve is not None else mission.curve for v in mission.vehicles]
+        dirs = [-1.0 if v.reverse else 1.0 for v in mission.vehicles]
+        phases = [v.phase for v in mission.vehicles]
+        self.curve = JointCurve(curves, phases=phases, directions=dirs)
+        rho = float(mission.separation)
+        self.holder = _PointsHolder()
+        self.free = MultiRobotSystem(self.curve, rho, mission.params)
+        self.with_obstacles = MultiRobotSystem(
+            self.curve, rho, mission.params, obstacles=[LiftedObstacle(self.holder)]
+        )
+        self.singles = [FieldController(mission) for _ in range(self.k)]
+        self.laps = _LapCounter()
+        self.s_prev: float | None = None
+
+    def compute(
+        self, t: float, positions: np.ndarray, points: np.ndarray, velocities: np.ndarray
+    ) -> list[TickOutput]:
+        n, k = self.n, self.k
+        P = np.asarray(positions, dtype=float)[:, :n]
+        try:
+            if len(points):
+                self.holder.points, self.holder.velocities = points, velocities
+                system = self.with_obstacles
+            else:
+                system = self.free
+            ft = system.joint_field(P, t, s_prev=self.s_prev, terms=True)
+            F = np.asarray(ft.F, dtype=float)
+            if not _finite(F):
+                raise FloatingPointError(f"joint F is not finite: {F!r}")
+        except Exception as exc:  # noqa: BLE001
+            return [TickOutput(None, error=f"{type(exc).__name__}: {exc}") for _ in range(k)]
+        s = float(np.asarray(ft.s_star))
+        if math.isfinite(s):
+            self.s_prev = s
+        self.laps.update(s)
+        out = []
+        Fk = system.space.unstack(F)
+        for i in range(k):
+            ctl = self.singles[i]
+            v = ctl._lift(Fk[i], positions[i])
+            v, _ = ctl._fence(positions[i], v, None)
+            out.append(TickOutput(v, None, Fk[i], ft))
+        return out
+
+
+# ---------------------------------------------------------------------------
+# The process
+# ---------------------------------------------------------------------------
+
+
+class Interrupted(Exception):
+    """SIGINT/SIGTERM while a step was waiting."""
+
+
+@dataclass
+class VehicleSession:
+    """Everything about one vehicle on one link."""
+
+    spec: VehicleSpec
+    link: Link
+    ident: VehicleIdentity | None = None
+    tel: Telemetry | None = None
+    action: Action | None = None
+    offboard: Offboard | None = None
+    streaming: bool = False
+    last_stream_t: float = -math.inf
+    ground_z: float = 0.0
+    yaw: float = 0.0
+    airborne: bool = False
+
+    @property
+    def name(self) -> str:
+        return f"vehicle {self.spec.system_id}"
+
+
+@dataclass
+class Options:
+    """Command-line settings of one run."""
+
+    connect: str = "udpin:0.0.0.0:14540"
+    autopilot: str | None = None  # override the heartbeat's flavour
+    rate: float = 50.0
+    signing_key: bytes | None = None
+    allow_unsigned: bool = False
+    log_dir: str | None = None
+    quiet: bool = False
+
+
+@dataclass
+class _HoldState:
+    reason: str | None = None
+    since_wall: float = 0.0
+    since_t: float = 0.0
+    count: int = 0
+    total_s: float = 0.0
+    by_kind: dict = field(default_factory=dict)
+
+
+class Commander:
+    """Runs one mission; :meth:`run` returns the process exit code."""
+
+    def __init__(self, mission: Mission, opts: Options) -> None:
+        self.m = mission
+        self.o = opts
+        self.log = RunLog(opts.log_dir, echo=not opts.quiet)
+        self.sessions: list[VehicleSession] = []
+        self.stop_reason: str | None = None
+        self._interruptible = False
+        self._next_hb = 0.0
+        self.hold = _HoldState()
+        self.coasting = False
+        self.ticks = 0
+        self.missed = 0
+        self.compute_ms: list[float] = []
+        self.field_errors = 0
+        self.min_B = math.inf
+        self.min_Dh = math.inf
+        self.path_errors: list[tuple[float, float]] = []
+        self.laps = 0.0
+        self.outcome = "not started"
+        self.follow_t0: float | None = None
+        self.follow_t1: float | None = None
+        self.follow_wall0: float | None = None
+        self.follow_wall1: float | None = None
+        self.obstacles = self._make_obstacles()
+        if len(mission.vehicles) > 1:
+            self.joint: JointFieldController | None = JointFieldController(mission)
+            self.controllers: list[FieldController] = []
+        else:
+            self.joint = None
+            spec = mission.vehicles[0]
+            self.controllers = [FieldController(mission, curve=spec.curve, reverse=spec.reverse)]
+
+    # ---- helpers --------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        t = None
+        if self.sessions and self.sessions[0].tel is not None and self.sessions[0].tel.clock.valid:
+            t = self.sessions[0].tel.clock.now()
+        self.log.say(text, t)
+
+    def _make_obstacles(self):
+        m = self.m
+        if m.obstacle_source == "none":
+            return NoObstacles(m.dimension)
+        if m.obstacle_source == "static":
+            return StaticObstacles(m.static_obstacles, m.dimension)
+        if not m.scenario.obstacles:
+            # Nothing to observe: do not wait for data that will never come.
+            return NoObstacles(m.dimension)
+        return MavlinkObstacles(
+            m.dimension,
+            m.scenario.obstacles,
+            system_id=m.obstacle_system_id,
+            tracker=m.tracker,
+            keep_tracks=3.0 * m.hold_after,
+        )
+
+    @property
+    def clock(self):
+        return self.sessions[0].tel.clock
+
+    def _signal(self, signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        if self.stop_reason is None:
+            self.stop_reason = name
+            self.log.say(f"{name}: ending the mission, landing")
+        else:
+            self.log.say(f"{name} again: landing is already under way")
+
+    def spin(self, dt: float) -> None:
+        """Wait up to ``dt`` wall seconds: read every link, keep heartbeats and setpoint streams."""
+        fds = [s.link.conn.fd for s in self.sessions if s.link.conn.fd is not None]
+        if dt > 0 and fds:
+            try:
+                select.select(fds, [], [], dt)
+            except (OSError, ValueError):
+                time.sleep(dt)
+        elif dt > 0:
+            time.sleep(dt)
+        for s in self.sessions:
+            s.link.pump()
+        now = time.monotonic()
+        if now >= self._next_hb:
+            for s in self.sessions:
+                s.link.send_heartbeat()
+            self._next_hb = now + 1.0
+        for s in self.sessions:
+            if s.streaming and s.tel is not None and s.tel.clock.valid:
+                t = s.tel.clock.now()
+                if t - s.last_stream_t >= 1.0 / self.o.rate:
+                    s.offboard.hold(t, s.yaw)
+                    s.last_stream_t = t
+        if self._interruptible and self.stop_reason is not None:
+            raise Interrupted(self.stop_reason)
+
+    # ---- phases ---------------------------------------------------------------------
+    def connect(self) -> None:
+        for spec in self.m.vehicles:
+            conn = spec.connect or self.o.connect
+            if len(self.m.vehicles) > 1 and spec.connect is None:
+                raise LinkError(
+                    f"vehicles with several entries need a connect string each ({conn})"
+                )
+            link = Link(
+                conn,
+                key=self.o.signing_key,
+                allow_unsigned=self.o.allow_unsigned,
+                tlog_path=self.log.tlog_path(spec.system_id),
+            )
+            s = VehicleSession(spec=spec, link=link)
+            self.sessions.append(s)
+            if isinstance(self.obstacles, MavlinkObstacles):
+                self.obstacles.attach(link, spec.origin)
+        for s in self.sessions:
+            self.say(f"{s.name}: waiting for a heartbeat on {s.link.connect}")
+            s.ident = wait_heartbeat(
+                s.link,
+                self.m.heartbeat_timeout,
+                system_id=s.spec.system_id,
+                flavour=self.o.autopilot,
+                keepalive=lambda: self._check_stop(),
+            )
+            s.tel = Telemetry(s.link, s.ident.system_id, s.ident.flavour)
+            s.tel.on_statustext = self._statustext
+            s.action = Action(s.link, s.tel, self.spin, self.say)
+            s.offboard = Offboard(s.link, s.ident.system_id, 1, self.m.max_speed)
+            self.say(
+                f"{s.name}: {s.ident.flavour.upper()} autopilot, system {s.ident.system_id}"
+                + (" (flavour forced)" if self.o.autopilot else "")
+            )
+            self._request_streams(s)
+
+    def _check_stop(self) -> None:
+        if self.stop_reason is not None:
+            raise Interrupted(self.stop_reason)
+
+    def _statustext(self, sysid: int, severity: int, text: str) -> None:
+        self.say(f"vehicle {sysid} says: {text}")
+
+    def _request_streams(self, s: VehicleSession) -> None:
+        """Ask for telemetry at the rates the loop needs (SET_MESSAGE_INTERVAL, best effort)."""
+        mav = s.link.mav
+        rates = {
+            mav_id: hz
+            for mav_id, hz in (
+                (32, max(self.o.rate, 50.0)),  # LOCAL_POSITION_NED
+                (30, 20.0),  # ATTITUDE
+                (245, 5.0),  # EXTENDED_SYS_STATE
+                (1, 2.0),  # SYS_STATUS
+                (33, 5.0),  # GLOBAL_POSITION_INT
+            )
+        }
+        for msg_id, hz in rates.items():
+            mav.command_long_send(
+                s.ident.system_id, 1, 511, 0, float(msg_id), 1e6 / hz, 0, 0, 0, 0, 0
+            )  # MAV_CMD_SET_MESSAGE_INTERVAL
+        mav.command_long_send(
+            s.ident.system_id, 1, 512, 0, 242.0, 0, 0, 0, 0, 0, 0
+        )  # HOME_POSITION
+
+    def prepare(self, s: VehicleSession) -> None:
+        """Ready, armed, airborne at the takeoff altitude, in the offboard/guided mode."""
+        a, tel = s.action, s.tel
+        self.say(f"{s.name}: waiting for a position and pre-arm checks")
+        a.wait_ready(self.m.ready_timeout)
+        s.ground_z = float(tel.state.pos[2])
+        s.yaw = tel.yaw if tel.yaw is not None else 0.0
+        alt = self.m.takeoff_altitude
+        if tel.armed and tel.state.pos[2] - s.ground_z > 0.5 * alt and not tel.landed:
+            self.say(f"{s.name}: already airborne and armed")
+        if s.ident.flavour == PX4:
+            s.streaming = True
+            t0 = tel.clock.now()
+            self.say(f"{s.name}: streaming setpoints (offboard proof of life) for > 1 s")
+            a.wait_until("setpoint stream", lambda: tel.clock.now() - t0 > 1.2, 5.0)
+            self.say(f"{s.name}: arming")
+            a.arm()
+            s.airborne = True
+            self.say(f"{s.name}: taking off to {alt:.2f} m")
+            a.takeoff(alt, s.ground_z)
+            self.say(f"{s.name}: switching to OFFBOARD")
+            a.set_mode_px4(PX4_MAIN_OFFBOARD)
+        else:
+            self.say(f"{s.name}: switching to GUIDED")
+            a.set_mode_ardupilot(COPTER_GUIDED)
+            self.say(f"{s.name}: arming")
+            a.arm()
+            s.airborne = True
+            self.say(f"{s.name}: taking off to {alt:.2f} m")
+            a.takeoff(alt, s.ground_z)
+            s.streaming = True
+        if tel.yaw is not None:
+            s.yaw = tel.yaw
+
+    def _in_control_mode(self, s: VehicleSession) -> bool:
+        cm = s.tel.custom_mode
+        if s.ident.flavour == PX4:
+            return ((cm >> 16) & 0xFF) == PX4_MAIN_OFFBOARD
+        return cm == COPTER_GUIDED
+
+    def follow(self) -> None:
+        """The control loop, until duration/laps, a signal, or the vehicle leaves our mode."""
+        m = self.m
+        period = 1.0 / self.o.rate
+        clock = self.clock
+        self.follow_t0 = clock.now()
+        self.follow_wall0 = time.monotonic()
+        for s in self.sessions:
+            s.streaming = False  # the loop sends the setpoints now
+        self.say(
+            f"following the field ({m.method}, {m.dimension}-D, "
+            f"{self.o.rate:g} Hz on the vehicle clock"
+            + (f", {m.duration:g} s" if m.duration else "")
+            + (f", {m.laps:g} laps" if m.laps else "")
+            + ")"
+        )
+        next_t = clock.now()
+        last_tick_wall = time.monotonic()
+        while True:
+            if self.stop_reason is not None:
+                self.outcome = f"interrupted ({self.stop_reason})"
+                break
+            now_t = clock.now()
+            elapsed = now_t - self.follow_t0
+            if m.duration is not None and elapsed >= m.duration:
+                self.outcome = "completed (duration)"
+                break
+            if m.laps is not None and self.laps >= m.laps:
+                self.outcome = "completed (laps)"
+                break
+            left = [s for s in self.sessions if not self._in_control_mode(s)]
+            if left:
+                s = left[0]
+                self.outcome = f"vehicle left control ({s.name} in {s.tel.mode})"
+                self.say(f"{s.name} left {('OFFBOARD' if s.ident.flavour == PX4 else 'GUIDED')} "
+                         f"(now {s.tel.mode}): ending the mission")  # fmt: skip
+                break
+            lost = [s for s in self.sessions if s.tel.last_heartbeat_wall is not None
+                    and time.monotonic() - s.tel.last_heartbeat_wall > m.lost_after]  # fmt: skip
+            if lost:
+                self.outcome = f"link lost ({lost[0].name})"
+                self.say(f"{lost[0].name}: nothing heard for {m.lost_after:g} s: link lost")
+                raise LinkError(self.outcome)
+            # Pace on the vehicle clock; tick at least at real-time rate (lockstep simulators).
+            while clock.now() < next_t and time.monotonic() - last_tick_wall < period:
+                remaining = clock.wall_for(next_t - clock.now())
+                self.spin(min(max(remaining, 0.0), 0.002))
+            self.spin(0.0)
+            self.tick()
+            last_tick_wall = time.monotonic()
+            next_t += period
+            behind = clock.now() - next_t
+            if behind > period:
+                self.missed += int(behind / period)
+                next_t = clock.now() + period
+        self.follow_t1 = clock.now()
+        self.follow_wall1 = time.monotonic()
+        if self.hold.reason is not None:
+            self._end_hold()
+
+    def _start_hold(self, reason: str, kind: str) -> None:
+        if self.hold.reason is not None and self.hold.by_kind.get("_current") == kind:
+            return
+        if self.hold.reason is not None:
+            self._end_hold(quiet=True)
+        self.hold.reason = reason
+        self.hold.since_wall = time.monotonic()
+        self.hold.since_t = self.clock.now()
+        self.hold.count += 1
+        self.hold.by_kind["_current"] = kind
+        self.hold.by_kind[kind] = self.hold.by_kind.get(kind, 0) + 1
+        self.say(f"HOLD: {reason}")
+
+    def _end_hold(self, quiet: bool = False) -> None:
+        dt = self.clock.now() - self.hold.since_t
+        self.hold.total_s += dt
+        if not quiet:
+            self.say(f"RESUME after {dt:.2f} s of hold ({self.hold.reason})")
+        self.hold.reason = None
+        self.hold.by_kind.pop("_current", None)
+
+    def tick(self) -> None:
+        """One control tick for every vehicle."""
+        m = self.m
+        wall0 = time.perf_counter()
+        t_now = self.clock.now()
+        t_field = t_now if m.time_origin == "vehicle" else t_now - self.follow_t0
+        ages = [s.tel.state_age() for s in self.sessions]
+        pts, vel, obs_age = self.obstacles.estimate(t_now)
+        reason = kind = None
+        worst = int(np.argmax(ages))
+        if ages[worst] > m.state_timeout:
+            kind = "state"
+            reason = (f"{self.sessions[worst].name} state is {ages[worst]:.2f} s old "
+                      f"(> {m.state_timeout:g} s): commanding zero velocity")  # fmt: skip
+        elif self.obstacles.expected and obs_age > m.hold_after:
+            kind = "obstacles"
+            reason = (
+                "no obstacle data yet" if math.isinf(obs_age)
+                else f"obstacle data is {obs_age:.2f} s old (> {m.hold_after:g} s): "
+                "not flying blind"
+            )  # fmt: skip
+        if self.obstacles.expected and math.isfinite(obs_age):
+            coasting = obs_age > m.coast_after
+            if coasting and not self.coasting:
+                self.say(f"obstacle data {obs_age:.2f} s old: tracks coasting (predicted)")
+            elif not coasting and self.coasting:
+                self.say("obstacle data fresh again")
+            self.coasting = coasting
+        outs: list[TickOutput | None] = [None] * len(self.sessions)
+        if reason is None:
+            positions = np.array([s.tel.state.pos for s in self.sessions])
+            if self.joint is not None:
+                outs = self.joint.compute(t_field, positions, pts, vel)
+                self.laps = self.joint.laps.travel / (2 * math.pi)
+                self.laps = abs(self.laps)
+            else:
+                outs = [self.controllers[0].compute(t_field, positions[0], pts, vel)]
+                self.laps = abs(self.controllers[0].laps.travel) / (2 * math.pi)
+            err = next((o.error for o in outs if o.error), None)
+            if err is not None:
+                self.field_errors += 1
+                name = self.log.field_error(positions, t_field, pts, vel, err)
+                kind = "field"
+                reason = f"field error {err} (inputs saved to {name}): commanding zero velocity"
+        if reason is not None:
+            self._start_hold(reason, kind)
+        elif self.hold.reason is not None:
+            self._end_hold()
+        compute = (time.perf_counter() - wall0) * 1e3
+        self.compute_ms.append(compute)
+        self.ticks += 1
+        for i, s in enumerate(self.sessions):
+            out = outs[i]
+            st = s.tel.state
+            if reason is None and out is not None and out.velocity is not None:
+                v = out.velocity
+                if m.yaw == "velocity" and float(np.hypot(v[0], v[1])) > 0.2:
+                    s.yaw = math.atan2(v[1], v[0])
+                sent = s.offboard.send(Setpoint(v, s.yaw, out.accel), t_now)
+            else:
+                sent = s.offboard.hold(t_now, s.yaw)
+            row = {
+                "t": t_now,
+                "wall": time.time(),
+                "vehicle": s.spec.system_id,
+                "obstacle_age": obs_age,
+                "n_obstacles": len(pts),
+                "state_age": ages[i],
+                "compute_ms": compute,
+                "latency_ms": ages[i] * 1e3 + compute,
+                "mode": "hold" if reason is not None else "follow",
+                "reason": kind or "",
+                "laps": self.laps,
+                "cmd_vx": sent.velocity[0],
+                "cmd_vy": sent.velocity[1],
+                "cmd_vz": sent.velocity[2],
+            }
+            if st is not None:
+                row.update(px=st.pos[0], py=st.pos[1], pz=st.pos[2],
+                           vx=st.vel[0], vy=st.vel[1], vz=st.vel[2])  # fmt: skip
+            if out is not None and out.terms is not None:
+                ft = out.terms
+                F = np.zeros(3)
+                F[: len(out.F)] = out.F
+                B = float(np.asarray(ft.B))
+                row.update(
+                    Fx=F[0], Fy=F[1], Fz=F[2], Theta=float(np.asarray(ft.Theta)), B=B,
+                    D_h=float(np.asarray(ft.D_h)), s_star=float(np.asarray(ft.s_star)),
+                    curve_distance=float(np.asarray(ft.curve_distance)),
+                )  # fmt: skip
+                if math.isfinite(B):
+                    self.min_B = min(self.min_B, B)
+                    self.min_Dh = min(self.min_Dh, float(np.asarray(ft.D_h)))
+                self.path_errors.append((t_now, float(np.asarray(ft.curve_distance))))
+            self.log.tick(row)
+
+    def land(self) -> int:
+        """Land every airborne vehicle and wait for the disarm; returns an exit code."""
+        code = EXIT_OK
+        for s in self.sessions:
+            if s.tel is None or not (s.airborne or s.tel.armed):
+                continue
+            s.streaming = False
+            try:
+                mode = s.tel.mode
+                if "LAND" in mode:
+                    self.say(f"{s.name}: already landing ({mode})")
+                else:
+                    self.say(f"{s.name}: landing")
+                    s.action.land()
+                s.action.wait_disarmed(60.0)
+                self.say(f"{s.name}: landed and disarmed")
+                s.airborne = False
+            except (VehicleRefused, LinkError) as exc:
+                self.say(f"{s.name}: landing not confirmed: {exc}")
+                code = EXIT_LANDING
+        return code
+
+    # ---- the whole run --------------------------------------------------------------
+    def run(self) -> int:
+        old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in old:
+            signal.signal(sig, self._signal)
+        code = EXIT_OK
+        wall0 = time.monotonic()
+        try:
+            try:
+                self.connect()
+                self._interruptible = True
+                for s in self.sessions:
+                    self.prepare(s)
+                self._interruptible = False
+                self.follow()
+            except Interrupted as exc:
+                self._interruptible = False
+                self.outcome = f"interrupted ({exc}) before following"
+            except VehicleRefused as exc:
+                self._interruptible = False
+                self.say(f"REFUSED: {exc}")
+                self.outcome = f"refused: {exc}"
+                code = EXIT_REFUSED
+            except LinkError as exc:
+                self._interruptible = False
+                self.say(f"LINK: {exc}")
+                self.outcome = f"link: {exc}"
+                code = EXIT_LINK
+            land_code = self.land()
+            if code == EXIT_OK:
+                code = land_code
+        except Exception as exc:  # noqa: BLE001 - a last resort that still lands and logs
+            self.say(f"internal error: {type(exc).__name__}: {exc}")
+            self.outcome = f"internal error: {exc}"
+            code = EXIT_ERROR
+            try:
+                self.land()
+            except Exception as exc2:  # noqa: BLE001
+                self.say(f"landing after the internal error failed: {exc2}")
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+            self._write_summary(code, time.monotonic() - wall0)
+            for s in self.sessions:
+                s.link.close()
+            self.log.close()
+        return code
+
+    def summary(self, code: int, wall_s: float) -> dict:
+        c = np.array(self.compute_ms) if self.compute_ms else np.zeros(1)
+        follow_s = (self.follow_t1 or 0.0) - (self.follow_t0 or 0.0)
+        follow_wall = (self.follow_wall1 or 0.0) - (self.follow_wall0 or 0.0)
+        tail = [e for t, e in self.path_errors if self.follow_t1 and t >= self.follow_t1 - 10.0]
+        vehicles = []
+        for s in self.sessions:
+            vehicles.append({
+                "system_id": s.spec.system_id,
+                "connect": s.link.connect,
+                "flavour": s.ident.flavour if s.ident else None,
+                "setpoints_sent": s.offboard.sent if s.offboard else 0,
+                "setpoints_rejected": s.offboard.rejected if s.offboard else 0,
+                "link_messages": s.link.received,
+                "link_bad": s.link.bad,
+                "statustext": [t for _, t in s.tel.statustext] if s.tel else [],
+            })  # fmt: skip
+        return {
+            "mission": self.m.name,
+            "mission_file": self.m.file,
+            "method": self.m.method,
+            "outcome": self.outcome,
+            "exit_code": code,
+            "rate_hz": self.o.rate,
+            "ticks": self.ticks,
+            "missed_ticks": self.missed,
+            "follow_vehicle_s": follow_s,
+            "follow_wall_s": follow_wall,
+            "real_time_factor": follow_s / follow_wall if follow_wall > 0 else None,
+            "achieved_rate_hz": self.ticks / follow_s if follow_s > 0 else None,
+            "laps": self.laps,
+            "holds": self.hold.count,
+            "hold_s": self.hold.total_s,
+            "holds_by_kind": {k: v for k, v in self.hold.by_kind.items() if not k.startswith("_")},
+            "field_errors": self.field_errors,
+            "min_B": self.min_B,
+            "min_smooth_distance": math.sqrt(2 * self.min_Dh)
+            if math.isfinite(self.min_Dh)
+            else None,
+            "path_error_last10s_mean": float(np.mean(tail)) if tail else None,
+            "compute_ms_median": float(np.median(c)),
+            "compute_ms_p99": float(np.percentile(c, 99)),
+            "obstacles": self.obstacles.stats(),
+            "vehicles": vehicles,
+            "wall_s": wall_s,
+        }
+
+    def _write_summary(self, code: int, wall_s: float) -> None:
+        data = self.summary(code, wall_s)
+        self.log.summary(data)
+        self.say(
+            f"done: {data['outcome']}; exit {code}; {data['ticks']} ticks, "
+            f"{data['missed_ticks']} missed, "
+            f"{data['holds']} holds ({data['hold_s']:.2f} s), laps {data['laps']:.2f}, "
+            f"min B {data['min_B']:.4g}, compute median {data['compute_ms_median']:.2f} ms "
+            f"p99 {data['compute_ms_p99']:.2f} ms"
+        )

@@ -1,0 +1,505 @@
+"""Mission files: what the commander flies, validated with errors that name the field and the line.
+
+A mission refers to a scenario (``flightvf/scenarios/*.toml`` by name, or a
+path relative to the mission file) for the curve, the field parameters and the
+obstacle geometry, and adds what flying needs. Any scenario section can be
+overridden here. Format (every key but ``scenario`` is optional)::
+
+    name = "paper-3d-dynamic"
+    scenario = "paper-3d-dynamic"   # builtin scenario name or a path
+    takeoff_altitude = 1.0          # m above where the vehicle stands
+    duration = 40.0                 # vehicle seconds of field following ...
+    laps = 2                        # ... or laps of the curve (whichever comes first)
+    method = "safe"                 # "safe" | "baseline"  (default: the scenario's)
+    reverse = false
+    accel_feedforward = false       # send dF/dt along the flow as acceleration feed-forward
+    time_origin = "vehicle"         # t of c(s, t): the vehicle clock, or "mission" (0 at start)
+    max_speed = 2.0                 # m/s, a clamp on every setpoint
+    yaw = "fixed"                   # "fixed" (keep the takeoff heading) | "velocity"
+    altitude = 1.0                  # flight height of a 2-D scenario (default: the scenario's)
+    origin = [0, 0, 0]              # world position of the vehicle's LOCAL_NED origin
+
+    [curve]      # replaces the scenario's curve: kind + keys (kind = "spline", waypoints = [...])
+    [params]     # merged key by key into the scenario's FieldParams
+
+    [obstacles]
+    source = "mavlink"   # "mavlink" (observations from system_id) | "static" | "none"
+    system_id = 200
+    coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)
+    hold_after = 1.0     # s without obstacle data: hold rather than fly blind
+    tracker = {}         # passed to flightvf.estimation's tracker configuration
+    [[obstacles.list]]   # static list, scenario [[obstacles]] format (default: the scenario's)
+
+    [link]
+    state_timeout = 0.3      # vehicle state older than this (s) -> hold
+    heartbeat_timeout = 15.0 # wall s to wait for the first heartbeat
+    ready_timeout = 20.0     # wall s to wait for a position and pre-arm checks
+    lost_after = 10.0        # wall s without a heartbeat: the link is lost, give up
+
+    [geofence]               # world box; setpoints that leave it are cut to the boundary
+    min = [-4, -4, 0.2]
+    max = [4, 4, 3.0]
+
+    [[vehicles]]             # several vehicles: one joint field (flightvf.multirobot)
+    system_id = 1
+    connect = "udpin:0.0.0.0:14540"
+    curve = { kind = "circle", radius = 1.0 }   # its own curve (default: the mission's)
+    reverse = false          # run its curve backwards (the paper's Fig. 4)
+    phase = 0.0              # its place on the curve: c(s + phase)
+    origin = [0, 0, 0]
+    [multirobot]
+    separation = 0.3         # rho, the physical separation (m)
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightvf.curves import Curve
+from flightvf.geometry import Obstacle
+from flightvf.params import FieldParams
+from flightvf.scenario import Scenario, ScenarioError, scenario_from_dict
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class MissionError(ValueError):
+    """A mission file breaks a rule: ``file``, ``line`` (1-based or None), ``field``, ``rule``."""
+
+    def __init__(self, file: str, field_path: str, rule: str, line: int | None = None) -> None:
+        self.file = file
+        self.field = field_path
+        self.rule = rule
+        self.line = line
+        where = f"{file}:{line}" if line else file
+        super().__init__(f"{where}: {field_path or '<top level>'}: {rule}")
+
+
+# ---------------------------------------------------------------------------
+# Where each key is written (tomllib gives no positions)
+# ---------------------------------------------------------------------------
+
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_\-\"'.]+)\s*=")
+_INLINE_KEY = re.compile(r"([A-Za-z0-9_\-]+)\s*=")
+
+
+def _unquote(part: str) -> str:
+    return part.strip().strip("\"'")
+
+
+def line_index(text: str) -> dict[str, int]:
+    """Dotted paths (``vehicles[1].curve.radius``) -> the line where they are written."""
+    index: dict[str, int] = {}
+    arrays: dict[str, int] = {}
+    prefix = ""
+
+    def resolve(parts: list[str]) -> str:
+        res = ""
+        for part in parts:
+            res = f"{res}.{part}" if res else part
+            if res in arrays:
+                res = f"{res}[{arrays[res]}]"
+        return res
+
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        m = _HEADER.match(line)
+        if m and "=" not in m.group(2):
+            parts = [_unquote(p) for p in m.group(2).split(".")]
+            if m.group(1) == "[[":
+                parent = resolve(parts[:-1])
+                key = f"{parent}.{parts[-1]}" if parent else parts[-1]
+                arrays[key] = arrays.get(key, -1) + 1
+                prefix = f"{key}[{arrays[key]}]"
+            else:
+                prefix = resolve(parts)
+            index.setdefault(prefix, lineno)
+            continue
+        m = _KEY.match(line)
+        if m:
+            key = ".".join(_unquote(p) for p in m.group(1).split("."))
+            path = f"{prefix}.{key}" if prefix else key
+            index.setdefault(path, lineno)
+            rest = line[m.end() :]
+            if "{" in rest:
+                for k in _INLINE_KEY.findall(rest.split("#", 1)[0]):
+                    index.setdefault(f"{path}.{k}", lineno)
+    return index
+
+
+def _lookup(index: dict[str, int], path: str) -> int | None:
+    p = path
+    while p:
+        if p in index:
+            return index[p]
+        cut = max(p.rfind("."), p.rfind("["))
+        p = p[:cut] if cut > 0 else ""
+    return None
+
+
+# ---------------------------------------------------------------------------
+# The mission
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class VehicleSpec:
+    """One vehicle of the mission."""
+
+    system_id: int = 1
+    connect: str | None = None  # None: the command line's --connect
+    curve: Curve | None = None
+    reverse: bool = False
+    phase: float = 0.0  # joint curve: this vehicle sits at c(s + phase)
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class Mission:
+    """A validated mission; ``scenario`` has curve, params, obstacles with overrides applied."""
+
+    name: str
+    file: str
+    scenario: Scenario
+    takeoff_altitude: float = 1.0
+    duration: float | None = None
+    laps: float | None = None
+    method: str = "safe"
+    reverse: bool = False
+    accel_feedforward: bool = False
+    time_origin: str = "vehicle"
+    max_speed: float = 2.0
+    yaw: str = "fixed"
+    altitude: float = 1.0
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    obstacle_source: str = "mavlink"
+    obstacle_system_id: int = 200
+    coast_after: float = 0.3
+    hold_after: float = 1.0
+    tracker: dict = field(default_factory=dict)
+    static_obstacles: list[Obstacle] = field(default_factory=list)
+    state_timeout: float = 0.3
+    heartbeat_timeout: float = 15.0
+    ready_timeout: float = 20.0
+    lost_after: float = 10.0
+    geofence: tuple[np.ndarray, np.ndarray] | None = None
+    vehicles: list[VehicleSpec] = field(default_factory=list)
+    separation: float | None = None
+
+    @property
+    def dimension(self) -> int:
+        return self.scenario.dimension
+
+    @property
+    def curve(self) -> Curve:
+        return self.scenario.curve
+
+    @property
+    def params(self) -> FieldParams:
+        return self.scenario.params
+
+
+_TOP_KEYS = {
+    "name",
+    "description",
+    "scenario",
+    "takeoff_altitude",
+    "duration",
+    "laps",
+    "method",
+    "reverse",
+    "accel_feedforward",
+    "time_origin",
+    "max_speed",
+    "yaw",
+    "altitude",
+    "origin",
+    "curve",
+    "params",
+    "obstacles",
+    "link",
+    "geofence",
+    "vehicles",
+    "multirobot",
+}
+_OBSTACLE_KEYS = {"source", "system_id", "coast_after", "hold_after", "tracker", "list"}
+_LINK_KEYS = {"state_timeout", "heartbeat_timeout", "ready_timeout", "lost_after"}
+_VEHICLE_KEYS = {"system_id", "connect", "curve", "reverse", "phase", "origin"}
+
+
+class _Reader:
+    """Typed access to the parsed mission with errors that carry the line."""
+
+    def __init__(self, file: str, index: dict[str, int]) -> None:
+        self.file = file
+        self.index = index
+
+    def error(self, path: str, rule: str) -> MissionError:
+        return MissionError(self.file, path, rule, _lookup(self.index, path))
+
+    def unknown(self, data: dict, allowed: set[str], prefix: str) -> None:
+        for key in sorted(set(data) - allowed):
+            path = f"{prefix}.{key}" if prefix else key
+            raise self.error(path, "unknown key (check the spelling)")
+
+    def number(
+        self, data: dict, key: str, prefix: str, default: Any, *, positive: bool = False
+    ) -> Any:
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            return default
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.error(path, f"must be a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.error(path, f"must be finite, got {v}")
+        if positive and v <= 0.0:
+            raise self.error(path, f"must be > 0, got {v}")
+        return v
+
+    def integer(self, data: dict, key: str, prefix: str, default: int, lo: int, hi: int) -> int:
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            return default
+        v = data[key]
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise self.error(path, f"must be an integer in [{lo}, {hi}], got {v!r}")
+        return v
+
+    def string(self, data: dict, key: str, prefix: str, default: Any, choices=None) -> Any:
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            return default
+        v = data[key]
+        if not isinstance(v, str):
+            raise self.error(path, f"must be a string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise self.error(path, f"must be one of {', '.join(choices)}; got {v!r}")
+        return v
+
+    def boolean(self, data: dict, key: str, prefix: str, default: bool) -> bool:
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            return default
+        v = data[key]
+        if not isinstance(v, bool):
+            raise self.error(path, f"must be true or false, got {v!r}")
+        return v
+
+    def vector(self, data: dict, key: str, prefix: str, n: int, default: Any) -> Any:
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in data:
+            return default
+        v = data[key]
+        ok = isinstance(v, list) and len(v) == n
+        ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+        if not ok:
+            raise self.error(path, f"must be a list of {n} numbers, got {v!r}")
+        a = np.array(v, dtype=float)
+        if not np.all(np.isfinite(a)):
+            raise self.error(path, "must be finite")
+        return a
+
+    def table(self, data: dict, key: str, prefix: str) -> dict:
+        path = f"{prefix}.{key}" if prefix else key
+        v = data.get(key, {})
+        if not isinstance(v, dict):
+            raise self.error(path, "must be a table")
+        return v
+
+
+def _scenario_text(ref: str, base: Path) -> tuple[str, str]:
+    """(text, display name) of a scenario given by builtin name or by path."""
+    p = Path(ref)
+    if not p.is_absolute():
+        p = base / p
+    if p.suffix == ".toml" and p.is_file():
+        return p.read_text(encoding="utf-8"), str(p)
+    res = resources.files("flightvf") / "scenarios" / f"{ref.removesuffix('.toml')}.toml"
+    if res.is_file():
+        return res.read_text(encoding="utf-8"), f"{ref.removesuffix('.toml')}.toml"
+    raise FileNotFoundError(ref)
+
+
+def _build_curve(curve_table: dict, n: int) -> Curve:
+    """A curve from a scenario-format [curve] table (validated by flightvf.scenario)."""
+    doc = {"name": "curve", "dimension": n, "duration": 1.0, "start": [0.0] * n}
+    doc["curve"] = curve_table
+    return scenario_from_dict(doc).curve
+
+
+def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -> Mission:
+    """Parse and validate mission TOML text; scenario paths are relative to ``base``."""
+    index = line_index(text)
+    rd = _Reader(file, index)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise MissionError(
+            file, "", f"not valid TOML: {exc}", int(m.group(1)) if m else None
+        ) from None
+    rd.unknown(data, _TOP_KEYS, "")
+    base = base if base is not None else Path(".")
+
+    if "scenario" not in data:
+        raise rd.error("scenario", "is required (a builtin scenario name or a path)")
+    ref = rd.string(data, "scenario", "", None)
+    try:
+        sc_text, sc_name = _scenario_text(ref, base)
+    except FileNotFoundError:
+        raise rd.error("scenario", f"no scenario file or builtin scenario {ref!r}") from None
+    try:
+        sc_data = tomllib.loads(sc_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise rd.error("scenario", f"{sc_name} is not valid TOML: {exc}") from None
+
+    # Overrides from the mission: keep which sections came from us, so an error
+    # found by the scenario validator points at the right file and line.
+    merged = dict(sc_data)
+    ours: dict[str, str] = {}  # scenario path prefix -> mission path prefix
+    if "curve" in data:
+        merged["curve"] = rd.table(data, "curve", "")
+        ours["curve"] = "curve"
+    if "params" in data:
+        params = dict(merged.get("params", {}))
+        mp = rd.table(data, "params", "")
+        if "lambda" in mp:
+            params.pop("lam", None)
+        if "lam" in mp:
+            params.pop("lambda", None)
+        params.update(mp)
+        merged["params"] = params
+        ours["params"] = "params"
+    obst = rd.table(data, "obstacles", "")
+    rd.unknown(obst, _OBSTACLE_KEYS, "obstacles")
+    if "list" in obst:
+        if not isinstance(obst["list"], list):
+            raise rd.error("obstacles.list", "must be an array of tables ([[obstacles.list]])")
+        merged["obstacles"] = obst["list"]
+        ours["obstacles"] = "obstacles.list"
+    for key in ("method", "reverse"):
+        if key in data:
+            merged[key] = data[key]
+            ours[key] = key
+    try:
+        scenario = scenario_from_dict(merged, sc_name)
+    except ScenarioError as exc:
+        for sc_prefix, m_prefix in ours.items():
+            if exc.path == sc_prefix or exc.path.startswith((sc_prefix + ".", sc_prefix + "[")):
+                raise rd.error(m_prefix + exc.path[len(sc_prefix) :], exc.rule) from None
+        raise rd.error("scenario", f"in {sc_name}: {exc.path}: {exc.rule}") from None
+
+    n = scenario.dimension
+    m = Mission(name=rd.string(data, "name", "", scenario.name), file=file, scenario=scenario)
+    m.method = scenario.method
+    m.reverse = scenario.reverse
+    m.takeoff_altitude = rd.number(data, "takeoff_altitude", "", 1.0, positive=True)
+    m.duration = rd.number(data, "duration", "", None, positive=True)
+    m.laps = rd.number(data, "laps", "", None, positive=True)
+    if m.duration is None and m.laps is None:
+        m.duration = scenario.duration
+    m.accel_feedforward = rd.boolean(data, "accel_feedforward", "", False)
+    m.time_origin = rd.string(data, "time_origin", "", "vehicle", ("vehicle", "mission"))
+    m.max_speed = rd.number(data, "max_speed", "", 2.0 * scenario.params.v_r, positive=True)
+    m.yaw = rd.string(data, "yaw", "", "fixed", ("fixed", "velocity"))
+    m.altitude = rd.number(data, "altitude", "", scenario.altitude, positive=True)
+    m.origin = rd.vector(data, "origin", "", 3, np.zeros(3))
+
+    m.obstacle_source = rd.string(
+        obst, "source", "obstacles", "mavlink", ("mavlink", "static", "none")
+    )
+    m.obstacle_system_id = rd.integer(obst, "system_id", "obstacles", 200, 1, 255)
+    m.coast_after = rd.number(obst, "coast_after", "obstacles", 0.3, positive=True)
+    m.hold_after = rd.number(obst, "hold_after", "obstacles", 1.0, positive=True)
+    if m.hold_after <= m.coast_after:
+        raise rd.error(
+            "obstacles.hold_after",
+            f"must be > obstacles.coast_after ({m.coast_after}), got {m.hold_after}",
+        )
+    m.tracker = rd.table(obst, "tracker", "obstacles")
+    m.static_obstacles = list(scenario.obstacles)
+
+    link = rd.table(data, "link", "")
+    rd.unknown(link, _LINK_KEYS, "link")
+    m.state_timeout = rd.number(link, "state_timeout", "link", 0.3, positive=True)
+    m.heartbeat_timeout = rd.number(link, "heartbeat_timeout", "link", 15.0, positive=True)
+    m.ready_timeout = rd.number(link, "ready_timeout", "link", 20.0, positive=True)
+    m.lost_after = rd.number(link, "lost_after", "link", 10.0, positive=True)
+
+    if "geofence" in data:
+        gf = rd.table(data, "geofence", "")
+        rd.unknown(gf, {"min", "max"}, "geofence")
+        for key in ("min", "max"):
+            if key not in gf:
+                raise rd.error(f"geofence.{key}", "is required")
+        lo = rd.vector(gf, "min", "geofence", 3, None)
+        hi = rd.vector(gf, "max", "geofence", 3, None)
+        if np.any(hi <= lo):
+            raise rd.error("geofence.max", "must be > geofence.min in every axis")
+        if m.takeoff_altitude > hi[2]:
+            raise rd.error("takeoff_altitude", f"is above geofence.max z = {hi[2]}")
+        m.geofence = (lo, hi)
+
+    raw_vehicles = data.get("vehicles", [])
+    if isinstance(raw_vehicles, dict):
+        raw_vehicles = [raw_vehicles]
+    if not isinstance(raw_vehicles, list):
+        raise rd.error("vehicles", "must be an array of tables ([[vehicles]])")
+    seen: set[int] = set()
+    for i, v in enumerate(raw_vehicles):
+        pre = f"vehicles[{i}]"
+        if not isinstance(v, dict):
+            raise rd.error(pre, "must be a table")
+        rd.unknown(v, _VEHICLE_KEYS, pre)
+        spec = VehicleSpec(
+            system_id=rd.integer(v, "system_id", pre, i + 1, 1, 254),
+            connect=rd.string(v, "connect", pre, None),
+            reverse=rd.boolean(v, "reverse", pre, m.reverse),
+            phase=rd.number(v, "phase", pre, 0.0),
+            origin=rd.vector(v, "origin", pre, 3, m.origin.copy()),
+        )
+        if spec.system_id in seen:
+            raise rd.error(f"{pre}.system_id", f"duplicate system id {spec.system_id}")
+        seen.add(spec.system_id)
+        if "curve" in v:
+            try:
+                spec.curve = _build_curve(rd.table(v, "curve", pre), n)
+            except ScenarioError as exc:
+                raise rd.error(f"{pre}.{exc.path}", exc.rule) from None
+        m.vehicles.append(spec)
+    if not m.vehicles:
+        m.vehicles.append(VehicleSpec(system_id=1, reverse=m.reverse, origin=m.origin.copy()))
+    mr = rd.table(data, "multirobot", "")
+    rd.unknown(mr, {"separation"}, "multirobot")
+    m.separation = rd.number(mr, "separation", "multirobot", None, positive=True)
+    if len(m.vehicles) > 1 and m.separation is None:
+        m.separation = 2.0 * scenario.params.lam
+    return m
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Load and validate a mission file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionError(str(path), "", f"cannot read file: {exc.strerror}") from None
+    return loads_mission(text, str(path), path.parent)
+
+
+def builtin_mission_path(name: str) -> Path:
+    """Path of a mission shipped in ``bridge/missions``."""
+    return Path(str(resources.files("bridge") / "missions" / f"{name.removesuffix('.toml')}.toml"))

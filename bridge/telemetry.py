@@ -1,0 +1,198 @@
+"""Telemetry plugin: the vehicle's state in the world frame, its flags, its clock.
+
+Every NED quantity is turned into the z-up world frame by ``flightvf.frames``
+(the one place frames change); nothing else in the commander sees NED.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge.connection import ARDUPILOT, PX4, Link, VehicleClock, mavlink
+from flightvf.frames import ned_to_enu, yaw_ned_to_enu
+
+# PX4 custom_mode = main << 16 | sub << 24 (px4_custom_mode.h).
+PX4_MAIN = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+}
+PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+ARDUCOPTER_MODES = {
+    0: "STABILIZE",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    9: "LAND",
+}
+
+
+def mode_name(flavour: str, custom_mode: int) -> str:
+    """Human-readable flight mode from HEARTBEAT.custom_mode."""
+    if flavour == PX4:
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        name = PX4_MAIN.get(main, f"MAIN{main}")
+        if main == 4:
+            name += "." + PX4_AUTO_SUB.get(sub, f"SUB{sub}")
+        return name
+    if flavour == ARDUPILOT:
+        return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
+    return str(custom_mode)
+
+
+@dataclass
+class VehicleState:
+    """Position, velocity (world frame, z up) and yaw at vehicle time ``t``."""
+
+    t: float
+    pos: np.ndarray
+    vel: np.ndarray
+    wall: float
+
+
+@dataclass
+class Telemetry:
+    """Subscribes to one vehicle's telemetry on a :class:`Link`."""
+
+    link: Link
+    system_id: int
+    flavour: str
+    clock: VehicleClock = field(default_factory=VehicleClock)
+    state: VehicleState | None = None
+    yaw: float | None = None
+    armed: bool = False
+    custom_mode: int = 0
+    base_mode: int = 0
+    system_status: int = 0
+    landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
+    prearm_ok: bool | None = None  # None: the vehicle does not report the pre-arm bit
+    home_amsl: float | None = None
+    amsl: float | None = None
+    relative_alt: float | None = None
+    last_heartbeat_wall: float | None = None
+    state_updates: int = 0
+    statustext: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
+    on_statustext: object = None
+
+    def __post_init__(self) -> None:
+        on = self.link.on
+        on("HEARTBEAT", self._heartbeat)
+        on("LOCAL_POSITION_NED", self._local_position)
+        on("ATTITUDE", self._attitude)
+        on("SYS_STATUS", self._sys_status)
+        on("EXTENDED_SYS_STATE", self._extended_sys_state)
+        on("HOME_POSITION", self._home)
+        on("GLOBAL_POSITION_INT", self._global_position)
+        on("STATUSTEXT", self._statustext)
+        on("SYSTEM_TIME", self._system_time)
+
+    def _mine(self, msg: object) -> bool:
+        return (
+            msg.get_srcSystem() == self.system_id
+            and msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
+
+    def _heartbeat(self, msg: object) -> None:
+        if not self._mine(msg) or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            return
+        self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.custom_mode = int(msg.custom_mode)
+        self.base_mode = int(msg.base_mode)
+        self.system_status = int(msg.system_status)
+        self.last_heartbeat_wall = time.monotonic()
+
+    def _local_position(self, msg: object) -> None:
+        if not self._mine(msg):
+            return
+        t = msg.time_boot_ms * 1e-3
+        pos = ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=float))
+        vel = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float))
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            return  # garbage in telemetry is dropped, the last good state stays
+        if self.state is not None and t < self.state.t:
+            return  # out of order
+        self.clock.observe(t)
+        self.state = VehicleState(t=t, pos=pos, vel=vel, wall=time.monotonic())
+        self.state_updates += 1
+
+    def _attitude(self, msg: object) -> None:
+        if not self._mine(msg):
+            return
+        if math.isfinite(msg.yaw):
+            self.yaw = yaw_ned_to_enu(float(msg.yaw))
+        self.clock.observe(msg.time_boot_ms * 1e-3)
+
+    def _system_time(self, msg: object) -> None:
+        if self._mine(msg) and msg.time_boot_ms > 0:
+            self.clock.observe(msg.time_boot_ms * 1e-3)
+
+    def _sys_status(self, msg: object) -> None:
+        if not self._mine(msg):
+            return
+        bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if msg.onboard_control_sensors_present & bit:
+            self.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
+
+    def _extended_sys_state(self, msg: object) -> None:
+        if self._mine(msg):
+            self.landed_state = int(msg.landed_state)
+
+    def _home(self, msg: object) -> None:
+        if self._mine(msg):
+            self.home_amsl = msg.altitude * 1e-3
+
+    def _global_position(self, msg: object) -> None:
+        if self._mine(msg):
+            self.amsl = msg.alt * 1e-3
+            self.relative_alt = msg.relative_alt * 1e-3
+            if self.home_amsl is None:
+                self._home_estimate = self.amsl - self.relative_alt
+
+    def _statustext(self, msg: object) -> None:
+        if msg.get_srcSystem() != self.system_id:
+            return
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+        text = text.rstrip("\x00")
+        self.statustext.append((int(msg.severity), text))
+        if callable(self.on_statustext):
+            self.on_statustext(self.system_id, int(msg.severity), text)
+
+    # ---- derived ----------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return mode_name(self.flavour, self.custom_mode)
+
+    @property
+    def home_altitude_amsl(self) -> float | None:
+        if self.home_amsl is not None:
+            return self.home_amsl
+        return getattr(self, "_home_estimate", None)
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+    def state_age(self) -> float:
+        """Vehicle seconds since the newest state sample (inf before the first)."""
+        if self.state is None or not self.clock.valid:
+            return math.inf
+        return max(self.clock.now() - self.state.t, 0.0)
+
+    def last_refusal_text(self) -> str | None:
+        """The newest warning-or-worse STATUSTEXT: usually the vehicle's reason for refusing."""
+        for sev, text in reversed(self.statustext):
+            if sev <= mavlink.MAV_SEVERITY_WARNING:
+                return text
+        return None
