@@ -30,6 +30,7 @@ Normalisation
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,9 +55,12 @@ def coarse_samples(curve: Curve, t: float, K: int | None = None):
     K = int(curve.coarse_samples if K is None else K)
     t = float(t)
     cache = curve.__dict__.get("_flightvf_coarse")
-    if cache is not None and cache[1] == K and (curve.static or cache[0] == t):
-        return cache[2], cache[3], cache[4]
-    s = np.linspace(0.0, TWO_PI, K, endpoint=False)
+    if cache is not None and cache[1] == K:
+        if curve.static or cache[0] == t:
+            return cache[2], cache[3], cache[4]
+        s = cache[2]
+    else:
+        s = np.linspace(0.0, TWO_PI, K, endpoint=False)
     C = curve._value(s, t)
     C2 = np.einsum("ij,ij->i", C, C)
     curve.__dict__["_flightvf_coarse"] = (t, K, s, C, C2)
@@ -64,17 +68,20 @@ def coarse_samples(curve: Curve, t: float, K: int | None = None):
 
 
 def _newton(P: np.ndarray, t: float, curve: Curve, s: np.ndarray, step_max: float):
-    """Safeguarded Newton on g(s) = −(p − c)·c_s; returns (s, ‖p − c(s)‖²) of the best iterate."""
+    """Safeguarded Newton on g(s) = −(p − c)·c_s; returns (s, ‖p − c(s)‖²).
+
+    Falls back to the start where the last iterate is farther than the start
+    (Newton may wander to another stationary point near a focal point).
+    """
+    s0 = s
     s = s.copy()
-    s_best = s.copy()
-    phi_best = np.full(s.shape, np.inf)
+    phi0 = None
     for _ in range(_NEWTON_MAX_ITER):
         c, c_s, c_ss = curve._jet(s, t)
         D = P - c
         phi = np.einsum("ij,ij->i", D, D)
-        better = phi <= phi_best
-        s_best = np.where(better, s, s_best)
-        phi_best = np.where(better, phi, phi_best)
+        if phi0 is None:
+            phi0 = phi
         g = -np.einsum("ij,ij->i", D, c_s)
         cs2 = np.einsum("ij,ij->i", c_s, c_s)
         gp = cs2 - np.einsum("ij,ij->i", D, c_ss)
@@ -85,7 +92,63 @@ def _newton(P: np.ndarray, t: float, curve: Curve, s: np.ndarray, step_max: floa
         if np.all(np.abs(step) < _NEWTON_TOL):
             break
         s += step
-    return s_best, phi_best
+    worse = phi > phi0
+    return np.where(worse, s0, s), np.where(worse, phi0, phi)
+
+
+def _newton1(p: np.ndarray, t: float, curve: Curve, s: float, step_max: float):
+    """Scalar version of :func:`_newton` for one query point (the control loop)."""
+    s0, phi0 = s, None
+    for _ in range(_NEWTON_MAX_ITER):
+        c, c_s, c_ss = curve._jet1(s, t)
+        D = p - c
+        phi = float(D @ D)
+        if phi0 is None:
+            phi0 = phi
+        g = -float(D @ c_s)
+        cs2 = float(c_s @ c_s)
+        gp = cs2 - float(D @ c_ss)
+        if gp <= 1e-3 * cs2:
+            gp = cs2
+        if gp <= 1e-300:
+            break
+        step = min(max(-g / gp, -step_max), step_max)
+        if abs(step) < _NEWTON_TOL:
+            break
+        s += step
+    return (s0, phi0) if phi > phi0 else (s, phi)
+
+
+def _parabola(dist: np.ndarray, k, ds: float):
+    """Vertex offset of the parabola through the samples k−1, k, k+1 (periodic), |δ| ≤ ds/2."""
+    K = dist.shape[-1]
+    f_m = np.take_along_axis(dist, np.atleast_1d((k - 1) % K)[:, None], axis=-1)[:, 0]
+    f_0 = np.take_along_axis(dist, np.atleast_1d(k)[:, None], axis=-1)[:, 0]
+    f_p = np.take_along_axis(dist, np.atleast_1d((k + 1) % K)[:, None], axis=-1)[:, 0]
+    curv = f_m - 2.0 * f_0 + f_p
+    delta = np.zeros_like(curv)
+    np.divide(0.5 * ds * (f_m - f_p), curv, out=delta, where=curv > 0)
+    return np.clip(delta, -0.5 * ds, 0.5 * ds)
+
+
+def _witness_one(p: np.ndarray, t: float, curve: Curve, s_prev, K) -> float:
+    s_grid, C, C2 = coarse_samples(curve, t, K)
+    ds = TWO_PI / s_grid.shape[0]
+    dist = C2 - 2.0 * (C @ p)
+    k = int(np.argmin(dist))
+    if s_prev is not None:
+        p2 = float(p @ p)
+        s_w, phi_w = _newton1(p, t, curve, float(s_prev), ds)
+        if phi_w <= (float(dist[k]) + p2) * (1.0 + 1e-12) + 1e-300:
+            return s_w % TWO_PI
+    Km = s_grid.shape[0]
+    f_m, f_0, f_p = float(dist[(k - 1) % Km]), float(dist[k]), float(dist[(k + 1) % Km])
+    curv = f_m - 2.0 * f_0 + f_p
+    s0 = float(s_grid[k])
+    if curv > 0:
+        s0 += min(max(0.5 * ds * (f_m - f_p) / curv, -0.5 * ds), 0.5 * ds)
+    s_star, _ = _newton1(p, t, curve, s0, ds)
+    return s_star % TWO_PI
 
 
 def witness_parameter(
@@ -106,14 +169,15 @@ def witness_parameter(
     ``p`` is (n,) -> float, or (P, n) -> (P,). Result in [0, 2π).
     """
     P = np.asarray(p, dtype=float)
-    single = P.ndim == 1
-    P2 = np.atleast_2d(P)
+    if P.ndim == 1:
+        return _witness_one(P, float(t), curve, s_prev, K)
+    P2 = P
     s_grid, C, C2 = coarse_samples(curve, t, K)
     step_max = TWO_PI / s_grid.shape[0]
     # ‖p − c_k‖² = ‖p‖² − 2 p·c_k + ‖c_k‖²; ‖p‖² does not change the argmin.
     dist = C2[None, :] - 2.0 * (P2 @ C.T)
     k = np.argmin(dist, axis=1)
-    s0 = s_grid[k]
+    s0 = s_grid[k] + _parabola(dist, k, step_max)
     if s_prev is not None:
         p2 = np.einsum("ij,ij->i", P2, P2)
         phi_coarse = dist[np.arange(P2.shape[0]), k] + p2
@@ -128,8 +192,7 @@ def witness_parameter(
             s_star[redo] = s_r
     else:
         s_star, _ = _newton(P2, t, curve, s0, step_max)
-    s_star = np.mod(s_star, TWO_PI)
-    return float(s_star[0]) if single else s_star
+    return np.mod(s_star, TWO_PI)
 
 
 @dataclass
@@ -156,6 +219,38 @@ def _unit_rows(X: np.ndarray, norm: np.ndarray, floor: float = 0.0) -> np.ndarra
     return out
 
 
+def _curve_field_one(
+    p: np.ndarray, t: float, curve: Curve, params: FieldParams, reverse: bool, s_prev
+) -> CurveFieldTerms:
+    """Φ for one query point in floats and (n,) arrays (same maths as the vectorised path)."""
+    s_star = _witness_one(p, t, curve, s_prev, None)
+    c, c_s, c_ss = curve._jet1(s_star, t)
+    D = p - c  # (8)
+    d = math.sqrt(float(D @ D))
+    N = -D / d if d > 0.0 else np.zeros_like(D)
+    cs2 = float(c_s @ c_s)
+    T = c_s / math.sqrt(cs2) if cs2 > 0.0 else np.zeros_like(c_s)
+    if reverse:
+        T = -T
+    G = _TWO_OVER_PI * math.atan(params.k_G * d)
+    H = math.sqrt(max(1.0 - G * G, 0.0))
+    Phi_S = G * N + H * T
+    if curve.static:
+        Phi_T = np.zeros_like(Phi_S)
+    else:
+        c_t, c_st = curve._tjet1(s_star, t)
+        num = float(c_t @ c_s) - float(D @ c_st)
+        den = float(D @ c_ss) - cs2
+        s_dot = num / den if abs(den) > 1e-12 * max(cs2, 1e-300) else 0.0
+        Phi_T = c_t + s_dot * c_s
+    a = float(Phi_S @ Phi_T)
+    b2 = float(Phi_T @ Phi_T)
+    v2 = params.v_r**2
+    eta = -a + math.sqrt(max(a * a + v2 - b2, 0.0)) if b2 <= v2 else 0.0
+    Phi = eta * Phi_S + Phi_T
+    return CurveFieldTerms(Phi, Phi_S, Phi_T, eta, G, H, N, T, D, d, s_star, c)
+
+
 def curve_field(
     p,
     t: float,
@@ -173,10 +268,12 @@ def curve_field(
     (circulate toward decreasing s).
     """
     P = np.asarray(p, dtype=float)
-    single = P.ndim == 1
-    P2 = np.atleast_2d(P)
     t = float(t)
-    s_star = np.atleast_1d(witness_parameter(P2, t, curve, s_prev=s_prev))
+    if P.ndim == 1:
+        out = _curve_field_one(P, t, curve, params, reverse, s_prev)
+        return out if terms else out.Phi
+    P2 = P
+    s_star = witness_parameter(P2, t, curve, s_prev=s_prev)
     c, c_s, c_ss = curve._jet(s_star, t)
     D = P2 - c  # (8)
     d = np.sqrt(np.einsum("ij,ij->i", D, D))
@@ -207,10 +304,5 @@ def curve_field(
     eta = np.where(b2 <= v2, -a + np.sqrt(np.maximum(a * a + v2 - b2, 0.0)), 0.0)
     Phi = eta[:, None] * Phi_S + Phi_T
     if not terms:
-        return Phi[0] if single else Phi
-    out = CurveFieldTerms(Phi, Phi_S, Phi_T, eta, G, H, N, T, D, d, s_star, c)
-    if single:
-        out = CurveFieldTerms(*(x[0] for x in out.__dict__.values()))
-        for name in ("eta", "G", "H", "d", "s_star"):
-            setattr(out, name, float(getattr(out, name)))
-    return out
+        return Phi
+    return CurveFieldTerms(Phi, Phi_S, Phi_T, eta, G, H, N, T, D, d, s_star, c)

@@ -23,6 +23,7 @@ paper's three curves :func:`paper_2d_static_curve`,
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -45,8 +46,8 @@ TWO_PI = 2.0 * np.pi
 
 # Finite-difference steps, chosen so that truncation (∝ δ⁴) and round-off
 # (∝ ε/δ for first and ε/δ² for second derivatives) balance near 1e-11.
-_FD_STEP_1 = 2e-3
-_FD_STEP_2 = 1e-2
+_FD_STEP_1 = 1e-3
+_FD_STEP_2 = 3e-3
 _FD_STEP_T = 1e-3
 
 
@@ -107,6 +108,19 @@ class Curve:
     def _jet(self, s: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(c, c_s, c_ss) at once; subclasses may share work between them."""
         return self._value(s, t), self._c_s(s, t), self._c_ss(s, t)
+
+    def _jet1(self, s: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(c, c_s, c_ss) at one float s, each (n,): the control-loop fast path."""
+        c, c_s, c_ss = self._jet(np.array([s]), t)
+        return c[0], c_s[0], c_ss[0]
+
+    def _tjet1(self, s: float, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(c_t, c_st) at one float s, each (n,)."""
+        if self.static:
+            z = np.zeros(self.n)
+            return z, z
+        a = np.array([s])
+        return self._c_t(a, t)[0], self._c_st(a, t)[0]
 
     # -- public interface --------------------------------------------------------
     def value(self, s, t: float = 0.0) -> np.ndarray:
@@ -209,6 +223,11 @@ class Ellipse(Curve):
         cs, sn = np.cos(s), np.sin(s)
         u = np.outer(cs, self._A) + np.outer(sn, self._B)
         return self.center + u, np.outer(-sn, self._A) + np.outer(cs, self._B), -u
+
+    def _jet1(self, s, t):
+        cs, sn = math.cos(s), math.sin(s)
+        u = cs * self._A + sn * self._B
+        return self.center + u, cs * self._B - sn * self._A, -u
 
 
 class Circle(Ellipse):
@@ -398,6 +417,17 @@ class Paper2DDynamicCurve(Curve):
         c_ss[:, 1] = -1.5 * sn
         return c, c_s, c_ss
 
+    def _jet1(self, s, t):
+        cs, sn = 1.5 * math.cos(s), 1.5 * math.sin(s)
+        return (
+            np.array([cs + 1.5 * math.cos(t / 4), sn]),
+            np.array([-sn, cs]),
+            np.array([-cs, -sn]),
+        )
+
+    def _tjet1(self, s, t):
+        return np.array([-0.375 * math.sin(t / 4), 0.0]), np.zeros(2)
+
 
 class Paper3DDynamicCurve(Curve):
     """The paper's 3-D dynamic curve c(s, t) = (cos s, sin s, ½·cos 2s·cos(t/2) + 1).
@@ -445,6 +475,23 @@ class Paper3DDynamicCurve(Curve):
         c_ss[:, 1] = -sn
         c_ss[:, 2] = -2.0 * c2 * ct
         return c, c_s, c_ss
+
+    def _jet1(self, s, t):
+        cs, sn = math.cos(s), math.sin(s)
+        c2, s2 = math.cos(2 * s), math.sin(2 * s)
+        ct = math.cos(t / 2)
+        return (
+            np.array([cs, sn, 0.5 * c2 * ct + 1.0]),
+            np.array([-sn, cs, -s2 * ct]),
+            np.array([-cs, -sn, -2.0 * c2 * ct]),
+        )
+
+    def _tjet1(self, s, t):
+        st = math.sin(t / 2)
+        return (
+            np.array([0.0, 0.0, -0.25 * math.cos(2 * s) * st]),
+            np.array([0.0, 0.0, 0.5 * math.sin(2 * s) * st]),
+        )
 
 
 def paper_2d_static_curve() -> Circle:

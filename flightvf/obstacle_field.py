@@ -23,6 +23,7 @@ fails) sets η = 0.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +83,34 @@ def obstacle_field_from_distance(
     return ObstacleFieldTerms(Psi, Psi_S, Psi_T, eta, G, H, T_O, B)
 
 
+def _obstacle_field_one(
+    B: float, grad_D_h: np.ndarray, dD_h_dt: float, M: np.ndarray, params: FieldParams
+) -> ObstacleFieldTerms:
+    """Ψ^h for one query point in floats and (n,) arrays (same maths as the vectorised path)."""
+    gn = math.sqrt(float(grad_D_h @ grad_D_h))
+    T_O = M @ grad_D_h  # (18)
+    G = _TWO_OVER_PI * math.atan(params.k_G * abs(B))
+    H = math.sqrt(max(1.0 - G * G, 0.0))
+    if gn > _GRAD_FLOOR:
+        n_hat = grad_D_h / gn
+        tn = math.sqrt(float(T_O @ T_O))
+        sign = (B > 0.0) - (B < 0.0)
+        Psi_S = (-G * sign) * n_hat
+        if tn > _TO_REL_FLOOR * gn:
+            Psi_S = Psi_S + (H / tn) * T_O
+        rate = dD_h_dt / gn
+        Psi_T = -rate * n_hat
+    else:
+        Psi_S = np.zeros_like(grad_D_h)
+        Psi_T = np.zeros_like(grad_D_h)
+        rate = 0.0
+    a = float(Psi_S @ Psi_T)
+    b2 = rate * rate
+    v2 = params.v_r**2
+    eta = -a + math.sqrt(max(a * a + v2 - b2, 0.0)) if b2 <= v2 else 0.0
+    return ObstacleFieldTerms(eta * Psi_S + Psi_T, Psi_S, Psi_T, eta, G, H, T_O, B)
+
+
 def obstacle_field(
     p,
     points,
@@ -93,16 +122,15 @@ def obstacle_field(
     """Ψ^h(p, t) (24) for obstacle points o_i(t) moving with velocities ȯ_i(t).
 
     ``p`` is (n,) or (P, n); returns Ψ^h of the same shape, or
-    :class:`ObstacleFieldTerms` (leading axis P, also for one point) if ``terms``.
+    :class:`ObstacleFieldTerms` if ``terms`` (floats and (n,) vectors for one point).
     ``velocities`` may be None (static obstacles).
     """
     P = np.asarray(p, dtype=float)
-    single = P.ndim == 1
-    P2 = np.atleast_2d(P)
-    M = params.skew(P2.shape[1])
-    sd = smooth_distance(P2, points, params.h, velocities)
+    M = params.skew(P.shape[-1])
+    sd = smooth_distance(P, points, params.h, velocities)
     B = sd.D_h - 0.5 * params.lam**2  # (13)
-    out = obstacle_field_from_distance(B, sd.grad, sd.dD_dt, M, params)
-    if terms:
-        return out
-    return out.Psi[0] if single else out.Psi
+    if P.ndim == 1:
+        out = _obstacle_field_one(B, sd.grad, sd.dD_dt, M, params)
+    else:
+        out = obstacle_field_from_distance(B, sd.grad, sd.dD_dt, M, params)
+    return out if terms else out.Psi

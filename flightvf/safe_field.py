@@ -27,10 +27,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightvf.baseline import baseline_field
-from flightvf.curve_field import curve_field
+from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
-from flightvf.obstacle_field import obstacle_field_from_distance
+from flightvf.obstacle_field import _obstacle_field_one, obstacle_field_from_distance
 from flightvf.params import FieldParams
+from flightvf.smooth_distance import _single as _smooth_distance_one
 from flightvf.smooth_distance import smooth_distance
 
 __all__ = ["FieldTerms", "safe_field", "METHODS", "field_terms_squeeze"]
@@ -95,6 +96,29 @@ def _prepare(p, points, velocities):
     return P.ndim == 1, P2, O, V
 
 
+def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms):
+    """F for one query point (the control loop): floats and (n,) arrays throughout."""
+    cf = _curve_field_one(p, t, curve, params, reverse, s_prev)
+    Phi = cf.Phi
+    D_h, grad, dD_dt, D_O, _ = _smooth_distance_one(p, O, V, params.h)
+    B = D_h - 0.5 * params.lam**2  # (13)
+    C_phi = float(grad @ Phi) + dD_dt  # (26)
+    Theta1 = min(max((B - params.B_in) / (params.B_in0 - params.B_in), 0.0), 1.0)  # (29)
+    Theta2 = min(max(params.k_B * C_phi, 0.0), 1.0)  # (30)
+    Theta = min(Theta1 + Theta2, 1.0)  # (31)
+    if Theta >= 1.0 and not terms:
+        return Phi.copy()
+    of = _obstacle_field_one(B, grad, dD_dt, M, params)
+    F = Theta * Phi + (1.0 - Theta) * of.Psi  # (32)
+    if not terms:
+        return F
+    return FieldTerms(
+        F, Phi, of.Psi, Theta1, Theta2, Theta, B, D_h, grad, dD_dt, p - grad, cf.witness,
+        cf.s_star, cf.d, C_phi, cf.Phi_S, cf.Phi_T, of.Psi_S, of.Psi_T, cf.eta, of.eta, D_O,
+        "safe",
+    )  # fmt: skip
+
+
 def safe_field(
     p,
     t: float,
@@ -133,6 +157,8 @@ def safe_field(
     if curve.n != n:
         raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
     M = params.skew(n)
+    if single and O.shape[0] > 0:
+        return _safe_field_one(P2[0], float(t), curve, O, V, M, params, reverse, s_prev, terms)
     cf = curve_field(P2, t, curve, params, reverse=reverse, s_prev=s_prev, terms=True)
     Phi = cf.Phi
     if O.shape[0] == 0:

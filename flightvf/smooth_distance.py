@@ -12,6 +12,10 @@ Log domain
     (0.01^(−5) = 1e10, 1e-6^(−50) = inf), so we compute
     log D^h = −h·L with L = logsumexp_i(x_i), x_i = −(1/h)·log d_i,
     L = m + log Σ_i exp(x_i − m), m = max_i x_i (every exponent ≤ 0).
+    Since exp(x_i − m) = (D_O/d_i)^(1/h) ∈ (0, 1], this is evaluated as
+    D^h = D_O·S^(−h), S = Σ_i (D_O/d_i)^(1/h) ∈ [1, N] — the proof's form
+    of Lemma 1 — which needs no log/exp at all when 1/h is an integer
+    (h = 0.2: five multiplications per point) and exp(log(·)/h) otherwise.
 
 Derivatives
     With the softmax weights w_i = exp(x_i − L) (Σ w_i = 1) and the
@@ -38,7 +42,8 @@ import numpy as np
 __all__ = ["SmoothDistance", "EuclideanDistance", "smooth_distance", "euclidean_distance"]
 
 _TINY = np.finfo(float).tiny
-_CHUNK = 1 << 20  # query rows × points per block in the vectorised path
+_BLOCK = 1 << 16  # query rows × points per block of the vectorised path (stays in cache)
+_CHUNK = 1 << 20
 
 
 @dataclass
@@ -73,45 +78,75 @@ def _check_points(points, n: int, name: str = "points") -> np.ndarray:
     return O
 
 
-def _block(P: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
-    """Rows of P (B, n) against all points O (N, n); returns the SmoothDistance fields."""
-    diff = P[:, None, :] - O[None, :, :]  # (B, N, n)
-    d = 0.5 * np.einsum("bij,bij->bi", diff, diff)
+def _power_inv_h(r: np.ndarray, h: float) -> np.ndarray:
+    """r^(1/h) in place for r ∈ (0, 1]: exp(log(r)/h), or repeated squaring if 1/h is an integer.
+
+    This is the max-shifted exponential of the log-sum-exp: with
+    x_i = −(1/h)·log d_i and m = max_i x_i = −(1/h)·log D_O,
+    exp(x_i − m) = (D_O/d_i)^(1/h) ∈ (0, 1]; nothing can overflow, and the
+    far points underflow harmlessly to 0.
+    """
+    k = 1.0 / h
+    ki = round(k)
+    if abs(k - ki) < 1e-12 and 1 <= ki <= 64:
+        base = r.copy() if ki > 1 else r
+        ki -= 1
+        while ki:
+            if ki & 1:
+                r *= base
+            ki >>= 1
+            if ki:
+                base *= base
+        return r
+    np.maximum(r, _TINY, out=r)  # r underflows to 0 only for d_i/D_O > 1e308
+    np.log(r, out=r)
+    r *= k
+    return np.exp(r, out=r)
+
+
+def _block(Pc: np.ndarray, Oc: np.ndarray, V: np.ndarray | None, ov: np.ndarray | None, h: float):
+    """Rows of Pc (B, n) against all points Oc (N, n) (both relative to one reference point).
+
+    Uses (15) rearranged to matrix products:
+    ∇D^h = p·Σ_i a_i − Σ_i a_i·o_i and ∂D^h/∂t = −p·Σ_i a_i·ȯ_i + Σ_i a_i·(o_i·ȯ_i).
+    """
+    n = Pc.shape[1]
+    d = None
+    for j in range(n):
+        dj = Pc[:, j, None] - Oc[None, :, j]
+        dj *= dj
+        d = dj if d is None else np.add(d, dj, out=d)
+    d *= 0.5
     nearest = np.argmin(d, axis=1)
     D_O = np.take_along_axis(d, nearest[:, None], axis=1)[:, 0]
-    dc = np.maximum(d, _TINY)
-    x = np.log(dc) * (-1.0 / h)
-    m = np.max(x, axis=1, keepdims=True)
-    e = np.exp(x - m)
-    S = np.sum(e, axis=1, keepdims=True)
-    L = m + np.log(S)
-    D_h = np.exp(-h * L)  # (B, 1)
-    a = (e / S) * (D_h / dc)  # w_i·D^h/d_i, in [0, 1]
-    grad = np.einsum("bi,bij->bj", a, diff)
+    np.maximum(d, _TINY, out=d)
+    D_Oc = np.maximum(D_O, _TINY)
+    e = _power_inv_h(np.divide(D_Oc[:, None], d), h)  # exp(x_i − m)
+    S = e.sum(axis=1)  # Σ exp(x_i − m) ∈ [1, N]
+    D_h = D_Oc * S ** (-h)  # exp(−h·(m + log S))
+    e *= (D_h / S)[:, None]
+    a = np.divide(e, d, out=e)  # a_i = w_i·D^h/d_i ∈ [0, 1]
+    grad = Pc * a.sum(axis=1)[:, None] - a @ Oc
     if V is None:
-        dD_dt = np.zeros(P.shape[0])
+        dD_dt = np.zeros(Pc.shape[0])
     else:
-        dD_dt = -np.einsum("bi,bij,ij->b", a, diff, V)
-    D_h = np.minimum(D_h[:, 0], D_O)  # Lemma 1 exactly, despite rounding
-    return D_h, grad, dD_dt, D_O, nearest
+        dD_dt = a @ ov - np.einsum("ij,ij->i", Pc, a @ V)
+    return np.minimum(D_h, D_O), grad, dD_dt, D_O, nearest
 
 
 def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
     diff = p - O  # (N, n)
-    d = 0.5 * np.einsum("ij,ij->i", diff, diff)
+    d = np.einsum("ij,ij->i", diff, diff)
+    d *= 0.5
     nearest = int(np.argmin(d))
     D_O = float(d[nearest])
-    dc = np.maximum(d, _TINY)
-    x = np.log(dc)
-    x *= -1.0 / h
-    m = x[nearest]  # the nearest point has the largest exponent
-    x -= m
-    e = np.exp(x, out=x)
+    np.maximum(d, _TINY, out=d)
+    D_Oc = max(D_O, _TINY)
+    e = _power_inv_h(np.divide(D_Oc, d), h)
     S = float(e.sum())
-    L = m + np.log(S)
-    D_h = float(np.exp(-h * L))
+    D_h = D_Oc * S ** (-h)
     e *= D_h / S
-    a = np.divide(e, dc, out=e)
+    a = np.divide(e, d, out=e)
     grad = a @ diff
     dD_dt = 0.0 if V is None else -float(a @ np.einsum("ij,ij->i", diff, V))
     return min(D_h, D_O), grad, dD_dt, D_O, nearest
@@ -143,8 +178,13 @@ def smooth_distance(p, points, h: float, velocities=None) -> SmoothDistance:
     if P.ndim == 1:
         D_h, grad, dD_dt, D_O, nearest = _single(P, O, V, h)
         return SmoothDistance(D_h, grad, dD_dt, P - grad, D_O, nearest)
-    rows = max(1, _CHUNK // max(1, O.shape[0] * n))
-    parts = [_block(P[i : i + rows], O, V, h) for i in range(0, P.shape[0], rows)]
+    # Coordinates relative to one obstacle point keep p·Σa − Σa·o free of cancellation.
+    ref = O[0]
+    Oc = O - ref
+    Pc = P - ref
+    ov = None if V is None else np.einsum("ij,ij->i", Oc, V)
+    rows = max(1, _BLOCK // O.shape[0])
+    parts = [_block(Pc[i : i + rows], Oc, V, ov, h) for i in range(0, P.shape[0], rows)]
     D_h, grad, dD_dt, D_O, nearest = (np.concatenate(x) for x in zip(*parts))
     return SmoothDistance(D_h, grad, dD_dt, P - grad, D_O, nearest)
 
