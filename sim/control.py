@@ -1,0 +1,274 @@
+"""A PX4-like cascaded multicopter controller, in plain floats.
+
+    position P  ->  velocity PID (+ accel feed-forward), acceleration limits
+      ->  thrust vector f = m (a_sp + g ẑ), tilt and thrust limits (vertical first)
+      ->  attitude: body z along f, heading ψ_sp        (PX4 bodyzToAttitude)
+      ->  attitude P on the rotation error e_R = ½ (R_dᵀR - RᵀR_d)^∨  (Lee et al. 2010)
+      ->  body-rate PID, τ = J α_sp + ω × Jω
+      ->  mixer with desaturation (roll/pitch before yaw, thrust shifted to fit)
+      ->  rotor speed commands.
+
+Every gain is an acceleration gain (1/s, 1/s²), so the same numbers fly any
+airframe; mass and inertia scale them. Per-axis position control lets PX4-style
+mixed setpoints through (land: hold x, y; descend at a speed in z).
+The loop runs every physics step; nothing here allocates numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sim.airframes import Airframe, G
+
+__all__ = ["InnerLoop"]
+
+_TWO_PI = 2.0 * math.pi
+_YAW_LEAD = 0.6  # rad
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else (hi if x > hi else x)
+
+
+class InnerLoop:
+    """Setpoints are attributes; :meth:`update` returns four rotor speed commands (RPM)."""
+
+    def __init__(self, airframe: Airframe, dt: float) -> None:
+        af = self.airframe = airframe
+        self.dt = dt
+        lim = af.limits
+        g = af.gains
+        self.m = af.mass
+        self.Jx, self.Jy, self.Jz = af.inertia
+        self.kp_pos = g.pos_p
+        self.kp_vel, self.ki_vel, self.kd_vel = g.vel_p, g.vel_i, g.vel_d
+        self.kp_att = g.att_p
+        self.kp_rate, self.ki_rate, self.kd_rate = g.rate_p, g.rate_i, g.rate_d
+        self.v_xy_max = lim.max_velocity_xy
+        self.v_up_max = lim.max_velocity_up
+        self.v_down_max = lim.max_velocity_down
+        self.a_xy_max = lim.max_accel_xy
+        self.a_up_max = lim.max_accel_up
+        self.a_down_max = lim.max_accel_down
+        self.tan_tilt = math.tan(math.radians(lim.max_tilt_deg))
+        self.rate_rp_max = math.radians(lim.max_rate_rp_deg)
+        self.rate_y_max = math.radians(lim.max_rate_yaw_deg)
+        # Keep 10 % of the rotors' thrust for attitude control.
+        self.T_max = 0.9 * af.max_thrust
+        self.T_min = 0.1 * af.weight
+        kf = af.kf
+        self.kf = kf
+        self.f_min = kf * af.idle_rpm**2
+        self.f_max = kf * af.max_rpm**2
+        self.idle_rpm = af.idle_rpm
+        # Mixer: the X layout's thrust, roll, pitch and yaw patterns are orthogonal, so
+        # f_i = T/4 + τx·y_i/Σy² - τy·x_i/Σx² + τz·d_i/(4 km/kf).
+        xy = af.motor_xy
+        sx = sum(x * x for x, _ in xy)
+        sy = sum(y * y for _, y in xy)
+        self.mix_roll = tuple(y / sy for _, y in xy)
+        self.mix_pitch = tuple(-x / sx for x, _ in xy)
+        self.mix_yaw = tuple(d / (4.0 * af.km / kf) for d in af.motor_dir)
+        self.reset()
+
+    def reset(self, yaw: float = 0.0) -> None:
+        """Zero the integrators and set a velocity-zero setpoint holding heading ``yaw``."""
+        self.pos_sp = [0.0, 0.0, 0.0]
+        self.pos_ctrl = [False, False, False]
+        self.vel_sp = [0.0, 0.0, 0.0]
+        self.acc_ff = [0.0, 0.0, 0.0]
+        self.yaw_sp = yaw
+        self.yaw_rate_sp = 0.0
+        self.v_up_limit = self.v_up_max
+        self.v_down_limit = self.v_down_max
+        self.freeze_integrators = False
+        self.i_vel = [0.0, 0.0, 0.0]
+        self.i_rate = [0.0, 0.0, 0.0]
+        self.v_prev = None
+        self.w_prev = None
+        self.thrust = 0.0  # last commanded collective thrust (N), for the land detector
+        self.tilt_saturated = False
+
+    def update(
+        self,
+        px: float,
+        py: float,
+        pz: float,
+        vx: float,
+        vy: float,
+        vz: float,
+        R: tuple,
+        wx: float,
+        wy: float,
+        wz: float,
+    ) -> tuple[float, float, float, float]:
+        """One control step. R: body-to-world rotation, row major; ω in body axes (rad/s)."""
+        dt = self.dt
+        m = self.m
+        # --- position P -> velocity setpoint (per axis) ---
+        vsx, vsy, vsz = self.vel_sp
+        pc = self.pos_ctrl
+        kp = self.kp_pos
+        ps = self.pos_sp
+        if pc[0]:
+            vsx += kp[0] * (ps[0] - px)
+        if pc[1]:
+            vsy += kp[1] * (ps[1] - py)
+        if pc[2]:
+            vsz += kp[2] * (ps[2] - pz)
+        h = math.sqrt(vsx * vsx + vsy * vsy)
+        if h > self.v_xy_max:
+            s = self.v_xy_max / h
+            vsx *= s
+            vsy *= s
+        vsz = _clip(vsz, -self.v_down_limit, self.v_up_limit)
+        # --- velocity PID -> acceleration setpoint ---
+        ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
+        kv = self.kp_vel
+        iv = self.i_vel
+        ff = self.acc_ff
+        ax = kv[0] * ex + iv[0] + ff[0]
+        ay = kv[1] * ey + iv[1] + ff[1]
+        az = kv[2] * ez + iv[2] + ff[2]
+        kd = self.kd_vel
+        if self.v_prev is not None and (kd[0] or kd[2]):
+            ux, uy, uz = self.v_prev
+            ax -= kd[0] * (vx - ux) / dt
+            ay -= kd[1] * (vy - uy) / dt
+            az -= kd[2] * (vz - uz) / dt
+        self.v_prev = (vx, vy, vz)
+        h = math.sqrt(ax * ax + ay * ay)
+        sat_xy = h > self.a_xy_max
+        if sat_xy:
+            s = self.a_xy_max / h
+            ax *= s
+            ay *= s
+        sat_z = az > self.a_up_max or az < -self.a_down_max
+        az = _clip(az, -self.a_down_max, self.a_up_max)
+        # --- thrust vector with tilt and thrust limits, vertical first ---
+        fx, fy, fz = m * ax, m * ay, m * (az + G)
+        fz = _clip(fz, self.T_min, self.T_max)
+        h = math.sqrt(fx * fx + fy * fy)
+        h_max = fz * self.tan_tilt
+        h_thr = math.sqrt(max(self.T_max * self.T_max - fz * fz, 0.0))
+        if h_thr < h_max:
+            h_max = h_thr
+        tilt_sat = h > h_max
+        if tilt_sat:
+            s = h_max / h
+            fx *= s
+            fy *= s
+        self.tilt_saturated = tilt_sat
+        # Conditional integration (anti-windup): no integration into a saturated output.
+        if not self.freeze_integrators:
+            ki = self.ki_vel
+            ilim = self.a_xy_max
+            if not (sat_xy or tilt_sat):
+                iv[0] = _clip(iv[0] + ki[0] * ex * dt, -ilim, ilim)
+                iv[1] = _clip(iv[1] + ki[1] * ey * dt, -ilim, ilim)
+            if not sat_z:
+                iv[2] = _clip(iv[2] + ki[2] * ez * dt, -self.a_down_max, self.a_up_max)
+        # --- attitude: body z along f, heading yaw_sp ---
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        b3x, b3y, b3z = fx / fn, fy / fn, fz / fn
+        yr = _clip(self.yaw_rate_sp, -self.rate_y_max, self.rate_y_max)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        # The heading target runs at most _YAW_LEAD rad ahead of the heading, so a
+        # large yaw step never makes a large (or 180°, singular) attitude error.
+        yaw = math.atan2(r10, r00)
+        e = (self.yaw_sp + yr * dt - yaw + math.pi) % _TWO_PI - math.pi
+        if e > _YAW_LEAD or e < -_YAW_LEAD:
+            if yr:  # a rate command cannot outrun the vehicle
+                self.yaw_sp = yaw + (_YAW_LEAD if e > 0 else -_YAW_LEAD)
+            e = _YAW_LEAD if e > 0 else -_YAW_LEAD
+        else:
+            self.yaw_sp += yr * dt
+        psi = yaw + e
+        cy, sy = math.cos(psi), math.sin(psi)
+        # b2 = b3 × (cos ψ, sin ψ, 0), normalised; b1 = b2 × b3
+        b2x, b2y, b2z = -b3z * sy, b3z * cy, b3x * sy - b3y * cy
+        n2 = math.sqrt(b2x * b2x + b2y * b2y + b2z * b2z)
+        b2x, b2y, b2z = b2x / n2, b2y / n2, b2z / n2
+        b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
+        # e_R = ½ (R_dᵀR - RᵀR_d)^∨ with body axes e_x, e_y, e_z the columns of R.
+        erx = 0.5 * ((b3x * r01 + b3y * r11 + b3z * r21) - (b2x * r02 + b2y * r12 + b2z * r22))
+        ery = 0.5 * ((b1x * r02 + b1y * r12 + b1z * r22) - (b3x * r00 + b3y * r10 + b3z * r20))
+        erz = 0.5 * ((b2x * r00 + b2y * r10 + b2z * r20) - (b1x * r01 + b1y * r11 + b1z * r21))
+        ka = self.kp_att
+        rmax = self.rate_rp_max
+        ymax = self.rate_y_max
+        # Rate setpoint, with the heading rate fed forward through Rᵀẑ.
+        qx = _clip(-ka[0] * erx + yr * r20, -rmax, rmax)
+        qy = _clip(-ka[1] * ery + yr * r21, -rmax, rmax)
+        qz = _clip(-ka[2] * erz + yr * r22, -ymax, ymax)
+        # --- collective thrust: f projected on the current body z ---
+        T = fx * r02 + fy * r12 + fz * r22
+        if T < 0.0:
+            T = 0.0
+        self.thrust = T
+        # --- body-rate PID -> torque ---
+        kr = self.kp_rate
+        ir = self.i_rate
+        dx, dy, dz = qx - wx, qy - wy, qz - wz
+        alx = kr[0] * dx + ir[0]
+        aly = kr[1] * dy + ir[1]
+        alz = kr[2] * dz + ir[2]
+        kdr = self.kd_rate
+        if self.w_prev is not None and (kdr[0] or kdr[2]):
+            ox, oy, oz = self.w_prev
+            alx -= kdr[0] * (wx - ox) / dt
+            aly -= kdr[1] * (wy - oy) / dt
+            alz -= kdr[2] * (wz - oz) / dt
+        self.w_prev = (wx, wy, wz)
+        if not self.freeze_integrators:
+            ki = self.ki_rate
+            ir[0] = _clip(ir[0] + ki[0] * dx * dt, -5.0, 5.0)
+            ir[1] = _clip(ir[1] + ki[1] * dy * dt, -5.0, 5.0)
+            ir[2] = _clip(ir[2] + ki[2] * dz * dt, -2.0, 2.0)
+        Jx, Jy, Jz = self.Jx, self.Jy, self.Jz
+        # τ = J α + ω × Jω
+        tx = Jx * alx + (wy * Jz * wz - wz * Jy * wy)
+        ty = Jy * aly + (wz * Jx * wx - wx * Jz * wz)
+        tz = Jz * alz + (wx * Jy * wy - wy * Jx * wx)
+        return self.mix(T, tx, ty, tz)
+
+    def mix(self, T: float, tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
+        """Rotor speeds (RPM) for a body wrench, desaturated PX4-style.
+
+        Roll and pitch are kept (scaled down only if their spread alone exceeds the
+        rotor range), collective thrust is shifted to fit them, and yaw gets whatever
+        headroom is left.
+        """
+        fmin, fmax = self.f_min, self.f_max
+        mr, mp, my = self.mix_roll, self.mix_pitch, self.mix_yaw
+        r0 = mr[0] * tx + mp[0] * ty
+        r1 = mr[1] * tx + mp[1] * ty
+        r2 = mr[2] * tx + mp[2] * ty
+        r3 = mr[3] * tx + mp[3] * ty
+        lo = min(r0, r1, r2, r3)
+        hi = max(r0, r1, r2, r3)
+        span = fmax - fmin
+        if hi - lo > span:
+            s = span / (hi - lo)
+            r0, r1, r2, r3 = r0 * s, r1 * s, r2 * s, r3 * s
+            lo *= s
+            hi *= s
+        base = T * 0.25
+        base = _clip(base, fmin - lo, fmax - hi)
+        f0, f1, f2, f3 = base + r0, base + r1, base + r2, base + r3
+        y0, y1, y2, y3 = my[0] * tz, my[1] * tz, my[2] * tz, my[3] * tz
+        k = 1.0
+        for f, y in ((f0, y0), (f1, y1), (f2, y2), (f3, y3)):
+            if y > 0.0 and f + y > fmax:
+                k = min(k, (fmax - f) / y)
+            elif y < 0.0 and f + y < fmin:
+                k = min(k, (fmin - f) / y)
+        if k < 0.0:
+            k = 0.0
+        kf = self.kf
+        return (
+            math.sqrt(max(f0 + k * y0, 0.0) / kf),
+            math.sqrt(max(f1 + k * y1, 0.0) / kf),
+            math.sqrt(max(f2 + k * y2, 0.0) / kf),
+            math.sqrt(max(f3 + k * y3, 0.0) / kf),
+        )

@@ -1,0 +1,376 @@
+"""One quadrotor: a PyBullet body, its rotors, its inner loop and its flight modes.
+
+The world calls :meth:`Vehicle._pre_step` once per physics step: read the body's
+state (two PyBullet calls), run the inner loop, advance the rotors, apply the
+wrench (two calls; Bullet clears external forces after every step, so they are
+re-applied every step). Everything in between is plain floats.
+
+Flight modes (``Vehicle.mode``): ``"disarmed"``, ``"idle"`` (armed on the
+ground, rotors at idle), ``"takeoff"``, ``"hold"`` / ``"position"``,
+``"velocity"``, ``"land"``. Touchdown is detected from height above ground and
+speed; landing ends disarmed, like PX4's auto-disarm after land.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pybullet as p
+
+from sim.airframes import Airframe
+from sim.control import InnerLoop
+from sim.motors import Motors
+from sim.sensors import StateNoise, noisy_state
+from sim.state import VehicleState, quat_to_matrix, quat_to_rpy
+
+__all__ = ["Vehicle", "VehicleState", "LANDED_STATE"]
+
+log = logging.getLogger(__name__)
+
+# MAV_LANDED_STATE values (numbers only: this layer does not import MAVLink).
+LANDED_STATE = {"undefined": 0, "on_ground": 1, "in_air": 2, "takeoff": 3, "landing": 4}
+
+_TOUCHDOWN_HEIGHT = 0.03  # m above the resting height
+_AIRBORNE_HEIGHT = 0.05
+_TOUCHDOWN_SPEED = 0.15  # m/s
+_TOUCHDOWN_TIME = 0.25  # s of rest before touchdown is declared
+_TAKEOFF_DONE = 0.05  # m from the takeoff altitude
+
+
+def _finite(values, n: int, name: str) -> tuple | None:
+    try:
+        vals = tuple(float(x) for x in values)
+    except (TypeError, ValueError):
+        log.warning("rejected %s setpoint %r: not numbers", name, values)
+        return None
+    if len(vals) != n or not all(math.isfinite(x) for x in vals):
+        log.warning("rejected %s setpoint %r: need %d finite numbers", name, values, n)
+        return None
+    return vals
+
+
+class Vehicle:
+    """A quadrotor in a :class:`sim.world.World` (create it through the world)."""
+
+    def __init__(
+        self,
+        index: int,
+        airframe: Airframe,
+        body: int,
+        client: int,
+        dt: float,
+        rest_height: float,
+        rng: np.random.Generator,
+        noise: StateNoise,
+        drag: bool = True,
+        ground_effect: bool = False,
+        ground_z: float | None = 0.0,
+    ) -> None:
+        self.index = index
+        self.airframe = airframe
+        self.body = body
+        self.client = client
+        self.dt = dt
+        self.rest_height = rest_height
+        self.rng = rng
+        self.noise = noise
+        self.drag = drag
+        self.ground_effect = ground_effect
+        self.ground_z = 0.0 if ground_z is None else ground_z
+        self.has_ground = ground_z is not None
+        self.motors = Motors(airframe, dt)
+        self.control = InnerLoop(airframe, dt)
+        self.mode = "disarmed"
+        self.landed = True
+        self.t = 0.0
+        self.t_armed = 0.0
+        self._rest_time = 0.0
+        self._takeoff_alt = 0.0
+        self._estimate: VehicleState | None = None
+        self._est_period = max(1, round(1.0 / (noise.rate * dt)))
+        self._steps = 0
+        self._read()
+
+    # ----------------------------------------------------------------- state
+    def _read(self) -> None:
+        c = self.client
+        pos, q = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
+        lin, ang = p.getBaseVelocity(self.body, physicsClientId=c)
+        self._pos, self._quat, self._lin, self._ang = pos, q, lin, ang
+
+    @property
+    def true_state(self) -> VehicleState:
+        """Ground truth from the physics engine, now."""
+        self._read()
+        return self._make_state(self.t, self._pos, self._quat, self._lin, self._ang)
+
+    @staticmethod
+    def _make_state(t, pos, q, lin, ang) -> VehicleState:
+        R = quat_to_matrix(*q)
+        wx, wy, wz = ang
+        wb = (
+            R[0] * wx + R[3] * wy + R[6] * wz,
+            R[1] * wx + R[4] * wy + R[7] * wz,
+            R[2] * wx + R[5] * wy + R[8] * wz,
+        )
+        return VehicleState(
+            t=t,
+            pos=np.array(pos, dtype=float),
+            vel=np.array(lin, dtype=float),
+            quat_xyzw=np.array(q, dtype=float),
+            rpy=np.array(quat_to_rpy(*q)),
+            omega_body=np.array(wb),
+        )
+
+    def estimated_state(self) -> VehicleState:
+        """What the autopilot's estimator reports: sampled at ``noise.rate``, with noise."""
+        if self._estimate is None:
+            self._sample_estimate()
+        return self._estimate
+
+    def _sample_estimate(self) -> None:
+        truth = self._make_state(self.t, self._pos, self._quat, self._lin, self._ang)
+        self._estimate = noisy_state(truth, self.noise, self.rng)
+
+    @property
+    def estimate_period(self) -> float:
+        """Seconds between estimate samples (the rate rounded to whole physics steps)."""
+        return self._est_period * self.dt
+
+    @property
+    def armed(self) -> bool:
+        return self.mode != "disarmed"
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE number: on ground, in air, taking off, landing."""
+        if self.landed:
+            return LANDED_STATE["on_ground"]
+        if self.mode == "takeoff":
+            return LANDED_STATE["takeoff"]
+        if self.mode == "land":
+            return LANDED_STATE["landing"]
+        return LANDED_STATE["in_air"]
+
+    @property
+    def battery_voltage(self) -> float:
+        """A simple figure: linear discharge from 4.2 to 3.5 V per cell over the endurance."""
+        frac = max(0.0, 1.0 - self.t_armed / self.airframe.endurance)
+        return self.airframe.battery_cells * (3.5 + 0.7 * frac)
+
+    @property
+    def battery_remaining(self) -> float:
+        return max(0.0, 1.0 - self.t_armed / self.airframe.endurance)
+
+    @property
+    def rpm(self) -> tuple:
+        return tuple(self.motors.rpm)
+
+    # ------------------------------------------------------------ commands
+    def arm(self) -> bool:
+        """Arm: on the ground the rotors go to idle; in the air it holds position."""
+        if self.armed:
+            return True
+        self._read()
+        yaw = quat_to_rpy(*self._quat)[2]
+        self.control.reset(yaw)
+        if self.landed:
+            self.mode = "idle"
+        else:
+            self._hold_here()
+        return True
+
+    def disarm(self) -> bool:
+        """Disarm: rotor commands go to zero (in the air this is a fall)."""
+        self.mode = "disarmed"
+        return True
+
+    def _hold_here(self) -> None:
+        self._read()
+        self.control.v_up_limit = self.control.v_up_max
+        self.control.v_down_limit = self.control.v_down_max
+        self._set_position(self._pos, None)
+        self.mode = "hold"
+
+    def _set_position(self, pos, yaw) -> None:
+        c = self.control
+        c.pos_sp = [pos[0], pos[1], pos[2]]
+        c.pos_ctrl = [True, True, True]
+        c.vel_sp = [0.0, 0.0, 0.0]
+        c.acc_ff = [0.0, 0.0, 0.0]
+        c.yaw_rate_sp = 0.0
+        if yaw is not None:
+            c.yaw_sp = yaw
+
+    def hold(self) -> bool:
+        """Position hold at the current position and heading."""
+        if not self.armed:
+            log.warning("vehicle %d: hold rejected, not armed", self.index)
+            return False
+        self._hold_here()
+        return True
+
+    def set_position_setpoint(self, p_enu, yaw: float | None = None) -> bool:
+        """Fly to a world position (ENU); returns False (and logs) on a bad setpoint."""
+        pos = _finite(p_enu, 3, "position")
+        if pos is None or (yaw is not None and not math.isfinite(yaw)):
+            return False
+        if not self.armed:
+            log.warning("vehicle %d: position setpoint rejected, not armed", self.index)
+            return False
+        self.control.v_up_limit = self.control.v_up_max
+        self.control.v_down_limit = self.control.v_down_max
+        self._set_position(pos, yaw)
+        self.mode = "position"
+        return True
+
+    def set_velocity_setpoint(
+        self,
+        v_enu,
+        yaw: float | None = None,
+        yaw_rate: float | None = None,
+        accel_ff=None,
+    ) -> bool:
+        """Track a world velocity (ENU) with heading ``yaw`` or heading rate ``yaw_rate``.
+
+        With neither, the heading is held. ``accel_ff`` (m/s², ENU) is added to the
+        velocity loop's output. Returns False (and logs) on a non-finite setpoint,
+        which leaves the previous setpoint in force.
+        """
+        vel = _finite(v_enu, 3, "velocity")
+        if vel is None:
+            return False
+        ff = (0.0, 0.0, 0.0) if accel_ff is None else _finite(accel_ff, 3, "accel_ff")
+        if ff is None:
+            return False
+        for name, val in (("yaw", yaw), ("yaw_rate", yaw_rate)):
+            if val is not None and not math.isfinite(val):
+                log.warning("rejected %s %r", name, val)
+                return False
+        if not self.armed:
+            log.warning("vehicle %d: velocity setpoint rejected, not armed", self.index)
+            return False
+        c = self.control
+        c.pos_ctrl = [False, False, False]
+        c.vel_sp = list(vel)
+        c.acc_ff = list(ff)
+        c.v_up_limit = c.v_up_max
+        c.v_down_limit = c.v_down_max
+        if yaw is not None:
+            c.yaw_sp = yaw
+            c.yaw_rate_sp = 0.0 if yaw_rate is None else yaw_rate
+        else:
+            c.yaw_rate_sp = 0.0 if yaw_rate is None else yaw_rate
+        self.mode = "velocity"
+        return True
+
+    def takeoff(self, altitude: float) -> bool:
+        """Climb (at the airframe's takeoff speed) to ``altitude`` above ground, then hold.
+
+        Arms the vehicle if needed.
+        """
+        if not math.isfinite(altitude) or altitude <= 0.0:
+            log.warning("vehicle %d: takeoff altitude %r rejected", self.index, altitude)
+            return False
+        self.arm()
+        self._read()
+        alt = self.ground_z + altitude
+        self._set_position((self._pos[0], self._pos[1], alt), None)
+        self.control.v_up_limit = self.airframe.limits.takeoff_speed
+        self._takeoff_alt = alt
+        self.mode = "takeoff"
+        return True
+
+    def land(self) -> bool:
+        """Descend at the airframe's land speed holding x, y; disarm on touchdown."""
+        if not self.armed:
+            return False
+        self._read()
+        c = self.control
+        c.pos_sp = [self._pos[0], self._pos[1], self._pos[2]]
+        c.pos_ctrl = [True, True, False]
+        ls = self.airframe.limits.land_speed
+        c.vel_sp = [0.0, 0.0, -ls]
+        c.acc_ff = [0.0, 0.0, 0.0]
+        c.yaw_rate_sp = 0.0
+        c.v_down_limit = ls
+        self.mode = "land"
+        return True
+
+    # ------------------------------------------------------------ hot path
+    def _pre_step(self) -> None:
+        """Read the state, run the inner loop and the rotors, apply the wrench."""
+        c = self.client
+        body = self.body
+        pos, q = p.getBasePositionAndOrientation(body, physicsClientId=c)
+        lin, ang = p.getBaseVelocity(body, physicsClientId=c)
+        self._pos, self._quat, self._lin, self._ang = pos, q, lin, ang
+        self._steps += 1
+        if self._steps % self._est_period == 0:
+            self._sample_estimate()
+        px, py, pz = pos
+        vx, vy, vz = lin
+        R = quat_to_matrix(q[0], q[1], q[2], q[3])
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        self._landing_logic(pz, vx, vy, vz)
+        mode = self.mode
+        motors = self.motors
+        if mode == "disarmed":
+            cmd = (0.0, 0.0, 0.0, 0.0)
+        elif mode == "idle":
+            i = self.airframe.idle_rpm
+            cmd = (i, i, i, i)
+        else:
+            self.t_armed += self.dt
+            wx, wy, wz = ang
+            # body rates ω_b = Rᵀ ω_world
+            bx = r00 * wx + r10 * wy + r20 * wz
+            by = r01 * wx + r11 * wy + r21 * wz
+            bz = r02 * wx + r12 * wy + r22 * wz
+            self.control.freeze_integrators = self.landed
+            cmd = self.control.update(px, py, pz, vx, vy, vz, R, bx, by, bz)
+        height = pz - self.ground_z if (self.ground_effect and self.has_ground) else None
+        T, tx, ty, tz = motors.step(cmd[0], cmd[1], cmd[2], cmd[3], height)
+        fx, fy, fz = T * r02, T * r12, T * r22
+        if self.drag:
+            # Rotor drag (Foerster 2015): linear in the body velocity and in Σω.
+            s = motors.rpm_sum_rad
+            kxy = -self.airframe.drag_xy * s
+            kz = -self.airframe.drag_z * s
+            ux = kxy * (r00 * vx + r10 * vy + r20 * vz)
+            uy = kxy * (r01 * vx + r11 * vy + r21 * vz)
+            uz = kz * (r02 * vx + r12 * vy + r22 * vz)
+            fx += r00 * ux + r01 * uy + r02 * uz
+            fy += r10 * ux + r11 * uy + r12 * uz
+            fz += r20 * ux + r21 * uy + r22 * uz
+        # The world-frame torque R τ_b (LINK_FRAME torques are not reliable in PyBullet).
+        wtx = r00 * tx + r01 * ty + r02 * tz
+        wty = r10 * tx + r11 * ty + r12 * tz
+        wtz = r20 * tx + r21 * ty + r22 * tz
+        p.applyExternalForce(body, -1, (fx, fy, fz), pos, p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(body, -1, (wtx, wty, wtz), p.WORLD_FRAME, physicsClientId=c)
+
+    def _landing_logic(self, pz: float, vx: float, vy: float, vz: float) -> None:
+        h = pz - self.ground_z - self.rest_height
+        if self.landed:
+            if h > _AIRBORNE_HEIGHT:
+                self.landed = False
+                self._rest_time = 0.0
+            return
+        if not self.has_ground:
+            return
+        if h < _TOUCHDOWN_HEIGHT and vx * vx + vy * vy + vz * vz < _TOUCHDOWN_SPEED**2:
+            self._rest_time += self.dt
+            if self._rest_time >= _TOUCHDOWN_TIME:
+                self.landed = True
+                if self.mode == "land":
+                    self.mode = "disarmed"
+        else:
+            self._rest_time = 0.0
+        if self.mode == "takeoff" and abs(pz - self._takeoff_alt) < _TAKEOFF_DONE:
+            self.mode = "hold"
+
+    def _post_step(self, t: float) -> None:
+        self.t = t

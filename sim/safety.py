@@ -1,0 +1,112 @@
+"""Ground-truth safety: the distance from each vehicle's collision shape to every
+obstacle (``getClosestPoints``) and to the other vehicles, every step.
+
+A distance ≤ 0 (a contact) is a collision; a collision *event* is counted once
+from first contact until the bodies separate. The minimum distance is kept per
+run, per vehicle and per obstacle. Vehicle pairs are checked with Bullet only
+when their centres come within ``2·collision_radius + pair_gate`` (a float test),
+so many vehicles stay cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import pybullet as p
+
+__all__ = ["SafetyMonitor", "CollisionEvent"]
+
+
+@dataclass(frozen=True)
+class CollisionEvent:
+    t: float
+    vehicle: int
+    other: str  # obstacle id, or "vehicle:<j>"
+    distance: float
+
+
+@dataclass
+class SafetyMonitor:
+    """Filled by the world every step; read ``min_distance``, ``collisions``, ``per_obstacle``."""
+
+    world: object
+    margin: float = 5.0
+    pair_gate: float = 0.5
+    min_distance: float = math.inf
+    min_vehicle_distance: float = math.inf
+    collisions: int = 0
+    contact_steps: int = 0
+    events: list = field(default_factory=list)
+    per_obstacle: dict = field(default_factory=dict)  # obstacle id -> min distance
+    per_vehicle: list = field(default_factory=list)  # vehicle index -> min distance
+    min_time: float | None = None
+    last: dict = field(default_factory=dict)  # (vehicle, other) -> last distance
+
+    def __post_init__(self) -> None:
+        w = self.world
+        self.client = w.client
+        self._pairs = [
+            (v.index, v.body, ob.obstacle.id, ob.body) for v in w.vehicles for ob in w.obstacles
+        ]
+        self.per_obstacle = {ob.obstacle.id: math.inf for ob in w.obstacles}
+        self.per_vehicle = [math.inf] * len(w.vehicles)
+        self._in_contact: set = set()
+        self._r = w.airframe.collision_radius
+        self.active = bool(self._pairs) or len(w.vehicles) > 1
+
+    def _record(self, t: float, i: int, other: str, d: float) -> None:
+        self.last[(i, other)] = d
+        if d < self.min_distance:
+            self.min_distance = d
+            self.min_time = t
+        if d < self.per_vehicle[i]:
+            self.per_vehicle[i] = d
+        key = (i, other)
+        if d <= 0.0:
+            self.contact_steps += 1
+            if key not in self._in_contact:
+                self._in_contact.add(key)
+                self.collisions += 1
+                self.events.append(CollisionEvent(t, i, other, d))
+        elif key in self._in_contact:
+            self._in_contact.discard(key)
+
+    def update(self, t: float) -> None:
+        c = self.client
+        margin = self.margin
+        closest = p.getClosestPoints
+        for i, vb, oid, ob in self._pairs:
+            pts = closest(vb, ob, margin, physicsClientId=c)
+            if pts:
+                d = min(q[8] for q in pts)
+                if d < self.per_obstacle[oid]:
+                    self.per_obstacle[oid] = d
+                self._record(t, i, oid, d)
+        vs = self.world.vehicles
+        if len(vs) > 1:
+            gate = 2.0 * self._r + self.pair_gate
+            for a in range(len(vs)):
+                pa = vs[a]._pos
+                for b in range(a + 1, len(vs)):
+                    pb = vs[b]._pos
+                    dc = math.dist(pa, pb)
+                    if dc - 2.0 * self._r < self.min_vehicle_distance:
+                        self.min_vehicle_distance = dc - 2.0 * self._r
+                    if dc < gate:
+                        pts = closest(vs[a].body, vs[b].body, gate, physicsClientId=c)
+                        if pts:
+                            d = min(q[8] for q in pts)
+                            self._record(t, a, f"vehicle:{b}", d)
+                            self._record(t, b, f"vehicle:{a}", d)
+
+    def summary(self) -> dict:
+        return {
+            "min_distance": self.min_distance,
+            "min_distance_time": self.min_time,
+            "min_vehicle_distance": self.min_vehicle_distance,
+            "collisions": self.collisions,
+            "contact_steps": self.contact_steps,
+            "per_obstacle": dict(self.per_obstacle),
+            "per_vehicle": list(self.per_vehicle),
+        }

@@ -1,0 +1,297 @@
+"""Sensing: the estimated vehicle state, obstacle observations and an optional lidar.
+
+What telemetry reports is not the truth: :class:`StateNoise` sets the rate and
+the white noise of the estimate. Obstacles are seen two ways, each with its own
+noise, rate and dropout (:class:`ObstacleSensing`): rigid-body poses, as a
+motion-capture system gives them, and surface points with stable integer ids
+(point k of obstacle j always has the same id), as a tracked depth sensor
+would. A lidar (``rayTestBatch``, at most 16 383 rays a call) is optional.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.state import VehicleState, quat_to_rpy, rpy_to_quat
+
+__all__ = [
+    "StateNoise",
+    "ObstacleSensing",
+    "LidarConfig",
+    "PointObservation",
+    "PoseObservation",
+    "Observations",
+    "noisy_state",
+    "lidar_directions",
+    "MAX_RAYS_PER_BATCH",
+]
+
+MAX_RAYS_PER_BATCH = 16383
+
+
+def _check(name: str, value: float, lo: float = 0.0, strict: bool = False) -> None:
+    if not math.isfinite(value) or value < lo or (strict and value <= lo):
+        raise ValueError(f"{name}: must be {'>' if strict else '>='} {lo}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class StateNoise:
+    """Estimated-state rate (Hz) and white-noise standard deviations (m, m/s, rad, rad/s)."""
+
+    rate: float = 50.0
+    pos_std: float = 0.002
+    vel_std: float = 0.01
+    att_std: float = 0.002
+    gyro_std: float = 0.005
+
+    def __post_init__(self) -> None:
+        _check("rate", self.rate, strict=True)
+        for k in ("pos_std", "vel_std", "att_std", "gyro_std"):
+            _check(k, getattr(self, k))
+
+
+def noisy_state(truth: VehicleState, noise: StateNoise, rng: np.random.Generator) -> VehicleState:
+    """The truth plus independent Gaussian noise on every component."""
+    z = rng.standard_normal(12)
+    roll, pitch, yaw = truth.rpy + noise.att_std * z[6:9]
+    return VehicleState(
+        t=truth.t,
+        pos=truth.pos + noise.pos_std * z[0:3],
+        vel=truth.vel + noise.vel_std * z[3:6],
+        quat_xyzw=np.array(rpy_to_quat(roll, pitch, yaw)),
+        rpy=np.array(quat_to_rpy(*rpy_to_quat(roll, pitch, yaw))),
+        omega_body=truth.omega_body + noise.gyro_std * z[9:12],
+    )
+
+
+@dataclass(frozen=True)
+class ObstacleSensing:
+    """Obstacle observation settings for one vehicle's sensors.
+
+    poses: motion-capture rigid-body poses at ``pose_rate`` Hz, position noise
+    ``pose_pos_std`` (m) and yaw noise ``pose_yaw_std`` (rad), each message lost
+    with probability ``pose_dropout``. points: surface points with stable ids at
+    ``point_rate`` Hz, noise ``point_std`` (m), each point lost with probability
+    ``point_dropout``; ``point_range`` (m) drops points farther than this from the
+    vehicle (None: no limit).
+    """
+
+    poses: bool = True
+    pose_rate: float = 50.0
+    pose_pos_std: float = 0.0
+    pose_yaw_std: float = 0.0
+    pose_dropout: float = 0.0
+    points: bool = True
+    point_rate: float = 20.0
+    point_std: float = 0.0
+    point_dropout: float = 0.0
+    point_range: float | None = None
+
+    def __post_init__(self) -> None:
+        _check("pose_rate", self.pose_rate, strict=True)
+        _check("point_rate", self.point_rate, strict=True)
+        for k in ("pose_pos_std", "pose_yaw_std", "point_std"):
+            _check(k, getattr(self, k))
+        for k in ("pose_dropout", "point_dropout"):
+            v = getattr(self, k)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{k}: must be in [0, 1], got {v!r}")
+        if self.point_range is not None:
+            _check("point_range", self.point_range, strict=True)
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A scanning lidar on the vehicle: ``n_azimuth`` × ``n_elevation`` rays."""
+
+    n_azimuth: int = 180
+    n_elevation: int = 1
+    elevation_deg: tuple = (0.0, 0.0)  # lowest, highest beam
+    range: float = 10.0
+    rate: float = 10.0
+    std: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = self.n_azimuth * self.n_elevation
+        if self.n_azimuth < 1 or self.n_elevation < 1:
+            raise ValueError("n_azimuth, n_elevation: must be >= 1")
+        if n > 64 * MAX_RAYS_PER_BATCH:
+            raise ValueError(f"lidar: {n} rays is too many")
+        _check("range", self.range, strict=True)
+        _check("rate", self.rate, strict=True)
+        _check("std", self.std)
+
+
+def lidar_directions(cfg: LidarConfig) -> np.ndarray:
+    """Unit ray directions in the body frame, (n_azimuth·n_elevation, 3)."""
+    az = np.linspace(0.0, 2.0 * np.pi, cfg.n_azimuth, endpoint=False)
+    lo, hi = np.radians(cfg.elevation_deg)
+    el = (
+        np.array([0.5 * (lo + hi)])
+        if cfg.n_elevation == 1
+        else np.linspace(lo, hi, cfg.n_elevation)
+    )
+    A, E = np.meshgrid(az, el)
+    return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(
+        -1, 3
+    )
+
+
+@dataclass(frozen=True)
+class PointObservation:
+    """Surface points seen at time t: ids (N,) int, positions (N, 3) world, ENU."""
+
+    t: float
+    ids: np.ndarray
+    positions: np.ndarray
+
+
+@dataclass(frozen=True)
+class PoseObservation:
+    """A rigid-body pose at time t (motion capture): body index, its scenario id,
+    position (3,), quat_xyzw (4,), linear velocity (3,) and angular velocity (3,), world."""
+
+    t: float
+    body_index: int
+    obstacle_id: str
+    position: np.ndarray
+    quat_xyzw: np.ndarray
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+
+
+@dataclass
+class Observations:
+    """Everything observed since the previous call, oldest first."""
+
+    points: list = field(default_factory=list)
+    poses: list = field(default_factory=list)
+    lidar: list = field(default_factory=list)  # (t, origin (3,), hit points (K, 3))
+
+    def __bool__(self) -> bool:
+        return bool(self.points or self.poses or self.lidar)
+
+
+class VehicleSensors:
+    """One vehicle's obstacle sensors; the world calls :meth:`update` every step."""
+
+    def __init__(self, world, vehicle, cfg: ObstacleSensing, lidar: LidarConfig | None) -> None:
+        self.world = world
+        self.vehicle = vehicle
+        self.cfg = cfg
+        self.lidar = lidar
+        self.rng = np.random.default_rng([int(world.seed), 7919, vehicle.index])
+        dt = world.dt
+        self._pose_period = max(1, round(1.0 / (cfg.pose_rate * dt)))
+        self._point_period = max(1, round(1.0 / (cfg.point_rate * dt)))
+        self._lidar_period = max(1, round(1.0 / (lidar.rate * dt))) if lidar else 0
+        self._dirs = lidar_directions(lidar) if lidar else None
+        self._k = 0
+        self._buf = Observations()
+        # Stable point ids: point k of obstacle j is id base_j + k, in scenario order.
+        self.id_base = []
+        n = 0
+        for ob in world.obstacles:
+            self.id_base.append(n)
+            n += len(ob.obstacle.body_points)
+        self.n_points = n
+        has_obs = len(world.obstacles) > 0
+        self.active = (has_obs and (cfg.poses or cfg.points)) or lidar is not None
+
+    def take(self) -> Observations:
+        out, self._buf = self._buf, Observations()
+        return out
+
+    def update(self, t: float) -> None:
+        self._k += 1
+        k = self._k
+        cfg = self.cfg
+        obstacles = self.world.obstacles
+        if len(obstacles):
+            if cfg.poses and k % self._pose_period == 0:
+                self._poses(t, obstacles)
+            if cfg.points and k % self._point_period == 0:
+                self._points(t, obstacles)
+        if self.lidar is not None and k % self._lidar_period == 0:
+            self._scan(t)
+
+    def _poses(self, t: float, obstacles) -> None:
+        cfg = self.cfg
+        rng = self.rng
+        for ob in obstacles:
+            u = rng.random()
+            z = rng.standard_normal(4)
+            if u < cfg.pose_dropout:
+                continue
+            pos, _ = ob.pose(t)
+            yaw = ob.obstacle.motion.yaw(t) + cfg.pose_yaw_std * z[3]
+            vel, omega = ob.velocity(t)
+            self._buf.poses.append(
+                PoseObservation(
+                    t=t,
+                    body_index=ob.index,
+                    obstacle_id=ob.obstacle.id,
+                    position=np.asarray(pos) + cfg.pose_pos_std * z[:3],
+                    quat_xyzw=np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)]),
+                    velocity=vel,
+                    angular_velocity=omega,
+                )
+            )
+
+    def _points(self, t: float, obstacles) -> None:
+        cfg = self.cfg
+        rng = self.rng
+        ids, pts = [], []
+        for ob, base in zip(obstacles, self.id_base):
+            P, _ = ob.obstacle.sample(t)
+            if P.shape[1] == 2:
+                P = np.column_stack([P, np.full(len(P), ob.z_lift)])
+            ids.append(np.arange(base, base + len(P)))
+            pts.append(P)
+        ids = np.concatenate(ids)
+        P = np.concatenate(pts)
+        noise = rng.standard_normal(P.shape)
+        keep = rng.random(len(P)) >= cfg.point_dropout
+        if cfg.point_std > 0.0:
+            P = P + cfg.point_std * noise
+        if cfg.point_range is not None:
+            keep &= np.linalg.norm(P - np.asarray(self.vehicle._pos), axis=1) <= cfg.point_range
+        self._buf.points.append(PointObservation(t=t, ids=ids[keep], positions=P[keep]))
+
+    def _scan(self, t: float) -> None:
+        hits = lidar_scan(self.world.client, self.vehicle, self._dirs, self.lidar, self.rng)
+        self._buf.lidar.append((t, np.asarray(self.vehicle._pos, dtype=float), hits))
+
+
+def lidar_scan(client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rng) -> np.ndarray:
+    """Hit points (K, 3) in the world of rays cast from the vehicle, ``rayTestBatch``
+    in chunks of at most 16 383 rays; rays start just outside the vehicle's own shape."""
+    import pybullet as p  # noqa: PLC0415 (only the lidar needs the engine here)
+
+    from sim.state import quat_to_matrix  # noqa: PLC0415
+
+    R = np.array(quat_to_matrix(*vehicle._quat)).reshape(3, 3)
+    d = dirs_body @ R.T
+    o = np.asarray(vehicle._pos, dtype=float)
+    r0 = vehicle.airframe.collision_radius * 1.5
+    start = o + r0 * d
+    end = o + cfg.range * d
+    out = []
+    for a in range(0, len(d), MAX_RAYS_PER_BATCH):
+        res = p.rayTestBatch(
+            start[a : a + MAX_RAYS_PER_BATCH].tolist(),
+            end[a : a + MAX_RAYS_PER_BATCH].tolist(),
+            physicsClientId=client,
+        )
+        for r in res:
+            if r[0] >= 0:
+                out.append(r[3])
+    hits = np.asarray(out, dtype=float).reshape(-1, 3)
+    if cfg.std > 0.0 and len(hits):
+        u = hits - o
+        rng_ = np.linalg.norm(u, axis=1, keepdims=True)
+        hits = o + u * (1.0 + cfg.std * rng.standard_normal((len(hits), 1)) / rng_)
+    return hits

@@ -1,0 +1,257 @@
+"""The aviary: a PyBullet world with a ground plane, vehicles and obstacles.
+
+Simulated time advances only in :meth:`World.step`; a run goes as fast as the
+CPU allows, or paced to ``realtime_factor`` × wall-clock time. Physics runs at
+a fixed step (240 Hz by default) with the inner loop of every vehicle every
+step. The world frame is ENU (z up). Bullet's default linear and angular
+damping are switched off: drag is the vehicle model's. Given a seed, a run is
+deterministic bit for bit (one random generator per vehicle, spawned from it).
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+
+import numpy as np
+import pybullet as p
+
+from sim.airframes import Airframe, load_airframe
+from sim.drone import Vehicle
+from sim.obstacles import ObstacleSet
+from sim.safety import SafetyMonitor
+from sim.sensors import LidarConfig, Observations, ObstacleSensing, StateNoise, VehicleSensors
+from sim.state import rpy_to_quat
+
+__all__ = ["World"]
+
+
+class World:
+    """A simulated world with ``n_vehicles`` quadrotors of one airframe.
+
+    Vehicles start on the ground, disarmed, ``spacing`` m apart along x from the
+    scenario's start (x, y) (or the origin), unless ``positions`` (a list of
+    (x, y, z) or (x, y, z, yaw)) says where. ``airborne=True`` starts them armed
+    and holding those positions with the rotors at hover speed.
+    ``ground=False`` removes the ground plane (for scenarios that use z < 0).
+    """
+
+    def __init__(
+        self,
+        scenario=None,
+        n_vehicles: int = 1,
+        airframe: str | Airframe = "cf2x",
+        dt: float = 1.0 / 240.0,
+        seed: int = 0,
+        gui: bool = False,
+        *,
+        positions=None,
+        spacing: float = 0.5,
+        airborne: bool = False,
+        realtime_factor: float | None = None,
+        state_noise: StateNoise | None = None,
+        obstacle_sensing: ObstacleSensing | None = None,
+        lidar: LidarConfig | None = None,
+        drag: bool = True,
+        ground_effect: bool = False,
+        ground: bool = True,
+        safety_margin: float = 5.0,
+    ) -> None:
+        if n_vehicles < 1:
+            raise ValueError(f"n_vehicles: must be >= 1, got {n_vehicles}")
+        if not (math.isfinite(dt) and 0.0 < dt <= 0.05):
+            raise ValueError(f"dt: must be in (0, 0.05] s, got {dt}")
+        if realtime_factor is not None and not (realtime_factor > 0.0):
+            raise ValueError(f"realtime_factor: must be > 0, got {realtime_factor}")
+        self.scenario = _load_scenario(scenario)
+        self.airframe = airframe if isinstance(airframe, Airframe) else load_airframe(airframe)
+        self.dt = float(dt)
+        self.seed = seed
+        self.realtime_factor = realtime_factor
+        self.state_noise = state_noise or StateNoise()
+        self.obstacle_sensing = obstacle_sensing or ObstacleSensing()
+        self.lidar_config = lidar
+        self._drag = drag
+        self._ground_effect = ground_effect
+        self.t = 0.0
+        self.n_steps = 0
+        self._wall0: float | None = None
+        self._t_wall0 = 0.0
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
+        p.setTimeStep(self.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+        if gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
+        self.ground_z = 0.0 if ground else None
+        self.plane = None
+        if ground:
+            shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+            vis = p.createVisualShape(
+                p.GEOM_BOX,
+                halfExtents=[50, 50, 0.001],
+                rgbaColor=[0.85, 0.85, 0.8, 1],
+                physicsClientId=c,
+            )
+            self.plane = p.createMultiBody(0.0, shape, vis, physicsClientId=c)
+        ss = np.random.SeedSequence(seed)
+        child = ss.spawn(n_vehicles + 1)
+        self.rng = np.random.default_rng(child[-1])
+        self.vehicles: list[Vehicle] = []
+        for i, pose in enumerate(self._initial_poses(n_vehicles, positions, spacing, airborne)):
+            self.vehicles.append(self._spawn(i, pose, np.random.default_rng(child[i])))
+        if airborne:
+            for v in self.vehicles:
+                v.landed = False
+                v.arm()
+                v.motors.reset(self.airframe.hover_rpm)
+        self.obstacles = ObstacleSet(self.scenario, self.client)
+        self.obstacles.update(0.0)
+        self.safety = SafetyMonitor(self, margin=safety_margin)
+        self._sensors = [
+            VehicleSensors(self, v, self.obstacle_sensing, lidar) for v in self.vehicles
+        ]
+        self.safety.update(0.0)
+
+    # ---------------------------------------------------------------- setup
+    def _initial_poses(self, n, positions, spacing, airborne):
+        if positions is not None:
+            if len(positions) != n:
+                raise ValueError(f"positions: need {n} entries, got {len(positions)}")
+            poses = []
+            for k, q in enumerate(positions):
+                q = [float(x) for x in q]
+                if len(q) not in (3, 4) or not all(math.isfinite(x) for x in q):
+                    raise ValueError(f"positions[{k}]: need finite (x, y, z[, yaw])")
+                poses.append((q[0], q[1], q[2], q[3] if len(q) == 4 else 0.0))
+            return poses
+        x0, y0 = 0.0, 0.0
+        if self.scenario is not None:
+            x0, y0 = float(self.scenario.start[0]), float(self.scenario.start[1])
+        z = self._altitude() if airborne else None
+        return [(x0 + i * spacing, y0, z, 0.0) for i in range(n)]
+
+    def _altitude(self) -> float:
+        sc = self.scenario
+        if sc is not None and sc.dimension == 2:
+            return float(sc.altitude)
+        if sc is not None:
+            return float(sc.start[2])
+        return 1.0
+
+    def _spawn(self, index: int, pose, rng) -> Vehicle:
+        c = self.client
+        af = self.airframe
+        x, y, z, yaw = pose
+        body = p.loadURDF(
+            str(pathlib.Path(af.urdf)),
+            basePosition=[x, y, 10.0 + index],
+            baseOrientation=rpy_to_quat(0.0, 0.0, yaw),
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=c,
+        )
+        p.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        aabb_lo, _ = p.getAABB(body, -1, physicsClientId=c)
+        rest = 10.0 + index - aabb_lo[2]
+        ground = 0.0 if self.ground_z is None else self.ground_z
+        if z is None:
+            z = ground + rest
+        p.resetBasePositionAndOrientation(
+            body, [x, y, z], rpy_to_quat(0.0, 0.0, yaw), physicsClientId=c
+        )
+        v = Vehicle(
+            index,
+            af,
+            body,
+            c,
+            self.dt,
+            rest,
+            rng,
+            self.state_noise,
+            drag=self._drag,
+            ground_effect=self._ground_effect,
+            ground_z=self.ground_z,
+        )
+        v.landed = z <= ground + rest + 0.01
+        return v
+
+    # ------------------------------------------------------------- stepping
+    def step(self, n: int = 1) -> None:
+        """Advance the simulation by n physics steps (n·dt simulated seconds)."""
+        c = self.client
+        vehicles = self.vehicles
+        obstacles = self.obstacles
+        safety = self.safety
+        sensors = self._sensors
+        dt = self.dt
+        pace = self.realtime_factor
+        if pace is not None and self._wall0 is None:
+            self._wall0, self._t_wall0 = time.perf_counter(), self.t
+        stepSimulation = p.stepSimulation
+        for _ in range(n):
+            for v in vehicles:
+                v._pre_step()
+            self.n_steps += 1
+            t = self.n_steps * dt
+            if obstacles.moving:
+                obstacles.update(t)
+            stepSimulation(physicsClientId=c)
+            self.t = t
+            for v in vehicles:
+                v.t = t
+            if safety.active:
+                safety.update(t)
+            for s in sensors:
+                if s.active:
+                    s.update(t)
+            if pace is not None:
+                ahead = (t - self._t_wall0) / pace - (time.perf_counter() - self._wall0)
+                if ahead > 0.0:
+                    time.sleep(ahead)
+
+    def run(self, duration: float) -> None:
+        """Step for ``duration`` simulated seconds."""
+        self.step(max(0, round(duration / self.dt)))
+
+    def set_realtime_factor(self, factor: float | None) -> None:
+        """Pace to factor × real time (None: as fast as possible)."""
+        if factor is not None and not factor > 0.0:
+            raise ValueError("realtime_factor: must be > 0")
+        self.realtime_factor = factor
+        self._wall0 = None
+
+    # ---------------------------------------------------------- observation
+    def obstacle_observations(self, i: int) -> Observations:
+        """Observations made by vehicle i's sensors since the previous call."""
+        return self._sensors[i].take()
+
+    def close(self) -> None:
+        if self.client is not None and p.isConnected(self.client):
+            p.disconnect(self.client)
+        self.client = None
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 (interpreter shutdown)
+            pass
+
+
+def _load_scenario(scenario):
+    if scenario is None or not isinstance(scenario, (str, pathlib.Path)):
+        return scenario
+    from flightvf import scenario as scn  # noqa: PLC0415
+
+    path = pathlib.Path(scenario)
+    if path.suffix == ".toml" or path.exists():
+        return scn.load_scenario(path)
+    return scn.builtin(str(scenario))
