@@ -670,6 +670,19 @@ class MultiRobotSystem:
         self.rings = _count("rings", rings, 0)
         self.spacing = self.lam if spacing is None else _positive_finite("spacing", spacing)
         self._ring_steps = self.spacing * np.arange(1, self.rings + 1)
+        self._wall_arrays = self._walls_as_arrays()
+
+    def _walls_as_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit normals (W, m), offsets b of the shifted planes n̂·x = b (W,), samples (W, Q, m)."""
+        m = self.space.m
+        if not self.walls:
+            return np.zeros((0, m)), np.zeros(0), np.zeros((0, 0, m))
+        N = np.array([w.normal for w in self.walls])
+        offset = np.array(
+            [float(np.dot(w.normal, w.point)) + w.shift(self.lam) for w in self.walls]
+        )
+        coef = np.stack([self._offsets(m - 1) @ w.tangents() for w in self.walls])
+        return N, offset, coef
 
     # -- the sets as objects (for inspection and tests) --------------------------
     def forbidden_sets(self, t: float = 0.0) -> list:
@@ -713,23 +726,20 @@ class MultiRobotSystem:
         return pts.reshape(-1, sp.n)
 
     def wall_points(self, p) -> np.ndarray:
-        """Nearest points of every (agent, wall) set and the samples around them (N, km)."""
+        """Nearest points of every (wall, agent) set and the samples around them (N, km)."""
         sp = self.space
         if not self.walls:
             return np.zeros((0, sp.n))
         P = sp.unstack(p)
-        out = []
-        for w in self.walls:
-            nv = np.asarray(w.normal)
-            offset = float(nv @ np.asarray(w.point)) + w.shift(self.lam)
-            proj = P - ((P @ nv) - offset)[:, None] * nv  # (k, m): each agent on the set
-            coef = self._offsets(sp.m - 1) @ w.tangents()  # (Q, m)
-            local = np.concatenate([proj[:, None], proj[:, None] + coef[None]], axis=1)
-            base = np.broadcast_to(P, (sp.k, local.shape[1], sp.k, sp.m)).copy()
-            idx = np.arange(sp.k)
-            base[idx, :, idx, :] = local
-            out.append(base.reshape(-1, sp.n))
-        return np.concatenate(out, axis=0)
+        N, offset, coef = self._wall_arrays
+        # Every agent projected on every (shifted) wall plane: (W, k, m).
+        proj = P[None] - ((P @ N.T).T - offset[:, None])[:, :, None] * N[:, None, :]
+        local = np.concatenate([proj[:, :, None], proj[:, :, None] + coef[:, None]], axis=2)
+        W, k, Q1 = local.shape[:3]
+        base = np.broadcast_to(P, (W, k, Q1, k, sp.m)).copy()
+        idx = np.arange(k)
+        base[:, idx, :, idx, :] = local.transpose(1, 0, 2, 3)
+        return base.reshape(-1, sp.n)
 
     def obstacle_points(self, p, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Lifted obstacle points and their velocities (N, km)."""
