@@ -65,6 +65,7 @@ def _describe(sample: RunSample) -> dict:
         "max_obstacle_speed": sample.labels["max_obstacle_speed"],
         "speed_ratio": sample.labels["speed_ratio"],
         "assumption3_declared": sample.labels["assumption3_declared"],
+        "speed_limit": sample.labels["speed_limit"],
     }
 
 
@@ -121,9 +122,67 @@ def fly_kinematic(sample: RunSample, *, return_result: bool = False):
     if sample.noisy:
         _, sensor_rng = run_streams(sample.seed, sample.index)
         source = NoisySensor(scenario.obstacles, scenario.dimension, sensor_rng, sample.sensor)
-    result = run_kinematic(scenario, method=sample.method, dt=sample.dt, obstacle_source=source)
+    v_max = sample.labels["speed_limit"]
+    if math.isfinite(v_max):
+        result = fly_speed_limited(scenario, sample.method, sample.dt, source, v_max)
+    else:
+        result = run_kinematic(scenario, method=sample.method, dt=sample.dt, obstacle_source=source)
     row = kinematic_metrics(scenario, result)
     return (row, result) if return_result else row
+
+
+def fly_speed_limited(scenario, method: str, dt: float, source, v_max: float):
+    """ṗ = sat_{v_max}(F(p, t)): the single integrator with an actuator speed limit.
+
+    Integrated with the runner's ``integrate`` (RK4); the field terms are then
+    evaluated once more at every logged state for the runner's ``compute_metrics``.
+    Within Assumptions 1-3 ‖F‖ ≤ v_r, so the limit only bites beyond them, where
+    the field (η = 0, Ψ^h = Ψ_T^h) asks for more than v_r to escape a fast obstacle.
+    """
+    from types import SimpleNamespace
+
+    from flightvf.runner import compute_metrics, integrate
+    from flightvf.safe_field import METHODS
+
+    field_fn = METHODS[method]
+    curve, params, reverse = scenario.curve, scenario.params, scenario.reverse
+    if source is None:
+
+        def source(t, q):
+            return scenario.sample_obstacles(t)
+
+    def f(t: float, q: np.ndarray) -> np.ndarray:
+        pts, vel = source(t, q)
+        return _saturate(field_fn(q, t, curve, pts, vel, params, reverse=reverse), v_max)
+
+    ts, P = integrate(f, scenario.start, 0.0, scenario.duration, dt)
+    K = len(ts)
+    series = {k: np.full(K, np.nan) for k in ("B", "Theta", "dD_h_dt", "D_O", "curve_distance")}
+    series["witness_obstacle"] = np.full(P.shape, np.nan)
+    Fs = np.empty_like(P)
+    true_d = np.empty(K)
+    s_prev = None
+    for k in range(K):
+        pts, vel = source(ts[k], P[k])
+        ft = field_fn(
+            P[k], ts[k], curve, pts, vel, params, reverse=reverse, s_prev=s_prev, terms=True
+        )
+        s_prev = ft.s_star
+        Fs[k] = _saturate(np.asarray(ft.F, dtype=float), v_max)
+        for name in series:
+            v = getattr(ft, name, None)
+            if v is not None:
+                series[name][k] = v
+        true_d[k] = scenario.true_distance(P[k], ts[k])
+    metrics = compute_metrics(
+        ts, P, Fs, true_d, series["B"], series["curve_distance"], params.lam, D_O=series["D_O"]
+    )
+    return SimpleNamespace(t=ts, p=P, F=Fs, series=series, metrics=metrics)
+
+
+def _saturate(F: np.ndarray, v_max: float) -> np.ndarray:
+    norm = float(np.sqrt(F @ F))
+    return F * (v_max / norm) if norm > v_max else F
 
 
 def kinematic_metrics(scenario, result) -> dict:
@@ -138,6 +197,7 @@ def kinematic_metrics(scenario, result) -> dict:
         "path_error": float(m["path_error_last10s"]),
         "max_dFdt": float(m["max_dFdt"]),
         "steps": int(len(result.t)),
+        "max_speed": float(np.sqrt((np.asarray(result.F) ** 2).sum(axis=1)).max()),
     }
     row["psi_T_max"] = psi_T_max(result.p, result.series)
     row["assumption3_measured"] = "broken" if row["psi_T_max"] > v_r else "held"

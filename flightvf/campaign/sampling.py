@@ -211,12 +211,14 @@ def sample_run(spec: CampaignSpec, index: int) -> RunSample:
 
     sensor = {k: float(d["sensor"][k].sample(rng)) for k in ("noise", "velocity_noise", "dropout")}
     sensor["rate"] = float(d["sensor"]["rate"].sample(rng))
+    max_speed = float(d["robot"]["max_speed"].sample(rng)) * v_r
     speed = peak_obstacle_speed(probe.obstacles, duration)
     labels = {
         "declared_beyond": beyond,
         "max_obstacle_speed": speed,
         "speed_ratio": speed / v_r,
         "assumption3_declared": "beyond" if speed > v_r * (1.0 + 1e-9) else "within",
+        "speed_limit": max_speed if max_speed > 0.0 else math.inf,
     }
     return RunSample(
         index=int(index),
@@ -277,7 +279,8 @@ def scenario_text(sample: RunSample, replay: str | None = None) -> str:
         f"fingerprint {sample.fingerprint}).",
         f"# Mode {sample.mode}, dt {sample.dt}; sensor noise {sample.sensor['noise']} m, "
         f"velocity noise {sample.sensor['velocity_noise']} m/s, dropout "
-        f"{sample.sensor['dropout']}, rate {sample.sensor['rate']} Hz.",
+        f"{sample.sensor['dropout']}, rate {sample.sensor['rate']} Hz; speed limit "
+        f"{sample.labels['speed_limit']} m/s.",
         f"# Peak obstacle speed {sample.labels['max_obstacle_speed']:.4f} m/s "
         f"(Assumption 3 {sample.labels['assumption3_declared']}).",
     ]

@@ -203,6 +203,11 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "k_B": (10.0, {"minimum": 0.0, "strict_minimum": True}),
         "h": (0.2, {"minimum": 0.0, "strict_minimum": True}),
     },
+    "robot": {
+        # Actuator limit ‖ṗ‖ ≤ max_speed·v_r; 0 = the unlimited single integrator (1).
+        # Within Assumptions 1-3 ‖F‖ ≤ v_r, so a limit ≥ 1 only binds beyond them.
+        "max_speed": (0.0, {"minimum": 0.0}),
+    },
     "start": {
         "distance": ([0.0, 0.5], {"minimum": 0.0}),
         "clearance": (0.3, {"minimum": 0.0}),

@@ -58,9 +58,20 @@ COLUMNS = [
     "time_below_lambda",
     "path_error",
     "max_dFdt",
+    "max_speed",
+    "speed_limit",
     "steps",
     "wall_time",
 ]
+TEXT_COLUMNS = (
+    "status",
+    "error",
+    "mode",
+    "method",
+    "curve_kind",
+    "assumption3_declared",
+    "assumption3_measured",
+)
 # Columns that legitimately differ between two executions of the same run.
 NONDETERMINISTIC = ("wall_time",)
 
@@ -176,7 +187,8 @@ def load_results(directory: str | os.PathLike):
     d = pathlib.Path(directory)
     csv_path = d / "results.csv"
     if csv_path.exists():
-        df = pd.read_csv(csv_path, keep_default_na=False, na_values=["nan", ""])
+        text_cols = {c: str for c in TEXT_COLUMNS}
+        df = pd.read_csv(csv_path, keep_default_na=False, na_values=["nan", ""], dtype=text_cols)
     elif (d / "results.parquet").exists():
         df = pd.read_parquet(d / "results.parquet")
     else:
@@ -184,5 +196,7 @@ def load_results(directory: str | os.PathLike):
     for col in ("lambda_violation", "collision", "left_safe_set", "assumption_broken"):
         if col in df and df[col].dtype == object:
             df[col] = df[col].map({"True": True, "False": False, True: True, False: False})
-    df["error"] = df["error"].fillna("").astype(str)
+    for col in TEXT_COLUMNS:
+        if col in df:
+            df[col] = df[col].fillna("").astype(str)
     return df.drop_duplicates("index").sort_values("index").reset_index(drop=True)

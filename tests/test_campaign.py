@@ -1,0 +1,216 @@
+"""Campaigns: determinism across orders and backends, replay from a scenario file,
+resume after an interruption, and a deliberately unsafe family that must show up."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from flightvf.campaign.backends import run_local, run_serial
+from flightvf.campaign.cli import main, run_campaign
+from flightvf.campaign.execute import execute_run, fly_kinematic
+from flightvf.campaign.report import summarize
+from flightvf.campaign.sampling import sample_run, write_scenario
+from flightvf.campaign.spec import load_campaign, parse_campaign
+from flightvf.campaign.store import COLUMNS, NONDETERMINISTIC, ResultStore, load_results
+
+TINY = load_campaign("tiny").with_overrides(runs=6)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return (math.isnan(a) and math.isnan(b)) or a == b
+    return a == b
+
+
+def assert_rows_equal(rows_a, rows_b):
+    a = {r["index"]: r for r in rows_a}
+    b = {r["index"]: r for r in rows_b}
+    assert a.keys() == b.keys()
+    for i in a:
+        for k in a[i]:
+            if k in NONDETERMINISTIC:
+                continue
+            assert _same(a[i][k], b[i][k]), (i, k, a[i][k], b[i][k])
+
+
+@pytest.fixture(scope="module")
+def serial_rows():
+    rows = list(run_serial(TINY, range(TINY.runs)))
+    assert all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    return rows
+
+
+def test_run_is_a_function_of_seed_and_index_only():
+    alone = sample_run(TINY, 4)
+    for i in (5, 0, 3):
+        sample_run(TINY, i)
+    assert sample_run(TINY, 4) == alone
+    # Another seed draws another run; a larger run count does not change run 4.
+    assert sample_run(TINY.with_overrides(seed=TINY.seed + 1), 4).scenario != alone.scenario
+    assert sample_run(TINY.with_overrides(runs=1000), 4) == alone
+
+
+def test_local_pool_matches_serial_in_any_order(serial_rows):
+    order = [5, 2, 0, 4, 1, 3]
+    pooled = list(run_local(TINY, order, workers=2))
+    assert sorted(r["index"] for r in pooled) == list(range(TINY.runs))
+    assert_rows_equal(pooled, serial_rows)
+    # Each row has every stored column (nothing silently missing).
+    assert set(COLUMNS) <= set(pooled[0])
+
+
+def test_exported_scenario_replays_the_same_run(tmp_path, serial_rows):
+    from flightvf.runner import run_kinematic
+    from flightvf.scenario import load_scenario
+
+    sample = sample_run(TINY, 3)
+    path = tmp_path / "run-3.toml"
+    write_scenario(sample, path)
+    scenario = load_scenario(path)
+    result = run_kinematic(scenario, method=sample.method, dt=sample.dt)
+    row = serial_rows[3]
+    assert result.metrics["min_true_distance"] == row["min_true_distance"]
+    assert result.metrics["min_B"] == row["min_B"]
+    assert np.array_equal(result.p[0], np.asarray(sample.scenario["start"]))
+    # The CLI replays it alone and finds the stored row again.
+    assert main(["export", "tiny", "--index", "3", "-o", str(tmp_path / "cli.toml")]) == 0
+    assert (tmp_path / "cli.toml").read_text().split("\n\n", 1)[1] == path.read_text().split(
+        "\n\n", 1
+    )[1]
+
+
+def test_store_resumes_without_redoing_runs(tmp_path, serial_rows):
+    out = tmp_path / "c"
+    with ResultStore(out, TINY) as store:
+        store.append(serial_rows[:2])
+    # A torn last line (killed mid-write) is cut off and that run done again.
+    with open(out / "results.csv", "a") as fh:
+        fh.write("2,ok,,kinematic,sa")
+    store = ResultStore(out, TINY)
+    assert store.done == {0, 1}
+    assert store.pending(TINY.runs) == [2, 3, 4, 5]
+    s = run_campaign(TINY, out, backend="serial", progress=False, report=False)
+    assert s["new_runs"] == 4 and s["runs"] == TINY.runs
+    df = load_results(out)
+    assert list(df["index"]) == list(range(TINY.runs))
+    for r in serial_rows:
+        stored = df[df["index"] == r["index"]].iloc[0]
+        for k in ("min_true_distance", "min_B", "margin", "psi_T_max", "path_error"):
+            assert stored[k] == r[k]
+    # Nothing left: running again does no work. Another campaign in the same place is refused.
+    assert run_campaign(TINY, out, backend="serial", progress=False, report=False)["new_runs"] == 0
+    from flightvf.campaign.store import StoreError
+
+    with pytest.raises(StoreError, match="another campaign"):
+        ResultStore(out, TINY.with_overrides(seed=99))
+
+
+def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
+    """A real interruption (SIGINT to the `campaign` process) keeps the stored runs."""
+    out = tmp_path / "int"
+    spec_file = tmp_path / "tiny.toml"
+    spec_file.write_text(TINY.with_overrides(runs=40).to_toml())
+    cmd = [
+        sys.executable,
+        "-m",
+        "flightvf.campaign.cli",
+        "run",
+        str(spec_file),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        csv = out / "results.csv"
+        while time.monotonic() < deadline:
+            if csv.exists() and csv.read_text().count("\n") >= 4:  # header + 3 rows
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    done = len(load_results(out))
+    assert 3 <= done < 40
+    spec40 = load_campaign(spec_file)
+    s = run_campaign(spec40, out, backend="serial", progress=False, report=False)
+    assert s["new_runs"] == 40 - done and s["runs"] == 40
+    df = load_results(out)
+    for r in serial_rows:  # the first runs agree with an uninterrupted run
+        assert df[df["index"] == r["index"]].iloc[0]["min_true_distance"] == r["min_true_distance"]
+
+
+def test_noisy_sensor_is_deterministic_and_changes_what_the_field_sees():
+    noisy = parse_campaign(
+        dict(TINY.raw, runs=2, sensor={"noise": 0.02, "velocity_noise": 0.05, "dropout": 0.3})
+    )
+    a = [execute_run(noisy, i) for i in range(2)]
+    b = [execute_run(noisy, i) for i in reversed(range(2))]
+    assert_rows_equal(a, b)
+    # The scenario draw does not depend on the sensor model...
+    assert sample_run(noisy, 1).scenario == sample_run(TINY, 1).scenario
+    # ...but the flight does.
+    clean = execute_run(TINY, 1)
+    assert a[1]["status"] == "ok" and a[1]["min_B"] != clean["min_B"]
+    row, result = fly_kinematic(sample_run(noisy, 1), return_result=True)
+    assert row["min_B"] == a[1]["min_B"]
+
+
+def test_unsafe_family_is_detected_and_reported_apart(tmp_path):
+    spec = load_campaign("unsafe-fast-obstacles").with_overrides(runs=16)
+    out = tmp_path / "unsafe"
+    s = run_campaign(spec, out, workers=2, progress=False)
+    df = load_results(out)
+    assert s["errors"] == 0 and s["completed"] == 16
+    fast = df[df["assumption3_declared"] == "beyond"]
+    assert len(fast) >= 3 and (fast["speed_ratio"] > 1.0).all()
+    # Obstacles outrunning a speed-limited robot do get through, and it is counted ...
+    assert s["broke"]["lambda_violations"] >= 1
+    assert s["broke"]["lambda_violations"] == int(
+        df[df["assumption_broken"]]["lambda_violation"].sum()
+    )
+    assert s["broke"]["upper95"] > s["broke"]["lambda_violations"] / s["broke"]["runs"]
+    # ... while the runs that kept Assumption 3 keep λ (Theorem 1).
+    assert s["kept"]["runs"] >= 3 and s["kept"]["lambda_violations"] == 0
+    report = (out / "report.md").read_text()
+    assert "## Worst" in report and "broke Assumption 3" in report
+    worst = df[df["assumption_broken"]].sort_values("margin").iloc[0]
+    assert f"--index {int(worst['index'])}" in report
+    assert (out / "worst" / f"run-{int(worst['index'])}.toml").exists()
+    assert (out / "margins.png").stat().st_size > 1000
+    assert summarize(df)["broke"]["collisions"] == int(df["collision"].sum())
+
+
+def test_cli_validate_and_bad_file(tmp_path, capsys):
+    assert main(["validate", "tiny", "--draw", "2"]) == 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[obstacles]\nspeed = [2.0, 1.0]\n')
+    assert main(["validate", str(bad)]) == 2
+    assert "obstacles.speed" in capsys.readouterr().err
+
+
+def test_ray_backend_matches_local_pool(serial_rows):
+    ray = pytest.importorskip("ray")
+    from flightvf.campaign.backends import run_ray
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        rows = list(run_ray(TINY, [3, 1, 5, 0, 2, 4], address=None, chunk=2))
+    finally:
+        ray.shutdown()
+    assert_rows_equal(rows, serial_rows)

@@ -1,0 +1,107 @@
+"""Campaign files: validation names the field; distributions stay in their ranges."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flightvf.campaign.report import clopper_pearson_upper
+from flightvf.campaign.spec import (
+    EXAMPLES,
+    CampaignError,
+    Dist,
+    load_campaign,
+    parse_campaign,
+    parse_dist,
+)
+
+
+def test_shipped_examples_validate():
+    names = sorted(p.stem for p in EXAMPLES.glob("*.toml"))
+    assert {"paper-family", "tiny", "unsafe-fast-obstacles"} <= set(names)
+    for name in names:
+        spec = load_campaign(name)
+        assert spec.runs >= 1 and spec.name
+
+
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"runs": 0}, "runs"),
+        ({"seed": -1}, "seed"),
+        ({"mode": "hover"}, "mode"),
+        ({"dt": 0.5}, "dt"),
+        ({"dimension": 4}, "dimension"),
+        ({"params": {"h": [0.3, 0.1]}}, "params.h"),
+        ({"params": {"h": -0.1}}, "params.h"),
+        ({"params": {"k_B": {"log": [0.0, 1.0]}}}, "params.k_B.log[0]"),
+        ({"curve": {"height": {"log": [0.0, 1.0]}}}, "curve.height.log"),
+        ({"curve": {"height": {"log": [2.0, 1.0]}}}, "curve.height.log"),
+        ({"params": {"B_in": 0.2, "B_in0": 0.1}}, "params.B_in0"),
+        ({"params": {"gain": 1.0}}, "params.gain"),
+        ({"obstacles": {"shape": "teapot"}}, "obstacles.shape"),
+        ({"obstacles": {"shape": {"choices": ["box", "cone"]}}}, "obstacles.shape.choices[1]"),
+        ({"obstacles": {"count": 1.5}}, "obstacles.count"),
+        ({"obstacles": {"beyond_speed": [0.5, 2.0]}}, "obstacles.beyond_speed[0]"),
+        ({"sensor": {"dropout": 1.5}}, "sensor.dropout"),
+        ({"curve": {"kind": "spiral"}}, "curve.kind"),
+        ({"curve": "circle"}, "curve"),
+        ({"agents": 3}, "agents"),
+        ({"speling": 1}, "speling"),
+    ],
+)
+def test_bad_fields_are_named(data, field):
+    with pytest.raises(CampaignError) as exc:
+        parse_campaign(data)
+    assert exc.value.field == field
+    assert str(exc.value).startswith(field + ":")
+
+
+def test_bad_toml_file_is_reported(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("runs = = 3\n")
+    with pytest.raises(CampaignError, match="not valid TOML"):
+        load_campaign(path)
+
+
+def test_distributions_stay_in_range_and_consume_one_draw():
+    rng = np.random.default_rng(0)
+    uni = parse_dist([0.5, 2.0], "x")
+    log = parse_dist({"log": [1.0, 100.0]}, "x")
+    ints = parse_dist([1, 3], "x", integer=True)
+    cho = parse_dist({"choices": ["a", "b", "c"]}, "x", allowed=("a", "b", "c"))
+    u = [uni.sample(rng) for _ in range(2000)]
+    g = [log.sample(rng) for _ in range(2000)]
+    k = [ints.sample(rng) for _ in range(2000)]
+    c = [cho.sample(rng) for _ in range(2000)]
+    assert 0.5 <= min(u) and max(u) <= 2.0
+    assert 1.0 <= min(g) and max(g) <= 100.0
+    # log-uniform: about half of the draws below the geometric mean 10.
+    assert 0.45 < np.mean(np.array(g) < 10.0) < 0.55
+    assert set(k) == {1, 2, 3} and set(c) == {"a", "b", "c"}
+    # Every distribution, fixed ones included, uses exactly one draw (stable streams).
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    Dist("fixed", (1.0,)).sample(a)
+    b.random()
+    assert a.random() == b.random()
+
+
+def test_fingerprint_ignores_run_count_not_seed():
+    base = load_campaign("tiny")
+    assert base.with_overrides(runs=500).fingerprint() == base.fingerprint()
+    assert base.with_overrides(seed=base.seed + 1).fingerprint() != base.fingerprint()
+
+
+def test_clopper_pearson_upper_bound():
+    from scipy.stats import binomtest
+
+    # k = 0: 1 - alpha^(1/n) (the "rule of three" ~ 3/n).
+    assert clopper_pearson_upper(0, 1000) == pytest.approx(1 - 0.05 ** (1 / 1000), rel=1e-9)
+    assert clopper_pearson_upper(0, 1000) == pytest.approx(3 / 1000, rel=0.01)
+    for k, n in [(1, 20), (7, 100), (50, 60)]:
+        # The two-sided 90 % exact interval's upper end is the one-sided 95 % bound.
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.90, method="exact")
+        assert clopper_pearson_upper(k, n) == pytest.approx(ci.high, rel=1e-9)
+        assert clopper_pearson_upper(k, n) > k / n
+    assert clopper_pearson_upper(5, 5) == 1.0
+    assert math.isclose(clopper_pearson_upper(0, 1), 0.95)
