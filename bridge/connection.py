@@ -128,6 +128,7 @@ class VehicleClock:
         if self.t_last is not None and t_vehicle < self.t_last - 1.0:
             self._samples.clear()
             self.rate = 1.0
+            self.t_last = None
         if self.t_last is not None and t_vehicle < self.t_last:
             return  # late duplicate / reordered packet: keep the newest
         self._samples.append((wall, t_vehicle))

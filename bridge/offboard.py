@@ -107,8 +107,10 @@ class Offboard:
         self.last_error: str | None = None
 
     def send(self, sp: Setpoint, t_vehicle: float) -> Setpoint:
-        """Send ``sp`` (speed-limited); a NaN/inf one becomes zero velocity. Returns what went out."""
+        """Send ``sp`` (speed-limited); NaN/inf becomes zero velocity. Returns what went out."""
         try:
+            if not np.all(np.isfinite(np.asarray(sp.velocity, dtype=float))):
+                raise SetpointError(f"non-finite velocity {sp.velocity!r}")
             sp = Setpoint(
                 clamp_norm(np.asarray(sp.velocity, float), self.max_speed), sp.yaw, sp.accel
             )

@@ -1,0 +1,330 @@
+"""Commander parts without a simulator: the tick computation, setpoints, clock, link, obstacles."""
+
+from __future__ import annotations
+
+import math
+import socket
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from bridge.connection import (
+    ARDUPILOT,
+    PX4,
+    Link,
+    LinkError,
+    VehicleClock,
+    flavour_from_heartbeat,
+    mavlink,
+    mavutil,
+    signing_key,
+    wait_heartbeat,
+)
+from bridge.controller import FieldController, JointFieldController
+from bridge.mission import loads_mission
+from bridge.obstacles import MavlinkObstacles
+from bridge.offboard import (
+    TYPE_MASK_VELOCITY_YAW,
+    TYPE_MASK_VELOCITY_YAW_ACCEL,
+    Offboard,
+    Setpoint,
+    SetpointError,
+    encode_setpoint,
+)
+from flightvf.frames import ned_to_enu, yaw_ned_to_enu
+from flightvf.safe_field import safe_field
+
+
+def _mission(text: str):
+    return loads_mission(textwrap.dedent(text).lstrip(), "m.toml")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---- the tick --------------------------------------------------------------------------
+
+
+def test_tick_velocity_is_the_field_in_3d():
+    m = _mission('scenario = "paper-3d-dynamic"\nmax_speed = 5.0\n')
+    ctl = FieldController(m)
+    pts, vel = m.scenario.sample_obstacles(3.0)
+    p = np.array([0.6, 0.1, 1.0])
+    out = ctl.compute(3.0, p, pts, vel)
+    F = safe_field(p, 3.0, m.curve, pts, vel, m.params)
+    assert out.error is None
+    np.testing.assert_allclose(out.velocity, F, atol=1e-9)
+    assert np.linalg.norm(out.velocity) <= m.params.v_r + 1e-9  # a blend of two v_r fields
+    far = ctl.compute(3.0, np.array([-1.0, 0.0, 1.0]), pts, vel)  # Θ = 1 here: F = Φ
+    assert np.linalg.norm(far.velocity) == pytest.approx(m.params.v_r, rel=1e-6)
+
+
+def test_tick_2d_holds_altitude_and_clamps_speed():
+    m = _mission('scenario = "paper-2d-dynamic"\naltitude = 1.2\nmax_speed = 0.8\n')
+    ctl = FieldController(m)
+    pts, vel = m.scenario.sample_obstacles(0.0)
+    low = ctl.compute(0.0, np.array([2.2, -0.3, 0.7]), pts, vel)
+    high = ctl.compute(0.0, np.array([2.2, -0.3, 1.7]), pts, vel)
+    assert low.velocity[2] > 0 > high.velocity[2]
+    assert np.linalg.norm(low.velocity) <= 0.8 + 1e-12
+    assert np.linalg.norm(low.F) == pytest.approx(m.params.v_r, rel=1e-6)
+
+
+def test_acceleration_feed_forward_is_dF_dt_along_the_flow():
+    m = _mission('scenario = "paper-3d-dynamic"\naccel_feedforward = true\nmax_speed = 5.0\n')
+    ctl = FieldController(m)
+    t, p = 2.0, np.array([1.2, 0.5, 1.1])
+    pts, vel = m.scenario.sample_obstacles(t)
+    out = ctl.compute(t, p, pts, vel)
+    assert out.accel is not None and np.all(np.isfinite(out.accel))
+    # Against the flow itself: F at p(τ), t+τ, with the true moving obstacle, small τ.
+    tau = 1e-3
+    F0 = safe_field(p, t, m.curve, pts, vel, m.params)
+    p1 = p + tau * F0
+    pts1, vel1 = m.scenario.sample_obstacles(t + tau)
+    F1 = safe_field(p1, t + tau, m.curve, pts1, vel1, m.params)
+    fd = (F1 - F0) / tau
+    assert np.linalg.norm(fd) > 0.05  # a point where the flow really turns
+    assert np.linalg.norm(out.accel - fd) <= 0.05 + 0.1 * np.linalg.norm(fd)
+
+
+def test_field_error_becomes_an_error_not_a_nan():
+    m = _mission('scenario = "paper-3d-dynamic"\n')
+    ctl = FieldController(m)
+    pts = np.array([[np.nan, 0.0, 1.0]])
+    out = ctl.compute(0.0, np.array([0.0, 0.0, 1.0]), pts, np.zeros((1, 3)))
+    if out.error is None:  # the math may also refuse silently with a finite answer
+        assert np.all(np.isfinite(out.velocity))
+    else:
+        assert out.velocity is None and out.error
+
+
+def test_geofence_cuts_outward_components():
+    m = _mission(
+        'scenario = "paper-3d-dynamic"\nmax_speed = 5.0\n'
+        "[geofence]\nmin = [-1, -1, 0.5]\nmax = [0.8, 1, 2]\n"
+    )
+    ctl = FieldController(m)
+    none = (np.zeros((0, 3)), np.zeros((0, 3)))
+    p = np.array([0.9, 0.0, 1.5])  # beyond the +x face; the curve (r = 1) pulls further out
+    F = safe_field(p, 0.0, m.curve, *none, m.params)
+    out = ctl.compute(0.0, p, *none)
+    assert F[0] > 0.0 and out.velocity[0] == 0.0 and out.velocity[1] == pytest.approx(F[1])
+    p_out = np.array([0.0, 0.0, 2.5])  # above the fence: the field points down, which is kept
+    F_out = safe_field(p_out, 0.0, m.curve, *none, m.params)
+    assert F_out[2] < 0 and ctl.compute(0.0, p_out, *none).velocity[2] == pytest.approx(F_out[2])
+    inside = ctl.compute(0.0, np.array([0.0, 0.9, 1.0]), np.zeros((0, 3)), np.zeros((0, 3)))
+    F = safe_field(np.array([0.0, 0.9, 1.0]), 0.0, m.curve, np.zeros((0, 3)), None, m.params)
+    np.testing.assert_allclose(inside.velocity, F)
+
+
+def test_joint_field_keeps_two_vehicles_apart():
+    m = _mission(
+        """
+        scenario = "paper-2d-static"
+        max_speed = 5.0
+        [curve]
+        kind = "circle"
+        radius = 1.0
+        [obstacles]
+        source = "none"
+        [multirobot]
+        separation = 0.3
+        [[vehicles]]
+        system_id = 1
+        connect = "udpin:127.0.0.1:1"
+        [[vehicles]]
+        system_id = 2
+        connect = "udpin:127.0.0.1:2"
+        reverse = true
+        phase = 3.14159
+        """
+    )
+    ctl = JointFieldController(m)
+    P = np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]])
+    dt = 0.02
+    min_sep = math.inf
+    for k in range(400):
+        outs = ctl.compute(k * dt, P, np.zeros((0, 2)), np.zeros((0, 2)))
+        assert all(o.error is None for o in outs)
+        V = np.array([o.velocity for o in outs])
+        P = P + dt * V
+        min_sep = min(min_sep, float(np.linalg.norm(P[0, :2] - P[1, :2])))
+    assert min_sep >= 0.3
+    assert ctl.laps.travel != 0.0
+
+
+# ---- setpoints -------------------------------------------------------------------------
+
+
+def _decode(msg):
+    mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
+    buf = msg.pack(mav)
+    rx = mavlink.MAVLink(None)
+    return rx.parse_char(buf)
+
+
+def test_setpoint_encoding_frames_and_type_mask():
+    link = type("L", (), {"mav": mavlink.MAVLink(None)})()
+    sp = Setpoint(np.array([1.0, 2.0, -0.5]), yaw=0.3)
+    out = _decode(encode_setpoint(link, 1, 1, 1234, sp))
+    assert out.type_mask == TYPE_MASK_VELOCITY_YAW == 2503
+    assert out.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    np.testing.assert_allclose(ned_to_enu(np.array([out.vx, out.vy, out.vz])), sp.velocity, 1e-6)
+    assert yaw_ned_to_enu(out.yaw) == pytest.approx(0.3, abs=1e-6)
+    vals = [out.x, out.y, out.z, out.afx, out.afy, out.afz, out.yaw_rate]
+    assert all(math.isfinite(v) for v in vals)
+    sp2 = Setpoint(np.zeros(3), 0.0, accel=np.array([0.0, 0.0, 1.0]))
+    out2 = _decode(encode_setpoint(link, 1, 1, 0, sp2))
+    assert out2.type_mask == TYPE_MASK_VELOCITY_YAW_ACCEL and out2.afz == pytest.approx(-1.0)
+    with pytest.raises(SetpointError):
+        encode_setpoint(link, 1, 1, 0, Setpoint(np.array([np.nan, 0, 0]), 0.0))
+
+
+def test_offboard_never_sends_nan():
+    port = _free_port()
+    rx = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+    link = Link(f"udpout:127.0.0.1:{port}")
+    try:
+        ob = Offboard(link, 1, 1, max_speed=2.0)
+        ob.send(Setpoint(np.array([np.inf, 0.0, 0.0]), 0.5), 1.0)
+        ob.send(Setpoint(np.array([10.0, 0.0, 0.0]), 0.5), 1.02)
+        got = []
+        deadline = time.monotonic() + 3.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            m = rx.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", blocking=True, timeout=0.2)
+            if m is not None:
+                got.append(m)
+        assert len(got) == 2 and ob.rejected == 1
+        v0 = np.array([got[0].vx, got[0].vy, got[0].vz])
+        v1 = np.array([got[1].vx, got[1].vy, got[1].vz])
+        assert np.all(v0 == 0.0) and np.linalg.norm(v1) == pytest.approx(2.0, rel=1e-6)
+    finally:
+        link.close()
+        rx.close()
+
+
+# ---- clock, flavour, signing, link -----------------------------------------------------
+
+
+def test_vehicle_clock_follows_a_fast_simulator_and_resets():
+    c = VehicleClock()
+    for k in range(30):
+        c.observe(5.0 + 0.5 * k, wall=100.0 + 0.1 * k)  # 5x real time
+    assert c.rate == pytest.approx(5.0, rel=1e-6)
+    assert c.now(wall=100.0 + 2.9 + 0.2) == pytest.approx(5.0 + 14.5 + 1.0)
+    c.observe(0.1, wall=104.0)  # simulator restarted
+    assert c.rate == 1.0 and c.now(wall=104.0) == pytest.approx(0.1)
+
+
+def test_flavour_from_heartbeat():
+    assert flavour_from_heartbeat(mavlink.MAV_AUTOPILOT_PX4) == PX4
+    assert flavour_from_heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) == ARDUPILOT
+    with pytest.raises(LinkError, match="--autopilot"):
+        flavour_from_heartbeat(mavlink.MAV_AUTOPILOT_GENERIC)
+
+
+def test_signing_key_forms():
+    hexkey = "ab" * 32
+    assert signing_key(hexkey) == bytes.fromhex(hexkey)
+    k = signing_key("correct horse")
+    assert len(k) == 32 and k == signing_key("correct horse") != signing_key("other")
+    with pytest.raises(ValueError):
+        signing_key("  ")
+
+
+def _fake_vehicle(port: int, key: bytes | None):
+    v = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=1, source_component=1, dialect="ardupilotmega"
+    )
+    if key is not None:
+        v.setup_signing(key, sign_outgoing=True)
+    return v
+
+
+def _beat(v):
+    v.mav.heartbeat_send(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 6 << 16, mavlink.MAV_STATE_STANDBY
+    )
+
+
+def test_heartbeat_wait_signing_and_tlog(tmp_path):
+    key = signing_key("secret")
+    port = _free_port()
+    tlog = tmp_path / "v.tlog"
+    link = Link(f"udpin:127.0.0.1:{port}", key=key, tlog_path=str(tlog))
+    veh = _fake_vehicle(port, key)
+    try:
+        _beat(veh)
+        ident = wait_heartbeat(link, 5.0, keepalive=lambda: _beat(veh))
+        assert ident.system_id == 1 and ident.flavour == PX4
+        link.send_heartbeat()
+    finally:
+        link.close()
+        veh.close()
+    log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    types = []
+    while (m := log.recv_match()) is not None:
+        types.append((m.get_type(), m.get_srcSystem()))
+    assert ("HEARTBEAT", 1) in types and ("HEARTBEAT", 245) in types
+
+
+def test_wrong_signing_key_hears_nothing():
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}", key=signing_key("mine"))
+    veh = _fake_vehicle(port, signing_key("theirs"))
+    try:
+        with pytest.raises(LinkError, match="signing"):
+            wait_heartbeat(link, 0.6, keepalive=lambda: _beat(veh))
+    finally:
+        link.close()
+        veh.close()
+
+
+# ---- obstacles -------------------------------------------------------------------------
+
+
+def _packed(msg, src_system: int, src_component: int):
+    mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+    buf = msg.pack(mav)
+    return mavlink.MAVLink(None).parse_char(buf)
+
+
+def test_obstacle_points_are_tracked_in_the_world_frame():
+    m = _mission('scenario = "paper-3d-dynamic"\n')
+    obs = MavlinkObstacles(3, m.scenario.obstacles)
+    handlers = {}
+
+    class FakeLink:
+        def on(self, mtype, h):
+            handlers[mtype] = h
+
+    origin = np.array([0.5, -0.5, 0.0])
+    obs.attach(FakeLink(), origin)
+    enc = mavlink.MAVLink(None)
+    v_enu = np.array([0.2, 0.0, 0.1])
+    base = np.array([[1.0, 0.0, 1.0], [1.2, 0.1, 0.9]])
+    for k in range(20):
+        t = 0.05 * k
+        for i, pw in enumerate(base):
+            local_enu = pw + v_enu * t - origin
+            ned = np.array([local_enu[1], local_enu[0], -local_enu[2]])
+            msg = enc.obstacle_distance_3d_encode(
+                int(t * 1e3), 0, mavlink.MAV_FRAME_LOCAL_NED, i, *ned, 0.0, 100.0
+            )
+            handlers["OBSTACLE_DISTANCE_3D"](_packed(msg, 200, 196))
+            handlers["OBSTACLE_DISTANCE_3D"](_packed(msg, 200, 196))  # duplicate: ignored
+        # not from the obstacle component: ignored
+        handlers["OBSTACLE_DISTANCE_3D"](_packed(msg, 1, 1))
+    pts, vel, age = obs.estimate(0.95)
+    assert pts.shape == (2, 3) and age == pytest.approx(0.0)
+    np.testing.assert_allclose(pts, base + v_enu * 0.95, atol=0.02)
+    np.testing.assert_allclose(vel, np.tile(v_enu, (2, 1)), atol=0.1)
+    assert obs.point_messages == 40
+    _, _, age = obs.estimate(1.5)
+    assert age == pytest.approx(0.55)
