@@ -200,25 +200,43 @@ class ObstacleSet:
         return item
 
     def _build_polygon(self, j: int, o: geo.Obstacle, H: float) -> ObstacleBody:
+        """A convex polygon is one convex-hull mesh; a non-convex one a body whose
+        links are its triangles' prisms (Bullet meshes collide as convex hulls)."""
         c = self.client
         v = np.asarray(o.shape.vertices, dtype=float)
         tris = [tuple(range(len(v)))] if _is_convex(v) else _ear_clip(v)
-        shapes = []
+        color = _COLORS[j % len(_COLORS)]
+        cols, viss = [], []
         for tri in tris:
             pts = v[list(tri)]
             verts = [[x, y, z] for x, y in pts for z in (-0.5 * H, 0.5 * H)]
-            shapes.append(verts)
-        col = p.createCollisionShapeArray(
-            [p.GEOM_MESH] * len(shapes), vertices=shapes, physicsClientId=c
-        )
-        vis = p.createVisualShapeArray(
-            [p.GEOM_MESH] * len(shapes),
-            vertices=shapes,
-            indices=[_prism_indices(len(t)) for t in tris],
+            cols.append(p.createCollisionShape(p.GEOM_MESH, vertices=verts, physicsClientId=c))
+            viss.append(
+                p.createVisualShape(
+                    p.GEOM_MESH,
+                    vertices=verts,
+                    indices=_prism_indices(len(tri)),
+                    rgbaColor=color,
+                    physicsClientId=c,
+                )
+            )
+        k = len(cols) - 1
+        body = p.createMultiBody(
+            0.0,
+            cols[0],
+            viss[0],
+            linkMasses=[0.0] * k,
+            linkCollisionShapeIndices=cols[1:],
+            linkVisualShapeIndices=viss[1:],
+            linkPositions=[[0, 0, 0]] * k,
+            linkOrientations=[[0, 0, 0, 1]] * k,
+            linkInertialFramePositions=[[0, 0, 0]] * k,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * k,
+            linkParentIndices=[0] * k,
+            linkJointTypes=[p.JOINT_FIXED] * k,
+            linkJointAxis=[[0, 0, 1]] * k,
             physicsClientId=c,
         )
-        body = p.createMultiBody(0.0, col, vis, physicsClientId=c)
-        p.changeVisualShape(body, -1, rgbaColor=_COLORS[j % len(_COLORS)], physicsClientId=c)
         item = ObstacleBody(j, o, body, self.altitude, (0.0, 0.0, 0.0, 1.0), (0, 0, 0), False)
         item.moving = _is_moving(o)
         self._place(item, 0.0)

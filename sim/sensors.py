@@ -24,6 +24,7 @@ __all__ = [
     "PointObservation",
     "PoseObservation",
     "Observations",
+    "LidarScan",
     "noisy_state",
     "lidar_directions",
     "MAX_RAYS_PER_BATCH",
@@ -163,13 +164,24 @@ class PoseObservation:
     angular_velocity: np.ndarray
 
 
+@dataclass(frozen=True)
+class LidarScan:
+    """One lidar sweep at time t from ``origin``: hit points (K, 3), world, and the
+    PyBullet body each ray hit (K,) (obstacles, the ground, other vehicles)."""
+
+    t: float
+    origin: np.ndarray
+    hits: np.ndarray
+    body_ids: np.ndarray
+
+
 @dataclass
 class Observations:
     """Everything observed since the previous call, oldest first."""
 
     points: list = field(default_factory=list)
     poses: list = field(default_factory=list)
-    lidar: list = field(default_factory=list)  # (t, origin (3,), hit points (K, 3))
+    lidar: list = field(default_factory=list)  # LidarScan
 
     def __bool__(self) -> bool:
         return bool(self.points or self.poses or self.lidar)
@@ -262,13 +274,17 @@ class VehicleSensors:
         self._buf.points.append(PointObservation(t=t, ids=ids[keep], positions=P[keep]))
 
     def _scan(self, t: float) -> None:
-        hits = lidar_scan(self.world.client, self.vehicle, self._dirs, self.lidar, self.rng)
-        self._buf.lidar.append((t, np.asarray(self.vehicle._pos, dtype=float), hits))
+        hits, ids = lidar_scan(self.world.client, self.vehicle, self._dirs, self.lidar, self.rng)
+        self._buf.lidar.append(LidarScan(t, np.asarray(self.vehicle._pos, dtype=float), hits, ids))
 
 
-def lidar_scan(client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rng) -> np.ndarray:
-    """Hit points (K, 3) in the world of rays cast from the vehicle, ``rayTestBatch``
-    in chunks of at most 16 383 rays; rays start just outside the vehicle's own shape."""
+def lidar_scan(
+    client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rng
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hit points (K, 3), world, and hit body ids (K,) of rays cast from the vehicle.
+
+    ``rayTestBatch`` in chunks of at most 16 383 rays; rays start just outside the
+    vehicle's own shape."""
     import pybullet as p  # noqa: PLC0415 (only the lidar needs the engine here)
 
     from sim.state import quat_to_matrix  # noqa: PLC0415
@@ -279,7 +295,7 @@ def lidar_scan(client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rn
     r0 = vehicle.airframe.collision_radius * 1.5
     start = o + r0 * d
     end = o + cfg.range * d
-    out = []
+    out, ids = [], []
     for a in range(0, len(d), MAX_RAYS_PER_BATCH):
         res = p.rayTestBatch(
             start[a : a + MAX_RAYS_PER_BATCH].tolist(),
@@ -289,9 +305,10 @@ def lidar_scan(client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rn
         for r in res:
             if r[0] >= 0:
                 out.append(r[3])
+                ids.append(r[0])
     hits = np.asarray(out, dtype=float).reshape(-1, 3)
     if cfg.std > 0.0 and len(hits):
         u = hits - o
         rng_ = np.linalg.norm(u, axis=1, keepdims=True)
         hits = o + u * (1.0 + cfg.std * rng.standard_normal((len(hits), 1)) / rng_)
-    return hits
+    return hits, np.asarray(ids, dtype=int)

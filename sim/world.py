@@ -150,7 +150,7 @@ class World:
             str(pathlib.Path(af.urdf)),
             basePosition=[x, y, 10.0 + index],
             baseOrientation=rpy_to_quat(0.0, 0.0, yaw),
-            flags=p.URDF_USE_INERTIA_FROM_FILE,
+            flags=p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER,
             physicsClientId=c,
         )
         p.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
