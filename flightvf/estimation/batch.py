@@ -36,9 +36,11 @@ from .models import KinematicModel
 
 def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
     """(M, k, k) per-axis covariances -> (M, 2n, 2n) of [position, velocity]."""
-    P2 = P1[:, :2, :2]
-    M = P2.shape[0]
-    return np.einsum("mab,ij->maibj", P2, np.eye(n)).reshape(M, 2 * n, 2 * n)
+    M = P1.shape[0]
+    out = np.zeros((M, 2, n, 2, n))
+    for i in range(n):
+        out[:, :, i, :, i] = P1[:, :2, :2]
+    return out.reshape(M, 2 * n, 2 * n)
 
 
 class BatchedPointTracks:
@@ -72,6 +74,11 @@ class BatchedPointTracks:
         self.P = np.zeros((0, k, k))
         self.t = np.zeros(0)
         self.rejections = np.zeros(0, dtype=int)
+        # A cloud is usually measured with the same id list every frame: cache its rows.
+        self._cache_ids: list | None = None
+        self._cache_rows = np.zeros(0, dtype=np.intp)
+        self._cache_dt: float | None = None
+        self._cache_FQ: tuple[np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -79,9 +86,27 @@ class BatchedPointTracks:
     def __contains__(self, track_id: Hashable) -> bool:
         return track_id in self._row
 
+    def lookup(self, ids: Sequence[Hashable]) -> np.ndarray:
+        """Row of each id, -1 for ids without a track."""
+        if self._cache_ids is not None and ids == self._cache_ids:
+            return self._cache_rows
+        get = self._row.get
+        rows = np.fromiter((get(i, -1) for i in ids), dtype=np.intp, count=len(ids))
+        self._cache_ids, self._cache_rows = list(ids), rows
+        return rows
+
     def rows(self, ids: Sequence[Hashable]) -> np.ndarray:
-        row = self._row
-        return np.fromiter((row[i] for i in ids), dtype=np.intp, count=len(ids))
+        rows = self.lookup(ids)
+        if rows.size and rows.min() < 0:
+            raise KeyError("no track for some ids")
+        return rows
+
+    def known(self, ids: Sequence[Hashable]) -> np.ndarray:
+        return self.lookup(ids) >= 0
+
+    def times(self) -> np.ndarray:
+        """Time of the last accepted measurement of every track, in ``ids`` order."""
+        return self.t
 
     def last_time(self, ids: Sequence[Hashable]) -> np.ndarray:
         """Time of the last accepted measurement (= time of the stored state)."""
@@ -94,6 +119,7 @@ class BatchedPointTracks:
             return
         x = np.zeros((M, self.n, self.model.order))
         x[:, :, 0] = z
+        self._cache_ids = None
         base = len(self.ids)
         for j, i in enumerate(ids):
             self._row[i] = base + j
@@ -106,8 +132,11 @@ class BatchedPointTracks:
     def _predict(self, rows: np.ndarray | slice, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if dt.size and np.all(dt == dt.flat[0]):
             dt0 = float(dt.flat[0])
-            F = self.model.F1(dt0)
-            Q = self.model.Q1(max(dt0, 0.0))  # no process noise backwards in time
+            if dt0 != self._cache_dt:
+                F = self.model.F1(dt0)
+                Q = self.model.Q1_batch(np.array([max(dt0, 0.0)]))[0]  # none backwards in time
+                self._cache_dt, self._cache_FQ = dt0, (F, Q)
+            F, Q = self._cache_FQ
             xp = self.x[rows] @ F.T
             Pp = F @ self.P[rows] @ F.T + Q
         else:
@@ -178,6 +207,7 @@ class BatchedPointTracks:
             return
         keep = np.ones(len(self.ids), dtype=bool)
         keep[self.rows(ids)] = False
+        self._cache_ids = None
         self.ids = [i for i, k in zip(self.ids, keep) if k]
         self._row = {i: j for j, i in enumerate(self.ids)}
         self.x, self.P = self.x[keep], self.P[keep]

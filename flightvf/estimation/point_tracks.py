@@ -110,6 +110,12 @@ class PointTracks:
     def ids(self) -> list:
         return list(self.tracks)
 
+    def known(self, ids: Sequence[Hashable]) -> np.ndarray:
+        return np.array([i in self.tracks for i in ids], dtype=bool)
+
+    def times(self) -> np.ndarray:
+        return np.array([tr.t for tr in self.tracks.values()], dtype=float)
+
     def last_time(self, ids: Sequence[Hashable]) -> np.ndarray:
         return np.array([self.tracks[i].t for i in ids], dtype=float)
 

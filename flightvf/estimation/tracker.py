@@ -266,10 +266,9 @@ class ObstacleTracker:
         limit = self.config.max_silence
         gone: list[Hashable] = []
         if len(self.points):
-            ids = self.points.ids
-            old = (t - self.points.last_time(ids)) > limit
+            old = (t - self.points.times()) > limit
             if old.any():
-                gone_points = [i for i, o in zip(ids, old) if o]
+                gone_points = [i for i, o in zip(self.points.ids, old) if o]
                 self.points.remove(gone_points)
                 gone.extend(gone_points)
         for b in [b for b, tr in self.bodies.items() if t - tr.t > limit]:
@@ -284,8 +283,7 @@ class ObstacleTracker:
         """Seconds since each live track's last accepted measurement (bodies as ("body", id))."""
         ages: dict[Hashable, float] = {}
         if len(self.points):
-            ids = self.points.ids
-            ages.update(zip(ids, (t - self.points.last_time(ids)).tolist()))
+            ages.update(zip(self.points.ids, (t - self.points.times()).tolist()))
         ages.update({("body", b): t - tr.t for b, tr in self.bodies.items()})
         return ages
 
@@ -324,11 +322,11 @@ class ObstacleTracker:
                 seen.add(i)
             self._reject(t, dup, DUPLICATE, report)
 
-        known = np.fromiter((i in self.points for i in ids), dtype=bool, count=len(ids))
+        known = self.points.known(ids)
         new = keep & ~known
         upd = keep & known
         if upd.any():
-            uid = [i for i, u in zip(ids, upd) if u]
+            uid = ids if upd.all() else [i for i, u in zip(ids, upd) if u]
             last = self.points.last_time(uid)
             late, same = last > t, last == t
             if late.any() or same.any():
@@ -338,10 +336,11 @@ class ObstacleTracker:
                 upd[np.flatnonzero(upd)[~fresh]] = False
                 uid = [i for i, f in zip(uid, fresh) if f]
             if uid:
-                ok, restart = self.points.update(t, uid, z[upd])
-                report.accepted += int(ok.sum())
-                self._stats["accepted"] += int(ok.sum())
-                if not ok.all():
+                ok, restart = self.points.update(t, uid, z if upd.all() else z[upd])
+                n_ok = int(ok.sum())
+                report.accepted += n_ok
+                self._stats["accepted"] += n_ok
+                if n_ok < len(uid):
                     self._reject(t, [i for i, o in zip(uid, ok) if not o], GATED, report)
                 if restart.any():
                     r = [i for i, s in zip(uid, restart) if s]
