@@ -53,6 +53,7 @@ import numpy as np
 
 from flightvf.curves import Curve
 from flightvf.params import FieldParams, ParameterError, default_skew
+from flightvf.smooth_distance import smooth_distance
 
 __all__ = [
     "MultiRobotError",
@@ -807,8 +808,18 @@ class MultiRobotSystem:
         """f(t, p) = F(p, t) for :func:`flightvf.runner.integrate` (single integrator)."""
         return self.joint_field(p, t)
 
-    def check_start(self, positions) -> None:
-        """Raise if the start is not strictly safe: pairs ≥ ρ, walls beyond their clearance."""
+    def barrier(self, p, t: float = 0.0) -> float:
+        """The joint barrier B = D^h − λ²/2 (13) at configuration p (≥ 0 ⇒ every pair ≥ ρ)."""
+        x = self._config(p)
+        points, velocities = self.forbidden_points(x, t)
+        return float(smooth_distance(x, points, self.params.h, velocities).D_h) - 0.5 * self.lam**2
+
+    def check_start(self, positions, t: float = 0.0) -> None:
+        """Raise unless the start is safe: pairs > ρ, walls beyond their clearance, B ≥ 0.
+
+        Theorem 1 keeps B ≥ 0 only if it holds at the start; D^h ≤ D_O, so a
+        start with every pair just over ρ may still have B < 0.
+        """
         P = self.space.unstack(self._config(positions))
         for (i, j), d in zip(self.space.pairs, pairwise_distances(P)):
             if d <= self.rho:
@@ -823,6 +834,12 @@ class MultiRobotSystem:
                         f"start unsafe: agent {i} is {d:.4g} from wall {w.point}/{w.normal}, "
                         f"need > {need:.4g}"
                     )
+        B = self.barrier(P, t)
+        if B < 0.0:
+            raise MultiRobotError(
+                f"start unsafe: joint barrier B = {B:.3g} < 0 (agents too close for the smooth "
+                f"distance; spread them further than rho={self.rho})"
+            )
 
 
 def multi_robot_field(positions, t: float, system: MultiRobotSystem, *, s_prev=None):

@@ -48,7 +48,7 @@ from flightvf.multirobot import (
 from flightvf.params import FieldParams
 from flightvf.runner import integrate
 
-__all__ = ["SCENARIOS", "MultiRobotSetup", "MultiRobotRun", "build", "run", "main"]
+__all__ = ["SCENARIOS", "LIMITATIONS", "MultiRobotSetup", "MultiRobotRun", "build", "run", "main"]
 
 # Physical separation between agent centres (robots of 0.2 m diameter touching).
 RHO = 0.2
@@ -108,21 +108,35 @@ def _walls_k4() -> MultiRobotSetup:
     )
 
 
+def _deadlock_k4() -> MultiRobotSetup:
+    walls = box_walls((-1.0, -1.0), (1.0, 1.0))
+    curve = JointCurve.shared(Circle(1.2), 4, directions="opposite")
+    return MultiRobotSetup(
+        "deadlock-k4",
+        MultiRobotSystem(curve, RHO, PARAMS, walls=walls),
+        _ring(4, 0.6),
+        30.0,
+        "k=4 on a circle of radius 1.2 that leaves the box |x|,|y| <= 1.0 (known limitation)",
+    )
+
+
 SCENARIOS: dict[str, Callable[[], MultiRobotSetup]] = {
     "fig4-k2": _fig4_k2,
     "fig4-k3": _fig4_k3,
     "walls-k4": _walls_k4,
 }
+# Runs that show a limitation of the method rather than reproduce the paper:
+# safe, but not path-following (see docs/results/multirobot.md).
+LIMITATIONS: dict[str, Callable[[], MultiRobotSetup]] = {"deadlock-k4": _deadlock_k4}
 
 
 def build(name: str) -> MultiRobotSetup:
-    """The setup of a named scenario (see :data:`SCENARIOS`)."""
+    """The setup of a named scenario (see :data:`SCENARIOS` and :data:`LIMITATIONS`)."""
+    known = {**SCENARIOS, **LIMITATIONS}
     try:
-        return SCENARIOS[name]()
+        return known[name]()
     except KeyError:
-        raise ValueError(
-            f"unknown multi-robot scenario {name!r}; known: {sorted(SCENARIOS)}"
-        ) from None
+        raise ValueError(f"unknown multi-robot scenario {name!r}; known: {sorted(known)}") from None
 
 
 @dataclass
@@ -255,6 +269,7 @@ def _plot_run(ax_xy, ax_d, r: MultiRobotRun) -> None:
     ax_d.axhline(system.rho, color="black", ls="--", lw=0.8, label="ρ")
     if r.wall_distance.size:
         ax_d.plot(r.t, r.wall_distance.min(axis=(1, 2)), color="gray", lw=0.8, label="wall")
+        ax_d.axhline(system.lam, color="gray", ls=":", lw=0.8, label="λ (walls)")
     ax_d.set_ylim(0.0, 1.0)
     ax_d.set_xlabel("t (s)")
     ax_d.set_ylabel("distance (m)")
@@ -315,15 +330,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override every run's duration")
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))
-    ap.add_argument("--scenario", action="append", choices=sorted(SCENARIOS))
+    ap.add_argument("--scenario", action="append", choices=sorted({**SCENARIOS, **LIMITATIONS}))
     args = ap.parse_args(argv)
-    names = args.scenario or list(SCENARIOS)
+    names = args.scenario or list(SCENARIOS) + list(LIMITATIONS)
     runs = {n: run(build(n), dt=args.dt, duration=args.duration) for n in names}
     fig4 = [runs[n] for n in ("fig4-k2", "fig4-k3") if n in runs]
     if fig4:
         figure(fig4, args.out / "multirobot_fig4.png")
-    if "walls-k4" in runs:
-        figure([runs["walls-k4"]], args.out / "multirobot_walls.png")
+    if "walls-k4" in runs or "deadlock-k4" in runs:
+        walled = [runs[n] for n in ("walls-k4", "deadlock-k4") if n in runs]
+        figure(walled, args.out / "multirobot_walls.png")
     print(table(list(runs.values())))
     bad = [n for n, r in runs.items() if r.metrics["min_pair_distance"] < r.metrics["rho"]]
     if bad:

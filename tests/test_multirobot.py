@@ -270,6 +270,13 @@ def test_system_input_errors():
         system.check_start(np.array([[0.0, 0.0], [0.1, 0.1]]))
     with pytest.raises(MultiRobotError, match="wall"):
         system.check_start(np.array([[1.9, 0.0], [0.0, 0.0]]))
+    # Every pair > ρ, yet the smooth distance (≤ the true one) is below λ²/2.
+    trio = _system(3, 2, rings=2)
+    tight = np.array([[0.0, 0.0], [0.201, 0.0], [0.1005, 0.175]])
+    assert pairwise_distances(tight).min() > trio.rho
+    assert trio.barrier(tight) < 0.0
+    with pytest.raises(MultiRobotError, match="barrier"):
+        trio.check_start(tight)
     with pytest.raises(MultiRobotError, match="directions"):
         JointCurve.shared(Circle(1.0), 2, directions="sideways")
     with pytest.raises(MultiRobotError, match="dimension"):

@@ -9,30 +9,31 @@ import numpy as np
 import pytest
 
 from flightvf.multirobot import pairwise_distances
-from flightvf.reproduce_multirobot import SCENARIOS, build, main, run
+from flightvf.reproduce_multirobot import LIMITATIONS, SCENARIOS, build, main, run
 from flightvf.runner import integrate
 from flightvf.safe_field import safe_field
 
 SHORT = 8.0
 
 
-@pytest.mark.parametrize("name", sorted(SCENARIOS))
+@pytest.mark.parametrize("name", sorted(SCENARIOS) + sorted(LIMITATIONS))
 def test_no_pair_ever_closer_than_rho(name):
     setup = build(name)
     r = run(setup, duration=SHORT)
     m = r.metrics
     rho, lam = setup.system.rho, setup.system.lam
     assert r.t[-1] == pytest.approx(SHORT)
-    # The run is a real test: agents do come close, and avoidance holds them off.
-    assert m["min_pair_distance"] < 2.0 * rho
     assert m["min_pair_distance"] >= rho
     assert np.all(r.pair_distance >= rho)
     assert m["min_B"] >= 0.0
     if setup.system.walls:
         assert m["min_wall_distance"] >= lam
-        assert m["min_wall_distance"] < 2.0 * lam
+        assert m["min_wall_distance"] < 2.0 * lam  # the walls were active
     assert np.all(np.isfinite(r.F))
-    assert m["mean_speed_last10s"] > 0.1  # no deadlock
+    if name in SCENARIOS:
+        # A real test: agents do come close, avoidance holds them off, and nobody is stuck.
+        assert m["min_pair_distance"] < 2.0 * rho
+        assert m["mean_speed_last10s"] > 0.1
 
 
 def test_without_the_forbidden_set_the_same_agents_collide():
@@ -53,4 +54,4 @@ def test_main_writes_the_figures_and_table(tmp_path, capsys):
     assert (tmp_path / "multirobot_fig4.png").stat().st_size > 10_000
     assert (tmp_path / "multirobot_walls.png").stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "| fig4-k2 | 2 |" in out and "| walls-k4 | 4 |" in out
+    assert "| fig4-k2 | 2 |" in out and "| walls-k4 | 4 |" in out and "| deadlock-k4 |" in out
