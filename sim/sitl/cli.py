@@ -1,0 +1,325 @@
+"""``flightvf-sim``: a simulated world whose vehicles speak MAVLink 2 like PX4 SITL.
+
+Vehicle i (system id ``sysid_base + i``, component 1) sends its API/offboard link from
+local port ``14580+i`` to ``127.0.0.1:14540+i`` and its GCS link from ``18570+i`` to
+``127.0.0.1:14550``, as PX4 SITL does; every host and port is an option, and a local
+port of 0 binds any free port. Once the sockets are bound one line is printed on
+stdout::
+
+    FLIGHTVF-SIM READY {"vehicles": [{"sysid": 1, "api_local": ["127.0.0.1", 14580], ...}]}
+
+and at exit ``FLIGHTVF-SIM EXIT {...}`` with link and signing counters. Examples::
+
+    flightvf-sim paper-3d-dynamic                     # one vehicle, real time
+    flightvf-sim crossing-fast -n 2 --speed 5         # two vehicles, 5x real time
+    flightvf-sim --lockstep --signing-passphrase s3cret
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import signal
+import sys
+
+from sim.sitl import telemetry as tm
+from sim.sitl.ardupilot import ArduPilotEndpoint
+from sim.sitl.link import UdpLink
+from sim.sitl.obstacle_publisher import OBSTACLE_SYSID, ObstaclePublisher
+from sim.sitl.runtime import Pacing, SitlRuntime
+from sim.sitl.signing import SigningKeyError, SigningPolicy, key_from_hex, key_from_passphrase
+from sim.sitl.vehicle_endpoint import VehicleEndpoint
+
+log = logging.getLogger("flightvf-sim")
+
+READY = "FLIGHTVF-SIM READY"
+EXIT = "FLIGHTVF-SIM EXIT"
+
+
+def _ports(text: str | None, base: int, k: int, name: str) -> list[int]:
+    if text is None:
+        return [base + i if base else 0 for i in range(k)]
+    try:
+        ports = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"--{name}: need comma-separated integers, got {text!r}") from None
+    if len(ports) != k or any(not 0 <= p <= 65535 for p in ports):
+        raise SystemExit(f"--{name}: need {k} ports in [0, 65535], got {text!r}")
+    return ports
+
+
+def _pairs(items: list[str], name: str) -> dict[str, float]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        try:
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise SystemExit(f"--{name}: need NAME=NUMBER, got {item!r}") from None
+        if not sep:
+            raise SystemExit(f"--{name}: need NAME=NUMBER, got {item!r}")
+    return out
+
+
+def _speed(text: str) -> float | None:
+    if text.lower() in ("max", "inf", "0"):
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speed must be a number or 'max', got {text!r}") from None
+    if not (math.isfinite(v) and v > 0.0):
+        raise argparse.ArgumentTypeError(f"speed must be > 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="flightvf-sim",
+        description="PyBullet quadrotor world whose vehicles are MAVLink 2 systems like PX4 SITL.",
+    )
+    ap.add_argument("scenario", nargs="?", help="scenario TOML file or built-in name")
+    ap.add_argument("-n", "--vehicles", type=int, default=1, help="number of vehicles (1)")
+    ap.add_argument("--airframe", default="cf2x", help="airframe name or TOML file (cf2x)")
+    ap.add_argument("--dt", type=float, default=1.0 / 240.0, help="physics step [s] (1/240)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--spacing", type=float, default=0.5, help="vehicle spacing along x [m]")
+    ap.add_argument("--gui", action="store_true", help="PyBullet GUI (default headless)")
+    g = ap.add_argument_group("time")
+    g.add_argument(
+        "--speed",
+        type=_speed,
+        default=1.0,
+        help="simulated/wall time ratio, or 'max' (default 1: real time)",
+    )
+    g.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance --lockstep-dt per setpoint of every streaming vehicle",
+    )
+    g.add_argument("--lockstep-dt", type=float, default=0.02)
+    g.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=1.0,
+        help="wall seconds without setpoints before running free at --speed",
+    )
+    g.add_argument("--duration", type=float, default=None, help="stop at this simulated time")
+    g.add_argument("--wall-timeout", type=float, default=None, help="stop after wall seconds")
+    g.add_argument("--watch-pid", type=int, default=None, help="exit when this process is gone")
+    g = ap.add_argument_group("links")
+    g.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
+    g.add_argument("--api-port", type=int, default=14540, help="API remote port base (14540+i)")
+    g.add_argument("--api-ports", default=None, help="explicit API remote ports, comma-separated")
+    g.add_argument("--bind", default="127.0.0.1", help="local address to bind")
+    g.add_argument("--api-local-port", type=int, default=14580, help="API local port base")
+    g.add_argument("--api-local-ports", default=None, help="explicit API local ports (0: any)")
+    g.add_argument("--gcs-host", default="127.0.0.1")
+    g.add_argument("--gcs-port", type=int, default=14550, help="GCS remote port (all vehicles)")
+    g.add_argument("--gcs-local-port", type=int, default=18570, help="GCS local port base")
+    g.add_argument("--gcs-local-ports", default=None)
+    g.add_argument("--no-gcs", action="store_true", help="no GCS link")
+    g.add_argument("--sysid-base", type=int, default=1)
+    g.add_argument(
+        "--rate",
+        action="append",
+        default=[],
+        metavar="MSG=HZ",
+        help="API link stream rate, e.g. ATTITUDE=20 (repeatable)",
+    )
+    g.add_argument("--gcs-rate", action="append", default=[], metavar="MSG=HZ")
+    g = ap.add_argument_group("vehicle")
+    g.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    g.add_argument(
+        "--ready-time", type=float, default=1.0, help="simulated seconds until pre-arm checks pass"
+    )
+    g.add_argument(
+        "--home",
+        default=None,
+        metavar="LAT,LON,ALT",
+        help=f"geodetic world origin ({tm.DEFAULT_HOME_LAT},{tm.DEFAULT_HOME_LON},"
+        f"{tm.DEFAULT_HOME_ALT})",
+    )
+    g = ap.add_argument_group("signing")
+    g.add_argument("--signing-key", default=None, help="32-byte secret as 64 hex digits")
+    g.add_argument("--signing-passphrase", default=None, help="secret = SHA-256(passphrase)")
+    g.add_argument("--signing-link-id", type=int, default=0)
+    g = ap.add_argument_group("obstacles")
+    g.add_argument("--obstacle-sysid", type=int, default=OBSTACLE_SYSID)
+    g.add_argument("--point-rate", type=float, default=10.0, help="point scans per second")
+    g.add_argument("--no-points", action="store_true")
+    g.add_argument("--no-poses", action="store_true")
+    g.add_argument("--no-obstacles", action="store_true", help="publish no observations")
+    ap.add_argument("--log-level", default="WARNING")
+    return ap
+
+
+def _signing(args) -> bytes | None:
+    if args.signing_key and args.signing_passphrase:
+        raise SystemExit("give --signing-key or --signing-passphrase, not both")
+    try:
+        if args.signing_key:
+            return key_from_hex(args.signing_key)
+        if args.signing_passphrase:
+            return key_from_passphrase(args.signing_passphrase)
+    except SigningKeyError as exc:
+        raise SystemExit(f"signing: {exc}") from None
+    return None
+
+
+def _rates(defaults: dict[str, float], overrides: dict[str, float], flag: str) -> dict:
+    rates = dict(defaults)
+    for name, hz in overrides.items():
+        if name not in rates:
+            raise SystemExit(f"--{flag}: unknown stream {name!r} (one of {', '.join(rates)})")
+        if not (math.isfinite(hz) and hz >= 0.0):
+            raise SystemExit(f"--{flag}: {name} rate must be >= 0")
+        rates[name] = hz
+    return rates
+
+
+def build_runtime(args) -> SitlRuntime:
+    """World, links, endpoints and publishers from parsed arguments."""
+    from sim.world import World  # noqa: PLC0415 (PyBullet loads only when a world is built)
+
+    k = args.vehicles
+    if not 1 <= k <= 32:
+        raise SystemExit("--vehicles: 1..32")
+    key = _signing(args)
+    api_remote = _ports(args.api_ports, args.api_port, k, "api-ports")
+    api_local = _ports(args.api_local_ports, args.api_local_port, k, "api-local-ports")
+    gcs_local = _ports(args.gcs_local_ports, args.gcs_local_port, k, "gcs-local-ports")
+    api_rates = _rates(tm.ONBOARD_RATES, _pairs(args.rate, "rate"), "rate")
+    gcs_rates = _rates(tm.NORMAL_RATES, _pairs(args.gcs_rate, "gcs-rate"), "gcs-rate")
+    params = _pairs(args.param, "param")
+    home = tm.Home()
+    if args.home:
+        try:
+            lat, lon, alt = (float(x) for x in args.home.split(","))
+        except ValueError:
+            raise SystemExit(f"--home: need LAT,LON,ALT, got {args.home!r}") from None
+        home = tm.Home(lat, lon, alt)
+    world = World(
+        args.scenario,
+        n_vehicles=k,
+        airframe=args.airframe,
+        dt=args.dt,
+        seed=args.seed,
+        gui=args.gui,
+        spacing=args.spacing,
+    )
+    cls = ArduPilotEndpoint if args.autopilot == "ardupilot" else VehicleEndpoint
+    endpoints, publishers = [], []
+    try:
+        for i, vehicle in enumerate(world.vehicles):
+            sysid = args.sysid_base + i
+            pol = dict(secret_key=key, link_id=args.signing_link_id)
+            api = UdpLink(
+                f"api{i}",
+                (args.bind, api_local[i]),
+                (args.api_host, api_remote[i]),
+                SigningPolicy(**pol),
+            )
+            links, rates = [api], [api_rates]
+            if not args.no_gcs:
+                links.append(
+                    UdpLink(
+                        f"gcs{i}",
+                        (args.bind, gcs_local[i]),
+                        (args.gcs_host, args.gcs_port),
+                        SigningPolicy(**pol),
+                    )
+                )
+                rates.append(gcs_rates)
+            try:
+                ep = cls(
+                    vehicle,
+                    index=i,
+                    sysid=sysid,
+                    links=links,
+                    rates=rates,
+                    home=home,
+                    ready_time=args.ready_time,
+                    params=params,
+                )
+            except ValueError as exc:
+                raise SystemExit(f"--param: {exc}") from None
+            endpoints.append(ep)
+            if not args.no_obstacles and len(world.obstacles):
+                publishers.append(
+                    ObstaclePublisher(
+                        world,
+                        i,
+                        api,
+                        sysid=args.obstacle_sysid,
+                        point_rate=args.point_rate,
+                        points=not args.no_points,
+                        poses=not args.no_poses,
+                    )
+                )
+    except OSError as exc:
+        world.close()
+        raise SystemExit(f"cannot bind a link socket: {exc}") from None
+    pacing = Pacing(args.speed, args.lockstep, args.lockstep_dt, args.lockstep_timeout)
+    return SitlRuntime(world, endpoints, publishers, pacing)
+
+
+def ready_info(rt: SitlRuntime) -> dict:
+    out = []
+    for ep in rt.endpoints:
+        d = {"index": ep.index, "sysid": ep.sysid, "compid": ep.compid}
+        for link in ep.links:
+            kind = link.name.rstrip("0123456789")
+            d[f"{kind}_local"] = list(link.local)
+            d[f"{kind}_remote"] = list(link.remote) if link.remote else None
+        out.append(d)
+    return {"vehicles": out, "autopilot": type(rt.endpoints[0]).__name__, "pid": os.getpid()}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level.upper(),
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    rt = build_runtime(args)
+
+    def _stop(signum, frame):
+        rt.stopped = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    print(READY, json.dumps(ready_info(rt)), flush=True)
+    watch = args.watch_pid
+    checks = {"n": 0}
+
+    def should_stop() -> bool:
+        checks["n"] += 1
+        return watch is not None and checks["n"] % 200 == 0 and not _alive(watch)
+
+    try:
+        rt.run(duration=args.duration, wall_timeout=args.wall_timeout, should_stop=should_stop)
+    finally:
+        print(EXIT, json.dumps(rt.stats()), flush=True)
+        rt.close()
+        rt.world.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,218 @@
+"""One UDP MAVLink 2 link: a bound socket, an encoder per component, a robust decoder.
+
+Every datagram is decoded on its own (UDP carries whole frames): bytes left at the end
+of a datagram are a truncated frame and are dropped, so garbage can never swallow the
+start of the next good datagram. Undecodable data is counted and logged (rate limited),
+never raised. Signing is checked on the raw frame bytes by :class:`SigningPolicy`.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.sitl.signing import SigningPolicy
+
+log = logging.getLogger(__name__)
+
+MAX_DATAGRAM = 65535
+PEER_TIMEOUT_S = 10.0  # wall seconds a peer that spoke to us keeps getting our streams
+MAX_PEERS = 4
+
+
+class _ByteSink:
+    """File-like target for pymavlink's encoder: keeps the last packed frame."""
+
+    def __init__(self) -> None:
+        self.data = b""
+
+    def write(self, buf: bytes) -> None:
+        self.data = bytes(buf)
+
+
+@dataclass
+class LinkStats:
+    datagrams: int = 0
+    frames: int = 0
+    bad_data: int = 0
+    truncated: int = 0
+    rejected_signature: int = 0
+    sent: int = 0
+    send_errors: int = 0
+    last_bad_reason: str = ""
+    by_reason: dict[str, int] = field(default_factory=dict)
+
+    def bad(self, reason: str) -> None:
+        self.bad_data += 1
+        self.last_bad_reason = reason
+        key = reason.split(" ")[0:3]
+        k = " ".join(key)
+        self.by_reason[k] = self.by_reason.get(k, 0) + 1
+
+
+@dataclass
+class Received:
+    """A decoded, signature-checked message and where it came from."""
+
+    msg: mavlink.MAVLink_message
+    addr: tuple[str, int]
+    link: UdpLink
+    signed: bool
+
+
+class UdpLink:
+    """A MAVLink link over UDP.
+
+    ``local`` is the (host, port) we bind (port 0: any free port), ``remote`` the
+    (host, port) our streams go to (None: only peers that talked to us). Replies go to
+    whoever asked.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        local: tuple[str, int],
+        remote: tuple[str, int] | None,
+        signing: SigningPolicy | None = None,
+    ) -> None:
+        self.name = name
+        self.remote = remote
+        self.signing = signing or SigningPolicy()
+        self.stats = LinkStats()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind(local)
+        self.local = self.sock.getsockname()
+        self._sink = _ByteSink()
+        self._encoders: dict[tuple[int, int], mavlink.MAVLink] = {}
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._peers: dict[tuple[str, int], float] = {}
+        self._last_warn = 0.0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # -- sending ---------------------------------------------------------------
+
+    def _encoder(self, sysid: int, compid: int) -> mavlink.MAVLink:
+        enc = self._encoders.get((sysid, compid))
+        if enc is None:
+            enc = mavlink.MAVLink(self._sink, srcSystem=sysid, srcComponent=compid)
+            self.signing.setup_outgoing(enc)
+            self._encoders[(sysid, compid)] = enc
+        return enc
+
+    def pack(self, msg: mavlink.MAVLink_message, sysid: int, compid: int) -> bytes:
+        self._encoder(sysid, compid).send(msg)
+        return self._sink.data
+
+    def destinations(self) -> list[tuple[str, int]]:
+        """The configured remote plus peers that sent us an accepted message lately."""
+        now = time.monotonic()
+        for addr in [a for a, t in self._peers.items() if now - t > PEER_TIMEOUT_S]:
+            del self._peers[addr]
+        out = [] if self.remote is None else [self.remote]
+        out += [a for a in self._peers if a != self.remote]
+        return out
+
+    def send(
+        self,
+        msg: mavlink.MAVLink_message,
+        sysid: int,
+        compid: int,
+        to: tuple[str, int] | None = None,
+    ) -> None:
+        """Send to one address, or (``to=None``) to every destination."""
+        buf = self.pack(msg, sysid, compid)
+        for addr in [to] if to is not None else self.destinations():
+            self.send_raw(buf, addr)
+
+    def send_raw(self, buf: bytes, addr: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(buf, addr)
+            self.stats.sent += 1
+        except OSError:
+            # ICMP port-unreachable from a peer that went away, or a full buffer: a
+            # link must never take the vehicle down.
+            self.stats.send_errors += 1
+
+    # -- receiving -------------------------------------------------------------
+
+    def receive(self, max_datagrams: int = 256) -> list[Received]:
+        """Drain up to ``max_datagrams`` from the socket; returns accepted messages."""
+        out: list[Received] = []
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                # e.g. ECONNREFUSED reported for an earlier send; nothing to read.
+                continue
+            self.stats.datagrams += 1
+            out.extend(self.decode_datagram(data, addr))
+        return out
+
+    def decode_datagram(self, data: bytes, addr: tuple[str, int]) -> list[Received]:
+        p = self._parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        out: list[Received] = []
+        chunk: bytes = data
+        while True:
+            try:
+                m = p.parse_char(chunk)
+            except Exception as exc:  # pymavlink raises more than MAVError on hostile input
+                self._bad(f"decode error {type(exc).__name__}: {exc}", addr)
+                break
+            chunk = b""
+            if m is None:
+                break
+            if isinstance(m, mavlink.MAVLink_bad_data):
+                self._bad(f"bad data {m.reason}", addr)
+                continue
+            if m.get_type() == "UNKNOWN" or isinstance(m, mavlink.MAVLink_unknown):
+                self._bad(f"unknown message id {m.get_msgId()}", addr)
+                continue
+            self.stats.frames += 1
+            verdict = self.signing.check(m.get_msgbuf(), m.get_msgId())
+            if not self.signing.accepted(verdict):
+                self.stats.rejected_signature += 1
+                self._warn(f"{self.name}: {verdict} {m.get_type()} from {addr}")
+                continue
+            self._peers[addr] = time.monotonic()
+            if len(self._peers) > MAX_PEERS:
+                oldest = min(self._peers, key=self._peers.get)
+                del self._peers[oldest]
+            out.append(Received(m, addr, self, verdict == "accepted_signed"))
+        if p.buf_len() > 0:
+            self.stats.truncated += 1
+            self._warn(f"{self.name}: dropped {p.buf_len()} trailing bytes from {addr}")
+        return out
+
+    def _bad(self, reason: str, addr: tuple[str, int]) -> None:
+        self.stats.bad(reason)
+        self._warn(f"{self.name}: rejected frame from {addr}: {reason}")
+
+    def _warn(self, text: str) -> None:
+        # Rate limited: a fuzzer must not turn the log into the bottleneck.
+        now = time.monotonic()
+        if now - self._last_warn > 1.0:
+            self._last_warn = now
+            log.warning(
+                "%s (bad=%d truncated=%d sig=%d so far)",
+                text,
+                self.stats.bad_data,
+                self.stats.truncated,
+                self.stats.rejected_signature,
+            )
