@@ -43,6 +43,7 @@ def _base_record(spec: CampaignSpec, index: int) -> dict:
         "collision": False,
         "left_safe_set": False,
         "assumption_broken": False,
+        "body_contact": False,
     }
 
 
@@ -51,6 +52,7 @@ def _describe(sample: RunSample) -> dict:
     p = sc["params"]
     return {
         "dimension": sc["dimension"],
+        "agents": 1,
         "curve_kind": sc["curve"]["kind"],
         "n_obstacles": len(sc["obstacles"]),
         "duration": sc["duration"],
@@ -96,7 +98,7 @@ def execute_run(spec: CampaignSpec, index: int) -> dict:
     if rec["status"] == "ok":
         rec["margin"] = rec["min_true_distance"] - lam
         rec["lambda_violation"] = bool(rec["margin"] < 0.0)
-        rec["collision"] = bool(rec["min_true_distance"] <= 0.0)
+        rec["collision"] = bool(rec["min_true_distance"] <= 0.0 or rec["body_contact"])
         rec["left_safe_set"] = bool(rec.get("min_B", math.inf) < 0.0)
         measured = rec.get("assumption3_measured", "n/a")
         rec["assumption_broken"] = bool(

@@ -28,6 +28,9 @@ M_3D = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
 # The paper's curves fix the dimension (and their size); the others take it from the draw.
 PAPER_CURVES = {"paper-2d-static": 2, "paper-2d-dynamic": 2, "paper-3d-dynamic": 3}
 START_ATTEMPTS = 200
+# Bumped whenever a change here or in execute.py changes what a (campaign, seed, index)
+# draws or measures: stored results of another version are not resumed.
+SAMPLING_VERSION = 1
 
 
 class SamplingError(RuntimeError):
@@ -48,6 +51,7 @@ class RunSample:
     scenario: dict
     sensor: dict
     labels: dict = field(default_factory=dict)
+    sitl: dict = field(default_factory=dict)
 
     @property
     def noisy(self) -> bool:
@@ -231,6 +235,10 @@ def sample_run(spec: CampaignSpec, index: int) -> RunSample:
         scenario=scenario,
         sensor=sensor,
         labels=labels,
+        sitl={
+            "airframe": d["sitl"]["airframe"],
+            "control_rate": float(d["sitl"]["control_rate"].sample(rng)),
+        },
     )
 
 

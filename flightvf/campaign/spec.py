@@ -216,7 +216,6 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "airframe": ("cf2x", {"allowed": None}),
         "altitude": (1.0, {"minimum": 0.0, "strict_minimum": True}),
         "control_rate": (50.0, {"minimum": 0.0, "strict_minimum": True}),
-        "settle": (2.0, {"minimum": 0.0}),
     },
 }
 

@@ -21,6 +21,7 @@ import os
 import pathlib
 from collections.abc import Iterable
 
+from flightvf.campaign.sampling import SAMPLING_VERSION
 from flightvf.campaign.spec import CampaignSpec
 
 # Column order of results.csv (records may not hold extra keys).
@@ -31,6 +32,7 @@ COLUMNS = [
     "mode",
     "method",
     "dimension",
+    "agents",
     "curve_kind",
     "n_obstacles",
     "duration",
@@ -54,6 +56,9 @@ COLUMNS = [
     "min_B",
     "lambda_violation",
     "collision",
+    "min_agent_distance",
+    "body_min_distance",
+    "body_contact",
     "left_safe_set",
     "time_below_lambda",
     "path_error",
@@ -63,6 +68,13 @@ COLUMNS = [
     "steps",
     "wall_time",
 ]
+BOOL_COLUMNS = (
+    "lambda_violation",
+    "collision",
+    "body_contact",
+    "left_safe_set",
+    "assumption_broken",
+)
 TEXT_COLUMNS = (
     "status",
     "error",
@@ -98,11 +110,18 @@ class ResultStore:
         self.csv_path = self.dir / "results.csv"
         self.meta_path = self.dir / "meta.json"
         meta = {"name": spec.name, "seed": spec.seed, "fingerprint": spec.fingerprint()}
+        meta["sampling_version"] = SAMPLING_VERSION
         if overwrite:
             for p in (self.csv_path, self.meta_path, self.dir / "results.parquet"):
                 p.unlink(missing_ok=True)
         if self.meta_path.exists():
             old = json.loads(self.meta_path.read_text())
+            if old.get("sampling_version") != SAMPLING_VERSION:
+                raise StoreError(
+                    f"{self.dir} was written by campaign sampling version "
+                    f"{old.get('sampling_version')}, this is {SAMPLING_VERSION}: its runs would "
+                    "not be reproduced. Use another --out or --overwrite."
+                )
             if (old.get("fingerprint"), old.get("seed")) != (meta["fingerprint"], meta["seed"]):
                 raise StoreError(
                     f"{self.dir} holds results of another campaign "
@@ -193,7 +212,7 @@ def load_results(directory: str | os.PathLike):
         df = pd.read_parquet(d / "results.parquet")
     else:
         raise FileNotFoundError(f"no results.csv or results.parquet in {d}")
-    for col in ("lambda_violation", "collision", "left_safe_set", "assumption_broken"):
+    for col in BOOL_COLUMNS:
         if col in df and df[col].dtype == object:
             df[col] = df[col].map({"True": True, "False": False, True: True, False: False})
     for col in TEXT_COLUMNS:
