@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightvf.curve_field import curve_field
+from flightvf.curve_field import CurveFieldTerms, _curve_field_one, curve_field
 from flightvf.curves import Curve
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import euclidean_distance, smooth_distance
@@ -70,7 +70,12 @@ def baseline_field(
     if curve.n != n:
         raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
     O = np.asarray(points, dtype=float).reshape(-1, n)
-    cf = curve_field(P2, t, curve, params, reverse=reverse, s_prev=s_prev, terms=True)
+    if single:
+        # The control-loop path for Φ; the rest is cheap on (1, n) arrays.
+        one = _curve_field_one(P, float(t), curve, params, reverse, s_prev)
+        cf = CurveFieldTerms(*(np.asarray(x)[None, ...] for x in one.__dict__.values()))
+    else:
+        cf = curve_field(P2, t, curve, params, reverse=reverse, s_prev=s_prev, terms=True)
     Phi = cf.Phi
     v_r = params.v_r
     if O.shape[0] == 0:

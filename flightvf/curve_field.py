@@ -42,6 +42,7 @@ __all__ = ["witness_parameter", "curve_field", "CurveFieldTerms", "coarse_sample
 
 _NEWTON_TOL = 1e-12
 _NEWTON_MAX_ITER = 40
+_NEWTON_ACCEPT = 1e-7  # a true Newton step this small leaves an error ~1e-14
 _TWO_OVER_PI = 2.0 / np.pi
 
 
@@ -108,13 +109,18 @@ def _newton1(p: np.ndarray, t: float, curve: Curve, s: float, step_max: float):
         g = -float(D @ c_s)
         cs2 = float(c_s @ c_s)
         gp = cs2 - float(D @ c_ss)
-        if gp <= 1e-3 * cs2:
+        newton = gp > 1e-3 * cs2
+        if not newton:
             gp = cs2
         if gp <= 1e-300:
             break
         step = min(max(-g / gp, -step_max), step_max)
         if abs(step) < _NEWTON_TOL:
             break
+        if newton and abs(step) < _NEWTON_ACCEPT:
+            # Quadratic convergence: the error after this step is O(step²) ≪ 1e-12.
+            s += step
+            return s, phi
         s += step
     return (s0, phi0) if phi > phi0 else (s, phi)
 
