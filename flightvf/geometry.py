@@ -345,6 +345,22 @@ class Polygon:
 
     n = 2
 
+    def _distance_one(self, x: float, y: float) -> float:
+        # Plain floats: the runner asks for one point per step, where numpy's
+        # per-call overhead would dominate a handful of edges.
+        best = math.inf
+        inside = False
+        v = self.vertices.tolist()
+        for (ax, ay), (bx, by) in zip(v, v[1:] + v[:1]):
+            ex, ey = bx - ax, by - ay
+            wx, wy = x - ax, y - ay
+            u = min(1.0, max(0.0, (wx * ex + wy * ey) / (ex * ex + ey * ey)))
+            best = min(best, (wx - u * ex) ** 2 + (wy - u * ey) ** 2)
+            if (ay <= y) != (by <= y) and x < ax + (y - ay) * ex / ey:
+                inside = not inside
+        d = math.sqrt(best)
+        return -d if inside else d
+
     def surface_points(self, spacing: float) -> np.ndarray:
         """Points along each edge, starting at its first vertex, at most ``spacing`` apart."""
         spacing = _check_spacing(spacing)
@@ -359,17 +375,20 @@ class Polygon:
     def distance(self, points_body: np.ndarray) -> np.ndarray:
         """Distance to the nearest edge, negative inside (even-odd rule)."""
         p, single = _as_points(points_body, 2)
+        if single:
+            return self._distance_one(float(p[0, 0]), float(p[0, 1]))
         a = self.vertices
         e = np.roll(a, -1, axis=0) - a  # (E, 2)
-        w = p[:, None, :] - a[None, :, :]  # (P, E, 2)
-        u = np.clip(np.einsum("pek,ek->pe", w, e) / np.einsum("ek,ek->e", e, e), 0.0, 1.0)
-        d = np.linalg.norm(w - u[..., None] * e, axis=2).min(axis=1)
-        # Even-odd crossing test of a ray toward +x.
-        ay, by = a[:, 1], a[:, 1] + e[:, 1]
+        wx = p[:, 0:1] - a[:, 0]  # (P, E)
+        wy = p[:, 1:2] - a[:, 1]
+        u = np.clip((wx * e[:, 0] + wy * e[:, 1]) / (e[:, 0] ** 2 + e[:, 1] ** 2), 0.0, 1.0)
+        d = np.sqrt(np.min((wx - u * e[:, 0]) ** 2 + (wy - u * e[:, 1]) ** 2, axis=1))
+        # Even-odd crossing test of a ray toward +x; horizontal edges never cross.
+        ay, ey = a[:, 1], e[:, 1]
         py = p[:, 1:2]
-        crosses = (ay <= py) != (by <= py)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_cross = a[:, 0] + (py - ay) * e[:, 0] / e[:, 1]
+        crosses = (ay <= py) != (ay + ey <= py)
+        safe_ey = np.where(ey == 0.0, 1.0, ey)
+        x_cross = a[:, 0] + (py - ay) * e[:, 0] / safe_ey
         inside = np.sum(crosses & (p[:, 0:1] < x_cross), axis=1) % 2 == 1
         d = np.where(inside, -d, d)
         return d[0] if single else d
@@ -443,19 +462,56 @@ class Obstacle:
     body_points: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "motion", self.motion.resized(self.shape.n))
+        m = self.motion.resized(self.shape.n)
+        object.__setattr__(self, "motion", m)
         body = np.ascontiguousarray(self.shape.surface_points(self.spacing), dtype=float)
         body.setflags(write=False)
         object.__setattr__(self, "body_points", body)
+        static = m.yaw_rate == 0.0 and not np.any(m.velocity) and not np.any(m.amplitude * m.omega)
+        object.__setattr__(self, "_static", None)
+        if static:
+            pts, vel = self._sample(0.0)
+            pts.setflags(write=False)
+            vel.setflags(write=False)
+            object.__setattr__(self, "_static", (pts, vel))
 
     @property
     def n(self) -> int:
         return self.shape.n
 
+    @property
+    def is_static(self) -> bool:
+        """True if the obstacle never moves (its samples are computed once)."""
+        return self._static is not None
+
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """World points o_i(t) (N, n) and velocities ȯ_i(t) = ċ + ω × (R b_i) (N, n)."""
-        r = self.body_points @ self.motion.rotation(t).T
-        return r + self.motion.center(t), self.motion.point_velocities(t, r)
+        """World points o_i(t) (N, n) and velocities ȯ_i(t) = ċ + ω × (R b_i) (N, n).
+
+        The arrays of a static obstacle are shared and read-only.
+        """
+        if self._static is not None:
+            return self._static
+        return self._sample(t)
+
+    def _sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        # Column arithmetic instead of a matrix product: this runs 2-4 times per
+        # integration step, so it avoids building R and temporaries where it can.
+        m, b = self.motion, self.body_points
+        yaw = m.yaw0 + m.yaw_rate * t
+        if yaw == 0.0:
+            r = b
+        else:
+            c, s = math.cos(yaw), math.sin(yaw)
+            r = b.copy()
+            r[:, 0] = c * b[:, 0] - s * b[:, 1]
+            r[:, 1] = s * b[:, 0] + c * b[:, 1]
+        pts = r + m.center(t)
+        vel = np.empty_like(b)
+        vel[:] = m.center_velocity(t)
+        if m.yaw_rate != 0.0:
+            vel[:, 0] -= m.yaw_rate * r[:, 1]
+            vel[:, 1] += m.yaw_rate * r[:, 0]
+        return pts, vel
 
     def to_body(self, p: np.ndarray, t: float) -> np.ndarray:
         p = np.asarray(p, dtype=float)
@@ -470,6 +526,8 @@ def sample_obstacles(obstacles, t: float) -> tuple[np.ndarray, np.ndarray]:
     """All obstacles' samples stacked (points, velocities), in obstacle order."""
     if not obstacles:
         return np.zeros((0, 3)), np.zeros((0, 3))
+    if len(obstacles) == 1:
+        return obstacles[0].sample(t)
     pv = [o.sample(t) for o in obstacles]
     return np.concatenate([a for a, _ in pv]), np.concatenate([b for _, b in pv])
 

@@ -167,3 +167,21 @@ def test_obstacle_true_distance_moves_with_the_body():
     assert true_distance(both, np.array([0.0, 0.0, 1.5]), 0.0) == pytest.approx(0.4)
     pts, vel = sample_obstacles(both, 0.0)
     assert pts.shape == vel.shape and len(pts) == sum(len(o.body_points) for o in both)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(coord, coord), min_size=1, max_size=20))
+def test_polygon_single_point_path_equals_vectorised(pts):
+    L = Polygon(L_SHAPE)
+    P = np.array(pts)
+    assert np.allclose(L.distance(P), [L.distance(q) for q in P], atol=1e-12)
+
+
+def test_static_obstacle_samples_are_cached_and_read_only():
+    ob = Obstacle("b", Box((0.3, 0.3)), Motion(offset=(1.0, 0.0), yaw0=0.3))
+    assert ob.is_static
+    p0, v0 = ob.sample(0.0)
+    p1, _ = ob.sample(5.0)
+    assert p0 is p1 and not np.any(v0) and not p0.flags.writeable
+    moving = Obstacle("m", Box((0.3, 0.3)), Motion(velocity=(0.1, 0.0)))
+    assert not moving.is_static

@@ -1,0 +1,167 @@
+"""``flightvf-reproduce``: the paper's simulations (Sec. V-A, Figs. 1–3), both methods.
+
+Runs every paper scenario with the safe field and with the baseline in the
+kinematic runner, then writes into ``--out`` (default ``runs/reproduce``):
+
+* ``results.md`` — the table (also printed): minimum true distance, minimum B,
+  time below λ, max ‖dF/dt‖, path error in the last 10 s, collisions;
+* ``metrics.json`` — the same numbers, machine-readable;
+* ``<scenario>-trajectories.png`` — baseline beside the safe field (Figs. 1–3);
+* ``<scenario>-series.png`` — ‖dF/dt‖, B and the true distance over time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from flightvf.runner import RunResult, run_kinematic
+from flightvf.scenario import Scenario, ScenarioError, builtin, load_scenario
+
+__all__ = ["PAPER_SCENARIOS", "reproduce", "results_table", "main"]
+
+PAPER_SCENARIOS = ("paper-2d-static", "paper-2d-dynamic", "paper-3d-dynamic")
+METHOD_ORDER = ("safe", "baseline")
+
+
+def _load(name: str) -> Scenario:
+    if name.endswith(".toml") and Path(name).exists():
+        return load_scenario(name)
+    return builtin(name)
+
+
+def reproduce(
+    scenarios: Sequence[str | Scenario] = PAPER_SCENARIOS,
+    methods: Sequence[str] = METHOD_ORDER,
+    *,
+    dt: float = 0.005,
+    duration: float | None = None,
+    out: str | Path | None = None,
+    plots: bool = True,
+    log=None,
+) -> dict[str, dict[str, RunResult]]:
+    """Run each scenario with each method; write figures and tables if ``out`` is given.
+
+    Returns {scenario name: {method: RunResult}}.
+    """
+    results: dict[str, dict[str, RunResult]] = {}
+    scs = [s if isinstance(s, Scenario) else _load(s) for s in scenarios]
+    out_dir = None if out is None else Path(out)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    for sc in scs:
+        results[sc.name] = {}
+        for m in methods:
+            res = run_kinematic(sc, m, dt=dt, duration=duration)
+            results[sc.name][m] = res
+            if log is not None:
+                mt = res.metrics
+                log(
+                    f"{sc.name:18s} {m:8s} min dist {mt['min_true_distance']:+.3f} m  "
+                    f"max|dF/dt| {mt['max_dFdt']:7.1f}  ({res.wall_time:.1f} s wall)"
+                )
+        if out_dir is not None and plots:
+            from flightvf import plots as _plots
+
+            _plots.plot_trajectories(sc, results[sc.name], out_dir / f"{sc.name}-trajectories.png")
+            _plots.plot_time_series(sc.name, results[sc.name], out_dir / f"{sc.name}-series.png")
+    if out_dir is not None:
+        (out_dir / "results.md").write_text(results_table(results, dt=dt) + "\n")
+        (out_dir / "metrics.json").write_text(json.dumps(_metrics_json(results, dt), indent=2))
+    return results
+
+
+def _metrics_json(results: dict[str, dict[str, RunResult]], dt: float) -> dict:
+    return {
+        name: {
+            m: {
+                **r.metrics,
+                "duration": float(r.t[-1]),
+                "dt": dt,
+                "wall_time": r.wall_time,
+                "lambda": r.lam,
+            }
+            for m, r in by_method.items()
+        }
+        for name, by_method in results.items()
+    }
+
+
+def results_table(results: dict[str, dict[str, RunResult]], dt: float | None = None) -> str:
+    """The Markdown table of the run figures (one row per scenario and method)."""
+    head = (
+        "| scenario | method | duration [s] | min true distance [m] | min B [m²] "
+        "| time below λ [s] | max ‖dF/dt‖ [m/s²] | path error last 10 s, mean / max [m] "
+        "| collisions |"
+    )
+    rows = [head, "|" + "---|" * 9]
+    lam = None
+    for name, by_method in results.items():
+        for m, r in by_method.items():
+            mt = r.metrics
+            lam = r.lam
+            rows.append(
+                f"| {name} | {m} | {r.t[-1]:.0f} | {mt['min_true_distance']:.3f} "
+                f"| {mt['min_B']:.4f} | {mt['time_below_lambda']:.2f} | {mt['max_dFdt']:.1f} "
+                f"| {mt['path_error_last10s']:.3f} / {mt['path_error_last10s_max']:.3f} "
+                f"| {mt['collisions']} |"
+            )
+    note = []
+    if lam is not None:
+        note.append(f"λ = {lam:g} m")
+    if dt is not None:
+        note.append(f"RK4, dt = {dt:g} s")
+    if note:
+        rows.append("")
+        rows.append(", ".join(note) + "; distances to the true geometry; B on the surface samples.")
+    return "\n".join(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="flightvf-reproduce",
+        description="Reproduce the paper's simulations: safe field vs baseline (Figs. 1-3).",
+    )
+    ap.add_argument("--out", default="runs/reproduce", help="output directory")
+    ap.add_argument(
+        "--scenarios",
+        default=",".join(PAPER_SCENARIOS),
+        help="comma-separated builtin names or .toml paths",
+    )
+    ap.add_argument("--methods", default=",".join(METHOD_ORDER), help="safe,baseline")
+    ap.add_argument("--dt", type=float, default=0.005, help="RK4 step [s]")
+    ap.add_argument("--duration", type=float, default=None, help="override durations [s]")
+    ap.add_argument("--no-plots", action="store_true", help="tables only")
+    args = ap.parse_args(argv)
+    names = [s for s in args.scenarios.split(",") if s]
+    methods = [m for m in args.methods.split(",") if m]
+    if args.dt <= 0 or (args.duration is not None and args.duration <= 0):
+        ap.error("--dt and --duration must be > 0")
+    t0 = time.perf_counter()
+    try:
+        results = reproduce(
+            names,
+            methods,
+            dt=args.dt,
+            duration=args.duration,
+            out=args.out,
+            plots=not args.no_plots,
+            log=lambda s: print(s, file=sys.stderr, flush=True),
+        )
+    except (ScenarioError, ValueError) as e:
+        print(f"flightvf-reproduce: {e}", file=sys.stderr)
+        return 2
+    print(results_table(results, dt=args.dt))
+    print(
+        f"\nwrote {Path(args.out) / 'results.md'} and figures in {time.perf_counter() - t0:.0f} s",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,282 @@
+"""Kinematic runner: the single integrator ṗ = F(p, t) (1) integrated by fixed-step RK4.
+
+``integrate`` is generic (any f(t, p) -> velocity, any dimension; the multi-robot
+runs use it on the stacked configuration). ``run_kinematic`` flies a
+:class:`~flightvf.scenario.Scenario` with the safe field or the baseline, logs the
+field terms at every step and computes the safety and smoothness figures of the
+paper's simulations:
+
+=====================  ===================================================================
+metric                 definition
+=====================  ===================================================================
+min_true_distance      min over steps of the signed distance to the *true* geometry (m)
+min_sample_distance    min over steps of the distance to the nearest surface sample (m)
+min_B                  min over steps of B = D^h − λ²/2 (13) on the samples (m²)
+time_below_lambda      Σ dt over steps whose true distance is < λ (s)
+max_dFdt               max over steps of ‖F(p_{k+1}, t_{k+1}) − F(p_k, t_k)‖ / dt (m/s²)
+path_error_last10s     mean distance to the curve ‖p − c(s*, t)‖ over the last 10 s (m)
+path_error_last10s_max max of the same (m)
+collisions             number of entries into the obstacle (true distance < 0)
+=====================  ===================================================================
+
+‖dF/dt‖ is the total derivative of the field along the trajectory, i.e. the
+acceleration the single integrator would ask of a real vehicle: it is what the
+paper plots to show the baseline's non-smoothness.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightvf.safe_field import METHODS
+from flightvf.scenario import Scenario
+
+__all__ = ["rk4_step", "integrate", "run_kinematic", "RunResult", "compute_metrics"]
+
+Field = Callable[[float, np.ndarray], np.ndarray]
+ObstacleSource = Callable[[float, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def rk4_step(f: Field, t: float, p: np.ndarray, dt: float, k1: np.ndarray | None = None):
+    """One classical Runge–Kutta step of ṗ = f(t, p); ``k1`` = f(t, p) if already known."""
+    if k1 is None:
+        k1 = f(t, p)
+    h2 = 0.5 * dt
+    k2 = f(t + h2, p + h2 * k1)
+    k3 = f(t + h2, p + h2 * k2)
+    k4 = f(t + dt, p + dt * k3)
+    return p + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _step_count(t0: float, t1: float, dt: float) -> int:
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be > 0, got {dt}")
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 >= t0):
+        raise ValueError(f"need finite t1 >= t0, got t0={t0}, t1={t1}")
+    return int(round((t1 - t0) / dt))
+
+
+def integrate(
+    f: Field,
+    p0,
+    t0: float,
+    t1: float,
+    dt: float,
+    callback: Callable[[float, np.ndarray], bool | None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate ṗ = f(t, p) from (t0, p0) to t1 with fixed-step RK4.
+
+    The step count is round((t1 − t0)/dt); times are t0 + k·dt. ``callback(t, p)``
+    runs after every step with the new state; if it returns True the run stops there.
+    Returns (t (K+1,), P (K+1, n)).
+    """
+    K = _step_count(t0, t1, dt)
+    p = np.array(p0, dtype=float).reshape(-1)
+    ts = t0 + dt * np.arange(K + 1)
+    P = np.empty((K + 1, p.size))
+    P[0] = p
+    for k in range(K):
+        p = rk4_step(f, ts[k], p, dt)
+        if not np.all(np.isfinite(p)):
+            raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
+        P[k + 1] = p
+        if callback is not None and callback(ts[k + 1], p):
+            return ts[: k + 2], P[: k + 2]
+    return ts, P
+
+
+@dataclass
+class RunResult:
+    """Time series (one row per step, K + 1 rows) and metrics of one kinematic run."""
+
+    scenario: str
+    method: str
+    dt: float
+    t: np.ndarray
+    p: np.ndarray
+    F: np.ndarray
+    series: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    lam: float
+    wall_time: float = 0.0
+    evaluations: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def __getattr__(self, name: str):
+        # B, Theta, D_h, true_distance, ... read as attributes.
+        series = self.__dict__.get("series", {})
+        if name in series:
+            return series[name]
+        raise AttributeError(name)
+
+    @property
+    def dFdt(self) -> np.ndarray:
+        """‖ΔF‖/dt between consecutive steps (K,), the field's total derivative."""
+        return np.linalg.norm(np.diff(self.F, axis=0), axis=1) / self.dt
+
+
+_SCALARS = (
+    "B",
+    "Theta",
+    "Theta1",
+    "Theta2",
+    "D_h",
+    "D_O",
+    "dD_h_dt",
+    "C_phi",
+    "curve_distance",
+    "s_star",
+)
+_VECTORS = ("Phi", "Psi", "witness_obstacle", "witness_curve")
+
+
+def _exact_source(scenario: Scenario) -> ObstacleSource:
+    """Exact sampling with a two-entry cache: RK4 stages 2 and 3 share t + dt/2, and
+    stage 4 shares t + dt with the next step's stage 1."""
+    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def source(t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        hit = cache.get(t)
+        if hit is None:
+            if len(cache) >= 2:
+                cache.pop(next(iter(cache)))
+            hit = cache[t] = scenario.sample_obstacles(t)
+        return hit
+
+    return source
+
+
+def run_kinematic(
+    scenario: Scenario,
+    method: str = "safe",
+    dt: float = 0.005,
+    duration: float | None = None,
+    obstacle_source: ObstacleSource | None = None,
+    *,
+    start=None,
+    params=None,
+) -> RunResult:
+    """Fly ``scenario`` as a single integrator ṗ = F(p, t) with RK4 at step ``dt``.
+
+    ``method`` is a key of :data:`flightvf.safe_field.METHODS` ("safe", "baseline").
+    ``obstacle_source(t, p) -> (points, velocities)`` replaces the exact obstacle
+    samples (e.g. by a tracker's estimate); the safety figures are always measured
+    against the scenario's true geometry. ``start`` and ``params`` override the
+    scenario's. Four field evaluations per step; the terms of stage 1 are logged.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    field_fn = METHODS[method]
+    duration = scenario.duration if duration is None else float(duration)
+    K = _step_count(0.0, duration, dt)
+    params = scenario.params if params is None else params
+    source = _exact_source(scenario) if obstacle_source is None else obstacle_source
+    curve, reverse = scenario.curve, scenario.reverse
+    p = np.array(scenario.start if start is None else start, dtype=float).reshape(-1)
+    if p.size != scenario.dimension:
+        raise ValueError(f"start has {p.size} coordinates, scenario is {scenario.dimension}-D")
+    n = p.size
+    state = {"s": None}
+
+    def F(t: float, q: np.ndarray) -> np.ndarray:
+        pts, vel = source(t, q)
+        return field_fn(q, t, curve, pts, vel, params, reverse=reverse, s_prev=state["s"])
+
+    def terms(t: float, q: np.ndarray):
+        pts, vel = source(t, q)
+        ft = field_fn(q, t, curve, pts, vel, params, reverse=reverse, s_prev=state["s"], terms=True)
+        state["s"] = ft.s_star
+        return ft
+
+    ts = dt * np.arange(K + 1)
+    P = np.empty((K + 1, n))
+    Fs = np.empty((K + 1, n))
+    scal = {k: np.full(K + 1, np.nan) for k in _SCALARS}
+    vecs = {k: np.full((K + 1, n), np.nan) for k in _VECTORS}
+    true_d = np.empty(K + 1)
+    wall0 = time.perf_counter()
+    evaluations = 0
+    for k in range(K + 1):
+        t = ts[k]
+        ft = terms(t, p)
+        evaluations += 1
+        if not np.all(np.isfinite(ft.F)):
+            raise FloatingPointError(f"{method} field not finite at t={t:.6g}, p={p}: {ft.F}")
+        P[k], Fs[k] = p, ft.F
+        for name in _SCALARS:
+            v = getattr(ft, name, None)
+            if v is not None:
+                scal[name][k] = v
+        for name in _VECTORS:
+            v = getattr(ft, name, None)
+            if v is not None:
+                vecs[name][k] = v
+        true_d[k] = scenario.true_distance(p, t)
+        if k == K:
+            break
+        p = rk4_step(F, t, p, dt, k1=ft.F)
+        evaluations += 3
+        if not np.all(np.isfinite(p)):
+            raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
+    wall = time.perf_counter() - wall0
+    series = {**scal, **vecs, "true_distance": true_d}
+    metrics = compute_metrics(
+        ts, P, Fs, true_d, scal["B"], scal["curve_distance"], params.lam, D_O=scal["D_O"]
+    )
+    return RunResult(
+        scenario=scenario.name,
+        method=method,
+        dt=dt,
+        t=ts,
+        p=P,
+        F=Fs,
+        series=series,
+        metrics=metrics,
+        lam=params.lam,
+        wall_time=wall,
+        evaluations=evaluations,
+    )
+
+
+def compute_metrics(
+    t: np.ndarray,
+    P: np.ndarray,
+    F: np.ndarray,
+    true_distance: np.ndarray,
+    B: np.ndarray,
+    curve_distance: np.ndarray,
+    lam: float,
+    D_O: np.ndarray | None = None,
+    last: float = 10.0,
+) -> dict[str, float]:
+    """The run's figures from its time series (see the module docstring)."""
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    d = np.asarray(true_distance, dtype=float)
+    inside = d < 0.0
+    entries = int(inside[0]) + int(np.sum(inside[1:] & ~inside[:-1]))
+    below = d[:-1] < lam if len(d) > 1 else np.zeros(0, dtype=bool)
+    dFdt = np.linalg.norm(np.diff(F, axis=0), axis=1) / dt if dt > 0 else np.zeros(0)
+    tail = t >= t[-1] - last - 1e-9
+    err = np.asarray(curve_distance)[tail]
+    finite_B = np.asarray(B)[np.isfinite(B)]
+    k_min = int(np.argmin(d)) if len(d) else 0
+    D_O = np.asarray(D_O if D_O is not None else [], dtype=float)
+    D_O = D_O[np.isfinite(D_O)]
+    return {
+        "min_true_distance": float(np.min(d)) if len(d) else math.inf,
+        "min_true_distance_t": float(t[k_min]) if len(d) else math.nan,
+        "min_sample_distance": float(np.sqrt(2.0 * np.min(D_O))) if D_O.size else math.inf,
+        "min_B": float(np.min(finite_B)) if finite_B.size else math.inf,
+        "time_below_lambda": float(np.sum(below) * dt),
+        "max_dFdt": float(np.max(dFdt)) if dFdt.size else 0.0,
+        "max_dFdt_t": float(t[int(np.argmax(dFdt))]) if dFdt.size else math.nan,
+        "path_error_last10s": float(np.mean(err)) if err.size else math.nan,
+        "path_error_last10s_max": float(np.max(err)) if err.size else math.nan,
+        "collisions": entries,
+        "final_position": [float(x) for x in P[-1]],
+    }
