@@ -44,6 +44,8 @@ def _base_record(spec: CampaignSpec, index: int) -> dict:
         "left_safe_set": False,
         "assumption_broken": False,
         "body_contact": False,
+        "body_min_distance": math.nan,  # SITL only: vehicle body to obstacle bodies
+        "min_agent_distance": math.nan,  # multi-agent only: closest pair of agents
     }
 
 
