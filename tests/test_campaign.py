@@ -214,3 +214,19 @@ def test_ray_backend_matches_local_pool(serial_rows):
     finally:
         ray.shutdown()
     assert_rows_equal(rows, serial_rows)
+
+
+def test_sitl_mode_is_deterministic_and_flies_the_field():
+    pytest.importorskip("pybullet")
+    spec = load_campaign("sitl-small").with_overrides(runs=2)
+    spec = parse_campaign(dict(spec.raw, duration=3.0))
+    a = list(run_serial(spec, [0, 1]))
+    b = list(run_local(spec, [1, 0], workers=2))
+    assert all(r["status"] == "ok" for r in a), [r["error"] for r in a]
+    assert_rows_equal(a, b)
+    for r in a:
+        assert r["mode"] == "sitl" and r["steps"] > 100
+        # The quadrotor actually moved at about the commanded speed v_r.
+        assert 0.3 * r["v_r"] < r["max_speed"] < 3.0 * r["v_r"]
+        assert math.isfinite(r["body_min_distance"])
+        assert r["body_min_distance"] < r["min_true_distance"]  # the body is not a point
