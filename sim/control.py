@@ -26,10 +26,6 @@ _TWO_PI = 2.0 * math.pi
 _YAW_LEAD = 0.6  # rad
 
 
-def _clip(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else (hi if x > hi else x)
-
-
 class InnerLoop:
     """Setpoints are attributes; :meth:`update` returns four rotor speed commands (RPM)."""
 
@@ -61,6 +57,8 @@ class InnerLoop:
         self.f_min = kf * af.idle_rpm**2
         self.f_max = kf * af.max_rpm**2
         self.idle_rpm = af.idle_rpm
+        self._vel_d = any(self.kd_vel)
+        self._rate_d = any(self.kd_rate)
         # Mixer: the X layout's thrust, roll, pitch and yaw patterns are orthogonal, so
         # f_i = T/4 + τx·y_i/Σy² - τy·x_i/Σx² + τz·d_i/(4 km/kf).
         xy = af.motor_xy
@@ -102,85 +100,120 @@ class InnerLoop:
         wy: float,
         wz: float,
     ) -> tuple[float, float, float, float]:
-        """One control step. R: body-to-world rotation, row major; ω in body axes (rad/s)."""
+        """One control step. R: body-to-world rotation, row major; ω in body axes (rad/s).
+
+        Hand-inlined (no helper calls for clipping): it runs every physics step for
+        every vehicle, and Python's call overhead is most of its cost.
+        """
         dt = self.dt
         m = self.m
         # --- position P -> velocity setpoint (per axis) ---
         vsx, vsy, vsz = self.vel_sp
-        pc = self.pos_ctrl
-        kp = self.kp_pos
-        ps = self.pos_sp
-        if pc[0]:
-            vsx += kp[0] * (ps[0] - px)
-        if pc[1]:
-            vsy += kp[1] * (ps[1] - py)
-        if pc[2]:
-            vsz += kp[2] * (ps[2] - pz)
-        h = math.sqrt(vsx * vsx + vsy * vsy)
-        if h > self.v_xy_max:
-            s = self.v_xy_max / h
+        pcx, pcy, pcz = self.pos_ctrl
+        if pcx or pcy or pcz:
+            kp = self.kp_pos
+            ps = self.pos_sp
+            if pcx:
+                vsx += kp[0] * (ps[0] - px)
+            if pcy:
+                vsy += kp[1] * (ps[1] - py)
+            if pcz:
+                vsz += kp[2] * (ps[2] - pz)
+        h2 = vsx * vsx + vsy * vsy
+        vmax = self.v_xy_max
+        if h2 > vmax * vmax:
+            s = vmax / math.sqrt(h2)
             vsx *= s
             vsy *= s
-        vsz = _clip(vsz, -self.v_down_limit, self.v_up_limit)
+        lim = self.v_up_limit
+        if vsz > lim:
+            vsz = lim
+        else:
+            lim = -self.v_down_limit
+            if vsz < lim:
+                vsz = lim
         # --- velocity PID -> acceleration setpoint ---
         ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
-        kv = self.kp_vel
-        iv = self.i_vel
-        ff = self.acc_ff
-        ax = kv[0] * ex + iv[0] + ff[0]
-        ay = kv[1] * ey + iv[1] + ff[1]
-        az = kv[2] * ez + iv[2] + ff[2]
-        kd = self.kd_vel
-        if self.v_prev is not None and (kd[0] or kd[2]):
-            ux, uy, uz = self.v_prev
-            ax -= kd[0] * (vx - ux) / dt
-            ay -= kd[1] * (vy - uy) / dt
-            az -= kd[2] * (vz - uz) / dt
-        self.v_prev = (vx, vy, vz)
-        h = math.sqrt(ax * ax + ay * ay)
-        sat_xy = h > self.a_xy_max
+        kvx, kvy, kvz = self.kp_vel
+        ivx, ivy, ivz = self.i_vel
+        ffx, ffy, ffz = self.acc_ff
+        ax = kvx * ex + ivx + ffx
+        ay = kvy * ey + ivy + ffy
+        az = kvz * ez + ivz + ffz
+        if self._vel_d:
+            kd = self.kd_vel
+            if self.v_prev is not None:
+                ux, uy, uz = self.v_prev
+                ax -= kd[0] * (vx - ux) / dt
+                ay -= kd[1] * (vy - uy) / dt
+                az -= kd[2] * (vz - uz) / dt
+            self.v_prev = (vx, vy, vz)
+        h2 = ax * ax + ay * ay
+        amax = self.a_xy_max
+        sat_xy = h2 > amax * amax
         if sat_xy:
-            s = self.a_xy_max / h
+            s = amax / math.sqrt(h2)
             ax *= s
             ay *= s
-        sat_z = az > self.a_up_max or az < -self.a_down_max
-        az = _clip(az, -self.a_down_max, self.a_up_max)
+        sat_z = True
+        if az > self.a_up_max:
+            az = self.a_up_max
+        elif az < -self.a_down_max:
+            az = -self.a_down_max
+        else:
+            sat_z = False
         # --- thrust vector with tilt and thrust limits, vertical first ---
         fx, fy, fz = m * ax, m * ay, m * (az + G)
-        fz = _clip(fz, self.T_min, self.T_max)
-        h = math.sqrt(fx * fx + fy * fy)
+        T_max = self.T_max
+        if fz < self.T_min:
+            fz = self.T_min
+        elif fz > T_max:
+            fz = T_max
+        h2 = fx * fx + fy * fy
         h_max = fz * self.tan_tilt
-        h_thr = math.sqrt(max(self.T_max * self.T_max - fz * fz, 0.0))
-        if h_thr < h_max:
-            h_max = h_thr
-        tilt_sat = h > h_max
+        h_thr2 = T_max * T_max - fz * fz
+        if h_thr2 < h_max * h_max:
+            h_max = math.sqrt(h_thr2) if h_thr2 > 0.0 else 0.0
+        tilt_sat = h2 > h_max * h_max
         if tilt_sat:
-            s = h_max / h
+            s = h_max / math.sqrt(h2)
             fx *= s
             fy *= s
         self.tilt_saturated = tilt_sat
         # Conditional integration (anti-windup): no integration into a saturated output.
         if not self.freeze_integrators:
             ki = self.ki_vel
-            ilim = self.a_xy_max
             if not (sat_xy or tilt_sat):
-                iv[0] = _clip(iv[0] + ki[0] * ex * dt, -ilim, ilim)
-                iv[1] = _clip(iv[1] + ki[1] * ey * dt, -ilim, ilim)
+                ivx += ki[0] * ex * dt
+                ivx = amax if ivx > amax else (-amax if ivx < -amax else ivx)
+                ivy += ki[1] * ey * dt
+                ivy = amax if ivy > amax else (-amax if ivy < -amax else ivy)
             if not sat_z:
-                iv[2] = _clip(iv[2] + ki[2] * ez * dt, -self.a_down_max, self.a_up_max)
+                ivz += ki[2] * ez * dt
+                lim = self.a_up_max
+                if ivz > lim:
+                    ivz = lim
+                elif ivz < -self.a_down_max:
+                    ivz = -self.a_down_max
+            self.i_vel = [ivx, ivy, ivz]
         # --- attitude: body z along f, heading yaw_sp ---
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         b3x, b3y, b3z = fx / fn, fy / fn, fz / fn
-        yr = _clip(self.yaw_rate_sp, -self.rate_y_max, self.rate_y_max)
+        ymax = self.rate_y_max
+        yr = self.yaw_rate_sp
+        if yr > ymax:
+            yr = ymax
+        elif yr < -ymax:
+            yr = -ymax
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
         # The heading target runs at most _YAW_LEAD rad ahead of the heading, so a
         # large yaw step never makes a large (or 180°, singular) attitude error.
         yaw = math.atan2(r10, r00)
         e = (self.yaw_sp + yr * dt - yaw + math.pi) % _TWO_PI - math.pi
         if e > _YAW_LEAD or e < -_YAW_LEAD:
-            if yr:  # a rate command cannot outrun the vehicle
-                self.yaw_sp = yaw + (_YAW_LEAD if e > 0 else -_YAW_LEAD)
             e = _YAW_LEAD if e > 0 else -_YAW_LEAD
+            if yr:  # a rate command cannot outrun the vehicle
+                self.yaw_sp = yaw + e
         else:
             self.yaw_sp += yr * dt
         psi = yaw + e
@@ -194,42 +227,49 @@ class InnerLoop:
         erx = 0.5 * ((b3x * r01 + b3y * r11 + b3z * r21) - (b2x * r02 + b2y * r12 + b2z * r22))
         ery = 0.5 * ((b1x * r02 + b1y * r12 + b1z * r22) - (b3x * r00 + b3y * r10 + b3z * r20))
         erz = 0.5 * ((b2x * r00 + b2y * r10 + b2z * r20) - (b1x * r01 + b1y * r11 + b1z * r21))
-        ka = self.kp_att
+        kax, kay, kaz = self.kp_att
         rmax = self.rate_rp_max
-        ymax = self.rate_y_max
         # Rate setpoint, with the heading rate fed forward through Rᵀẑ.
-        qx = _clip(-ka[0] * erx + yr * r20, -rmax, rmax)
-        qy = _clip(-ka[1] * ery + yr * r21, -rmax, rmax)
-        qz = _clip(-ka[2] * erz + yr * r22, -ymax, ymax)
+        qx = -kax * erx + yr * r20
+        qx = rmax if qx > rmax else (-rmax if qx < -rmax else qx)
+        qy = -kay * ery + yr * r21
+        qy = rmax if qy > rmax else (-rmax if qy < -rmax else qy)
+        qz = -kaz * erz + yr * r22
+        qz = ymax if qz > ymax else (-ymax if qz < -ymax else qz)
         # --- collective thrust: f projected on the current body z ---
         T = fx * r02 + fy * r12 + fz * r22
         if T < 0.0:
             T = 0.0
         self.thrust = T
         # --- body-rate PID -> torque ---
-        kr = self.kp_rate
-        ir = self.i_rate
+        krx, kry, krz = self.kp_rate
+        irx, iry, irz = self.i_rate
         dx, dy, dz = qx - wx, qy - wy, qz - wz
-        alx = kr[0] * dx + ir[0]
-        aly = kr[1] * dy + ir[1]
-        alz = kr[2] * dz + ir[2]
-        kdr = self.kd_rate
-        if self.w_prev is not None and (kdr[0] or kdr[2]):
-            ox, oy, oz = self.w_prev
-            alx -= kdr[0] * (wx - ox) / dt
-            aly -= kdr[1] * (wy - oy) / dt
-            alz -= kdr[2] * (wz - oz) / dt
-        self.w_prev = (wx, wy, wz)
+        alx = krx * dx + irx
+        aly = kry * dy + iry
+        alz = krz * dz + irz
+        if self._rate_d:
+            kdr = self.kd_rate
+            if self.w_prev is not None:
+                ox, oy, oz = self.w_prev
+                alx -= kdr[0] * (wx - ox) / dt
+                aly -= kdr[1] * (wy - oy) / dt
+                alz -= kdr[2] * (wz - oz) / dt
+            self.w_prev = (wx, wy, wz)
         if not self.freeze_integrators:
             ki = self.ki_rate
-            ir[0] = _clip(ir[0] + ki[0] * dx * dt, -5.0, 5.0)
-            ir[1] = _clip(ir[1] + ki[1] * dy * dt, -5.0, 5.0)
-            ir[2] = _clip(ir[2] + ki[2] * dz * dt, -2.0, 2.0)
+            irx += ki[0] * dx * dt
+            irx = 5.0 if irx > 5.0 else (-5.0 if irx < -5.0 else irx)
+            iry += ki[1] * dy * dt
+            iry = 5.0 if iry > 5.0 else (-5.0 if iry < -5.0 else iry)
+            irz += ki[2] * dz * dt
+            irz = 2.0 if irz > 2.0 else (-2.0 if irz < -2.0 else irz)
+            self.i_rate = [irx, iry, irz]
         Jx, Jy, Jz = self.Jx, self.Jy, self.Jz
         # τ = J α + ω × Jω
-        tx = Jx * alx + (wy * Jz * wz - wz * Jy * wy)
-        ty = Jy * aly + (wz * Jx * wx - wx * Jz * wz)
-        tz = Jz * alz + (wx * Jy * wy - wy * Jx * wx)
+        tx = Jx * alx + (Jz - Jy) * wy * wz
+        ty = Jy * aly + (Jx - Jz) * wz * wx
+        tz = Jz * alz + (Jy - Jx) * wx * wy
         return self.mix(T, tx, ty, tz)
 
     def mix(self, T: float, tx: float, ty: float, tz: float) -> tuple[float, float, float, float]:
@@ -254,7 +294,10 @@ class InnerLoop:
             lo *= s
             hi *= s
         base = T * 0.25
-        base = _clip(base, fmin - lo, fmax - hi)
+        if base < fmin - lo:
+            base = fmin - lo
+        elif base > fmax - hi:
+            base = fmax - hi
         f0, f1, f2, f3 = base + r0, base + r1, base + r2, base + r3
         y0, y1, y2, y3 = my[0] * tz, my[1] * tz, my[2] * tz, my[3] * tz
         k = 1.0

@@ -89,6 +89,7 @@ class Vehicle:
         self._rest_time = 0.0
         self._takeoff_alt = 0.0
         self._estimate: VehicleState | None = None
+        self._est_raw: tuple | None = None
         self._est_period = max(1, round(1.0 / (noise.rate * dt)))
         self._steps = 0
         self._read()
@@ -125,14 +126,29 @@ class Vehicle:
         )
 
     def estimated_state(self) -> VehicleState:
-        """What the autopilot's estimator reports: sampled at ``noise.rate``, with noise."""
+        """What the autopilot's estimator reports: sampled at ``noise.rate``, with noise.
+
+        The noise is drawn when the sample is taken (so the random sequence does not
+        depend on how often this is called); the record is built on demand.
+        """
         if self._estimate is None:
-            self._sample_estimate()
+            if self._est_raw is None:
+                self._sample_estimate()
+            t, pos, q, lin, ang, z = self._est_raw
+            truth = self._make_state(t, pos, q, lin, ang)
+            self._estimate = noisy_state(truth, self.noise, z)
         return self._estimate
 
     def _sample_estimate(self) -> None:
-        truth = self._make_state(self.t, self._pos, self._quat, self._lin, self._ang)
-        self._estimate = noisy_state(truth, self.noise, self.rng)
+        self._est_raw = (
+            self.t,
+            self._pos,
+            self._quat,
+            self._lin,
+            self._ang,
+            self.rng.standard_normal(12),
+        )
+        self._estimate = None
 
     @property
     def estimate_period(self) -> float:

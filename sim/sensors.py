@@ -54,9 +54,8 @@ class StateNoise:
             _check(k, getattr(self, k))
 
 
-def noisy_state(truth: VehicleState, noise: StateNoise, rng: np.random.Generator) -> VehicleState:
-    """The truth plus independent Gaussian noise on every component."""
-    z = rng.standard_normal(12)
+def noisy_state(truth: VehicleState, noise: StateNoise, z: np.ndarray) -> VehicleState:
+    """The truth plus independent Gaussian noise: ``z`` holds 12 standard normal draws."""
     roll, pitch, yaw = truth.rpy + noise.att_std * z[6:9]
     return VehicleState(
         t=truth.t,

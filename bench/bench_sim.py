@@ -1,0 +1,92 @@
+"""Real-time factor of the simulator: 240 Hz physics, the inner loop of every vehicle every
+step, DIRECT mode, no camera. Prints medians over repeats (targets: 1 vehicle >= 100x,
+10 vehicles >= 10x).
+
+    .venv/bin/python bench/bench_sim.py [--repeats 5] [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import pybullet as p
+
+from sim.world import World
+
+
+def _fly(world: World, seconds: float) -> float:
+    """Wall seconds to simulate ``seconds`` with changing velocity setpoints (1 Hz)."""
+    vs = world.vehicles
+    t0 = time.perf_counter()
+    for k in range(round(seconds)):
+        a = 0.7 * k
+        for i, v in enumerate(vs):
+            v.set_velocity_setpoint(
+                [0.5 * math.cos(a + i), 0.5 * math.sin(a + i), 0.0], yaw_rate=0.2
+            )
+        world.run(1.0)
+    return time.perf_counter() - t0
+
+
+def rtf(n: int, seconds: float, repeats: int, scenario=None, airframe: str = "cf2x") -> float:
+    out = []
+    for r in range(repeats):
+        w = World(scenario, n_vehicles=n, airborne=True, spacing=1.0, airframe=airframe, seed=r)
+        out.append(seconds / _fly(w, seconds))
+        w.close()
+    return statistics.median(out)
+
+
+def bare_bullet(seconds: float, repeats: int) -> float:
+    out = []
+    for _ in range(repeats):
+        c = p.connect(p.DIRECT)
+        p.setTimeStep(1 / 240, physicsClientId=c)
+        p.createMultiBody(
+            0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c
+        )
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.06, height=0.025, physicsClientId=c)
+        p.createMultiBody(0.027, col, basePosition=[0, 0, 1], physicsClientId=c)
+        n = round(seconds * 240)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=c)
+        out.append(seconds / (time.perf_counter() - t0))
+        p.disconnect(c)
+    return statistics.median(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    a = ap.parse_args()
+    rows = [
+        ("bare Bullet step, 1 body, no controller", bare_bullet(a.seconds, a.repeats), None),
+        ("cf2x, 1 vehicle, no obstacles", rtf(1, a.seconds, a.repeats), 100.0),
+        ("cf2x, 10 vehicles, no obstacles", rtf(10, a.seconds, a.repeats), 10.0),
+        ("generic_quad, 1 vehicle", rtf(1, a.seconds, a.repeats, airframe="generic_quad"), 100.0),
+        (
+            "cf2x, 1 vehicle, paper-2d-dynamic (moving obstacle, safety, sensing)",
+            rtf(1, a.seconds, a.repeats, scenario="paper-2d-dynamic"),
+            None,
+        ),
+        (
+            "cf2x, 10 vehicles, paper-2d-dynamic",
+            rtf(10, a.seconds, a.repeats, scenario="paper-2d-dynamic"),
+            None,
+        ),
+    ]
+    print(f"median real-time factor, {a.repeats} repeats of {a.seconds:g} s simulated, 240 Hz")
+    print("| case | real-time factor | target |")
+    print("|---|---:|---:|")
+    for name, x, target in rows:
+        tgt = f">= {target:g}x" if target else ""
+        print(f"| {name} | {x:.1f}x | {tgt} |")
+
+
+if __name__ == "__main__":
+    main()
