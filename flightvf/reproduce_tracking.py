@@ -1,0 +1,269 @@
+"""Closed-loop kinematic experiments: what the ∂D^h/∂t feed-forward needs from estimation.
+
+Each scenario is flown by the kinematic runner (ṗ = F(p, t), RK4) with the safe
+field fed by one obstacle source:
+
+- ``exact``: the true surface samples and their true velocities;
+- ``tracked-points``: every surface sample measured as a noisy position
+  (σ, ``rate`` Hz, optional latency; stable ids, so association is given),
+  tracked by ``ObstacleTracker`` (batched CV point tracks); the field sees the
+  tracker's extrapolated points and velocities;
+- ``tracked-pose``: the obstacle's pose measured (motion capture: position σ,
+  orientation σ_θ), tracked as a rigid body; the field sees its surface
+  samples with v + ω × r;
+- ``tracked-points-degraded``: points at 50 Hz, σ = 2 cm, 20 ms latency;
+- ``no-ff``: the true samples with ȯ = 0 (no feed-forward).
+
+The tracker's q is tuned with ``estimation.tune_q`` for the largest
+acceleration of the obstacle's points (pose: of its centre, floored at
+0.1 m/s², and 0.1 rad/s² for the rotation): a designer knows the obstacle
+class, not its trajectory. The sensors run for 1 s before the flight starts so
+tracks are converged at t = 0.
+
+Reported per run: the minimum distance to the true geometry, min B as the field
+saw it (on its points), min B on the true samples, time with true distance
+below λ, and the RMS error of the point velocities and of ∂D^h/∂t the field used.
+
+Run: ``python -m flightvf.reproduce_tracking [--duration 60] [--out docs/results/...]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from flightvf.estimation import ObstacleTracker, TrackerConfig, tune_q
+from flightvf.estimation import rotations as so
+from flightvf.runner import run_kinematic
+from flightvf.scenario import Scenario, builtin
+from flightvf.smooth_distance import smooth_distance
+
+SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast")
+MODES = ("exact", "tracked-points", "tracked-pose", "tracked-points-degraded", "no-ff")
+
+
+def max_point_acceleration(scenario: Scenario, duration: float, step: float = 0.02) -> float:
+    """Largest |ö_i| over the surface samples, by central differences of ȯ_i."""
+    ts = np.arange(0.0, duration + step, step)
+    V = np.array([scenario.sample_obstacles(t)[1] for t in ts])
+    A = (V[2:] - V[:-2]) / (2 * step)
+    return float(np.max(np.linalg.norm(A, axis=-1)))
+
+
+def max_center_acceleration(scenario: Scenario, duration: float, step: float = 0.02) -> float:
+    ts = np.arange(0.0, duration + step, step)
+    best = 0.0
+    for ob in scenario.obstacles:
+        V = np.array([ob.motion.center_velocity(t) for t in ts])
+        A = (V[2:] - V[:-2]) / (2 * step)
+        best = max(best, float(np.max(np.linalg.norm(A, axis=-1))))
+    return best
+
+
+class TrackedSource:
+    """``obstacle_source(t, p)`` backed by an ObstacleTracker fed with simulated sensors.
+
+    Measurements are taken at t_k = k / rate (from t = −warmup) and become
+    available at t_k + latency; a call at t ingests everything available and
+    returns the tracker's estimate extrapolated to t.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        mode: str = "points",
+        rate: float = 100.0,
+        sigma: float = 0.005,
+        sigma_theta: float = 0.01,
+        latency: float = 0.0,
+        seed: int = 0,
+        warmup: float = 1.0,
+        duration: float | None = None,
+    ) -> None:
+        if mode not in ("points", "pose"):
+            raise ValueError(f"mode must be 'points' or 'pose', got {mode!r}")
+        self.scenario, self.mode = scenario, mode
+        self.rate, self.sigma, self.sigma_theta, self.latency = rate, sigma, sigma_theta, latency
+        self.rng = np.random.default_rng(seed)
+        n = scenario.dimension
+        dt = 1.0 / rate
+        horizon = scenario.duration if duration is None else duration
+        if mode == "points":
+            a = max(max_point_acceleration(scenario, horizon), 0.1)
+            self.q = tune_q(dt, sigma, a)
+            cfg = TrackerConfig(dimension=n, q=self.q, sigma=sigma, max_silence=0.5)
+            self.ids = list(range(len(scenario.sample_obstacles(0.0)[0])))
+        else:
+            a = max(max_center_acceleration(scenario, horizon), 0.1)
+            self.q = tune_q(dt, sigma, a)
+            self.q_omega = tune_q(dt, sigma_theta, 0.1)
+            bodies = {ob.id: ob.body_points for ob in scenario.obstacles}
+            cfg = TrackerConfig(
+                dimension=n,
+                q=self.q,
+                sigma=sigma,
+                q_omega=self.q_omega,
+                sigma_theta=sigma_theta,
+                bodies=bodies,
+                max_silence=0.5,
+            )
+            # estimate rows are (body id, j) in obstacle order = sample_obstacles order
+        self.tracker = ObstacleTracker(cfg)
+        self.k = -int(round(warmup * rate))
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self.vel_sq_err: list[float] = []
+        self._ingest(0.0)
+
+    def _measure(self, tk: float) -> None:
+        sc, n = self.scenario, self.scenario.dimension
+        if self.mode == "points":
+            pts, _ = sc.sample_obstacles(tk)
+            z = pts + self.sigma * self.rng.standard_normal(pts.shape)
+            self.tracker.update_points(tk, self.ids, z)
+            return
+        for ob in sc.obstacles:
+            c = ob.motion.center(tk) + self.sigma * self.rng.standard_normal(n)
+            if n == 2:
+                q = so.yaw_to_quat(
+                    ob.motion.yaw(tk) + self.sigma_theta * self.rng.standard_normal()
+                )
+            else:
+                noise = so.exp_map(self.sigma_theta * self.rng.standard_normal(3))
+                q = so.matrix_to_quat(noise @ ob.motion.rotation(tk))
+            self.tracker.update_pose(tk, ob.id, c, q)
+
+    def _ingest(self, t: float) -> None:
+        while self.k / self.rate + self.latency <= t + 1e-12:
+            self._measure(self.k / self.rate)
+            self.k += 1
+
+    def __call__(self, t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        hit = self._cache.get(t)
+        if hit is not None:
+            return hit
+        self._ingest(t)
+        e = self.tracker.estimate(t)
+        if len(self._cache) >= 2:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[t] = (e.points, e.velocities)
+        _, v_true = self.scenario.sample_obstacles(t)
+        if len(e.velocities) == len(v_true):
+            self.vel_sq_err.append(float(np.mean(np.sum((e.velocities - v_true) ** 2, axis=1))))
+        return self._cache[t]
+
+
+def zero_ff_source(scenario: Scenario):
+    def source(t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts, vel = scenario.sample_obstacles(t)
+        return pts, np.zeros_like(vel)
+
+    return source
+
+
+def make_source(scenario: Scenario, mode: str, seed: int, duration: float):
+    if mode == "exact":
+        return None
+    if mode == "no-ff":
+        return zero_ff_source(scenario)
+    if mode == "tracked-points":
+        return TrackedSource(scenario, "points", seed=seed, duration=duration)
+    if mode == "tracked-pose":
+        return TrackedSource(scenario, "pose", seed=seed, duration=duration)
+    if mode == "tracked-points-degraded":
+        return TrackedSource(
+            scenario, "points", rate=50.0, sigma=0.02, latency=0.02, seed=seed, duration=duration
+        )
+    raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+
+
+def run_one(
+    name: str, mode: str, duration: float | None = None, dt: float = 0.005, seed: int = 0
+) -> dict:
+    """Fly one scenario with one obstacle source; return its figures."""
+    sc = builtin(name)
+    duration = sc.duration if duration is None else float(duration)
+    source = make_source(sc, mode, seed, duration)
+    wall0 = time.perf_counter()
+    res = run_kinematic(sc, "safe", dt=dt, duration=duration, obstacle_source=source)
+    # B and ∂D^h/∂t on the true samples along the flown trajectory
+    lam, h = sc.params.lam, sc.params.h
+    B_true, dD_true = np.empty(len(res.t)), np.empty(len(res.t))
+    for k, (t, p) in enumerate(zip(res.t, res.p)):
+        pts, vel = sc.sample_obstacles(t)
+        sd = smooth_distance(p, pts, h, vel)
+        B_true[k], dD_true[k] = sd.D_h - 0.5 * lam**2, sd.dD_dt
+    m = res.metrics
+    near = B_true < sc.params.B_in0  # where the obstacle field is active
+    dD_err = res.series["dD_h_dt"] - dD_true
+    row = {
+        "scenario": name,
+        "mode": mode,
+        "duration": duration,
+        "lambda": lam,
+        "min_true_distance": m["min_true_distance"],
+        "min_B_field": m["min_B"],
+        "min_B_true": float(np.min(B_true)),
+        "time_below_lambda": m["time_below_lambda"],
+        "collisions": m["collisions"],
+        "dDdt_rms_err_near": float(np.sqrt(np.mean(dD_err[near] ** 2))) if near.any() else 0.0,
+        "wall_s": time.perf_counter() - wall0,
+    }
+    if isinstance(source, TrackedSource):
+        row["vel_rms_err"] = float(np.sqrt(np.mean(source.vel_sq_err)))
+        row["q"] = source.q
+        row["tracker_stats"] = {k: v for k, v in source.tracker.stats.items() if v}
+    return row
+
+
+def markdown(rows: Sequence[dict]) -> str:
+    out = [
+        "| scenario | source | min true dist (m) | min B field (m²) | min B true (m²) | "
+        "t < λ (s) | collisions | point vel RMSE (m/s) | ∂D^h/∂t RMSE near (m²/s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        v = r.get("vel_rms_err")
+        vs = "0 (exact)" if r["mode"] == "exact" else ("—" if v is None else f"{v:.3f}")
+        out.append(
+            f"| {r['scenario']} | {r['mode']} | {r['min_true_distance']:.4f} | "
+            f"{r['min_B_field']:.4f} | {r['min_B_true']:.4f} | {r['time_below_lambda']:.3f} | "
+            f"{r['collisions']} | {vs} | {r['dDdt_rms_err_near']:.4f} |"
+        )
+    return "\n".join(out)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
+    ap.add_argument("--duration", type=float, default=None, help="seconds (default: scenario's)")
+    ap.add_argument("--dt", type=float, default=0.005)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="write the rows as JSON here")
+    args = ap.parse_args(argv)
+    rows = []
+    for name in args.scenarios:
+        for mode in args.modes:
+            row = run_one(name, mode, args.duration, args.dt, args.seed)
+            rows.append(row)
+            print(
+                f"{name:18s} {mode:24s} d_min={row['min_true_distance']:.4f} "
+                f"B_true={row['min_B_true']:.4f} ({row['wall_s']:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+    print(markdown(rows))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1, default=lambda x: x if math.isfinite(x) else str(x))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
