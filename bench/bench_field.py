@@ -34,14 +34,21 @@ def cube_points(N: int, side: float = 0.4, center=(1.0, 0.0, 1.0), seed: int = 0
     return P * side + np.asarray(center)
 
 
+CLOCK = time.perf_counter
+
+
 def median_time(fn, number: int, repeat: int) -> float:
-    """Median over ``repeat`` runs of the mean time of ``number`` calls, in seconds."""
+    """Median over ``repeat`` runs of the mean time of ``number`` calls, in seconds.
+
+    The clock is wall time, or process CPU time with ``--cpu`` (less disturbed
+    when other jobs share the cores).
+    """
     runs = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for _ in range(number):
             fn()
-        runs.append((time.perf_counter() - t0) / number)
+        runs.append((CLOCK() - t0) / number)
     return statistics.median(runs)
 
 
@@ -74,7 +81,11 @@ def grid(P: int = 10_000, N: int = 200, repeat: int = 7) -> float:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--cpu", action="store_true", help="process CPU time instead of wall time")
     args = ap.parse_args(argv)
+    global CLOCK
+    CLOCK = time.process_time if args.cpu else time.perf_counter
+    print(f"clock: {'process CPU' if args.cpu else 'wall'} time, medians of {args.repeat} runs")
     r = args.repeat
     near = [0.7, 0.05, 1.0]  # 0.1 m from the cube: Ψ^h is evaluated and blended
     far = [-2.2, -0.3, -0.1]  # the paper's start: Θ = 1, Ψ^h skipped

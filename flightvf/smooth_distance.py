@@ -135,8 +135,12 @@ def _block(Pc: np.ndarray, Oc: np.ndarray, V: np.ndarray | None, ov: np.ndarray 
 
 
 def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
-    diff = p - O  # (N, n)
-    d = np.einsum("ij,ij->i", diff, diff)
+    """One query point. Works on the transposed (n, N) differences: numpy's inner
+    loops then run over the N points instead of over n = 2..6 coordinates."""
+    dT = O.T - p[:, None]  # rows o_i,j − p_j, (n, N)
+    d = dT[0] * dT[0]
+    for j in range(1, dT.shape[0]):
+        d += dT[j] * dT[j]
     d *= 0.5
     nearest = int(np.argmin(d))
     D_O = float(d[nearest])
@@ -147,8 +151,9 @@ def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
     D_h = D_Oc * S ** (-h)
     e *= D_h / S
     a = np.divide(e, d, out=e)
-    grad = a @ diff
-    dD_dt = 0.0 if V is None else -float(a @ np.einsum("ij,ij->i", diff, V))
+    X = dT * a  # a_i·(o_i − p)
+    grad = -X.sum(axis=1)  # Σ a_i·(p − o_i)
+    dD_dt = 0.0 if V is None else float(np.trace(X @ V))  # −Σ a_i·(p − o_i)·ȯ_i
     return min(D_h, D_O), grad, dD_dt, D_O, nearest
 
 
