@@ -72,71 +72,73 @@ def _ring(k: int, radius: float, offset: float = 0.3) -> np.ndarray:
     return radius * np.stack([np.cos(a), np.sin(a)], axis=1)
 
 
-def _opposite_on_circle(k: int, walls=()) -> MultiRobotSystem:
+def _opposite_on_circle(k: int, params: FieldParams, walls=()) -> MultiRobotSystem:
     curve = JointCurve.shared(Circle(1.0), k, directions="opposite")
-    return MultiRobotSystem(curve, RHO, PARAMS, walls=walls)
+    return MultiRobotSystem(curve, RHO, params, walls=walls)
 
 
-def _fig4_k2() -> MultiRobotSetup:
+def _fig4_k2(params: FieldParams) -> MultiRobotSetup:
     return MultiRobotSetup(
         "fig4-k2",
-        _opposite_on_circle(2),
+        _opposite_on_circle(2, params),
         _ring(2, 1.3),
         30.0,
         "k=2 on the unit circle, opposite directions (Fig. 4 left)",
     )
 
 
-def _fig4_k3() -> MultiRobotSetup:
+def _fig4_k3(params: FieldParams) -> MultiRobotSetup:
     return MultiRobotSetup(
         "fig4-k3",
-        _opposite_on_circle(3),
+        _opposite_on_circle(3, params),
         _ring(3, 1.3),
         30.0,
         "k=3 on the unit circle, directions +,-,+ (Fig. 4 right)",
     )
 
 
-def _walls_k4() -> MultiRobotSetup:
+def _walls_k4(params: FieldParams) -> MultiRobotSetup:
     walls = box_walls((-1.2, -1.2), (1.2, 1.2))
     return MultiRobotSetup(
         "walls-k4",
-        _opposite_on_circle(4, walls),
+        _opposite_on_circle(4, params, walls),
         _ring(4, 0.8),
         30.0,
         "k=4 on the unit circle, directions +,-,+,-, box walls |x|,|y| <= 1.2",
     )
 
 
-def _deadlock_k4() -> MultiRobotSetup:
+def _deadlock_k4(params: FieldParams) -> MultiRobotSetup:
     walls = box_walls((-1.0, -1.0), (1.0, 1.0))
     curve = JointCurve.shared(Circle(1.2), 4, directions="opposite")
     return MultiRobotSetup(
         "deadlock-k4",
-        MultiRobotSystem(curve, RHO, PARAMS, walls=walls),
+        MultiRobotSystem(curve, RHO, params, walls=walls),
         _ring(4, 0.6),
         30.0,
         "k=4 on a circle of radius 1.2 that leaves the box |x|,|y| <= 1.0 (known limitation)",
     )
 
 
-SCENARIOS: dict[str, Callable[[], MultiRobotSetup]] = {
+SCENARIOS: dict[str, Callable[[FieldParams], MultiRobotSetup]] = {
     "fig4-k2": _fig4_k2,
     "fig4-k3": _fig4_k3,
     "walls-k4": _walls_k4,
 }
 # Runs that show a limitation of the method rather than reproduce the paper:
 # safe, but not path-following (see docs/results/multirobot.md).
-LIMITATIONS: dict[str, Callable[[], MultiRobotSetup]] = {"deadlock-k4": _deadlock_k4}
+LIMITATIONS: dict[str, Callable[[FieldParams], MultiRobotSetup]] = {"deadlock-k4": _deadlock_k4}
 
 
-def build(name: str) -> MultiRobotSetup:
-    """The setup of a named scenario (see :data:`SCENARIOS` and :data:`LIMITATIONS`)."""
+def build(name: str, params: FieldParams | None = None) -> MultiRobotSetup:
+    """The setup of a named scenario (see :data:`SCENARIOS` and :data:`LIMITATIONS`).
+
+    ``params`` replaces the gains :data:`PARAMS` (its ``lam`` is ignored: λ = ρ/√2).
+    """
     known = {**SCENARIOS, **LIMITATIONS}
-    try:
-        return known[name]()
-    except KeyError:
-        raise ValueError(f"unknown multi-robot scenario {name!r}; known: {sorted(known)}") from None
+    if name not in known:
+        raise ValueError(f"unknown multi-robot scenario {name!r}; known: {sorted(known)}")
+    return known[name](PARAMS if params is None else params)
 
 
 @dataclass
@@ -330,10 +332,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override every run's duration")
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/results"))
+    ap.add_argument("--B-in", type=float, default=PARAMS.B_in, help="B_in (m², config space)")
+    ap.add_argument("--B-in0", type=float, default=PARAMS.B_in0, help="B_in0 (m², config space)")
     ap.add_argument("--scenario", action="append", choices=sorted({**SCENARIOS, **LIMITATIONS}))
     args = ap.parse_args(argv)
     names = args.scenario or list(SCENARIOS) + list(LIMITATIONS)
-    runs = {n: run(build(n), dt=args.dt, duration=args.duration) for n in names}
+    params = PARAMS.replace(B_in=args.B_in, B_in0=args.B_in0)
+    runs = {n: run(build(n, params), dt=args.dt, duration=args.duration) for n in names}
     fig4 = [runs[n] for n in ("fig4-k2", "fig4-k3") if n in runs]
     if fig4:
         figure(fig4, args.out / "multirobot_fig4.png")

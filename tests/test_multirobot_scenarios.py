@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flightvf.multirobot import pairwise_distances
-from flightvf.reproduce_multirobot import LIMITATIONS, SCENARIOS, build, main, run
+from flightvf.reproduce_multirobot import LIMITATIONS, PARAMS, SCENARIOS, build, main, run
 from flightvf.runner import integrate
 from flightvf.safe_field import safe_field
 
@@ -34,6 +34,17 @@ def test_no_pair_ever_closer_than_rho(name):
         # A real test: agents do come close, avoidance holds them off, and nobody is stuck.
         assert m["min_pair_distance"] < 2.0 * rho
         assert m["mean_speed_last10s"] > 0.1
+
+
+@pytest.mark.parametrize("name", ["fig4-k3", "walls-k4"])
+def test_tight_gains_bring_pairs_near_rho_but_never_below(name):
+    """B_in = 0.001, B_in0 = 0.01 m²: avoidance starts late, the barrier alone keeps ρ."""
+    setup = build(name, PARAMS.replace(B_in=0.001, B_in0=0.01))
+    r = run(setup, duration=SHORT)
+    assert setup.system.rho <= r.metrics["min_pair_distance"] < 1.25 * setup.system.rho
+    assert r.metrics["min_B"] >= 0.0
+    if setup.system.walls:
+        assert r.metrics["min_wall_distance"] >= setup.system.lam
 
 
 def test_without_the_forbidden_set_the_same_agents_collide():
