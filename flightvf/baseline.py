@@ -30,7 +30,7 @@ import numpy as np
 from flightvf.curve_field import CurveFieldTerms, _curve_field_one, curve_field
 from flightvf.curves import Curve
 from flightvf.params import FieldParams
-from flightvf.smooth_distance import euclidean_distance, smooth_distance
+from flightvf.smooth_distance import euclidean_distance, prepare_inputs, smooth_distance
 
 __all__ = ["baseline_field"]
 
@@ -61,15 +61,11 @@ def baseline_field(
     ``velocities`` is accepted for interface compatibility and only used for
     the logged ∂D^h/∂t; the baseline itself ignores obstacle motion.
     """
-    P = np.asarray(p, dtype=float)
-    if P.ndim not in (1, 2):
-        raise ValueError(f"p must be (n,) or (P, n), got shape {P.shape}")
-    single = P.ndim == 1
-    P2 = np.atleast_2d(P)
+    single, P2, O, V = prepare_inputs(p, t, points, velocities)
+    P = P2[0] if single else P2
     n = P2.shape[1]
     if curve.n != n:
         raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
-    O = np.asarray(points, dtype=float).reshape(-1, n)
     if single:
         # The control-loop path for Φ; the rest is cheap on (1, n) arrays.
         one = _curve_field_one(P, float(t), curve, params, reverse, s_prev)
@@ -96,8 +92,8 @@ def baseline_field(
         u = n_hat * np.sign(gap)[:, None]
         G2 = -_TWO_OVER_PI * np.arctan(params.k_G * np.abs(gap))
         H2 = np.sqrt(np.maximum(1.0 - G2 * G2, 0.0))
-        V = Phi / v_r
-        T2, _ = _unit(V - np.einsum("ij,ij->i", V, n_hat)[:, None] * n_hat)
+        V_hat = Phi / v_r
+        T2, _ = _unit(V_hat - np.einsum("ij,ij->i", V_hat, n_hat)[:, None] * n_hat)
         Phi_o = v_r * (G2[:, None] * u + H2[:, None] * T2)
         theta = np.clip((D_o - D_in) / (D_in0 - D_in), 0.0, 1.0)
         blend, blend_norm = _unit(theta[:, None] * Phi + (1.0 - theta)[:, None] * Phi_o)
@@ -116,7 +112,7 @@ def baseline_field(
         sd_D_h, sd_grad, sd_dt, sd_DO = inf, np.zeros_like(Phi), zeros, inf
         witness_o = np.full_like(Phi, np.inf)
     else:
-        sd = smooth_distance(P2, O, params.h, velocities)
+        sd = smooth_distance(P2, O, params.h, V)
         sd_D_h, sd_grad, sd_dt, sd_DO = sd.D_h, sd.grad, sd.dD_dt, sd.D_O
         witness_o = eu.witness
     B = sd_D_h - 0.5 * params.lam**2

@@ -32,7 +32,7 @@ from flightvf.curves import Curve
 from flightvf.obstacle_field import _obstacle_field_one, obstacle_field_from_distance
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import _single as _smooth_distance_one
-from flightvf.smooth_distance import smooth_distance
+from flightvf.smooth_distance import prepare_inputs, smooth_distance
 
 __all__ = ["FieldTerms", "safe_field", "METHODS", "field_terms_squeeze"]
 
@@ -81,19 +81,6 @@ def field_terms_squeeze(ft: FieldTerms) -> FieldTerms:
 
 def _sat(x: np.ndarray) -> np.ndarray:
     return np.clip(x, 0.0, 1.0)
-
-
-def _prepare(p, points, velocities):
-    P = np.asarray(p, dtype=float)
-    if P.ndim not in (1, 2):
-        raise ValueError(f"p must be (n,) or (P, n), got shape {P.shape}")
-    P2 = np.atleast_2d(P)
-    n = P2.shape[1]
-    O = np.asarray(points, dtype=float).reshape(-1, n)
-    V = None if velocities is None else np.asarray(velocities, dtype=float).reshape(-1, n)
-    if V is not None and V.shape != O.shape:
-        raise ValueError(f"velocities shape {V.shape} differs from points shape {O.shape}")
-    return P.ndim == 1, P2, O, V
 
 
 def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms):
@@ -152,7 +139,7 @@ def safe_field(
     terms : bool
         Return :class:`FieldTerms` with every intermediate instead of F.
     """
-    single, P2, O, V = _prepare(p, points, velocities)
+    single, P2, O, V = prepare_inputs(p, t, points, velocities)
     n = P2.shape[1]
     if curve.n != n:
         raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")

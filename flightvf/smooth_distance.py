@@ -39,7 +39,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SmoothDistance", "EuclideanDistance", "smooth_distance", "euclidean_distance"]
+__all__ = [
+    "SmoothDistance",
+    "EuclideanDistance",
+    "smooth_distance",
+    "euclidean_distance",
+    "prepare_inputs",
+]
 
 _TINY = np.finfo(float).tiny
 _BLOCK = 1 << 16  # query rows × points per block of the vectorised path (stays in cache)
@@ -76,6 +82,40 @@ def _check_points(points, n: int, name: str = "points") -> np.ndarray:
     if O.shape[0] == 0:
         raise ValueError(f"{name} is empty: the smooth distance needs at least one point")
     return O
+
+
+def prepare_inputs(p, t, points, velocities):
+    """Validate the common arguments of the fields; returns (single, P (P, n), O, V).
+
+    ``p`` is (n,) or (P, n) and finite, ``t`` finite, ``points`` (N, n) finite
+    (N may be 0), ``velocities`` None or the shape of ``points``.
+    """
+    P = np.asarray(p, dtype=float)
+    if P.ndim not in (1, 2) or P.shape[-1] < 1:
+        raise ValueError(f"p must be (n,) or (P, n), got shape {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise ValueError("p must be finite (no NaN or inf)")
+    if not np.isfinite(t):
+        raise ValueError(f"t must be finite, got {t}")
+    P2 = P if P.ndim == 2 else P[None, :]
+    n = P2.shape[1]
+    O = np.asarray(points, dtype=float)
+    if O.size == 0:
+        O = O.reshape(0, n)
+    if O.ndim != 2 or O.shape[1] != n:
+        raise ValueError(f"points must have shape (N, {n}), got {O.shape}")
+    if not np.all(np.isfinite(O)):
+        raise ValueError("points must be finite (no NaN or inf)")
+    V = None
+    if velocities is not None:
+        V = np.asarray(velocities, dtype=float)
+        if V.size == 0 and O.shape[0] == 0:
+            V = V.reshape(0, n)
+        if V.shape != O.shape:
+            raise ValueError(f"velocities shape {V.shape} differs from points shape {O.shape}")
+        if not np.all(np.isfinite(V)):
+            raise ValueError("velocities must be finite (no NaN or inf)")
+    return P.ndim == 1, P2, O, V
 
 
 def _power_inv_h(r: np.ndarray, h: float) -> np.ndarray:

@@ -163,3 +163,22 @@ def test_bad_dimensions_raise():
         safe_field(np.zeros(3), 0.0, curve, np.ones((2, 3)), None, FieldParams(M=M21))
     with pytest.raises(ValueError, match="velocities"):
         safe_field(np.zeros(2), 0.0, curve, np.ones((2, 2)), np.ones((3, 2)), FieldParams())
+
+
+@pytest.mark.parametrize("name", ["safe", "baseline"])
+def test_bad_inputs_are_rejected_with_a_clear_error(name):
+    method = METHODS[name]
+    curve = Circle(1.0)
+    params = FieldParams()
+    O = np.ones((4, 2))
+    cases = [
+        ((np.array([np.nan, 0.0]), 0.0, O, None), "p must be finite"),
+        ((np.zeros(2), np.inf, O, None), "t must be finite"),
+        ((np.zeros(2), 0.0, np.ones((2, 3)), None), "points must have shape"),
+        ((np.zeros(2), 0.0, np.array([[0.0, np.nan]]), None), "points must be finite"),
+        ((np.zeros(2), 0.0, O, np.ones((4, 3))), "velocities shape"),
+        ((np.zeros((2, 2, 2)), 0.0, O, None), "p must be"),
+    ]
+    for (p, t, pts, vel), message in cases:
+        with pytest.raises(ValueError, match=message):
+            method(p, t, curve, pts, vel, params)
