@@ -15,7 +15,9 @@ vehicle the helper first binds a pymavlink ``udpin`` connection on 127.0.0.1 por
 (the kernel picks a free port) and passes those ports to the simulator as
 ``--api-ports``; the simulator binds its own local ports as 0 too and sends from
 there. The connection learns the simulator's address from its first packet, so
-:meth:`SitlProcess.start` waits for a HEARTBEAT from every vehicle before returning.
+:meth:`SitlProcess.start` waits for a HEARTBEAT from every vehicle before returning,
+and (``wait_ready=True``, the default) until SYS_STATUS reports the pre-arm check
+healthy, so the vehicle can be armed at once.
 No GCS link is opened unless ``gcs=True`` (then it goes to a free port as well).
 
 The process is always stopped: on ``__exit__`` (SIGTERM, then SIGKILL after 5 s),
@@ -50,6 +52,7 @@ READY = "FLIGHTVF-SIM READY"
 EXIT = "FLIGHTVF-SIM EXIT"
 CLIENT_SYSID = 255
 CLIENT_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, what ground stations use
+PREARM_BIT = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
 
 # Test-friendly stream rates: enough to fly by, cheap to parse on a shared machine.
 TEST_RATES = {
@@ -95,6 +98,7 @@ class SitlProcess:
         connect: bool = True,
         api_ports: list[int] | None = None,
         signing_passphrase: str | None = None,
+        wait_ready: bool = True,
         ready_timeout: float = 30.0,
         wall_timeout: float = 300.0,
         log_path: str | Path | None = None,
@@ -109,6 +113,7 @@ class SitlProcess:
         self.connect = connect
         self.api_ports = api_ports
         self.signing_passphrase = signing_passphrase
+        self.wait_ready = wait_ready
         self.ready_timeout = ready_timeout
         self.wall_timeout = wall_timeout
         self.log_path = Path(log_path) if log_path else None
@@ -192,6 +197,17 @@ class SitlProcess:
             )
             if hb is None:
                 raise SitlError(f"no HEARTBEAT from vehicle {i}; log: {self.log_path}")
+            if (
+                self.wait_ready
+                and self.recv(
+                    i,
+                    "SYS_STATUS",
+                    timeout=max(0.1, deadline - time.monotonic()),
+                    condition=lambda m: m.onboard_control_sensors_health & PREARM_BIT,
+                )
+                is None
+            ):
+                raise SitlError(f"vehicle {i} never passed pre-arm checks; log: {self.log_path}")
 
     def _bind(self):
         return mavutil.mavlink_connection(
@@ -272,6 +288,44 @@ class SitlProcess:
                 continue
             if condition is None or condition(m):
                 return m
+
+    def drain(self, i: int = 0) -> int:
+        """Discard everything already received from vehicle i's link; returns the count."""
+        n = 0
+        while self.conns[i].recv_match(blocking=False) is not None:
+            n += 1
+        return n
+
+    def latest(self, i: int, type: str, timeout: float = 5.0, **kw):
+        """A ``type`` message sent after this call (drains older traffic first)."""
+        self.drain(i)
+        return self.recv(i, type, timeout=timeout, **kw)
+
+    def command_long(self, i: int, command: int, *params: float, timeout: float = 5.0):
+        """Send COMMAND_LONG to vehicle i; returns its COMMAND_ACK (or None)."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self.conns[i].mav.command_long_send(self.sysid(i), 1, command, 0, *p)
+        return self.recv(
+            i, "COMMAND_ACK", timeout=timeout, condition=lambda a: a.command == command
+        )
+
+    def send_velocity(
+        self,
+        i: int,
+        vn: float,
+        ve: float,
+        vd: float,
+        type_mask: int | None = None,
+        frame: int = 1,
+        yaw: float = 0.0,
+        yaw_rate: float = 0.0,
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED with a NED velocity (velocity-only type_mask)."""
+        if type_mask is None:
+            type_mask = 0b110111000111  # ignore position, acceleration, yaw, yaw rate
+        self.conns[i].mav.set_position_target_local_ned_send(
+            0, self.sysid(i), 1, frame, type_mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, yaw_rate
+        )
 
     def log_text(self) -> str:
         return self.log_path.read_text() if self.log_path and self.log_path.exists() else ""

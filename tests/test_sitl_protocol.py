@@ -1,0 +1,306 @@
+"""Unit tests of the SITL protocol pieces: no process, no sockets beyond loopback."""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import struct
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from flightvf.frames import enu_to_ned
+from sim.sitl import px4_modes as px4
+from sim.sitl import setpoints as S
+from sim.sitl import signing as sg
+from sim.sitl.link import UdpLink
+from sim.sitl.mission import MissionResponder
+from sim.sitl.params import BYTEWISE, C_CAST, INT32, PX4_PARAMS, REAL32, ParamError, ParamStore
+from sim.sitl.telemetry import Home, StreamScheduler
+
+
+def _pack(msg, sysid=255, compid=190, key=None, link_id=0, timestamp=None) -> bytes:
+    class Sink:
+        data = b""
+
+        def write(self, b):
+            self.data = bytes(b)
+
+    sink = Sink()
+    mav = mavlink.MAVLink(sink, srcSystem=sysid, srcComponent=compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = sg.timestamp_now() if timestamp is None else timestamp
+        mav.signing.sign_outgoing = True
+    mav.send(msg)
+    return sink.data
+
+
+# ------------------------------------------------------------------ modes
+
+
+def test_custom_mode_packing_matches_px4_union():
+    # union { uint16 reserved; uint8 main; uint8 sub } little endian
+    for mode in px4.ALL_MODES:
+        raw = struct.pack("<HBB", 0, mode.main, mode.sub)
+        assert mode.custom_mode == struct.unpack("<I", raw)[0]
+        assert px4.unpack_custom_mode(mode.custom_mode) == (mode.main, mode.sub)
+    assert px4.OFFBOARD.custom_mode == 6 << 16
+    assert px4.AUTO_LOITER.custom_mode == (4 << 16) | (3 << 24)
+    assert px4.lookup(4, 6) is px4.AUTO_LAND
+    assert px4.lookup(3, 7) is px4.POSCTL  # non-AUTO main modes ignore the sub byte
+    assert px4.lookup(4, 42) is None
+    with pytest.raises(ValueError):
+        px4.pack_custom_mode(256, 0)
+
+
+def test_base_mode_flags():
+    f = px4.base_mode_flags(px4.OFFBOARD, armed=True)
+    assert f & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert f & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert f & mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    assert not px4.base_mode_flags(px4.OFFBOARD, armed=False) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    pos = px4.base_mode_flags(px4.POSCTL, armed=False)
+    assert pos & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED and not pos & 4
+
+
+# ----------------------------------------------------------------- params
+
+
+def test_param_bytewise_and_c_cast_encoding():
+    px = ParamStore(PX4_PARAMS, BYTEWISE)
+    msg = px.value_message("COM_OBL_RC_ACT")
+    assert msg.param_type == INT32 and msg.param_count == len(px)
+    # bytewise: the float's bits are the int32's bits
+    wire = struct.unpack("<f", struct.pack("<i", 4))[0]
+    assert px.set_wire("COM_OBL_RC_ACT", wire, INT32) == 4.0
+    assert (
+        struct.unpack("<i", struct.pack("<f", px.value_message("COM_OBL_RC_ACT").param_value))[0]
+        == 4
+    )
+    ap = ParamStore(PX4_PARAMS, C_CAST)
+    assert ap.set_wire("COM_OBL_RC_ACT", 5.0, INT32) == 5.0
+    assert ap.value_message("COM_OBL_RC_ACT").param_value == 5.0
+
+
+def test_param_set_refuses_bad_values():
+    px = ParamStore(PX4_PARAMS, BYTEWISE)
+    with pytest.raises(ParamError):
+        px.set("MIS_TAKEOFF_ALT", math.nan)
+    with pytest.raises(ParamError):
+        px.set("MIS_TAKEOFF_ALT", 1e6)
+    with pytest.raises(ParamError):
+        px.set("MAV_SYS_ID", 7)  # read only
+    with pytest.raises(ParamError):
+        px.set_wire("COM_OF_LOSS_T", 2.0, INT32)  # wrong type on the wire
+    with pytest.raises(ParamError):
+        px.get("NO_SUCH_PARAM")
+    assert px.set_wire("COM_OF_LOSS_T", 2.5, REAL32) == 2.5
+    assert px.get("MIS_TAKEOFF_ALT") == 2.5  # unchanged by the refusals
+
+
+# ---------------------------------------------------------------- signing
+
+
+def test_signing_accepts_good_rejects_bad_unsigned_and_replay():
+    key = sg.key_from_passphrase("test passphrase")
+    assert len(key) == 32 and key == sg.key_from_hex(key.hex())
+    pol = sg.SigningPolicy(secret_key=key)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    good = _pack(hb, key=key)
+    assert pol.check(good, 0) == sg.ACCEPTED_SIGNED
+    assert pol.check(good, 0) == sg.REJECTED_REPLAY  # same timestamp again
+    forged = bytearray(_pack(hb, key=key, timestamp=sg.timestamp_now() + 10))
+    forged[-1] ^= 0xFF
+    assert pol.check(bytes(forged), 0) == sg.REJECTED_BAD_SIGNATURE
+    other = _pack(hb, key=sg.key_from_passphrase("wrong"))
+    assert pol.check(other, 0) == sg.REJECTED_BAD_SIGNATURE
+    unsigned = _pack(hb)
+    assert pol.check(unsigned, 0) == sg.REJECTED_UNSIGNED
+    radio = _pack(mavlink.MAVLink_radio_status_message(1, 1, 1, 1, 1, 0, 0))
+    assert pol.check(radio, mavlink.MAVLINK_MSG_ID_RADIO_STATUS) == sg.ACCEPTED_UNSIGNED
+    # A forged frame with a huge timestamp must not lock the real sender out.
+    bad_future = bytearray(_pack(hb, key=key, timestamp=sg.timestamp_now() + 10**9))
+    bad_future[-2] ^= 0x55
+    assert pol.check(bytes(bad_future), 0) == sg.REJECTED_BAD_SIGNATURE
+    assert pol.check(_pack(hb, key=key), 0) == sg.ACCEPTED_SIGNED
+    assert pol.counters[sg.REJECTED_REPLAY] == 1
+    assert pol.counters[sg.ACCEPTED_SIGNED] == 2
+
+
+def test_signing_timestamp_and_keys():
+    assert sg.timestamp_now(sg.EPOCH_2015 + 1.0) == 100_000  # 10 us units
+    with pytest.raises(sg.SigningKeyError):
+        sg.key_from_hex("abcd")
+    with pytest.raises(sg.SigningKeyError):
+        sg.key_from_hex("zz" * 32)
+    with pytest.raises(sg.SigningKeyError):
+        sg.key_from_passphrase("")
+    off = sg.SigningPolicy()
+    assert off.check(b"\xfd" + b"\x00" * 20, 0) == sg.ACCEPTED_UNSIGNED
+
+
+def test_stale_new_stream_is_a_replay():
+    key = bytes(range(32))
+    pol = sg.SigningPolicy(secret_key=key)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    old = _pack(hb, key=key, timestamp=sg.timestamp_now() - 120 * 100_000)
+    assert pol.check(old, 0) == sg.REJECTED_REPLAY
+
+
+# -------------------------------------------------------------- setpoints
+
+
+def _sp(
+    mask,
+    frame=mavlink.MAV_FRAME_LOCAL_NED,
+    pos=(0, 0, 0),
+    vel=(0, 0, 0),
+    acc=(0, 0, 0),
+    yaw=0.0,
+    yaw_rate=0.0,
+):
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, mask, *pos, *vel, *acc, yaw, yaw_rate
+    )
+
+
+HERE = dict(position_ned=np.array([1.0, 2.0, -3.0]), yaw_ned=0.0)
+
+
+def test_velocity_setpoint_is_converted_to_enu():
+    sp = S.decode_local_ned(_sp(S.MASK_VELOCITY, vel=(1.0, 2.0, -0.5)), **HERE)
+    assert sp.kind == "velocity" and sp.yaw is None and sp.yaw_rate is None
+    np.testing.assert_allclose(enu_to_ned(sp.vector), [1.0, 2.0, -0.5])
+    np.testing.assert_allclose(sp.vector, [2.0, 1.0, 0.5])  # east, north, up
+
+
+def test_yaw_and_yaw_rate_bits():
+    sp = S.decode_local_ned(_sp(S.MASK_VELOCITY_YAW, vel=(1, 0, 0), yaw=0.0), **HERE)
+    assert sp.yaw == pytest.approx(math.pi / 2)  # north in ENU
+    assert sp.yaw_rate is None
+    sp = S.decode_local_ned(_sp(S.MASK_VELOCITY_YAW_RATE, vel=(1, 0, 0), yaw_rate=0.3), **HERE)
+    assert sp.yaw is None and sp.yaw_rate == pytest.approx(-0.3)
+    sp = S.decode_local_ned(_sp(S.MASK_VELOCITY_ACCEL, vel=(1, 0, 0), acc=(0, 0, -1)), **HERE)
+    np.testing.assert_allclose(sp.accel_ff, [0, 0, 1])
+
+
+def test_position_setpoint_and_body_frame():
+    sp = S.decode_local_ned(_sp(S.MASK_POSITION, pos=(4.0, 5.0, -2.0)), **HERE)
+    assert sp.kind == "position"
+    np.testing.assert_allclose(sp.vector, [5.0, 4.0, 2.0])
+    # Body frame: velocity rotated by the heading (facing east: forward = east).
+    sp = S.decode_local_ned(
+        _sp(S.MASK_VELOCITY, frame=mavlink.MAV_FRAME_BODY_NED, vel=(1.0, 0.0, 0.0)),
+        position_ned=np.zeros(3),
+        yaw_ned=math.pi / 2,
+    )
+    np.testing.assert_allclose(sp.vector, [1.0, 0.0, 0.0], atol=1e-12)
+    sp = S.decode_local_ned(
+        _sp(S.MASK_POSITION, frame=mavlink.MAV_FRAME_BODY_NED, pos=(1.0, 0.0, 0.0)),
+        position_ned=np.array([10.0, 0.0, -1.0]),
+        yaw_ned=math.pi / 2,
+    )
+    np.testing.assert_allclose(enu_to_ned(sp.vector), [10.0, 1.0, -1.0], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "msg, why",
+    [
+        (_sp(S.MASK_ALL_IGNORED), "ignores position, velocity and acceleration"),
+        (_sp(S.MASK_VELOCITY, vel=(math.nan, 0, 0)), "not finite"),
+        (_sp(S.MASK_VELOCITY, vel=(math.inf, 0, 0)), "not finite"),
+        (_sp(S.MASK_VELOCITY, vel=(1e6, 0, 0)), "out of range"),
+        (_sp(S.MASK_POSITION, pos=(0, 0, -1e9)), "out of range"),
+        (_sp(S.MASK_VELOCITY_YAW, yaw=math.nan), "yaw"),
+        (_sp(S.MASK_VELOCITY_YAW_RATE, yaw_rate=1e3), "yaw_rate"),
+        (_sp(S.MASK_VELOCITY | S.IGNORE_VEL[0]), "only some axes"),
+        (_sp(S.MASK_VELOCITY_ACCEL | S.FORCE_SET), "force"),
+        (_sp(sum(S.IGNORE_POS) + sum(S.IGNORE_VEL) + S.IGNORE_YAW), "acceleration-only"),
+        (_sp(S.MASK_VELOCITY, frame=mavlink.MAV_FRAME_GLOBAL), "coordinate_frame"),
+        (_sp(S.MASK_VELOCITY, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED), "coordinate_frame"),
+    ],
+)
+def test_bad_setpoints_are_rejected_with_a_reason(msg, why):
+    with pytest.raises(S.SetpointError, match=why):
+        S.decode_local_ned(msg, **HERE)
+
+
+def test_ardupilot_offset_frame_and_velocity_clamp():
+    sp = S.decode_local_ned(
+        _sp(S.MASK_POSITION, frame=mavlink.MAV_FRAME_LOCAL_OFFSET_NED, pos=(1, 0, 0)),
+        frames=S.ARDUPILOT_FRAMES,
+        **HERE,
+    )
+    np.testing.assert_allclose(enu_to_ned(sp.vector), [2.0, 2.0, -3.0])
+    v = S.clamp_velocity(np.array([3.0, 4.0, 9.0]), 2.5, 1.0, 0.5)
+    assert math.hypot(v[0], v[1]) == pytest.approx(2.5) and v[2] == 1.0
+    assert S.clamp_velocity(np.array([0.0, 0.0, -9.0]), 2.5, 1.0, 0.5)[2] == -0.5
+
+
+# ------------------------------------------------------------- telemetry
+
+
+def test_stream_scheduler_rates_and_message_interval():
+    s = StreamScheduler({"HEARTBEAT": 1.0, "ATTITUDE": 10.0})
+    sent = {"HEARTBEAT": 0, "ATTITUDE": 0}
+    for k in range(1001):  # 10 s at 100 Hz
+        for name in s.due(k * 0.01):
+            sent[name] += 1
+    assert sent["HEARTBEAT"] == 11 and 99 <= sent["ATTITUDE"] <= 101
+    assert s.set_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 200_000)
+    assert s.interval_us(mavlink.MAVLINK_MSG_ID_ATTITUDE) == 200_000
+    assert s.set_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, -1)
+    assert "ATTITUDE" not in s.due(100.0)
+    assert s.set_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 0)
+    assert s.rates["ATTITUDE"] == 10.0
+    assert not s.set_interval(mavlink.MAVLINK_MSG_ID_HIL_GPS, 1000)
+
+
+def test_home_geodetic_offsets():
+    h = Home(47.0, 8.0, 400.0)
+    lat, lon, alt = h.geodetic(np.array([111.32, 0.0, -10.0]))
+    assert lat == pytest.approx(47.001, abs=1e-5) and lon == 8.0 and alt == 410.0
+
+
+def test_mission_list_is_empty():
+    m = MissionResponder()
+    req = mavlink.MAVLink_mission_request_list_message(1, 1, 0)
+    req._header = mavlink.MAVLink_header(43, srcSystem=255, srcComponent=190)
+    (reply,) = m.handle(req)
+    assert reply.get_type() == "MISSION_COUNT" and reply.count == 0
+    assert reply.target_system == 255 and reply.target_component == 190
+
+
+# ------------------------------------------------------------------ link
+
+
+def test_link_decodes_each_datagram_alone_and_counts_garbage():
+    link = UdpLink("t", ("127.0.0.1", 0), None)
+    try:
+        hb = _pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        addr = ("127.0.0.1", 9)
+        # A truncated frame must not swallow the next datagram's good frame.
+        assert link.decode_datagram(hb[:-3], addr) == []
+        got = link.decode_datagram(hb, addr)
+        assert [r.msg.get_type() for r in got] == ["HEARTBEAT"]
+        assert link.stats.truncated == 1
+        # Garbage, then two frames in one datagram.
+        got = link.decode_datagram(b"\x00\x13garbage" + hb + hb, addr)
+        assert [r.msg.get_type() for r in got] == ["HEARTBEAT", "HEARTBEAT"]
+        assert link.stats.bad_data >= 1
+        # A frame with a broken CRC is dropped.
+        bad = bytearray(hb)
+        bad[-1] ^= 0xFF
+        assert link.decode_datagram(bytes(bad), addr) == []
+        # Over the socket as well.
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.sendto(hb, link.local)
+        tx.close()
+        select.select([link.sock], [], [], 2.0)
+        assert [r.msg.get_type() for r in link.receive()] == ["HEARTBEAT"]
+    finally:
+        link.close()
