@@ -37,6 +37,7 @@ _AIRBORNE_HEIGHT = 0.05
 _TOUCHDOWN_SPEED = 0.15  # m/s
 _TOUCHDOWN_TIME = 0.25  # s of rest before touchdown is declared
 _TAKEOFF_DONE = 0.05  # m from the takeoff altitude
+_TOUCHDOWN_THRUST = 0.85  # thrust command below this fraction of the weight
 
 
 def _finite(values, n: int, name: str) -> tuple | None:
@@ -87,6 +88,7 @@ class Vehicle:
         self.t = 0.0
         self.t_armed = 0.0
         self._rest_time = 0.0
+        self._low_thrust = _TOUCHDOWN_THRUST * airframe.weight
         self._takeoff_alt = 0.0
         self._estimate: VehicleState | None = None
         self._est_raw: tuple | None = None
@@ -377,7 +379,12 @@ class Vehicle:
             return
         if not self.has_ground:
             return
-        if h < _TOUCHDOWN_HEIGHT and vx * vx + vy * vy + vz * vz < _TOUCHDOWN_SPEED**2:
+        # Like PX4's land detector: near the ground, slow, and not carrying its weight.
+        if (
+            h < _TOUCHDOWN_HEIGHT
+            and vx * vx + vy * vy + vz * vz < _TOUCHDOWN_SPEED**2
+            and (self.mode in ("disarmed", "idle") or self.control.thrust < self._low_thrust)
+        ):
             self._rest_time += self.dt
             if self._rest_time >= _TOUCHDOWN_TIME:
                 self.landed = True
