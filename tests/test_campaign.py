@@ -230,3 +230,21 @@ def test_sitl_mode_is_deterministic_and_flies_the_field():
         assert 0.3 * r["v_r"] < r["max_speed"] < 3.0 * r["v_r"]
         assert math.isfinite(r["body_min_distance"])
         assert r["body_min_distance"] < r["min_true_distance"]  # the body is not a point
+
+
+def test_team_runs_keep_their_separation_and_replay():
+    spec = load_campaign("team-opposite").with_overrides(runs=3)
+    spec = parse_campaign(dict(spec.raw, duration=4.0))
+    rows = list(run_local(spec, [2, 0, 1], workers=2))
+    again = [execute_run(spec, i) for i in range(3)]
+    assert_rows_equal(rows, again)
+    rho = spec.dists["team"]["rho"].values[0]
+    for r in rows:
+        assert r["status"] == "ok", r["error"]
+        assert r["agents"] >= 2
+        assert r["lam"] == pytest.approx(rho / math.sqrt(2.0), rel=1e-9)
+        # Theorem 1 in configuration space: every pair keeps rho, obstacles keep λ.
+        assert r["min_agent_distance"] >= rho
+        assert not r["lambda_violation"]
+    text = sample_run(spec, 0).scenario
+    assert text["params"]["lam"] == pytest.approx(rho / math.sqrt(2.0), rel=1e-9)

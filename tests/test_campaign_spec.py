@@ -46,7 +46,10 @@ def test_shipped_examples_validate():
         ({"sensor": {"dropout": 1.5}}, "sensor.dropout"),
         ({"curve": {"kind": "spiral"}}, "curve.kind"),
         ({"curve": "circle"}, "curve"),
-        ({"agents": 3}, "agents"),
+        ({"agents": 7}, "agents"),
+        ({"agents": [1, 2], "mode": "sitl"}, "agents"),
+        ({"agents": 2, "robot": {"max_speed": 1.0}}, "robot.max_speed"),
+        ({"team": {"directions": "sideways"}}, "team.directions"),
         ({"speling": 1}, "speling"),
     ],
 )

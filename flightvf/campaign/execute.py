@@ -54,7 +54,7 @@ def _describe(sample: RunSample) -> dict:
     p = sc["params"]
     return {
         "dimension": sc["dimension"],
-        "agents": 1,
+        "agents": 1 if sample.team is None else sample.team["k"],
         "curve_kind": sc["curve"]["kind"],
         "n_obstacles": len(sc["obstacles"]),
         "duration": sc["duration"],
@@ -121,6 +121,8 @@ def fly_kinematic(sample: RunSample, *, return_result: bool = False):
     from flightvf.campaign.sensor import NoisySensor
     from flightvf.runner import run_kinematic
 
+    if sample.team is not None:
+        return fly_team(sample, return_result=return_result)
     scenario = build_scenario(sample)
     source = None
     if sample.noisy:
@@ -182,6 +184,74 @@ def fly_speed_limited(scenario, method: str, dt: float, source, v_max: float):
         ts, P, Fs, true_d, series["B"], series["curve_distance"], params.lam, D_O=series["D_O"]
     )
     return SimpleNamespace(t=ts, p=P, F=Fs, series=series, metrics=metrics)
+
+
+class _SensedObstacles:
+    """The noisy sensor as an obstacle with ``sample(t)``, for ``multirobot.LiftedObstacle``."""
+
+    def __init__(self, sensor):
+        self.sensor = sensor
+
+    def sample(self, t: float):
+        return self.sensor(t)
+
+
+def fly_team(sample: RunSample, *, return_result: bool = False):
+    """k agents, one centralised joint safe field in R^{kn} (paper §IV-A4, ``multirobot``).
+
+    The row's distances are configuration-space distances, all against one
+    λ = ρ/√2: to a lifted obstacle it is agent i's true workspace distance, to
+    the coincidence set O_ij it is ‖p_i − p_j‖/√2. ``min_agent_distance`` is the
+    closest pair in metres (kept ≥ ρ when the joint barrier holds).
+    """
+    from types import SimpleNamespace
+
+    from flightvf.campaign.sensor import NoisySensor
+    from flightvf.multirobot import JointCurve, MultiRobotSystem, pairwise_distances
+    from flightvf.runner import compute_metrics, integrate
+
+    scenario = build_scenario(sample)
+    team = sample.team
+    k, m = int(team["k"]), scenario.dimension
+    obstacles = list(scenario.obstacles)
+    if sample.noisy and obstacles:
+        _, sensor_rng = run_streams(sample.seed, sample.index)
+        obstacles = [_SensedObstacles(NoisySensor(obstacles, m, sensor_rng, sample.sensor))]
+    curve = JointCurve.shared(
+        scenario.curve, k, phases=team["phases"], directions=team["directions"]
+    )
+    system = MultiRobotSystem(curve, team["rho"], scenario.params, obstacles=obstacles)
+    p0 = np.concatenate([np.asarray(s, dtype=float) for s in team["starts"]])
+    ts, P = integrate(system.rhs, p0, 0.0, scenario.duration, sample.dt)
+    K = len(ts)
+    series = {key: np.full(K, np.nan) for key in ("B", "Theta", "dD_h_dt", "D_O", "curve_distance")}
+    series["witness_obstacle"] = np.full(P.shape, np.nan)
+    Fs = np.empty_like(P)
+    config_d = np.empty(K)
+    pair_min = math.inf
+    s_prev = None
+    for j in range(K):
+        ft = system.joint_field(P[j], ts[j], s_prev=s_prev, terms=True)
+        s_prev = ft.s_star
+        Fs[j] = ft.F
+        for name in series:
+            v = getattr(ft, name, None)
+            if v is not None:
+                series[name][j] = v
+        pos = P[j].reshape(k, m)
+        pairs = float(pairwise_distances(pos).min())
+        pair_min = min(pair_min, pairs)
+        obs = float(np.min(scenario.true_distance(pos, ts[j]))) if scenario.obstacles else math.inf
+        config_d[j] = min(obs, pairs / math.sqrt(2.0))
+    metrics = compute_metrics(
+        ts, P, Fs, config_d, series["B"], series["curve_distance"], system.lam, D_O=series["D_O"]
+    )
+    result = SimpleNamespace(t=ts, p=P, F=Fs, series=series, metrics=metrics)
+    row = kinematic_metrics(scenario, result)
+    row["min_agent_distance"] = pair_min
+    agent_speeds = np.sqrt((Fs.reshape(K, k, m) ** 2).sum(axis=2))
+    row["max_speed"] = float(agent_speeds.max())
+    return (row, result) if return_result else row
 
 
 def _saturate(F: np.ndarray, v_max: float) -> np.ndarray:

@@ -52,6 +52,7 @@ class RunSample:
     sensor: dict
     labels: dict = field(default_factory=dict)
     sitl: dict = field(default_factory=dict)
+    team: dict | None = None
 
     @property
     def noisy(self) -> bool:
@@ -224,7 +225,14 @@ def sample_run(spec: CampaignSpec, index: int) -> RunSample:
         "assumption3_declared": "beyond" if speed > v_r * (1.0 + 1e-9) else "within",
         "speed_limit": max_speed if max_speed > 0.0 else math.inf,
     }
+    # Drawn last, so that single-agent runs draw exactly what they drew before teams existed.
+    agents = int(spec.agents.sample(rng))
+    team = _draw_team(spec, rng, probe, agents) if agents > 1 else None
+    if team is not None:
+        scenario["start"] = team["starts"][0]
+        scenario["params"]["lam"] = _round(team["rho"] / math.sqrt(2.0))
     return RunSample(
+        team=team,
         index=int(index),
         seed=spec.seed,
         campaign=spec.name,
@@ -269,6 +277,50 @@ def _draw_start(spec: CampaignSpec, rng: np.random.Generator, probe, n: int) -> 
     raise SamplingError(f"no start clear of the obstacles after {START_ATTEMPTS} draws")
 
 
+def _draw_team(spec: CampaignSpec, rng: np.random.Generator, probe, k: int) -> dict:
+    """k agents on the run's curve: phases 2πi/k + jitter, directions, starts near their places.
+
+    The joint safe field works in R^{kn} with λ = ρ/√2 (``multirobot.rho_to_lambda``),
+    which then also applies to the obstacles (lifted for every agent).
+    """
+    from flightvf.geometry import true_distance
+    from flightvf.multirobot import JointCurve, MultiRobotError, MultiRobotSystem
+
+    t = spec.dists["team"]
+    rho = float(t["rho"].sample(rng))
+    directions = t["directions"].sample(rng)
+    jitter = t["phase_jitter"].sample(rng)
+    dirs = np.ones(k) if directions == "same" else np.where(np.arange(k) % 2 == 0, 1.0, -1.0)
+    dist = spec.dists["start"]["distance"]
+    clearance = spec.dists["start"]["clearance"].sample(rng)
+    n = probe.dimension
+    for _ in range(START_ATTEMPTS):
+        phases = 2.0 * math.pi * np.arange(k) / k + rng.uniform(-jitter, jitter, size=k)
+        phases[0] = 0.0
+        curve = JointCurve.shared(probe.curve, k, phases=phases, directions=dirs)
+        system = MultiRobotSystem(curve, rho, probe.params, obstacles=probe.obstacles)
+        starts = np.array(
+            [probe.curve.value(float(ph), 0.0) + dist.sample(rng) * _unit(rng, n) for ph in phases]
+        )
+        if probe.obstacles and np.min(true_distance(probe.obstacles, starts, 0.0)) < (
+            system.lam + clearance
+        ):
+            continue
+        try:
+            # Pairs beyond rho and B >= 0: p(0) in S^h, what Theorem 1 needs.
+            system.check_start(starts)
+        except MultiRobotError:
+            continue
+        return {
+            "k": k,
+            "rho": _round(rho),
+            "phases": _round(phases),
+            "directions": _round(dirs),
+            "starts": [_round(s) for s in starts],
+        }
+    raise SamplingError(f"no safe start for {k} agents after {START_ATTEMPTS} draws")
+
+
 def peak_obstacle_speed(obstacles, duration: float, samples: int = 64) -> float:
     """Largest surface-point speed ‖ȯ_i(t)‖ over the run (the Assumption 3 label)."""
     best = 0.0
@@ -294,7 +346,19 @@ def scenario_text(sample: RunSample, replay: str | None = None) -> str:
     ]
     if replay:
         head.append(f"# Replay: {replay}")
-    return "\n".join(head) + "\n\n" + dumps(sample.scenario)
+    data = sample.scenario
+    if sample.team is not None:
+        team = sample.team
+        head.append(
+            f"# {team['k']} agents, one joint field (rho {team['rho']} m, λ = rho/√2): "
+            "[[vehicles]] lists each agent's start, phase and direction on the curve."
+        )
+        data = dict(data)
+        data["vehicles"] = [
+            {"start": st, "phase": ph, "direction": d, "rho": team["rho"]}
+            for st, ph, d in zip(team["starts"], team["phases"], team["directions"])
+        ]
+    return "\n".join(head) + "\n\n" + dumps(data)
 
 
 def write_scenario(sample: RunSample, path: str | pathlib.Path, replay: str | None = None) -> None:

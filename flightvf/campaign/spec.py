@@ -44,6 +44,7 @@ CURVE_KINDS = (
     "paper-3d-dynamic",
 )
 SHAPES = ("box", "sphere", "cylinder")
+MAX_AGENTS = 6
 
 
 class CampaignError(ValueError):
@@ -212,6 +213,12 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "distance": ([0.0, 0.5], {"minimum": 0.0}),
         "clearance": (0.3, {"minimum": 0.0}),
     },
+    "team": {
+        # Several agents on one curve, one centralised joint field (paper §IV-A4).
+        "rho": (0.25, {"minimum": 0.0, "strict_minimum": True}),
+        "directions": ("opposite", {"allowed": ("same", "opposite")}),
+        "phase_jitter": (0.3, {"minimum": 0.0}),
+    },
     "sitl": {
         "airframe": ("cf2x", {"allowed": None}),
         "altitude": (1.0, {"minimum": 0.0, "strict_minimum": True}),
@@ -294,9 +301,11 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
     dimension = parse_dist(
         data.get("dimension", _TOP["dimension"]), "dimension", integer=True, minimum=2, maximum=3
     )
-    agents = parse_dist(data.get("agents", _TOP["agents"]), "agents", integer=True, minimum=1)
-    if agents.high > 1:
-        raise CampaignError("agents", "only single-agent runs are implemented (agents = 1)")
+    agents = parse_dist(
+        data.get("agents", _TOP["agents"]), "agents", integer=True, minimum=1, maximum=MAX_AGENTS
+    )
+    if agents.high > 1 and mode == "sitl":
+        raise CampaignError("agents", "multi-agent runs are kinematic only (mode = 'kinematic')")
 
     dists: dict[str, dict[str, Any]] = {}
     for section, keys in _SECTIONS.items():
@@ -320,6 +329,8 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
                 parsed[key] = parse_dist(value, where, **kwargs)
         dists[section] = parsed
 
+    if agents.high > 1 and dists["robot"]["max_speed"].high > 0.0:
+        raise CampaignError("robot.max_speed", "a speed limit is for single-agent runs only")
     p = dists["params"]
     if p["B_in0"].low <= p["B_in"].high:
         raise CampaignError("params.B_in0", "must exceed params.B_in for every draw (B_in0 > B_in)")
