@@ -117,14 +117,26 @@ def plot_field(
     )  # fmt: skip
 
 
-def _draw_scene_2d(ax, scenario: Scenario, res: RunResult, field_method: str | None) -> None:
+def _limits(scenario: Scenario, results: Mapping[str, RunResult], pad: float = 0.3):
+    """Common axis limits: every trajectory, the curve at its snapshot times, the obstacles."""
+    T = max(r.t[-1] for r in results.values())
+    pts = [r.p for r in results.values()]
+    for tc in _snapshot_times(T, _curve_moves(scenario)):
+        pts.append(scenario.curve.sample(128, tc)[1])
+    for to in _snapshot_times(T, _obstacles_move(scenario)):
+        for ob in scenario.obstacles:
+            if not isinstance(ob.shape, Wall):
+                pts.extend(obstacle_outline(ob, to))
+    allp = np.concatenate(pts)
+    return allp.min(axis=0) - pad, allp.max(axis=0) + pad
+
+
+def _draw_scene_2d(ax, scenario: Scenario, res: RunResult, field_method: str | None, lims) -> None:
     T = res.t[-1]
     curve_times = _snapshot_times(T, _curve_moves(scenario))
     obst_times = _snapshot_times(T, _obstacles_move(scenario))
     p = res.p
-    pad = 0.4
-    lo = np.minimum(p.min(axis=0), scenario.curve.sample(128, 0.0)[1].min(axis=0)) - pad
-    hi = np.maximum(p.max(axis=0), scenario.curve.sample(128, 0.0)[1].max(axis=0)) + pad
+    lo, hi = lims
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     if field_method is not None:
@@ -144,12 +156,16 @@ def _draw_scene_2d(ax, scenario: Scenario, res: RunResult, field_method: str | N
     ax.plot(*p[0], "o", color="k", ms=4)
     k = int(np.argmin(res.true_distance))
     ax.plot(*p[k], "x", color="m", ms=7, label=f"min dist {res.true_distance[k]:.3f} m")
+    if len(obst_times) > 1:  # where the moving obstacle was at that moment
+        for ob in scenario.obstacles:
+            for ln in obstacle_outline(ob, res.t[k]):
+                ax.plot(ln[:, 0], ln[:, 1], color="m", lw=1.0, ls="--")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
 
 
-def _draw_scene_3d(ax, scenario: Scenario, res: RunResult) -> None:
+def _draw_scene_3d(ax, scenario: Scenario, res: RunResult, lims) -> None:
     T = res.t[-1]
     for i, tc in enumerate(_snapshot_times(T, _curve_moves(scenario), 3)):
         _, c = scenario.curve.sample(256, tc)
@@ -163,6 +179,14 @@ def _draw_scene_3d(ax, scenario: Scenario, res: RunResult) -> None:
     ax.plot(p[:, 0], p[:, 1], p[:, 2], color=COLORS.get(res.method, "tab:green"), lw=1.2)
     k = int(np.argmin(res.true_distance))
     ax.scatter(*p[k], color="m", marker="x", s=30)
+    for ob in scenario.obstacles:
+        for ln in obstacle_outline(ob, res.t[k]):
+            ax.plot(ln[:, 0], ln[:, 1], ln[:, 2], color="m", lw=0.9, ls="--")
+    lo, hi = lims
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(tuple(hi - lo))
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_zlabel("z")
@@ -181,16 +205,17 @@ def plot_trajectories(
         m for m in results if m not in ("baseline", "safe")
     ]
     three = scenario.dimension == 3
+    lims = _limits(scenario, results)
     fig = plt.figure(figsize=(5.2 * len(order), 4.8))
     for i, m in enumerate(order):
         res = results[m]
         if three:
             ax = fig.add_subplot(1, len(order), i + 1, projection="3d")
-            _draw_scene_3d(ax, scenario, res)
+            _draw_scene_3d(ax, scenario, res, lims)
         else:
             ax = fig.add_subplot(1, len(order), i + 1)
             static = not _curve_moves(scenario) and not _obstacles_move(scenario)
-            _draw_scene_2d(ax, scenario, res, m if field_arrows and static else None)
+            _draw_scene_2d(ax, scenario, res, m if field_arrows and static else None, lims)
             ax.legend(loc="upper right", fontsize=7)
         mt = res.metrics
         ax.set_title(
