@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import math
+import os
 import statistics
 import time
 
@@ -50,6 +52,81 @@ def median_time(fn, number: int, repeat: int) -> float:
             fn()
         runs.append((CLOCK() - t0) / number)
     return statistics.median(runs)
+
+
+def naive_safe_field(p, t, curve, O, V, params):
+    """Plain per-point Python reference of F (32): loops over obstacle points and
+    curve samples, scipy's bounded scalar minimiser for the witness. The yardstick
+    for the speed-up ratio (immune to the load of a shared machine)."""
+    from scipy.optimize import minimize_scalar
+
+    n = len(p)
+    p = [float(x) for x in p]
+    K = 64
+    best, s0 = math.inf, 0.0
+    for k in range(K):
+        s = 2 * math.pi * k / K
+        c = curve.value(s, t)
+        d2 = sum((p[j] - c[j]) ** 2 for j in range(n))
+        if d2 < best:
+            best, s0 = d2, s
+    res = minimize_scalar(
+        lambda s: float(np.sum((np.array(p) - curve.value(s, t)) ** 2)),
+        bounds=(s0 - 2 * math.pi / K, s0 + 2 * math.pi / K),
+        method="bounded",
+        options={"xatol": 1e-10},
+    )
+    s = res.x
+    c, cs, css = curve.value(s, t), curve.c_s(s, t), curve.c_ss(s, t)
+    ct, cst = curve.c_t(s, t), curve.c_st(s, t)
+    D = [p[j] - c[j] for j in range(n)]
+    d = math.sqrt(sum(x * x for x in D))
+    ncs = math.sqrt(sum(x * x for x in cs))
+    G = 2 / math.pi * math.atan(params.k_G * d)
+    H = math.sqrt(1 - G * G)
+    Phi_S = [(-G * D[j] / d if d > 0 else 0.0) + H * cs[j] / ncs for j in range(n)]
+    num = sum(ct[j] * cs[j] for j in range(n)) - sum(D[j] * cst[j] for j in range(n))
+    den = sum(D[j] * css[j] for j in range(n)) - ncs * ncs
+    sd = num / den
+    Phi_T = [ct[j] + cs[j] * sd for j in range(n)]
+    a = sum(Phi_S[j] * Phi_T[j] for j in range(n))
+    b2 = sum(x * x for x in Phi_T)
+    eta = -a + math.sqrt(max(a * a + params.v_r**2 - b2, 0.0))
+    Phi = [eta * Phi_S[j] + Phi_T[j] for j in range(n)]
+    h = params.h
+    logs = []
+    for i in range(len(O)):
+        di = 0.5 * sum((p[j] - O[i][j]) ** 2 for j in range(n))
+        logs.append(-math.log(di) / h)
+    m = max(logs)
+    L = m + math.log(sum(math.exp(x - m) for x in logs))
+    D_h = math.exp(-h * L)
+    grad = [0.0] * n
+    dDdt = 0.0
+    for i in range(len(O)):
+        di = 0.5 * sum((p[j] - O[i][j]) ** 2 for j in range(n))
+        ai = math.exp(logs[i] - L) * D_h / di
+        for j in range(n):
+            grad[j] += ai * (p[j] - O[i][j])
+            dDdt -= ai * (p[j] - O[i][j]) * V[i][j]
+    B = D_h - params.lam**2 / 2
+    C = sum(grad[j] * Phi[j] for j in range(n)) + dDdt
+    th1 = min(max((B - params.B_in) / (params.B_in0 - params.B_in), 0.0), 1.0)
+    th = min(th1 + min(max(params.k_B * C, 0.0), 1.0), 1.0)
+    gn = math.sqrt(sum(x * x for x in grad))
+    M = params.skew(n)
+    T_O = [sum(M[j][k] * grad[k] for k in range(n)) for j in range(n)]
+    tn = math.sqrt(sum(x * x for x in T_O))
+    G = 2 / math.pi * math.atan(params.k_G * abs(B))
+    H = math.sqrt(1 - G * G)
+    sgn = (B > 0) - (B < 0)
+    Psi_S = [-G * sgn * grad[j] / gn + (H * T_O[j] / tn if tn > 0 else 0.0) for j in range(n)]
+    Psi_T = [-grad[j] / gn**2 * dDdt for j in range(n)]
+    a = sum(Psi_S[j] * Psi_T[j] for j in range(n))
+    b2 = sum(x * x for x in Psi_T)
+    eta = -a + math.sqrt(max(a * a + params.v_r**2 - b2, 0.0)) if b2 <= params.v_r**2 else 0.0
+    Psi = [eta * Psi_S[j] + Psi_T[j] for j in range(n)]
+    return np.array([th * Phi[j] + (1 - th) * Psi[j] for j in range(n)])
 
 
 def single_point(N: int, p, method=safe_field, terms=False, number=200, repeat=7) -> float:
@@ -100,6 +177,13 @@ def main(argv=None) -> None:
     ]  # fmt: skip
     O = cube_points(1000)
     p = np.array(near)
+    V = np.tile([0.0, 0.0, 0.125], (1000, 1))
+    curve, params = paper_3d_dynamic_curve(), FieldParams(M=M21, k_B=40.0)
+    F_ref = naive_safe_field(p, 1.0, curve, O, V, params)
+    F = safe_field(p, 1.0, curve, O, V, params)
+    print(f"check: |F - F_naive| = {np.max(np.abs(F - F_ref)):.2e}")
+    t_naive = median_time(lambda: naive_safe_field(p, 1.0, curve, O, V, params), 3, max(3, r // 2))
+    rows.append(("naive per-point Python F, N=1000, near", t_naive, None))
     t_sd = median_time(lambda: smooth_distance(p, O, 0.2, O), 500, r)
     rows.append(("smooth_distance only, N=1000", t_sd, None))
     print(f"{'case':50s} {'median':>12s} {'target':>10s}")
@@ -107,6 +191,9 @@ def main(argv=None) -> None:
         tgt = "" if target is None else f"{target * 1e6:.0f} µs"
         ok = "" if target is None else ("  ok" if t <= target else "  MISSED")
         print(f"{name:50s} {t * 1e6:10.1f} µs {tgt:>10s}{ok}")
+    print(f"speed-up of F (N=1000, near) over the naive reference: {t_naive / rows[0][1]:.0f}x")
+    if hasattr(os, "getloadavg"):
+        print(f"load average during the run: {os.getloadavg()[0]:.2f} (2 cores)")
 
 
 if __name__ == "__main__":
