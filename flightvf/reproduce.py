@@ -13,6 +13,7 @@ kinematic runner, then writes into ``--out`` (default ``runs/reproduce``):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -22,7 +23,7 @@ from pathlib import Path
 from flightvf.runner import RunResult, run_kinematic
 from flightvf.scenario import Scenario, ScenarioError, builtin, load_scenario
 
-__all__ = ["PAPER_SCENARIOS", "reproduce", "results_table", "main"]
+__all__ = ["PAPER_SCENARIOS", "reproduce", "results_table", "with_spacing", "main"]
 
 PAPER_SCENARIOS = ("paper-2d-static", "paper-2d-dynamic", "paper-3d-dynamic")
 METHOD_ORDER = ("safe", "baseline")
@@ -34,6 +35,12 @@ def _load(name: str) -> Scenario:
     return builtin(name)
 
 
+def with_spacing(scenario: Scenario, spacing: float) -> Scenario:
+    """The scenario with every obstacle re-sampled at ``spacing`` metres."""
+    obstacles = [dataclasses.replace(o, spacing=spacing) for o in scenario.obstacles]
+    return dataclasses.replace(scenario, obstacles=obstacles)
+
+
 def reproduce(
     scenarios: Sequence[str | Scenario] = PAPER_SCENARIOS,
     methods: Sequence[str] = METHOD_ORDER,
@@ -43,13 +50,18 @@ def reproduce(
     out: str | Path | None = None,
     plots: bool = True,
     log=None,
+    spacing: float | None = None,
 ) -> dict[str, dict[str, RunResult]]:
     """Run each scenario with each method; write figures and tables if ``out`` is given.
 
-    Returns {scenario name: {method: RunResult}}.
+    ``spacing`` re-samples every obstacle (the margin the safe field keeps depends
+    on the sample density, see docs/results/paper.md). Returns
+    {scenario name: {method: RunResult}}.
     """
     results: dict[str, dict[str, RunResult]] = {}
     scs = [s if isinstance(s, Scenario) else _load(s) for s in scenarios]
+    if spacing is not None:
+        scs = [with_spacing(s, spacing) for s in scs]
     out_dir = None if out is None else Path(out)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -135,12 +147,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--methods", default=",".join(METHOD_ORDER), help="safe,baseline")
     ap.add_argument("--dt", type=float, default=0.005, help="RK4 step [s]")
     ap.add_argument("--duration", type=float, default=None, help="override durations [s]")
+    ap.add_argument("--spacing", type=float, default=None, help="re-sample obstacles [m]")
     ap.add_argument("--no-plots", action="store_true", help="tables only")
     args = ap.parse_args(argv)
     names = [s for s in args.scenarios.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
-    if args.dt <= 0 or (args.duration is not None and args.duration <= 0):
-        ap.error("--dt and --duration must be > 0")
+    for opt in ("dt", "duration", "spacing"):
+        v = getattr(args, opt)
+        if v is not None and not v > 0:
+            ap.error(f"--{opt} must be > 0")
     t0 = time.perf_counter()
     try:
         results = reproduce(
@@ -150,6 +165,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             duration=args.duration,
             out=args.out,
             plots=not args.no_plots,
+            spacing=args.spacing,
             log=lambda s: print(s, file=sys.stderr, flush=True),
         )
     except (ScenarioError, ValueError) as e:
