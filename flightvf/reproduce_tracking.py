@@ -148,7 +148,7 @@ class TrackedSource:
         if hit is not None:
             return hit
         self._ingest(t)
-        e = self.tracker.estimate(t)
+        e = self.tracker.estimate(t, with_cov=False)
         if len(self._cache) >= 2:
             self._cache.pop(next(iter(self._cache)))
         self._cache[t] = (e.points, e.velocities)

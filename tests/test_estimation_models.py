@@ -13,9 +13,11 @@ def test_closed_form_Q_is_filterpys_continuous_white_noise(order):
     m = KinematicModel(order, q=0.7)
     dts = np.array([1e-3, 0.01, 0.037, 0.5])
     for dt, Qb in zip(dts, m.Q1_batch(dts)):
-        np.testing.assert_allclose(
-            Qb, Q_continuous_white_noise(order, dt=dt, spectral_density=0.7), rtol=1e-12
-        )
+        ref = Q_continuous_white_noise(order, dt=dt, spectral_density=0.7)
+        np.testing.assert_allclose(Qb, ref, rtol=1e-12)
+        np.testing.assert_allclose(m.Q1(dt), ref, rtol=1e-12)
+        np.testing.assert_allclose(m.Q1_filterpy(dt), ref, rtol=1e-12)
+        np.testing.assert_allclose(m.F1(dt), m.F1_batch(np.array([dt]))[0], rtol=1e-15)
 
 
 @pytest.mark.parametrize("order", [2, 3])

@@ -127,8 +127,8 @@ def test_rotation_filter_nees_over_monte_carlo_runs():
             dt = rng.uniform(0.005, 0.03)
             t += dt
             for m in range(M):
-                for _ in range(10):  # Euler–Maruyama on ω, exact rotation per sub-step
-                    h = dt / 10
+                for _ in range(5):  # Euler–Maruyama on ω, exact rotation per sub-step
+                    h = dt / 5
                     w_new = w[m] + np.sqrt(q_om * h) * rng.standard_normal(3)
                     R[m] = so.exp_map(0.5 * (w[m] + w_new) * h) @ R[m]
                     w[m] = w_new

@@ -134,7 +134,7 @@ class BatchedPointTracks:
             dt0 = float(dt.flat[0])
             if dt0 != self._cache_dt:
                 F = self.model.F1(dt0)
-                Q = self.model.Q1_batch(np.array([max(dt0, 0.0)]))[0]  # none backwards in time
+                Q = self.model.Q1(max(dt0, 0.0))  # no process noise backwards in time
                 self._cache_dt, self._cache_FQ = dt0, (F, Q)
             F, Q = self._cache_FQ
             xp = self.x[rows] @ F.T
@@ -189,7 +189,9 @@ class BatchedPointTracks:
             self.rejections[r] = 0
         return ok, restart
 
-    def estimate(self, t: float) -> tuple[list, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def estimate(
+        self, t: float, with_cov: bool = True
+    ) -> tuple[list, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
         """All tracks extrapolated to ``t`` (state unchanged).
 
         Returns (ids, positions (M, n), velocities (M, n), cov (M, 2n, 2n) of
@@ -200,7 +202,8 @@ class BatchedPointTracks:
             return [], np.zeros((0, n)), np.zeros((0, n)), np.zeros((0, 2 * n, 2 * n)), self.t
         dt = t - self.t
         xp, Pp = self._predict(slice(None), dt)
-        return list(self.ids), xp[:, :, 0], xp[:, :, 1], _joint_cov(Pp, self.n), self.t.copy()
+        cov = _joint_cov(Pp, self.n) if with_cov else None
+        return list(self.ids), xp[:, :, 0], xp[:, :, 1], cov, self.t.copy()
 
     def remove(self, ids: Sequence[Hashable]) -> None:
         if not ids:

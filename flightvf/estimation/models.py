@@ -74,10 +74,21 @@ class KinematicModel:
     # --- one axis, one step --------------------------------------------------------------
     def F1(self, dt: float) -> np.ndarray:
         """State transition along one axis, (k, k)."""
-        return self.F1_batch(np.array([dt]))[0]
+        if self.order == 2:
+            return np.array([[1.0, dt], [0.0, 1.0]])
+        return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
 
     def Q1(self, dt: float) -> np.ndarray:
-        """Process noise along one axis, (k, k), from filterpy's continuous white-noise model."""
+        """Process noise along one axis, (k, k): the closed form of ``Q1_batch`` for one
+        step (this runs per track and step; ``Q1_filterpy`` is the reference)."""
+        q = self.q
+        if self.order == 2:
+            d2 = dt * dt
+            return q * np.array([[d2 * dt / 3.0, d2 / 2.0], [d2 / 2.0, dt]])
+        return self.Q1_batch(np.array([dt]))[0]
+
+    def Q1_filterpy(self, dt: float) -> np.ndarray:
+        """The same matrix from ``filterpy.common.Q_continuous_white_noise``."""
         return np.asarray(Q_continuous_white_noise(self.order, dt=dt, spectral_density=self.q))
 
     # --- one axis, many steps at once (the batched tracks) -------------------------------
@@ -104,10 +115,12 @@ class KinematicModel:
 
     # --- full n-dimensional state ordered by derivative ----------------------------------
     def F(self, dt: float, n: int) -> np.ndarray:
-        return np.kron(self.F1(dt), np.eye(n))
+        """kron(F1, I_n), (k n, k n)."""
+        return _kron_eye(self.F1(dt), n)
 
     def Q(self, dt: float, n: int) -> np.ndarray:
-        return np.kron(self.Q1(dt), np.eye(n))
+        """kron(Q1, I_n), (k n, k n)."""
+        return _kron_eye(self.Q1(dt), n)
 
     def H(self, n: int) -> np.ndarray:
         """Position measurement, (n, k n)."""
@@ -120,6 +133,15 @@ class KinematicModel:
         known to the sensor noise, the derivatives only to a large prior."""
         diag = [sigma**2, sigma_v**2, sigma_a**2][: self.order]
         return np.diag(diag)
+
+
+def _kron_eye(A: np.ndarray, n: int) -> np.ndarray:
+    """kron(A, I_n) without np.kron's overhead (this runs per track and step)."""
+    k = A.shape[0]
+    out = np.zeros((k, n, k, n))
+    for i in range(n):
+        out[:, i, :, i] = A
+    return out.reshape(k * n, k * n)
 
 
 # --- steady state: what the filter can know --------------------------------------------

@@ -140,7 +140,9 @@ class PointTracks:
                 restart[j] = True
         return ok, restart
 
-    def estimate(self, t: float) -> tuple[list, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def estimate(
+        self, t: float, with_cov: bool = True
+    ) -> tuple[list, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
         n = self.n
         ids = list(self.tracks)
         M = len(ids)
@@ -152,7 +154,7 @@ class PointTracks:
             pos[j], vel[j] = x[:n], x[n : 2 * n]
             cov[j] = P[: 2 * n, : 2 * n]
             t_last[j] = tr.t
-        return ids, pos, vel, cov, t_last
+        return ids, pos, vel, cov if with_cov else None, t_last
 
     def remove(self, ids: Sequence[Hashable]) -> None:
         for i in ids:

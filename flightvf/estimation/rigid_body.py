@@ -21,7 +21,8 @@ The track has two independent filters:
       F = [[Ad(Exp(ω̂ dt)), J_l(ω̂ dt) dt], [0, I]],   P⁻ = F P Fᵀ + Q
 
   with Q the continuous white-noise model (white angular acceleration of
-  spectral density q_ω, rad²/s³, ``filterpy.common.Q_continuous_white_noise``).
+  spectral density q_ω, rad²/s³: ``filterpy.common.Q_continuous_white_noise``
+  per tangent axis, ordered [δθ, δω]).
   A measured R_m = Exp(ν) R, ν ~ N(0, σ_θ² I), gives the residual
   y = Log(R_m R̂⁻ᵀ) ≈ δθ + ν: H = [I 0], the usual update, then the correction
   δθ is moved into R̂ = Exp(δθ) R̂⁻ and reset to zero.
@@ -33,7 +34,6 @@ Surface points and their covariance follow by linearisation: with a = R̂ r,
 from __future__ import annotations
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 
 from . import rotations as so
 from .models import KinematicModel
@@ -49,6 +49,7 @@ class RotationTrack:
         self.n = R.shape[0]
         self.d = so.tangent_dim(self.n)
         self.q_omega = float(q_omega)
+        self._model = KinematicModel(2, self.q_omega)  # CV on each tangent axis
         self.Rm = sigma_theta**2 * np.eye(self.d)
         self.sigma_theta, self.sigma_omega = sigma_theta, sigma_omega
         self.restart(t, R)
@@ -69,9 +70,7 @@ class RotationTrack:
         F = np.eye(2 * d)
         F[:d, :d] = so.adjoint(E)
         F[:d, d:] = so.left_jacobian(phi) * dt
-        Q = Q_continuous_white_noise(
-            2, dt=max(dt, 0.0), spectral_density=self.q_omega, block_size=d, order_by_dim=False
-        )
+        Q = self._model.Q(max(dt, 0.0), d)
         return E @ self.R, self.omega.copy(), F @ self.P @ F.T + Q
 
     def innovation(self, t: float, R_meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,10 +113,18 @@ class RigidBodyTrack:
     ) -> None:
         n = len(position)
         self.n = n
-        self.body_points = np.asarray(body_points, dtype=float).reshape(-1, n)
+        self.body_points = body_points
         self.translation = PointTrack(t, position, model, sigma_p**2 * np.eye(n), sigma_v, sigma_a)
         self.rotation = RotationTrack(t, R, q_omega, sigma_theta, sigma_omega)
         self.rejections = 0
+
+    @property
+    def body_points(self) -> np.ndarray:
+        return self._body_points
+
+    @body_points.setter
+    def body_points(self, pts: np.ndarray) -> None:
+        self._body_points = np.asarray(pts, dtype=float).reshape(-1, self.n)
 
     @property
     def t(self) -> float:
@@ -149,9 +156,12 @@ class RigidBodyTrack:
         n = self.n
         return {"position": x[:n], "velocity": x[n : 2 * n], "R": R, "omega": omega}
 
-    def estimate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def estimate(
+        self, t: float, with_cov: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Surface points (N, n), their velocities v + ω × (R r) (N, n), and the
-        linearised covariance of [point, velocity] (N, 2n, 2n) at ``t``."""
+        linearised covariance of [point, velocity] (N, 2n, 2n) at ``t`` (None
+        unless ``with_cov``)."""
         n = self.n
         x, Pc, _, _ = self.translation.predicted(t)
         R, omega, Pr = self.rotation.predicted(t)
@@ -160,6 +170,8 @@ class RigidBodyTrack:
         a = self.body_points @ R.T
         points = c + a
         velocities = v + so.omega_cross(omega, a)
+        if not with_cov:
+            return points, velocities, None
 
         M = len(a)
         L = so.lever(a)  # (M, n, d)

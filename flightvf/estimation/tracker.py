@@ -159,7 +159,8 @@ class TrackerConfig:
 class ObstacleEstimate:
     """Obstacle points and velocities at time ``t``, for the field.
 
-    points, velocities: (N, n); cov: (N, 2n, 2n) covariance of [point, velocity];
+    points, velocities: (N, n); cov: (N, 2n, 2n) covariance of [point, velocity]
+    (None when asked for ``with_cov=False``);
     ages: (N,) seconds since the producing track's last accepted measurement;
     ids: the point id (or (body_id, index)) of each row.
     """
@@ -167,7 +168,7 @@ class ObstacleEstimate:
     t: float
     points: np.ndarray
     velocities: np.ndarray
-    cov: np.ndarray
+    cov: np.ndarray | None
     ages: np.ndarray
     ids: list
 
@@ -230,6 +231,7 @@ class ObstacleTracker:
         self._stats: Counter = Counter()
         self.rejections: deque[Rejection] = deque(maxlen=1000)
         self.dropped: dict[Hashable, float] = {}
+        self._body_row_ids: dict[tuple, list] = {}
 
     # --- bookkeeping --------------------------------------------------------------------
     @property
@@ -417,30 +419,34 @@ class ObstacleTracker:
         return report
 
     # --- output -------------------------------------------------------------------------
-    def estimate(self, t: float) -> ObstacleEstimate:
+    def estimate(self, t: float, with_cov: bool = True) -> ObstacleEstimate:
         """Every live track's points and velocities extrapolated to ``t`` (silent tracks
-        beyond ``max_silence`` are dropped first)."""
+        beyond ``max_silence`` are dropped first). ``with_cov=False`` skips the
+        covariances (``cov`` is then None) for callers that only fly on the means."""
         t = float(t)
         if not np.isfinite(t):
             raise ValueError(f"estimate time must be finite, got {t}")
         self.prune(t)
         n = self.n
-        ids, pos, vel, cov, t_last = self.points.estimate(t)
+        ids, pos, vel, cov, t_last = self.points.estimate(t, with_cov)
         parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [t - t_last]
         for b, tr in self.bodies.items():
-            p, v, cv = tr.estimate(t)
+            p, v, cv = tr.estimate(t, with_cov)
             parts_p.append(p)
             parts_v.append(v)
             parts_c.append(cv)
             parts_a.append(np.full(len(p), t - tr.t))
-            ids.extend((b, j) for j in range(len(p)))
+            key = (b, len(p))
+            if key not in self._body_row_ids:
+                self._body_row_ids[key] = [(b, j) for j in range(len(p))]
+            ids.extend(self._body_row_ids[key])
         if len(parts_p) == 1:
             return ObstacleEstimate(t, pos, vel, cov, parts_a[0], ids)
         return ObstacleEstimate(
             t,
             np.concatenate(parts_p).reshape(-1, n),
             np.concatenate(parts_v).reshape(-1, n),
-            np.concatenate(parts_c).reshape(-1, 2 * n, 2 * n),
+            np.concatenate(parts_c).reshape(-1, 2 * n, 2 * n) if with_cov else None,
             np.concatenate(parts_a),
             ids,
         )
