@@ -9,6 +9,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightvf.frames import enu_to_ned
@@ -304,3 +306,32 @@ def test_link_decodes_each_datagram_alone_and_counts_garbage():
         assert [r.msg.get_type() for r in link.receive()] == ["HEARTBEAT"]
     finally:
         link.close()
+
+
+_LINK = UdpLink("fuzz", ("127.0.0.1", 0), None)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=600))
+def test_any_datagram_decodes_without_raising(data):
+    link = _LINK
+    before = link.stats.frames
+    got = link.decode_datagram(data, ("127.0.0.1", 9))
+    assert all(r.msg.get_type() != "BAD_DATA" for r in got)
+    assert link.stats.frames - before == len(got)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 0xFFFF),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=11, max_size=11),
+    st.integers(0, 255),
+)
+def test_any_setpoint_decodes_or_is_rejected_with_setpoint_error(mask, values, frame):
+    msg = mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, *values)
+    try:
+        sp = S.decode_local_ned(msg, **HERE)
+    except S.SetpointError:
+        return
+    assert np.all(np.isfinite(sp.vector)) and np.all(np.abs(sp.vector) <= S.MAX_ABS_POSITION)
+    assert sp.yaw is None or math.isfinite(sp.yaw)

@@ -20,6 +20,11 @@ from sim.sitl.signing import SigningPolicy
 log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 65535
+# A MAVLink 2 frame is at most 280 bytes; a datagram may carry several, but anything
+# this large is garbage (and parsing it byte by byte would stall the vehicle).
+MAX_ACCEPTED_DATAGRAM = 8192
+RCVBUF_BYTES = 1 << 20
+_MARKERS = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 PEER_TIMEOUT_S = 10.0  # wall seconds a peer that spoke to us keeps getting our streams
 MAX_PEERS = 4
 
@@ -85,6 +90,10 @@ class UdpLink:
         self.stats = LinkStats()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        except OSError:
+            pass
         self.sock.bind(local)
         self.local = self.sock.getsockname()
         self._sink = _ByteSink()
@@ -162,6 +171,17 @@ class UdpLink:
         return out
 
     def decode_datagram(self, data: bytes, addr: tuple[str, int]) -> list[Received]:
+        if len(data) > MAX_ACCEPTED_DATAGRAM:
+            self._bad(f"oversized datagram ({len(data)} bytes)", addr)
+            return []
+        start = _first_marker(data, 0)
+        if start < 0:
+            if data:
+                self._bad("no MAVLink start marker in datagram", addr)
+            return []
+        if start > 0:
+            self._bad(f"bad prefix ({start} bytes)", addr)
+            data = data[start:]
         p = self._parser
         p.buf = bytearray()
         p.buf_index = 0
@@ -216,3 +236,9 @@ class UdpLink:
                 self.stats.truncated,
                 self.stats.rejected_signature,
             )
+
+
+def _first_marker(data: bytes, start: int) -> int:
+    """Index of the first MAVLink start byte at or after ``start``, or -1."""
+    hits = [i for i in (data.find(bytes([m]), start) for m in _MARKERS) if i >= 0]
+    return min(hits) if hits else -1
