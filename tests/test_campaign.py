@@ -248,3 +248,21 @@ def test_team_runs_keep_their_separation_and_replay():
         assert not r["lambda_violation"]
     text = sample_run(spec, 0).scenario
     assert text["params"]["lam"] == pytest.approx(rho / math.sqrt(2.0), rel=1e-9)
+
+
+def test_resume_refuses_results_of_other_code(tmp_path, serial_rows):
+    import json
+
+    from flightvf.campaign.store import StoreError
+
+    out = tmp_path / "code"
+    with ResultStore(out, TINY) as store:
+        store.append(serial_rows[:1])
+    meta = json.loads((out / "meta.json").read_text())
+    meta["code"] = "0" * 16  # as if the field code had changed since
+    (out / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(StoreError, match="other code"):
+        ResultStore(out, TINY)
+    store = ResultStore(out, TINY, allow_code_change=True)
+    assert store.done == {0}
+    assert json.loads((out / "meta.json").read_text())["code_history"] == ["0" * 16]

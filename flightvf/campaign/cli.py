@@ -35,13 +35,14 @@ def run_campaign(
     parquet: bool = False,
     overwrite: bool = False,
     report: bool = True,
+    allow_code_change: bool = False,
 ) -> dict:
     """Run (or resume) ``spec`` into directory ``out``; returns the report summary."""
     from flightvf.campaign.backends import run_backend
     from flightvf.campaign.report import summarize, write_report
     from flightvf.campaign.store import ResultStore
 
-    store = ResultStore(out, spec, overwrite=overwrite)
+    store = ResultStore(out, spec, overwrite=overwrite, allow_code_change=allow_code_change)
     pending = store.pending(spec.runs)
     bar = None
     if progress:
@@ -121,6 +122,7 @@ def cmd_run(args) -> int:
         progress=not args.no_progress,
         parquet=args.parquet,
         overwrite=args.overwrite,
+        allow_code_change=args.allow_code_change,
     )
     _print_summary(s)
     return 0
@@ -217,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--parquet", action="store_true", help="also write results.parquet")
     r.add_argument("--overwrite", action="store_true", help="discard stored results first")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument(
+        "--allow-code-change",
+        action="store_true",
+        help="resume even though the flightvf/sim source changed since the stored runs",
+    )
     r.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", help="write report.md and margins.png for a results directory")

@@ -88,6 +88,29 @@ TEXT_COLUMNS = (
 NONDETERMINISTIC = ("wall_time",)
 
 
+def code_fingerprint(mode: str = "kinematic") -> str:
+    """Hash of the source that computes a run (flightvf, and sim in SITL mode).
+
+    Stored results are only comparable with results of the same code: a changed
+    field, runner or simulator changes the rows of the same (campaign, seed, index).
+    """
+    import hashlib
+
+    import flightvf
+
+    roots = [pathlib.Path(flightvf.__file__).parent]
+    if mode == "sitl":
+        import sim
+
+        roots.append(pathlib.Path(sim.__file__).parent)
+    h = hashlib.sha256()
+    for root in roots:
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 class StoreError(RuntimeError):
     """The output directory holds a different campaign."""
 
@@ -103,7 +126,14 @@ def _cell(v) -> str:
 class ResultStore:
     """Append-only results of one campaign in ``directory``."""
 
-    def __init__(self, directory: str | os.PathLike, spec: CampaignSpec, *, overwrite=False):
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        spec: CampaignSpec,
+        *,
+        overwrite: bool = False,
+        allow_code_change: bool = False,
+    ):
         self.dir = pathlib.Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.spec = spec
@@ -111,6 +141,7 @@ class ResultStore:
         self.meta_path = self.dir / "meta.json"
         meta = {"name": spec.name, "seed": spec.seed, "fingerprint": spec.fingerprint()}
         meta["sampling_version"] = SAMPLING_VERSION
+        meta["code"] = code_fingerprint(spec.mode)
         if overwrite:
             for p in (self.csv_path, self.meta_path, self.dir / "results.parquet"):
                 p.unlink(missing_ok=True)
@@ -129,6 +160,14 @@ class ResultStore:
                     f"{old.get('fingerprint')}); this one is {spec.name!r}, seed {spec.seed}, "
                     f"fingerprint {meta['fingerprint']}. Use another --out or --overwrite."
                 )
+            if old.get("code") != meta["code"] and not allow_code_change:
+                raise StoreError(
+                    f"{self.dir} holds results computed by other code (source hash "
+                    f"{old.get('code')}, now {meta['code']}): resuming would mix two versions. "
+                    "Use another --out, --overwrite, or --allow-code-change to mix them anyway."
+                )
+            if old.get("code") != meta["code"]:
+                meta["code_history"] = old.get("code_history", []) + [old.get("code")]
         self.meta_path.write_text(json.dumps(meta, indent=1) + "\n")
         (self.dir / "campaign.toml").write_text(spec.to_toml())
         self._repair()
