@@ -1,6 +1,7 @@
 """Real-time factor of the simulator: 240 Hz physics, the inner loop of every vehicle every
 step, DIRECT mode, no camera. Prints medians over repeats (targets: 1 vehicle >= 100x,
-10 vehicles >= 10x).
+10 vehicles >= 10x), by wall clock and by this process's CPU time (the machine may be
+shared: CPU time is what the simulator itself costs).
 
     .venv/bin/python bench/bench_sim.py [--repeats 5] [--seconds 20]
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import time
 
@@ -17,10 +19,11 @@ import pybullet as p
 from sim.world import World
 
 
-def _fly(world: World, seconds: float) -> float:
-    """Wall seconds to simulate ``seconds`` with changing velocity setpoints (1 Hz)."""
+def _fly(world: World, seconds: float) -> tuple[float, float]:
+    """Wall and CPU seconds to simulate ``seconds`` with changing velocity setpoints (1 Hz)."""
     vs = world.vehicles
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for k in range(round(seconds)):
         a = 0.7 * k
         for i, v in enumerate(vs):
@@ -28,20 +31,25 @@ def _fly(world: World, seconds: float) -> float:
                 [0.5 * math.cos(a + i), 0.5 * math.sin(a + i), 0.0], yaw_rate=0.2
             )
         world.run(1.0)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
-def rtf(n: int, seconds: float, repeats: int, scenario=None, airframe: str = "cf2x") -> float:
-    out = []
+def rtf(
+    n: int, seconds: float, repeats: int, scenario=None, airframe: str = "cf2x"
+) -> tuple[float, float]:
+    """Median real-time factors (wall clock, CPU time of this process)."""
+    wall, cpu = [], []
     for r in range(repeats):
         w = World(scenario, n_vehicles=n, airborne=True, spacing=1.0, airframe=airframe, seed=r)
-        out.append(seconds / _fly(w, seconds))
+        dw, dc = _fly(w, seconds)
+        wall.append(seconds / dw)
+        cpu.append(seconds / dc)
         w.close()
-    return statistics.median(out)
+    return statistics.median(wall), statistics.median(cpu)
 
 
-def bare_bullet(seconds: float, repeats: int) -> float:
-    out = []
+def bare_bullet(seconds: float, repeats: int) -> tuple[float, float]:
+    out, cpu = [], []
     for _ in range(repeats):
         c = p.connect(p.DIRECT)
         p.setTimeStep(1 / 240, physicsClientId=c)
@@ -51,12 +59,13 @@ def bare_bullet(seconds: float, repeats: int) -> float:
         col = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.06, height=0.025, physicsClientId=c)
         p.createMultiBody(0.027, col, basePosition=[0, 0, 1], physicsClientId=c)
         n = round(seconds * 240)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n):
             p.stepSimulation(physicsClientId=c)
         out.append(seconds / (time.perf_counter() - t0))
+        cpu.append(seconds / (time.process_time() - c0))
         p.disconnect(c)
-    return statistics.median(out)
+    return statistics.median(out), statistics.median(cpu)
 
 
 def main() -> None:
@@ -80,12 +89,16 @@ def main() -> None:
             None,
         ),
     ]
-    print(f"median real-time factor, {a.repeats} repeats of {a.seconds:g} s simulated, 240 Hz")
-    print("| case | real-time factor | target |")
-    print("|---|---:|---:|")
-    for name, x, target in rows:
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"median real-time factor, {a.repeats} repeats of {a.seconds:g} s simulated, 240 Hz, "
+        f"{os.cpu_count()} CPUs, load average {load:.1f} at the end"
+    )
+    print("| case | wall-clock RTF | CPU-time RTF | target |")
+    print("|---|---:|---:|---:|")
+    for name, (x, y), target in rows:
         tgt = f">= {target:g}x" if target else ""
-        print(f"| {name} | {x:.1f}x | {tgt} |")
+        print(f"| {name} | {x:.1f}x | {y:.1f}x | {tgt} |")
 
 
 if __name__ == "__main__":

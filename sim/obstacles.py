@@ -105,16 +105,23 @@ class ObstacleBody:
     base_offset: tuple  # Bullet body origin relative to the obstacle frame origin
     moving: bool
 
+    def __post_init__(self) -> None:
+        # The motion's coefficients as floats: the pose is evaluated every step.
+        m = self.obstacle.motion
+        n = m.n
+        self._coef = [
+            tuple(float(a[j]) for a in (m.offset, m.velocity, m.amplitude, m.omega, m.phase))
+            for j in range(n)
+        ]
+        self._yaw = (float(m.yaw0), float(m.yaw_rate))
+
     def pose(self, t: float) -> tuple[tuple, tuple]:
         """World position and quaternion (x, y, z, w) of the obstacle frame at t."""
-        m = self.obstacle.motion
-        c = m.center(t)
-        if self.z_lift is None:
-            pos = (float(c[0]), float(c[1]), float(c[2]))
-        else:
-            pos = (float(c[0]), float(c[1]), self.z_lift)
-        yaw = m.yaw(t)
-        return pos, (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))
+        sin = math.sin
+        c = [o + v * t + (a * sin(w * t + ph) if a else 0.0) for o, v, a, w, ph in self._coef]
+        pos = (c[0], c[1], c[2] if self.z_lift is None else self.z_lift)
+        half = 0.5 * (self._yaw[0] + self._yaw[1] * t)
+        return pos, (0.0, 0.0, sin(half), math.cos(half))
 
     def velocity(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """World linear velocity of the frame origin and angular velocity, both (3,)."""
@@ -145,6 +152,8 @@ class ObstacleSet:
                 self.items.append(self._build(j, o))
         self.moving = any(b.moving for b in self.items)
         self.body_ids = [b.body for b in self.items]
+        self._points_t: float | None = None
+        self._points = np.zeros((0, 3))
 
     def __len__(self) -> int:
         return len(self.items)
@@ -258,6 +267,22 @@ class ObstacleSet:
         for item in self.items:
             if item.moving or t == 0.0:
                 self._place(item, t)
+
+    def points_at(self, t: float) -> np.ndarray:
+        """Every obstacle's surface samples at t, stacked in scenario order, 3-D world
+        (2-D obstacles lifted to their altitude). Cached for the last t: all vehicles'
+        sensors share one evaluation."""
+        if self._points_t != t:
+            parts = []
+            for ob in self.items:
+                P, _ = ob.obstacle.sample(t)
+                if P.shape[1] == 2:
+                    P = np.column_stack([P, np.full(len(P), ob.z_lift)])
+                parts.append(P)
+            self._points = np.concatenate(parts) if parts else np.zeros((0, 3))
+            self._points.setflags(write=False)
+            self._points_t = t
+        return self._points
 
     def bullet_pose(self, index: int) -> tuple[tuple, tuple]:
         """The Bullet body's pose as the engine has it (for tests and rendering)."""

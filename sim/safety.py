@@ -28,10 +28,18 @@ class CollisionEvent:
 
 @dataclass
 class SafetyMonitor:
-    """Filled by the world every step; read ``min_distance``, ``collisions``, ``per_obstacle``."""
+    """Filled by the world every step.
+
+    ``min_distance``: smallest vehicle-to-obstacle distance so far (m, < 0 means
+    penetration; inf if no obstacle ever came within ``margin``), ``per_obstacle`` and
+    ``per_vehicle`` the same split up; ``min_vehicle_distance`` between vehicles'
+    collision shapes (Bullet when close, centre distance minus both radii otherwise);
+    ``collisions`` counts contact events with obstacles and other vehicles, ``events``
+    lists them.
+    """
 
     world: object
-    margin: float = 5.0
+    margin: float = 100.0
     pair_gate: float = 0.5
     min_distance: float = math.inf
     min_vehicle_distance: float = math.inf
@@ -55,13 +63,16 @@ class SafetyMonitor:
         self._r = w.airframe.collision_radius
         self.active = bool(self._pairs) or len(w.vehicles) > 1
 
-    def _record(self, t: float, i: int, other: str, d: float) -> None:
+    def _record(self, t: float, i: int, other: str, d: float, obstacle: bool = True) -> None:
         self.last[(i, other)] = d
-        if d < self.min_distance:
-            self.min_distance = d
-            self.min_time = t
-        if d < self.per_vehicle[i]:
-            self.per_vehicle[i] = d
+        if obstacle:
+            if d < self.min_distance:
+                self.min_distance = d
+                self.min_time = t
+            if d < self.per_vehicle[i]:
+                self.per_vehicle[i] = d
+        elif d < self.min_vehicle_distance:
+            self.min_vehicle_distance = d
         key = (i, other)
         if d <= 0.0:
             self.contact_steps += 1
@@ -79,26 +90,36 @@ class SafetyMonitor:
         for i, vb, oid, ob in self._pairs:
             pts = closest(vb, ob, margin, physicsClientId=c)
             if pts:
-                d = min(q[8] for q in pts)
+                d = pts[0][8] if len(pts) == 1 else min(q[8] for q in pts)
                 if d < self.per_obstacle[oid]:
                     self.per_obstacle[oid] = d
                 self._record(t, i, oid, d)
         vs = self.world.vehicles
         if len(vs) > 1:
-            gate = 2.0 * self._r + self.pair_gate
-            for a in range(len(vs)):
-                pa = vs[a]._pos
-                for b in range(a + 1, len(vs)):
-                    pb = vs[b]._pos
-                    dc = math.dist(pa, pb)
-                    if dc - 2.0 * self._r < self.min_vehicle_distance:
-                        self.min_vehicle_distance = dc - 2.0 * self._r
-                    if dc < gate:
-                        pts = closest(vs[a].body, vs[b].body, gate, physicsClientId=c)
-                        if pts:
-                            d = min(q[8] for q in pts)
-                            self._record(t, a, f"vehicle:{b}", d)
-                            self._record(t, b, f"vehicle:{a}", d)
+            self._pairs_update(t, vs)
+
+    def _pairs_update(self, t: float, vs) -> None:
+        # A float loop: for ten vehicles (45 pairs) it is cheaper than building arrays.
+        c = self.client
+        r2 = 2.0 * self._r
+        gate = r2 + self.pair_gate
+        dist = math.dist
+        dmin = self.min_vehicle_distance + r2
+        n = len(vs)
+        for a in range(n):
+            pa = vs[a]._pos
+            for b in range(a + 1, n):
+                dc = dist(pa, vs[b]._pos)
+                if dc < dmin:
+                    dmin = dc
+                if dc < gate:
+                    pts = p.getClosestPoints(vs[a].body, vs[b].body, gate, physicsClientId=c)
+                    if pts:
+                        d = min(q[8] for q in pts)
+                        self._record(t, a, f"vehicle:{b}", d, obstacle=False)
+                        self._record(t, b, f"vehicle:{a}", d, obstacle=False)
+        if dmin - r2 < self.min_vehicle_distance:
+            self.min_vehicle_distance = dmin - r2
 
     def summary(self) -> dict:
         return {

@@ -209,6 +209,8 @@ class VehicleSensors:
             self.id_base.append(n)
             n += len(ob.obstacle.body_points)
         self.n_points = n
+        self._ids = np.arange(n)
+        self._ids.setflags(write=False)
         has_obs = len(world.obstacles) > 0
         self.active = (has_obs and (cfg.poses or cfg.points)) or lidar is not None
 
@@ -255,22 +257,18 @@ class VehicleSensors:
     def _points(self, t: float, obstacles) -> None:
         cfg = self.cfg
         rng = self.rng
-        ids, pts = [], []
-        for ob, base in zip(obstacles, self.id_base):
-            P, _ = ob.obstacle.sample(t)
-            if P.shape[1] == 2:
-                P = np.column_stack([P, np.full(len(P), ob.z_lift)])
-            ids.append(np.arange(base, base + len(P)))
-            pts.append(P)
-        ids = np.concatenate(ids)
-        P = np.concatenate(pts)
+        P = obstacles.points_at(t)
+        ids = self._ids
         noise = rng.standard_normal(P.shape)
         keep = rng.random(len(P)) >= cfg.point_dropout
         if cfg.point_std > 0.0:
             P = P + cfg.point_std * noise
         if cfg.point_range is not None:
             keep &= np.linalg.norm(P - np.asarray(self.vehicle._pos), axis=1) <= cfg.point_range
-        self._buf.points.append(PointObservation(t=t, ids=ids[keep], positions=P[keep]))
+        if keep.all():
+            self._buf.points.append(PointObservation(t=t, ids=ids, positions=P))
+        else:
+            self._buf.points.append(PointObservation(t=t, ids=ids[keep], positions=P[keep]))
 
     def _scan(self, t: float) -> None:
         hits, ids = lidar_scan(self.world.client, self.vehicle, self._dirs, self.lidar, self.rng)

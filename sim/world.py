@@ -56,7 +56,7 @@ class World:
         drag: bool = True,
         ground_effect: bool = False,
         ground: bool = True,
-        safety_margin: float = 5.0,
+        safety_margin: float = 100.0,
     ) -> None:
         if n_vehicles < 1:
             raise ValueError(f"n_vehicles: must be >= 1, got {n_vehicles}")

@@ -166,6 +166,8 @@ def test_two_vehicles_flying_into_each_other_collide():
     w.run(2.0)
     assert w.safety.collisions >= 1
     assert any(e.other.startswith("vehicle:") for e in w.safety.events)
+    assert w.safety.min_vehicle_distance <= 0.0
+    assert w.safety.min_distance == math.inf  # no obstacles in this world
 
 
 def test_point_observations_have_stable_ids_rate_and_truth():
