@@ -173,8 +173,12 @@ def test_noisy_sensor_is_deterministic_and_changes_what_the_field_sees():
 def test_unsafe_family_is_detected_and_reported_apart(tmp_path):
     spec = load_campaign("unsafe-fast-obstacles").with_overrides(runs=16)
     out = tmp_path / "unsafe"
-    s = run_campaign(spec, out, workers=2, progress=False)
+    s = run_campaign(spec, out, workers=2, progress=False, parquet=True)
     df = load_results(out)
+    import pandas as pd
+
+    pq = pd.read_parquet(out / "results.parquet")
+    assert list(pq.columns) == COLUMNS and pq["margin"].tolist() == df["margin"].tolist()
     assert s["errors"] == 0 and s["completed"] == 16
     fast = df[df["assumption3_declared"] == "beyond"]
     assert len(fast) >= 3 and (fast["speed_ratio"] > 1.0).all()
