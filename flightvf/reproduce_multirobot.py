@@ -23,7 +23,8 @@ Usage::
 
 writes ``multirobot_fig4.png`` (k = 2 and k = 3 on one circle in opposite
 directions, like the paper's Fig. 4), ``multirobot_walls.png`` (k = 4 in a
-walled box) and prints the run table as Markdown.
+walled box, and the deadlock limitation), ``multirobot_drones.png`` (top view
+of two drones in R³) and prints the run table as Markdown.
 """
 
 from __future__ import annotations
@@ -108,6 +109,25 @@ def _walls_k4(params: FieldParams) -> MultiRobotSetup:
     )
 
 
+# The paper's (21) for every drone: circulation about z only, so avoidance stays horizontal.
+M_21 = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+
+
+def _drones_k2_3d(params: FieldParams) -> MultiRobotSetup:
+    curve = JointCurve.shared(Circle(1.0, center=(0.0, 0.0, 1.0)), 2, directions="opposite")
+    a = 0.3
+    start = np.array(
+        [[1.3 * np.cos(a), 1.3 * np.sin(a), 0.8], [-1.3 * np.cos(a), -1.3 * np.sin(a), 1.2]]
+    )
+    return MultiRobotSetup(
+        "drones-k2-3d",
+        MultiRobotSystem(curve, RHO, params, M=M_21),
+        start,
+        30.0,
+        "k=2 drones in R^3 on a circle at z=1, opposite directions, per-agent M = (21)",
+    )
+
+
 def _deadlock_k4(params: FieldParams) -> MultiRobotSetup:
     walls = box_walls((-1.0, -1.0), (1.0, 1.0))
     curve = JointCurve.shared(Circle(1.2), 4, directions="opposite")
@@ -124,6 +144,7 @@ SCENARIOS: dict[str, Callable[[FieldParams], MultiRobotSetup]] = {
     "fig4-k2": _fig4_k2,
     "fig4-k3": _fig4_k3,
     "walls-k4": _walls_k4,
+    "drones-k2-3d": _drones_k2_3d,
 }
 # Runs that show a limitation of the method rather than reproduce the paper:
 # safe, but not path-following (see docs/results/multirobot.md).
@@ -252,15 +273,17 @@ COLORS = ["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:b
 def _plot_run(ax_xy, ax_d, r: MultiRobotRun) -> None:
     system = r.setup.system
     for i in range(system.space.k):
-        c = system.curve.agent_curve_points(i, r.t[-1])
+        c = system.curve.agent_curve_points(i, r.t[-1])[:, :2]
         ax_xy.plot(*np.vstack([c, c[:1]]).T, color="black", lw=0.8)
     for i in range(system.space.k):
         col = COLORS[i % len(COLORS)]
-        ax_xy.plot(*r.positions[:, i].T, color=col, lw=1.0, label=f"agent {i + 1}")
-        ax_xy.plot(*r.positions[0, i], "o", color=col, ms=4)
-        ax_xy.add_patch(_circle(r.positions[-1, i], system.rho / 2, col))
+        xy = r.positions[:, i, :2]  # top view for drones
+        ax_xy.plot(*xy.T, color=col, lw=1.0, label=f"agent {i + 1}")
+        ax_xy.plot(*xy[0], "o", color=col, ms=4)
+        ax_xy.add_patch(_circle(xy[-1], system.rho / 2, col))
     for w in system.walls:
-        _draw_wall(ax_xy, w)
+        if w.m == 2:
+            _draw_wall(ax_xy, w)
     ax_xy.set_aspect("equal")
     ax_xy.set_xlim(-1.6, 1.6)
     ax_xy.set_ylim(-1.6, 1.6)
@@ -345,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     if "walls-k4" in runs or "deadlock-k4" in runs:
         walled = [runs[n] for n in ("walls-k4", "deadlock-k4") if n in runs]
         figure(walled, args.out / "multirobot_walls.png")
+    if "drones-k2-3d" in runs:
+        figure([runs["drones-k2-3d"]], args.out / "multirobot_drones.png")
     print(table(list(runs.values())))
     bad = [n for n, r in runs.items() if r.metrics["min_pair_distance"] < r.metrics["rho"]]
     if bad:
