@@ -12,6 +12,10 @@ field fed by one obstacle source:
   orientation σ_θ), tracked as a rigid body; the field sees its surface
   samples with v + ω × r;
 - ``tracked-points-degraded``: points at 50 Hz, σ = 2 cm, 20 ms latency;
+- ``tracked-points-faults``: as ``tracked-points`` with a faulty sensor: each
+  point measurement lost with probability 10 %, 2 % replaced by outliers
+  (offsets ~ N(0, (0.2 m)²) per axis), one NaN row per frame, and a total
+  blackout of 0.3 s every 10 s (from t = 2 s), so tracks coast;
 - ``no-ff``: the true samples with ȯ = 0 (no feed-forward).
 
 The tracker's q is tuned with ``estimation.tune_q`` for the largest
@@ -45,7 +49,14 @@ from flightvf.scenario import Scenario, builtin
 from flightvf.smooth_distance import smooth_distance
 
 SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast")
-MODES = ("exact", "tracked-points", "tracked-pose", "tracked-points-degraded", "no-ff")
+MODES = (
+    "exact",
+    "tracked-points",
+    "tracked-pose",
+    "tracked-points-degraded",
+    "tracked-points-faults",
+    "no-ff",
+)
 
 
 def max_point_acceleration(scenario: Scenario, duration: float, step: float = 0.02) -> float:
@@ -85,12 +96,14 @@ class TrackedSource:
         seed: int = 0,
         warmup: float = 1.0,
         duration: float | None = None,
+        faults: bool = False,
     ) -> None:
         if mode not in ("points", "pose"):
             raise ValueError(f"mode must be 'points' or 'pose', got {mode!r}")
         self.scenario, self.mode = scenario, mode
         self.rate, self.sigma, self.sigma_theta, self.latency = rate, sigma, sigma_theta, latency
         self.rng = np.random.default_rng(seed)
+        self.faults = faults
         n = scenario.dimension
         dt = 1.0 / rate
         horizon = scenario.duration if duration is None else duration
@@ -125,7 +138,17 @@ class TrackedSource:
         if self.mode == "points":
             pts, _ = sc.sample_obstacles(tk)
             z = pts + self.sigma * self.rng.standard_normal(pts.shape)
-            self.tracker.update_points(tk, self.ids, z)
+            if not self.faults:
+                self.tracker.update_points(tk, self.ids, z)
+                return
+            if tk >= 2.0 and (tk - 2.0) % 10.0 < 0.3:
+                return  # blackout: nothing arrives, tracks coast
+            rng, N = self.rng, len(z)
+            out = rng.random(N) < 0.02
+            z[out] += 0.2 * rng.standard_normal((int(out.sum()), n))
+            z[rng.integers(N)] = np.nan
+            seen = np.flatnonzero(rng.random(N) > 0.1)
+            self.tracker.update_points(tk, [self.ids[i] for i in seen], z[seen])
             return
         for ob in sc.obstacles:
             c = ob.motion.center(tk) + self.sigma * self.rng.standard_normal(n)
@@ -175,6 +198,8 @@ def make_source(scenario: Scenario, mode: str, seed: int, duration: float):
         return TrackedSource(scenario, "points", seed=seed, duration=duration)
     if mode == "tracked-pose":
         return TrackedSource(scenario, "pose", seed=seed, duration=duration)
+    if mode == "tracked-points-faults":
+        return TrackedSource(scenario, "points", seed=seed, duration=duration, faults=True)
     if mode == "tracked-points-degraded":
         return TrackedSource(
             scenario, "points", rate=50.0, sigma=0.02, latency=0.02, seed=seed, duration=duration
