@@ -3,8 +3,10 @@ refused with a reason, counted, and change nothing."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from flightvf.estimation import ObstacleTracker, TrackerConfig
+from flightvf.estimation import REASONS, ObstacleTracker, TrackerConfig
 from flightvf.estimation import rotations as so
 
 V = np.array([0.4, -0.3, 0.2])
@@ -179,7 +181,7 @@ def test_pose_measurements_are_checked_like_points():
     sq = np.array([[0.4, 0.4], [-0.4, 0.4], [-0.4, -0.4], [0.4, -0.4]])
     tr = ObstacleTracker(TrackerConfig(dimension=2, bodies={"sq": sq}))
     assert tr.update_pose(0.0, "sq", [0.0, 0.0], so.yaw_to_quat(0.0)).accepted == 1
-    assert tr.update_pose(0.01, "sq", [0.0, 0.0], [0, 0, 0, 0]).rejected[0][1] == "non_finite"
+    assert tr.update_pose(0.01, "sq", [0.0, 0.0], [0, 0, 0, 0]).rejected[0][1] == "out_of_range"
     assert tr.update_pose(0.01, "sq", [np.nan, 0], [0, 0, 0, 1]).rejected[0][1] == "non_finite"
     assert tr.update_pose(0.0, "sq", [0.0, 0.0], [0, 0, 0, 1]).rejected[0][1] == (
         "duplicate_timestamp"
@@ -190,3 +192,31 @@ def test_pose_measurements_are_checked_like_points():
     assert tr.track_ages(0.1) == pytest.approx({("body", "sq"): 0.08})
     e = tr.estimate(0.03)
     assert e.ids == [("sq", j) for j in range(4)] and e.points.shape == (4, 2)
+
+
+_value = st.one_of(
+    st.floats(-5.0, 5.0),
+    st.sampled_from([np.nan, np.inf, -np.inf, 1e300, -1e300, 0.0]),
+)
+_frame = st.tuples(
+    st.one_of(st.floats(-1.0, 3.0), st.sampled_from([np.nan, np.inf, 0.0, 1.0])),
+    st.lists(st.tuples(st.integers(0, 4), st.tuples(_value, _value, _value)), max_size=6),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(frames=st.lists(_frame, max_size=25), batched=st.booleans())
+def test_garbage_streams_lose_no_measurement_and_never_give_nan(frames, batched):
+    tr = ObstacleTracker(dimension=3, q=0.5, sigma=0.01, batched=batched, max_silence=0.5)
+    total = 0
+    for t, meas in frames:
+        ids = [i for i, _ in meas]
+        z = np.array([p for _, p in meas], dtype=float).reshape(len(meas), 3)
+        rep = tr.update_points(t, ids, z)
+        total += len(meas)
+        assert rep.accepted + len(rep.rejected) == len(meas)
+        e = tr.estimate(2.0)
+        assert np.all(np.isfinite(e.points)) and np.all(np.isfinite(e.velocities))
+        assert np.all(np.isfinite(e.cov)) and np.all(np.linalg.eigvalsh(e.cov) > -1e-12)
+    s = tr.stats
+    assert s["accepted"] + sum(s[r] for r in REASONS) == total

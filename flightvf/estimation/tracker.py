@@ -23,8 +23,11 @@ vanishes unnoticed. A later measurement of a dropped id re-acquires it.
 Robustness. Every measurement is checked before it can touch a track and,
 when refused, counted by reason in ``stats`` and logged in ``rejections``:
 
-- ``non_finite``: NaN/inf in the position or quaternion, or a zero quaternion;
+- ``non_finite``: NaN/inf in the position or quaternion;
 - ``non_finite_time``: NaN/inf timestamp;
+- ``out_of_range``: a coordinate beyond ``max_abs_position`` (garbage that is
+  finite, e.g. 1e300, would overflow the filter's arithmetic), or a quaternion
+  whose norm is not in (1e-6, 1e6) (a zero quaternion is no rotation);
 - ``out_of_order``: older than the track's last accepted measurement;
 - ``duplicate_timestamp``: same time as the last accepted one (or a second
   measurement of one id in one call);
@@ -61,7 +64,8 @@ NON_FINITE_TIME = "non_finite_time"
 OUT_OF_ORDER = "out_of_order"
 DUPLICATE = "duplicate_timestamp"
 GATED = "gated"
-REASONS = (NON_FINITE, NON_FINITE_TIME, OUT_OF_ORDER, DUPLICATE, GATED)
+OUT_OF_RANGE = "out_of_range"
+REASONS = (NON_FINITE, NON_FINITE_TIME, OUT_OF_RANGE, OUT_OF_ORDER, DUPLICATE, GATED)
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,7 @@ class TrackerConfig:
     q_omega: white-noise angular acceleration density, rad²/s³.
     sigma_theta: orientation noise std, rad. sigma_omega0: prior std of ω, rad/s.
     bodies: body id -> surface points in the body frame (N, n).
+    max_abs_position: coordinates beyond this (m) are refused as ``out_of_range``.
     """
 
     dimension: int = 3
@@ -99,6 +104,7 @@ class TrackerConfig:
     sigma_theta: float = 0.01
     sigma_omega0: float = 5.0
     bodies: Mapping[Hashable, np.ndarray] = field(default_factory=dict)
+    max_abs_position: float = 1e6
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -118,6 +124,7 @@ class TrackerConfig:
             "q_omega",
             "sigma_theta",
             "sigma_omega0",
+            "max_abs_position",
         ):
             positive(name)
         if self.body_q is not None:
@@ -296,6 +303,8 @@ class ObstacleTracker:
         """Positions (M, n) of points ``ids`` measured at time ``t``."""
         ids = list(ids.tolist() if isinstance(ids, np.ndarray) else ids)
         z = np.asarray(positions, dtype=float)
+        if z.size == 0 and not ids:
+            z = z.reshape(0, self.n)
         if z.ndim != 2 or z.shape != (len(ids), self.n):
             raise ValueError(
                 f"positions must have shape ({len(ids)}, {self.n}) for {len(ids)} ids, "
@@ -312,6 +321,11 @@ class ObstacleTracker:
         keep = finite.copy()
         if not finite.all():
             self._reject(t, [i for i, f in zip(ids, finite) if not f], NON_FINITE, report)
+        with np.errstate(invalid="ignore"):
+            far = finite & (np.abs(z) > self.config.max_abs_position).any(axis=1)
+        if far.any():
+            keep &= ~far
+            self._reject(t, [i for i, f in zip(ids, far) if f], OUT_OF_RANGE, report)
         if len(set(ids)) != len(ids):
             seen: set = set()
             dup = []
@@ -375,8 +389,12 @@ class ObstacleTracker:
             self._reject(t, [key], NON_FINITE_TIME, report)
             return report
         self.prune(t)
-        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(q)) and q @ q > 1e-12):
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(q))):
             self._reject(t, [key], NON_FINITE, report)
+            return report
+        qn = float(np.sqrt(q @ q)) if np.all(np.abs(q) < 1e150) else np.inf
+        if np.any(np.abs(c) > self.config.max_abs_position) or not 1e-6 < qn < 1e6:
+            self._reject(t, [key], OUT_OF_RANGE, report)
             return report
         R = so.quat_to_rotation(q, self.n)
         tr = self.bodies.get(body_id)
