@@ -11,8 +11,10 @@ time is flown on its own clock.
 
 from __future__ import annotations
 
+import binascii
 import collections
 import hashlib
+import math
 import os
 import struct
 import time
@@ -157,6 +159,68 @@ class VehicleClock:
 
 MessageHandler = Callable[[object], None]
 
+# ---- a fast path for the obstacle point flood -------------------------------------------
+# One OBSTACLE_DISTANCE_3D per surface point, hundreds per scan: pymavlink's Python decoder
+# (~30 us a message) cannot keep up with a simulator at N x real time, and the COMMAND_ACKs
+# queue behind the points. Unsigned MAVLink 2 frames of this one message are split out of
+# each datagram here, CRC-checked and decoded with struct; everything else goes to pymavlink.
+
+OBSTACLE_DISTANCE_3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
+_OD3D_CRC_EXTRA = mavlink.MAVLink_obstacle_distance_3d_message.crc_extra
+_OD3D = struct.Struct("<IfffffHBB")  # wire order: time_boot_ms, x, y, z, min, max, id, type, frame
+_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+
+
+def x25_crc(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX, via the C CRC-CCITT of binascii on bit-reversed bytes."""
+    c = binascii.crc_hqx(data.translate(_REV8), 0xFFFF)
+    return int(f"{c:016b}"[::-1], 2)
+
+
+def split_obstacle_points(
+    data: bytes, decode: bool = True, gate: Callable[[int], bool] | None = None
+) -> tuple[list[tuple], bytes]:
+    """Unsigned OBSTACLE_DISTANCE_3D frames of a datagram decoded; the rest of the bytes.
+
+    Each decoded point is (src_system, src_component, time_boot_ms, obstacle_id, frame,
+    x, y, z); a frame that fails its CRC gives None. With ``decode=False`` the frames
+    are only skipped; ``gate(time_boot_ms)`` False skips a frame before its CRC (scans
+    the receiver does not want, e.g. above its rate limit).
+    """
+    points: list[tuple] = []
+    rest = bytearray()
+    i, n = 0, len(data)
+    unpack_t = struct.Struct("<I").unpack_from
+    while i < n:
+        if data[i] != 0xFD or i + 10 > n:
+            rest += data[i:]
+            break
+        plen = data[i + 1]
+        signed = data[i + 2] & 0x01
+        end = i + 12 + plen + (13 if signed else 0)
+        if end > n:
+            rest += data[i:]
+            break
+        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        if msgid != OBSTACLE_DISTANCE_3D_ID or signed:
+            rest += data[i:end]
+            i = end
+            continue
+        if not decode or plen < 4 or (gate is not None and not gate(unpack_t(data, i + 10)[0])):
+            i = end
+            continue
+        body = data[i + 1 : i + 10 + plen]
+        crc = data[i + 10 + plen] | (data[i + 11 + plen] << 8)
+        if x25_crc(bytes(body) + bytes((_OD3D_CRC_EXTRA,))) == crc and plen <= _OD3D.size:
+            payload = bytes(data[i + 10 : i + 10 + plen]) + bytes(_OD3D.size - plen)
+            tb, x, y, z, _mn, _mx, oid, _st, frame = _OD3D.unpack(payload)
+            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+                points.append((data[i + 5], data[i + 6], tb, oid, frame, x, y, z))
+        else:
+            points.append(None)
+        i = end
+    return points, bytes(rest)
+
 
 class Link:
     """A pymavlink connection with handlers per message type and a .tlog of both directions."""
@@ -193,6 +257,11 @@ class Link:
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow)
         self._handlers: dict[str, list[MessageHandler]] = collections.defaultdict(list)
         self._any: list[MessageHandler] = []
+        self._point_handlers: list[Callable[[tuple], None]] = []
+        self.point_gate: Callable[[int], bool] | None = None
+        self.drop_points = False  # skip OBSTACLE_DISTANCE_3D without decoding (not used)
+        # The fast path needs the raw datagrams of a UDP link and no signature to check.
+        self._raw = key is None and hasattr(self.conn, "port") and hasattr(self.conn, "recv")
         self.received = 0
         self.bad = 0
         self.last_rx_wall: float | None = None
@@ -207,8 +276,66 @@ class Link:
     def on_any(self, handler: MessageHandler) -> None:
         self._any.append(handler)
 
+    def on_obstacle_point(self, handler: Callable[[tuple], None]) -> None:
+        """Decoded OBSTACLE_DISTANCE_3D points (see :func:`split_obstacle_points`).
+
+        On links without the fast path (signed, serial) the points still arrive as
+        pymavlink messages through :meth:`on`.
+        """
+        self._point_handlers.append(handler)
+
+    def _dispatch(self, msg: object) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.bad += 1
+            return
+        self.received += 1
+        self.last_rx_wall = time.monotonic()
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+        for h in self._handlers.get(mtype, ()):
+            h(msg)
+        for h in self._any:
+            h(msg)
+
+    def _pump_raw(self, max_datagrams: int) -> int:
+        n = 0
+        while n < max_datagrams:
+            data = self.conn.recv()
+            if not data:
+                break
+            n += 1
+            points, rest = split_obstacle_points(
+                data,
+                decode=not self.drop_points and bool(self._point_handlers),
+                gate=self.point_gate,
+            )
+            if points:
+                self.last_rx_wall = time.monotonic()
+            for p in points:
+                if p is None:
+                    self.bad += 1
+                    continue
+                self.received += 1
+                for h in self._point_handlers:
+                    h(p)
+            if rest:
+                try:
+                    msgs = self.mav.parse_buffer(rest) or []
+                except Exception as exc:  # noqa: BLE001 - garbage must not kill the commander
+                    self.bad += 1
+                    if self.bad <= 3:
+                        print(f"[link {self.connect}] dropped malformed input: {exc}", flush=True)
+                    continue
+                for msg in msgs:
+                    self.conn.post_message(msg)
+                    self._dispatch(msg)
+        return n
+
     def pump(self, max_messages: int = 10000) -> int:
         """Read every message waiting, dispatch it; returns how many were read."""
+        if self._raw:
+            return self._pump_raw(max_messages)
         n = 0
         while n < max_messages:
             try:
@@ -222,18 +349,7 @@ class Link:
             if msg is None:
                 break
             n += 1
-            mtype = msg.get_type()
-            if mtype == "BAD_DATA":
-                self.bad += 1
-                continue
-            self.received += 1
-            self.last_rx_wall = time.monotonic()
-            if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
-            for h in self._handlers.get(mtype, ()):
-                h(msg)
-            for h in self._any:
-                h(msg)
+            self._dispatch(msg)
         return n
 
     def wait(self, timeout: float) -> None:

@@ -347,6 +347,8 @@ class Commander:
             system_id=m.obstacle_system_id,
             tracker=m.tracker,
             keep_tracks=3.0 * m.hold_after,
+            use=m.obstacle_use,
+            max_rate=m.obstacle_max_rate,
         )
 
     @property

@@ -27,6 +27,8 @@ overridden here. Format (every key but ``scenario`` is optional)::
     system_id = 200
     coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)
     hold_after = 1.0     # s without obstacle data: hold rather than fly blind
+    use = "poses"        # "poses" (ODOMETRY of the scenario's bodies) | "points" | "both"
+    max_rate = 30.0      # Hz of vehicle time: scans and poses beyond this are skipped
     tracker = {}         # passed to flightvf.estimation's tracker configuration
     [[obstacles.list]]   # static list, scenario [[obstacles]] format (default: the scenario's)
 
@@ -188,6 +190,8 @@ class Mission:
     coast_after: float = 0.3
     hold_after: float = 1.0
     tracker: dict = field(default_factory=dict)
+    obstacle_use: str = "poses"
+    obstacle_max_rate: float = 30.0
     static_obstacles: list[Obstacle] = field(default_factory=list)
     state_timeout: float = 0.3
     heartbeat_timeout: float = 15.0
@@ -233,7 +237,16 @@ _TOP_KEYS = {
     "vehicles",
     "multirobot",
 }
-_OBSTACLE_KEYS = {"source", "system_id", "coast_after", "hold_after", "tracker", "list"}
+_OBSTACLE_KEYS = {
+    "source",
+    "system_id",
+    "coast_after",
+    "hold_after",
+    "tracker",
+    "list",
+    "use",
+    "max_rate",
+}
 _LINK_KEYS = {"state_timeout", "heartbeat_timeout", "ready_timeout", "lost_after"}
 _VEHICLE_KEYS = {"system_id", "connect", "curve", "reverse", "phase", "origin"}
 
@@ -430,6 +443,8 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
             f"must be > obstacles.coast_after ({m.coast_after}), got {m.hold_after}",
         )
     m.tracker = rd.table(obst, "tracker", "obstacles")
+    m.obstacle_use = rd.string(obst, "use", "obstacles", "poses", ("poses", "points", "both"))
+    m.obstacle_max_rate = rd.number(obst, "max_rate", "obstacles", 30.0, positive=True)
     m.static_obstacles = list(scenario.obstacles)
 
     link = rd.table(data, "link", "")

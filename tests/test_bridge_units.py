@@ -297,7 +297,7 @@ def _packed(msg, src_system: int, src_component: int):
 
 def test_obstacle_points_are_tracked_in_the_world_frame():
     m = _mission('scenario = "paper-3d-dynamic"\n')
-    obs = MavlinkObstacles(3, m.scenario.obstacles)
+    obs = MavlinkObstacles(3, m.scenario.obstacles, use="points")
     handlers = {}
 
     class FakeLink:
@@ -328,3 +328,32 @@ def test_obstacle_points_are_tracked_in_the_world_frame():
     assert obs.point_messages == 40
     _, _, age = obs.estimate(1.5)
     assert age == pytest.approx(0.55)
+
+
+def test_fast_obstacle_point_path_matches_pymavlink():
+    from pymavlink.generator.mavcrc import x25crc_slow as x25crc
+
+    from bridge.connection import split_obstacle_points, x25_crc
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        b = rng.bytes(int(rng.integers(1, 60)))
+        assert x25_crc(b) == x25crc(b).crc
+    tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    frames, want = [], []
+    for i in range(6):
+        x, y, z = (float(v) for v in rng.normal(size=3))
+        msg = tx.obstacle_distance_3d_encode(
+            1000 + i, 0, mavlink.MAV_FRAME_LOCAL_NED, i, x, y, z, 0, 9
+        )
+        frames.append(bytes(msg.pack(tx)))
+        want.append((200, 196, 1000 + i, i, mavlink.MAV_FRAME_LOCAL_NED, x, y, z))
+    hb = bytes(tx.heartbeat_encode(6, 8, 0, 0, 0).pack(tx))
+    bad = bytearray(frames[5])
+    bad[14] ^= 0xFF  # a flipped payload byte: the CRC must catch it
+    data = b"".join(frames[:3]) + hb + b"".join(frames[3:5]) + bytes(bad)
+    points, rest = split_obstacle_points(data)
+    assert rest == hb and points[-1] is None
+    for got, exp in zip(points[:5], want[:5]):
+        assert got[:5] == exp[:5]
+        np.testing.assert_allclose(got[5:], exp[5:], rtol=1e-6)
