@@ -62,7 +62,7 @@ def coarse_samples(curve: Curve, t: float, K: int | None = None):
         s = cache[2]
     else:
         s = np.linspace(0.0, TWO_PI, K, endpoint=False)
-    C = curve._value(s, t)
+    C = curve._value_grid(s, t)
     C2 = np.einsum("ij,ij->i", C, C)
     curve.__dict__["_flightvf_coarse"] = (t, K, s, C, C2)
     return s, C, C2
@@ -101,26 +101,26 @@ def _newton1(p: np.ndarray, t: float, curve: Curve, s: float, step_max: float):
     """Scalar version of :func:`_newton` for one query point (the control loop)."""
     s0, phi0 = s, None
     for _ in range(_NEWTON_MAX_ITER):
-        c, c_s, c_ss = curve._jet1(s, t)
-        D = p - c
+        A = curve._jet1(s, t)  # rows c, c_s, c_ss
+        D = p - A[0]
         phi = float(D @ D)
         if phi0 is None:
             phi0 = phi
-        g = -float(D @ c_s)
+        D_cs, D_css = A[1:] @ D
+        c_s = A[1]
         cs2 = float(c_s @ c_s)
-        gp = cs2 - float(D @ c_ss)
+        gp = cs2 - D_css
         newton = gp > 1e-3 * cs2
         if not newton:
             gp = cs2
         if gp <= 1e-300:
             break
-        step = min(max(-g / gp, -step_max), step_max)
+        step = min(max(D_cs / gp, -step_max), step_max)  # −g/g' with g = −D·c_s
         if abs(step) < _NEWTON_TOL:
             break
         if newton and abs(step) < _NEWTON_ACCEPT:
             # Quadratic convergence: the error after this step is O(step²) ≪ 1e-12.
-            s += step
-            return s, phi
+            return s + step, phi
         s += step
     return (s0, phi0) if phi > phi0 else (s, phi)
 

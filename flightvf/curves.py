@@ -109,10 +109,13 @@ class Curve:
         """(c, c_s, c_ss) at once; subclasses may share work between them."""
         return self._value(s, t), self._c_s(s, t), self._c_ss(s, t)
 
-    def _jet1(self, s: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(c, c_s, c_ss) at one float s, each (n,): the control-loop fast path."""
-        c, c_s, c_ss = self._jet(np.array([s]), t)
-        return c[0], c_s[0], c_ss[0]
+    def _value_grid(self, s: np.ndarray, t: float) -> np.ndarray:
+        """c(s_k, t) on the fixed coarse grid s (same array every call); may cache s-only parts."""
+        return self._value(s, t)
+
+    def _jet1(self, s: float, t: float) -> np.ndarray:
+        """Rows (c, c_s, c_ss) at one float s, as one (3, n) array: the control-loop fast path."""
+        return np.stack(self._jet(np.array([s]), t))[:, 0, :]
 
     def _tjet1(self, s: float, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(c_t, c_st) at one float s, each (n,)."""
@@ -226,8 +229,14 @@ class Ellipse(Curve):
 
     def _jet1(self, s, t):
         cs, sn = math.cos(s), math.sin(s)
-        u = cs * self._A + sn * self._B
-        return self.center + u, cs * self._B - sn * self._A, -u
+        out = np.empty((3, self.n))
+        np.multiply(cs, self._A, out=out[2])
+        out[2] += sn * self._B  # u = cos s·a·e1 + sin s·b·e2
+        np.add(self.center, out[2], out=out[0])
+        np.multiply(cs, self._B, out=out[1])
+        out[1] -= sn * self._A
+        np.negative(out[2], out=out[2])
+        return out
 
 
 class Circle(Ellipse):
@@ -419,11 +428,16 @@ class Paper2DDynamicCurve(Curve):
 
     def _jet1(self, s, t):
         cs, sn = 1.5 * math.cos(s), 1.5 * math.sin(s)
-        return (
-            np.array([cs + 1.5 * math.cos(t / 4), sn]),
-            np.array([-sn, cs]),
-            np.array([-cs, -sn]),
-        )
+        return np.array([[cs + 1.5 * math.cos(t / 4), sn], [-sn, cs], [-cs, -sn]])
+
+    def _value_grid(self, s, t):
+        cache = self.__dict__.get("_grid")
+        if cache is None or cache[0] is not s:
+            cache = (s, self._value(s, 0.0) - [1.5, 0.0])
+            self.__dict__["_grid"] = cache
+        C = cache[1].copy()
+        C[:, 0] += 1.5 * math.cos(t / 4)
+        return C
 
     def _tjet1(self, s, t):
         return np.array([-0.375 * math.sin(t / 4), 0.0]), np.zeros(2)
@@ -480,11 +494,18 @@ class Paper3DDynamicCurve(Curve):
         cs, sn = math.cos(s), math.sin(s)
         c2, s2 = math.cos(2 * s), math.sin(2 * s)
         ct = math.cos(t / 2)
-        return (
-            np.array([cs, sn, 0.5 * c2 * ct + 1.0]),
-            np.array([-sn, cs, -s2 * ct]),
-            np.array([-cs, -sn, -2.0 * c2 * ct]),
+        return np.array(
+            [[cs, sn, 0.5 * c2 * ct + 1.0], [-sn, cs, -s2 * ct], [-cs, -sn, -2.0 * c2 * ct]]
         )
+
+    def _value_grid(self, s, t):
+        cache = self.__dict__.get("_grid")
+        if cache is None or cache[0] is not s:
+            cache = (s, self._value(s, 0.0), 0.5 * np.cos(2 * s))
+            self.__dict__["_grid"] = cache
+        C = cache[1].copy()
+        C[:, 2] = cache[2] * math.cos(t / 2) + 1.0
+        return C
 
     def _tjet1(self, s, t):
         st = math.sin(t / 2)

@@ -35,6 +35,7 @@ division by zero is ever evaluated.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +85,13 @@ def _check_points(points, n: int, name: str = "points") -> np.ndarray:
     return O
 
 
+def _all_finite(X: np.ndarray) -> bool:
+    # min and max propagate NaN and expose ±inf; cheaper than isfinite().all(), never overflow.
+    if X.size == 0:
+        return True
+    return math.isfinite(float(X.min())) and math.isfinite(float(X.max()))
+
+
 def prepare_inputs(p, t, points, velocities):
     """Validate the common arguments of the fields; returns (single, P (P, n), O, V).
 
@@ -93,7 +101,7 @@ def prepare_inputs(p, t, points, velocities):
     P = np.asarray(p, dtype=float)
     if P.ndim not in (1, 2) or P.shape[-1] < 1:
         raise ValueError(f"p must be (n,) or (P, n), got shape {P.shape}")
-    if not np.all(np.isfinite(P)):
+    if not _all_finite(P):
         raise ValueError("p must be finite (no NaN or inf)")
     if not np.isfinite(t):
         raise ValueError(f"t must be finite, got {t}")
@@ -104,7 +112,7 @@ def prepare_inputs(p, t, points, velocities):
         O = O.reshape(0, n)
     if O.ndim != 2 or O.shape[1] != n:
         raise ValueError(f"points must have shape (N, {n}), got {O.shape}")
-    if not np.all(np.isfinite(O)):
+    if not _all_finite(O):
         raise ValueError("points must be finite (no NaN or inf)")
     V = None
     if velocities is not None:
@@ -113,7 +121,7 @@ def prepare_inputs(p, t, points, velocities):
             V = V.reshape(0, n)
         if V.shape != O.shape:
             raise ValueError(f"velocities shape {V.shape} differs from points shape {O.shape}")
-        if not np.all(np.isfinite(V)):
+        if not _all_finite(V):
             raise ValueError("velocities must be finite (no NaN or inf)")
     return P.ndim == 1, P2, O, V
 
@@ -184,16 +192,20 @@ def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
     d *= 0.5
     nearest = int(np.argmin(d))
     D_O = float(d[nearest])
-    np.maximum(d, _TINY, out=d)
+    if D_O < _TINY:  # at an obstacle point: floor the zero distances
+        np.maximum(d, _TINY, out=d)
     D_Oc = max(D_O, _TINY)
-    e = _power_inv_h(np.divide(D_Oc, d), h)
+    e = _power_inv_h(np.divide(D_Oc, d), h)  # exp(x_i − m)
     S = float(e.sum())
     D_h = D_Oc * S ** (-h)
-    e *= D_h / S
-    a = np.divide(e, d, out=e)
-    X = dT * a  # a_i·(o_i − p)
-    grad = -X.sum(axis=1)  # Σ a_i·(p − o_i)
-    dD_dt = 0.0 if V is None else float(np.trace(X @ V))  # −Σ a_i·(p − o_i)·ȯ_i
+    b = np.divide(e, d, out=e)  # a_i = b_i·D^h/S
+    scale = D_h / S
+    grad = (dT @ b) * -scale  # Σ a_i·(p − o_i)
+    if V is None:
+        dD_dt = 0.0
+    else:
+        dT *= b
+        dD_dt = float(np.trace(dT @ V)) * scale  # −Σ a_i·(p − o_i)·ȯ_i
     return min(D_h, D_O), grad, dD_dt, D_O, nearest
 
 

@@ -158,3 +158,10 @@ def test_ellipse_rejects_bad_axes_and_basis():
         Ellipse(0.0, 1.0)
     with pytest.raises(ValueError):
         Ellipse(1.0, 1.0, (0, 0, 0), basis=[[1, 0, 0], [2, 0, 0]])
+
+
+@pytest.mark.parametrize("curve", _curves(), ids=lambda c: type(c).__name__)
+def test_grid_values_equal_values(curve):
+    s = np.linspace(0, TWO_PI, 64, endpoint=False)
+    for t in (0.0, 2.5, 2.5, 9.0):
+        assert np.allclose(curve._value_grid(s, t), curve.value(s, t), atol=1e-14)
