@@ -232,6 +232,7 @@ def run_one(
         "duration": duration,
         "lambda": lam,
         "min_true_distance": m["min_true_distance"],
+        "min_true_distance_t": m["min_true_distance_t"],
         "min_B_field": m["min_B"],
         "min_B_true": float(np.min(B_true)),
         "time_below_lambda": m["time_below_lambda"],
