@@ -112,8 +112,11 @@ def baseline_field(
         sd_D_h, sd_grad, sd_dt, sd_DO = inf, np.zeros_like(Phi), zeros, inf
         witness_o = np.full_like(Phi, np.inf)
     else:
-        sd = smooth_distance(P2, O, params.h, V)
-        sd_D_h, sd_grad, sd_dt, sd_DO = sd.D_h, sd.grad, sd.dD_dt, sd.D_O
+        sd = smooth_distance(P2[0] if single else P2, O, params.h, V)
+        sd_D_h, sd_grad, sd_dt, sd_DO = (
+            np.atleast_1d(x) for x in (sd.D_h, sd.grad, sd.dD_dt, sd.D_O)
+        )
+        sd_grad = sd_grad.reshape(P2.shape)
         witness_o = eu.witness
     B = sd_D_h - 0.5 * params.lam**2
     C_phi = np.einsum("ij,ij->i", sd_grad, Phi) + sd_dt
