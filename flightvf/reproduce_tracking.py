@@ -247,17 +247,43 @@ def run_one(
     return row
 
 
+def summarise(rows: Sequence[dict]) -> list[dict]:
+    """One row per (scenario, mode): the worst seed's safety figures, the mean errors."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["mode"]), []).append(r)
+    out = []
+    for rs in groups.values():
+        worst = min(rs, key=lambda r: r["min_true_distance"])
+        row = dict(worst)
+        row["seeds"] = len(rs)
+        row["min_true_distance_mean"] = float(np.mean([r["min_true_distance"] for r in rs]))
+        row["min_B_true"] = min(r["min_B_true"] for r in rs)
+        row["min_B_field"] = min(r["min_B_field"] for r in rs)
+        row["time_below_lambda"] = max(r["time_below_lambda"] for r in rs)
+        row["collisions"] = max(r["collisions"] for r in rs)
+        row["dDdt_rms_err_near"] = float(np.mean([r["dDdt_rms_err_near"] for r in rs]))
+        if "vel_rms_err" in worst:
+            row["vel_rms_err"] = float(np.mean([r["vel_rms_err"] for r in rs]))
+        out.append(row)
+    return out
+
+
 def markdown(rows: Sequence[dict]) -> str:
+    """Table of ``summarise``d rows (worst seed for safety, mean for errors)."""
     out = [
-        "| scenario | source | min true dist (m) | min B field (m²) | min B true (m²) | "
-        "t < λ (s) | collisions | point vel RMSE (m/s) | ∂D^h/∂t RMSE near (m²/s) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| scenario | source | seeds | min true dist (m) | (mean) | min B field (m²) | "
+        "min B true (m²) | t < λ (s) | collisions | point vel RMSE (m/s) | "
+        "∂D^h/∂t RMSE near (m²/s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         v = r.get("vel_rms_err")
         vs = "0 (exact)" if r["mode"] == "exact" else ("—" if v is None else f"{v:.3f}")
+        mean = r.get("min_true_distance_mean", r["min_true_distance"])
         out.append(
-            f"| {r['scenario']} | {r['mode']} | {r['min_true_distance']:.4f} | "
+            f"| {r['scenario']} | {r['mode']} | {r.get('seeds', 1)} | "
+            f"{r['min_true_distance']:.4f} | {mean:.4f} | "
             f"{r['min_B_field']:.4f} | {r['min_B_true']:.4f} | {r['time_below_lambda']:.3f} | "
             f"{r['collisions']} | {vs} | {r['dDdt_rms_err_near']:.4f} |"
         )
@@ -270,21 +296,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
     ap.add_argument("--duration", type=float, default=None, help="seconds (default: scenario's)")
     ap.add_argument("--dt", type=float, default=0.005)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=1, help="sensor-noise seeds per tracked mode")
     ap.add_argument("--json", default=None, help="write the rows as JSON here")
     args = ap.parse_args(argv)
     rows = []
     for name in args.scenarios:
         for mode in args.modes:
-            row = run_one(name, mode, args.duration, args.dt, args.seed)
-            rows.append(row)
-            print(
-                f"{name:18s} {mode:24s} d_min={row['min_true_distance']:.4f} "
-                f"B_true={row['min_B_true']:.4f} ({row['wall_s']:.0f} s)",
-                file=sys.stderr,
-                flush=True,
-            )
-    print(markdown(rows))
+            seeds = range(args.seeds) if mode.startswith("tracked") else range(1)
+            for seed in seeds:
+                row = run_one(name, mode, args.duration, args.dt, seed)
+                row["seed"] = seed
+                rows.append(row)
+                print(
+                    f"{name:18s} {mode:24s} seed {seed} d_min={row['min_true_distance']:.4f} "
+                    f"B_true={row['min_B_true']:.4f} ({row['wall_s']:.0f} s)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    print(markdown(summarise(rows)))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1, default=lambda x: x if math.isfinite(x) else str(x))
