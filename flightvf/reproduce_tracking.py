@@ -297,12 +297,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="seconds (default: scenario's)")
     ap.add_argument("--dt", type=float, default=0.005)
     ap.add_argument("--seeds", type=int, default=1, help="sensor-noise seeds per tracked mode")
+    ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the rows as JSON here")
     args = ap.parse_args(argv)
     rows = []
     for name in args.scenarios:
         for mode in args.modes:
-            seeds = range(args.seeds) if mode.startswith("tracked") else range(1)
+            k0 = args.first_seed
+            seeds = range(k0, k0 + (args.seeds if mode.startswith("tracked") else 1))
             for seed in seeds:
                 row = run_one(name, mode, args.duration, args.dt, seed)
                 row["seed"] = seed
