@@ -128,9 +128,10 @@ def _newton1(p: np.ndarray, t: float, curve: Curve, s: float, step_max: float):
 def _parabola(dist: np.ndarray, k, ds: float):
     """Vertex offset of the parabola through the samples k−1, k, k+1 (periodic), |δ| ≤ ds/2."""
     K = dist.shape[-1]
-    f_m = np.take_along_axis(dist, np.atleast_1d((k - 1) % K)[:, None], axis=-1)[:, 0]
-    f_0 = np.take_along_axis(dist, np.atleast_1d(k)[:, None], axis=-1)[:, 0]
-    f_p = np.take_along_axis(dist, np.atleast_1d((k + 1) % K)[:, None], axis=-1)[:, 0]
+    rows = np.arange(dist.shape[0])
+    f_m = dist[rows, (k - 1) % K]
+    f_0 = dist[rows, k]
+    f_p = dist[rows, (k + 1) % K]
     curv = f_m - 2.0 * f_0 + f_p
     delta = np.zeros_like(curv)
     np.divide(0.5 * ds * (f_m - f_p), curv, out=delta, where=curv > 0)
@@ -181,7 +182,15 @@ def witness_parameter(
     s_grid, C, C2 = coarse_samples(curve, t, K)
     step_max = TWO_PI / s_grid.shape[0]
     # ‖p − c_k‖² = ‖p‖² − 2 p·c_k + ‖c_k‖²; ‖p‖² does not change the argmin.
-    dist = C2[None, :] - 2.0 * (P2 @ C.T)
+    # One matrix product: [p, 1]·[−2c_k; ‖c_k‖²].
+    n = P2.shape[1]
+    A = np.empty((P2.shape[0], n + 1))
+    A[:, :n] = P2
+    A[:, n] = 1.0
+    Ck = np.empty((n + 1, C.shape[0]))
+    np.multiply(C.T, -2.0, out=Ck[:n])
+    Ck[n] = C2
+    dist = A @ Ck
     k = np.argmin(dist, axis=1)
     s0 = s_grid[k] + _parabola(dist, k, step_max)
     if s_prev is not None:

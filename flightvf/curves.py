@@ -66,6 +66,13 @@ class Curve:
         be large enough that the nearest sample lies in the basin of the
         nearest point (a few samples per bend of the curve).
 
+    A subclass implements ``_value(s (K,), t) -> (K, n)`` and, where it can,
+    the analytic ``_c_s``, ``_c_ss``, ``_c_t``, ``_c_st`` (same signature).
+    Optional speed hooks: ``_jet`` (c, c_s, c_ss sharing work), ``_jet1`` (one
+    float s -> (3, n) rows c, c_s, c_ss: the Newton loop of the control
+    path), ``_tjet1`` (c_t, c_st at one s) and ``_value_grid`` (values on the
+    fixed coarse grid, may cache the s-only parts).
+
     Derivatives not implemented by a subclass come from fourth-order central
     differences of ``_value``: f' ≈ (−f(s+2δ) + 8f(s+δ) − 8f(s−δ) + f(s−2δ))/(12δ)
     and f'' ≈ (−f(s+2δ) + 16f(s+δ) − 30f(s) + 16f(s−δ) − f(s−2δ))/(12δ²).
