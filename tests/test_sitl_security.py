@@ -211,7 +211,9 @@ def _fuzz_frames(rng: random.Random, templates: list[bytes], mav, sink) -> list[
 
 def test_fuzz_thousands_of_frames_vehicle_keeps_flying_and_answering():
     rng = random.Random(1234)
-    with SitlProcess(speed=3.0, args=["--param", "MIS_TAKEOFF_ALT=1.5"]) as sitl:
+    # COM_OF_LOSS_T=5: the checks after the fuzz pause our own stream for a moment.
+    args = ["--param", "MIS_TAKEOFF_ALT=1.5", "--param", "COM_OF_LOSS_T=5"]
+    with SitlProcess(speed=3.0, args=args) as sitl:
         assert sitl.command_long(0, ARM, 1).result == OK
         assert sitl.command_long(0, mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7).result == OK
         assert (

@@ -155,7 +155,7 @@ class UdpLink:
 
     # -- receiving -------------------------------------------------------------
 
-    def receive(self, max_datagrams: int = 256) -> list[Received]:
+    def receive(self, max_datagrams: int = 4096) -> list[Received]:
         """Drain up to ``max_datagrams`` from the socket; returns accepted messages."""
         out: list[Received] = []
         for _ in range(max_datagrams):
