@@ -10,6 +10,7 @@ per-evaluation cost of the field alone, to show where the time goes.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -40,12 +41,17 @@ def main() -> None:
     args = ap.parse_args()
     sc = builtin(args.scenario)
     n_points = len(sc.sample_obstacles(0.0)[0])
-    print(f"{args.scenario}: {args.duration:g} s at {1 / args.dt:g} Hz, N = {n_points} points")
+    load = os.getloadavg()[0]
+    print(
+        f"{args.scenario}: {args.duration:g} s at {1 / args.dt:g} Hz, N = {n_points} points "
+        f"(load average {load:.1f} on {os.cpu_count()} CPUs)"
+    )
     for method in ("safe", "baseline"):
-        walls = []
+        walls, cpus = [], []
         for _ in range(args.repeats):
             r = run_kinematic(sc, method, dt=args.dt, duration=args.duration)
             walls.append(r.wall_time)
+            cpus.append(r.cpu_time)
         med = statistics.median(walls)
         per_eval = med / r.evaluations * 1e6
         cost = field_cost(sc, method)
@@ -56,7 +62,8 @@ def main() -> None:
         geo = (time.perf_counter() - t0) / 4000 * 1e6
         runs = ", ".join(f"{w:.2f}" for w in walls)
         print(
-            f"  {method:8s} wall median {med:6.2f} s (runs: {runs}); "
+            f"  {method:8s} wall median {med:6.2f} s (runs: {runs}), "
+            f"process CPU median {statistics.median(cpus):6.2f} s; "
             f"{r.evaluations} evaluations, {per_eval:.0f} µs each in the loop; "
             f"field alone {cost:.0f} µs; sample+true distance {geo:.0f} µs"
         )

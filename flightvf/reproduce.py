@@ -87,6 +87,30 @@ def reproduce(
     return results
 
 
+def compact_png(src: str | Path, dst: str | Path, colors: int = 64) -> Path:
+    """A palette (``colors``-colour) copy of a figure, a few times smaller, for README."""
+    from PIL import Image
+
+    dst = Path(dst)
+    with Image.open(src) as im:
+        im.convert("RGB").quantize(colors=colors).save(dst, optimize=True)
+    return dst
+
+
+def write_doc_figures(out: str | Path, figures: str | Path, names: Sequence[str]) -> list[Path]:
+    """Compact copies ``paper_<scenario>_<kind>.png`` of the figures in ``out``."""
+    figures = Path(figures)
+    figures.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in names:
+        for kind in ("trajectories", "series"):
+            src = Path(out) / f"{name}-{kind}.png"
+            if src.exists():
+                stem = name.removeprefix("paper-").replace("-", "_")
+                written.append(compact_png(src, figures / f"paper_{stem}_{kind}.png"))
+    return written
+
+
 def _metrics_json(results: dict[str, dict[str, RunResult]], dt: float) -> dict:
     return {
         name: {
@@ -149,6 +173,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override durations [s]")
     ap.add_argument("--spacing", type=float, default=None, help="re-sample obstacles [m]")
     ap.add_argument("--no-plots", action="store_true", help="tables only")
+    ap.add_argument(
+        "--doc-figures", default=None, help="also write compact paper_*.png copies here"
+    )
     args = ap.parse_args(argv)
     names = [s for s in args.scenarios.split(",") if s]
     methods = [m for m in args.methods.split(",") if m]
@@ -171,6 +198,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ScenarioError, ValueError) as e:
         print(f"flightvf-reproduce: {e}", file=sys.stderr)
         return 2
+    if args.doc_figures and not args.no_plots:
+        write_doc_figures(args.out, args.doc_figures, list(results))
     print(results_table(results, dt=args.dt))
     print(
         f"\nwrote {Path(args.out) / 'results.md'} and figures in {time.perf_counter() - t0:.0f} s",

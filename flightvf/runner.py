@@ -104,6 +104,7 @@ class RunResult:
     metrics: dict[str, float]
     lam: float
     wall_time: float = 0.0
+    cpu_time: float = 0.0
     evaluations: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -199,7 +200,7 @@ def run_kinematic(
     scal = {k: np.full(K + 1, np.nan) for k in _SCALARS}
     vecs = {k: np.full((K + 1, n), np.nan) for k in _VECTORS}
     true_d = np.empty(K + 1)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     evaluations = 0
     for k in range(K + 1):
         t = ts[k]
@@ -223,7 +224,7 @@ def run_kinematic(
         evaluations += 3
         if not np.all(np.isfinite(p)):
             raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
-    wall = time.perf_counter() - wall0
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     series = {**scal, **vecs, "true_distance": true_d}
     metrics = compute_metrics(
         ts, P, Fs, true_d, scal["B"], scal["curve_distance"], params.lam, D_O=scal["D_O"]
@@ -239,6 +240,7 @@ def run_kinematic(
         metrics=metrics,
         lam=params.lam,
         wall_time=wall,
+        cpu_time=cpu,
         evaluations=evaluations,
     )
 

@@ -31,9 +31,9 @@ def test_safe_field_keeps_lambda_on_paper_scenarios(name):
 
 def test_cli_writes_table_figures_and_the_baseline_is_rougher(tmp_path, capsys):
     out = tmp_path / "rep"
-    rc = main(
-        ["--out", str(out), "--scenarios", "paper-2d-static", "--duration", "4", "--dt", "0.01"]
-    )
+    figs = tmp_path / "figs"
+    args = ["--out", str(out), "--scenarios", "paper-2d-static", "--duration", "4", "--dt", "0.01"]
+    rc = main([*args, "--doc-figures", str(figs)])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "| paper-2d-static | safe |" in printed and "| paper-2d-static | baseline |" in printed
@@ -41,6 +41,8 @@ def test_cli_writes_table_figures_and_the_baseline_is_rougher(tmp_path, capsys):
     for suffix in ("trajectories", "series"):
         png = out / f"paper-2d-static-{suffix}.png"
         assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+        small = figs / f"paper_2d_static_{suffix}.png"
+        assert 0 < small.stat().st_size < png.stat().st_size
     data = json.loads((out / "metrics.json").read_text())["paper-2d-static"]
     # The paper's contrast: the baseline's field jumps (large ‖dF/dt‖), the safe one does not,
     # and the baseline comes closer to the obstacle.
