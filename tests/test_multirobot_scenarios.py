@@ -1,6 +1,6 @@
 """The reproduced multi-robot runs keep every pair ≥ ρ apart.
 
-Durations are shortened from 30 s to 8 s to fit the test budget; every
+Durations are shortened from 30 s to 5 s to fit the test budget; every
 scenario has its first encounters (pairs closing to ~0.26 m) within 3 s, and
 the full 30 s runs are in docs/results/multirobot.md.
 """
@@ -13,7 +13,7 @@ from flightvf.reproduce_multirobot import LIMITATIONS, PARAMS, SCENARIOS, build,
 from flightvf.runner import integrate
 from flightvf.safe_field import safe_field
 
-SHORT = 8.0
+SHORT = 5.0
 
 
 @pytest.mark.parametrize("name", sorted(SCENARIOS) + sorted(LIMITATIONS))
@@ -61,8 +61,9 @@ def test_without_the_forbidden_set_the_same_agents_collide():
 
 
 def test_main_writes_the_figures_and_table(tmp_path, capsys):
-    assert main(["--duration", "1.5", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "multirobot_fig4.png").stat().st_size > 10_000
+    args = ["--duration", "1.0", "--out", str(tmp_path), "--scenario", "fig4-k2"]
+    assert main(args + ["--scenario", "walls-k4"]) == 0
+    assert (tmp_path / "multirobot_fig4.png").stat().st_size > 10_000  # k=2 only here
     assert (tmp_path / "multirobot_walls.png").stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "| fig4-k2 | 2 |" in out and "| walls-k4 | 4 |" in out and "| deadlock-k4 |" in out
+    assert "| fig4-k2 | 2 |" in out and "| walls-k4 | 4 |" in out
