@@ -53,6 +53,7 @@ import numpy as np
 
 from flightvf.curves import Curve
 from flightvf.params import FieldParams, ParameterError, default_skew
+from flightvf.safe_field import safe_field
 from flightvf.smooth_distance import smooth_distance
 
 __all__ = [
@@ -613,7 +614,7 @@ class MultiRobotSystem:
 
     Parameters
     ----------
-    curve : JointCurve (or any Curve with n = k·m)
+    curve : JointCurve (its ``space`` fixes k and m; n = k·m)
     rho : physical separation between agent centres (e.g. robot diameter plus
         margin); λ = ρ/√2 overrides ``params.lam``.
     params : FieldParams gains (B_in, B_in0 are in configuration-space units,
@@ -791,8 +792,6 @@ class MultiRobotSystem:
 
     def joint_field(self, p, t: float, *, s_prev=None, terms: bool = False):
         """F(p, t) ∈ R^{km} of the safe field (32) for the configuration p."""
-        from flightvf.safe_field import safe_field
-
         x = self._config(p)
         points, velocities = self.forbidden_points(x, t)
         return safe_field(
