@@ -115,7 +115,8 @@ def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
     """A real interruption (SIGINT to the `campaign` process) keeps the stored runs."""
     out = tmp_path / "int"
     spec_file = tmp_path / "tiny.toml"
-    spec_file.write_text(TINY.with_overrides(runs=40).to_toml())
+    spec_file.write_text(TINY.with_overrides(runs=12).to_toml())
+    # The local pool (2 workers): the interruption has to stop the workers too.
     cmd = [
         sys.executable,
         "-m",
@@ -125,7 +126,7 @@ def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
         "--out",
         str(out),
         "--workers",
-        "1",
+        "2",
         "--no-progress",
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -145,10 +146,10 @@ def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
     assert proc.returncode == 130, err
     assert "interrupted" in err
     done = len(load_results(out))
-    assert 3 <= done < 40
-    spec40 = load_campaign(spec_file)
-    s = run_campaign(spec40, out, backend="serial", progress=False, report=False)
-    assert s["new_runs"] == 40 - done and s["runs"] == 40
+    assert 3 <= done < 12
+    spec12 = load_campaign(spec_file)
+    s = run_campaign(spec12, out, backend="serial", progress=False, report=False)
+    assert s["new_runs"] == 12 - done and s["runs"] == 12
     df = load_results(out)
     for r in serial_rows:  # the first runs agree with an uninterrupted run
         assert df[df["index"] == r["index"]].iloc[0]["min_true_distance"] == r["min_true_distance"]

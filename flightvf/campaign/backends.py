@@ -80,9 +80,21 @@ def run_local(
                 nxt = next(todo, None)
                 if nxt is not None:
                     pending.add(pool.submit(run_chunk, spec, nxt))
+    except BaseException:
+        # Interrupted (Ctrl-C, SIGTERM, a consumer that stops early): the chunks in
+        # flight are not stored anyway, so stop the workers now instead of letting
+        # them finish (and the queued chunks with them).
+        _terminate_workers(pool)
+        raise
     finally:
-        # On interruption (Ctrl-C, a consumer that stops early) drop queued chunks.
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _terminate_workers(pool) -> None:
+    processes = getattr(pool, "_processes", None) or {}
+    for proc in list(processes.values()):
+        if proc.is_alive():
+            proc.terminate()
 
 
 def _ray_chunk(spec: CampaignSpec, indices: list[int]) -> list[dict]:

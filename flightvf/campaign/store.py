@@ -88,25 +88,42 @@ TEXT_COLUMNS = (
 NONDETERMINISTIC = ("wall_time",)
 
 
+# Source that computes a run's row (not the CLI, the store, the report, plots, MAVLink).
+_CAMPAIGN_CODE = ("spec.py", "sampling.py", "execute.py", "sensor.py", "sitl.py", "tomlio.py")
+_NOT_RUN_CODE = ("plots.py", "reproduce", "__main__.py")
+
+
+def _run_sources(mode: str) -> list[pathlib.Path]:
+    import flightvf
+
+    pkg = pathlib.Path(flightvf.__file__).parent
+    files = [f for f in sorted(pkg.glob("*.py")) if not f.name.startswith(_NOT_RUN_CODE)]
+    files += [pkg / "campaign" / name for name in _CAMPAIGN_CODE]
+    if mode == "sitl":
+        import sim
+
+        root = pathlib.Path(sim.__file__).parent
+        files += sorted(root.glob("*.py"))
+        files += sorted(
+            f
+            for f in (root / "airframes").rglob("*")
+            if f.is_file() and f.suffix in (".py", ".toml", ".urdf")
+        )
+    return files
+
+
 def code_fingerprint(mode: str = "kinematic") -> str:
-    """Hash of the source that computes a run (flightvf, and sim in SITL mode).
+    """Hash of the source that computes a run (the field, runner, scenario, sampling; sim).
 
     Stored results are only comparable with results of the same code: a changed
     field, runner or simulator changes the rows of the same (campaign, seed, index).
     """
     import hashlib
 
-    import flightvf
-
-    roots = [pathlib.Path(flightvf.__file__).parent]
-    if mode == "sitl":
-        import sim
-
-        roots.append(pathlib.Path(sim.__file__).parent)
     h = hashlib.sha256()
-    for root in roots:
-        for path in sorted(root.rglob("*.py")):
-            h.update(str(path.relative_to(root.parent)).encode())
+    for path in _run_sources(mode):
+        if path.exists():
+            h.update(path.name.encode())
             h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
