@@ -210,7 +210,8 @@ def test_arming_refused_until_preflight_checks_pass():
 
 
 def test_two_vehicles_answer_on_their_own_ports_and_ids():
-    with SitlProcess(vehicles=2, speed=5.0, args=["--param", "MIS_TAKEOFF_ALT=1.0"]) as sitl:
+    args = ["--param", "MIS_TAKEOFF_ALT=1.0"]
+    with SitlProcess(vehicles=2, speed=5.0, gcs=True, args=args) as sitl:
         assert sitl.ready["vehicles"][0]["api_local"] != sitl.ready["vehicles"][1]["api_local"]
         for i in (0, 1):
             hb = sitl.recv(i, "HEARTBEAT")
@@ -234,3 +235,36 @@ def test_two_vehicles_answer_on_their_own_ports_and_ids():
             if m is not None:
                 seen.add(m.get_srcSystem())
         assert seen == {1}
+        # The GCS link: both vehicles' heartbeats arrive at the one GCS port, and a
+        # command sent back over it reaches the right vehicle.
+        gcs = sitl.gcs_conns[0]
+        ids = set()
+        deadline = time.monotonic() + 5.0
+        while len(ids) < 2 and time.monotonic() < deadline:
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+            if m is not None:
+                ids.add(m.get_srcSystem())
+        assert ids == {1, 2}
+        gcs_port = tuple(sitl.ready["vehicles"][0]["gcs_local"])
+        assert gcs_port != tuple(sitl.ready["vehicles"][1]["gcs_local"])
+        # udpin writes to every client, i.e. both vehicles; only system 2 may answer.
+        gcs.mav.command_long_send(
+            2,
+            1,
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            0,
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        acks = []
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            if m is not None:
+                acks.append(m.get_srcSystem())
+        assert acks == [2]
