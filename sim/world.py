@@ -24,7 +24,7 @@ from sim.safety import SafetyMonitor
 from sim.sensors import LidarConfig, Observations, ObstacleSensing, StateNoise, VehicleSensors
 from sim.state import rpy_to_quat
 
-__all__ = ["World"]
+__all__ = ["World", "resolve_scenario"]
 
 
 class World:
@@ -64,7 +64,7 @@ class World:
             raise ValueError(f"dt: must be in (0, 0.05] s, got {dt}")
         if realtime_factor is not None and not (realtime_factor > 0.0):
             raise ValueError(f"realtime_factor: must be > 0, got {realtime_factor}")
-        self.scenario = _load_scenario(scenario)
+        self.scenario = resolve_scenario(scenario)
         self.airframe = airframe if isinstance(airframe, Airframe) else load_airframe(airframe)
         self.dt = float(dt)
         self.seed = seed
@@ -246,7 +246,8 @@ class World:
             pass
 
 
-def _load_scenario(scenario):
+def resolve_scenario(scenario):
+    """A Scenario as given, or loaded from a path (``.toml``) or a builtin name."""
     if scenario is None or not isinstance(scenario, (str, pathlib.Path)):
         return scenario
     from flightvf import scenario as scn  # noqa: PLC0415
