@@ -108,13 +108,19 @@ class Action:
                     break  # retry after a pause
                 raise VehicleRefused(self._refusal(what, command, last_result))
             if attempt < retries:
-                self.spin(0.3)
+                self.pause(0.3)
         if last_result is None:
             raise VehicleRefused(
                 f"{what}: no COMMAND_ACK for {command_name(command)} after {retries + 1} tries "
                 f"({self.ack_timeout:.1f} s each)"
             )
         raise VehicleRefused(self._refusal(what, command, last_result))
+
+    def pause(self, dt: float) -> None:
+        """Keep every link alive for ``dt`` wall seconds (spin returns early on traffic)."""
+        end = time.monotonic() + dt
+        while time.monotonic() < end:
+            self.spin(min(0.01, max(end - time.monotonic(), 0.0)))
 
     def _refusal(self, what: str, command: int, result: int) -> str:
         text = self.tel.last_refusal_text()
@@ -146,15 +152,24 @@ class Action:
             timeout,
             vehicle_time=False,
         )
+        t0 = time.monotonic()
+
+        def ready() -> bool:
+            # A vehicle that never reports the pre-arm bit (or no SYS_STATUS at all) is asked.
+            if self.tel.prearm_ok is None:
+                return time.monotonic() - t0 > 3.0
+            return self.tel.prearm_ok
+
         try:
             self.wait_until(
                 "waiting for pre-arm checks (SYS_STATUS)",
-                lambda: self.tel.prearm_ok is not False,
+                ready,
                 timeout,
                 vehicle_time=False,
             )
         except VehicleRefused as exc:
-            raise VehicleRefused(f"vehicle not ready to arm: {exc}") from exc
+            # The vehicle has the last word: ask it, and report its answer (and reason).
+            self.say(f"pre-arm checks still failing ({exc}); asking the vehicle to arm anyway")
 
     def arm(self, timeout: float = 5.0) -> None:
         self.command("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)

@@ -568,7 +568,7 @@ class Commander:
         self.say(f"HOLD: {reason}")
 
     def _end_hold(self, quiet: bool = False) -> None:
-        dt = self.clock.now() - self.hold.since_t
+        dt = max(self.clock.now() - self.hold.since_t, 0.0)
         self.hold.total_s += dt
         if not quiet:
             self.say(f"RESUME after {dt:.2f} s of hold ({self.hold.reason})")

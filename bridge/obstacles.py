@@ -27,7 +27,6 @@ from collections import defaultdict
 import numpy as np
 
 from bridge.connection import Link, mavlink
-from flightvf.estimation import ObstacleTracker, TrackerConfig
 from flightvf.frames import ned_to_enu, quat_ned_frd_to_enu_flu
 from flightvf.geometry import Obstacle
 
@@ -90,6 +89,9 @@ class MavlinkObstacles:
         use: str = "poses",
         max_rate: float = 30.0,
     ) -> None:
+        # Imported here: filterpy is slow to import, and only this source needs it.
+        from flightvf.estimation import ObstacleTracker, TrackerConfig
+
         self.n = n
         self.use = use
         self.min_interval = 1.0 / max_rate  # vehicle s between accepted scans / poses

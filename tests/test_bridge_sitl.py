@@ -1,0 +1,320 @@
+"""The commander against the real simulator process over loopback MAVLink.
+
+Each test starts ``python -m sim.sitl.cli`` (tests/sitl_process.py, free ports, faster
+than real time) and ``python -m bridge.cli`` as separate processes, and checks what the
+commander logged and what the simulator reports at exit (armed, mode, position).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.sitl_process import SitlProcess, free_udp_ports
+from tests.udp_proxy import UdpProxy
+
+pytestmark = pytest.mark.sitl
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEED = 4.0
+RATE = "25"  # Hz of vehicle time: 100 setpoints per wall second at 4x
+# The machine is shared: a stall of 0.1 s wall is 0.4 s of vehicle time here, so the
+# flights allow 1 s of state age before holding (the staleness test uses a real outage).
+LINK = "[link]\nstate_timeout = 1.0\n"
+
+
+class Commander:
+    """The commander as a process; stdout collected line by line."""
+
+    def __init__(self, mission: Path, port: int, log_dir: Path, *extra: str) -> None:
+        connect = f"udpin:127.0.0.1:{port}"
+        cmd = [sys.executable, "-m", "bridge.cli", str(mission), "--connect", connect,
+               "--rate", RATE, "--log-dir", str(log_dir), *extra]  # fmt: skip
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in ln for ln in self.lines):
+                return True
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        return any(text in ln for ln in self.lines)
+
+    def wait(self, timeout: float) -> int:
+        try:
+            rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+            raise
+        self._t.join(2)
+        return rc
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+
+def _mission(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "mission.toml"
+    p.write_text(textwrap.dedent(body).lstrip())
+    return p
+
+
+def _summary(log_dir: Path) -> dict:
+    return json.loads((log_dir / "summary.json").read_text())
+
+
+def _ticks(log_dir: Path) -> list[dict]:
+    import csv
+
+    with open(log_dir / "ticks.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _fly(tmp_path, scenario, mission_body, *, sim_args=(), cmd_args=(), during=None, timeout=60):
+    mission = _mission(tmp_path, mission_body)
+    log_dir = tmp_path / "run"
+    port = free_udp_ports(1)[0]
+    with SitlProcess(
+        scenario, speed=SPEED, connect=False, api_ports=[port], args=list(sim_args),
+        wall_timeout=120,
+    ) as sitl:  # fmt: skip
+        cmd = Commander(mission, port, log_dir, *cmd_args)
+        try:
+            if during is not None:
+                during(cmd, sitl)
+            rc = cmd.wait(timeout)
+        finally:
+            cmd.kill()
+        sitl.stop()
+    return rc, cmd, log_dir, sitl.exit_stats
+
+
+def _landed(stats: dict) -> None:
+    v = stats["vehicles"][0]
+    assert not v["armed"], stats
+    assert -v["pos_ned"][2] < 0.2, stats  # on the ground
+
+
+def test_static_scenario_full_flight(tmp_path):
+    rc, cmd, log_dir, stats = _fly(
+        tmp_path,
+        "paper-2d-static",
+        """
+        scenario = "paper-2d-static"
+        altitude = 1.0
+        takeoff_altitude = 1.0
+        duration = 7.0
+        accel_feedforward = true
+        [obstacles]
+        source = "mavlink"
+        use = "points"
+        """
+        + LINK,
+        sim_args=["--point-rate", "5"],
+    )
+    assert rc == 0, cmd.text
+    s = _summary(log_dir)
+    assert s["outcome"] == "completed (duration)" and s["vehicles"][0]["flavour"] == "px4"
+    for step in (
+        "arming",
+        "taking off",
+        "switching to OFFBOARD",
+        "following",
+        "landed and disarmed",
+    ):
+        assert step in cmd.text, (step, cmd.text)
+    rows = [r for r in _ticks(log_dir) if r["mode"] == "follow"]
+    assert len(rows) > 50 and s["field_errors"] == 0
+    assert s["obstacles"]["point_messages"] > 100
+    # It met the obstacle (the obstacle field took over: Θ < 1) and kept its distance:
+    # B >= 0 holds for ṗ = F exactly; a quadrotor lags F, so allow half the margin λ.
+    assert min(float(r["Theta"]) for r in rows) < 1.0
+    assert s["min_smooth_distance"] > 0.05
+    # Flown at the 2-D mission's altitude.
+    z = [float(r["pz"]) for r in rows[len(rows) // 2 :]]
+    assert abs(sum(z) / len(z) - 1.0) < 0.15
+    _landed(stats)
+    # The .tlog reads back with pymavlink and has both directions.
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(log_dir / "vehicle1.tlog"), dialect="ardupilotmega")
+    seen = set()
+    while (m := log.recv_match()) is not None:
+        seen.add(m.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"} <= seen
+
+
+def test_dynamic_scenario_full_flight_and_plot(tmp_path):
+    rc, cmd, log_dir, stats = _fly(
+        tmp_path,
+        "paper-3d-dynamic",
+        """
+        scenario = "paper-3d-dynamic"
+        takeoff_altitude = 1.0
+        duration = 9.0
+        accel_feedforward = true
+        [obstacles]
+        source = "mavlink"
+        use = "poses"
+        """
+        + LINK,
+        sim_args=["--no-points"],
+    )
+    assert rc == 0, cmd.text
+    s = _summary(log_dir)
+    assert s["outcome"] == "completed (duration)"
+    assert s["obstacles"]["accepted"] > 20 and s["obstacles"]["point_messages"] == 0
+    rows = [r for r in _ticks(log_dir) if r["mode"] == "follow"]
+    assert min(float(r["Theta"]) for r in rows) < 1.0  # avoided the moving cube
+    assert s["min_smooth_distance"] > 0.05 and s["laps"] > 0.5
+    _landed(stats)
+    from bridge.plot import main as plot_main
+
+    assert plot_main([str(log_dir)]) == 0
+    for name in ("trajectory.png", "margin.png", "field.png", "path_error.png"):
+        assert (log_dir / name).stat().st_size > 5000
+
+
+def test_ardupilot_personality(tmp_path):
+    rc, cmd, log_dir, stats = _fly(
+        tmp_path,
+        "paper-2d-static",
+        """
+        scenario = "paper-2d-static"
+        duration = 4.0
+        [obstacles]
+        source = "static"
+        """
+        + LINK,
+        sim_args=["--autopilot", "ardupilot", "--no-obstacles"],
+    )
+    assert rc == 0, cmd.text
+    s = _summary(log_dir)
+    assert s["vehicles"][0]["flavour"] == "ardupilot"
+    assert "switching to GUIDED" in cmd.text and "OFFBOARD" not in cmd.text
+    assert s["outcome"] == "completed (duration)" and s["ticks"] > 30
+    _landed(stats)
+
+
+def test_vehicle_refusing_to_arm(tmp_path):
+    rc, cmd, log_dir, stats = _fly(
+        tmp_path,
+        "paper-2d-static",
+        """
+        scenario = "paper-2d-static"
+        duration = 4.0
+        [obstacles]
+        source = "none"
+        [link]
+        ready_timeout = 1.5
+        """,
+        sim_args=["--ready-time", "100000", "--no-obstacles"],
+        timeout=40,
+    )
+    assert rc == 4, cmd.text
+    refused = [ln for ln in cmd.lines if "REFUSED" in ln]
+    # PX4 answers TEMPORARILY_REJECTED (retried, then given up) with its reason as STATUSTEXT.
+    assert refused and "arm: vehicle refused MAV_CMD_COMPONENT_ARM_DISARM" in refused[0], cmd.text
+    assert "REJECTED" in refused[0] or "DENIED" in refused[0]
+    assert "vehicle says: 'Arming denied" in refused[0]
+    s = _summary(log_dir)
+    assert s["exit_code"] == 4 and s["outcome"].startswith("refused") and s["ticks"] == 0
+    assert not stats["vehicles"][0]["armed"]
+
+
+def test_state_staleness_holds_then_resumes(tmp_path):
+    """A 0.6 s (wall) outage between vehicle and commander: hold, then resume."""
+    mission = _mission(
+        tmp_path,
+        """
+        scenario = "paper-2d-static"
+        duration = 12.0
+        [obstacles]
+        source = "none"
+        [link]
+        state_timeout = 1.0
+        """,
+    )
+    log_dir = tmp_path / "run"
+    sim_port, cmd_port = free_udp_ports(2)
+    # The vehicle's own offboard-loss failsafe must not end the test first.
+    sim_args = ["--no-obstacles", "--param", "COM_OF_LOSS_T=20"]
+    with (
+        UdpProxy(sim_port, cmd_port) as proxy,
+        SitlProcess("paper-2d-static", speed=SPEED, connect=False, api_ports=[sim_port],
+                    args=sim_args, wall_timeout=120) as sitl,
+    ):  # fmt: skip
+        cmd = Commander(mission, cmd_port, log_dir)
+        try:
+            assert cmd.wait_for("following the field", 30), cmd.text
+            time.sleep(0.4)
+            proxy.outage(0.6)  # 2.4 s of vehicle time
+            assert cmd.wait_for("HOLD:", 5), cmd.text
+            assert cmd.wait_for("RESUME", 5), cmd.text
+            rc = cmd.wait(40)
+        finally:
+            cmd.kill()
+        sitl.stop()
+    assert rc == 0, cmd.text
+    hold = next(ln for ln in cmd.lines if "HOLD:" in ln)
+    assert "state is" in hold and "zero velocity" in hold
+    s = _summary(log_dir)
+    assert s["holds"] >= 1 and s["holds_by_kind"].get("state", 0) >= 1
+    rows = _ticks(log_dir)
+    held = [r for r in rows if r["mode"] == "hold"]
+    assert held and all(float(r["cmd_vx"]) == float(r["cmd_vy"]) == 0.0 for r in held)
+    after = rows.index(held[-1])
+    assert any(r["mode"] == "follow" for r in rows[after:])  # resumed
+    _landed(sitl.exit_stats)
+
+
+def test_sigint_mid_flight_lands(tmp_path):
+    def interrupt(cmd, sitl):
+        assert cmd.wait_for("following the field", 30), cmd.text
+        time.sleep(0.5)
+        cmd.proc.send_signal(signal.SIGINT)
+
+    rc, cmd, log_dir, stats = _fly(
+        tmp_path,
+        "paper-2d-static",
+        """
+        scenario = "paper-2d-static"
+        duration = 300.0
+        [obstacles]
+        source = "none"
+        """
+        + LINK,
+        sim_args=["--no-obstacles"],
+        during=interrupt,
+    )
+    assert rc == 0, cmd.text
+    s = _summary(log_dir)
+    assert s["outcome"] == "interrupted (SIGINT)" and s["follow_vehicle_s"] < 60
+    assert "SIGINT: ending the mission, landing" in cmd.text and "landed and disarmed" in cmd.text
+    _landed(stats)
