@@ -216,8 +216,11 @@ def test_ray_backend_matches_local_pool(serial_rows):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         rows = list(run_ray(TINY, [3, 1, 5, 0, 2, 4], address=None, chunk=2))
+        assert ray.is_initialized()  # run_ray leaves an instance it did not start alone
     finally:
         ray.shutdown()
+    pooled = list(run_local(TINY, range(TINY.runs), workers=2))
+    assert_rows_equal(rows, pooled)
     assert_rows_equal(rows, serial_rows)
 
 
