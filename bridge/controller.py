@@ -671,13 +671,19 @@ class Commander:
                 self.path_errors.append((t_now, float(np.asarray(ft.curve_distance))))
             self.log.tick(row)
 
-    def land(self) -> int:
-        """Land every airborne vehicle and wait for the disarm; returns an exit code."""
+    def land(self, timeout: float = 60.0) -> int:
+        """Land every airborne vehicle together and wait for the disarms; returns an exit code.
+
+        Vehicles still waiting for their turn keep receiving hold setpoints (PX4 would
+        otherwise fail-safe out of OFFBOARD). A vehicle that sits armed on the ground
+        (landed state, or < 0.15 m above where it took off and not moving) for 5 s is
+        disarmed by us.
+        """
         code = EXIT_OK
-        for s in self.sessions:
-            if s.tel is None or not (s.airborne or s.tel.armed):
-                continue
-            s.streaming = False
+        todo = [s for s in self.sessions if s.tel is not None and (s.airborne or s.tel.armed)]
+        for s in todo:
+            s.streaming = True
+        for s in todo:
             try:
                 mode = s.tel.mode
                 if "LAND" in mode:
@@ -685,12 +691,43 @@ class Commander:
                 else:
                     self.say(f"{s.name}: landing")
                     s.action.land()
-                s.action.wait_disarmed(60.0)
-                self.say(f"{s.name}: landed and disarmed")
-                s.airborne = False
             except (VehicleRefused, LinkError) as exc:
-                self.say(f"{s.name}: landing not confirmed: {exc}")
+                self.say(f"{s.name}: land command not confirmed: {exc}")
                 code = EXIT_LANDING
+            s.streaming = False
+        still = {id(s): s for s in todo}
+        on_ground: dict[int, float] = {}
+        t_start = self.clock.now() if self.sessions and self.sessions[0].tel else 0.0
+        wall_cap = time.monotonic() + 3 * timeout
+        while still:
+            self.spin(0.01)
+            now = self.clock.now()
+            for key, s in list(still.items()):
+                tel = s.tel
+                if not tel.armed:
+                    self.say(f"{s.name}: landed and disarmed")
+                    s.airborne = False
+                    del still[key]
+                    continue
+                st = tel.state
+                resting = st is not None and (
+                    tel.landed
+                    or (st.pos[2] - s.ground_z < 0.15 and float(np.linalg.norm(st.vel)) < 0.1)
+                )
+                if not resting:
+                    on_ground.pop(key, None)
+                elif now - on_ground.setdefault(key, now) > 5.0:
+                    self.say(f"{s.name}: on the ground but still armed after 5 s: disarming")
+                    on_ground[key] = now
+                    try:
+                        s.action.disarm()
+                    except VehicleRefused as exc:
+                        self.say(f"{s.name}: {exc}")
+            if still and (now - t_start > timeout or time.monotonic() > wall_cap):
+                for s in still.values():
+                    self.say(f"{s.name}: landing not confirmed within {timeout:.0f} s")
+                code = EXIT_LANDING
+                break
         return code
 
     # ---- the whole run --------------------------------------------------------------

@@ -318,3 +318,64 @@ def test_sigint_mid_flight_lands(tmp_path):
     assert s["outcome"] == "interrupted (SIGINT)" and s["follow_vehicle_s"] < 60
     assert "SIGINT: ending the mission, landing" in cmd.text and "landed and disarmed" in cmd.text
     _landed(stats)
+
+
+def test_two_vehicles_one_joint_field(tmp_path):
+    """Two quadrotors on one circle in opposite directions, one configuration-space field."""
+    import collections
+    import math
+
+    scenario = tmp_path / "open.toml"
+    scenario.write_text(
+        'name = "open-circle"\ndimension = 2\naltitude = 1.0\nduration = 30.0\n'
+        'start = [0.2, -0.3]\n[curve]\nkind = "circle"\nradius = 1.0\n[params]\nv_r = 0.8\n'
+    )
+    p1, p2 = free_udp_ports(2)
+    mission = _mission(
+        tmp_path,
+        f"""
+        scenario = "{scenario}"
+        duration = 8.0
+        [obstacles]
+        source = "none"
+        [multirobot]
+        separation = 0.3
+        [[vehicles]]
+        system_id = 1
+        connect = "udpin:127.0.0.1:{p1}"
+        [[vehicles]]
+        system_id = 2
+        connect = "udpin:127.0.0.1:{p2}"
+        reverse = true
+        phase = 3.141592653589793
+        """
+        + LINK,
+    )
+    log_dir = tmp_path / "run"
+    sim = dict(vehicles=2, speed=SPEED, connect=False, api_ports=[p1, p2], wall_timeout=120)
+    with SitlProcess(str(scenario), args=["--no-obstacles"], **sim) as sitl:
+        cmd = Commander(mission, p1, log_dir)  # --connect unused: each vehicle has its own
+        try:
+            rc = cmd.wait(60)
+        finally:
+            cmd.kill()
+        sitl.stop()
+    assert rc == 0, cmd.text
+    s = _summary(log_dir)
+    assert [v["system_id"] for v in s["vehicles"]] == [1, 2]
+    assert all(v["setpoints_sent"] > 50 for v in s["vehicles"])
+    by_t = collections.defaultdict(dict)
+    for r in _ticks(log_dir):
+        by_t[r["t"]][r["vehicle"]] = r
+    gaps = [
+        math.hypot(
+            float(v["1"]["px"]) - float(v["2"]["px"]), float(v["1"]["py"]) - float(v["2"]["py"])
+        )
+        for v in by_t.values()
+        if "1" in v and "2" in v and v["1"]["mode"] == "follow"
+    ]
+    assert len(gaps) > 50
+    assert min(gaps) > 0.3 * 0.9  # rho, less a tenth for the quadrotors' lag behind F
+    assert max(gaps) > 1.5  # they did get round the circle, apart
+    for v in sitl.exit_stats["vehicles"]:
+        assert not v["armed"]
