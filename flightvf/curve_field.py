@@ -49,9 +49,9 @@ _TWO_OVER_PI = 2.0 / np.pi
 def coarse_samples(curve: Curve, t: float, K: int | None = None):
     """(s_k, c(s_k, t), ‖c(s_k, t)‖²) for the global witness search.
 
-    Cached on the curve for the last t (for every t if the curve is static):
-    the field is evaluated many times at one t (grids, RK4 stages of one step
-    share none, but the vectorised grid and the logging calls do).
+    Cached on the curve for the last t (for every t if the curve is static),
+    so repeated evaluations at one t (a logging call after the control call,
+    a second method at the same instant) sample the curve once.
     """
     K = int(curve.coarse_samples if K is None else K)
     t = float(t)
@@ -146,7 +146,8 @@ def _witness_one(p: np.ndarray, t: float, curve: Curve, s_prev, K) -> float:
     if s_prev is not None:
         p2 = float(p @ p)
         s_w, phi_w = _newton1(p, t, curve, float(s_prev), ds)
-        if phi_w <= (float(dist[k]) + p2) * (1.0 + 1e-12) + 1e-300:
+        # Tolerance: dist = ‖c‖² − 2p·c loses ~1e-16·(‖p‖² + ‖c‖²) to cancellation.
+        if phi_w <= float(dist[k]) + p2 + 1e-12 * (p2 + float(C2[k])):
             return s_w % TWO_PI
     Km = s_grid.shape[0]
     f_m, f_0, f_p = float(dist[(k - 1) % Km]), float(dist[k]), float(dist[(k + 1) % Km])
@@ -199,7 +200,7 @@ def witness_parameter(
         s_w, phi_w = _newton(
             P2, t, curve, np.broadcast_to(np.asarray(s_prev, float), s0.shape), step_max
         )
-        redo = phi_w > phi_coarse * (1.0 + 1e-12) + 1e-300
+        redo = phi_w > phi_coarse + 1e-12 * (p2 + C2[k])
         s_star = s_w
         if np.any(redo):
             s_r, _ = _newton(P2[redo], t, curve, s0[redo], step_max)

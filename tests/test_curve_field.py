@@ -180,3 +180,17 @@ def test_on_curve_and_at_centre_are_finite():
     dyn = paper_2d_dynamic_curve()
     for p in (np.array([1.5 * np.cos(0.25), 0.0]), np.array([0.0, 0.0])):
         assert np.all(np.isfinite(curve_field(p, 1.0, dyn, params)))
+
+
+def test_warm_start_keeps_the_branch_at_a_tie():
+    # At the centre of an ellipse both ends of the minor axis are nearest (a tie):
+    # a warm start keeps its branch, so the witness does not flicker.
+    curve = Ellipse(2.0, 1.0)
+    p = np.array([0.0, 0.0])
+    for s_prev in (np.pi / 2 + 0.01, 3 * np.pi / 2 - 0.01):
+        s = witness_parameter(p, 0.0, curve, s_prev=s_prev)
+        assert s == pytest.approx(round(s_prev / (np.pi / 2)) * np.pi / 2, abs=1e-9)
+    X = np.array([[0.0, 0.0], [0.0, 1e-3]])
+    s = witness_parameter(X, 0.0, curve, s_prev=np.array([3 * np.pi / 2, 3 * np.pi / 2]))
+    assert s[0] == pytest.approx(3 * np.pi / 2, abs=1e-9)  # tie: kept
+    assert s[1] == pytest.approx(np.pi / 2, abs=1e-9)  # not a tie: the global check wins
