@@ -40,6 +40,11 @@ def test_ardupilot_guided_takeoff_velocity_timeout_and_land():
             sitl.command_long(0, TAKEOFF, 0, 0, 0, 0, 0, 0, 1.2).result == mavlink.MAV_RESULT_FAILED
         )
         assert sitl.command_long(0, SET_MODE, CUSTOM, GUIDED).result == OK
+        # On the ground GUIDED ignores targets: an upward velocity does not take off.
+        for _ in range(5):
+            sitl.send_velocity(0, 0.0, 0.0, -1.0)
+            time.sleep(0.05)
+        assert sitl.latest(0, "LOCAL_POSITION_NED").z > -0.1
         assert sitl.command_long(0, TAKEOFF, 0, 0, 0, 0, 0, 0, 1.2).result == OK
         assert (
             sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.1)

@@ -188,7 +188,8 @@ class ArduPilotEndpoint(VehicleEndpoint):
     # ------------------------------------------------------------- guided
 
     def accept_setpoint(self, sp: Setpoint) -> None:
-        if self._mode == px4.OFFBOARD and self.armed:
+        # ArduCopter ignores guided targets on the ground: take off first.
+        if self._mode == px4.OFFBOARD and self.armed and not self.landed:
             self._apply_setpoint(sp)
 
     def offboard_available(self) -> bool:

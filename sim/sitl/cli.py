@@ -277,7 +277,8 @@ def ready_info(rt: SitlRuntime) -> dict:
             d[f"{kind}_local"] = list(link.local)
             d[f"{kind}_remote"] = list(link.remote) if link.remote else None
         out.append(d)
-    return {"vehicles": out, "autopilot": type(rt.endpoints[0]).__name__, "pid": os.getpid()}
+    kind = "ardupilot" if isinstance(rt.endpoints[0], ArduPilotEndpoint) else "px4"
+    return {"vehicles": out, "autopilot": kind, "pid": os.getpid()}
 
 
 def _alive(pid: int) -> bool:
