@@ -19,6 +19,7 @@ from sim.sitl import setpoints as S
 from sim.sitl import signing as sg
 from sim.sitl.link import UdpLink
 from sim.sitl.mission import MissionResponder
+from sim.sitl.obstacle_publisher import pack_obstacle_distance_3d, x25_crc
 from sim.sitl.params import BYTEWISE, C_CAST, INT32, PX4_PARAMS, REAL32, ParamError, ParamStore
 from sim.sitl.telemetry import Home, StreamScheduler
 
@@ -335,3 +336,29 @@ def test_any_setpoint_decodes_or_is_rejected_with_setpoint_error(mask, values, f
         return
     assert np.all(np.isfinite(sp.vector)) and np.all(np.abs(sp.vector) <= S.MAX_ABS_POSITION)
     assert sp.yaw is None or math.isfinite(sp.yaw)
+
+
+def test_fast_obstacle_point_packing_is_byte_identical_to_pymavlink():
+    class Sink:
+        data = b""
+
+        def write(self, b):
+            self.data = bytes(b)
+
+    sink = Sink()
+    mav = mavlink.MAVLink(sink, srcSystem=200, srcComponent=196)
+    rng = np.random.default_rng(0)
+    for k in range(300):
+        vals = (
+            int(rng.integers(0, 2**32)),
+            4,
+            1,
+            int(rng.integers(0, 65536)),
+            *(float(v) for v in rng.uniform(-50, 50, 3)),
+            0.0,
+            [0.0, 100.0][k % 2],
+        )
+        seq = mav.seq
+        mav.send(mavlink.MAVLink_obstacle_distance_3d_message(*vals))
+        assert pack_obstacle_distance_3d(seq, 200, 196, *vals) == sink.data
+    assert x25_crc(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value

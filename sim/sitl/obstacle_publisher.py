@@ -20,8 +20,10 @@ UDP allows this; pymavlink's parser reads them all). Points are published at mos
 
 from __future__ import annotations
 
+import binascii
 import logging
 import math
+import struct
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -35,6 +37,56 @@ OBSTACLE_SYSID = 200
 POINTS_COMPID = mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE  # 196
 MAX_DATAGRAM_BYTES = 1400  # stay under a typical MTU
 _NAN21 = [math.nan] + [0.0] * 20
+
+# Points are the bulk of the traffic (hundreds per scan), and pymavlink needs ~17 us to
+# pack one. Unsigned frames of this one message are packed here with struct and the C
+# CRC of binascii instead (checked byte for byte against pymavlink in the tests).
+_OD3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
+_OD3D_CRC_EXTRA = bytes([mavlink.MAVLink_obstacle_distance_3d_message.crc_extra])
+_OD3D_PAYLOAD = struct.Struct("<IfffffHBB")  # wire order
+_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+_REV16 = [int(f"{c:016b}"[::-1], 2) for c in range(1 << 16)]
+
+
+def x25_crc(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX (reflected CCITT, init 0xFFFF) through binascii's CRC-CCITT."""
+    return _REV16[binascii.crc_hqx(data.translate(_REV8), 0xFFFF)]
+
+
+def pack_obstacle_distance_3d(
+    seq: int,
+    sysid: int,
+    compid: int,
+    time_boot_ms: int,
+    sensor_type: int,
+    frame: int,
+    obstacle_id: int,
+    x: float,
+    y: float,
+    z: float,
+    min_distance: float,
+    max_distance: float,
+) -> bytes:
+    """One unsigned MAVLink 2 OBSTACLE_DISTANCE_3D frame, as pymavlink would pack it."""
+    payload = _OD3D_PAYLOAD.pack(
+        time_boot_ms, x, y, z, min_distance, max_distance, obstacle_id, sensor_type, frame
+    )
+    payload = payload.rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros
+    header = bytes(
+        (
+            len(payload),
+            0,
+            0,
+            seq & 0xFF,
+            sysid,
+            compid,
+            _OD3D_ID & 0xFF,
+            (_OD3D_ID >> 8) & 0xFF,
+            _OD3D_ID >> 16,
+        )
+    )
+    crc = x25_crc(header + payload + _OD3D_CRC_EXTRA)
+    return b"\xfd" + header + payload + bytes((crc & 0xFF, crc >> 8))
 
 
 class ObstaclePublisher:
@@ -64,6 +116,7 @@ class ObstaclePublisher:
         self.sent_points = 0
         self.sent_poses = 0
         self._warned_ids = False
+        self._seq = 0
 
     def publish(self, t: float) -> None:
         obs = self.world.obstacle_observations(self.index)
@@ -90,11 +143,29 @@ class ObstaclePublisher:
         frame = mavlink.MAV_FRAME_LOCAL_NED
         batch = bytearray()
         dests = self.link.destinations()
+        fast = not self.link.signing.enabled
         for pid, (x, y, z) in zip(ids[ok].tolist(), ned.tolist()):
-            m = mavlink.MAVLink_obstacle_distance_3d_message(
-                ms, sensor, frame, pid, x, y, z, 0.0, self.max_range
-            )
-            buf = self.link.pack(m, self.sysid, POINTS_COMPID)
+            if fast:
+                buf = pack_obstacle_distance_3d(
+                    self._seq,
+                    self.sysid,
+                    POINTS_COMPID,
+                    ms,
+                    sensor,
+                    frame,
+                    pid,
+                    x,
+                    y,
+                    z,
+                    0.0,
+                    self.max_range,
+                )
+                self._seq += 1
+            else:
+                m = mavlink.MAVLink_obstacle_distance_3d_message(
+                    ms, sensor, frame, pid, x, y, z, 0.0, self.max_range
+                )
+                buf = self.link.pack(m, self.sysid, POINTS_COMPID)
             if len(batch) + len(buf) > MAX_DATAGRAM_BYTES:
                 self._flush(batch, dests)
                 batch = bytearray()
