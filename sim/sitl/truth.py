@@ -1,0 +1,222 @@
+"""Ground truth of a simulator run, for flight tests and the demo: what really happened.
+
+The commander logs what it *believes* (its state estimate, its obstacle tracks); this
+recorder keeps what the world *did*, straight from the simulator:
+
+- every physics step (cheap float work): the minimum true distance per vehicle and
+  obstacle, as two figures -- ``body``: between the collision shapes (Bullet, from
+  ``world.safety``; <= 0 is a contact) and ``center``: from the vehicle's centre to the
+  obstacle's true geometry (``flightvf.geometry``; the figure to compare with the
+  vehicle radius plus a margin, and with the kinematic runner's ``min_true_distance``);
+  per vehicle pair the minimum centre distance and body distance; collision events;
+- every ``period`` simulated seconds a row of ``truth.csv``: t, then per vehicle its
+  true position, velocity, armed flag, flight mode, and per obstacle its centre and
+  both distances to each vehicle.
+
+:meth:`TruthRecorder.write` puts ``truth.csv`` and ``truth.json`` (the minima, when
+they happened, collisions, the world's safety summary) into a directory. Wired into
+the simulator CLI as ``--truth-dir DIR`` (written at exit, also on SIGTERM).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["TruthRecorder"]
+
+
+def _finite_or_str(x: float) -> float | str:
+    return x if math.isfinite(x) else str(x)
+
+
+class TruthRecorder:
+    """Records a ``sim.world.World``'s ground truth; call :meth:`update` after each step."""
+
+    def __init__(self, world, period: float = 0.05) -> None:
+        if not (math.isfinite(period) and period >= 0.0):
+            raise ValueError(f"period: must be >= 0 s, got {period!r}")
+        self.world = world
+        self.period = float(period)
+        self.radius = float(world.airframe.collision_radius)
+        self.vehicles = list(world.vehicles)
+        self.obstacles = [ob.obstacle for ob in world.obstacles]
+        self.obstacle_bodies = list(world.obstacles)
+        self.dim = int(world.obstacles.dimension) if len(self.obstacles) else 3
+        k, m = len(self.vehicles), len(self.obstacles)
+        self.min_center = [[math.inf] * m for _ in range(k)]
+        self.min_center_t = [[math.nan] * m for _ in range(k)]
+        self.min_body = [[math.inf] * m for _ in range(k)]
+        self.pairs = [(a, b) for a in range(k) for b in range(a + 1, k)]
+        self.min_pair_center = {pr: math.inf for pr in self.pairs}
+        self.min_pair_center_t = {pr: math.nan for pr in self.pairs}
+        self.min_pair_body = {pr: math.inf for pr in self.pairs}
+        self.rows: list[list] = []
+        self.steps = 0
+        self._next_row = -math.inf
+        # The centre distance uses the obstacle's exact geometry; it is evaluated at
+        # most every ``check_period`` s unless the vehicle is within ``near`` of it.
+        self.near = 1.0
+        self.check_period = 0.02
+        self._next_check = [[-math.inf] * m for _ in range(k)]
+
+    # ------------------------------------------------------------------ record
+    def update(self, t: float | None = None) -> None:
+        """Fold in the world's state after a step (and add a row when one is due)."""
+        w = self.world
+        t = w.t if t is None else t
+        self.steps += 1
+        last = w.safety.last
+        dim = self.dim
+        for i, v in enumerate(self.vehicles):
+            pos = v._pos
+            for j, ob in enumerate(self.obstacles):
+                d = last.get((i, ob.id))
+                if d is not None and d < self.min_body[i][j]:
+                    self.min_body[i][j] = d
+                if d is not None and d > self.near and t < self._next_check[i][j]:
+                    continue
+                dc = float(ob.true_distance(np.asarray(pos[:dim], dtype=float), t))
+                self._next_check[i][j] = t + self.check_period
+                if dc < self.min_center[i][j]:
+                    self.min_center[i][j] = dc
+                    self.min_center_t[i][j] = t
+        r2 = 2.0 * self.radius
+        gate = r2 + w.safety.pair_gate
+        for a, b in self.pairs:
+            pa, pb = self.vehicles[a]._pos, self.vehicles[b]._pos
+            if dim == 2:
+                dc = math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+            else:
+                dc = math.dist(pa, pb)
+            if dc < self.min_pair_center[(a, b)]:
+                self.min_pair_center[(a, b)] = dc
+                self.min_pair_center_t[(a, b)] = t
+            d3 = math.dist(pa, pb)
+            # Bullet's figure is this step's only while the centres are within the gate.
+            db = last.get((a, f"vehicle:{b}"), d3 - r2) if d3 < gate else d3 - r2
+            if db < self.min_pair_body[(a, b)]:
+                self.min_pair_body[(a, b)] = db
+        if t >= self._next_row - 1e-12:
+            self._next_row = t + self.period
+            self.rows.append(self._row(t))
+
+    def _row(self, t: float) -> list:
+        row: list = [round(t, 6)]
+        for v in self.vehicles:
+            row += [*v._pos, *v._lin, int(v.armed), v.mode]
+        last = self.world.safety.last
+        dim = self.dim
+        for ob, body in zip(self.obstacles, self.obstacle_bodies):
+            pos, _ = body.pose(t)
+            row += list(pos)
+            for i, v in enumerate(self.vehicles):
+                dc = float(ob.true_distance(np.asarray(v._pos[:dim], dtype=float), t))
+                row += [dc, last.get((i, ob.id), math.inf)]
+        return row
+
+    def header(self) -> list[str]:
+        cols = ["t"]
+        for i in range(len(self.vehicles)):
+            cols += [f"v{i}_{c}" for c in ("x", "y", "z", "vx", "vy", "vz", "armed", "mode")]
+        for ob in self.obstacles:
+            cols += [f"{ob.id}_x", f"{ob.id}_y", f"{ob.id}_z"]
+            for i in range(len(self.vehicles)):
+                cols += [f"{ob.id}_v{i}_center", f"{ob.id}_v{i}_body"]
+        return cols
+
+    # ------------------------------------------------------------------ output
+    def summary(self) -> dict:
+        """The run's ground-truth figures (JSON-ready; inf/nan as strings)."""
+        safety = self.world.safety
+        per_vehicle = []
+        for i in range(len(self.vehicles)):
+            per_ob = {
+                ob.id: {
+                    "min_center_distance": _finite_or_str(self.min_center[i][j]),
+                    "min_center_distance_t": _finite_or_str(self.min_center_t[i][j]),
+                    "min_body_distance": _finite_or_str(self.min_body[i][j]),
+                }
+                for j, ob in enumerate(self.obstacles)
+            }
+            dc = min(self.min_center[i], default=math.inf)
+            db = min(self.min_body[i], default=math.inf)
+            per_vehicle.append(
+                {
+                    "index": i,
+                    "min_center_distance": _finite_or_str(dc),
+                    "min_body_distance": _finite_or_str(db),
+                    "obstacles": per_ob,
+                }
+            )
+        pairs = [
+            {
+                "vehicles": [a, b],
+                "min_center_distance": _finite_or_str(self.min_pair_center[(a, b)]),
+                "min_center_distance_t": _finite_or_str(self.min_pair_center_t[(a, b)]),
+                "min_body_distance": _finite_or_str(self.min_pair_body[(a, b)]),
+            }
+            for a, b in self.pairs
+        ]
+        allc = [d for row in self.min_center for d in row]
+        allb = [d for row in self.min_body for d in row]
+        return {
+            "t": self.world.t,
+            "steps": self.steps,
+            "dimension": self.dim,
+            "vehicle_radius": self.radius,
+            "min_center_distance": _finite_or_str(min(allc, default=math.inf)),
+            "min_body_distance": _finite_or_str(min(allb, default=math.inf)),
+            "min_pair_center_distance": _finite_or_str(
+                min(self.min_pair_center.values(), default=math.inf)
+            ),
+            "min_pair_body_distance": _finite_or_str(
+                min(self.min_pair_body.values(), default=math.inf)
+            ),
+            "collisions": int(safety.collisions),
+            "collision_events": [
+                {"t": e.t, "vehicle": e.vehicle, "other": e.other, "distance": e.distance}
+                for e in safety.events
+            ],
+            "vehicles": per_vehicle,
+            "pairs": pairs,
+            "obstacles": [ob.id for ob in self.obstacles],
+            "rows": len(self.rows),
+            "period": self.period,
+        }
+
+    def write(self, directory: str | Path) -> tuple[Path, Path]:
+        """``truth.csv`` and ``truth.json`` into ``directory`` (created); returns both paths."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        csv_path, json_path = d / "truth.csv", d / "truth.json"
+        with open(csv_path, "w", newline="") as f:
+            wr = csv.writer(f)
+            wr.writerow(self.header())
+            for row in self.rows:
+                wr.writerow([f"{x:.6g}" if isinstance(x, float) else x for x in row])
+        tmp = json_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.summary(), indent=2) + "\n")
+        tmp.replace(json_path)
+        return csv_path, json_path
+
+
+def read_truth(directory: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """(truth.json, truth.csv as {column: array}) of a run directory; text columns stay str."""
+    d = Path(directory)
+    summary = json.loads((d / "truth.json").read_text())
+    with open(d / "truth.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    cols: dict[str, np.ndarray] = {}
+    for k, name in enumerate(header):
+        vals = [r[k] for r in body]
+        if name.endswith("_mode"):
+            cols[name] = np.array(vals, dtype=object)
+        else:
+            cols[name] = np.array([float(x) for x in vals])
+    return summary, cols
