@@ -154,6 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-points", action="store_true")
     g.add_argument("--no-poses", action="store_true")
     g.add_argument("--no-obstacles", action="store_true", help="publish no observations")
+    g = ap.add_argument_group("ground truth")
+    g.add_argument(
+        "--truth-dir",
+        default=None,
+        help="write truth.csv/truth.json (true positions, distances, collisions) here at exit",
+    )
+    g.add_argument("--truth-period", type=float, default=0.05, help="truth.csv row period [s]")
     ap.add_argument("--log-level", default="WARNING")
     return ap
 
@@ -299,6 +306,10 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     rt = build_runtime(args)
+    if args.truth_dir:
+        from sim.sitl.truth import TruthRecorder  # noqa: PLC0415
+
+        rt.truth = TruthRecorder(rt.world, args.truth_period)
 
     def _stop(signum, frame):
         rt.stopped = True
@@ -316,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rt.run(duration=args.duration, wall_timeout=args.wall_timeout, should_stop=should_stop)
     finally:
+        if rt.truth is not None:
+            rt.truth.write(args.truth_dir)
         print(EXIT, json.dumps(rt.stats()), flush=True)
         rt.close()
         rt.world.close()

@@ -74,6 +74,7 @@ class SitlRuntime:
         self._lock_last: dict[int, float] = {}
         self.stopped = False
         self.rounds = 0
+        self.truth = None  # a sim.sitl.truth.TruthRecorder, updated every physics step
 
     # ------------------------------------------------------------ network
     def poll(self, timeout: float) -> None:
@@ -95,11 +96,14 @@ class SitlRuntime:
     # ------------------------------------------------------------ physics
     def _step(self, n: int) -> None:
         world = self.world
+        truth = self.truth
         for _ in range(n):
             world.step(1)
             t = world.t
             for ep in self.endpoints:
                 ep.update(t)
+            if truth is not None:
+                truth.update(t)
 
     def _telemetry(self, tick: bool = False) -> None:
         t = self.world.t
