@@ -205,7 +205,7 @@ def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
         dD_dt = 0.0
     else:
         dT *= b
-        dD_dt = float(np.trace(dT @ V)) * scale  # −Σ a_i·(p − o_i)·ȯ_i
+        dD_dt = float(np.einsum("ij,ji->", dT, V)) * scale  # −Σ a_i·(p − o_i)·ȯ_i
     return min(D_h, D_O), grad, dD_dt, D_O, nearest
 
 
