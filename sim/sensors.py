@@ -202,6 +202,9 @@ class VehicleSensors:
         self._dirs = lidar_directions(lidar) if lidar else None
         self._k = 0
         self._buf = Observations()
+        n_obs = max(1, len(world.obstacles))
+        self.max_buffered = {"points": 64, "poses": 256 * n_obs, "lidar": 16}
+        self.dropped = {"points": 0, "poses": 0, "lidar": 0}
         # Stable point ids: point k of obstacle j is id base_j + k, in scenario order.
         self.id_base = []
         n = 0
@@ -217,6 +220,16 @@ class VehicleSensors:
     def take(self) -> Observations:
         out, self._buf = self._buf, Observations()
         return out
+
+    def _push(self, kind: str, item) -> None:
+        # Bounded: a world nobody reads (a benchmark, an in-process flight) must not
+        # grow without limit; the oldest observations go first and are counted.
+        lst = getattr(self._buf, kind)
+        lst.append(item)
+        cap = self.max_buffered[kind]
+        if len(lst) > cap:
+            del lst[0 : len(lst) - cap]
+            self.dropped[kind] += 1
 
     def update(self, t: float) -> None:
         self._k += 1
@@ -242,7 +255,8 @@ class VehicleSensors:
             pos, _ = ob.pose(t)
             yaw = ob.obstacle.motion.yaw(t) + cfg.pose_yaw_std * z[3]
             vel, omega = ob.velocity(t)
-            self._buf.poses.append(
+            self._push(
+                "poses",
                 PoseObservation(
                     t=t,
                     body_index=ob.index,
@@ -251,7 +265,7 @@ class VehicleSensors:
                     quat_xyzw=np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)]),
                     velocity=vel,
                     angular_velocity=omega,
-                )
+                ),
             )
 
     def _points(self, t: float, obstacles) -> None:
@@ -266,13 +280,13 @@ class VehicleSensors:
         if cfg.point_range is not None:
             keep &= np.linalg.norm(P - np.asarray(self.vehicle._pos), axis=1) <= cfg.point_range
         if keep.all():
-            self._buf.points.append(PointObservation(t=t, ids=ids, positions=P))
+            self._push("points", PointObservation(t=t, ids=ids, positions=P))
         else:
-            self._buf.points.append(PointObservation(t=t, ids=ids[keep], positions=P[keep]))
+            self._push("points", PointObservation(t=t, ids=ids[keep], positions=P[keep]))
 
     def _scan(self, t: float) -> None:
         hits, ids = lidar_scan(self.world.client, self.vehicle, self._dirs, self.lidar, self.rng)
-        self._buf.lidar.append(LidarScan(t, np.asarray(self.vehicle._pos, dtype=float), hits, ids))
+        self._push("lidar", LidarScan(t, np.asarray(self.vehicle._pos, dtype=float), hits, ids))
 
 
 def lidar_scan(

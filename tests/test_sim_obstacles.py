@@ -250,3 +250,16 @@ def test_lidar_hits_lie_on_the_obstacle_surface():
     assert np.any(scan.body_ids == w.plane)  # the low beams see the ground
     d = np.abs(ob.obstacle.true_distance(hits, scan.t))
     assert d.max() < 1e-3
+
+
+def test_unread_observations_are_bounded_keeping_the_newest():
+    sc = _scenario(
+        [{"id": "ball", "shape": "sphere", "radius": 0.2, "motion": {"offset": [2, 0, 1]}}]
+    )
+    w = World(sc, airborne=True, obstacle_sensing=ObstacleSensing(point_rate=20.0))
+    w.run(10.0)  # 200 point batches, nobody reading
+    s = w._sensors[0]
+    obs = w.obstacle_observations(0)
+    assert len(obs.points) == s.max_buffered["points"]
+    assert s.dropped["points"] == 200 - s.max_buffered["points"]
+    assert obs.points[-1].t == pytest.approx(w.t, abs=w.dt)
