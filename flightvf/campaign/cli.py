@@ -147,6 +147,16 @@ def cmd_replay(args) -> int:
     rec = execute_run(spec, args.index)
     print(json.dumps(rec, indent=1, default=str))
     results = pathlib.Path(args.campaign).parent / "results.csv"
+    meta = results.parent / "meta.json"
+    if results.exists() and meta.exists() and args.seed is None:
+        from flightvf.campaign.store import code_fingerprint
+
+        stored_code = json.loads(meta.read_text()).get("code")
+        if stored_code != code_fingerprint(spec.mode):
+            print(
+                f"note: the stored rows were computed by other code (source hash {stored_code}, "
+                f"now {code_fingerprint(spec.mode)}); differences are expected"
+            )
     if results.exists() and args.seed is None:
         df = load_results(results.parent)
         row = df[df["index"] == args.index]

@@ -177,6 +177,21 @@ def write_report(directory: str | pathlib.Path, spec=None, worst: int = 10) -> p
         "",
     ]
     ok = df[df["status"] == "ok"].sort_values(["margin", "index"])
+    if len(ok) and {"dimension", "agents", "curve_kind"} <= set(ok.columns):
+        lines += [
+            "## By family",
+            "",
+            "| dimension | agents | curve | runs | broke A3 | λ violations | collisions "
+            "| min margin [m] |",
+            "|---:|---:|---|---:|---:|---:|---:|---:|",
+        ]
+        for (dim, agents, kind), g in ok.groupby(["dimension", "agents", "curve_kind"]):
+            lines.append(
+                f"| {dim} | {agents} | {kind} | {len(g)} | {int(g['assumption_broken'].sum())} | "
+                f"{int(g['lambda_violation'].sum())} | {int(g['collision'].sum())} | "
+                f"{_fmt(float(g['margin'].min()))} |"
+            )
+        lines.append("")
     for label, part in (
         ("kept Assumption 3", ok[~ok["assumption_broken"].astype(bool)]),
         ("broke Assumption 3", ok[ok["assumption_broken"].astype(bool)]),
