@@ -140,6 +140,10 @@ class FieldParams:
         values.update(changes)
         return FieldParams(**values)  # type: ignore[arg-type]
 
+    def __reduce__(self):
+        # Rebuild through __init__ so that an unpickled copy is validated and read-only too.
+        return (FieldParams, tuple(getattr(self, k) for k in self.__dataclass_fields__))
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, FieldParams):
             return NotImplemented

@@ -81,3 +81,11 @@ def test_M_is_read_only_and_replace_revalidates():
     assert q.k_B == 40.0 and q == FieldParams(M=[[0, -1], [1, 0]], k_B=40.0)
     with pytest.raises(ParameterError):
         p.replace(h=-1)
+
+
+def test_pickle_round_trip_keeps_validation():
+    import pickle
+
+    p = FieldParams(M=[[0, -1, 0], [1, 0, 0], [0, 0, 0]], k_B=40.0)
+    q = pickle.loads(pickle.dumps(p))
+    assert q == p and not q.M.flags.writeable
