@@ -82,6 +82,7 @@ class Vehicle:
         self.ground_z = 0.0 if ground_z is None else ground_z
         self.has_ground = ground_z is not None
         self.motors = Motors(airframe, dt)
+        self.wind = (0.0, 0.0, 0.0)  # air velocity at the vehicle, set by the world
         self.control = InnerLoop(airframe, dt)
         self.mode = "disarmed"
         self.landed = True
@@ -353,13 +354,15 @@ class Vehicle:
         T, tx, ty, tz = motors.step(cmd[0], cmd[1], cmd[2], cmd[3], height)
         fx, fy, fz = T * r02, T * r12, T * r22
         if self.drag:
-            # Rotor drag (Foerster 2015): linear in the body velocity and in Σω.
+            # Rotor drag (Foerster 2015): linear in the body airspeed and in Σω.
             s = motors.rpm_sum_rad
             kxy = -self.airframe.drag_xy * s
             kz = -self.airframe.drag_z * s
-            ux = kxy * (r00 * vx + r10 * vy + r20 * vz)
-            uy = kxy * (r01 * vx + r11 * vy + r21 * vz)
-            uz = kz * (r02 * vx + r12 * vy + r22 * vz)
+            # relative to the air
+            ax, ay, az = vx - self.wind[0], vy - self.wind[1], vz - self.wind[2]
+            ux = kxy * (r00 * ax + r10 * ay + r20 * az)
+            uy = kxy * (r01 * ax + r11 * ay + r21 * az)
+            uz = kz * (r02 * ax + r12 * ay + r22 * az)
             fx += r00 * ux + r01 * uy + r02 * uz
             fy += r10 * ux + r11 * uy + r12 * uz
             fz += r20 * ux + r21 * uy + r22 * uz

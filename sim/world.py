@@ -23,6 +23,7 @@ from sim.obstacles import ObstacleSet
 from sim.safety import SafetyMonitor
 from sim.sensors import LidarConfig, Observations, ObstacleSensing, StateNoise, VehicleSensors
 from sim.state import rpy_to_quat
+from sim.wind import Wind, WindField
 
 __all__ = ["World", "resolve_scenario"]
 
@@ -57,6 +58,7 @@ class World:
         ground_effect: bool = False,
         ground: bool = True,
         safety_margin: float = 100.0,
+        wind: Wind | None = None,
     ) -> None:
         if n_vehicles < 1:
             raise ValueError(f"n_vehicles: must be >= 1, got {n_vehicles}")
@@ -98,8 +100,11 @@ class World:
             )
             self.plane = p.createMultiBody(0.0, shape, vis, physicsClientId=c)
         ss = np.random.SeedSequence(seed)
-        child = ss.spawn(n_vehicles + 1)
-        self.rng = np.random.default_rng(child[-1])
+        child = ss.spawn(n_vehicles + 2)
+        self.rng = np.random.default_rng(child[-2])
+        self.wind = (
+            None if wind is None else WindField(wind, self.dt, np.random.default_rng(child[-1]))
+        )
         self.vehicles: list[Vehicle] = []
         for i, pose in enumerate(self._initial_poses(n_vehicles, positions, spacing, airborne)):
             self.vehicles.append(self._spawn(i, pose, np.random.default_rng(child[i])))
@@ -191,7 +196,12 @@ class World:
         if pace is not None and self._wall0 is None:
             self._wall0, self._t_wall0 = time.perf_counter(), self.t
         stepSimulation = p.stepSimulation
+        wind = self.wind
         for _ in range(n):
+            if wind is not None:
+                w = wind.step()
+                for v in vehicles:
+                    v.wind = w
             for v in vehicles:
                 v._pre_step()
             self.n_steps += 1
@@ -224,6 +234,11 @@ class World:
         self._wall0 = None
 
     # ---------------------------------------------------------- observation
+    @property
+    def sensors(self) -> list[VehicleSensors]:
+        """Each vehicle's obstacle sensors (settings, ``dropped`` counts)."""
+        return list(self._sensors)
+
     def obstacle_observations(self, i: int) -> Observations:
         """Observations made by vehicle i's sensors since the previous call."""
         return self._sensors[i].take()
