@@ -299,7 +299,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1, help="sensor-noise seeds per tracked mode")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the rows as JSON here")
+    ap.add_argument(
+        "--from-json",
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="no runs: print the table of rows saved by earlier --json runs",
+    )
     args = ap.parse_args(argv)
+    if args.from_json:
+        rows = []
+        for path in args.from_json:
+            with open(path) as f:
+                rows.extend(json.load(f))
+        order = {
+            (s, m): i for i, (s, m) in enumerate((s, m) for s in args.scenarios for m in args.modes)
+        }
+        rows = [r for r in rows if (r["scenario"], r["mode"]) in order]
+        rows.sort(key=lambda r: order[(r["scenario"], r["mode"])])
+        print(markdown(summarise(rows)))
+        return 0
     rows = []
     for name in args.scenarios:
         for mode in args.modes:
