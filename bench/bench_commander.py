@@ -12,6 +12,11 @@ Also timed apart: ingesting one frame of 1 000 OBSTACLE_DISTANCE_3D messages
 observation frame, not per tick.
 
     .venv/bin/python bench/bench_commander.py [--ticks 2000] [--points 1000]
+    .venv/bin/python bench/bench_commander.py --flight 60   # + a real-time SITL flight
+
+``--flight S`` flies the paper's 3-D dynamic scenario for S seconds in the real
+simulator at real time (speed 1) with the commander process at --rate, and prints
+the ticks, the missed ticks and the achieved setpoint rate from its summary.
 """
 
 from __future__ import annotations
@@ -21,12 +26,25 @@ import time
 
 import numpy as np
 
-from bridge.connection import mavlink
+from bridge.connection import mavlink, split_obstacle_points
 from bridge.controller import FieldController
 from bridge.mission import loads_mission
 from bridge.obstacles import MavlinkObstacles
 from bridge.offboard import Setpoint, encode_setpoint
 from flightvf.frames import enu_to_ned
+
+
+class _FastSink:
+    """A Link stand-in for the fast path (registers the point handler only)."""
+
+    point_gate = None
+    drop_points = False
+
+    def on(self, mtype, h) -> None:
+        pass
+
+    def on_obstacle_point(self, h) -> None:
+        pass
 
 
 class _Sink:
@@ -58,6 +76,7 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--points", type=int, default=1000)
     ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--flight", type=float, default=None, help="also fly S s of SITL at 1x")
     args = ap.parse_args()
 
     mission = loads_mission(
@@ -65,7 +84,7 @@ def main() -> None:
     )
     ctl = FieldController(mission)
     sink = _Sink()
-    obs = MavlinkObstacles(3, [], tracker={"sigma": 0.01, "q": 1.0})
+    obs = MavlinkObstacles(3, [], tracker={"sigma": 0.01, "q": 1.0}, use="points")
     obs.attach(sink, np.zeros(3))
     from bridge.telemetry import Telemetry
 
@@ -94,12 +113,38 @@ def main() -> None:
         obs.flush()
         return time.perf_counter() - w0
 
+    fast_obs = MavlinkObstacles(3, [], tracker={"sigma": 0.01, "q": 1.0}, use="points")
+    fast_obs.attach(_FastSink(), np.zeros(3))
+
+    def fast_frame(t: float) -> float:
+        """The same frame through the commander's fast path: datagrams of 20 frames."""
+        pts = body + center0 + np.array([0.0, 0.0, 0.5 * np.sin(t / 4)])
+        ned = enu_to_ned(pts)
+        frames_ = [
+            bytes(
+                enc_o.obstacle_distance_3d_encode(
+                    int(t * 1e3), 0, mavlink.MAV_FRAME_LOCAL_NED, i, *ned[i], 0.0, 50.0
+                ).pack(enc_o)
+            )
+            for i in range(len(pts))
+        ]
+        grams = [b"".join(frames_[k : k + 20]) for k in range(0, len(frames_), 20)]
+        w0 = time.perf_counter()
+        for g in grams:
+            points, _rest = split_obstacle_points(g, gate=fast_obs._want_scan)
+            for p in points:
+                fast_obs._point_tuple(p, 0)
+        fast_obs.flush()
+        return time.perf_counter() - w0
+
+    fast = [fast_frame(k / 30.0) for k in range(100)]
+
     # Warm the tracks up (a few frames), then alternate ticks and frames at 30 Hz of data.
     t = 0.0
     for _ in range(5):
         frame(t)
         t += 1.0 / 30.0
-    ticks, frames = [], []
+    ticks, frames, cpu = [], [], []
     next_frame = t
     p = np.array([-1.0, 0.3, 1.0])
     for k in range(args.ticks):
@@ -113,6 +158,7 @@ def main() -> None:
         buf = enc_v.local_position_ned_encode(int(t * 1e3), *pn, 0.0, 0.0, 0.0).pack(enc_v)
 
         w0 = time.perf_counter()
+        c0 = time.thread_time()
         sink.dispatch(rx.parse_char(buf))
         st = tel.state
         pts, vel, _age = obs.estimate(t)
@@ -120,6 +166,7 @@ def main() -> None:
         v = out.velocity if out.velocity is not None else np.zeros(3)
         encode_setpoint(sink, 1, 1, int(t * 1e3), Setpoint(v, 0.0)).pack(sink.mav)
         ticks.append(time.perf_counter() - w0)
+        cpu.append(time.thread_time() - c0)
         assert len(pts) == args.points
         t += dt
 
@@ -142,11 +189,53 @@ def main() -> None:
 
     print(f"commander tick, {args.points} obstacle points, {args.ticks} ticks")
     fmt("tick: state in -> setpoint out (tracker)", ticks)
+    fmt("  same, CPU time of the thread", cpu)
     fmt("field only (exact points, no tracker)", exact)
-    fmt(f"ingest one frame of {args.points} OBSTACLE_DISTANCE_3D", frames)
+    fmt(f"ingest {args.points} OBSTACLE_DISTANCE_3D, pymavlink", frames)
+    fmt(f"ingest {args.points} OBSTACLE_DISTANCE_3D, fast path", fast)
     budget = 1.0 / args.rate
-    share = np.median(ticks) / budget + np.median(frames) * 30.0
+    share = np.median(ticks) / budget + np.median(fast) * 30.0
     print(f"CPU share of one core at {args.rate:g} Hz ticks + 30 Hz frames: {100 * share:.1f} %")
+    if args.flight:
+        flight(args.flight, args.rate)
+
+
+def flight(seconds: float, rate: float) -> None:
+    """A real-time SITL flight; missed ticks and achieved rate from the commander's summary."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root))
+    from tests.sitl_process import SitlProcess, free_udp_ports
+
+    port = free_udp_ports(1)[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        log_dir = Path(tmp) / "run"
+        mission = Path(tmp) / "mission.toml"
+        mission.write_text(
+            'scenario = "paper-3d-dynamic"\n'
+            f"duration = {seconds}\n"
+            '[obstacles]\nsource = "mavlink"\n[geofence]\nmin = [-4, -4, 0.15]\nmax = [4, 4, 3]\n'
+        )
+        with SitlProcess(
+            "paper-3d-dynamic", speed=1.0, connect=False, api_ports=[port],
+            wall_timeout=seconds + 120,
+        ) as _sitl:  # fmt: skip
+            cmd = [sys.executable, "-m", "bridge.cli", str(mission), "--connect",
+                   f"udpin:127.0.0.1:{port}", "--rate", str(rate), "--log-dir", str(log_dir),
+                   "--quiet"]  # fmt: skip
+            rc = subprocess.run(cmd, cwd=root, timeout=seconds + 120).returncode
+        s = json.loads((log_dir / "summary.json").read_text())
+    print(
+        f"SITL flight at 1x, {seconds:g} s at {rate:g} Hz: exit {rc}, {s['outcome']}; "
+        f"ticks {s['ticks']}, missed {s['missed_ticks']}, achieved {s['achieved_rate_hz']:.2f} Hz, "
+        f"holds {s['holds']}, tick compute median {s['compute_ms_median']:.3f} ms "
+        f"p99 {s['compute_ms_p99']:.3f} ms, min B {s['min_B']:.4f}, laps {s['laps']:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -462,28 +462,34 @@ class Commander:
         s.ground_z = float(tel.state.pos[2])
         s.yaw = tel.yaw if tel.yaw is not None else 0.0
         alt = self.m.takeoff_altitude
-        if tel.armed and tel.state.pos[2] - s.ground_z > 0.5 * alt and not tel.landed:
-            self.say(f"{s.name}: already airborne and armed")
+        flying = tel.armed and not tel.landed and (tel.relative_alt or 0.0) > 0.3
+        if flying:
+            # Taken over in the air (e.g. after a restart of the commander): no arm, no takeoff.
+            s.ground_z -= float(tel.relative_alt)
+            s.airborne = True
+            self.say(f"{s.name}: already armed and flying at {tel.relative_alt:.2f} m")
         if s.ident.flavour == PX4:
             s.streaming = True
             t0 = tel.clock.now()
             self.say(f"{s.name}: streaming setpoints (offboard proof of life) for > 1 s")
             a.wait_until("setpoint stream", lambda: tel.clock.now() - t0 > 1.2, 5.0)
-            self.say(f"{s.name}: arming")
-            a.arm()
-            s.airborne = True
-            self.say(f"{s.name}: taking off to {alt:.2f} m")
-            a.takeoff(alt, s.ground_z)
+            if not flying:
+                self.say(f"{s.name}: arming")
+                a.arm()
+                s.airborne = True
+                self.say(f"{s.name}: taking off to {alt:.2f} m")
+                a.takeoff(alt, s.ground_z)
             self.say(f"{s.name}: switching to OFFBOARD")
             a.set_mode_px4(PX4_MAIN_OFFBOARD)
         else:
             self.say(f"{s.name}: switching to GUIDED")
             a.set_mode_ardupilot(COPTER_GUIDED)
-            self.say(f"{s.name}: arming")
-            a.arm()
-            s.airborne = True
-            self.say(f"{s.name}: taking off to {alt:.2f} m")
-            a.takeoff(alt, s.ground_z)
+            if not flying:
+                self.say(f"{s.name}: arming")
+                a.arm()
+                s.airborne = True
+                self.say(f"{s.name}: taking off to {alt:.2f} m")
+                a.takeoff(alt, s.ground_z)
             s.streaming = True
         if tel.yaw is not None:
             s.yaw = tel.yaw
