@@ -208,12 +208,22 @@ def make_source(scenario: Scenario, mode: str, seed: int, duration: float):
 
 
 def run_one(
-    name: str, mode: str, duration: float | None = None, dt: float = 0.005, seed: int = 0
+    name: str,
+    mode: str,
+    duration: float | None = None,
+    dt: float = 0.005,
+    seed: int = 0,
+    sensor: dict | None = None,
 ) -> dict:
-    """Fly one scenario with one obstacle source; return its figures."""
+    """Fly one scenario with one obstacle source; return its figures. ``sensor``
+    (rate, sigma, latency, ...) makes a custom ``TrackedSource`` of kind ``mode``
+    ("points" or "pose") instead of a named mode."""
     sc = builtin(name)
     duration = sc.duration if duration is None else float(duration)
-    source = make_source(sc, mode, seed, duration)
+    if sensor is not None:
+        source = TrackedSource(sc, mode, seed=seed, duration=duration, **sensor)
+    else:
+        source = make_source(sc, mode, seed, duration)
     wall0 = time.perf_counter()
     res = run_kinematic(sc, "safe", dt=dt, duration=duration, obstacle_source=source)
     # B and ∂D^h/∂t on the true samples along the flown trajectory
@@ -244,7 +254,45 @@ def run_one(
         row["vel_rms_err"] = float(np.sqrt(np.mean(source.vel_sq_err)))
         row["q"] = source.q
         row["tracker_stats"] = {k: v for k, v in source.tracker.stats.items() if v}
+        row["sensor"] = {"rate": source.rate, "sigma": source.sigma, "latency": source.latency}
     return row
+
+
+SWEEP = {"rate": (100.0, 20.0), "sigma": (0.005, 0.02, 0.05), "latency": (0.0, 0.05, 0.1)}
+
+
+def sweep(name: str = "crossing-fast", duration: float = 10.0, dt: float = 0.005) -> list[dict]:
+    """Sensor rate × noise × latency for point tracks on one scenario."""
+    rows = []
+    for rate in SWEEP["rate"]:
+        for sigma in SWEEP["sigma"]:
+            for latency in SWEEP["latency"]:
+                sensor = {"rate": rate, "sigma": sigma, "latency": latency}
+                row = run_one(name, "points", duration, dt, 0, sensor)
+                rows.append(row)
+                print(
+                    f"{name} {sensor} d_min={row['min_true_distance']:.4f} "
+                    f"B_true={row['min_B_true']:.4f}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    return rows
+
+
+def sweep_markdown(rows: Sequence[dict]) -> str:
+    out = [
+        "| rate (Hz) | σ (m) | latency (s) | min true dist (m) | min B true (m²) | t < λ (s) | "
+        "point vel RMSE (m/s) |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        s = r["sensor"]
+        out.append(
+            f"| {s['rate']:.0f} | {s['sigma']:.3f} | {s['latency']:.2f} | "
+            f"{r['min_true_distance']:.4f} | {r['min_B_true']:.4f} | "
+            f"{r['time_below_lambda']:.3f} | {r['vel_rms_err']:.3f} |"
+        )
+    return "\n".join(out)
 
 
 def summarise(rows: Sequence[dict]) -> list[dict]:
@@ -306,7 +354,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="FILE",
         help="no runs: print the table of rows saved by earlier --json runs",
     )
+    ap.add_argument(
+        "--sweep",
+        action="store_true",
+        help="sensor rate x noise x latency sweep on the first scenario (10 s)",
+    )
     args = ap.parse_args(argv)
+    if args.sweep:
+        rows = sweep(args.scenarios[0], 10.0 if args.duration is None else args.duration, args.dt)
+        print(sweep_markdown(rows))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(rows, f, indent=1, default=str)
+        return 0
     if args.from_json:
         rows = []
         for path in args.from_json:
