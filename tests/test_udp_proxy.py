@@ -97,3 +97,20 @@ def test_rejects_bad_settings():
         UdpProxy(_free_port(), _free_port(), loss=1.5)
     with pytest.raises(ValueError, match="loopback"):
         UdpProxy(_free_port(), _free_port(), host="10.0.0.1")
+
+
+def test_transform_rewrites_or_drops_one_direction():
+    def transform(direction, data):
+        if direction != "down":
+            return data
+        return None if data.startswith(b"drop") else data.upper()
+
+    listen, forward, vehicle, client = _pair()
+    with UdpProxy(listen, forward, transform=transform) as proxy:
+        for msg in (b"keep", b"drop me", b"also"):
+            vehicle.sendto(msg, ("127.0.0.1", listen))
+        got = [d for d, _ in _drain(client, 0.3)]
+        assert got == [b"KEEP", b"ALSO"]
+        assert proxy.stats.dropped_transform == 1
+    vehicle.close()
+    client.close()

@@ -25,6 +25,7 @@ class ProxyStats:
     forwarded: int = 0
     dropped_loss: int = 0
     dropped_outage: int = 0
+    dropped_transform: int = 0
     by_direction: dict[str, int] = field(default_factory=lambda: {"up": 0, "down": 0})
 
 
@@ -47,6 +48,7 @@ class UdpProxy:
         jitter: float = 0.0,
         seed: int = 0,
         host: str = LOOPBACK,
+        transform=None,
     ) -> None:
         if not 0.0 <= loss < 1.0:
             raise ValueError(f"loss must be in [0, 1), got {loss}")
@@ -56,6 +58,9 @@ class UdpProxy:
             raise ValueError(f"the proxy is for loopback only, got host {host}")
         self.loss = loss
         self.jitter = jitter
+        # transform(direction, data) -> bytes | None: rewrite a datagram (or drop it: None)
+        # before loss and jitter, e.g. to corrupt or thin out one kind of message.
+        self.transform = transform
         self.stats = ProxyStats()
         self._rng = random.Random(seed)
         self._forward = (host, forward_port)
@@ -95,6 +100,11 @@ class UdpProxy:
         if now < self._outage_until:
             self.stats.dropped_outage += 1
             return
+        if self.transform is not None:
+            data = self.transform(direction, data)
+            if data is None:
+                self.stats.dropped_transform += 1
+                return
         if self.loss and self._rng.random() < self.loss:
             self.stats.dropped_loss += 1
             return
