@@ -274,3 +274,44 @@ def test_resume_refuses_results_of_other_code(tmp_path, serial_rows):
     store = ResultStore(out, TINY, allow_code_change=True)
     assert store.done == {0}
     assert json.loads((out / "meta.json").read_text())["code_history"] == ["0" * 16]
+
+
+def test_sensor_model_noise_and_stale_points():
+    from flightvf.campaign.sensor import NoisySensor
+
+    scenario = sample_run(TINY, 0)
+    from flightvf.campaign.execute import build_scenario
+
+    sc = build_scenario(scenario)
+    n = sc.dimension
+    exact = NoisySensor(
+        sc.obstacles,
+        n,
+        np.random.default_rng(0),
+        {"noise": 0.0, "velocity_noise": 0.0, "dropout": 0.0, "rate": 50.0},
+    )
+    truth, vtruth = sc.sample_obstacles(0.2)
+    pts, vel = exact(0.2)
+    assert np.allclose(pts, truth, atol=1e-12) and np.allclose(vel, vtruth, atol=1e-12)
+    # Everything missed after the first tick: points are extrapolated from t = 0.
+    blind = NoisySensor(
+        sc.obstacles,
+        n,
+        np.random.default_rng(0),
+        {"noise": 0.0, "velocity_noise": 0.0, "dropout": 1.0, "rate": 50.0},
+    )
+    p0, v0 = sc.sample_obstacles(0.0)
+    for k in range(25):
+        blind(k / 50.0)
+    pts, vel = blind(0.5)
+    assert np.allclose(pts, p0 + 0.5 * v0) and np.allclose(vel, v0)
+    assert blind.dropped == len(p0) * 25
+    # Noise has the requested size.
+    noisy = NoisySensor(
+        sc.obstacles,
+        n,
+        np.random.default_rng(1),
+        {"noise": 0.01, "velocity_noise": 0.0, "dropout": 0.0, "rate": 50.0},
+    )
+    err = np.concatenate([noisy(k / 50.0)[0] - sc.sample_obstacles(k / 50.0)[0] for k in range(40)])
+    assert 0.008 < err.std() < 0.012
