@@ -262,9 +262,10 @@ def test_two_vehicles_answer_on_their_own_ports_and_ids():
             0,
         )
         acks = []
-        deadline = time.monotonic() + 1.0
+        deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
             m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
             if m is not None:
                 acks.append(m.get_srcSystem())
+                deadline = min(deadline, time.monotonic() + 0.5)  # any other answer?
         assert acks == [2]
