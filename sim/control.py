@@ -285,6 +285,18 @@ class InnerLoop:
         r1 = mr[1] * tx + mp[1] * ty
         r2 = mr[2] * tx + mp[2] * ty
         r3 = mr[3] * tx + mp[3] * ty
+        base = T * 0.25
+        y0, y1, y2, y3 = my[0] * tz, my[1] * tz, my[2] * tz, my[3] * tz
+        f0, f1, f2, f3 = base + r0 + y0, base + r1 + y1, base + r2 + y2, base + r3 + y3
+        kf = self.kf
+        if min(f0, f1, f2, f3) >= fmin and max(f0, f1, f2, f3) <= fmax:
+            # within the rotors' range: the exact inverse
+            return (
+                math.sqrt(f0 / kf) if f0 > 0.0 else 0.0,
+                math.sqrt(f1 / kf) if f1 > 0.0 else 0.0,
+                math.sqrt(f2 / kf) if f2 > 0.0 else 0.0,
+                math.sqrt(f3 / kf) if f3 > 0.0 else 0.0,
+            )
         lo = min(r0, r1, r2, r3)
         hi = max(r0, r1, r2, r3)
         span = fmax - fmin
@@ -293,13 +305,11 @@ class InnerLoop:
             r0, r1, r2, r3 = r0 * s, r1 * s, r2 * s, r3 * s
             lo *= s
             hi *= s
-        base = T * 0.25
         if base < fmin - lo:
             base = fmin - lo
         elif base > fmax - hi:
             base = fmax - hi
         f0, f1, f2, f3 = base + r0, base + r1, base + r2, base + r3
-        y0, y1, y2, y3 = my[0] * tz, my[1] * tz, my[2] * tz, my[3] * tz
         k = 1.0
         for f, y in ((f0, y0), (f1, y1), (f2, y2), (f3, y3)):
             if y > 0.0 and f + y > fmax:
@@ -308,7 +318,6 @@ class InnerLoop:
                 k = min(k, (fmin - f) / y)
         if k < 0.0:
             k = 0.0
-        kf = self.kf
         return (
             math.sqrt(max(f0 + k * y0, 0.0) / kf),
             math.sqrt(max(f1 + k * y1, 0.0) / kf),
