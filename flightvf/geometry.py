@@ -229,6 +229,17 @@ class Box:
             on |= np.isclose(np.abs(grid[:, j]), h)
         return grid[on]
 
+    def _distance_one(self, *q: float) -> float:
+        out = inside = 0.0
+        first = True
+        for x, h in zip(q, self.size):
+            d = abs(x) - 0.5 * h
+            if d > 0.0:
+                out += d * d
+            inside = d if first else max(inside, d)
+            first = False
+        return math.sqrt(out) + min(inside, 0.0)
+
     def distance(self, points_body: np.ndarray) -> np.ndarray:
         """Signed distance to the box (exact; < 0 inside)."""
         p, single = _as_points(points_body, self.n)
@@ -267,6 +278,9 @@ class Sphere:
         rho = np.sqrt(1.0 - z * z)
         a = math.pi * (3.0 - math.sqrt(5.0)) * i
         return self.radius * np.stack([rho * np.cos(a), rho * np.sin(a), z], axis=1)
+
+    def _distance_one(self, *q: float) -> float:
+        return math.sqrt(sum(x * x for x in q)) - self.radius
 
     def distance(self, points_body: np.ndarray) -> np.ndarray:
         p, single = _as_points(points_body, self.dim)
@@ -519,6 +533,17 @@ class Obstacle:
 
     def true_distance(self, p: np.ndarray, t: float) -> float | np.ndarray:
         """Signed distance from p (n,) or (P, n) to the true shape at time t (< 0 inside)."""
+        p = np.asarray(p, dtype=float)
+        one = getattr(self.shape, "_distance_one", None)
+        if p.ndim == 1 and one is not None and p.shape[0] == self.n:
+            # One point per integration step: plain floats beat numpy's call overhead.
+            m = self.motion
+            q = (p - m.center(t)).tolist()
+            yaw = m.yaw0 + m.yaw_rate * t
+            if yaw != 0.0:
+                c, s = math.cos(yaw), math.sin(yaw)
+                q[0], q[1] = c * q[0] + s * q[1], -s * q[0] + c * q[1]
+            return one(*q)
         return self.shape.distance(self.to_body(p, t))
 
 

@@ -185,3 +185,22 @@ def test_static_obstacle_samples_are_cached_and_read_only():
     assert p0 is p1 and not np.any(v0) and not p0.flags.writeable
     moving = Obstacle("m", Box((0.3, 0.3)), Motion(velocity=(0.1, 0.0)))
     assert not moving.is_static
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.tuples(coord, coord, coord), st.floats(0.0, 30.0))
+def test_single_point_true_distance_equals_vectorised(p, t):
+    motion = Motion(
+        offset=(1.0, 0.0, 1.0), amplitude=(0.3, 0.0, 0.5), omega=(1.0, 0, 0.25), yaw_rate=0.7
+    )
+    for shape in (Box((0.4, 0.3, 0.2)), Sphere(0.3), Cylinder(0.2, 0.5)):
+        ob = Obstacle("o", shape, motion, spacing=0.1)
+        q = np.array(p)
+        assert ob.true_distance(q, t) == pytest.approx(ob.true_distance(q[None], t)[0], abs=1e-12)
+    flat = Obstacle(
+        "sq", Box((0.8, 0.8)), Motion(amplitude=(1.0, 1.0), omega=(-0.2, -0.2), yaw_rate=1.0)
+    )
+    poly = Obstacle("L", Polygon(L_SHAPE), Motion(offset=(0.5, 0.5), yaw0=1.0))
+    for ob in (flat, poly):
+        q = np.array(p[:2])
+        assert ob.true_distance(q, t) == pytest.approx(ob.true_distance(q[None], t)[0], abs=1e-12)
