@@ -159,3 +159,35 @@ def test_missing_and_malformed():
         builtin("no-such-scenario")
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario("/nonexistent/x.toml")
+
+
+def test_lambda_alias_vehicles_and_2d_shapes():
+    text = (
+        GOOD.replace("k_B = 40.0", "k_B = 40.0\nlambda = 0.2")
+        + '\n[[vehicles]]\nairframe = "cf2x"\n'
+    )
+    sc = loads_scenario(text)
+    assert sc.params.lam == 0.2 and sc.vehicles == [{"airframe": "cf2x"}]
+    e = _err(GOOD.replace("k_B = 40.0", "lam = 0.1\nlambda = 0.2"))
+    assert e.path == "params.lambda" and "not both" in e.rule
+    flat = """
+name = "flat"
+dimension = 2
+duration = 1.0
+start = [0.0, 0.0]
+[curve]
+kind = "spline"
+waypoints = [[1, 0], [0, 1], [-1, 0], [0, -1]]
+[[obstacles]]
+shape = "cylinder"
+radius = 0.2
+[[obstacles]]
+shape = "wall"
+point = [0.0, -2.0]
+normal = [0.0, 1.0]
+"""
+    sc = loads_scenario(flat)
+    assert [o.id for o in sc.obstacles] == ["obstacle0", "obstacle1"]
+    assert sc.true_distance(np.array([0.0, 0.5]), 0.0) == pytest.approx(0.3)
+    assert sc.true_distance(np.array([0.0, -1.5]), 0.0) == pytest.approx(0.5)
+    assert sc.params.skew(2).shape == (2, 2)  # default M for even n
