@@ -137,6 +137,11 @@ class Motion:
             return np.array([[c, -s], [s, c]])
         return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
+    def quat_xyzw(self, t: float) -> np.ndarray:
+        """Orientation as a unit quaternion (x, y, z, w): yaw(t) about world z."""
+        half = 0.5 * self.yaw(t)
+        return np.array([0.0, 0.0, math.sin(half), math.cos(half)])
+
     def angular_velocity(self, t: float) -> np.ndarray:
         """ω in the world frame (3-D vector; in 2-D the scalar rate as a 1-vector)."""
         if self.n == 2:

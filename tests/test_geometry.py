@@ -124,6 +124,9 @@ def test_motion_center_and_rotation():
     assert np.allclose(m.center(t), [math.cos(-t / 5), math.sin(-t / 5)])
     R = m.rotation(t)
     assert np.allclose(R @ R.T, np.eye(2)) and math.isclose(np.linalg.det(R), 1.0)
+    x, y, z, w = m.quat_xyzw(t)
+    assert math.isclose(x * x + y * y + z * z + w * w, 1.0)
+    assert math.isclose(2.0 * math.atan2(z, w), t)  # yaw = t, small enough not to wrap
     with pytest.raises(ValueError, match="different lengths"):
         Motion(offset=(1.0, 0.0), omega=(1.0, 0.0, 0.0))
 
