@@ -327,5 +327,29 @@ class SitlProcess:
             0, self.sysid(i), 1, frame, type_mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, yaw_rate
         )
 
+    def enter_offboard(
+        self,
+        i: int = 0,
+        vn: float = 0.0,
+        ve: float = 0.0,
+        vd: float = 0.0,
+        seconds: float = 0.4,
+        attempts: int = 6,
+        rate: float = 25.0,
+    ):
+        """Stream a velocity setpoint, then DO_SET_MODE OFFBOARD; retry while PX4 says
+        TEMPORARILY_REJECTED (a loaded machine can stall the stream). Returns the last ACK."""
+        ack = None
+        for _ in range(attempts):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                self.send_velocity(i, vn, ve, vd)
+                time.sleep(1.0 / rate)
+            self.send_velocity(i, vn, ve, vd)
+            ack = self.command_long(i, 176, 1, 6)  # DO_SET_MODE, custom, OFFBOARD
+            if ack is not None and ack.result != 1:  # 1: MAV_RESULT_TEMPORARILY_REJECTED
+                return ack
+        return ack
+
     def log_text(self) -> str:
         return self.log_path.read_text() if self.log_path and self.log_path.exists() else ""

@@ -121,7 +121,9 @@ def test_heartbeat_status_params_and_services():
 
 
 def test_arm_takeoff_offboard_land_disarm():
-    with SitlProcess(speed=5.0, args=["--param", "MIS_TAKEOFF_ALT=1.5"]) as sitl:
+    # COM_OF_LOSS_T=2: a loaded machine may pause our stream (the loss test is below).
+    args = ["--param", "MIS_TAKEOFF_ALT=1.5", "--param", "COM_OF_LOSS_T=2"]
+    with SitlProcess(speed=5.0, args=args) as sitl:
         takeoff(sitl)
         # Offboard is denied without a setpoint stream.
         ack = sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD)
@@ -133,10 +135,8 @@ def test_arm_takeoff_offboard_land_disarm():
         ack = sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD)
         assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
         # Stream > 1 s (simulated), then offboard is accepted.
-        stream(sitl, 0, 0.5, vn=1.0)
         start = sitl.latest(0, "LOCAL_POSITION_NED")
-        sitl.send_velocity(0, 1.0, 0, 0)
-        assert sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD).result == OK
+        assert sitl.enter_offboard(0, vn=1.0).result == OK
         hb = wait_heartbeat(sitl, 0, lambda h: _mode(h) == (px4.MAIN_OFFBOARD, 0))
         assert hb.base_mode & ARMED_FLAG and hb.system_status == mavlink.MAV_STATE_ACTIVE
         stream(sitl, 0, 1.0, vn=1.0, type_mask=MASK_VELOCITY_YAW, yaw=0.0)
@@ -172,8 +172,7 @@ def test_offboard_loss_failsafe_holds_then_lands():
     args = ["--param", "MIS_TAKEOFF_ALT=1.5", "--param", "COM_FAIL_ACT_T=2"]
     with SitlProcess(speed=5.0, args=args) as sitl:
         takeoff(sitl)
-        stream(sitl, 0, 0.4, ve=0.5)
-        assert sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD).result == OK
+        assert sitl.enter_offboard(0, ve=0.5).result == OK
         stream(sitl, 0, 0.4, ve=0.5)
         # Stop streaming: after COM_OF_LOSS_T (1 s) hold, announced; after 2 s more, land.
         txt = sitl.recv(0, "STATUSTEXT", condition=lambda m: "no offboard" in m.text)

@@ -80,8 +80,7 @@ def test_signing_rejects_unsigned_and_replayed_accepts_signed():
         sitl.mav(0).setup_signing(key, sign_outgoing=True, link_id=2)
         ack = sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD)
         assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # unsigned ones never counted
-        _stream(sitl, 0.5, vd=-0.6)
-        assert sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD).result == OK
+        assert sitl.enter_offboard(0, vd=-0.6).result == OK
         assert sitl.command_long(0, ARM, 1).result == OK
         _stream(sitl, 1.0, vd=-0.6)  # climb in offboard
         lp = sitl.latest(0, "LOCAL_POSITION_NED")
@@ -220,8 +219,7 @@ def test_fuzz_thousands_of_frames_vehicle_keeps_flying_and_answering():
             sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.35)
             is not None
         )
-        _stream(sitl, 0.6)  # hover in offboard, fuzz in between
-        assert sitl.command_long(0, SET_MODE, CUSTOM, px4.MAIN_OFFBOARD).result == OK
+        assert sitl.enter_offboard(0).result == OK  # hover in offboard, fuzz in between
         port = tuple(sitl.ready["vehicles"][0]["api_local"])
         mav, sink = _encoder()
         templates = []
