@@ -137,11 +137,66 @@ def test_replay_and_wrong_key_are_counted():
         assert c["SIG_REPLAY"] >= 1 and c["SIG_BAD"] >= 1 and c["SIG_OK"] >= 1
 
 
+def _harmless_valid(rng: random.Random, mav, sink) -> bytes:
+    """A valid message for the vehicle with random fields, that must not change the flight."""
+
+    def f():
+        return rng.choice([math.nan, math.inf, -1e30, rng.uniform(-1e6, 1e6), 0.0, 1.0])
+
+    k = rng.randrange(7)
+    if k == 0:
+        name = rng.choice([b"MIS_TAKEOFF_ALT", b"NOPE", rng.randbytes(16), b""])
+        m = mavlink.MAVLink_param_request_read_message(1, 1, name, rng.randrange(-5, 100))
+    elif k == 1:
+        name = rng.choice([b"NOT_A_PARAM", rng.randbytes(8).replace(b"\x00", b"A")])
+        m = mavlink.MAVLink_param_set_message(1, 1, name, f(), rng.randrange(0, 12))
+    elif k == 2:
+        m = mavlink.MAVLink_mission_count_message(1, 1, rng.randrange(65536), rng.randrange(256))
+    elif k == 3:
+        m = mavlink.MAVLink_mission_request_int_message(1, 1, rng.randrange(65536), 0)
+    elif k == 4:
+        m = mavlink.MAVLink_timesync_message(
+            rng.randrange(-(2**62), 2**62), rng.randrange(-(2**62), 2**62)
+        )
+    elif k == 5:
+        cmd = rng.choice(
+            [
+                mavlink.MAV_CMD_REQUEST_MESSAGE,
+                mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+                rng.randrange(40000, 65535),
+            ]
+        )
+        m = mavlink.MAVLink_command_long_message(
+            1, 1, cmd, rng.randrange(256), *(f() for _ in range(7))
+        )
+    else:
+        m = mavlink.MAVLink_command_int_message(
+            1,
+            1,
+            rng.randrange(256),
+            rng.randrange(40000, 65535),
+            0,
+            0,
+            f(),
+            f(),
+            f(),
+            f(),
+            rng.randrange(-(2**31), 2**31),
+            rng.randrange(-(2**31), 2**31),
+            f(),
+        )
+    mav.send(m)
+    return sink.data
+
+
 def _fuzz_frames(rng: random.Random, templates: list[bytes], mav, sink) -> list[bytes]:
     """A batch of hostile datagrams: noise, mutations, truncations, bad setpoints, wrong ids."""
     out = []
     for _ in range(40):
-        kind = rng.randrange(8)
+        kind = rng.randrange(9)
+        if kind == 8:
+            out.append(_harmless_valid(rng, mav, sink))
+            continue
         if kind == 0:
             out.append(rng.randbytes(rng.randrange(0, 300)))
         elif kind == 1:
@@ -256,6 +311,7 @@ def test_fuzz_thousands_of_frames_vehicle_keeps_flying_and_answering():
             0, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
         )
         assert ack is not None and ack.result == OK
+    assert sitl.exit_stats["handler_errors"] == 0
     stats = sitl.exit_stats["vehicles"][0]
     link = stats["links"]["api0"]
     assert link["bad_data"] + link["truncated"] > 500

@@ -74,6 +74,7 @@ class SitlRuntime:
         self._lock_last: dict[int, float] = {}
         self.stopped = False
         self.rounds = 0
+        self.handler_errors = 0
         self.truth = None  # a sim.sitl.truth.TruthRecorder, updated every physics step
 
     # ------------------------------------------------------------ network
@@ -87,8 +88,13 @@ class SitlRuntime:
         t = self.world.t
         for link, ep in self._link_owner.values():
             for rx in link.receive():
-                tick = ep.handle(rx, t)
-                ep.flush_pending()
+                try:
+                    tick = ep.handle(rx, t)
+                    ep.flush_pending()
+                except Exception:  # one bad message must never take the vehicle down
+                    self.handler_errors += 1
+                    log.exception("vehicle %d: error handling %s", ep.index, rx.msg.get_type())
+                    continue
                 if tick:
                     self._lock_pending.add(ep.index)
                     self._lock_last[ep.index] = time.perf_counter()
@@ -183,7 +189,12 @@ class SitlRuntime:
             self.round()
 
     def stats(self) -> dict:
-        out = {"t": round(self.world.t, 4), "rounds": self.rounds, "vehicles": []}
+        out = {
+            "t": round(self.world.t, 4),
+            "rounds": self.rounds,
+            "handler_errors": self.handler_errors,
+            "vehicles": [],
+        }
         for ep in self.endpoints:
             d = ep.describe()
             d["links"] = {

@@ -15,7 +15,8 @@ recorder keeps what the world *did*, straight from the simulator:
 
 :meth:`TruthRecorder.write` puts ``truth.csv`` and ``truth.json`` (the minima, when
 they happened, collisions, the world's safety summary) into a directory. Wired into
-the simulator CLI as ``--truth-dir DIR`` (written at exit, also on SIGTERM).
+the simulator CLI as ``--truth-dir DIR`` (written at exit, also on SIGTERM);
+``bridge.demo.read_truth`` reads the files back.
 """
 
 from __future__ import annotations
@@ -203,20 +204,3 @@ class TruthRecorder:
         tmp.write_text(json.dumps(self.summary(), indent=2) + "\n")
         tmp.replace(json_path)
         return csv_path, json_path
-
-
-def read_truth(directory: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """(truth.json, truth.csv as {column: array}) of a run directory; text columns stay str."""
-    d = Path(directory)
-    summary = json.loads((d / "truth.json").read_text())
-    with open(d / "truth.csv", newline="") as f:
-        rows = list(csv.reader(f))
-    header, body = rows[0], rows[1:]
-    cols: dict[str, np.ndarray] = {}
-    for k, name in enumerate(header):
-        vals = [r[k] for r in body]
-        if name.endswith("_mode"):
-            cols[name] = np.array(vals, dtype=object)
-        else:
-            cols[name] = np.array([float(x) for x in vals])
-    return summary, cols
