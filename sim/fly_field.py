@@ -24,7 +24,7 @@ import numpy as np
 from flightvf.safe_field import METHODS
 from sim.world import World, resolve_scenario
 
-__all__ = ["FlightResult", "fly_field", "main"]
+__all__ = ["FlightResult", "fly_field", "overview_camera", "main"]
 
 _KZ = 1.5  # 1/s, altitude hold gain for 2-D scenarios
 
@@ -82,7 +82,7 @@ def fly_field(
     if recorder_fps:
         from sim.render import Recorder  # noqa: PLC0415
 
-        rec = Recorder(w, fps=recorder_fps, camera=camera)
+        rec = Recorder(w, fps=recorder_fps, camera=camera or overview_camera(sc))
     s_prev = None
     F_prev = None
     rate_eff = 1.0 / (k_steps * w.dt)
@@ -134,6 +134,27 @@ def fly_field(
     )
     res.metrics = _metrics(res, w, n)
     return res, w, rec
+
+
+def overview_camera(sc, width: int = 480, height: int = 360):
+    """A camera looking down at the whole curve (over the scenario's duration)."""
+    from sim.render import Camera  # noqa: PLC0415
+
+    s = np.linspace(0.0, 2.0 * math.pi, 64)
+    ts = np.linspace(0.0, float(sc.duration), 9)  # a moving curve: where it goes over the run
+    C = np.concatenate([np.asarray(sc.curve.value(s, t), dtype=float) for t in ts])
+    lo, hi = C.min(axis=0), C.max(axis=0)
+    mid = 0.5 * (lo + hi)
+    z = float(sc.altitude) if sc.dimension == 2 else float(mid[2])
+    extent = float(np.max(hi[:2] - lo[:2]))
+    return Camera(
+        target=(float(mid[0]), float(mid[1]), 0.5 * z),
+        distance=max(2.0, 1.2 * extent),
+        yaw=0.0,
+        pitch=-85.0 if sc.dimension == 2 else -50.0,
+        width=width,
+        height=height,
+    )
 
 
 def _start(sc) -> tuple[float, float, float]:

@@ -40,10 +40,21 @@ class Camera:
         self.width, self.height = int(width), int(height)
 
 
-def render_frame(world, camera: Camera | None = None) -> np.ndarray:
-    """One RGB frame (H, W, 3) uint8 of the world, rendered with the TinyRenderer."""
+_TRAIL_COLORS = np.array(
+    [[220, 30, 30], [30, 120, 220], [30, 160, 60], [200, 120, 0], [150, 40, 180]], dtype=np.uint8
+)
+
+
+def render_frame(world, camera: Camera | None = None, trails=None) -> np.ndarray:
+    """One RGB frame (H, W, 3) uint8 of the world, rendered with the TinyRenderer.
+
+    ``trails``: optional list (one per vehicle) of (K, 3) world points drawn over the
+    image as coloured dots, with a ring at the last point (a 9 cm Crazyflie is a few
+    pixels wide in an overview).
+    """
     cam = camera or Camera()
     c = world.client
+    _textured_ground(world)
     target = cam.target
     if target is None:
         target = np.mean([v._pos for v in world.vehicles], axis=0).tolist()
@@ -63,7 +74,65 @@ def render_frame(world, camera: Camera | None = None) -> np.ndarray:
         physicsClientId=c,
     )
     img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
-    return np.ascontiguousarray(img[:, :, :3])
+    out = np.ascontiguousarray(img[:, :, :3])
+    if trails:
+        for i, pts in enumerate(trails):
+            _draw_trail(out, np.asarray(pts, dtype=float), view, proj, _TRAIL_COLORS[i % 5])
+    return out
+
+
+def _project(points: np.ndarray, view, proj, width: int, height: int) -> np.ndarray:
+    """Pixel coordinates (K, 2) of world points (OpenGL column-major matrices)."""
+    V = np.asarray(view, dtype=float).reshape(4, 4).T
+    P = np.asarray(proj, dtype=float).reshape(4, 4).T
+    h = np.column_stack([points, np.ones(len(points))]) @ (P @ V).T
+    w = np.where(np.abs(h[:, 3]) > 1e-9, h[:, 3], 1e-9)
+    ndc = h[:, :2] / w[:, None]
+    px = (ndc[:, 0] + 1.0) * 0.5 * width
+    py = (1.0 - ndc[:, 1]) * 0.5 * height
+    ok = h[:, 3] > 0.0  # in front of the camera
+    return np.column_stack([px, py])[ok]
+
+
+def _draw_trail(img: np.ndarray, pts: np.ndarray, view, proj, color) -> None:
+    if len(pts) == 0:
+        return
+    H, W = img.shape[:2]
+    uv = _project(pts, view, proj, W, H)
+    if len(uv) == 0:
+        return
+    ij = np.round(uv).astype(int)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < W) & (ij[:, 1] >= 0) & (ij[:, 1] < H)
+    tr = ij[inside]
+    img[tr[:, 1], tr[:, 0]] = color
+    x, y = np.round(uv[-1]).astype(int)
+    yy, xx = np.ogrid[:H, :W]
+    ring = np.abs(np.hypot(xx - x, yy - y) - 5.0) < 1.0
+    img[ring] = color
+
+
+def _textured_ground(world) -> None:
+    """A checkered, visual-only floor (pybullet_data's plane: 50 m, 0.5 m squares),
+    added at the first render so worlds that never render do not pay for loading it."""
+    if getattr(world, "_floor", None) is not None or world.plane is None:
+        return
+    try:
+        import pybullet_data  # noqa: PLC0415
+    except ImportError:  # pragma: no cover
+        world._floor = -1
+        return
+    d = pathlib.Path(pybullet_data.getDataPath())
+    c = world.client
+    vis = p.createVisualShape(
+        p.GEOM_MESH,
+        fileName=str(d / "plane100.obj"),
+        meshScale=[0.25, 0.25, 1.0],
+        physicsClientId=c,
+    )
+    z = (world.ground_z or 0.0) + 5e-3  # above the plain ground box (no z-fighting)
+    world._floor = p.createMultiBody(0.0, -1, vis, basePosition=[0, 0, z], physicsClientId=c)
+    tex = p.loadTexture(str(d / "checker_blue.png"), physicsClientId=c)
+    p.changeVisualShape(world._floor, -1, textureUniqueId=tex, physicsClientId=c)
 
 
 def save_png(frame: np.ndarray, path) -> pathlib.Path:
@@ -101,13 +170,21 @@ def save_animation(frames, path, fps: float = 20.0) -> pathlib.Path:
 class Recorder:
     """Collects vehicle positions every step it is polled and a frame at ``fps``."""
 
-    def __init__(self, world, fps: float = 20.0, camera: Camera | None = None, frames: bool = True):
+    def __init__(
+        self,
+        world,
+        fps: float = 20.0,
+        camera: Camera | None = None,
+        frames: bool = True,
+        trails: bool = True,
+    ):
         if not fps > 0:
             raise ValueError("fps: must be > 0")
         self.world = world
         self.fps = fps
         self.camera = camera
         self.record_frames = frames
+        self.trails = trails
         self.frames: list[np.ndarray] = []
         self.t: list[float] = []
         self.positions: list[np.ndarray] = []
@@ -119,7 +196,11 @@ class Recorder:
         self.t.append(w.t)
         self.positions.append(np.array([v._pos for v in w.vehicles]))
         if self.record_frames and w.t >= self._next_frame - 1e-9:
-            self.frames.append(render_frame(w, self.camera))
+            trails = None
+            if self.trails:
+                P = np.asarray(self.positions[:: max(1, len(self.positions) // 400)])
+                trails = [P[:, i, :] for i in range(P.shape[1])] if len(P) else None
+            self.frames.append(render_frame(w, self.camera, trails))
             self._next_frame += 1.0 / self.fps
 
     def run(self, duration: float) -> None:
