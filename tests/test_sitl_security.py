@@ -312,9 +312,11 @@ def test_fuzz_thousands_of_frames_vehicle_keeps_flying_and_answering():
         )
         assert ack is not None and ack.result == OK
     assert sitl.exit_stats["handler_errors"] == 0
+    assert "Traceback" not in sitl.log_text()
     stats = sitl.exit_stats["vehicles"][0]
     link = stats["links"]["api0"]
     assert link["bad_data"] + link["truncated"] > 500
     assert stats["rejected_setpoints"] > 100
     assert stats["wrong_target"] > 50
     assert stats["armed"] is True
+    assert stats["command_errors"] == 0

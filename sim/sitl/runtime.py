@@ -211,6 +211,7 @@ class SitlRuntime:
             }
             d["wrong_target"] = ep.stats.wrong_target
             d["commands"] = ep.stats.commands
+            d["command_errors"] = ep.stats.command_errors
             out["vehicles"].append(d)
         return out
 

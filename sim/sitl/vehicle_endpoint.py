@@ -73,6 +73,7 @@ class EndpointStats:
     setpoints: int = 0
     rejected_setpoints: int = 0
     wrong_target: int = 0
+    command_errors: int = 0
     last_reject_reason: str = ""
 
 
@@ -435,6 +436,7 @@ class VehicleEndpoint:
             try:
                 result = self.command(command, p, rx)
             except Exception:  # a bad parameter must never take the vehicle down
+                self.stats.command_errors += 1
                 log.exception("vehicle %d: command %d failed", self.index, command)
                 result = FAILED
             self._ack_cache[key] = (result, now)
@@ -460,12 +462,12 @@ class VehicleEndpoint:
         if command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
             return self.hold_request()
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            if not (_msg_id_ok(p[0]) and math.isfinite(p[1])):
                 return DENIED
             ok = self.streams[id(rx.link)].set_interval(int(p[0]), p[1])
             return ACCEPTED if ok else DENIED
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            if not math.isfinite(p[0]):
+            if not _msg_id_ok(p[0]):
                 return DENIED
             iv = self.streams[id(rx.link)].interval_us(int(p[0]))
             self.send(rx.link, mavlink.MAVLink_message_interval_message(int(p[0]), iv), rx.addr)
@@ -481,7 +483,7 @@ class VehicleEndpoint:
         return UNSUPPORTED
 
     def _request_message(self, msg_id: float, rx: Received) -> int:
-        if not math.isfinite(msg_id):
+        if not _msg_id_ok(msg_id):
             return DENIED
         msg_id = int(msg_id)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -806,6 +808,11 @@ class VehicleEndpoint:
             "setpoints": self.stats.setpoints,
             "rejected_setpoints": self.stats.rejected_setpoints,
         }
+
+
+def _msg_id_ok(value: float) -> bool:
+    """A message id a command may name (MESSAGE_INTERVAL carries it as uint16)."""
+    return math.isfinite(value) and 0 <= value <= 0xFFFF and value == int(value)
 
 
 def _param_name(raw) -> str:

@@ -1,0 +1,147 @@
+"""The endpoint in process, on a real sim.World: random well-formed messages never raise."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.sitl import px4_modes as px4
+from sim.sitl import telemetry as tm
+from sim.sitl.ardupilot import MODE_NAMES, ArduPilotEndpoint
+from sim.sitl.link import Received, UdpLink
+from sim.sitl.setpoints import MASK_POSITION, MASK_VELOCITY, MASK_VELOCITY_YAW
+from sim.sitl.vehicle_endpoint import VehicleEndpoint
+from sim.world import World
+
+TYPES = [
+    mavlink.MAVLink_command_long_message,
+    mavlink.MAVLink_command_int_message,
+    mavlink.MAVLink_set_position_target_local_ned_message,
+    mavlink.MAVLink_set_mode_message,
+    mavlink.MAVLink_param_request_list_message,
+    mavlink.MAVLink_param_request_read_message,
+    mavlink.MAVLink_param_set_message,
+    mavlink.MAVLink_mission_request_list_message,
+    mavlink.MAVLink_mission_count_message,
+    mavlink.MAVLink_mission_clear_all_message,
+    mavlink.MAVLink_mission_request_int_message,
+    mavlink.MAVLink_timesync_message,
+    mavlink.MAVLink_heartbeat_message,
+]
+COMMANDS = [400, 22, 21, 20, 176, 17, 511, 510, 512, 520, 410, 0, 31337, 65535]
+INT_RANGES = {
+    "uint8_t": (0, 255),
+    "int8_t": (-128, 127),
+    "uint16_t": (0, 65535),
+    "int16_t": (-32768, 32767),
+    "uint32_t": (0, 2**32 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint64_t": (0, 2**64 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+}
+
+
+def _float(rng: random.Random) -> float:
+    return rng.choice(
+        [
+            math.nan,
+            math.inf,
+            -math.inf,
+            0.0,
+            1.0,
+            21196.0,
+            1e38,
+            rng.uniform(-10, 10),
+            rng.uniform(-1e6, 1e6),
+        ]
+    )
+
+
+def _random_message(rng: random.Random, cls, sysid: int):
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    args = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        n = lengths.get(name, 0)
+        if name == "target_system":
+            args.append(rng.choice([sysid, sysid, sysid, 0, 7]))
+        elif name == "target_component":
+            args.append(rng.choice([1, 1, 1, 0, 77]))
+        elif name == "command":
+            args.append(rng.choice(COMMANDS))
+        elif name == "coordinate_frame":
+            args.append(rng.choice([1, 1, 8, 7, 9, 0, 255]))
+        elif name == "type_mask":
+            args.append(
+                rng.choice(
+                    [
+                        MASK_VELOCITY,
+                        MASK_POSITION,
+                        MASK_VELOCITY_YAW,
+                        0,
+                        0xFFFF,
+                        rng.randrange(65536),
+                    ]
+                )
+            )
+        elif ftype == "char":
+            args.append(
+                rng.choice(
+                    [
+                        b"MIS_TAKEOFF_ALT",
+                        b"COM_OBL_RC_ACT",
+                        b"GUID_TIMEOUT",
+                        rng.randbytes(rng.randrange(0, n + 1)),
+                    ]
+                )
+            )
+        elif ftype in ("float", "double"):
+            args.append([_float(rng) for _ in range(n)] if n else _float(rng))
+        else:
+            lo, hi = INT_RANGES[ftype]
+            vals = [rng.choice([lo, hi, 0, 1, rng.randint(lo, hi)]) for _ in range(max(n, 1))]
+            args.append(vals if n else vals[0])
+    return cls(*args)
+
+
+class _Sink:
+    data = b""
+
+    def write(self, b):
+        self.data = bytes(b)
+
+
+@pytest.mark.parametrize("cls", [VehicleEndpoint, ArduPilotEndpoint])
+def test_random_well_formed_messages_never_raise(cls):
+    rng = random.Random(7)
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    ep = cls(world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES])
+    sink = _Sink()
+    enc = mavlink.MAVLink(sink, srcSystem=255, srcComponent=190)
+    addr = ("127.0.0.1", 9)  # discard port: replies go nowhere
+    try:
+        for k in range(3000):
+            msg = _random_message(rng, rng.choice(TYPES), 1)
+            enc.send(msg)  # through a real frame, as from the wire
+            for rx in link.decode_datagram(sink.data, addr):
+                ep.handle(Received(rx.msg, addr, link, False), world.t)
+                ep.flush_pending()
+            if k % 10 == 0:
+                world.step(4)
+                ep.update(world.t)
+                ep.stream(world.t)
+            hb = ep.heartbeat()
+            if cls is VehicleEndpoint:
+                assert px4.lookup(*px4.unpack_custom_mode(hb.custom_mode)) is not None
+            else:
+                assert hb.custom_mode in MODE_NAMES
+        assert ep.stats.command_errors == 0
+        # Every handler was exercised, and nothing raised.
+        assert ep.stats.commands >= 250 and ep.stats.setpoints >= 100
+        assert ep.stats.rejected_setpoints >= 50 and ep.stats.wrong_target >= 100
+    finally:
+        link.close()
+        world.close()
