@@ -35,3 +35,16 @@ def test_recorder_makes_a_gif_and_a_trajectory_plot(tmp_path):
     assert traj["p"][-1, 0, 0] > traj["p"][0, 0, 0]
     png = plot_trajectory(traj, tmp_path / "traj.png", w.scenario, title="test")
     assert iio.imread(png).shape[0] > 100
+
+
+def test_trails_are_drawn_where_the_vehicle_went():
+    w = World(airborne=True, positions=[(0.0, 0.0, 1.0)])
+    cam = Camera(target=(0.0, 0.0, 1.0), distance=3.0, pitch=-89.0, width=80, height=60)
+    plain = render_frame(w, cam)
+    line = np.column_stack([np.linspace(-0.5, 0.5, 50), np.zeros(50), np.ones(50)])
+    drawn = render_frame(w, cam, trails=[line])
+    red = (drawn[..., 0] > 200) & (drawn[..., 1] < 60) & (drawn[..., 2] < 60)
+    assert np.count_nonzero(red & np.any(drawn != plain, axis=2)) >= 20
+    rows, cols = np.nonzero(red)
+    # a 1 m line seen from 3 m spans a good part of the 60 px high view
+    assert max(cols.max() - cols.min(), rows.max() - rows.min()) >= 15
