@@ -1,7 +1,10 @@
 """Ground truth of a simulator run, for flight tests and the demo: what really happened.
 
 The commander logs what it *believes* (its state estimate, its obstacle tracks); this
-recorder keeps what the world *did*, straight from the simulator:
+recorder keeps what the world *did*, straight from the simulator. The flight is what
+counts: minima are taken while the vehicle is armed (a 2-D scenario's obstacle prisms
+reach the ground and may sweep over a landed vehicle); every collision is kept, split
+into ``collisions`` (a vehicle involved was armed) and ``collisions_disarmed``.
 
 - every physics step (cheap float work): the minimum true distance per vehicle and
   obstacle, as two figures -- ``body``: between the collision shapes (Bullet, from
@@ -35,6 +38,20 @@ def _finite_or_str(x: float) -> float | str:
     return x if math.isfinite(x) else str(x)
 
 
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float):
+        return _finite_or_str(x)
+    return x
+
+
+def _event(e) -> dict:
+    return {"t": e.t, "vehicle": e.vehicle, "other": e.other, "distance": e.distance}
+
+
 class TruthRecorder:
     """Records a ``sim.world.World``'s ground truth; call :meth:`update` after each step."""
 
@@ -57,6 +74,9 @@ class TruthRecorder:
         self.min_pair_center_t = {pr: math.nan for pr in self.pairs}
         self.min_pair_body = {pr: math.inf for pr in self.pairs}
         self.rows: list[list] = []
+        self.flight_events: list = []  # collisions while the vehicle (either of a pair) was armed
+        self.ground_events: list = []  # ... and with every vehicle involved disarmed
+        self._seen_events = 0
         self.steps = 0
         self._next_row = -math.inf
         # The centre distance uses the obstacle's exact geometry; it is evaluated at
@@ -73,7 +93,17 @@ class TruthRecorder:
         self.steps += 1
         last = w.safety.last
         dim = self.dim
+        events = w.safety.events
+        while self._seen_events < len(events):
+            e = events[self._seen_events]
+            self._seen_events += 1
+            armed = self.vehicles[e.vehicle].armed
+            if e.other.startswith("vehicle:"):
+                armed = armed or self.vehicles[int(e.other.split(":")[1])].armed
+            (self.flight_events if armed else self.ground_events).append(e)
         for i, v in enumerate(self.vehicles):
+            if not v.armed:
+                continue  # on the ground, motors off: not part of the flight
             pos = v._pos
             for j, ob in enumerate(self.obstacles):
                 d = last.get((i, ob.id))
@@ -89,6 +119,8 @@ class TruthRecorder:
         r2 = 2.0 * self.radius
         gate = r2 + w.safety.pair_gate
         for a, b in self.pairs:
+            if not (self.vehicles[a].armed or self.vehicles[b].armed):
+                continue
             pa, pb = self.vehicles[a]._pos, self.vehicles[b]._pos
             if dim == 2:
                 dc = math.hypot(pa[0] - pb[0], pa[1] - pb[1])
@@ -178,11 +210,11 @@ class TruthRecorder:
             "min_pair_body_distance": _finite_or_str(
                 min(self.min_pair_body.values(), default=math.inf)
             ),
-            "collisions": int(safety.collisions),
-            "collision_events": [
-                {"t": e.t, "vehicle": e.vehicle, "other": e.other, "distance": e.distance}
-                for e in safety.events
-            ],
+            "collisions": len(self.flight_events),
+            "collision_events": [_event(e) for e in self.flight_events],
+            "collisions_disarmed": len(self.ground_events),
+            "collision_events_disarmed": [_event(e) for e in self.ground_events],
+            "safety": {k: _jsonable(v) for k, v in safety.summary().items()},
             "vehicles": per_vehicle,
             "pairs": pairs,
             "obstacles": [ob.id for ob in self.obstacles],

@@ -1,0 +1,147 @@
+"""The paper's scenarios flown by a quadrotor: real simulator and commander processes over
+loopback MAVLink, lockstep (reproducible, faster than real time), judged by the
+simulator's ground truth (sim/sitl/truth.py), not by what the commander believed.
+
+Stated bounds (docs/results/flight.md):
+
+- no collision (Bullet contact between the vehicle's and the obstacle's shapes);
+- minimum true distance from the vehicle's centre to the obstacle's true geometry
+  >= the vehicle's collision radius + MARGIN;
+- once converged -- >= SETTLE s into following, and the obstacle field off (Θ = 1)
+  for >= FREE_FOR s -- the true path error ‖p − c(s*, t)‖ <= PATH_FREE_MAX, and it comes
+  back below PATH_MIN after the swerves (minimum over the last third of the flight).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.flight_harness import fly, truth_min
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
+
+MARGIN = 0.05  # m beyond the vehicle radius (half the paper's lambda = 0.1)
+SETTLE = 5.0  # s of following before the path error counts
+FREE_FOR = 1.0  # s with Θ = 1 before the path error counts
+PATH_FREE_MAX = 0.25  # m
+PATH_MIN = 0.06  # m
+
+MISSION = """
+scenario = "{scenario}"
+takeoff_altitude = 1.0
+duration = {duration}
+method = "{method}"
+accel_feedforward = true
+[obstacles]
+source = "mavlink"
+use = "poses"
+[link]
+state_timeout = 1.0
+"""
+
+# (scenario, follow duration in vehicle s): long enough to meet every obstacle once.
+SCENARIOS = [("paper-2d-static", 9.0), ("paper-2d-dynamic", 10.0), ("paper-3d-dynamic", 10.0)]
+
+
+def _free_mask(res, t: np.ndarray, hold: float = FREE_FOR) -> np.ndarray:
+    """Truth rows at times when the obstacle field has been off (Θ = 1) for ``hold`` s."""
+    rows = res.follow_rows()
+    tt = np.array([float(r["t"]) for r in rows])
+    on = np.array([float(r["Theta"]) < 0.999 for r in rows])
+    last_on = np.full(len(t), -np.inf)
+    k = np.searchsorted(tt, t, side="right") - 1
+    on_times = np.where(on, tt, -np.inf)
+    running = np.maximum.accumulate(on_times) if len(on_times) else on_times
+    ok = k >= 0
+    last_on[ok] = running[k[ok]]
+    return ok & (t - last_on >= hold) & (t <= tt[-1] if len(tt) else False)
+
+
+def figures(res) -> dict:
+    """Ground-truth figures of one flight (what the table in flight.md reports)."""
+    t0, t1 = res.follow_window()
+    t, err = res.path_error()
+    settled = res.in_window(t0 + SETTLE, t1)
+    free = settled & _free_mask(res, t)
+    last = res.in_window(t1 - (t1 - t0 - SETTLE) / 3.0, t1)
+    tail = res.in_window(t1 - 10.0, t1)
+    rows = res.follow_rows()
+    F = np.array([[float(r[k]) for k in ("Fx", "Fy", "Fz")] for r in rows])
+    # Ticks are 1/rate apart in vehicle time (the logged t is an extrapolated clock).
+    dFdt = np.linalg.norm(np.diff(F, axis=0), axis=1) * float(res.summary["rate_hz"])
+    return {
+        "collisions": int(res.truth["collisions"]),
+        "min_center": truth_min(res.truth, "min_center_distance"),
+        "min_body": truth_min(res.truth, "min_body_distance"),
+        "radius": float(res.truth["vehicle_radius"]),
+        "path_last10s": float(np.mean(err[tail])),
+        "path_free_max": float(np.max(err[free])) if free.any() else float("nan"),
+        "path_free_n": int(free.sum()),
+        "path_min_last": float(np.min(err[last])),
+        "max_dFdt": float(np.max(dFdt)),
+        "rate_hz": res.summary.get("achieved_rate_hz"),
+        "follow_s": t1 - t0,
+    }
+
+
+def _fly(tmp_path, scenario, duration, method="safe", **kw):
+    body = MISSION.format(scenario=scenario, duration=duration, method=method)
+    return fly(tmp_path, scenario, body, lockstep=True, name=f"{scenario}-{method}", **kw)
+
+
+def _landed(res) -> None:
+    v = res.sim_stats["vehicles"][0]
+    assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
+
+
+@pytest.mark.parametrize("scenario,duration", SCENARIOS, ids=[s for s, _ in SCENARIOS])
+def test_paper_scenario_safe_field(tmp_path, scenario, duration):
+    res = _fly(tmp_path, scenario, duration)
+    assert res.rc == 0, res.text
+    assert res.summary["outcome"] == "completed (duration)", res.summary
+    f = figures(res)
+    print(scenario, f)
+    assert f["follow_s"] >= duration - 0.5
+    assert f["collisions"] == 0, res.truth["collision_events"]
+    assert f["min_center"] >= f["radius"] + MARGIN, f
+    assert f["min_body"] > 0.0
+    assert f["path_free_n"] > 5 and f["path_free_max"] <= PATH_FREE_MAX, f
+    assert f["path_min_last"] <= PATH_MIN, f
+    # It did meet the obstacle: the obstacle field took over somewhere.
+    assert min(float(r["Theta"]) for r in res.follow_rows()) < 1.0
+    if scenario.startswith("paper-2d"):  # flown at the scenario's altitude
+        z = res.truth_cols["v0_z"][res.in_window(*res.follow_window())]
+        assert np.median(np.abs(z - 1.0)) < 0.1
+    _landed(res)
+
+
+@pytest.mark.slow
+def test_baseline_field_beside_the_safe_field(tmp_path):
+    """The Euclidean baseline on the static scenario with the non-convex L, flown the same
+    way: its field jumps (‖dF/dt‖ several times the safe field's) and it passes closer;
+    both judged by the same ground truth (figures in docs/results/flight.md)."""
+    safe_res = _fly(tmp_path, "paper-2d-static", 9.0)
+    res = _fly(tmp_path, "paper-2d-static", 9.0, method="baseline")
+    assert safe_res.rc == 0 and res.rc == 0, res.text
+    assert res.summary["method"] == "baseline"
+    safe, base = figures(safe_res), figures(res)
+    print("safe", safe, "\nbaseline", base)
+    assert safe["collisions"] == 0
+    assert base["max_dFdt"] > 3.0 * safe["max_dFdt"], (safe, base)
+    assert base["min_center"] < safe["min_center"], (safe, base)
+    _landed(res)
+
+
+def test_ardupilot_personality_end_to_end(tmp_path):
+    """ArduCopter (GUIDED, takeoff, velocity targets, LAND) on the moving-square scenario,
+    obstacles over MAVLink: the same ground-truth bounds as the PX4 flights."""
+    res = _fly(tmp_path, "paper-2d-dynamic", 8.0, sim_args=["--autopilot", "ardupilot"])
+    assert res.rc == 0, res.text
+    assert res.summary["vehicles"][0]["flavour"] == "ardupilot"
+    assert "switching to GUIDED" in res.text and "OFFBOARD" not in res.text
+    f = figures(res)
+    print("ardupilot", f)
+    assert f["collisions"] == 0 and f["min_center"] >= f["radius"] + MARGIN, f
+    assert f["path_min_last"] <= PATH_MIN, f
+    _landed(res)
