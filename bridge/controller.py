@@ -221,6 +221,16 @@ class JointFieldController:
             F = np.asarray(ft.F, dtype=float)
             if not _finite(F):
                 raise FloatingPointError(f"joint F is not finite: {F!r}")
+            accel = None
+            if self.m.accel_feedforward:
+                h = DFDT_STEP
+                Fk0 = system.space.unstack(F)
+                if len(points):
+                    self.holder.points = points + h * velocities
+                F2 = system.joint_field(P + h * Fk0, t + h, s_prev=self.s_prev)
+                accel = system.space.unstack((np.asarray(F2, dtype=float) - F) / h)
+                if not _finite(accel):
+                    raise FloatingPointError(f"joint dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001
             return [TickOutput(None, error=f"{type(exc).__name__}: {exc}") for _ in range(k)]
         s = float(np.asarray(ft.s_star))
@@ -232,8 +242,12 @@ class JointFieldController:
         for i in range(k):
             ctl = self.singles[i]
             v = ctl._lift(Fk[i], positions[i])
-            v, _ = ctl._fence(positions[i], v, None)
-            out.append(TickOutput(v, None, Fk[i], ft))
+            a3 = None
+            if accel is not None:
+                a3 = np.zeros(3)
+                a3[:n] = accel[i]
+            v, a3 = ctl._fence(positions[i], v, a3)
+            out.append(TickOutput(v, a3, Fk[i], ft))
         return out
 
 

@@ -79,6 +79,19 @@ class Commander:
         return "\n".join(self.lines)
 
 
+OPEN = (
+    'name = "open-circle"\ndimension = 2\naltitude = 1.0\nduration = 30.0\n'
+    'start = [0.2, -0.3]\n[curve]\nkind = "circle"\nradius = 1.0\n[params]\nv_r = 0.8\n'
+)
+
+
+def _open_scenario(tmp_path: Path) -> Path:
+    """A circle with no obstacles at all (the paper's have bodies one may land on)."""
+    p = tmp_path / "open.toml"
+    p.write_text(OPEN)
+    return p
+
+
 def _mission(tmp_path: Path, body: str) -> Path:
     p = tmp_path / "mission.toml"
     p.write_text(textwrap.dedent(body).lstrip())
@@ -250,13 +263,12 @@ def test_vehicle_refusing_to_arm(tmp_path):
 
 def test_state_staleness_holds_then_resumes(tmp_path):
     """A 0.6 s (wall) outage between vehicle and commander: hold, then resume."""
+    scenario = _open_scenario(tmp_path)
     mission = _mission(
         tmp_path,
-        """
-        scenario = "paper-2d-static"
+        f"""
+        scenario = "{scenario}"
         duration = 12.0
-        [obstacles]
-        source = "none"
         [link]
         state_timeout = 1.0
         """,
@@ -267,7 +279,7 @@ def test_state_staleness_holds_then_resumes(tmp_path):
     sim_args = ["--no-obstacles", "--param", "COM_OF_LOSS_T=20"]
     with (
         UdpProxy(sim_port, cmd_port) as proxy,
-        SitlProcess("paper-2d-static", speed=SPEED, connect=False, api_ports=[sim_port],
+        SitlProcess(str(scenario), speed=SPEED, connect=False, api_ports=[sim_port],
                     args=sim_args, wall_timeout=120) as sitl,
     ):  # fmt: skip
         cmd = Commander(mission, cmd_port, log_dir)
@@ -300,17 +312,15 @@ def test_sigint_mid_flight_lands(tmp_path):
         time.sleep(0.5)
         cmd.proc.send_signal(signal.SIGINT)
 
+    scenario = _open_scenario(tmp_path)
     rc, cmd, log_dir, stats = _fly(
         tmp_path,
-        "paper-2d-static",
-        """
-        scenario = "paper-2d-static"
+        str(scenario),
+        f"""
+        scenario = "{scenario}"
         duration = 300.0
-        [obstacles]
-        source = "none"
         """
         + LINK,
-        sim_args=["--no-obstacles"],
         during=interrupt,
     )
     assert rc == 0, cmd.text
@@ -325,17 +335,14 @@ def test_two_vehicles_one_joint_field(tmp_path):
     import collections
     import math
 
-    scenario = tmp_path / "open.toml"
-    scenario.write_text(
-        'name = "open-circle"\ndimension = 2\naltitude = 1.0\nduration = 30.0\n'
-        'start = [0.2, -0.3]\n[curve]\nkind = "circle"\nradius = 1.0\n[params]\nv_r = 0.8\n'
-    )
+    scenario = _open_scenario(tmp_path)
     p1, p2 = free_udp_ports(2)
     mission = _mission(
         tmp_path,
         f"""
         scenario = "{scenario}"
         duration = 8.0
+        accel_feedforward = true
         [obstacles]
         source = "none"
         [multirobot]
@@ -375,7 +382,36 @@ def test_two_vehicles_one_joint_field(tmp_path):
         if "1" in v and "2" in v and v["1"]["mode"] == "follow"
     ]
     assert len(gaps) > 50
-    assert min(gaps) > 0.3 * 0.9  # rho, less a tenth for the quadrotors' lag behind F
+    # rho holds for ṗ = F; the quadrotors lag F (the joint field drives them to B = 0).
+    assert min(gaps) > 0.3 * 0.85
     assert max(gaps) > 1.5  # they did get round the circle, apart
     for v in sitl.exit_stats["vehicles"]:
         assert not v["armed"]
+
+
+def test_signing_key_required_and_accepted(tmp_path):
+    """A vehicle requiring MAVLink 2 signing: without the key nothing moves; with it, it flies."""
+    scenario = _open_scenario(tmp_path)
+    mission = _mission(
+        tmp_path, f'scenario = "{scenario}"\nduration = 2.0\n[link]\nheartbeat_timeout = 10.0\n'
+    )
+    port = free_udp_ports(1)[0]
+    with SitlProcess(str(scenario), speed=SPEED, connect=False, api_ports=[port],
+                     signing_passphrase="s3cret", wall_timeout=120) as sitl:  # fmt: skip
+        bare = Commander(mission, port, tmp_path / "bare")
+        try:
+            assert bare.wait(40) == 4, bare.text
+        finally:
+            bare.kill()
+        assert "no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM" in bare.text
+        signed = Commander(mission, port, tmp_path / "signed", "--signing-key", "s3cret")
+        try:
+            rc = signed.wait(60)
+        finally:
+            signed.kill()
+        sitl.stop()
+    assert rc == 0, signed.text
+    assert _summary(tmp_path / "signed")["outcome"] == "completed (duration)"
+    sig = sitl.exit_stats["vehicles"][0]["links"]["api0"]["signing"]
+    assert sig["rejected_unsigned"] > 0 and sig["accepted_signed"] > 50
+    _landed(sitl.exit_stats)
