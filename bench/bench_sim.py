@@ -16,7 +16,10 @@ import time
 
 import pybullet as p
 
+from sim.sensors import LidarConfig
 from sim.world import World
+
+LIDAR = LidarConfig(n_azimuth=360, n_elevation=3, elevation_deg=(-15.0, 15.0), range=10.0)
 
 
 def _fly(world: World, seconds: float) -> tuple[float, float]:
@@ -35,12 +38,14 @@ def _fly(world: World, seconds: float) -> tuple[float, float]:
 
 
 def rtf(
-    n: int, seconds: float, repeats: int, scenario=None, airframe: str = "cf2x"
+    n: int, seconds: float, repeats: int, scenario=None, airframe: str = "cf2x", **kw
 ) -> tuple[float, float]:
     """Median real-time factors (wall clock, CPU time of this process)."""
     wall, cpu = [], []
     for r in range(repeats):
-        w = World(scenario, n_vehicles=n, airborne=True, spacing=1.0, airframe=airframe, seed=r)
+        w = World(
+            scenario, n_vehicles=n, airborne=True, spacing=1.0, airframe=airframe, seed=r, **kw
+        )
         dw, dc = _fly(w, seconds)
         wall.append(seconds / dw)
         cpu.append(seconds / dc)
@@ -81,6 +86,11 @@ def main() -> None:
         (
             "cf2x, 1 vehicle, paper-2d-dynamic (moving obstacle, safety, sensing)",
             rtf(1, a.seconds, a.repeats, scenario="paper-2d-dynamic"),
+            None,
+        ),
+        (
+            "cf2x, 1 vehicle, crossing-fast + lidar 360 x 3 rays at 10 Hz",
+            rtf(1, a.seconds, a.repeats, scenario="crossing-fast", lidar=LIDAR),
             None,
         ),
         (

@@ -306,20 +306,23 @@ def lidar_scan(
     r0 = vehicle.airframe.collision_radius * 1.5
     start = o + r0 * d
     end = o + cfg.range * d
-    out, ids = [], []
+    ids_all, frac_all = [], []
     for a in range(0, len(d), MAX_RAYS_PER_BATCH):
         res = p.rayTestBatch(
             start[a : a + MAX_RAYS_PER_BATCH].tolist(),
             end[a : a + MAX_RAYS_PER_BATCH].tolist(),
             physicsClientId=client,
         )
-        for r in res:
-            if r[0] >= 0:
-                out.append(r[3])
-                ids.append(r[0])
-    hits = np.asarray(out, dtype=float).reshape(-1, 3)
+        ids_all += [r[0] for r in res]
+        frac_all += [r[2] for r in res]
+    body = np.asarray(ids_all, dtype=int)
+    hit = body >= 0
+    # hit point = start + fraction (end - start): no per-ray tuples to unpack
+    frac = np.asarray(frac_all, dtype=float)[hit, None]
+    hits = start[hit] + frac * (end[hit] - start[hit])
+    ids = body[hit]
     if cfg.std > 0.0 and len(hits):
         u = hits - o
         rng_ = np.linalg.norm(u, axis=1, keepdims=True)
         hits = o + u * (1.0 + cfg.std * rng.standard_normal((len(hits), 1)) / rng_)
-    return hits, np.asarray(ids, dtype=int)
+    return hits, ids
