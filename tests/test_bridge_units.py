@@ -357,3 +357,93 @@ def test_fast_obstacle_point_path_matches_pymavlink():
     for got, exp in zip(points[:5], want[:5]):
         assert got[:5] == exp[:5]
         np.testing.assert_allclose(got[5:], exp[5:], rtol=1e-6)
+
+
+def test_obstacle_data_stale_coasts_then_holds_then_resumes(tmp_path):
+    """A scripted vehicle + obstacle component over real UDP: pose data stops, then returns."""
+    import threading
+
+    from bridge.controller import Commander, Options
+
+    m = _mission(
+        """
+        scenario = "paper-3d-dynamic"
+        max_speed = 5.0
+        [obstacles]
+        source = "mavlink"
+        use = "poses"
+        coast_after = 0.2
+        hold_after = 0.5
+        [link]
+        state_timeout = 5.0
+        """
+    )
+    port = _free_port()
+    cmdr = Commander(
+        m, Options(connect=f"udpin:127.0.0.1:{port}", log_dir=str(tmp_path), quiet=True)
+    )
+    said: list[str] = []
+    cmdr.log.say = lambda text, t=None: said.append(text)
+    veh = _fake_vehicle(port, None)
+    obs = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=200, source_component=1, dialect="ardupilotmega"
+    )
+    stop = threading.Event()
+    clock = {"t": 10.0, "poses": True}
+
+    def vehicle() -> None:
+        k = 0
+        while not stop.is_set():
+            t = clock["t"]
+            ms = int(t * 1e3)
+            if k % 20 == 0:
+                _beat(veh)
+            veh.mav.local_position_ned_send(ms, 0.3, -1.0, -1.0, 0.0, 0.0, 0.0)
+            if clock["poses"]:
+                q = [1.0, 0.0, 0.0, 0.0]
+                z = -(1.0 + 0.5 * math.sin(t / 4))
+                obs.mav.odometry_send(int(t * 1e6), 1, 12, 0.0, 1.0, z, q, 0, 0, 0, 0, 0, 0,
+                                      [math.nan] * 21, [math.nan] * 21, 0, 0, 100)  # fmt: skip
+            clock["t"] = t + 0.01
+            k += 1
+            time.sleep(0.01)
+
+    th = threading.Thread(target=vehicle, daemon=True)
+    th.start()
+    try:
+        cmdr.connect()
+        deadline = time.monotonic() + 5.0
+        while cmdr.sessions[0].tel.state is None and time.monotonic() < deadline:
+            cmdr.spin(0.02)
+        cmdr.follow_t0 = cmdr.clock.now()
+
+        def run_until(pred, timeout: float) -> bool:
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                cmdr.spin(0.02)
+                cmdr.tick()
+                if pred():
+                    return True
+            return False
+
+        assert run_until(lambda: len(cmdr.obstacles.tracker.bodies) == 1, 5.0)
+        run_until(lambda: False, 0.3)
+        assert cmdr.hold.reason is None
+        clock["poses"] = False
+        assert run_until(lambda: any("coasting" in x for x in said), 5.0)
+        assert cmdr.hold.reason is None  # coasting first (0.2 s), hold only after 0.5 s
+        assert run_until(lambda: cmdr.hold.reason is not None, 5.0)
+        assert "obstacle data is" in cmdr.hold.reason and "not flying blind" in cmdr.hold.reason
+        assert cmdr.sessions[0].offboard.last.velocity.tolist() == [0.0, 0.0, 0.0]
+        clock["poses"] = True
+        assert run_until(lambda: cmdr.hold.reason is None, 5.0)
+        assert any(x.startswith("RESUME") for x in said)
+        assert cmdr.hold.by_kind["obstacles"] == 1
+    finally:
+        stop.set()
+        th.join(2)
+        for s in cmdr.sessions:
+            s.link.close()
+        veh.close()
+        obs.close()
+        cmdr.log.close()
