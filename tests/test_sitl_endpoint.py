@@ -145,3 +145,35 @@ def test_random_well_formed_messages_never_raise(cls):
     finally:
         link.close()
         world.close()
+
+
+@pytest.mark.parametrize("proof, expected", [(1.0, 1), (0.0, 0)])  # TEMPORARILY_REJECTED, OK
+def test_offboard_proof_time(proof, expected):
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0],
+            index=0,
+            sysid=1,
+            links=[link],
+            rates=[tm.ONBOARD_RATES],
+            offboard_proof_time=proof,
+        )
+        sink = _Sink()
+        enc = mavlink.MAVLink(sink, srcSystem=255, srcComponent=190)
+        enc.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, MASK_VELOCITY, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        world.step(240)  # t = 1 s
+        (rx,) = link.decode_datagram(sink.data, ("127.0.0.1", 9))
+        assert ep.handle(rx, world.t) is True  # an accepted setpoint
+        world.step(12)
+        ep.update(world.t)
+        custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        assert ep.set_mode_request(custom, px4.MAIN_OFFBOARD) == expected
+    finally:
+        link.close()
+        world.close()

@@ -135,6 +135,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     g.add_argument(
+        "--offboard-proof-time",
+        type=float,
+        default=1.0,
+        help="simulated seconds of setpoint stream before OFFBOARD is allowed "
+        "(1: PX4's documentation; 0: PX4's code, one recent setpoint suffices)",
+    )
+    g.add_argument(
         "--ready-time", type=float, default=1.0, help="simulated seconds until pre-arm checks pass"
     )
     g.add_argument(
@@ -252,6 +259,7 @@ def build_runtime(args) -> SitlRuntime:
                     home=home,
                     ready_time=args.ready_time,
                     params=params,
+                    offboard_proof_time=args.offboard_proof_time,
                 )
             except ValueError as exc:
                 raise SystemExit(f"--param: {exc}") from None

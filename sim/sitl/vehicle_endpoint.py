@@ -98,6 +98,7 @@ class VehicleEndpoint:
         compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
         ready_time: float = 1.0,
         params: dict[str, float] | None = None,
+        offboard_proof_time: float = STREAM_PROOF_S,
     ) -> None:
         if len(rates) != len(links):
             raise ValueError("one rate table per link")
@@ -109,6 +110,9 @@ class VehicleEndpoint:
         self.streams = {id(link): tm.StreamScheduler(r) for link, r in zip(links, rates)}
         self.home = home or tm.Home()
         self.ready_time = ready_time
+        # PX4's docs: offboard after > 1 s of setpoints; its source only asks for a
+        # setpoint newer than COM_OF_LOSS_T. 0 gives the latter (MAVSDK's start()).
+        self.offboard_proof_time = float(offboard_proof_time)
         self.params = ParamStore(self.param_defs, self.param_encoding)
         for name in ("MAV_SYS_ID", "SYSID_THISMAV"):
             if name in self.params:
@@ -599,7 +603,7 @@ class VehicleEndpoint:
         if self.sp_last is None:
             return False
         fresh = self.t - self.sp_last <= max(self.param("COM_OF_LOSS_T"), 1e-3)
-        return fresh and self.t - self.sp_stream_start >= STREAM_PROOF_S
+        return fresh and self.t - self.sp_stream_start >= self.offboard_proof_time
 
     def set_mode_request(self, base_mode: float, main: float, sub: float = 0.0) -> int:
         """DO_SET_MODE (param1 base mode, param2 main, param3 sub) or SET_MODE."""
