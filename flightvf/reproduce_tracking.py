@@ -189,11 +189,23 @@ def zero_ff_source(scenario: Scenario):
     return source
 
 
+def scaled_ff_source(scenario: Scenario, alpha: float):
+    """True samples with velocities scaled by ``alpha`` (0 = no feed-forward, 1 = exact)."""
+
+    def source(t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts, vel = scenario.sample_obstacles(t)
+        return pts, alpha * vel
+
+    return source
+
+
 def make_source(scenario: Scenario, mode: str, seed: int, duration: float):
     if mode == "exact":
         return None
     if mode == "no-ff":
         return zero_ff_source(scenario)
+    if mode.startswith("ff-x"):
+        return scaled_ff_source(scenario, float(mode[4:]))
     if mode == "tracked-points":
         return TrackedSource(scenario, "points", seed=seed, duration=duration)
     if mode == "tracked-pose":
@@ -279,6 +291,37 @@ def sweep(name: str = "crossing-fast", duration: float = 10.0, dt: float = 0.005
     return rows
 
 
+FF_SCALES = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.25)
+
+
+def ff_sweep(name: str = "crossing-fast", duration: float = 10.0, dt: float = 0.005) -> list[dict]:
+    """Exact points, velocities scaled by α: how good must ȯ be?"""
+    rows = []
+    for a in FF_SCALES:
+        row = run_one(name, f"ff-x{a}", duration, dt)
+        row["alpha"] = a
+        rows.append(row)
+        print(
+            f"{name} alpha={a} d_min={row['min_true_distance']:.4f} B_true={row['min_B_true']:.4f}",
+            file=sys.stderr,
+            flush=True,
+        )
+    return rows
+
+
+def ff_sweep_markdown(rows: Sequence[dict]) -> str:
+    out = [
+        "| ȯ scale α | min true dist (m) | min B true (m²) | t < λ (s) | collisions |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['alpha']:.2f} | {r['min_true_distance']:.4f} | {r['min_B_true']:.4f} | "
+            f"{r['time_below_lambda']:.3f} | {r['collisions']} |"
+        )
+    return "\n".join(out)
+
+
 def sweep_markdown(rows: Sequence[dict]) -> str:
     out = [
         "| rate (Hz) | σ (m) | latency (s) | min true dist (m) | min B true (m²) | t < λ (s) | "
@@ -359,7 +402,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="sensor rate x noise x latency sweep on the first scenario (10 s)",
     )
+    ap.add_argument(
+        "--ff-sweep",
+        action="store_true",
+        help="exact points, velocities scaled by α, on the first scenario (10 s)",
+    )
     args = ap.parse_args(argv)
+    if args.ff_sweep:
+        rows = ff_sweep(
+            args.scenarios[0], 10.0 if args.duration is None else args.duration, args.dt
+        )
+        print(ff_sweep_markdown(rows))
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(rows, f, indent=1, default=str)
+        return 0
     if args.sweep:
         rows = sweep(args.scenarios[0], 10.0 if args.duration is None else args.duration, args.dt)
         print(sweep_markdown(rows))
