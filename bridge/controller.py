@@ -275,6 +275,8 @@ class VehicleSession:
     ground_z: float = 0.0
     yaw: float = 0.0
     airborne: bool = False
+    reentries: int = 0  # OFFBOARD re-engagements after a failsafe hold
+    pilot: bool = False  # a pilot took over: we do not land it
 
     @property
     def name(self) -> str:
@@ -546,10 +548,9 @@ class Commander:
                 break
             left = [s for s in self.sessions if not self._in_control_mode(s)]
             if left:
-                s = left[0]
-                self.outcome = f"vehicle left control ({s.name} in {s.tel.mode})"
-                self.say(f"{s.name} left {('OFFBOARD' if s.ident.flavour == PX4 else 'GUIDED')} "
-                         f"(now {s.tel.mode}): ending the mission")  # fmt: skip
+                if self._regain(left[0]):
+                    next_t = clock.now()
+                    continue
                 break
             lost = [s for s in self.sessions if s.tel.last_heartbeat_wall is not None
                     and time.monotonic() - s.tel.last_heartbeat_wall > m.lost_after]  # fmt: skip
@@ -573,6 +574,45 @@ class Commander:
         self.follow_wall1 = time.monotonic()
         if self.hold.reason is not None:
             self._end_hold()
+
+    def _regain(self, s: VehicleSession) -> bool:
+        """The vehicle left OFFBOARD/GUIDED during the mission: re-engage, or end the mission.
+
+        PX4's offboard-loss failsafe parks the vehicle in AUTO.LOITER (and lands it a
+        few seconds later): once the link is back we stream setpoints for > 1 s and
+        switch to OFFBOARD again (3 times at most). A manual mode means a pilot took
+        over: the mission ends and the vehicle is left to the pilot. Anything else
+        (LAND, RTL, ...) ends the mission and the landing phase follows.
+        """
+        mode = s.tel.mode
+        ours = "OFFBOARD" if s.ident.flavour == PX4 else "GUIDED"
+        manual = {"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "STABILIZE", "ALT_HOLD",
+                  "LOITER"}  # fmt: skip
+        if mode in manual:
+            s.pilot = True
+            self.outcome = f"pilot took over ({s.name} in {mode})"
+            self.say(f"{s.name} switched to {mode}: a pilot has it, ending the mission")
+            return False
+        if s.ident.flavour == PX4 and mode == "AUTO.LOITER" and s.tel.armed and s.reentries < 3:
+            s.reentries += 1
+            self.say(f"{s.name} is in {mode} (failsafe hold): re-entering {ours} "
+                     f"({s.reentries}/3)")  # fmt: skip
+            for v in self.sessions:
+                v.streaming = True
+            try:
+                t0 = s.tel.clock.now()
+                s.action.wait_until("setpoint stream", lambda: s.tel.clock.now() - t0 > 1.2, 5.0)
+                s.action.set_mode_px4(PX4_MAIN_OFFBOARD)
+                self.say(f"{s.name}: back in {ours}")
+                return True
+            except VehicleRefused as exc:
+                self.say(f"{s.name}: could not re-enter {ours}: {exc}")
+            finally:
+                for v in self.sessions:
+                    v.streaming = False
+        self.outcome = f"vehicle left control ({s.name} in {mode})"
+        self.say(f"{s.name} left {ours} (now {mode}): ending the mission")
+        return False
 
     def _start_hold(self, reason: str, kind: str) -> None:
         if self.hold.reason is not None and self.hold.by_kind.get("_current") == kind:
@@ -700,7 +740,11 @@ class Commander:
         disarmed by us.
         """
         code = EXIT_OK
-        todo = [s for s in self.sessions if s.tel is not None and (s.airborne or s.tel.armed)]
+        todo = [
+            s
+            for s in self.sessions
+            if s.tel is not None and (s.airborne or s.tel.armed) and not s.pilot
+        ]
         for s in todo:
             s.streaming = True
         for s in todo:

@@ -275,8 +275,9 @@ def test_state_staleness_holds_then_resumes(tmp_path):
     )
     log_dir = tmp_path / "run"
     sim_port, cmd_port = free_udp_ports(2)
-    # The vehicle's own offboard-loss failsafe must not end the test first.
-    sim_args = ["--no-obstacles", "--param", "COM_OF_LOSS_T=20"]
+    # 2.4 s of vehicle time without setpoints is more than PX4's COM_OF_LOSS_T (1 s): the
+    # vehicle's failsafe parks it in AUTO.LOITER, and the commander must re-engage OFFBOARD.
+    sim_args = ["--no-obstacles"]
     with (
         UdpProxy(sim_port, cmd_port) as proxy,
         SitlProcess(str(scenario), speed=SPEED, connect=False, api_ports=[sim_port],
@@ -294,6 +295,9 @@ def test_state_staleness_holds_then_resumes(tmp_path):
             cmd.kill()
         sitl.stop()
     assert rc == 0, cmd.text
+    assert _summary(log_dir)["outcome"] == "completed (duration)", cmd.text
+    if "Failsafe" in cmd.text:
+        assert "re-entering OFFBOARD" in cmd.text and "back in OFFBOARD" in cmd.text, cmd.text
     hold = next(ln for ln in cmd.lines if "HOLD:" in ln)
     assert "state is" in hold and "zero velocity" in hold
     s = _summary(log_dir)
