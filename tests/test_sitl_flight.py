@@ -68,6 +68,9 @@ def test_heartbeat_status_params_and_services():
         assert st.onboard_control_sensors_present & bit
         assert st.onboard_control_sensors_health & bit  # ready after --ready-time (1 s)
         assert st.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        bat = sitl.recv(0, "BATTERY_STATUS")
+        assert 3000 < bat.voltages[0] < 4300 and bat.voltages[1] == 0xFFFF  # one cell
+        assert 0 < bat.battery_remaining <= 100
         # REQUEST_MESSAGE: ACK, then the message.
         ack = sitl.command_long(
             0, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
@@ -146,6 +149,8 @@ def test_arm_takeoff_offboard_land_disarm():
         assert lp.vx == pytest.approx(1.0, abs=0.3)
         att = sitl.latest(0, "ATTITUDE")
         assert abs(att.yaw) < 0.2  # facing north as asked
+        pt = sitl.latest(0, "POSITION_TARGET_LOCAL_NED")
+        assert pt.type_mask == MASK_VELOCITY_YAW and pt.vx == pytest.approx(1.0)
         # Land, touchdown, auto-disarm, landed state on ground.
         assert sitl.command_long(0, LAND).result == OK
         hb = wait_heartbeat(sitl, 0, lambda h: _mode(h) == (px4.MAIN_AUTO, px4.SUB_AUTO_LAND))

@@ -15,7 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, yaw_enu_to_ned
+from sim.sitl.setpoints import (
+    IGNORE_YAW,
+    IGNORE_YAW_RATE,
+    MASK_POSITION,
+    MASK_VELOCITY,
+    MASK_VELOCITY_ACCEL,
+)
 
 EARTH_RADIUS = 6_378_137.0  # WGS84 equatorial radius [m]
 # PX4 SITL's default home (Zurich, Irchel park).
@@ -39,6 +46,8 @@ ONBOARD_RATES = {
     "HOME_POSITION": 0.5,
     "TIMESYNC": 10.0,
     "SYSTEM_TIME": 1.0,
+    "BATTERY_STATUS": 0.5,
+    "POSITION_TARGET_LOCAL_NED": 10.0,
     "NAMED_VALUE_INT": 1.0,
 }
 NORMAL_RATES = {
@@ -55,6 +64,8 @@ NORMAL_RATES = {
     "HOME_POSITION": 0.5,
     "TIMESYNC": 1.0,
     "SYSTEM_TIME": 1.0,
+    "BATTERY_STATUS": 0.5,
+    "POSITION_TARGET_LOCAL_NED": 1.5,
     "NAMED_VALUE_INT": 1.0,
 }
 STREAMABLE = tuple(ONBOARD_RATES)
@@ -266,6 +277,49 @@ def sys_status(
         0,
         0,
         0,
+    )
+
+
+def battery_status(voltage: float, remaining: float, cells: int):
+    """BATTERY_STATUS: per-cell voltages (mV, UINT16_MAX = no such cell), remaining %."""
+    cells = max(1, min(int(cells), 10))
+    per_cell = int(round(1000.0 * voltage / cells))
+    volts = [per_cell] * cells + [0xFFFF] * (10 - cells)
+    return mavlink.MAVLink_battery_status_message(
+        0,
+        mavlink.MAV_BATTERY_FUNCTION_ALL,
+        mavlink.MAV_BATTERY_TYPE_LIPO,
+        0x7FFF,  # temperature unknown
+        volts,
+        -1,  # current not measured
+        -1,
+        -1,
+        int(round(100.0 * min(max(remaining, 0.0), 1.0))),
+        0,
+        mavlink.MAV_BATTERY_CHARGE_STATE_OK,
+    )
+
+
+def position_target_local_ned(s: Snapshot, sp):
+    """POSITION_TARGET_LOCAL_NED of the setpoint being flown (an ENU ``Setpoint``)."""
+    v = enu_to_ned(sp.vector)
+    pos = vel = acc = (0.0, 0.0, 0.0)
+    if sp.kind == "position":
+        mask, pos = MASK_POSITION, tuple(float(x) for x in v)
+    else:
+        mask, vel = MASK_VELOCITY, tuple(float(x) for x in v)
+        if sp.accel_ff is not None:
+            mask = MASK_VELOCITY_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE
+            acc = tuple(float(x) for x in enu_to_ned(sp.accel_ff))
+    yaw = yaw_rate = 0.0
+    if sp.yaw is not None:
+        mask &= ~IGNORE_YAW
+        yaw = yaw_enu_to_ned(sp.yaw)
+    if sp.yaw_rate is not None:
+        mask &= ~IGNORE_YAW_RATE
+        yaw_rate = -sp.yaw_rate
+    return mavlink.MAVLink_position_target_local_ned_message(
+        s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, mask, *pos, *vel, *acc, yaw, yaw_rate
     )
 
 

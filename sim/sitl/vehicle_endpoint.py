@@ -286,6 +286,18 @@ class VehicleEndpoint:
             )
         if name == "AUTOPILOT_VERSION":
             return self.autopilot_version()
+        if name == "BATTERY_STATUS":
+            af = getattr(self.vehicle, "airframe", None)
+            return tm.battery_status(
+                float(getattr(self.vehicle, "battery_voltage", 4.2)),
+                float(getattr(self.vehicle, "battery_remaining", 1.0)),
+                int(getattr(af, "battery_cells", 1)),
+            )
+        if name == "POSITION_TARGET_LOCAL_NED":
+            # Only while a setpoint is being flown (offboard / guided).
+            if self.last_setpoint is None or self.setpoint_applied_t is None:
+                return None
+            return tm.position_target_local_ned(s, self.last_setpoint)
         raise KeyError(name)
 
     def named_values(self, link: UdpLink) -> list:
@@ -332,7 +344,9 @@ class VehicleEndpoint:
                     for m in self.named_values(link):
                         self.send(link, m)
                     continue
-                self.send(link, self.build(name, link))
+                msg = self.build(name, link)
+                if msg is not None:
+                    self.send(link, msg)
                 if name == "HEARTBEAT":
                     self._last_hb_wall = time.monotonic()
 
@@ -498,6 +512,8 @@ class VehicleEndpoint:
             return DENIED
         # The ACK goes first (PX4 order), so send the message after this returns.
         reply = self.build(name, rx.link)
+        if reply is None:
+            return DENIED
         self._pending = (rx.link, reply, rx.addr)
         return ACCEPTED
 
