@@ -21,13 +21,19 @@ import pybullet as p
 
 from sim.airframes import Airframe
 from sim.control import InnerLoop
-from sim.motors import Motors
+from sim.motors import RPM_TO_RAD, Motors
 from sim.sensors import StateNoise, noisy_state
 from sim.state import VehicleState, quat_to_matrix, quat_to_rpy
 
 __all__ = ["Vehicle", "VehicleState", "LANDED_STATE"]
 
 log = logging.getLogger(__name__)
+
+_get_pose = p.getBasePositionAndOrientation
+_get_velocity = p.getBaseVelocity
+_apply_force = p.applyExternalForce
+_apply_torque = p.applyExternalTorque
+_WORLD_FRAME = p.WORLD_FRAME
 
 # MAV_LANDED_STATE values (numbers only: this layer does not import MAVLink).
 LANDED_STATE = {"undefined": 0, "on_ground": 1, "in_air": 2, "takeoff": 3, "landing": 4}
@@ -81,6 +87,11 @@ class Vehicle:
         self.ground_effect = ground_effect
         self.ground_z = 0.0 if ground_z is None else ground_z
         self.has_ground = ground_z is not None
+        self._use_ground_effect = ground_effect and self.has_ground
+        self._drag_xy = -airframe.drag_xy
+        self._drag_z = -airframe.drag_z
+        # A vehicle resting on the ground skips the land detector until it rises.
+        self._airborne_z = self.ground_z + rest_height + _AIRBORNE_HEIGHT
         self.motors = Motors(airframe, dt)
         self.wind = (0.0, 0.0, 0.0)  # air velocity at the vehicle, set by the world
         self.control = InnerLoop(airframe, dt)
@@ -320,20 +331,30 @@ class Vehicle:
 
     # ------------------------------------------------------------ hot path
     def _pre_step(self) -> None:
-        """Read the state, run the inner loop and the rotors, apply the wrench."""
+        """Read the state, run the inner loop and the rotors, apply the wrench.
+
+        Hand-inlined (quaternion to matrix, module functions bound to globals): this
+        runs every step for every vehicle and Python call overhead is its main cost.
+        """
         c = self.client
         body = self.body
-        pos, q = p.getBasePositionAndOrientation(body, physicsClientId=c)
-        lin, ang = p.getBaseVelocity(body, physicsClientId=c)
+        pos, q = _get_pose(body, physicsClientId=c)
+        lin, ang = _get_velocity(body, physicsClientId=c)
         self._pos, self._quat, self._lin, self._ang = pos, q, lin, ang
         self._steps += 1
         if self._steps % self._est_period == 0:
             self._sample_estimate()
         px, py, pz = pos
         vx, vy, vz = lin
-        R = quat_to_matrix(q[0], q[1], q[2], q[3])
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
-        self._landing_logic(pz, vx, vy, vz)
+        x, y, z, w = q
+        xx, yy, zz = x * x, y * y, z * z
+        xy, xz, yz = x * y, x * z, y * z
+        wx_, wy_, wz_ = w * x, w * y, w * z
+        r00, r01, r02 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz_), 2.0 * (xz + wy_)
+        r10, r11, r12 = 2.0 * (xy + wz_), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx_)
+        r20, r21, r22 = 2.0 * (xz - wy_), 2.0 * (yz + wx_), 1.0 - 2.0 * (xx + yy)
+        if not self.landed or pz - self._airborne_z > 0.0:
+            self._landing_logic(pz, vx, vy, vz)
         mode = self.mode
         motors = self.motors
         if mode == "disarmed":
@@ -348,18 +369,21 @@ class Vehicle:
             bx = r00 * wx + r10 * wy + r20 * wz
             by = r01 * wx + r11 * wy + r21 * wz
             bz = r02 * wx + r12 * wy + r22 * wz
-            self.control.freeze_integrators = self.landed
-            cmd = self.control.update(px, py, pz, vx, vy, vz, R, bx, by, bz)
-        height = pz - self.ground_z if (self.ground_effect and self.has_ground) else None
+            ctl = self.control
+            ctl.freeze_integrators = self.landed
+            R = (r00, r01, r02, r10, r11, r12, r20, r21, r22)
+            cmd = ctl.update(px, py, pz, vx, vy, vz, R, bx, by, bz)
+        height = pz - self.ground_z if self._use_ground_effect else None
         T, tx, ty, tz = motors.step(cmd[0], cmd[1], cmd[2], cmd[3], height)
         fx, fy, fz = T * r02, T * r12, T * r22
         if self.drag:
             # Rotor drag (Foerster 2015): linear in the body airspeed and in Σω.
-            s = motors.rpm_sum_rad
-            kxy = -self.airframe.drag_xy * s
-            kz = -self.airframe.drag_z * s
-            # relative to the air
-            ax, ay, az = vx - self.wind[0], vy - self.wind[1], vz - self.wind[2]
+            m = motors.rpm
+            s = (m[0] + m[1] + m[2] + m[3]) * RPM_TO_RAD
+            kxy = self._drag_xy * s
+            kz = self._drag_z * s
+            wind = self.wind
+            ax, ay, az = vx - wind[0], vy - wind[1], vz - wind[2]
             ux = kxy * (r00 * ax + r10 * ay + r20 * az)
             uy = kxy * (r01 * ax + r11 * ay + r21 * az)
             uz = kz * (r02 * ax + r12 * ay + r22 * az)
@@ -370,8 +394,8 @@ class Vehicle:
         wtx = r00 * tx + r01 * ty + r02 * tz
         wty = r10 * tx + r11 * ty + r12 * tz
         wtz = r20 * tx + r21 * ty + r22 * tz
-        p.applyExternalForce(body, -1, (fx, fy, fz), pos, p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalTorque(body, -1, (wtx, wty, wtz), p.WORLD_FRAME, physicsClientId=c)
+        _apply_force(body, -1, (fx, fy, fz), pos, _WORLD_FRAME, physicsClientId=c)
+        _apply_torque(body, -1, (wtx, wty, wtz), _WORLD_FRAME, physicsClientId=c)
 
     def _landing_logic(self, pz: float, vx: float, vy: float, vz: float) -> None:
         h = pz - self.ground_z - self.rest_height
