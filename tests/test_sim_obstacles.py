@@ -93,6 +93,25 @@ def test_closest_distance_matches_analytic_for_a_box(pos, expected):
     assert w.safety.min_distance == pytest.approx(expected, abs=1e-3)
 
 
+def test_closest_distance_matches_analytic_for_a_cylinder():
+    sc = _scenario(
+        [
+            {
+                "id": "pole",
+                "shape": "cylinder",
+                "radius": 0.15,
+                "height": 2.0,
+                "motion": {"offset": [0.0, 0.0, 1.0]},
+            }
+        ]
+    )
+    w = _world_at(sc, (0.8, 0.6, 1.2))  # beside the side, level with it
+    assert w.safety.min_distance == pytest.approx(1.0 - 0.15 - R_CF, abs=1e-3)
+    w.close()
+    w = _world_at(sc, (0.05, 0.0, 2.5))  # above the cap
+    assert w.safety.min_distance == pytest.approx(2.5 - 2.0 - H_CF, abs=1e-3)
+
+
 def test_a_2d_scenario_is_flown_at_its_altitude_among_vertical_prisms():
     sc = _scenario(
         [
