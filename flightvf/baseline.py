@@ -78,11 +78,13 @@ def baseline_field(
         F = Phi.copy()
         Phi_o = np.zeros_like(Phi)
         theta = np.ones(P2.shape[0])
-        eu = None
     else:
-        eu = euclidean_distance(P2, O)
-        D_o = eu.distance
-        o = eu.witness
+        if single:
+            one = euclidean_distance(P, O)
+            D_o, o = np.array([one.distance]), one.witness[None, :]
+        else:
+            eu = euclidean_distance(P2, O)
+            D_o, o = eu.distance, eu.witness
         eps = params.lam
         D_in, D_in0 = params.B_in_distance, params.B_in0_distance
         n_hat, _ = _unit(P2 - o)
@@ -106,7 +108,7 @@ def baseline_field(
     from flightvf.safe_field import FieldTerms, field_terms_squeeze
 
     P_count = P2.shape[0]
-    if eu is None:
+    if O.shape[0] == 0:
         inf = np.full(P_count, np.inf)
         zeros = np.zeros(P_count)
         sd_D_h, sd_grad, sd_dt, sd_DO = inf, np.zeros_like(Phi), zeros, inf
@@ -117,7 +119,7 @@ def baseline_field(
             np.atleast_1d(x) for x in (sd.D_h, sd.grad, sd.dD_dt, sd.D_O)
         )
         sd_grad = sd_grad.reshape(P2.shape)
-        witness_o = eu.witness
+        witness_o = o
     B = sd_D_h - 0.5 * params.lam**2
     C_phi = np.einsum("ij,ij->i", sd_grad, Phi) + sd_dt
     ft = FieldTerms(

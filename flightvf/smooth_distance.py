@@ -252,8 +252,10 @@ def euclidean_distance(p, points) -> EuclideanDistance:
     n = P.shape[-1]
     O = _check_points(points, n)
     if P.ndim == 1:
-        diff = P - O
-        d2 = np.einsum("ij,ij->i", diff, diff)
+        dT = O.T - P[:, None]
+        d2 = dT[0] * dT[0]
+        for j in range(1, n):
+            d2 += dT[j] * dT[j]
         i = int(np.argmin(d2))
         return EuclideanDistance(float(np.sqrt(d2[i])), O[i].copy(), i)
     rows = max(1, _CHUNK // max(1, O.shape[0] * n))
