@@ -81,45 +81,49 @@ class World:
         self._wall0: float | None = None
         self._t_wall0 = 0.0
         self.client = p.connect(p.GUI if gui else p.DIRECT)
-        c = self.client
-        p.resetSimulation(physicsClientId=c)
-        p.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
-        p.setTimeStep(self.dt, physicsClientId=c)
-        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
-        if gui:
-            p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
-        self.ground_z = 0.0 if ground else None
-        self.plane = None
-        if ground:
-            shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
-            vis = p.createVisualShape(
-                p.GEOM_BOX,
-                halfExtents=[50, 50, 0.001],
-                rgbaColor=[0.85, 0.85, 0.8, 1],
-                physicsClientId=c,
+        try:
+            c = self.client
+            p.resetSimulation(physicsClientId=c)
+            p.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
+            p.setTimeStep(self.dt, physicsClientId=c)
+            p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+            if gui:
+                p.configureDebugVisualizer(p.COV_ENABLE_GUI, 0, physicsClientId=c)
+            self.ground_z = 0.0 if ground else None
+            self.plane = None
+            if ground:
+                shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+                vis = p.createVisualShape(
+                    p.GEOM_BOX,
+                    halfExtents=[50, 50, 0.001],
+                    rgbaColor=[0.85, 0.85, 0.8, 1],
+                    physicsClientId=c,
+                )
+                self.plane = p.createMultiBody(0.0, shape, vis, physicsClientId=c)
+            ss = np.random.SeedSequence(seed)
+            child = ss.spawn(n_vehicles + 2)
+            self.rng = np.random.default_rng(child[-2])
+            self.wind = (
+                None if wind is None else WindField(wind, self.dt, np.random.default_rng(child[-1]))
             )
-            self.plane = p.createMultiBody(0.0, shape, vis, physicsClientId=c)
-        ss = np.random.SeedSequence(seed)
-        child = ss.spawn(n_vehicles + 2)
-        self.rng = np.random.default_rng(child[-2])
-        self.wind = (
-            None if wind is None else WindField(wind, self.dt, np.random.default_rng(child[-1]))
-        )
-        self.vehicles: list[Vehicle] = []
-        for i, pose in enumerate(self._initial_poses(n_vehicles, positions, spacing, airborne)):
-            self.vehicles.append(self._spawn(i, pose, np.random.default_rng(child[i])))
-        if airborne:
-            for v in self.vehicles:
-                v.landed = False
-                v.arm()
-                v.motors.reset(self.airframe.hover_rpm)
-        self.obstacles = ObstacleSet(self.scenario, self.client)
-        self.obstacles.update(0.0)
-        self.safety = SafetyMonitor(self, margin=safety_margin)
-        self._sensors = [
-            VehicleSensors(self, v, self.obstacle_sensing, lidar) for v in self.vehicles
-        ]
-        self.safety.update(0.0)
+            self.vehicles: list[Vehicle] = []
+            for i, pose in enumerate(self._initial_poses(n_vehicles, positions, spacing, airborne)):
+                self.vehicles.append(self._spawn(i, pose, np.random.default_rng(child[i])))
+            if airborne:
+                for v in self.vehicles:
+                    v.landed = False
+                    v.arm()
+                    v.motors.reset(self.airframe.hover_rpm)
+            self.obstacles = ObstacleSet(self.scenario, self.client)
+            self.obstacles.update(0.0)
+            self.safety = SafetyMonitor(self, margin=safety_margin)
+            self._sensors = [
+                VehicleSensors(self, v, self.obstacle_sensing, lidar) for v in self.vehicles
+            ]
+            self.safety.update(0.0)
+        except BaseException:
+            self.close()  # do not leak a physics server on a bad argument
+            raise
 
     # ---------------------------------------------------------------- setup
     def _initial_poses(self, n, positions, spacing, airborne):
