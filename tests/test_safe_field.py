@@ -182,3 +182,28 @@ def test_bad_inputs_are_rejected_with_a_clear_error(name):
     for (p, t, pts, vel), message in cases:
         with pytest.raises(ValueError, match=message):
             method(p, t, curve, pts, vel, params)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(
+    n=st.sampled_from([2, 3, 4, 6]),
+    seed=st.integers(0, 10_000),
+    h=st.floats(0.01, 2.0),
+    reverse=st.booleans(),
+)
+def test_single_point_path_equals_vectorised_path(n, seed, h, reverse):
+    # The control loop and the grids use separate code paths: they must agree.
+    curve, O, V, rng = _scene(n, seed)
+    params = FieldParams(h=h, k_B=40.0, M=_skew(n, rng))
+    X = np.vstack([O[:1], rng.normal(size=(6, n)) * 0.5 + O[0], curve.value(0.5)])
+    t = float(rng.uniform(0, 10))
+    for name, method in METHODS.items():
+        many = method(X, t, curve, O, V, params, reverse=reverse, terms=True)
+        for k, x in enumerate(X):
+            one = method(x, t, curve, O, V, params, reverse=reverse, terms=True)
+            assert np.allclose(one.F, many.F[k], atol=1e-10), name
+            assert one.B == pytest.approx(many.B[k], abs=1e-12)
+            assert one.Theta == pytest.approx(many.Theta[k], abs=1e-9)
+            assert np.allclose(one.grad_D_h, many.grad_D_h[k], atol=1e-12)
+            d_one = np.linalg.norm(x - curve.value(one.s_star, t))
+            assert d_one == pytest.approx(many.curve_distance[k], abs=1e-9)
