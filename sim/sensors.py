@@ -285,14 +285,17 @@ class VehicleSensors:
             self._push("points", PointObservation(t=t, ids=ids[keep], positions=P[keep]))
 
     def _scan(self, t: float) -> None:
-        hits, ids = lidar_scan(self.world.client, self.vehicle, self._dirs, self.lidar, self.rng)
-        self._push("lidar", LidarScan(t, np.asarray(self.vehicle._pos, dtype=float), hits, ids))
+        hits, ids, origin = lidar_scan(
+            self.world.client, self.vehicle, self._dirs, self.lidar, self.rng
+        )
+        self._push("lidar", LidarScan(t, origin, hits, ids))
 
 
 def lidar_scan(
     client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rng
-) -> tuple[np.ndarray, np.ndarray]:
-    """Hit points (K, 3), world, and hit body ids (K,) of rays cast from the vehicle.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hit points (K, 3), world, hit body ids (K,) and the origin (3,) of rays cast from
+    the vehicle.
 
     ``rayTestBatch`` in chunks of at most 16 383 rays; rays start just outside the
     vehicle's own shape."""
@@ -300,9 +303,11 @@ def lidar_scan(
 
     from sim.state import quat_to_matrix  # noqa: PLC0415
 
-    R = np.array(quat_to_matrix(*vehicle._quat)).reshape(3, 3)
+    # The pose now (the vehicle's cached one is from before the last physics step).
+    pos, quat = p.getBasePositionAndOrientation(vehicle.body, physicsClientId=client)
+    R = np.array(quat_to_matrix(*quat)).reshape(3, 3)
     d = dirs_body @ R.T
-    o = np.asarray(vehicle._pos, dtype=float)
+    o = np.asarray(pos, dtype=float)
     r0 = vehicle.airframe.collision_radius * 1.5
     start = o + r0 * d
     end = o + cfg.range * d
@@ -325,4 +330,4 @@ def lidar_scan(
         u = hits - o
         rng_ = np.linalg.norm(u, axis=1, keepdims=True)
         hits = o + u * (1.0 + cfg.std * rng.standard_normal((len(hits), 1)) / rng_)
-    return hits, ids
+    return hits, ids, o

@@ -263,6 +263,8 @@ def test_lidar_hits_lie_on_the_obstacle_surface():
     scans = w.obstacle_observations(0).lidar
     assert len(scans) == 5
     scan = scans[-1]
+    assert scan.t == pytest.approx(w.t)
+    assert np.array_equal(scan.origin, w.vehicles[0].true_state.pos)  # the pose at scan time
     ob = w.obstacles.items[0]
     hits = scan.hits[scan.body_ids == ob.body]
     assert len(hits) > 30
