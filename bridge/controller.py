@@ -572,6 +572,12 @@ class Commander:
                 next_t = clock.now() + period
         self.follow_t1 = clock.now()
         self.follow_wall1 = time.monotonic()
+        if self.missed > 0.05 * max(self.ticks, 1):
+            self.say(
+                f"WARNING: {self.missed} ticks missed against {self.ticks} sent: the commander "
+                f"could not keep {self.o.rate:g} Hz at {clock.rate:.1f} x real time; lower "
+                "--rate or the simulator's speed (late setpoints cost safety margin)"
+            )
         if self.hold.reason is not None:
             self._end_hold()
 

@@ -447,3 +447,17 @@ def test_obstacle_data_stale_coasts_then_holds_then_resumes(tmp_path):
         veh.close()
         obs.close()
         cmdr.log.close()
+
+
+def test_baseline_method_behind_the_same_tick():
+    m = _mission('scenario = "paper-3d-dynamic"\nmethod = "baseline"\nmax_speed = 5.0\n')
+    ctl = FieldController(m)
+    pts, vel = m.scenario.sample_obstacles(1.0)
+    from flightvf.baseline import baseline_field
+
+    for p in (np.array([0.6, 0.0, 1.0]), np.array([-1.0, 0.2, 1.2])):
+        out = ctl.compute(1.0, p, pts, vel)
+        assert out.error is None and out.terms is not None
+        np.testing.assert_allclose(
+            out.velocity, baseline_field(p, 1.0, m.curve, pts, vel, m.params)
+        )
