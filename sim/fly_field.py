@@ -9,7 +9,8 @@ measured two ways: the centre's signed distance to the true geometry (the figure
 of the kinematic runner) and the distance from the vehicle's collision shape
 (``world.safety``).
 
-    .venv/bin/python -m sim.fly_field paper-2d-dynamic --duration 30 --gif run.gif
+    .venv/bin/python -m sim.fly_field paper-2d-dynamic --duration 30 --gif run.gif \\
+        --plot run.png --kinematic
 """
 
 from __future__ import annotations
@@ -193,6 +194,9 @@ def main(argv=None) -> int:
     ap.add_argument("--gif", type=pathlib.Path, help="write an animation (.gif or .mp4)")
     ap.add_argument("--fps", type=float, default=10.0)
     ap.add_argument("--plot", type=pathlib.Path, help="write a trajectory plot (.png)")
+    ap.add_argument(
+        "--kinematic", action="store_true", help="overlay the kinematic runner's path on the plot"
+    )
     a = ap.parse_args(argv)
     res, w, rec = fly_field(
         a.scenario,
@@ -211,8 +215,21 @@ def main(argv=None) -> int:
     if a.plot:
         from sim.render import plot_trajectory  # noqa: PLC0415
 
-        traj = {"t": res.t, "p": res.p[:, None, :]}
-        print("plot:", plot_trajectory(traj, a.plot, w.scenario, title=w.scenario.name))
+        sc = w.scenario
+        P, labels = res.p[:, None, :], [f"simulated {a.airframe}"]
+        if a.kinematic:
+            from flightvf.runner import run_kinematic  # noqa: PLC0415
+
+            kin = run_kinematic(sc, method=a.method or sc.method, dt=0.005, duration=w.t)
+            tk, Pk = np.asarray(kin.t), np.asarray(kin.p)
+            cols = [np.interp(res.t, tk, Pk[:, j]) for j in range(Pk.shape[1])]
+            if sc.dimension == 2:
+                cols.append(np.full(len(res.t), float(sc.altitude)))
+            P = np.stack([res.p, np.column_stack(cols)], axis=1)
+            labels.append("kinematic (RK4)")
+        title = f"{sc.name}, {a.method or sc.method} field, {w.t:g} s"
+        path = plot_trajectory({"t": res.t, "p": P}, a.plot, sc, title=title, labels=labels)
+        print("plot:", path)
     w.close()
     return 0
 

@@ -221,9 +221,12 @@ class Recorder:
         return save_animation(self.frames, path, self.fps)
 
 
-def plot_trajectory(trajectory, path, scenario=None, title: str | None = None) -> pathlib.Path:
+def plot_trajectory(
+    trajectory, path, scenario=None, title: str | None = None, labels=None
+) -> pathlib.Path:
     """Top view (x, y) and altitude over time of every vehicle; obstacles (their
-    surface samples at the last time) and the scenario's curve when given."""
+    surface samples at the last time) and the scenario's curve when given.
+    ``labels`` names the trajectories (default "vehicle i")."""
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
@@ -244,10 +247,14 @@ def plot_trajectory(trajectory, path, scenario=None, title: str | None = None) -
             pass
         for o in scenario.obstacles:
             pts, _ = o.sample(t_end)
-            ax.plot(pts[:, 0], pts[:, 1], ".", ms=1.5, label=f"{o.id} (t={t_end:.1f} s)")
+            ax.plot(
+                pts[:, 0], pts[:, 1], ".", ms=1.5, color="0.35", label=f"{o.id} (t={t_end:.1f} s)"
+            )
     for i in range(P.shape[1]):
-        ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2, label=f"vehicle {i}")
-        az.plot(t, P[:, i, 2], lw=1.2)
+        name = labels[i] if labels is not None else f"vehicle {i}"
+        color = f"C{i % 10}"  # the same colour in both panels
+        ax.plot(P[:, i, 0], P[:, i, 1], lw=1.2, color=color, label=name)
+        az.plot(t, P[:, i, 2], lw=1.2, color=color)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
