@@ -31,3 +31,17 @@ def test_baseline_flown_the_same_way_is_hit_by_the_ball():
     assert res.metrics["min_body_distance"] < 0.0
     assert w.safety.events[0].other == "ball"
     w.close()
+
+
+def test_command_line_writes_the_plot_and_the_animation(tmp_path, capsys):
+    from sim.fly_field import main
+
+    png, gif = tmp_path / "p.png", tmp_path / "a.gif"
+    rc = main(
+        ["paper-2d-static", "--duration", "1.0", "--plot", str(png), "--kinematic"]
+        + ["--gif", str(gif), "--fps", "4"]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "collisions: 0" in out and "min_center_distance" in out
+    assert png.stat().st_size > 10_000 and gif.stat().st_size > 1_000
