@@ -359,8 +359,8 @@ def test_fast_obstacle_point_path_matches_pymavlink():
         np.testing.assert_allclose(got[5:], exp[5:], rtol=1e-6)
 
 
-def test_obstacle_data_stale_coasts_then_holds_then_resumes(tmp_path):
-    """A scripted vehicle + obstacle component over real UDP: pose data stops, then returns."""
+def test_stale_obstacles_and_field_errors_hold_then_resume(tmp_path):
+    """Scripted vehicle + obstacle component over UDP: poses stop and return; a field fails."""
     import threading
 
     from bridge.controller import Commander, Options
@@ -438,6 +438,24 @@ def test_obstacle_data_stale_coasts_then_holds_then_resumes(tmp_path):
         clock["poses"] = True
         assert run_until(lambda: cmdr.hold.reason is None, 5.0)
         assert any(x.startswith("RESUME") for x in said)
+
+        # Fault injection into the math: a field that fails -> hold, inputs saved, resume.
+        ctl = cmdr.controllers[0]
+        good = ctl.field
+
+        def broken(p, *args, **kw):
+            raise ArithmeticError("injected")
+
+        ctl.field = broken
+        assert run_until(lambda: cmdr.hold.reason is not None, 5.0)
+        assert "field error ArithmeticError: injected" in cmdr.hold.reason
+        saved = np.load(tmp_path / "field_error_1.npz")
+        np.testing.assert_allclose(saved["p"][0], cmdr.sessions[0].tel.state.pos, atol=0.05)
+        assert saved["points"].shape[0] > 0 and "injected" in str(saved["error"])
+        assert cmdr.sessions[0].offboard.last.velocity.tolist() == [0.0, 0.0, 0.0]
+        ctl.field = good
+        assert run_until(lambda: cmdr.hold.reason is None, 5.0)
+        assert cmdr.field_errors >= 1
         assert cmdr.hold.by_kind["obstacles"] == 1
     finally:
         stop.set()
