@@ -149,3 +149,33 @@ def test_lockstep_advances_only_with_setpoints():
             condition=lambda m: m.time_boot_ms > times[-1] + 500,
         )
         assert m is not None
+
+
+def test_lockstep_with_two_vehicles_waits_for_both():
+    args = ["--lockstep", "--lockstep-dt", "0.025", "--lockstep-timeout", "3"]
+    with SitlProcess(vehicles=2, speed=1.0, args=args) as sitl:
+        for _ in range(3):  # both vehicles join the lockstep
+            sitl.send_velocity(0, 0.0, 0.0, 0.0)
+            sitl.send_velocity(1, 0.0, 0.0, 0.0)
+            time.sleep(0.05)
+        last = 0
+        end = time.monotonic() + 0.4  # let in-flight ticks arrive; then time stands still
+        while time.monotonic() < end:
+            m = sitl.recv(0, "LOCAL_POSITION_NED", timeout=0.1)
+            if m is not None:
+                last = max(last, m.time_boot_ms)
+
+        def advance(send: list[int], timeout: float) -> int | None:
+            for i in send:
+                sitl.send_velocity(i, 0.0, 0.0, 0.0)
+            m = sitl.recv(
+                0, "LOCAL_POSITION_NED", timeout=timeout, condition=lambda m: m.time_boot_ms > last
+            )
+            return None if m is None else m.time_boot_ms
+
+        t1 = advance([0, 1], 2.0)
+        assert t1 is not None and abs(t1 - last - 25) <= 1
+        last = t1
+        assert advance([0], 0.6) is None  # vehicle 2 has not sent yet: no tick
+        t2 = advance([1], 2.0)  # now both have
+        assert t2 is not None and abs(t2 - t1 - 25) <= 1

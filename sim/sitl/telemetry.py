@@ -126,13 +126,14 @@ class Snapshot:
     rates_frd: np.ndarray
     home_ned: np.ndarray
 
+    # The epsilon keeps n * dt (inexact in binary) from truncating to the step before.
     @property
     def time_boot_ms(self) -> int:
-        return int(self.t * 1000.0) & 0xFFFFFFFF
+        return int(self.t * 1000.0 + 1e-6) & 0xFFFFFFFF
 
     @property
     def time_usec(self) -> int:
-        return int(self.t * 1e6)
+        return int(self.t * 1e6 + 1e-3)
 
     @property
     def yaw(self) -> float:
