@@ -337,7 +337,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if rt.truth is not None:
             rt.truth.write(args.truth_dir)
-        print(EXIT, json.dumps(rt.stats()), flush=True)
+        try:
+            print(EXIT, json.dumps(rt.stats()), flush=True)
+        except (BrokenPipeError, ValueError):  # the reader of stdout is gone
+            pass
         rt.close()
         rt.world.close()
     return 0
