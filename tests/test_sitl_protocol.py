@@ -362,3 +362,24 @@ def test_fast_obstacle_point_packing_is_byte_identical_to_pymavlink():
         mav.send(mavlink.MAVLink_obstacle_distance_3d_message(*vals))
         assert pack_obstacle_distance_3d(seq, 200, 196, *vals) == sink.data
     assert x25_crc(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
+
+
+def test_cli_argument_checks():
+    from sim.sitl import cli
+
+    assert cli._ports(None, 14540, 3, "x") == [14540, 14541, 14542]
+    assert cli._ports("0,7", 1, 2, "x") == [0, 7]
+    assert cli._positions("0,0,0;1,2,0,1.5", 2) == [[0, 0, 0], [1, 2, 0, 1.5]]
+    assert cli._speed("max") is None and cli._speed("2.5") == 2.5
+    assert cli._pairs(["ATTITUDE=20"], "rate") == {"ATTITUDE": 20.0}
+    for bad in (
+        lambda: cli._ports("1,2", 1, 3, "x"),
+        lambda: cli._ports("a", 1, 1, "x"),
+        lambda: cli._positions("0,0;1,1,1", 2),
+        lambda: cli._pairs(["ATTITUDE"], "r"),
+        lambda: cli._rates({"ATTITUDE": 1.0}, {"NOPE": 1.0}, "rate"),
+    ):
+        with pytest.raises(SystemExit):
+            bad()
+    args = cli.build_parser().parse_args(["crossing-fast", "-n", "2", "--lockstep"])
+    assert args.vehicles == 2 and args.lockstep and args.speed == 1.0

@@ -64,6 +64,18 @@ def _pairs(items: list[str], name: str) -> dict[str, float]:
     return out
 
 
+def _positions(text: str | None, k: int) -> list[list[float]] | None:
+    if text is None:
+        return None
+    try:
+        poses = [[float(x) for x in item.split(",")] for item in text.split(";") if item.strip()]
+    except ValueError:
+        raise SystemExit(f"--positions: need X,Y,Z[,YAW];..., got {text!r}") from None
+    if len(poses) != k or any(len(p) not in (3, 4) for p in poses):
+        raise SystemExit(f"--positions: need {k} poses of 3 or 4 numbers, got {text!r}")
+    return poses
+
+
 def _speed(text: str) -> float | None:
     if text.lower() in ("max", "inf", "0"):
         return None
@@ -87,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dt", type=float, default=1.0 / 240.0, help="physics step [s] (1/240)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--spacing", type=float, default=0.5, help="vehicle spacing along x [m]")
+    ap.add_argument(
+        "--positions",
+        default=None,
+        metavar="X,Y,Z[,YAW];...",
+        help="start pose of every vehicle (world ENU, m, rad), ';'-separated",
+    )
     ap.add_argument("--gui", action="store_true", help="PyBullet GUI (default headless)")
     g = ap.add_argument_group("time")
     g.add_argument(
@@ -161,6 +179,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-points", action="store_true")
     g.add_argument("--no-poses", action="store_true")
     g.add_argument("--no-obstacles", action="store_true", help="publish no observations")
+    g.add_argument("--pose-rate", type=float, default=50.0, help="rigid-body pose rate [Hz]")
+    g.add_argument("--pose-pos-std", type=float, default=0.0, help="pose position noise [m]")
+    g.add_argument("--pose-yaw-std", type=float, default=0.0, help="pose yaw noise [rad]")
+    g.add_argument("--pose-dropout", type=float, default=0.0, help="pose loss probability")
+    g.add_argument("--point-sensor-rate", type=float, default=20.0, help="point scans [Hz]")
+    g.add_argument("--point-std", type=float, default=0.0, help="point noise [m]")
+    g.add_argument("--point-dropout", type=float, default=0.0, help="point loss probability")
+    g.add_argument("--point-range", type=float, default=None, help="points seen within [m]")
     g = ap.add_argument_group("ground truth")
     g.add_argument(
         "--truth-dir",
@@ -217,15 +243,35 @@ def build_runtime(args) -> SitlRuntime:
         except ValueError:
             raise SystemExit(f"--home: need LAT,LON,ALT, got {args.home!r}") from None
         home = tm.Home(lat, lon, alt)
-    world = World(
-        args.scenario,
-        n_vehicles=k,
-        airframe=args.airframe,
-        dt=args.dt,
-        seed=args.seed,
-        gui=args.gui,
-        spacing=args.spacing,
-    )
+    from sim.sensors import ObstacleSensing  # noqa: PLC0415
+
+    try:
+        sensing = ObstacleSensing(
+            pose_rate=args.pose_rate,
+            pose_pos_std=args.pose_pos_std,
+            pose_yaw_std=args.pose_yaw_std,
+            pose_dropout=args.pose_dropout,
+            point_rate=args.point_sensor_rate,
+            point_std=args.point_std,
+            point_dropout=args.point_dropout,
+            point_range=args.point_range,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"obstacle sensing: {exc}") from None
+    try:
+        world = World(
+            args.scenario,
+            n_vehicles=k,
+            airframe=args.airframe,
+            dt=args.dt,
+            seed=args.seed,
+            gui=args.gui,
+            spacing=args.spacing,
+            positions=_positions(args.positions, k),
+            obstacle_sensing=sensing,
+        )
+    except (ValueError, OSError) as exc:  # a bad scenario names its field
+        raise SystemExit(f"flightvf-sim: {exc}") from None
     cls = ArduPilotEndpoint if args.autopilot == "ardupilot" else VehicleEndpoint
     endpoints, publishers = [], []
     try:
