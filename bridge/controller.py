@@ -77,6 +77,14 @@ def _finite(*arrays: np.ndarray | float | None) -> bool:
     return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
 
 
+def _absolute(path: str) -> str:
+    """An absolute path for the summary, so that ``plot`` finds the mission from anywhere."""
+    from pathlib import Path
+
+    p = Path(path)
+    return str(p.resolve()) if p.exists() else path
+
+
 class _LapCounter:
     """Laps along the curve from the witness parameter s* (unwrapped)."""
 
@@ -867,7 +875,7 @@ class Commander:
             })  # fmt: skip
         return {
             "mission": self.m.name,
-            "mission_file": self.m.file,
+            "mission_file": _absolute(self.m.file),
             "method": self.m.method,
             "outcome": self.outcome,
             "exit_code": code,

@@ -39,6 +39,32 @@ def read_ticks(path: Path) -> dict[int, dict[str, np.ndarray]]:
     return res
 
 
+def _mission_of(run_dir: Path):
+    """The run's mission (from summary.json), or None if it cannot be loaded."""
+    import json
+
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        from bridge.mission import load_mission
+
+        return load_mission(summary["mission_file"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _reference(mission, t: float):
+    """The curve c(s, t) (one vehicle's) and the scenario's obstacle samples at t, or None."""
+    if mission is None:
+        return None, None
+    s = np.linspace(0.0, 2.0 * np.pi, 400)
+    try:
+        curve = mission.curve.value(s, t)
+        pts = mission.scenario.sample_obstacles(t)[0]
+    except (ValueError, FloatingPointError):
+        return None, None
+    return np.asarray(curve), np.asarray(pts)
+
+
 def _shade_holds(ax, t: np.ndarray, mode: np.ndarray) -> None:
     hold = mode == "hold"
     if not hold.any():
@@ -61,15 +87,25 @@ def plot_run(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
     if not data:
         raise ValueError(f"{run_dir / 'ticks.csv'} has no ticks")
     written: list[Path] = []
-    three_d = any(
-        np.nanmax(np.abs(np.diff(d["pz"]))) > 1e-3 for d in data.values() if len(d["pz"]) > 1
-    )
+    mission = _mission_of(run_dir)
+    t_end = max(float(np.nanmax(d["t"])) for d in data.values())
+    zs = np.concatenate([d["pz"] for d in data.values()])
+    if mission is not None:
+        three_d = mission.dimension == 3
+    else:
+        three_d = bool(np.nanmax(zs) - np.nanmin(zs) > 0.2)
+    colors = {v: f"C{i}" for i, v in enumerate(sorted(data))}
 
     fig = plt.figure(figsize=(11, 5) if three_d else (6, 5))
     ax = fig.add_subplot(1, 2 if three_d else 1, 1)
+    curve_pts, obst_pts = _reference(mission, t_end)
+    if curve_pts is not None:
+        ax.plot(curve_pts[:, 0], curve_pts[:, 1], "k--", lw=0.8, label=f"curve at t={t_end:.1f} s")
+    if obst_pts is not None and len(obst_pts):
+        ax.plot(obst_pts[:, 0], obst_pts[:, 1], ".", color="0.5", ms=1, label="obstacles (end)")
     for v, d in data.items():
-        ax.plot(d["px"], d["py"], lw=1, label=f"vehicle {v}")
-        ax.plot(d["px"][:1], d["py"][:1], "o", ms=4)
+        ax.plot(d["px"], d["py"], lw=1, color=colors[v], label=f"vehicle {v}")
+        ax.plot(d["px"][:1], d["py"][:1], "o", ms=4, color=colors[v])
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -77,8 +113,12 @@ def plot_run(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
     ax.legend(fontsize=8)
     if three_d:
         ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+        if curve_pts is not None and curve_pts.shape[1] == 3:
+            ax3.plot(curve_pts[:, 0], curve_pts[:, 1], curve_pts[:, 2], "k--", lw=0.8)
+        if obst_pts is not None and len(obst_pts) and obst_pts.shape[1] == 3:
+            ax3.scatter(obst_pts[:, 0], obst_pts[:, 1], obst_pts[:, 2], s=1, color="0.5")
         for v, d in data.items():
-            ax3.plot(d["px"], d["py"], d["pz"], lw=1, label=f"vehicle {v}")
+            ax3.plot(d["px"], d["py"], d["pz"], lw=1, color=colors[v], label=f"vehicle {v}")
         ax3.set_xlabel("x")
         ax3.set_ylabel("y")
         ax3.set_zlabel("z")
