@@ -176,9 +176,25 @@ class TrackedSource:
             self._cache.pop(next(iter(self._cache)))
         self._cache[t] = (e.points, e.velocities)
         _, v_true = self.scenario.sample_obstacles(t)
+        if self.mode == "points":
+            # rows are in track-creation order; point ids index the true samples
+            v_true = v_true[np.asarray(e.ids, dtype=int)] if e.ids else v_true[:0]
         if len(e.velocities) == len(v_true):
             self.vel_sq_err.append(float(np.mean(np.sum((e.velocities - v_true) ** 2, axis=1))))
         return self._cache[t]
+
+
+def source_velocity_rmse(
+    name: str, mode: str, duration: float, dt: float = 0.005, seed: int = 0
+) -> float:
+    """RMS point-velocity error of a tracked source queried on the runner's RK4 time grid
+    (t_k and t_k + dt/2), without flying: the tracker never depends on the robot."""
+    sc = builtin(name)
+    src = make_source(sc, mode, seed, duration)
+    for k in range(int(round(duration / dt))):
+        src(k * dt, None)
+        src(k * dt + 0.5 * dt, None)
+    return float(np.sqrt(np.mean(src.vel_sq_err)))
 
 
 def zero_ff_source(scenario: Scenario):

@@ -32,3 +32,15 @@ def test_tracked_source_ingests_measurements_at_its_rate_with_latency():
     true_pts, true_vel = sc.sample_obstacles(0.1)
     np.testing.assert_allclose(pts, true_pts, atol=0.03)
     assert np.sqrt(np.mean(np.sum((vel - true_vel) ** 2, axis=1))) < 0.1
+
+
+def test_velocity_error_is_measured_per_point_id_when_points_go_missing():
+    # regression: with dropouts, tracks are created out of sample order; the error metric
+    # must pair each track with its own true point (it reported 0.6 m/s before)
+    sc = builtin("paper-2d-dynamic")
+    src = TrackedSource(sc, "points", faults=True, duration=1.0)
+    for k in range(100):
+        src(0.01 * k, None)
+    ids = src.tracker.estimate(1.0).ids
+    assert ids != sorted(ids)  # the situation of the bug
+    assert np.sqrt(np.mean(src.vel_sq_err)) < 0.15
