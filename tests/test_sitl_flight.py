@@ -116,11 +116,12 @@ def test_heartbeat_status_params_and_services():
         c.mav.timesync_send(0, 123456789)
         ts = sitl.recv(0, "TIMESYNC", condition=lambda m: m.ts1 == 123456789)
         assert ts.tc1 > 0
-        # Simulated time runs ~5x: time_boot_ms advances faster than wall time.
-        a = sitl.latest(0, "LOCAL_POSITION_NED")
+        # Timestamps are simulated time, paced to at most --speed (5x) wall time.
+        w0, a = time.monotonic(), sitl.latest(0, "LOCAL_POSITION_NED")
         time.sleep(1.0)
         b = sitl.latest(0, "LOCAL_POSITION_NED")
-        assert b.time_boot_ms - a.time_boot_ms > 2500
+        wall_ms = (time.monotonic() - w0) * 1000.0
+        assert 0 < b.time_boot_ms - a.time_boot_ms <= 5.0 * wall_ms + 100
 
 
 def test_arm_takeoff_offboard_land_disarm():
