@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 import random
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightvf.frames import enu_to_ned
 from sim.sitl import px4_modes as px4
 from sim.sitl import telemetry as tm
 from sim.sitl.ardupilot import MODE_NAMES, ArduPilotEndpoint
@@ -174,6 +176,61 @@ def test_offboard_proof_time(proof, expected):
         ep.update(world.t)
         custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         assert ep.set_mode_request(custom, px4.MAIN_OFFBOARD) == expected
+    finally:
+        link.close()
+        world.close()
+
+
+def test_do_reposition_flies_to_a_geodetic_point_and_holds():
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES]
+        )
+
+        def run(seconds):
+            for _ in range(int(seconds * 240)):
+                world.step(1)
+                ep.update(world.t)
+
+        run(1.2)  # pre-arm checks pass after 1 s
+        assert ep.arm_request() == 0
+        assert ep.takeoff_request(math.nan) == 0
+        run(8.0)
+        assert ep.mode == px4.AUTO_LOITER
+        target_ned = np.array([2.0, 1.0, -2.0])  # 2 m north, 1 m east, 2 m up
+        lat, lon, alt = ep.home.geodetic(target_ned)
+        sink = _Sink()
+        enc = mavlink.MAVLink(sink, srcSystem=255, srcComponent=190)
+        enc.send(
+            mavlink.MAVLink_command_int_message(
+                1,
+                1,
+                mavlink.MAV_FRAME_GLOBAL,
+                mavlink.MAV_CMD_DO_REPOSITION,
+                0,
+                0,
+                -1,
+                1,
+                0,
+                math.nan,
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                alt,
+            )
+        )
+        (rx,) = link.decode_datagram(sink.data, ("127.0.0.1", 9))
+        ep.handle(rx, world.t)
+        assert ep.stats.command_errors == 0
+        run(10.0)
+        pos = enu_to_ned(world.vehicles[0].true_state.pos)
+        np.testing.assert_allclose(pos, target_ned, atol=0.15)
+        assert ep.mode == px4.AUTO_LOITER
+        # Underground or absurd targets are refused; NaN keeps the coordinate.
+        assert ep.reposition_request(lat, lon, ep.home.alt - 5.0, math.nan) == 2  # DENIED
+        assert ep.reposition_request(math.inf, lon, alt, math.nan) == 2
+        assert ep.reposition_request(math.nan, math.nan, math.nan, 90.0) == 0
     finally:
         link.close()
         world.close()

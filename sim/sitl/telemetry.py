@@ -104,6 +104,12 @@ class Home:
         lon = self.lon + math.degrees(ned[1] / (EARTH_RADIUS * math.cos(math.radians(self.lat))))
         return lat, lon, self.alt - float(ned[2])
 
+    def local(self, lat: float, lon: float, alt: float) -> np.ndarray:
+        """Local NED of a geodetic point (inverse of :meth:`geodetic`)."""
+        north = math.radians(lat - self.lat) * EARTH_RADIUS
+        east = math.radians(lon - self.lon) * EARTH_RADIUS * math.cos(math.radians(self.lat))
+        return np.array([north, east, self.alt - alt])
+
 
 def _euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
     """Roll, pitch, yaw (ZYX Tait-Bryan) of a (w, x, y, z) quaternion."""

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightvf.frames import enu_to_ned, ned_to_enu, yaw_ned_to_enu
 from sim.sitl import px4_modes as px4
 from sim.sitl import telemetry as tm
 from sim.sitl.link import Received, UdpLink
@@ -479,6 +480,11 @@ class VehicleEndpoint:
             return self.set_mode_request(p[0], p[1], p[2])
         if command == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
             return self.hold_request()
+        if command == mavlink.MAV_CMD_DO_REPOSITION:
+            lat, lon = p[4], p[5]
+            if rx.msg.get_type() == "COMMAND_INT":  # x, y are degE7 there
+                lat, lon = lat / 1e7, lon / 1e7
+            return self.reposition_request(lat, lon, p[6], p[3])
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not (_msg_id_ok(p[0]) and math.isfinite(p[1])):
                 return DENIED
@@ -613,6 +619,31 @@ class VehicleEndpoint:
     def hold_request(self) -> int:
         self._clear_failsafe()
         self._enter(px4.AUTO_LOITER)
+        return ACCEPTED
+
+    def reposition_request(self, lat: float, lon: float, alt: float, yaw_deg: float) -> int:
+        """MAV_CMD_DO_REPOSITION: hold at a new point (NaN keeps that coordinate), as PX4."""
+        if not self.armed or self.landed:
+            return TEMPORARILY_REJECTED
+        values = (lat, lon, alt, yaw_deg)
+        if any(math.isinf(v) for v in values):
+            return DENIED
+        s = self.vehicle.estimated_state()
+        here_lat, here_lon, here_alt = self.home.geodetic(enu_to_ned(s.pos))
+        lat = here_lat if math.isnan(lat) else lat
+        lon = here_lon if math.isnan(lon) else lon
+        alt = here_alt if math.isnan(alt) else alt
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return DENIED
+        target = ned_to_enu(self.home.local(lat, lon, alt))
+        if np.linalg.norm(target - s.pos) > 1000.0 or target[2] < self.ground_z:
+            return DENIED  # kilometres away, or underground: not a reposition
+        yaw = None if math.isnan(yaw_deg) else yaw_ned_to_enu(math.radians(yaw_deg))
+        self._clear_failsafe()
+        self.mode = px4.AUTO_LOITER
+        self.rtl_phase = None
+        self.takeoff_z = None
+        self.vehicle.set_position_setpoint(target, yaw=yaw)
         return ACCEPTED
 
     def offboard_available(self) -> bool:
