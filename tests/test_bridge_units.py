@@ -479,3 +479,34 @@ def test_baseline_method_behind_the_same_tick():
         np.testing.assert_allclose(
             out.velocity, baseline_field(p, 1.0, m.curve, pts, vel, m.params)
         )
+
+
+def test_garbage_datagrams_are_counted_and_the_link_keeps_working():
+    port = _free_port()
+    link = Link(f"udpin:127.0.0.1:{port}")
+    got = []
+    link.on("HEARTBEAT", got.append)
+    link.on("LOCAL_POSITION_NED", got.append)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    veh = _fake_vehicle(port, None)
+    try:
+        rng = np.random.default_rng(7)
+        for _ in range(30):
+            raw.sendto(rng.bytes(int(rng.integers(1, 300))), ("127.0.0.1", port))
+        # A frame that looks like OBSTACLE_DISTANCE_3D but has a wrong CRC.
+        tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+        frame = bytearray(tx.obstacle_distance_3d_encode(1, 0, 1, 0, 1, 2, 3, 0, 9).pack(tx))
+        frame[-1] ^= 0x55
+        raw.sendto(bytes(frame), ("127.0.0.1", port))
+        _beat(veh)
+        veh.mav.local_position_ned_send(1000, 1.0, 2.0, -1.0, 0.0, 0.0, 0.0)
+        deadline = time.monotonic() + 3.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            link.wait(0.05)
+            link.pump()
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+        assert link.bad >= 1
+    finally:
+        raw.close()
+        veh.close()
+        link.close()
