@@ -156,6 +156,32 @@ class FlightResult:
         t = self.truth_cols["t"]
         return (t >= t0) & (t <= t1)
 
+    def follow_safety(self, i: int = 0) -> dict:
+        """Ground truth while the commander followed the field (its guarantee), vehicle i:
+        collisions, and the minimum centre / body distance over every obstacle (the
+        per-step minimum when it fell in the window, else the truth rows' minimum).
+        ``landing_collisions``: contacts after the field stopped (AUTO.LAND does not
+        avoid anything)."""
+        t0, t1 = self.follow_window()
+        t1 += 0.1  # the last setpoint is flown for one more period
+        ev = [e for e in self.truth["collision_events"] if e["vehicle"] == i]
+        inside = [e for e in ev if t0 <= e["t"] <= t1]
+        after = [e for e in ev if e["t"] > t1]
+        keep = self.in_window(t0, t1)
+        c = self.truth_cols
+        out = {"collisions": len(inside), "events": inside, "landing_collisions": len(after)}
+        for kind in ("center", "body"):
+            cols = [k for k in c if k.endswith(f"_v{i}_{kind}")]
+            rows_min = min((float(np.min(c[k][keep])) for k in cols), default=math.inf)
+            best = rows_min
+            for ob in self.truth["vehicles"][i]["obstacles"].values():
+                d = _num(ob[f"min_{kind}_distance"])
+                tm = _num(ob.get("min_center_distance_t", "nan"))
+                if kind == "center" and t0 <= tm <= t1:
+                    best = min(best, d)
+            out[f"min_{kind}"] = best
+        return out
+
 
 def _num(v) -> float:
     return float(v) if isinstance(v, (int, float)) else float(str(v))
@@ -195,7 +221,7 @@ def fly(
     mission_path.write_text(textwrap.dedent(mission).lstrip().format(**ports))
     sc_path = Path(scenario)
     sc = load_scenario(sc_path) if sc_path.suffix == ".toml" else builtin(scenario)
-    args = list(sim_args) + ["--truth-dir", str(truth_dir)]
+    args = list(sim_args) + ["--truth-dir", str(truth_dir), "--truth-period", "0.02"]
     if lockstep:
         args += ["--lockstep", "--lockstep-dt", f"{1.0 / rate:g}"]
     rc = None

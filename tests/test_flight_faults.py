@@ -22,7 +22,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.flight_harness import fly, truth_min
+from tests.flight_harness import fly
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 
@@ -59,11 +59,12 @@ def _open_circle(tmp_path):
 
 
 def _safe(res) -> None:
-    t = res.truth
-    assert t["collisions"] == 0, t["collision_events"]
-    r = float(t["vehicle_radius"])
-    assert truth_min(t, "min_center_distance") >= r + MARGIN, t
-    assert truth_min(t, "min_body_distance") > 0.0, t
+    """Ground truth while following: no contact, centre >= radius + MARGIN from obstacles."""
+    f = res.follow_safety()
+    assert f["collisions"] == 0, f["events"]
+    assert f["min_center"] >= float(res.truth["vehicle_radius"]) + MARGIN, f
+    assert f["min_body"] > 0.0, f
+    print(res.summary.get("mission"), f)
 
 
 def _landed(res) -> None:
