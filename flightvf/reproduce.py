@@ -27,6 +27,7 @@ __all__ = ["PAPER_SCENARIOS", "reproduce", "results_table", "with_spacing", "mai
 
 PAPER_SCENARIOS = ("paper-2d-static", "paper-2d-dynamic", "paper-3d-dynamic")
 METHOD_ORDER = ("safe", "baseline")
+_SCALAR_PARAMS = ("v_r", "k_G", "lam", "B_in", "B_in0", "k_B", "h")
 
 
 def _load(name: str) -> Scenario:
@@ -51,17 +52,21 @@ def reproduce(
     plots: bool = True,
     log=None,
     spacing: float | None = None,
+    param_overrides: dict[str, float] | None = None,
 ) -> dict[str, dict[str, RunResult]]:
     """Run each scenario with each method; write figures and tables if ``out`` is given.
 
     ``spacing`` re-samples every obstacle (the margin the safe field keeps depends
-    on the sample density, see docs/results/paper.md). Returns
+    on the sample density, see docs/results/paper.md); ``param_overrides`` changes
+    FieldParams fields (e.g. ``{"h": 0.1}``) in every scenario. Returns
     {scenario name: {method: RunResult}}.
     """
     results: dict[str, dict[str, RunResult]] = {}
     scs = [s if isinstance(s, Scenario) else _load(s) for s in scenarios]
     if spacing is not None:
         scs = [with_spacing(s, spacing) for s in scs]
+    if param_overrides:
+        scs = [dataclasses.replace(s, params=s.params.replace(**param_overrides)) for s in scs]
     out_dir = None if out is None else Path(out)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -172,6 +177,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--dt", type=float, default=0.005, help="RK4 step [s]")
     ap.add_argument("--duration", type=float, default=None, help="override durations [s]")
     ap.add_argument("--spacing", type=float, default=None, help="re-sample obstacles [m]")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a field parameter in every scenario, e.g. --set h=0.1 (repeatable)",
+    )
     ap.add_argument("--no-plots", action="store_true", help="tables only")
     ap.add_argument(
         "--doc-figures", default=None, help="also write compact paper_*.png copies here"
@@ -183,6 +195,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         v = getattr(args, opt)
         if v is not None and not v > 0:
             ap.error(f"--{opt} must be > 0")
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or key not in _SCALAR_PARAMS:
+            ap.error(
+                f"--set {item!r}: expected NAME=VALUE with NAME in {', '.join(_SCALAR_PARAMS)}"
+            )
+        try:
+            overrides[key] = float(value)
+        except ValueError:
+            ap.error(f"--set {item!r}: {value!r} is not a number")
     t0 = time.perf_counter()
     try:
         results = reproduce(
@@ -193,6 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out=args.out,
             plots=not args.no_plots,
             spacing=args.spacing,
+            param_overrides=overrides,
             log=lambda s: print(s, file=sys.stderr, flush=True),
         )
     except (ScenarioError, ValueError) as e:

@@ -53,3 +53,19 @@ def test_cli_writes_table_figures_and_the_baseline_is_rougher(tmp_path, capsys):
 def test_cli_rejects_unknown_scenario(tmp_path, capsys):
     assert main(["--out", str(tmp_path), "--scenarios", "nope", "--no-plots"]) == 2
     assert "no builtin scenario" in capsys.readouterr().err
+    args = ["--out", str(tmp_path), "--scenarios", "paper-2d-static", "--no-plots"]
+    assert main([*args, "--duration", "0.1", "--set", "h=0"]) == 2
+    assert "parameter 'h'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args, "--set", "hh=0.1"])
+
+
+def test_param_override_changes_the_run():
+    sc = builtin("paper-2d-static")
+    runs = [
+        reproduce([sc], ["safe"], dt=0.02, duration=4.0, param_overrides={"h": h})
+        for h in (0.1, 0.5)
+    ]
+    d = [r["paper-2d-static"]["safe"].metrics["min_true_distance"] for r in runs]
+    # Larger h, smaller D^h (Lemma 1: D^h >= D_O N^-h): the robot keeps farther away.
+    assert d[1] > d[0] + 0.05
