@@ -60,6 +60,7 @@ EXIT_LANDING = 5  # landing was commanded but not confirmed
 
 ALTITUDE_GAIN = 1.5  # 1/s, P gain holding a 2-D mission's flight height
 DFDT_STEP = 0.02  # s, step of the dF/dt finite difference along the flow
+PROGRESS_EVERY = 10.0  # vehicle s between progress lines
 
 
 @dataclass
@@ -542,6 +543,7 @@ class Commander:
         )
         next_t = clock.now()
         last_tick_wall = time.monotonic()
+        next_report = self.follow_t0 + PROGRESS_EVERY
         while True:
             if self.stop_reason is not None:
                 self.outcome = f"interrupted ({self.stop_reason})"
@@ -573,6 +575,9 @@ class Commander:
             self.spin(0.0)
             self.tick()
             last_tick_wall = time.monotonic()
+            if clock.now() >= next_report:
+                self._progress()
+                next_report += PROGRESS_EVERY
             next_t += period
             behind = clock.now() - next_t
             if behind > period:
@@ -627,6 +632,15 @@ class Commander:
         self.outcome = f"vehicle left control ({s.name} in {mode})"
         self.say(f"{s.name} left {ours} (now {mode}): ending the mission")
         return False
+
+    def _progress(self) -> None:
+        elapsed = self.clock.now() - self.follow_t0
+        c = self.compute_ms[-500:]
+        self.say(
+            f"progress: {elapsed:.0f} s, {self.laps:.2f} laps, {self.ticks} ticks "
+            f"({self.missed} missed), min B {self.min_B:.4g}, holds {self.hold.count}, "
+            f"tick {np.median(c):.2f} ms"
+        )
 
     def _start_hold(self, reason: str, kind: str) -> None:
         if self.hold.reason is not None and self.hold.by_kind.get("_current") == kind:
