@@ -33,7 +33,7 @@ TYPES = [
     mavlink.MAVLink_timesync_message,
     mavlink.MAVLink_heartbeat_message,
 ]
-COMMANDS = [400, 22, 21, 20, 176, 17, 511, 510, 512, 520, 410, 0, 31337, 65535]
+COMMANDS = [400, 22, 21, 20, 176, 17, 192, 511, 510, 512, 520, 410, 0, 31337, 65535]
 INT_RANGES = {
     "uint8_t": (0, 255),
     "int8_t": (-128, 127),
