@@ -2,8 +2,9 @@
 
     flightvf-demo --out runs/demo
 
-Starts the simulator (``python -m sim.sitl.cli``, headless PyBullet, faster than real
-time, ground truth recorded with ``--truth-dir``) and the commander (``python -m
+Starts the simulator (``python -m sim.sitl.cli``, headless PyBullet, in lockstep with the
+setpoints -- faster than real time and reproducible; ``--free --speed N`` runs it free at
+N x real time -- ground truth recorded with ``--truth-dir``) and the commander (``python -m
 bridge.cli``) as two processes talking MAVLink 2 over loopback UDP on free ports. The
 quadrotor takes off, follows the breathing saddle curve around the bobbing cube for
 ``--laps`` laps (2), lands, and the run directory gets::
@@ -223,7 +224,8 @@ def fly(args, out: Path) -> tuple[int, dict]:
         "--truth-dir", str(truth_dir), "--watch-pid", str(os.getpid()),
         "--wall-timeout", str(args.wall_timeout), "--no-points",
     ]  # fmt: skip
-    if args.lockstep:
+    if not args.free:
+        # One setpoint period per setpoint: reproducible, and as fast as both processes go.
         sim_cmd += ["--lockstep", "--lockstep-dt", f"{1.0 / args.rate:g}"]
     sim = _Proc(sim_cmd, out / "sim.log", merge=False)
     cmd = None
@@ -410,7 +412,9 @@ def _animation(scenario, run, path: Path, frames: int = 60) -> None:
     imageio.mimsave(path, images, duration=0.1, loop=0)
 
 
-def report(out: Path, scenario_name: str, rc: int, info: dict, *, gif: bool = True) -> dict:
+def report(
+    out: Path, scenario_name: str, rc: int, info: dict, *, gif: bool = True, frames: int = 60
+) -> dict:
     """Figures into ``out`` and the summary figures (dict, also written to summary.json)."""
     from bridge.plot import plot_run
     from flightvf.plots import plot_time_series, plot_trajectories
@@ -431,7 +435,7 @@ def report(out: Path, scenario_name: str, rc: int, info: dict, *, gif: bool = Tr
     written.append(str(out / "top_view.png"))
     written.append(str(plot_time_series(scenario.name, {"safe": run}, out / "safety.png")))
     if gif:
-        _animation(scenario, run, out / "animation.gif")
+        _animation(scenario, run, out / "animation.gif", frames=max(2, frames))
         written.append(str(out / "animation.gif"))
     tlog = log_dir / "vehicle1.tlog"
     if tlog.exists():
@@ -499,13 +503,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
     ap.add_argument("--scenario", default="paper-3d-dynamic", help="scenario name or TOML file")
     ap.add_argument("--laps", type=float, default=2.0, help="laps of the curve (2)")
-    ap.add_argument("--speed", default="4", help="simulated/wall time ratio, or 'max' (4)")
-    ap.add_argument("--lockstep", action="store_true", help="simulator in lockstep with setpoints")
+    ap.add_argument(
+        "--free",
+        action="store_true",
+        help="run the simulator free at --speed instead of in lockstep with the setpoints",
+    )
+    ap.add_argument("--speed", default="4", help="with --free: simulated/wall time ratio, or 'max'")
     ap.add_argument("--rate", type=float, default=25.0, help="setpoint rate, Hz of vehicle time")
     ap.add_argument("--state-timeout", type=float, default=1.0, help="commander hold after [s]")
     ap.add_argument("--max-duration", type=float, default=60.0, help="vehicle seconds cap")
     ap.add_argument("--wall-timeout", type=float, default=300.0, help="wall seconds cap")
     ap.add_argument("--no-gif", action="store_true", help="skip the animation")
+    ap.add_argument("--gif-frames", type=int, default=60, help="animation frames (60)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar or commander output")
     return ap
 
@@ -531,7 +540,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if not args.quiet:
         print("writing figures ...", flush=True)
-    s = report(out, args.scenario, rc, info, gif=not args.no_gif)
+    s = report(out, args.scenario, rc, info, gif=not args.no_gif, frames=args.gif_frames)
     _print_summary(s, out)
     print(f"  wall time          {time.monotonic() - t0:.0f} s; files in {out}/")
     ok = rc == 0 and s["collisions"] == 0 and s["landed_and_disarmed"]
