@@ -532,6 +532,7 @@ class Commander:
         clock = self.clock
         self.follow_t0 = clock.now()
         self.follow_wall0 = time.monotonic()
+        self.follow_cpu0 = time.process_time()
         for s in self.sessions:
             s.streaming = False  # the loop sends the setpoints now
         self.say(
@@ -571,7 +572,8 @@ class Commander:
             # Pace on the vehicle clock; tick at least at real-time rate (lockstep simulators).
             while clock.now() < next_t and time.monotonic() - last_tick_wall < period:
                 remaining = clock.wall_for(next_t - clock.now())
-                self.spin(min(max(remaining, 0.0), 0.002))
+                # Sleep only when it is worth a trip through the scheduler.
+                self.spin(min(remaining, 0.002) if remaining > 0.0005 else 0.0)
             self.spin(0.0)
             self.tick()
             last_tick_wall = time.monotonic()
@@ -581,10 +583,12 @@ class Commander:
             next_t += period
             behind = clock.now() - next_t
             if behind > period:
+                # Late: count the ticks that never went out and send the next one now.
                 self.missed += int(behind / period)
-                next_t = clock.now() + period
+                next_t = clock.now()
         self.follow_t1 = clock.now()
         self.follow_wall1 = time.monotonic()
+        self.follow_cpu1 = time.process_time()
         if self.missed > 0.05 * max(self.ticks, 1):
             self.say(
                 f"WARNING: {self.missed} ticks missed against {self.ticks} sent: the commander "
@@ -899,6 +903,13 @@ class Commander:
             "follow_vehicle_s": follow_s,
             "follow_wall_s": follow_wall,
             "real_time_factor": follow_s / follow_wall if follow_wall > 0 else None,
+            # CPU seconds of this process per wall second while following: near 1 means
+            # the commander itself is the bottleneck, far below 1 that it was not scheduled.
+            "follow_cpu_share": (
+                (self.follow_cpu1 - self.follow_cpu0) / follow_wall
+                if follow_wall > 0 and hasattr(self, "follow_cpu1")
+                else None
+            ),
             "achieved_rate_hz": self.ticks / follow_s if follow_s > 0 else None,
             "laps": self.laps,
             "holds": self.hold.count,
