@@ -260,8 +260,9 @@ class Link:
         self._point_handlers: list[Callable[[tuple], None]] = []
         self.point_gate: Callable[[int], bool] | None = None
         self.drop_points = False  # skip OBSTACLE_DISTANCE_3D without decoding (not used)
-        # The fast path needs the raw datagrams of a UDP link and no signature to check.
-        self._raw = key is None and hasattr(self.conn, "port") and hasattr(self.conn, "recv")
+        # The fast path needs whole datagrams (UDP, not a TCP/serial byte stream) and no
+        # signature to check.
+        self._raw = key is None and isinstance(self.conn, mavutil.mavudp)
         self.received = 0
         self.bad = 0
         self.last_rx_wall: float | None = None
