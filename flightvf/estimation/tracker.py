@@ -169,15 +169,15 @@ class ObstacleEstimate:
     points, velocities: (N, n); cov: (N, 2n, 2n) covariance of [point, velocity]
     (None when asked for ``with_cov=False``);
     ages: (N,) seconds since the producing track's last accepted measurement;
-    ids: the point id (or (body_id, index)) of each row.
+    ids: the point id (or (body_id, index)) of each row; t: the time asked for.
     """
 
-    t: float
     points: np.ndarray
     velocities: np.ndarray
     cov: np.ndarray | None
     ages: np.ndarray
-    ids: list
+    ids: list = field(default_factory=list)
+    t: float = float("nan")
 
     @property
     def position_cov(self) -> np.ndarray:
@@ -459,12 +459,12 @@ class ObstacleTracker:
                 self._body_row_ids[key] = [(b, j) for j in range(len(p))]
             ids.extend(self._body_row_ids[key])
         if len(parts_p) == 1:
-            return ObstacleEstimate(t, pos, vel, cov, parts_a[0], ids)
+            return ObstacleEstimate(pos, vel, cov, parts_a[0], ids, t)
         return ObstacleEstimate(
-            t,
             np.concatenate(parts_p).reshape(-1, n),
             np.concatenate(parts_v).reshape(-1, n),
             np.concatenate(parts_c).reshape(-1, 2 * n, 2 * n) if with_cov else None,
             np.concatenate(parts_a),
             ids,
+            t,
         )
