@@ -289,7 +289,8 @@ class VehicleSession:
 
     @property
     def name(self) -> str:
-        return f"vehicle {self.spec.system_id}"
+        sysid = self.ident.system_id if self.ident is not None else self.spec.system_id
+        return f"vehicle {sysid}"
 
 
 @dataclass
@@ -437,7 +438,7 @@ class Commander:
             s.ident = wait_heartbeat(
                 s.link,
                 self.m.heartbeat_timeout,
-                system_id=s.spec.system_id,
+                system_id=None if s.spec.any_system else s.spec.system_id,
                 flavour=self.o.autopilot,
                 keepalive=lambda: self._check_stop(),
             )

@@ -164,6 +164,7 @@ class VehicleSpec:
     curve: Curve | None = None
     reverse: bool = False
     phase: float = 0.0  # joint curve: this vehicle sits at c(s + phase)
+    any_system: bool = False  # no [[vehicles]] given: fly whichever autopilot answers
     origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
@@ -496,7 +497,9 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
                 raise rd.error(f"{pre}.{exc.path}", exc.rule) from None
         m.vehicles.append(spec)
     if not m.vehicles:
-        m.vehicles.append(VehicleSpec(system_id=1, reverse=m.reverse, origin=m.origin.copy()))
+        m.vehicles.append(
+            VehicleSpec(system_id=1, reverse=m.reverse, origin=m.origin.copy(), any_system=True)
+        )
     mr = rd.table(data, "multirobot", "")
     rd.unknown(mr, {"separation"}, "multirobot")
     m.separation = rd.number(mr, "separation", "multirobot", None, positive=True)
