@@ -159,21 +159,24 @@ def _block(Pc: np.ndarray, Oc: np.ndarray, V: np.ndarray | None, ov: np.ndarray 
     ∇D^h = p·Σ_i a_i − Σ_i a_i·o_i and ∂D^h/∂t = −p·Σ_i a_i·ȯ_i + Σ_i a_i·(o_i·ȯ_i).
     """
     n = Pc.shape[1]
-    d = None
+    OcT = Oc.T.copy()  # contiguous coordinate rows
+    q = None  # q_i = ‖p − o_i‖² = 2·d_i; the factor 2 is folded into the scalars below
     for j in range(n):
-        dj = Pc[:, j, None] - Oc[None, :, j]
-        dj *= dj
-        d = dj if d is None else np.add(d, dj, out=d)
-    d *= 0.5
-    nearest = np.argmin(d, axis=1)
-    D_O = np.take_along_axis(d, nearest[:, None], axis=1)[:, 0]
-    np.maximum(d, _TINY, out=d)
-    D_Oc = np.maximum(D_O, _TINY)
-    e = _power_inv_h(np.divide(D_Oc[:, None], d), h)  # exp(x_i − m)
+        qj = np.subtract.outer(Pc[:, j], OcT[j])
+        qj *= qj
+        q = qj if q is None else np.add(q, qj, out=q)
+    rows = np.arange(Pc.shape[0])
+    nearest = np.argmin(q, axis=1)
+    q_O = q[rows, nearest]
+    D_O = 0.5 * q_O
+    if q_O.min() < 2 * _TINY:  # at an obstacle point: floor the zero distances
+        np.maximum(q, 2 * _TINY, out=q)
+    q_Oc = np.maximum(q_O, 2 * _TINY)
+    e = _power_inv_h(np.divide(q_Oc[:, None], q), h)  # exp(x_i − m) = (D_O/d_i)^(1/h)
     S = e.sum(axis=1)  # Σ exp(x_i − m) ∈ [1, N]
-    D_h = D_Oc * S ** (-h)  # exp(−h·(m + log S))
-    e *= (D_h / S)[:, None]
-    a = np.divide(e, d, out=e)  # a_i = w_i·D^h/d_i ∈ [0, 1]
+    D_h = 0.5 * q_Oc * S ** (-h)  # exp(−h·(m + log S))
+    e *= (2.0 * D_h / S)[:, None]  # scale before dividing: a_i stays ≤ 1 even at q_i ≈ 0
+    a = np.divide(e, q, out=e)  # a_i = w_i·D^h/d_i ∈ [0, 1]
     grad = Pc * a.sum(axis=1)[:, None] - a @ Oc
     if V is None:
         dD_dt = np.zeros(Pc.shape[0])
