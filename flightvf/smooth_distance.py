@@ -188,7 +188,7 @@ def _block(Pc: np.ndarray, Oc: np.ndarray, V: np.ndarray | None, ov: np.ndarray 
 def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
     """One query point. Works on the transposed (n, N) differences: numpy's inner
     loops then run over the N points instead of over n = 2..6 coordinates."""
-    dT = O.T - p[:, None]  # rows o_i,j − p_j, (n, N)
+    dT = np.subtract(O.T, p[:, None], order="C")  # rows o_i,j − p_j, (n, N), contiguous
     d = dT[0] * dT[0]
     for j in range(1, dT.shape[0]):
         d += dT[j] * dT[j]
@@ -255,7 +255,7 @@ def euclidean_distance(p, points) -> EuclideanDistance:
     n = P.shape[-1]
     O = _check_points(points, n)
     if P.ndim == 1:
-        dT = O.T - P[:, None]
+        dT = np.subtract(O.T, P[:, None], order="C")
         d2 = dT[0] * dT[0]
         for j in range(1, n):
             d2 += dT[j] * dT[j]
