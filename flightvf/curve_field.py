@@ -143,7 +143,7 @@ def _witness_one(p: np.ndarray, t: float, curve: Curve, s_prev, K) -> float:
     ds = TWO_PI / s_grid.shape[0]
     dist = C2 - 2.0 * (C @ p)
     k = int(np.argmin(dist))
-    if s_prev is not None:
+    if s_prev is not None and math.isfinite(s_prev):
         p2 = float(p @ p)
         s_w, phi_w = _newton1(p, t, curve, float(s_prev), ds)
         # Tolerance: dist = ‖c‖² − 2p·c loses ~1e-16·(‖p‖² + ‖c‖²) to cancellation.
@@ -194,7 +194,7 @@ def witness_parameter(
     dist = A @ Ck
     k = np.argmin(dist, axis=1)
     s0 = s_grid[k] + _parabola(dist, k, step_max)
-    if s_prev is not None:
+    if s_prev is not None and np.all(np.isfinite(s_prev)):
         p2 = np.einsum("ij,ij->i", P2, P2)
         phi_coarse = dist[np.arange(P2.shape[0]), k] + p2
         s_w, phi_w = _newton(

@@ -194,3 +194,12 @@ def test_warm_start_keeps_the_branch_at_a_tie():
     s = witness_parameter(X, 0.0, curve, s_prev=np.array([3 * np.pi / 2, 3 * np.pi / 2]))
     assert s[0] == pytest.approx(3 * np.pi / 2, abs=1e-9)  # tie: kept
     assert s[1] == pytest.approx(np.pi / 2, abs=1e-9)  # not a tie: the global check wins
+
+
+def test_non_finite_warm_start_is_ignored():
+    curve = Circle(1.0)
+    p = np.array([0.5, 0.5])
+    for bad in (np.nan, np.inf):
+        assert witness_parameter(p, 0.0, curve, s_prev=bad) == pytest.approx(np.pi / 4)
+        s = witness_parameter(np.array([p, -p]), 0.0, curve, s_prev=np.array([bad, 0.0]))
+        assert np.allclose(s, [np.pi / 4, 5 * np.pi / 4])
