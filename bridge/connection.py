@@ -162,8 +162,9 @@ MessageHandler = Callable[[object], None]
 # ---- a fast path for the obstacle point flood -------------------------------------------
 # One OBSTACLE_DISTANCE_3D per surface point, hundreds per scan: pymavlink's Python decoder
 # (~30 us a message) cannot keep up with a simulator at N x real time, and the COMMAND_ACKs
-# queue behind the points. Unsigned MAVLink 2 frames of this one message are split out of
-# each datagram here, CRC-checked and decoded with struct; everything else goes to pymavlink.
+# queue behind the points. MAVLink 2 frames of this one message are split out of each
+# datagram here, CRC- (and signature-) checked and decoded with struct; everything else
+# goes to pymavlink.
 
 OBSTACLE_DISTANCE_3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
 _OD3D_CRC_EXTRA = mavlink.MAVLink_obstacle_distance_3d_message.crc_extra
@@ -178,14 +179,22 @@ def x25_crc(data: bytes) -> int:
 
 
 def split_obstacle_points(
-    data: bytes, decode: bool = True, gate: Callable[[int], bool] | None = None
+    data: bytes,
+    decode: bool = True,
+    gate: Callable[[int], bool] | None = None,
+    verify: Callable[[bytes, int, int], bool] | None = None,
+    allow_unsigned: bool = True,
 ) -> tuple[list[tuple], bytes]:
-    """Unsigned OBSTACLE_DISTANCE_3D frames of a datagram decoded; the rest of the bytes.
+    """OBSTACLE_DISTANCE_3D frames of a datagram decoded; the rest of the bytes.
 
     Each decoded point is (src_system, src_component, time_boot_ms, obstacle_id, frame,
-    x, y, z); a frame that fails its CRC gives None. With ``decode=False`` the frames
-    are only skipped; ``gate(time_boot_ms)`` False skips a frame before its CRC (scans
-    the receiver does not want, e.g. above its rate limit).
+    x, y, z); a frame that fails its CRC (or its signature) gives None. With
+    ``decode=False`` the frames are only skipped; ``gate(time_boot_ms)`` False skips a
+    frame before its CRC (scans the receiver does not want, e.g. above its rate limit).
+    Signed frames are checked by ``verify(frame, src_system, src_component)`` --
+    pymavlink's own ``check_signature``, so key, replay window and stream timestamps
+    are the link's -- or, without ``verify``, left to pymavlink with the rest.
+    Unsigned frames are refused when ``allow_unsigned`` is False.
     """
     points: list[tuple] = []
     rest = bytearray()
@@ -202,11 +211,20 @@ def split_obstacle_points(
             rest += data[i:]
             break
         msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        if msgid != OBSTACLE_DISTANCE_3D_ID or signed:
+        if msgid != OBSTACLE_DISTANCE_3D_ID or (signed and verify is None):
             rest += data[i:end]
             i = end
             continue
         if not decode or plen < 4 or (gate is not None and not gate(unpack_t(data, i + 10)[0])):
+            i = end
+            continue
+        if signed:
+            if not verify(bytes(data[i:end]), data[i + 5], data[i + 6]):
+                points.append(None)
+                i = end
+                continue
+        elif not allow_unsigned:
+            points.append(None)
             i = end
             continue
         body = data[i + 1 : i + 10 + plen]
@@ -260,9 +278,10 @@ class Link:
         self._point_handlers: list[Callable[[tuple], None]] = []
         self.point_gate: Callable[[int], bool] | None = None
         self.drop_points = False  # skip OBSTACLE_DISTANCE_3D without decoding (not used)
-        # The fast path needs whole datagrams (UDP, not a TCP/serial byte stream) and no
-        # signature to check.
-        self._raw = key is None and isinstance(self.conn, mavutil.mavudp)
+        # The fast path needs whole datagrams (UDP, not a TCP/serial byte stream).
+        self._raw = isinstance(self.conn, mavutil.mavudp)
+        self._verify = self.mav.check_signature if key is not None else None
+        self._allow_unsigned = key is None or allow_unsigned
         self.received = 0
         self.bad = 0
         self.last_rx_wall: float | None = None
@@ -310,6 +329,8 @@ class Link:
                 data,
                 decode=not self.drop_points and bool(self._point_handlers),
                 gate=self.point_gate,
+                verify=self._verify,
+                allow_unsigned=self._allow_unsigned,
             )
             if points:
                 self.last_rx_wall = time.monotonic()

@@ -510,3 +510,39 @@ def test_garbage_datagrams_are_counted_and_the_link_keeps_working():
         raw.close()
         veh.close()
         link.close()
+
+
+def test_fast_path_checks_signatures_like_pymavlink():
+    from bridge.connection import split_obstacle_points
+
+    key = signing_key("k")
+    tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    tx.signing.secret_key = key
+    tx.signing.sign_outgoing = True
+    tx.signing.link_id = 1
+    tx.signing.timestamp = 10_000_000
+    frames = [
+        bytes(tx.obstacle_distance_3d_encode(5, 0, 1, i, 1.0 * i, 2.0, 3.0, 0, 9).pack(tx))
+        for i in range(3)
+    ]
+    rx = mavlink.MAVLink(None)
+    rx.signing.secret_key = key
+    rx.signing.timestamp = 10_000_000
+    points, rest = split_obstacle_points(b"".join(frames), verify=rx.check_signature)
+    assert rest == b"" and [p[3] for p in points] == [0, 1, 2]
+    # A replayed frame and a frame signed with another key are refused.
+    again, _ = split_obstacle_points(frames[1], verify=rx.check_signature)
+    assert again == [None]
+    other = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    other.signing.secret_key = signing_key("not k")
+    other.signing.sign_outgoing = True
+    other.signing.timestamp = 20_000_000
+    forged = bytes(other.obstacle_distance_3d_encode(5, 0, 1, 7, 0, 0, 0, 0, 9).pack(other))
+    assert split_obstacle_points(forged, verify=rx.check_signature)[0] == [None]
+    # Unsigned frames are refused on a signed link unless allowed.
+    bare = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    plain = bytes(bare.obstacle_distance_3d_encode(5, 0, 1, 8, 0, 0, 0, 0, 9).pack(bare))
+    assert split_obstacle_points(plain, verify=rx.check_signature, allow_unsigned=False)[0] == [
+        None
+    ]
+    assert split_obstacle_points(plain, verify=rx.check_signature)[0][0][3] == 8
