@@ -204,7 +204,7 @@ _frame = st.tuples(
 )
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(frames=st.lists(_frame, max_size=25), batched=st.booleans())
 def test_garbage_streams_lose_no_measurement_and_never_give_nan(frames, batched):
     tr = ObstacleTracker(dimension=3, q=0.5, sigma=0.01, batched=batched, max_silence=0.5)
