@@ -51,7 +51,7 @@ def _vec(value, name: str) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Motion:
     """Rigid motion of an obstacle's body frame.
 
@@ -102,6 +102,14 @@ class Motion:
                 raise ValueError(f"{k}: must be finite")
             object.__setattr__(self, k, v)
         object.__setattr__(self, "n", n)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Motion):
+            return NotImplemented
+        same = all(np.array_equal(getattr(self, k), getattr(other, k)) for k in self._FIELDS)
+        return same and (self.yaw0, self.yaw_rate, self.n) == (other.yaw0, other.yaw_rate, other.n)
+
+    __hash__ = None  # type: ignore[assignment]
 
     def resized(self, n: int) -> Motion:
         """The same motion in dimension n (dropping only zero components)."""
@@ -341,7 +349,7 @@ class Cylinder:
         return d[0] if single else d
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Polygon:
     """Simple 2-D polygon (may be non-convex) given by its vertices in order."""
 
@@ -467,7 +475,7 @@ class Wall:
 # ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Obstacle:
     """A shape moving rigidly with a :class:`Motion`, sampled every ``spacing`` metres.
 

@@ -207,3 +207,11 @@ def test_single_point_true_distance_equals_vectorised(p, t):
     for ob in (flat, poly):
         q = np.array(p[:2])
         assert ob.true_distance(q, t) == pytest.approx(ob.true_distance(q[None], t)[0], abs=1e-12)
+
+
+def test_motion_equality_and_obstacle_identity():
+    assert Motion(offset=(1.0, 0.0)) == Motion(offset=(1.0, 0.0))
+    assert Motion(offset=(1.0, 0.0)) != Motion(offset=(1.0, 0.0), yaw_rate=0.1)
+    assert Motion() != Motion(dim=2)
+    ob = Obstacle("a", Polygon(L_SHAPE))
+    assert ob == ob and ob != Obstacle("a", Polygon(L_SHAPE))  # identity: arrays inside
