@@ -147,6 +147,7 @@ class _Proc:
 
     def __init__(self, cmd: list[str], log: Path, merge: bool) -> None:
         self.log = open(log, "w")  # noqa: SIM115 (closed in stop)
+        self.merge = merge
         self.proc = subprocess.Popen(
             cmd,
             stdout=subprocess.PIPE,
@@ -163,6 +164,12 @@ class _Proc:
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
             line = line.rstrip("\n")
+            if self.merge:
+                try:
+                    self.log.write(line + "\n")
+                    self.log.flush()
+                except ValueError:  # closed by stop() while a last line came in
+                    pass
             self.all.append(line)
             self.lines.put(line)
 
@@ -226,7 +233,10 @@ def fly(args, out: Path) -> tuple[int, dict]:
     ]  # fmt: skip
     if not args.free:
         # One setpoint period per setpoint: reproducible, and as fast as both processes go.
+        # After 50 ms wall without a setpoint the world runs free at --speed, so that a
+        # pause of the commander never stalls the clock both processes pace on.
         sim_cmd += ["--lockstep", "--lockstep-dt", f"{1.0 / args.rate:g}"]
+        sim_cmd += ["--lockstep-timeout", "0.05"]
     sim = _Proc(sim_cmd, out / "sim.log", merge=False)
     cmd = None
     info: dict = {"port": port}

@@ -223,7 +223,11 @@ def fly(
     sc = load_scenario(sc_path) if sc_path.suffix == ".toml" else builtin(scenario)
     args = list(sim_args) + ["--truth-dir", str(truth_dir), "--truth-period", "0.02"]
     if lockstep:
-        args += ["--lockstep", "--lockstep-dt", f"{1.0 / rate:g}"]
+        # Run free (at ``speed``) after 50 ms wall without a setpoint: the commander's
+        # proof-of-life stream before OFFBOARD is paced on the vehicle clock, which a
+        # lockstep world only moves on setpoints (a stall of > 0.5 s vehicle time makes
+        # PX4 refuse OFFBOARD; see docs/results/flight.md).
+        args += ["--lockstep", "--lockstep-dt", f"{1.0 / rate:g}", "--lockstep-timeout", "0.05"]
     rc = None
     cmd = None
     with ExitStack() as stack:

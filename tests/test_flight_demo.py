@@ -15,8 +15,9 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 def test_demo_writes_the_run_directory_and_a_truthful_summary(tmp_path, capsys):
     out = tmp_path / "demo"
     rc = main(["--out", str(out), "--laps", "0.5", "--gif-frames", "6", "--quiet"])
-    text = capsys.readouterr().out
-    assert rc == 0, text
+    cap = capsys.readouterr()
+    text = cap.out
+    assert rc == 0, text + cap.err
     for name in (
         "mission.toml", "trajectory.png", "margin.png", "field.png", "path_error.png",
         "scene_3d.png", "top_view.png", "safety.png", "animation.gif", "vehicle1.tlog",

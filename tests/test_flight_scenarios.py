@@ -161,3 +161,4 @@ def test_ardupilot_personality_end_to_end(tmp_path):
     assert f["collisions"] == 0 and f["min_center"] >= f["radius"] + MARGIN, f
     assert f["path_min_last"] <= PATH_MIN, f
     _landed(res)
+
