@@ -281,6 +281,7 @@ class VehicleSession:
     offboard: Offboard | None = None
     streaming: bool = False
     last_stream_t: float = -math.inf
+    last_stream_wall: float = -math.inf
     ground_z: float = 0.0
     yaw: float = 0.0
     airborne: bool = False
@@ -406,12 +407,19 @@ class Commander:
             for s in self.sessions:
                 s.link.send_heartbeat()
             self._next_hb = now + 1.0
+        period = 1.0 / self.o.rate
         for s in self.sessions:
-            if s.streaming and s.tel is not None and s.tel.clock.valid:
-                t = s.tel.clock.now()
-                if t - s.last_stream_t >= 1.0 / self.o.rate:
-                    s.offboard.hold(t, s.yaw)
-                    s.last_stream_t = t
+            if not s.streaming or s.offboard is None:
+                continue
+            # At the rate on the vehicle clock, and never slower than that in wall time:
+            # a lockstep simulator advances only when setpoints arrive, so waiting for its
+            # clock to move would stop both.
+            valid = s.tel is not None and s.tel.clock.valid
+            t = s.tel.clock.now() if valid else 0.0
+            if (valid and t - s.last_stream_t >= period) or now - s.last_stream_wall >= period:
+                s.offboard.hold(t, s.yaw)
+                s.last_stream_t = t
+                s.last_stream_wall = now
         if self._interruptible and self.stop_reason is not None:
             raise Interrupted(self.stop_reason)
 
@@ -483,6 +491,10 @@ class Commander:
     def prepare(self, s: VehicleSession) -> None:
         """Ready, armed, airborne at the takeoff altitude, in the offboard/guided mode."""
         a, tel = s.action, s.tel
+        if s.ident.flavour == PX4:
+            # Zero-velocity setpoints from the start: harmless before OFFBOARD, the proof of
+            # life PX4 wants, and what keeps a lockstep simulator's clock (and pre-arm) going.
+            s.streaming = True
         self.say(f"{s.name}: waiting for a position and pre-arm checks")
         a.wait_ready(self.m.ready_timeout)
         s.ground_z = float(tel.state.pos[2])
@@ -767,8 +779,9 @@ class Commander:
     def land(self, timeout: float = 60.0) -> int:
         """Land every airborne vehicle together and wait for the disarms; returns an exit code.
 
-        Vehicles still waiting for their turn keep receiving hold setpoints (PX4 would
-        otherwise fail-safe out of OFFBOARD). A vehicle that sits armed on the ground
+        Every vehicle keeps receiving hold setpoints until it is disarmed (one waiting
+        for its land command would otherwise fail-safe out of OFFBOARD, and a lockstep
+        simulator would stop its clock). A vehicle that sits armed on the ground
         (landed state, or < 0.15 m above where it took off and not moving) for 5 s is
         disarmed by us.
         """
@@ -791,7 +804,8 @@ class Commander:
             except (VehicleRefused, LinkError) as exc:
                 self.say(f"{s.name}: land command not confirmed: {exc}")
                 code = EXIT_LANDING
-            s.streaming = False
+            # The hold stream goes on until the disarm: LAND modes ignore it, and a
+            # lockstep simulator needs it to keep its clock (and the descent) going.
         still = {id(s): s for s in todo}
         on_ground: dict[int, float] = {}
         t_start = self.clock.now() if self.sessions and self.sessions[0].tel else 0.0
@@ -804,6 +818,7 @@ class Commander:
                 if not tel.armed:
                     self.say(f"{s.name}: landed and disarmed")
                     s.airborne = False
+                    s.streaming = False
                     del still[key]
                     continue
                 st = tel.state
@@ -823,6 +838,7 @@ class Commander:
             if still and (now - t_start > timeout or time.monotonic() > wall_cap):
                 for s in still.values():
                     self.say(f"{s.name}: landing not confirmed within {timeout:.0f} s")
+                    s.streaming = False
                 code = EXIT_LANDING
                 break
         return code

@@ -419,3 +419,18 @@ def test_signing_key_required_and_accepted(tmp_path):
     sig = sitl.exit_stats["vehicles"][0]["links"]["api0"]["signing"]
     assert sig["rejected_unsigned"] > 0 and sig["accepted_signed"] > 50
     _landed(sitl.exit_stats)
+
+
+def test_strict_lockstep_world_moves_only_with_our_setpoints(tmp_path):
+    """--lockstep with no free-running fallback: the commander's own streams drive the clock."""
+    scenario = _open_scenario(tmp_path)
+    rc, cmd, log_dir, stats = _fly(
+        tmp_path,
+        str(scenario),
+        f'scenario = "{scenario}"\nduration = 3.0\n' + LINK,
+        sim_args=["--lockstep", "--lockstep-dt", "0.04", "--lockstep-timeout", "60"],
+    )
+    assert rc == 0, cmd.text
+    s = _summary(log_dir)
+    assert s["outcome"] == "completed (duration)" and s["ticks"] >= 60
+    _landed(stats)
