@@ -101,10 +101,14 @@ def prepare_inputs(p, t, points, velocities):
     P = np.asarray(p, dtype=float)
     if P.ndim not in (1, 2) or P.shape[-1] < 1:
         raise ValueError(f"p must be (n,) or (P, n), got shape {P.shape}")
-    if not _all_finite(P):
+    if not (all(map(math.isfinite, P.tolist())) if P.ndim == 1 else _all_finite(P)):
         raise ValueError("p must be finite (no NaN or inf)")
-    if not np.isfinite(t):
-        raise ValueError(f"t must be finite, got {t}")
+    try:
+        t_ok = math.isfinite(t)
+    except TypeError:
+        t_ok = False
+    if not t_ok:
+        raise ValueError(f"t must be finite, got {t!r}")
     P2 = P if P.ndim == 2 else P[None, :]
     n = P2.shape[1]
     O = np.asarray(points, dtype=float)
