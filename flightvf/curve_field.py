@@ -183,15 +183,12 @@ def witness_parameter(
     s_grid, C, C2 = coarse_samples(curve, t, K)
     step_max = TWO_PI / s_grid.shape[0]
     # ‖p − c_k‖² = ‖p‖² − 2 p·c_k + ‖c_k‖²; ‖p‖² does not change the argmin.
-    # One matrix product: [p, 1]·[−2c_k; ‖c_k‖²].
-    n = P2.shape[1]
-    A = np.empty((P2.shape[0], n + 1))
-    A[:, :n] = P2
-    A[:, n] = 1.0
-    Ck = np.empty((n + 1, C.shape[0]))
-    np.multiply(C.T, -2.0, out=Ck[:n])
-    Ck[n] = C2
-    dist = A @ Ck
+    # Outer products per coordinate rather than a BLAS matrix product: a threaded
+    # BLAS leaves its workers spinning and doubles the cost on a busy 2-core machine.
+    Cm2 = -2.0 * C.T
+    dist = np.add.outer(np.zeros(P2.shape[0]), C2)
+    for j in range(P2.shape[1]):
+        dist += np.multiply.outer(P2[:, j], Cm2[j])
     k = np.argmin(dist, axis=1)
     s0 = s_grid[k] + _parabola(dist, k, step_max)
     if s_prev is not None and np.all(np.isfinite(s_prev)):

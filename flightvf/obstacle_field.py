@@ -64,7 +64,7 @@ def obstacle_field_from_distance(
     ok = gn > _GRAD_FLOOR
     n_hat = np.zeros_like(grad_D_h)
     np.divide(grad_D_h, gn[:, None], out=n_hat, where=ok[:, None])
-    T_O = grad_D_h @ M.T  # rows M·∇D^h (18)
+    T_O = np.einsum("ij,kj->ik", grad_D_h, M)  # rows M·∇D^h (18); einsum: no threaded BLAS
     tn = np.sqrt(np.einsum("ij,ij->i", T_O, T_O))
     t_hat = np.zeros_like(T_O)
     np.divide(T_O, tn[:, None], out=t_hat, where=(ok & (tn > _TO_REL_FLOOR * gn))[:, None])
