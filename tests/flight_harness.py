@@ -198,7 +198,7 @@ def fly(
     mission: str,
     *,
     vehicles: int = 1,
-    speed: float | str = DEFAULT_SPEED,
+    speed: float | str | None = None,
     rate: float = DEFAULT_RATE,
     sim_args: list[str] | tuple[str, ...] = (),
     cmd_args: list[str] | tuple[str, ...] = (),
@@ -221,6 +221,11 @@ def fly(
     mission_path.write_text(textwrap.dedent(mission).lstrip().format(**ports))
     sc_path = Path(scenario)
     sc = load_scenario(sc_path) if sc_path.suffix == ".toml" else builtin(scenario)
+    if speed is None:
+        # Lockstep: the speed only applies before the commander streams (and in its
+        # pauses); real time there keeps the vehicle clock at follow start small and
+        # about the same from run to run (moving obstacles are met at the same phase).
+        speed = 1.0 if lockstep else DEFAULT_SPEED
     args = list(sim_args) + ["--truth-dir", str(truth_dir), "--truth-period", "0.02"]
     if lockstep:
         # Run free (at ``speed``) after 50 ms wall without a setpoint: the commander's

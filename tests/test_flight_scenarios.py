@@ -42,8 +42,9 @@ use = "poses"
 state_timeout = 1.0
 """
 
-# (scenario, follow duration in vehicle s): long enough to meet every obstacle once.
-SCENARIOS = [("paper-2d-static", 9.0), ("paper-2d-dynamic", 10.0), ("paper-3d-dynamic", 10.0)]
+# (scenario, follow duration in vehicle s): long enough to meet every obstacle once (the
+# square of paper-2d-dynamic comes round 9-15 s after the start: kinematic check).
+SCENARIOS = [("paper-2d-static", 9.0), ("paper-2d-dynamic", 18.0), ("paper-3d-dynamic", 10.0)]
 
 
 def _free_mask(res, t: np.ndarray, hold: float = FREE_FOR) -> np.ndarray:
@@ -150,9 +151,9 @@ def test_baseline_field_beside_the_safe_field(tmp_path, static_safe):
 
 
 def test_ardupilot_personality_end_to_end(tmp_path):
-    """ArduCopter (GUIDED, takeoff, velocity targets, LAND) on the moving-square scenario,
-    obstacles over MAVLink: the same ground-truth bounds as the PX4 flights."""
-    res = _fly(tmp_path, "paper-2d-dynamic", 8.0, sim_args=["--autopilot", "ardupilot"])
+    """ArduCopter (GUIDED, takeoff, velocity targets, LAND) on the static scenario (both
+    obstacles met in one lap), obstacles over MAVLink: the PX4 flights' bounds."""
+    res = _fly(tmp_path, "paper-2d-static", 9.0, sim_args=["--autopilot", "ardupilot"])
     assert res.rc == 0, res.text
     assert res.summary["vehicles"][0]["flavour"] == "ardupilot"
     assert "switching to GUIDED" in res.text and "OFFBOARD" not in res.text
@@ -160,4 +161,5 @@ def test_ardupilot_personality_end_to_end(tmp_path):
     print("ardupilot", f)
     assert f["collisions"] == 0 and f["min_center"] >= f["radius"] + MARGIN, f
     assert f["path_min_last"] <= PATH_MIN, f
+    assert min(float(r["Theta"]) for r in res.follow_rows()) < 1.0
     _landed(res)
