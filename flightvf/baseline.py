@@ -25,9 +25,11 @@ nearest point.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from flightvf.curve_field import CurveFieldTerms, _curve_field_one, curve_field
+from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import euclidean_distance, prepare_inputs, smooth_distance
@@ -42,6 +44,54 @@ def _unit(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     out = np.zeros_like(X)
     np.divide(X, norm[:, None], out=out, where=(norm > 1e-300)[:, None])
     return out, norm
+
+
+def _unit1(x: np.ndarray) -> tuple[np.ndarray, float]:
+    norm = math.sqrt(float(x @ x))
+    return (x / norm if norm > 1e-300 else np.zeros_like(x)), norm
+
+
+def _baseline_one(p, t, curve, O, V, params, reverse, s_prev, terms):
+    """The baseline for one query point (floats and (n,) arrays), N ≥ 1."""
+    cf = _curve_field_one(p, t, curve, params, reverse, s_prev)
+    Phi = cf.Phi
+    v_r = params.v_r
+    eu = euclidean_distance(p, O)
+    D_o, o = eu.distance, eu.witness
+    D_in, D_in0 = params.B_in_distance, params.B_in0_distance
+    active = D_o < D_in0 and float((o - p) @ Phi) > 0.0
+    theta = 1.0
+    F = Phi
+    Phi_o = None
+    if active or terms:
+        n_hat, _ = _unit1(p - o)
+        gap = D_o - params.lam  # D₂ = n̂·(D_o − ε), ‖D₂‖ = |D_o − ε|
+        u = n_hat * ((gap > 0.0) - (gap < 0.0))
+        G2 = -_TWO_OVER_PI * math.atan(params.k_G * abs(gap))
+        H2 = math.sqrt(max(1.0 - G2 * G2, 0.0))
+        V_hat = Phi / v_r
+        T2, _ = _unit1(V_hat - float(V_hat @ n_hat) * n_hat)
+        Phi_o = v_r * (G2 * u + H2 * T2)
+    if active:
+        if D_o < D_in:
+            theta, F = 0.0, Phi_o
+        else:
+            theta = min(max((D_o - D_in) / (D_in0 - D_in), 0.0), 1.0)
+            blend, norm = _unit1(theta * Phi + (1.0 - theta) * Phi_o)
+            F = v_r * blend if norm > 1e-300 else Phi_o
+    F = F.copy()
+    if not terms:
+        return F
+    from flightvf.safe_field import FieldTerms
+
+    sd = smooth_distance(p, O, params.h, V)
+    B = sd.D_h - 0.5 * params.lam**2
+    C_phi = float(sd.grad @ Phi) + sd.dD_dt
+    return FieldTerms(
+        F, Phi, Phi_o, theta, 0.0, theta, B, sd.D_h, sd.grad, sd.dD_dt, o, cf.witness,
+        cf.s_star, cf.d, C_phi, cf.Phi_S, cf.Phi_T, None, None, cf.eta, None, sd.D_O,
+        "baseline",
+    )  # fmt: skip
 
 
 def baseline_field(
@@ -66,12 +116,9 @@ def baseline_field(
     n = P2.shape[1]
     if curve.n != n:
         raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
-    if single:
-        # The control-loop path for Φ; the rest is cheap on (1, n) arrays.
-        one = _curve_field_one(P, float(t), curve, params, reverse, s_prev)
-        cf = CurveFieldTerms(*(np.asarray(x)[None, ...] for x in one.__dict__.values()))
-    else:
-        cf = curve_field(P2, t, curve, params, reverse=reverse, s_prev=s_prev, terms=True)
+    if single and O.shape[0] > 0:
+        return _baseline_one(P, float(t), curve, O, V, params, reverse, s_prev, terms)
+    cf = curve_field(P2, t, curve, params, reverse=reverse, s_prev=s_prev, terms=True)
     Phi = cf.Phi
     v_r = params.v_r
     if O.shape[0] == 0:
@@ -79,12 +126,8 @@ def baseline_field(
         Phi_o = np.zeros_like(Phi)
         theta = np.ones(P2.shape[0])
     else:
-        if single:
-            one = euclidean_distance(P, O)
-            D_o, o = np.array([one.distance]), one.witness[None, :]
-        else:
-            eu = euclidean_distance(P2, O)
-            D_o, o = eu.distance, eu.witness
+        eu = euclidean_distance(P2, O)
+        D_o, o = eu.distance, eu.witness
         eps = params.lam
         D_in, D_in0 = params.B_in_distance, params.B_in0_distance
         n_hat, _ = _unit(P2 - o)
@@ -114,11 +157,8 @@ def baseline_field(
         sd_D_h, sd_grad, sd_dt, sd_DO = inf, np.zeros_like(Phi), zeros, inf
         witness_o = np.full_like(Phi, np.inf)
     else:
-        sd = smooth_distance(P2[0] if single else P2, O, params.h, V)
-        sd_D_h, sd_grad, sd_dt, sd_DO = (
-            np.atleast_1d(x) for x in (sd.D_h, sd.grad, sd.dD_dt, sd.D_O)
-        )
-        sd_grad = sd_grad.reshape(P2.shape)
+        sd = smooth_distance(P2, O, params.h, V)
+        sd_D_h, sd_grad, sd_dt, sd_DO = sd.D_h, sd.grad, sd.dD_dt, sd.D_O
         witness_o = o
     B = sd_D_h - 0.5 * params.lam**2
     C_phi = np.einsum("ij,ij->i", sd_grad, Phi) + sd_dt
