@@ -131,8 +131,9 @@ def test_commander_killed_mid_flight_vehicle_holds_then_lands(tmp_path):
 
 
 def test_one_second_link_outage_commander_holds_and_resumes_safely(tmp_path):
-    """All traffic both ways cut for 1 s of vehicle time (0.5 s wall at 2x) near the moving
-    square: the commander's state goes stale -> it holds; data back -> it resumes."""
+    """All traffic both ways cut for 1 s of vehicle time (0.5 s wall at 2x) on the static
+    scenario (both obstacles met in the lap): the commander's state goes stale -> it
+    holds; data back -> it resumes, and still keeps its distance."""
     speed = 2.0
 
     def outage(f):
@@ -144,8 +145,8 @@ def test_one_second_link_outage_commander_holds_and_resumes_safely(tmp_path):
 
     res = fly(
         tmp_path,
-        "paper-2d-dynamic",
-        _mission("paper-2d-dynamic", 9.0, state_timeout=0.3),
+        "paper-2d-static",
+        _mission("paper-2d-static", 9.0, state_timeout=0.3),
         speed=speed,
         proxy=dict(seed=1),
         sim_args=["--param", "COM_OF_LOSS_T=1.5"],
@@ -161,6 +162,7 @@ def test_one_second_link_outage_commander_holds_and_resumes_safely(tmp_path):
     assert all(float(r["cmd_vx"]) == float(r["cmd_vy"]) == 0.0 for r in held)
     last_hold = res.ticks.index(held[-1])
     assert sum(r["mode"] == "follow" for r in res.ticks[last_hold:]) > 50  # resumed
+    assert min(float(r["Theta"]) for r in res.follow_rows()) < 1.0  # met an obstacle
     _safe(res)
     _landed(res)
 
