@@ -116,6 +116,11 @@ class VehicleClock:
     The rate of vehicle time per wall second is estimated over a sliding window,
     so a simulator at N x real time is followed; a backward jump (reboot,
     simulator restart) resets the estimate.
+
+    :meth:`now` never runs backwards: a lockstep simulator waits for our setpoints,
+    so the extrapolation overshoots the next timestamp it sends; the clock then stays
+    at the value it already gave out until the vehicle's time catches up (only a
+    restart of the vehicle clock, > 1 s back, moves it back).
     """
 
     def __init__(self, window_s: float = 2.0) -> None:
@@ -124,6 +129,7 @@ class VehicleClock:
         self.rate = 1.0
         self.t_last: float | None = None
         self.wall_last: float | None = None
+        self._given = -math.inf  # the latest time :meth:`now` returned (monotonic floor)
 
     def observe(self, t_vehicle: float, wall: float | None = None) -> None:
         wall = time.monotonic() if wall is None else wall
@@ -131,6 +137,7 @@ class VehicleClock:
             self._samples.clear()
             self.rate = 1.0
             self.t_last = None
+            self._given = -math.inf
         if self.t_last is not None and t_vehicle < self.t_last:
             return  # late duplicate / reordered packet: keep the newest
         self._samples.append((wall, t_vehicle))
@@ -150,7 +157,11 @@ class VehicleClock:
         if self.t_last is None or self.wall_last is None:
             raise LinkError("no timestamped message from the vehicle yet")
         wall = time.monotonic() if wall is None else wall
-        return self.t_last + self.rate * max(wall - self.wall_last, 0.0)
+        t = self.t_last + self.rate * max(wall - self.wall_last, 0.0)
+        if t < self._given:
+            return self._given
+        self._given = t
+        return t
 
     def wall_for(self, dt_vehicle: float) -> float:
         """Wall seconds that ``dt_vehicle`` of vehicle time takes at the current rate."""

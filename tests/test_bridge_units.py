@@ -222,6 +222,29 @@ def test_vehicle_clock_follows_a_fast_simulator_and_resets():
     assert c.rate == 1.0 and c.now(wall=104.0) == pytest.approx(0.1)
 
 
+def test_vehicle_clock_never_runs_backwards_in_lockstep():
+    """A lockstep simulator waits for our setpoint before its next step: the
+    extrapolation between its messages overshoots the next timestamp, and the time
+    the commander logs and flies on must not go back when that message arrives."""
+    c = VehicleClock()
+    dt = 0.04  # one lockstep step per setpoint
+    t, wall = 10.0, 100.0
+    given = []
+    for k in range(200):
+        # 2.3 x real time on average, with the simulator waiting now and then.
+        wall += dt / 2.3 + (0.03 if k % 7 == 0 else 0.0)
+        c.observe(t, wall=wall)
+        for w in (wall + 0.005, wall + 0.02, wall + 0.04):  # ticks between messages
+            given.append(c.now(wall=w))
+        t += dt
+    steps = np.diff(given)
+    assert steps.min() >= 0.0, f"t went back by {-steps.min():.4f} s"
+    # It still follows the vehicle: never behind its newest timestamp, never far ahead.
+    assert given[-1] >= t - dt and given[-1] - (t - dt) < 0.2
+    c.observe(0.5, wall=wall + 1.0)  # a restart still resets it
+    assert c.now(wall=wall + 1.0) == pytest.approx(0.5)
+
+
 def test_flavour_from_heartbeat():
     assert flavour_from_heartbeat(mavlink.MAV_AUTOPILOT_PX4) == PX4
     assert flavour_from_heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) == ARDUPILOT
