@@ -252,6 +252,12 @@ def test_two_vehicles_answer_on_their_own_ports_and_ids():
         assert ids == {1, 2}
         gcs_port = tuple(sitl.ready["vehicles"][0]["gcs_local"])
         assert gcs_port != tuple(sitl.ready["vehicles"][1]["gcs_local"])
+        # This socket has not been read since the start while both vehicles stream to
+        # it (~500 datagrams/s at speed 5): its kernel buffer is full and would drop the
+        # answer. Discard the backlog first, as a ground station reading all along would.
+        end = time.monotonic() + 5.0
+        while gcs.recv_match(blocking=False) is not None and time.monotonic() < end:
+            pass
         # udpin writes to every client, i.e. both vehicles; only system 2 may answer.
         gcs.mav.command_long_send(
             2,
@@ -266,11 +272,19 @@ def test_two_vehicles_answer_on_their_own_ports_and_ids():
             0,
             0,
         )
-        acks = []
+        answers = []
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
-            m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            m = gcs.recv_match(
+                type=["COMMAND_ACK", "AUTOPILOT_VERSION"], blocking=True, timeout=0.5
+            )
             if m is not None:
-                acks.append(m.get_srcSystem())
+                answers.append(m)
                 deadline = min(deadline, time.monotonic() + 0.5)  # any other answer?
-        assert acks == [2]
+        assert [(m.get_type(), m.get_srcSystem()) for m in answers] == [
+            ("COMMAND_ACK", 2),
+            ("AUTOPILOT_VERSION", 2),
+        ]
+        ack = answers[0]
+        assert ack.command == mavlink.MAV_CMD_REQUEST_MESSAGE and ack.result == OK
+        assert ack.target_system == 255
