@@ -53,6 +53,9 @@ EXIT = "FLIGHTVF-SIM EXIT"
 CLIENT_SYSID = 255
 CLIENT_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, what ground stations use
 PREARM_BIT = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
+# Every vehicle streams to the one GCS port (~250 datagrams/s each at speed 5); the
+# default buffer (~200 small datagrams on Linux) overflows in under half a second.
+GCS_RCVBUF_BYTES = 1 << 20
 
 # Test-friendly stream rates: enough to fly by, cheap to parse on a shared machine.
 TEST_RATES = {
@@ -158,6 +161,12 @@ class SitlProcess:
         cmd = self.command() + ["--api-ports", ",".join(map(str, ports))]
         if self.gcs:
             self.gcs_conns = [self._bind()]
+            try:
+                self.gcs_conns[0].port.setsockopt(
+                    socket.SOL_SOCKET, socket.SO_RCVBUF, GCS_RCVBUF_BYTES
+                )
+            except OSError:
+                pass  # (the kernel caps it at net.core.rmem_max; tests drain first)
             cmd += ["--gcs-port", str(self.gcs_conns[0].port.getsockname()[1])]
             cmd += ["--gcs-local-ports", ",".join(["0"] * self.vehicles)]
         else:
