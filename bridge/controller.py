@@ -8,7 +8,9 @@ Two layers:
   feed-forward dF/dt along the flow) out, or an error naming the inputs.
 - :class:`Commander` -- the process: links, the PX4/ArduPilot flows, the tick
   paced by the vehicle's clock, the holds of a degraded link, landing on the
-  way out, logs.
+  way out (by default the safe landing of ``bridge/mission.py``'s docstring: fly
+  the field until clear, descend in offboard with the avoidance on, then land),
+  logs.
 
 Holds (zero velocity, said once when they start and when they end):
 
@@ -49,7 +51,10 @@ from bridge.offboard import Offboard, Setpoint, clamp_norm
 from bridge.telemetry import Telemetry
 from flightvf.curves import Curve
 from flightvf.multirobot import JointCurve, LiftedObstacle, MultiRobotSystem
+from flightvf.obstacle_field import obstacle_field_from_distance
+from flightvf.params import FieldParams
 from flightvf.safe_field import METHODS, FieldTerms
+from flightvf.smooth_distance import smooth_distance
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -72,6 +77,50 @@ class TickOutput:
     F: np.ndarray | None = None  # the field itself (n,)
     terms: FieldTerms | None = None
     error: str | None = None
+
+
+@dataclass
+class Clearance:
+    """One vehicle's landing field: the velocity (n,) and what the clear test saw."""
+
+    velocity: np.ndarray
+    B: float
+    dD_dt: float
+    Theta: float
+
+
+def landing_field(
+    p: np.ndarray,
+    points: np.ndarray,
+    velocities: np.ndarray,
+    params: FieldParams,
+    nominal: np.ndarray,
+) -> Clearance:
+    """The safe field (32) with a nominal field ``nominal`` instead of Φ (n-D, constant).
+
+    F = Θ·nominal + (1 − Θ)·Ψ^h with Θ1 from B, Θ2 = sat(k_B·C^h(p, nominal, t)):
+    Theorem 1's argument uses nothing of Φ but that Θ2 > 0 only where C^h(p, Φ, t) > 0,
+    so the set B >= 0 stays forward invariant for ṗ = F with any nominal, e.g. "stay
+    here" (0) or "go down". ``dD_dt`` is ∂D^h/∂t = C^h(p, 0, t).
+    """
+    p = np.asarray(p, dtype=float)
+    nominal = np.asarray(nominal, dtype=float)
+    if len(points) == 0:
+        return Clearance(nominal.copy(), math.inf, 0.0, 1.0)
+    sd = smooth_distance(p, points, params.h, velocities)
+    D_h, grad, dD = float(sd.D_h), np.asarray(sd.grad, dtype=float), float(sd.dD_dt)
+    B = D_h - 0.5 * params.lam**2
+    C = float(grad @ nominal) + dD
+    th1 = min(max((B - params.B_in) / (params.B_in0 - params.B_in), 0.0), 1.0)
+    th2 = min(max(params.k_B * C, 0.0), 1.0)
+    theta = min(th1 + th2, 1.0)
+    if theta >= 1.0:
+        return Clearance(nominal.copy(), B, dD, theta)
+    of = obstacle_field_from_distance(
+        np.array([B]), grad[None, :], np.array([dD]), params.skew(len(p)), params
+    )
+    F = theta * nominal + (1.0 - theta) * np.asarray(of.Psi[0], dtype=float)
+    return Clearance(F, B, dD, theta)
 
 
 def _finite(*arrays: np.ndarray | float | None) -> bool:
@@ -339,6 +388,9 @@ class Commander:
         self.path_errors: list[tuple[float, float]] = []
         self.laps = 0.0
         self.outcome = "not started"
+        self.landing_phase: str | None = None  # "clear" | "descend" during safe_landing
+        self.hurry = False  # a second signal: skip the safe landing
+        self.landing_report: dict = {}
         self.follow_t0: float | None = None
         self.follow_t1: float | None = None
         self.follow_wall0: float | None = None
@@ -387,6 +439,9 @@ class Commander:
         if self.stop_reason is None:
             self.stop_reason = name
             self.log.say(f"{name}: ending the mission, landing")
+        elif self.landing_phase is not None and not self.hurry:
+            self.hurry = True
+            self.log.say(f"{name} again: landing at once, where the vehicle is")
         else:
             self.log.say(f"{name} again: landing is already under way")
 
@@ -600,6 +655,7 @@ class Commander:
                 self.missed += int(behind / period)
                 next_t = clock.now()
         self.follow_t1 = clock.now()
+        self.follow_ticks = self.ticks
         self.follow_wall1 = time.monotonic()
         self.follow_cpu1 = time.process_time()
         if self.missed > 0.05 * max(self.ticks, 1):
@@ -776,6 +832,162 @@ class Commander:
                 self.path_errors.append((t_now, float(np.asarray(ft.curve_distance))))
             self.log.tick(row)
 
+    # ---- safe landing (bridge/mission.py, "Landing") ----------------------------------
+    def _clearance(self, s: VehicleSession, pts, vel, nominal=None) -> tuple[Clearance, bool]:
+        """The landing field at the vehicle and whether it is clear to go down."""
+        m = self.m
+        n = m.dimension
+        pos = s.tel.state.pos
+        nom = np.zeros(n) if nominal is None else nominal
+        c = landing_field(pos[:n], pts, vel, m.params, nom)
+        height = float(pos[2]) - s.ground_z
+        T = max(height - m.handover_height, 0.0) / m.descent_speed + m.landing_horizon
+        b0 = m.params.B_in0
+        clear = c.B >= b0 and c.B + T * min(c.dD_dt, 0.0) >= b0
+        return c, clear
+
+    def _obstacles_now(self, t: float):
+        pts, vel, age = self.obstacles.estimate(t)
+        blind = self.obstacles.expected and age > self.m.hold_after
+        return pts, vel, blind
+
+    def _descent_tick(self, forced: bool, done: set) -> None:
+        """One tick of the offboard descent with the obstacle field on, every vehicle."""
+        m = self.m
+        n = m.dimension
+        t_now = self.clock.now()
+        wall0 = time.perf_counter()
+        pts, vel, blind = self._obstacles_now(t_now)
+        for s in self.sessions:
+            st = s.tel.state
+            age = s.tel.state_age()
+            if st is None or age > m.state_timeout:
+                sent = s.offboard.hold(t_now, s.yaw)
+                self.log.tick({"t": t_now, "wall": time.time(), "vehicle": s.spec.system_id,
+                               "mode": "land", "reason": "state", "state_age": age,
+                               "cmd_vx": 0.0, "cmd_vy": 0.0, "cmd_vz": 0.0})  # fmt: skip
+                continue
+            height = float(st.pos[2]) - s.ground_z
+            if height <= m.handover_height:
+                done.add(id(s))
+            _, clear = self._clearance(s, pts, vel)
+            down = id(s) not in done and (forced or (clear and not blind))
+            if n == 3:
+                nominal = np.array([0.0, 0.0, -m.descent_speed if down else 0.0])
+                c, _ = self._clearance(s, pts, vel, nominal)
+                v = c.velocity.copy()
+            else:
+                c, _ = self._clearance(s, pts, vel)
+                v = np.array([c.velocity[0], c.velocity[1], -m.descent_speed if down else 0.0])
+            if not _finite(v):
+                v = np.zeros(3)
+            v = clamp_norm(v, m.max_speed)
+            if m.geofence is not None:  # horizontal fence only: landing leaves the floor
+                lo, hi = m.geofence
+                for j in range(2):
+                    if (st.pos[j] >= hi[j] and v[j] > 0) or (st.pos[j] <= lo[j] and v[j] < 0):
+                        v[j] = 0.0
+            sent = s.offboard.send(Setpoint(v, s.yaw, None), t_now)
+            if math.isfinite(c.B):
+                self.landing_report["min_B"] = min(self.landing_report.get("min_B", math.inf), c.B)
+            self.log.tick({
+                "t": t_now, "wall": time.time(), "vehicle": s.spec.system_id, "mode": "land",
+                "reason": "descend" if down else ("done" if id(s) in done else "wait"),
+                "px": st.pos[0], "py": st.pos[1], "pz": st.pos[2],
+                "vx": st.vel[0], "vy": st.vel[1], "vz": st.vel[2],
+                "Fx": c.velocity[0], "Fy": c.velocity[1], "Fz": c.velocity[2] if n == 3 else 0.0,
+                "Theta": c.Theta, "B": c.B, "n_obstacles": len(pts), "state_age": age,
+                "compute_ms": (time.perf_counter() - wall0) * 1e3,
+                "cmd_vx": sent.velocity[0], "cmd_vy": sent.velocity[1],
+                "cmd_vz": sent.velocity[2],
+            })  # fmt: skip
+
+    def safe_landing(self) -> None:
+        """After the mission: fly the field until clear, then descend in offboard with the
+        avoidance on, down to ``landing.handover_height`` (``land`` does the rest)."""
+        m = self.m
+        if self.hurry or not self.sessions:
+            return
+        if any(s.pilot or not s.tel.armed or not self._in_control_mode(s) for s in self.sessions):
+            return  # the vehicle left our mode (LAND, RTL, a pilot): as before
+        clock = self.clock
+        period = 1.0 / self.o.rate
+        t_end = clock.now()
+        rep = self.landing_report
+        rep.update(method="safe", forced=False)
+        self.landing_phase = "clear"
+        self.say(
+            "mission over: following the field until clear of obstacles (B >= B_in0 and "
+            f"not approaching), at most {m.clear_timeout:g} s"
+        )
+        forced = False
+        done: set = set()
+        t_descent = t_end
+        next_t = clock.now()
+        last_wall = time.monotonic()
+        while True:
+            if self.hurry:
+                self.say("landing at once (second signal)")
+                break
+            left = [s for s in self.sessions if not self._in_control_mode(s)]
+            if left:
+                self.say(f"{left[0].name} left offboard control ({left[0].tel.mode}): landing")
+                break
+            if any(s.tel.last_heartbeat_wall is not None
+                   and time.monotonic() - s.tel.last_heartbeat_wall > m.lost_after
+                   for s in self.sessions):  # fmt: skip
+                self.say("link lost during the safe landing: landing")
+                break
+            while clock.now() < next_t and time.monotonic() - last_wall < period:
+                remaining = clock.wall_for(next_t - clock.now())
+                self.spin(min(remaining, 0.002) if remaining > 0.0005 else 0.0)
+            self.spin(0.0)
+            now = clock.now()
+            if self.landing_phase == "clear":
+                self.tick()
+                pts, vel, blind = self._obstacles_now(now)
+                checks = [self._clearance(s, pts, vel) for s in self.sessions]
+                if not blind and all(ok for _, ok in checks):
+                    rep["clear_wait_s"] = now - t_end
+                    b = min(c.B for c, _ in checks)
+                    self.say(
+                        f"clear after {now - t_end:.2f} s (B {b:.3g}): descending at "
+                        f"{m.descent_speed:g} m/s with the avoidance on"
+                    )
+                    self.landing_phase, t_descent = "descend", now
+                    if self.hold.reason is not None:
+                        self._end_hold()
+                elif now - t_end > m.clear_timeout:
+                    c = min((c for c, _ in checks), key=lambda c: c.B)
+                    rep["clear_wait_s"] = now - t_end
+                    rep["forced"] = forced = True
+                    self.say(
+                        f"WARNING: not clear after {m.clear_timeout:g} s (B {c.B:.3g}, "
+                        f"dD/dt {c.dD_dt:.3g}"
+                        + (", obstacle data stale" if blind else "")
+                        + "): descending anyway, the avoidance stays on"
+                    )
+                    self.landing_phase, t_descent = "descend", now
+                    if self.hold.reason is not None:
+                        self._end_hold()
+            else:
+                self._descent_tick(forced, done)
+                if len(done) == len(self.sessions):
+                    rep["descent_s"] = now - t_descent
+                    self.say(f"at {m.handover_height:g} m after {now - t_descent:.2f} s of descent")
+                    break
+                cap = 3.0 * (m.takeoff_altitude + m.altitude) / m.descent_speed + 10.0
+                if now - t_descent > cap:
+                    self.say(f"descent not done after {cap:.0f} s: landing")
+                    break
+            last_wall = time.monotonic()
+            next_t += period
+            if clock.now() - next_t > period:
+                next_t = clock.now()
+        if self.hold.reason is not None:
+            self._end_hold()
+        self.landing_phase = None
+
     def land(self, timeout: float = 60.0) -> int:
         """Land every airborne vehicle together and wait for the disarms; returns an exit code.
 
@@ -858,6 +1070,8 @@ class Commander:
                     self.prepare(s)
                 self._interruptible = False
                 self.follow()
+                if self.m.landing_method == "safe":
+                    self.safe_landing()
             except Interrupted as exc:
                 self._interruptible = False
                 self.outcome = f"interrupted ({exc}) before following"
@@ -927,7 +1141,10 @@ class Commander:
                 if follow_wall > 0 and hasattr(self, "follow_cpu1")
                 else None
             ),
-            "achieved_rate_hz": self.ticks / follow_s if follow_s > 0 else None,
+            # Ticks of the mission itself (``ticks`` also counts the safe landing's).
+            "achieved_rate_hz": getattr(self, "follow_ticks", self.ticks) / follow_s
+            if follow_s > 0
+            else None,
             "laps": self.laps,
             "holds": self.hold.count,
             "hold_s": self.hold.total_s,
@@ -941,6 +1158,7 @@ class Commander:
             "compute_ms_median": float(np.median(c)),
             "compute_ms_p99": float(np.percentile(c, 99)),
             "obstacles": self.obstacles.stats(),
+            "landing": self.landing_report or {"method": self.m.landing_method},
             "vehicles": vehicles,
             "wall_s": wall_s,
         }

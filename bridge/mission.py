@@ -38,6 +38,13 @@ overridden here. Format (every key but ``scenario`` is optional)::
     ready_timeout = 20.0     # wall s to wait for a position and pre-arm checks
     lost_after = 10.0        # wall s without a heartbeat: the link is lost, give up
 
+    [landing]                # how the mission ends (see "Landing" below)
+    method = "safe"          # "safe": clear, then descend with the avoidance on | "direct"
+    clear_timeout = 20.0     # vehicle s of field following after the end, waiting to be clear
+    descent_speed = 0.5      # m/s of the offboard descent
+    handover_height = 0.25   # m above the takeoff point: NAV_LAND / LAND from here
+    horizon = 2.0            # s added to the descent time in the clearance prediction
+
     [geofence]               # world box; setpoints that leave it are cut to the boundary
     min = [-4, -4, 0.2]
     max = [4, 4, 3.0]
@@ -51,6 +58,30 @@ overridden here. Format (every key but ``scenario`` is optional)::
     origin = [0, 0, 0]
     [multirobot]
     separation = 0.3         # rho, the physical separation (m)
+
+Landing. PX4's AUTO.LAND and ArduPilot's LAND descend where the vehicle is and avoid
+nothing, and a 2-D scenario's obstacles are prisms down to the ground: a vehicle
+handed to them beside a moving obstacle is hit during the descent or while it sits
+armed on the ground. With ``landing.method = "safe"`` (the default) the commander,
+when the mission ends (duration, laps, Ctrl-C/SIGTERM),
+
+1. keeps flying the safe field F (offboard/guided) until every vehicle is *clear*:
+   B >= B_in0 (Θ1 = 1) and the obstacle is not coming: B + T·min(∂D^h/∂t, 0) >= B_in0,
+   with T = (height above the takeoff point) / descent_speed + horizon, the time until
+   it is on the ground (∂D^h/∂t = C^h(p, 0, t), from the tracked obstacle velocities);
+   after ``clear_timeout`` it says so and goes on anyway;
+2. descends in offboard at ``descent_speed`` with the field's avoidance still on: the
+   horizontal velocity is the safe field with the nominal field "stay here"
+   (F = (1 − Θ)·Ψ^h, Θ from B and C^h(p, 0, t); in 3-D the nominal is the descent
+   itself, so Theorem 1 still holds for it); while not clear it stops descending and
+   only avoids (unless the clear wait already timed out);
+3. at ``handover_height`` hands over to NAV_LAND (PX4) / mode LAND (ArduPilot), which
+   finish the last few centimetres and disarm.
+
+A second Ctrl-C, a vehicle leaving OFFBOARD/GUIDED, or a lost link skip straight to
+step 3. ``method = "direct"`` is the plain NAV_LAND / LAND where the vehicle is.
+Several vehicles: the clear wait follows the joint field; each vehicle descends on
+its own obstacle field (they stay where they are, apart).
 """
 
 from __future__ import annotations
@@ -199,6 +230,11 @@ class Mission:
     ready_timeout: float = 20.0
     lost_after: float = 10.0
     geofence: tuple[np.ndarray, np.ndarray] | None = None
+    landing_method: str = "safe"
+    clear_timeout: float = 20.0
+    descent_speed: float = 0.5
+    handover_height: float = 0.25
+    landing_horizon: float = 2.0
     vehicles: list[VehicleSpec] = field(default_factory=list)
     separation: float | None = None
 
@@ -235,6 +271,7 @@ _TOP_KEYS = {
     "obstacles",
     "link",
     "geofence",
+    "landing",
     "vehicles",
     "multirobot",
 }
@@ -249,6 +286,7 @@ _OBSTACLE_KEYS = {
     "max_rate",
 }
 _LINK_KEYS = {"state_timeout", "heartbeat_timeout", "ready_timeout", "lost_after"}
+_LANDING_KEYS = {"method", "clear_timeout", "descent_speed", "handover_height", "horizon"}
 _VEHICLE_KEYS = {"system_id", "connect", "curve", "reverse", "phase", "origin"}
 
 
@@ -454,6 +492,18 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
     m.heartbeat_timeout = rd.number(link, "heartbeat_timeout", "link", 15.0, positive=True)
     m.ready_timeout = rd.number(link, "ready_timeout", "link", 20.0, positive=True)
     m.lost_after = rd.number(link, "lost_after", "link", 10.0, positive=True)
+
+    land = rd.table(data, "landing", "")
+    rd.unknown(land, _LANDING_KEYS, "landing")
+    m.landing_method = rd.string(land, "method", "landing", "safe", ("safe", "direct"))
+    m.clear_timeout = rd.number(land, "clear_timeout", "landing", 20.0)
+    if m.clear_timeout < 0:
+        raise rd.error("landing.clear_timeout", f"must be >= 0, got {m.clear_timeout}")
+    m.descent_speed = rd.number(land, "descent_speed", "landing", 0.5, positive=True)
+    m.handover_height = rd.number(land, "handover_height", "landing", 0.25, positive=True)
+    m.landing_horizon = rd.number(land, "horizon", "landing", 2.0)
+    if m.landing_horizon < 0:
+        raise rd.error("landing.horizon", f"must be >= 0, got {m.landing_horizon}")
 
     if "geofence" in data:
         gf = rd.table(data, "geofence", "")

@@ -128,6 +128,13 @@ def _fly(tmp_path, scenario, mission_body, *, sim_args=(), cmd_args=(), during=N
     return rc, cmd, log_dir, sitl.exit_stats
 
 
+def _no_contact(truth_dir: Path) -> dict:
+    """The simulator's ground truth (--truth-dir): no contact while armed."""
+    truth = json.loads((truth_dir / "truth.json").read_text())
+    assert truth["collisions"] == 0, truth["collision_events"]
+    return truth
+
+
 def _landed(stats: dict) -> None:
     v = stats["vehicles"][0]
     assert not v["armed"], stats
@@ -225,9 +232,18 @@ def test_ardupilot_personality(tmp_path):
         source = "static"
         """
         + LINK,
-        sim_args=["--autopilot", "ardupilot", "--no-obstacles"],
+        # The bodies stay in the world (only their observations stop): the commander
+        # knows them as a static list, and the ground truth shows it kept off them.
+        sim_args=[
+            "--autopilot",
+            "ardupilot",
+            "--no-obstacles",
+            "--truth-dir",
+            str(tmp_path / "truth"),
+        ],
     )
     assert rc == 0, cmd.text
+    _no_contact(tmp_path / "truth")
     s = _summary(log_dir)
     assert s["vehicles"][0]["flavour"] == "ardupilot"
     assert "switching to GUIDED" in cmd.text and "OFFBOARD" not in cmd.text
@@ -262,7 +278,11 @@ def test_vehicle_refusing_to_arm(tmp_path):
 
 
 def test_state_staleness_holds_then_resumes(tmp_path):
-    """A 0.6 s (wall) outage between vehicle and commander: hold, then resume."""
+    """A 0.6 s (wall) outage between vehicle and commander: hold, then resume.
+
+    Flown on the obstacle-free circle: a paper scenario with ``--no-obstacles`` keeps its
+    bodies in the world (only the observations stop), so the vehicle would fly into them.
+    """
     scenario = _open_scenario(tmp_path)
     mission = _mission(
         tmp_path,
@@ -277,7 +297,8 @@ def test_state_staleness_holds_then_resumes(tmp_path):
     sim_port, cmd_port = free_udp_ports(2)
     # 2.4 s of vehicle time without setpoints is more than PX4's COM_OF_LOSS_T (1 s): the
     # vehicle's failsafe parks it in AUTO.LOITER, and the commander must re-engage OFFBOARD.
-    sim_args = ["--no-obstacles"]
+    truth_dir = tmp_path / "truth"
+    sim_args = ["--truth-dir", str(truth_dir)]
     with (
         UdpProxy(sim_port, cmd_port) as proxy,
         SitlProcess(str(scenario), speed=SPEED, connect=False, api_ports=[sim_port],
@@ -308,6 +329,7 @@ def test_state_staleness_holds_then_resumes(tmp_path):
     after = rows.index(held[-1])
     assert any(r["mode"] == "follow" for r in rows[after:])  # resumed
     _landed(sitl.exit_stats)
+    assert _no_contact(truth_dir)["obstacles"] == []  # nothing in the world to meet
 
 
 def test_sigint_mid_flight_lands(tmp_path):

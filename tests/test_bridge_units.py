@@ -22,7 +22,7 @@ from bridge.connection import (
     signing_key,
     wait_heartbeat,
 )
-from bridge.controller import FieldController, JointFieldController
+from bridge.controller import FieldController, JointFieldController, landing_field
 from bridge.mission import loads_mission
 from bridge.obstacles import MavlinkObstacles
 from bridge.offboard import (
@@ -243,6 +243,30 @@ def test_vehicle_clock_never_runs_backwards_in_lockstep():
     assert given[-1] >= t - dt and given[-1] - (t - dt) < 0.2
     c.observe(0.5, wall=wall + 1.0)  # a restart still resets it
     assert c.now(wall=wall + 1.0) == pytest.approx(0.5)
+
+
+def test_landing_field_keeps_a_hovering_vehicle_safe_from_an_approaching_obstacle():
+    """The landing field (nominal "stay here") flown exactly: a disc of points driven
+    straight at the vehicle at 0.6 m/s; B never goes below 0 and the vehicle steps aside."""
+    m = loads_mission('scenario = "paper-2d-dynamic"\n')
+    params = m.params
+    ang = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    disc = 0.3 * np.column_stack([np.cos(ang), np.sin(ang)])
+    far = landing_field(np.zeros(2), disc + [5.0, 0.0], np.zeros((48, 2)), params, np.zeros(2))
+    assert np.all(far.velocity == 0.0) and far.Theta == 1.0 and far.B > params.B_in0
+    none = landing_field(np.zeros(2), np.zeros((0, 2)), np.zeros((0, 2)), params, np.zeros(2))
+    assert np.all(none.velocity == 0.0) and math.isinf(none.B)
+    p = np.array([0.0, 0.02])
+    vel = np.tile([-0.6, 0.0], (48, 1))
+    dt, Bs = 2e-3, []
+    for k in range(2500):  # 5 s: the disc passes the vehicle's start
+        centre = np.array([2.0 - 0.6 * k * dt, 0.0])
+        c = landing_field(p, disc + centre, vel, params, np.zeros(2))
+        Bs.append(c.B)
+        p = p + dt * c.velocity
+    assert min(Bs) >= -1e-3, min(Bs)
+    assert min(Bs) < params.B_in0  # it did come close: the obstacle field acted
+    assert abs(p[1]) > 0.3  # stepped aside (the disc went by along y = 0)
 
 
 def test_flavour_from_heartbeat():
