@@ -51,3 +51,18 @@ def test_mission_ending_beside_the_moving_square_lands_without_contact(tmp_path)
     # The descent was flown in offboard with the field on, down to the handover height.
     rows = [r for r in res.ticks if r["mode"] == "land"]
     assert len(rows) > 10 and min(float(r["pz"]) for r in rows) < 0.4
+
+
+def test_clear_wait_is_bounded_then_it_lands_anyway_and_says_so(tmp_path):
+    """``landing.clear_timeout``: after it the commander descends (avoidance still on)."""
+    mission = MISSION + "[landing]\nclear_timeout = 0.3\n"
+    res = fly(tmp_path, "paper-2d-dynamic", mission, lockstep=True, timeout=90)
+    assert res.rc == 0, res.text
+    land = res.summary["landing"]
+    print("forced landing:", land, "contacts:", res.truth["collision_events"])
+    assert land["forced"] and 0.3 <= land["clear_wait_s"] < 1.0, land
+    warn = [ln for ln in res.lines if "not clear after 0.3 s" in ln]
+    assert warn and "descending anyway" in warn[0], res.text
+    assert "landed and disarmed" in res.text, res.text
+    v = res.sim_stats["vehicles"][0]
+    assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats

@@ -208,3 +208,20 @@ def test_cli_reports_bad_mission_with_exit_code_2(tmp_path):
     )
     assert proc.returncode == 2
     assert f"{bad}:3: link.state_timeout" in proc.stderr and "> 0" in proc.stderr
+
+
+def test_landing_table_defaults_and_errors():
+    m = loads_mission('scenario = "paper-2d-dynamic"\n')
+    assert m.landing_method == "safe" and m.clear_timeout == 20.0
+    m = loads_mission(
+        'scenario = "paper-2d-dynamic"\n[landing]\nmethod = "direct"\nclear_timeout = 5\n'
+        "descent_speed = 0.3\nhandover_height = 0.4\nhorizon = 1.0\n"
+    )
+    assert (m.landing_method, m.clear_timeout, m.descent_speed) == ("direct", 5.0, 0.3)
+    assert (m.handover_height, m.landing_horizon) == (0.4, 1.0)
+    e = _err('scenario = "paper-2d-dynamic"\n[landing]\nclear_timeout = -1.0\n')
+    assert (e.field, e.line) == ("landing.clear_timeout", 3) and ">= 0" in e.rule
+    e = _err('scenario = "paper-2d-dynamic"\n[landing]\nmethod = "fast"\n')
+    assert e.field == "landing.method" and "safe, direct" in e.rule
+    e = _err('scenario = "paper-2d-dynamic"\n[landing]\ndescent_sped = 1.0\n')
+    assert e.field == "landing.descent_sped" and "unknown key" in e.rule
