@@ -436,7 +436,8 @@ def report(
     cs = json.loads((log_dir / "summary.json").read_text())
     truth, cols = read_truth(out / "truth")
     ticks = _ticks(log_dir)
-    follow = ticks["mode"] != ""
+    # Following (and its holds); "land" rows are the safe landing's descent.
+    follow = (ticks["mode"] == "follow") | (ticks["mode"] == "hold")
     t0, t1 = float(ticks["t"][follow][0]), float(ticks["t"][follow][-1])
     written = [str(x) for x in plot_run(log_dir, out)]
     run = _truth_run(scenario, cols, ticks, t0, t1)
