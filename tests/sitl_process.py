@@ -313,6 +313,9 @@ class SitlProcess:
     def command_long(self, i: int, command: int, *params: float, timeout: float = 5.0):
         """Send COMMAND_LONG to vehicle i; returns its COMMAND_ACK (or None)."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        # A socket left unread fills in about half a second of telemetry, and the
+        # kernel then drops the very ACK we wait for: empty it first.
+        self.drain(i)
         self.conns[i].mav.command_long_send(self.sysid(i), 1, command, 0, *p)
         return self.recv(
             i, "COMMAND_ACK", timeout=timeout, condition=lambda a: a.command == command
