@@ -160,8 +160,9 @@ class FlightResult:
         """Ground truth while the commander followed the field (its guarantee), vehicle i:
         collisions, and the minimum centre / body distance over every obstacle (the
         per-step minimum when it fell in the window, else the truth rows' minimum).
-        ``landing_collisions``: contacts after the field stopped (AUTO.LAND does not
-        avoid anything)."""
+        ``landing_collisions``: contacts after the follow window (the safe landing's
+        offboard descent, ticks ``mode = land``, and the flight stack's NAV_LAND / LAND
+        below the handover height)."""
         t0, t1 = self.follow_window()
         t1 += 0.1  # the last setpoint is flown for one more period
         ev = [e for e in self.truth["collision_events"] if e["vehicle"] == i]

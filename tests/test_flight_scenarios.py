@@ -5,8 +5,10 @@ simulator's ground truth (sim/sitl/truth.py), not by what the commander believed
 Stated bounds (docs/results/flight.md):
 
 - no collision (Bullet contact between the vehicle's and the obstacle's shapes) while
-  the commander follows the field (the landing, AUTO.LAND, avoids nothing: contacts after
-  it are counted apart and reported in flight.md);
+  the commander follows the field (its holds and the landing's clear wait included;
+  contacts after it -- the safe landing's offboard descent and the flight stack's last
+  0.25 m -- are counted apart as ``landing_collisions``; tests/test_bridge_landing.py
+  judges the landing);
 - minimum true distance from the vehicle's centre to the obstacle's true geometry
   >= the vehicle's collision radius + MARGIN;
 - once converged -- >= SETTLE s into following, and the obstacle field off (Θ = 1)
