@@ -35,16 +35,11 @@ from bridge.offboard import (
 )
 from flightvf.frames import ned_to_enu, yaw_ned_to_enu
 from flightvf.safe_field import safe_field
+from tests.sitl_process import free_udp_ports
 
 
 def _mission(text: str):
     return loads_mission(textwrap.dedent(text).lstrip(), "m.toml")
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ---- the tick --------------------------------------------------------------------------
@@ -187,7 +182,7 @@ def test_setpoint_encoding_frames_and_type_mask():
 
 
 def test_offboard_never_sends_nan():
-    port = _free_port()
+    port = free_udp_ports(1)[0]
     rx = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
     link = Link(f"udpout:127.0.0.1:{port}")
     try:
@@ -302,7 +297,7 @@ def _beat(v):
 
 def test_heartbeat_wait_signing_and_tlog(tmp_path):
     key = signing_key("secret")
-    port = _free_port()
+    port = free_udp_ports(1)[0]
     tlog = tmp_path / "v.tlog"
     link = Link(f"udpin:127.0.0.1:{port}", key=key, tlog_path=str(tlog))
     veh = _fake_vehicle(port, key)
@@ -322,7 +317,7 @@ def test_heartbeat_wait_signing_and_tlog(tmp_path):
 
 
 def test_wrong_signing_key_hears_nothing():
-    port = _free_port()
+    port = free_udp_ports(1)[0]
     link = Link(f"udpin:127.0.0.1:{port}", key=signing_key("mine"))
     veh = _fake_vehicle(port, signing_key("theirs"))
     try:
@@ -425,7 +420,7 @@ def test_stale_obstacles_and_field_errors_hold_then_resume(tmp_path):
         state_timeout = 5.0
         """
     )
-    port = _free_port()
+    port = free_udp_ports(1)[0]
     cmdr = Commander(
         m, Options(connect=f"udpin:127.0.0.1:{port}", log_dir=str(tmp_path), quiet=True)
     )
@@ -529,7 +524,7 @@ def test_baseline_method_behind_the_same_tick():
 
 
 def test_garbage_datagrams_are_counted_and_the_link_keeps_working():
-    port = _free_port()
+    port = free_udp_ports(1)[0]
     link = Link(f"udpin:127.0.0.1:{port}")
     got = []
     link.on("HEARTBEAT", got.append)

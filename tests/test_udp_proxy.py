@@ -5,17 +5,12 @@ import time
 
 import pytest
 
+from tests.sitl_process import free_udp_ports
 from tests.udp_proxy import UdpProxy
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _pair():
-    listen, forward = _free_port(), _free_port()
+    listen, forward = free_udp_ports(2)
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vehicle.bind(("127.0.0.1", 0))
     vehicle.settimeout(1.0)
@@ -94,9 +89,9 @@ def test_jitter_delays_within_bound():
 
 def test_rejects_bad_settings():
     with pytest.raises(ValueError, match="loss"):
-        UdpProxy(_free_port(), _free_port(), loss=1.5)
+        UdpProxy(*free_udp_ports(2), loss=1.5)
     with pytest.raises(ValueError, match="loopback"):
-        UdpProxy(_free_port(), _free_port(), host="10.0.0.1")
+        UdpProxy(*free_udp_ports(2), host="10.0.0.1")
 
 
 def test_transform_rewrites_or_drops_one_direction():
