@@ -9,74 +9,28 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
+from tests.flight_harness import CommanderProcess
 from tests.sitl_process import SitlProcess, free_udp_ports
 from tests.udp_proxy import UdpProxy
 
 pytestmark = pytest.mark.sitl
 
-ROOT = Path(__file__).resolve().parents[1]
 SPEED = 4.0
-RATE = "25"  # Hz of vehicle time: 100 setpoints per wall second at 4x
+RATE = 25.0  # Hz of vehicle time: 100 setpoints per wall second at 4x
 # The machine is shared: a stall of 0.1 s wall is 0.4 s of vehicle time here, so the
 # flights allow 1 s of state age before holding (the staleness test uses a real outage).
 LINK = "[link]\nstate_timeout = 1.0\n"
 
 
-class Commander:
-    """The commander as a process; stdout collected line by line."""
-
-    def __init__(self, mission: Path, port: int, log_dir: Path, *extra: str) -> None:
-        connect = f"udpin:127.0.0.1:{port}"
-        cmd = [sys.executable, "-m", "bridge.cli", str(mission), "--connect", connect,
-               "--rate", RATE, "--log-dir", str(log_dir), *extra]  # fmt: skip
-        self.proc = subprocess.Popen(
-            cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-        )
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def wait_for(self, text: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(text in ln for ln in self.lines):
-                return True
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.02)
-        return any(text in ln for ln in self.lines)
-
-    def wait(self, timeout: float) -> int:
-        try:
-            rc = self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
-            raise
-        self._t.join(2)
-        return rc
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-
-    @property
-    def text(self) -> str:
-        return "\n".join(self.lines)
+def _commander(mission: Path, port: int, log_dir: Path, *extra: str) -> CommanderProcess:
+    """The commander as a process at this file's RATE; stdout collected line by line."""
+    return CommanderProcess(mission, port, log_dir, RATE, *extra)
 
 
 OPEN = (
@@ -117,7 +71,7 @@ def _fly(tmp_path, scenario, mission_body, *, sim_args=(), cmd_args=(), during=N
         scenario, speed=SPEED, connect=False, api_ports=[port], args=list(sim_args),
         wall_timeout=120,
     ) as sitl:  # fmt: skip
-        cmd = Commander(mission, port, log_dir, *cmd_args)
+        cmd = _commander(mission, port, log_dir, *cmd_args)
         try:
             if during is not None:
                 during(cmd, sitl)
@@ -304,7 +258,7 @@ def test_state_staleness_holds_then_resumes(tmp_path):
         SitlProcess(str(scenario), speed=SPEED, connect=False, api_ports=[sim_port],
                     args=sim_args, wall_timeout=120) as sitl,
     ):  # fmt: skip
-        cmd = Commander(mission, cmd_port, log_dir)
+        cmd = _commander(mission, cmd_port, log_dir)
         try:
             assert cmd.wait_for("following the field", 30), cmd.text
             time.sleep(0.4)
@@ -387,7 +341,7 @@ def test_two_vehicles_one_joint_field(tmp_path):
     log_dir = tmp_path / "run"
     sim = dict(vehicles=2, speed=SPEED, connect=False, api_ports=[p1, p2], wall_timeout=120)
     with SitlProcess(str(scenario), args=["--no-obstacles"], **sim) as sitl:
-        cmd = Commander(mission, p1, log_dir)  # --connect unused: each vehicle has its own
+        cmd = _commander(mission, p1, log_dir)  # --connect unused: each vehicle has its own
         try:
             rc = cmd.wait(60)
         finally:
@@ -424,13 +378,13 @@ def test_signing_key_required_and_accepted(tmp_path):
     port = free_udp_ports(1)[0]
     with SitlProcess(str(scenario), speed=SPEED, connect=False, api_ports=[port],
                      signing_passphrase="s3cret", wall_timeout=120) as sitl:  # fmt: skip
-        bare = Commander(mission, port, tmp_path / "bare")
+        bare = _commander(mission, port, tmp_path / "bare")
         try:
             assert bare.wait(40) == 4, bare.text
         finally:
             bare.kill()
         assert "no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM" in bare.text
-        signed = Commander(mission, port, tmp_path / "signed", "--signing-key", "s3cret")
+        signed = _commander(mission, port, tmp_path / "signed", "--signing-key", "s3cret")
         try:
             rc = signed.wait(60)
         finally:
