@@ -261,21 +261,30 @@ def _saturate(F: np.ndarray, v_max: float) -> np.ndarray:
 
 def kinematic_metrics(scenario, result) -> dict:
     """Reduce a ``flightvf.runner.RunResult`` to the safety columns of a row."""
-    m = result.metrics
-    v_r = scenario.params.v_r
-    row = {
+    return metric_columns(
+        result.metrics,
+        steps=len(result.t),
+        max_speed=float(np.sqrt((np.asarray(result.F) ** 2).sum(axis=1)).max()),
+        psi_T=psi_T_max(result.p, result.series),
+        v_r=scenario.params.v_r,
+    )
+
+
+def metric_columns(m: dict, *, steps: int, max_speed: float, psi_T: float, v_r: float) -> dict:
+    """The safety columns of a row from ``flightvf.runner.compute_metrics`` figures ``m``,
+    the step count, the largest speed and :func:`psi_T_max` (Assumption 3: ‖Ψ_T^h‖ <= v_r)."""
+    return {
         "min_true_distance": float(m["min_true_distance"]),
         "min_point_distance": float(m["min_sample_distance"]),
         "min_B": float(m["min_B"]),
         "time_below_lambda": float(m["time_below_lambda"]),
         "path_error": float(m["path_error_last10s"]),
         "max_dFdt": float(m["max_dFdt"]),
-        "steps": int(len(result.t)),
-        "max_speed": float(np.sqrt((np.asarray(result.F) ** 2).sum(axis=1)).max()),
+        "steps": int(steps),
+        "max_speed": float(max_speed),
+        "psi_T_max": psi_T,
+        "assumption3_measured": "broken" if psi_T > v_r else "held",
     }
-    row["psi_T_max"] = psi_T_max(result.p, result.series)
-    row["assumption3_measured"] = "broken" if row["psi_T_max"] > v_r else "held"
-    return row
 
 
 def psi_T_max(P: np.ndarray, series: dict) -> float:

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from flightvf.campaign.execute import build_scenario, psi_T_max
+from flightvf.campaign.execute import build_scenario, metric_columns, psi_T_max
 from flightvf.campaign.sampling import RunSample, run_seed_sequence
 from flightvf.campaign.sensor import NoisySensor
 
@@ -105,21 +105,14 @@ def fly_sitl(sample: RunSample) -> dict:
     m = compute_metrics(
         ts, P, Fs, true_d, series["B"], series["curve_distance"], params.lam, D_O=series["D_O"]
     )
-    psi = psi_T_max(P, series)
-    body_contact = int(safety["collisions"]) > 0
-    return {
-        "min_true_distance": float(m["min_true_distance"]),
-        "min_point_distance": float(m["min_sample_distance"]),
-        "min_B": float(m["min_B"]),
-        "time_below_lambda": float(m["time_below_lambda"]),
-        "path_error": float(m["path_error_last10s"]),
-        "max_dFdt": float(m["max_dFdt"]),
-        "steps": int(K),
-        "max_speed": float(np.sqrt((np.diff(P, axis=0) ** 2).sum(axis=1)).max() / (ts[1] - ts[0]))
+    max_speed = (
+        float(np.sqrt((np.diff(P, axis=0) ** 2).sum(axis=1)).max() / (ts[1] - ts[0]))
         if K > 1
-        else 0.0,
-        "psi_T_max": psi,
-        "assumption3_measured": "broken" if psi > params.v_r else "held",
-        "body_min_distance": float(safety["min_distance"]),
-        "body_contact": body_contact,
-    }
+        else 0.0
+    )
+    row = metric_columns(
+        m, steps=K, max_speed=max_speed, psi_T=psi_T_max(P, series), v_r=params.v_r
+    )
+    row["body_min_distance"] = float(safety["min_distance"])
+    row["body_contact"] = int(safety["collisions"]) > 0
+    return row
