@@ -177,10 +177,14 @@ class Shape(Protocol):
     def distance(self, points_body: np.ndarray) -> np.ndarray: ...
 
 
+def _check_positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name}: must be > 0, got {value}")
+
+
 def _check_spacing(spacing: float) -> float:
     spacing = float(spacing)
-    if not (math.isfinite(spacing) and spacing > 0.0):
-        raise ValueError(f"spacing: must be > 0, got {spacing}")
+    _check_positive("spacing", spacing)
     return spacing
 
 
@@ -271,8 +275,7 @@ class Sphere:
     dim: int = 3
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.radius) and self.radius > 0.0):
-            raise ValueError(f"radius: must be > 0, got {self.radius}")
+        _check_positive("radius", self.radius)
         if self.dim not in (2, 3):
             raise ValueError(f"dim: 2 or 3, got {self.dim}")
 
@@ -314,10 +317,8 @@ class Cylinder:
     dim: int = 3
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.radius) and self.radius > 0.0):
-            raise ValueError(f"radius: must be > 0, got {self.radius}")
-        if not (math.isfinite(self.height) and self.height > 0.0):
-            raise ValueError(f"height: must be > 0, got {self.height}")
+        _check_positive("radius", self.radius)
+        _check_positive("height", self.height)
         if self.dim not in (2, 3):
             raise ValueError(f"dim: 2 or 3, got {self.dim}")
 
@@ -438,8 +439,7 @@ class Wall:
         norm = np.linalg.norm(nrm)
         if norm == 0.0:
             raise ValueError("normal: must be non-zero")
-        if not (math.isfinite(self.extent) and self.extent > 0.0):
-            raise ValueError(f"extent: must be > 0, got {self.extent}")
+        _check_positive("extent", self.extent)
         object.__setattr__(self, "point", tuple(p))
         object.__setattr__(self, "normal", tuple(nrm / norm))
 
