@@ -870,14 +870,14 @@ class Commander:
             height = float(st.pos[2]) - s.ground_z
             if height <= m.handover_height:
                 done.add(id(s))
-            _, clear = self._clearance(s, pts, vel)
+            c, clear = self._clearance(s, pts, vel)
             down = id(s) not in done and (forced or (clear and not blind))
             if n == 3:
+                # B and the clear test do not depend on the nominal; the velocity does.
                 nominal = np.array([0.0, 0.0, -m.descent_speed if down else 0.0])
                 c, _ = self._clearance(s, pts, vel, nominal)
                 v = c.velocity.copy()
             else:
-                c, _ = self._clearance(s, pts, vel)
                 v = np.array([c.velocity[0], c.velocity[1], -m.descent_speed if down else 0.0])
             if not _finite(v):
                 v = np.zeros(3)
