@@ -123,6 +123,21 @@ def landing_field(
     return Clearance(F, B, dD, theta)
 
 
+def _geofence(
+    pos: np.ndarray, v: np.ndarray, geofence, axes: int, a: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The geofence on the first ``axes`` axes: at a wall, the velocity component (and the
+    acceleration's, in place) pushing out is zeroed; ``v`` is copied."""
+    lo, hi = geofence
+    v = v.copy()
+    for j in range(axes):
+        if (pos[j] >= hi[j] and v[j] > 0) or (pos[j] <= lo[j] and v[j] < 0):
+            v[j] = 0.0
+            if a is not None:
+                a[j] = 0.0
+    return v, a
+
+
 def _finite(*arrays: np.ndarray | float | None) -> bool:
     return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
 
@@ -222,14 +237,7 @@ class FieldController:
     ) -> tuple[np.ndarray, np.ndarray | None]:
         if self.m.geofence is None:
             return v, a
-        lo, hi = self.m.geofence
-        v = v.copy()
-        for j in range(3):
-            if (pos[j] >= hi[j] and v[j] > 0) or (pos[j] <= lo[j] and v[j] < 0):
-                v[j] = 0.0
-                if a is not None:
-                    a[j] = 0.0
-        return v, a
+        return _geofence(pos, v, self.m.geofence, 3, a)
 
 
 class _PointsHolder:
@@ -883,10 +891,7 @@ class Commander:
                 v = np.zeros(3)
             v = clamp_norm(v, m.max_speed)
             if m.geofence is not None:  # horizontal fence only: landing leaves the floor
-                lo, hi = m.geofence
-                for j in range(2):
-                    if (st.pos[j] >= hi[j] and v[j] > 0) or (st.pos[j] <= lo[j] and v[j] < 0):
-                        v[j] = 0.0
+                v, _ = _geofence(st.pos, v, m.geofence, 2)
             sent = s.offboard.send(Setpoint(v, s.yaw, None), t_now)
             if math.isfinite(c.B):
                 self.landing_report["min_B"] = min(self.landing_report.get("min_B", math.inf), c.B)
