@@ -113,10 +113,6 @@ def path_error(curve, t: np.ndarray, P: np.ndarray, coarse: int = 720) -> np.nda
     return out
 
 
-def _f(x) -> float:
-    return float(x) if not isinstance(x, str) else float(x.replace("Infinity", "inf"))
-
-
 # ---------------------------------------------------------------------------
 # Processes
 # ---------------------------------------------------------------------------
@@ -467,8 +463,8 @@ def report(
         "setpoint_rate_hz": cs.get("achieved_rate_hz"),
         "setpoint_rate_asked_hz": cs.get("rate_hz"),
         "holds": cs.get("holds"),
-        "min_true_distance_m": _f(truth["min_center_distance"]),
-        "min_true_body_distance_m": _f(truth["min_body_distance"]),
+        "min_true_distance_m": float(truth["min_center_distance"]),  # "inf" is a str
+        "min_true_body_distance_m": float(truth["min_body_distance"]),
         "vehicle_radius_m": truth["vehicle_radius"],
         "collisions": int(truth["collisions"]),
         "path_error_mean_m": float(np.mean(err[settled])) if settled.any() else math.nan,

@@ -176,21 +176,17 @@ class FlightResult:
             rows_min = min((float(np.min(c[k][keep])) for k in cols), default=math.inf)
             best = rows_min
             for ob in self.truth["vehicles"][i]["obstacles"].values():
-                d = _num(ob[f"min_{kind}_distance"])
-                tm = _num(ob.get("min_center_distance_t", "nan"))
+                d = float(ob[f"min_{kind}_distance"])
+                tm = float(ob.get("min_center_distance_t", "nan"))
                 if kind == "center" and t0 <= tm <= t1:
                     best = min(best, d)
             out[f"min_{kind}"] = best
         return out
 
 
-def _num(v) -> float:
-    return float(v) if isinstance(v, (int, float)) else float(str(v))
-
-
 def truth_min(truth: dict, key: str) -> float:
     """A truth.json minimum as a float ('inf' strings included)."""
-    return _num(truth[key])
+    return float(truth[key])
 
 
 def fly(
