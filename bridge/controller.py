@@ -151,7 +151,8 @@ def _absolute(path: str) -> str:
 
 
 class _LapCounter:
-    """Laps along the curve from the witness parameter s* (unwrapped)."""
+    """Laps along the curve from the witness parameter s* (unwrapped); ``s_prev``, the last
+    finite s*, is also the controllers' warm start."""
 
     def __init__(self) -> None:
         self.s_prev: float | None = None
@@ -163,6 +164,10 @@ class _LapCounter:
             self.travel += ds
         if math.isfinite(s):
             self.s_prev = s
+        return self.count
+
+    @property
+    def count(self) -> float:
         return abs(self.travel) / (2 * math.pi)
 
 
@@ -182,12 +187,11 @@ class FieldController:
         self.reverse = mission.reverse if reverse is None else reverse
         self.field = METHODS[mission.method]
         self.params = mission.params
-        self.laps = _LapCounter()
-        self.s_prev: float | None = None
+        self.laps = _LapCounter()  # also keeps s_prev, the last finite s* (warm start)
 
     def _F(self, p: np.ndarray, t: float, pts: np.ndarray, vel: np.ndarray, terms: bool):
         return self.field(
-            p, t, self.curve, pts, vel, self.params, reverse=self.reverse, s_prev=self.s_prev,
+            p, t, self.curve, pts, vel, self.params, reverse=self.reverse, s_prev=self.laps.s_prev,
             terms=terms,
         )  # fmt: skip
 
@@ -211,10 +215,7 @@ class FieldController:
                     raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
             return TickOutput(None, error=f"{type(exc).__name__}: {exc}")
-        s = float(np.asarray(ft.s_star))
-        if math.isfinite(s):
-            self.s_prev = s
-        self.laps.update(s)
+        self.laps.update(float(np.asarray(ft.s_star)))
         v = self._lift(F, pos)
         a3 = None
         if accel is not None:
@@ -269,8 +270,7 @@ class JointFieldController:
             self.curve, rho, mission.params, obstacles=[LiftedObstacle(self.holder)]
         )
         self.singles = [FieldController(mission) for _ in range(self.k)]
-        self.laps = _LapCounter()
-        self.s_prev: float | None = None
+        self.laps = _LapCounter()  # also keeps s_prev, the last finite s* (warm start)
 
     def compute(
         self, t: float, positions: np.ndarray, points: np.ndarray, velocities: np.ndarray
@@ -283,7 +283,7 @@ class JointFieldController:
                 system = self.with_obstacles
             else:
                 system = self.free
-            ft = system.joint_field(P, t, s_prev=self.s_prev, terms=True)
+            ft = system.joint_field(P, t, s_prev=self.laps.s_prev, terms=True)
             F = np.asarray(ft.F, dtype=float)
             if not _finite(F):
                 raise FloatingPointError(f"joint F is not finite: {F!r}")
@@ -293,16 +293,13 @@ class JointFieldController:
                 Fk0 = system.space.unstack(F)
                 if len(points):
                     self.holder.points = points + h * velocities
-                F2 = system.joint_field(P + h * Fk0, t + h, s_prev=self.s_prev)
+                F2 = system.joint_field(P + h * Fk0, t + h, s_prev=self.laps.s_prev)
                 accel = system.space.unstack((np.asarray(F2, dtype=float) - F) / h)
                 if not _finite(accel):
                     raise FloatingPointError(f"joint dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001
             return [TickOutput(None, error=f"{type(exc).__name__}: {exc}") for _ in range(k)]
-        s = float(np.asarray(ft.s_star))
-        if math.isfinite(s):
-            self.s_prev = s
-        self.laps.update(s)
+        self.laps.update(float(np.asarray(ft.s_star)))
         out = []
         Fk = system.space.unstack(F)
         for i in range(k):
@@ -777,11 +774,10 @@ class Commander:
             positions = np.array([s.tel.state.pos for s in self.sessions])
             if self.joint is not None:
                 outs = self.joint.compute(t_field, positions, pts, vel)
-                self.laps = self.joint.laps.travel / (2 * math.pi)
-                self.laps = abs(self.laps)
+                self.laps = self.joint.laps.count
             else:
                 outs = [self.controllers[0].compute(t_field, positions[0], pts, vel)]
-                self.laps = abs(self.controllers[0].laps.travel) / (2 * math.pi)
+                self.laps = self.controllers[0].laps.count
             err = next((o.error for o in outs if o.error), None)
             if err is not None:
                 self.field_errors += 1
