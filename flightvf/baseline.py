@@ -111,11 +111,8 @@ def baseline_field(
     ``velocities`` is accepted for interface compatibility and only used for
     the logged ∂D^h/∂t; the baseline itself ignores obstacle motion.
     """
-    single, P2, O, V = prepare_inputs(p, t, points, velocities)
+    single, P2, O, V = prepare_inputs(p, t, points, velocities, curve)
     P = P2[0] if single else P2
-    n = P2.shape[1]
-    if curve.n != n:
-        raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
     if single and O.shape[0] > 0:
         return _baseline_one(P, float(t), curve, O, V, params, reverse, s_prev, terms)
     cf = curve_field(P2, t, curve, params, reverse=reverse, s_prev=s_prev, terms=True)

@@ -139,10 +139,8 @@ def safe_field(
     terms : bool
         Return :class:`FieldTerms` with every intermediate instead of F.
     """
-    single, P2, O, V = prepare_inputs(p, t, points, velocities)
+    single, P2, O, V = prepare_inputs(p, t, points, velocities, curve)
     n = P2.shape[1]
-    if curve.n != n:
-        raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
     M = params.skew(n)
     if single and O.shape[0] > 0:
         return _safe_field_one(P2[0], float(t), curve, O, V, M, params, reverse, s_prev, terms)

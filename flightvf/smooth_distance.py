@@ -92,11 +92,12 @@ def _all_finite(X: np.ndarray) -> bool:
     return math.isfinite(float(X.min())) and math.isfinite(float(X.max()))
 
 
-def prepare_inputs(p, t, points, velocities):
+def prepare_inputs(p, t, points, velocities, curve=None):
     """Validate the common arguments of the fields; returns (single, P (P, n), O, V).
 
     ``p`` is (n,) or (P, n) and finite, ``t`` finite, ``points`` (N, n) finite
-    (N may be 0), ``velocities`` None or the shape of ``points``.
+    (N may be 0), ``velocities`` None or the shape of ``points``, ``curve`` (if given)
+    of dimension n.
     """
     P = np.asarray(p, dtype=float)
     if P.ndim not in (1, 2) or P.shape[-1] < 1:
@@ -127,6 +128,8 @@ def prepare_inputs(p, t, points, velocities):
             raise ValueError(f"velocities shape {V.shape} differs from points shape {O.shape}")
         if not _all_finite(V):
             raise ValueError("velocities must be finite (no NaN or inf)")
+    if curve is not None and curve.n != n:
+        raise ValueError(f"curve dimension {curve.n} differs from p dimension {n}")
     return P.ndim == 1, P2, O, V
 
 
