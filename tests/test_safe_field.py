@@ -207,3 +207,9 @@ def test_single_point_path_equals_vectorised_path(n, seed, h, reverse):
             assert np.allclose(one.grad_D_h, many.grad_D_h[k], atol=1e-12)
             d_one = np.linalg.norm(x - curve.value(one.s_star, t))
             assert d_one == pytest.approx(many.curve_distance[k], abs=1e-9)
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_curve_of_another_dimension_is_refused(method):
+    with pytest.raises(ValueError, match="curve dimension 2 differs from p dimension 3"):
+        METHODS[method](np.zeros(3), 0.0, Circle(1.0), np.ones((1, 3)), None, FieldParams())
