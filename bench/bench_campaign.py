@@ -15,8 +15,8 @@ import os
 import statistics
 import time
 
-from flightvf.campaign.backends import run_local, run_serial
-from flightvf.campaign.spec import load_campaign
+from flightlab.campaign.backends import run_local, run_serial
+from flightlab.campaign.spec import load_campaign
 
 
 def load() -> str:
@@ -56,7 +56,7 @@ def main() -> None:
             f"{statistics.median(per) * 1e3:.0f} ms wall; {load()}"
         )
     if args.big:
-        from flightvf.campaign.cli import _print_summary, run_campaign
+        from flightlab.campaign.cli import _print_summary, run_campaign
 
         big = spec.with_overrides(runs=args.big)
         print(f"big campaign: {args.big} runs into {args.out}; {load()}")

@@ -47,13 +47,22 @@ from bridge.connection import (
 from bridge.logs import RunLog
 from bridge.mission import Mission, VehicleSpec
 from bridge.obstacles import MavlinkObstacles, NoObstacles, StaticObstacles
-from bridge.offboard import Offboard, Setpoint, clamp_norm
+from bridge.offboard import Offboard, Setpoint
 from bridge.telemetry import Telemetry
 from flightvf.curves import Curve
 from flightvf.multirobot import JointCurve, LiftedObstacle, MultiRobotSystem
-from flightvf.obstacle_field import obstacle_field_from_distance
+from flightvf.outer_loop import (
+    LapCounter,
+    LoopOutput,
+    OuterLoop,
+    OuterLoopConfig,
+    accel_along_flow,
+    clamp_norm,
+    geofence,
+    lift,
+)
 from flightvf.params import FieldParams
-from flightvf.safe_field import METHODS, FieldTerms
+from flightvf.safe_field import safe_blend_one
 from flightvf.smooth_distance import smooth_distance
 
 EXIT_OK = 0
@@ -63,20 +72,10 @@ EXIT_LINK = 3  # no vehicle, or the link was lost
 EXIT_REFUSED = 4  # the vehicle refused a step (arm, mode, takeoff)
 EXIT_LANDING = 5  # landing was commanded but not confirmed
 
-ALTITUDE_GAIN = 1.5  # 1/s, P gain holding a 2-D mission's flight height
-DFDT_STEP = 0.02  # s, step of the dF/dt finite difference along the flow
 PROGRESS_EVERY = 10.0  # vehicle s between progress lines
 
 
-@dataclass
-class TickOutput:
-    """One vehicle's result of one tick."""
-
-    velocity: np.ndarray | None  # (3,) world frame, finite; None on error
-    accel: np.ndarray | None = None
-    F: np.ndarray | None = None  # the field itself (n,)
-    terms: FieldTerms | None = None
-    error: str | None = None
+TickOutput = LoopOutput  # one vehicle's result of one tick (flightvf.outer_loop)
 
 
 @dataclass
@@ -109,33 +108,8 @@ def landing_field(
         return Clearance(nominal.copy(), math.inf, 0.0, 1.0)
     sd = smooth_distance(p, points, params.h, velocities)
     D_h, grad, dD = float(sd.D_h), np.asarray(sd.grad, dtype=float), float(sd.dD_dt)
-    B = D_h - 0.5 * params.lam**2
-    C = float(grad @ nominal) + dD
-    th1 = min(max((B - params.B_in) / (params.B_in0 - params.B_in), 0.0), 1.0)
-    th2 = min(max(params.k_B * C, 0.0), 1.0)
-    theta = min(th1 + th2, 1.0)
-    if theta >= 1.0:
-        return Clearance(nominal.copy(), B, dD, theta)
-    of = obstacle_field_from_distance(
-        np.array([B]), grad[None, :], np.array([dD]), params.skew(len(p)), params
-    )
-    F = theta * nominal + (1.0 - theta) * np.asarray(of.Psi[0], dtype=float)
-    return Clearance(F, B, dD, theta)
-
-
-def _geofence(
-    pos: np.ndarray, v: np.ndarray, geofence, axes: int, a: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """The geofence on the first ``axes`` axes: at a wall, the velocity component (and the
-    acceleration's, in place) pushing out is zeroed; ``v`` is copied."""
-    lo, hi = geofence
-    v = v.copy()
-    for j in range(axes):
-        if (pos[j] >= hi[j] and v[j] > 0) or (pos[j] <= lo[j] and v[j] < 0):
-            v[j] = 0.0
-            if a is not None:
-                a[j] = 0.0
-    return v, a
+    F, B, _, _, _, theta, _ = safe_blend_one(nominal, D_h, grad, dD, params.skew(len(p)), params)
+    return Clearance(np.asarray(F, dtype=float), B, dD, theta)
 
 
 def _finite(*arrays: np.ndarray | float | None) -> bool:
@@ -150,29 +124,19 @@ def _absolute(path: str) -> str:
     return str(p.resolve()) if p.exists() else path
 
 
-class _LapCounter:
-    """Laps along the curve from the witness parameter s* (unwrapped); ``s_prev``, the last
-    finite s*, is also the controllers' warm start."""
-
-    def __init__(self) -> None:
-        self.s_prev: float | None = None
-        self.travel = 0.0
-
-    def update(self, s: float) -> float:
-        if self.s_prev is not None and math.isfinite(s):
-            ds = (s - self.s_prev + math.pi) % (2 * math.pi) - math.pi
-            self.travel += ds
-        if math.isfinite(s):
-            self.s_prev = s
-        return self.count
-
-    @property
-    def count(self) -> float:
-        return abs(self.travel) / (2 * math.pi)
+def loop_config(mission: Mission) -> OuterLoopConfig:
+    """The mission's outer-loop settings (flightvf.outer_loop), the one translation."""
+    return OuterLoopConfig(
+        dimension=mission.dimension,
+        max_speed=float(mission.max_speed),
+        altitude=float(mission.altitude),
+        accel_feedforward=bool(mission.accel_feedforward),
+        geofence=mission.geofence,
+    )
 
 
-class FieldController:
-    """F(p, t) for one vehicle, turned into a bounded, finite world-frame velocity."""
+class FieldController(OuterLoop):
+    """The mission's outer loop for one vehicle: F(p, t) to a bounded, finite setpoint."""
 
     def __init__(
         self,
@@ -181,64 +145,20 @@ class FieldController:
         curve: Curve | None = None,
         reverse: bool | None = None,
     ) -> None:
+        super().__init__(
+            curve if curve is not None else mission.curve,
+            mission.params,
+            loop_config(mission),
+            method=mission.method,
+            reverse=mission.reverse if reverse is None else reverse,
+        )
         self.m = mission
         self.n = mission.dimension
-        self.curve = curve if curve is not None else mission.curve
-        self.reverse = mission.reverse if reverse is None else reverse
-        self.field = METHODS[mission.method]
-        self.params = mission.params
-        self.laps = _LapCounter()  # also keeps s_prev, the last finite s* (warm start)
-
-    def _F(self, p: np.ndarray, t: float, pts: np.ndarray, vel: np.ndarray, terms: bool):
-        return self.field(
-            p, t, self.curve, pts, vel, self.params, reverse=self.reverse, s_prev=self.laps.s_prev,
-            terms=terms,
-        )  # fmt: skip
 
     def compute(
         self, t: float, pos: np.ndarray, points: np.ndarray, velocities: np.ndarray
     ) -> TickOutput:
-        n = self.n
-        p = np.asarray(pos, dtype=float)[:n]
-        try:
-            ft = self._F(p, t, points, velocities, True)
-            F = np.asarray(ft.F, dtype=float)
-            if not _finite(F):
-                raise FloatingPointError(f"F is not finite: {F!r}")
-            accel = None
-            if self.m.accel_feedforward:
-                # dF/dt along the flow: d/dτ F(p + τF, t + τ) with the obstacles moving on.
-                h = DFDT_STEP
-                F2 = self._F(p + h * F, t + h, points + h * velocities, velocities, False)
-                accel = (np.asarray(F2, dtype=float) - F) / h
-                if not _finite(accel):
-                    raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
-        except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
-            return TickOutput(None, error=f"{type(exc).__name__}: {exc}")
-        self.laps.update(float(np.asarray(ft.s_star)))
-        v = self._lift(F, pos)
-        a3 = None
-        if accel is not None:
-            a3 = np.zeros(3)
-            a3[:n] = accel
-        v, a3 = self._fence(pos, v, a3)
-        return TickOutput(v, a3, F, ft)
-
-    def _lift(self, F: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        v = np.zeros(3)
-        v[: self.n] = F
-        if self.n == 2:
-            # A 2-D field is flown at the mission's altitude: hold it with a P loop.
-            vz = ALTITUDE_GAIN * (self.m.altitude - float(pos[2]))
-            v[2] = float(np.clip(vz, -0.5 * self.m.max_speed, 0.5 * self.m.max_speed))
-        return clamp_norm(v, self.m.max_speed)
-
-    def _fence(
-        self, pos: np.ndarray, v: np.ndarray, a: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        if self.m.geofence is None:
-            return v, a
-        return _geofence(pos, v, self.m.geofence, 3, a)
+        return self.step(t, pos, points, velocities)
 
 
 class _PointsHolder:
@@ -269,8 +189,8 @@ class JointFieldController:
         self.with_obstacles = MultiRobotSystem(
             self.curve, rho, mission.params, obstacles=[LiftedObstacle(self.holder)]
         )
-        self.singles = [FieldController(mission) for _ in range(self.k)]
-        self.laps = _LapCounter()  # also keeps s_prev, the last finite s* (warm start)
+        self.config = loop_config(mission)
+        self.laps = LapCounter()  # also keeps s_prev, the last finite s* (warm start)
 
     def compute(
         self, t: float, positions: np.ndarray, points: np.ndarray, velocities: np.ndarray
@@ -289,12 +209,16 @@ class JointFieldController:
                 raise FloatingPointError(f"joint F is not finite: {F!r}")
             accel = None
             if self.m.accel_feedforward:
-                h = DFDT_STEP
-                Fk0 = system.space.unstack(F)
-                if len(points):
-                    self.holder.points = points + h * velocities
-                F2 = system.joint_field(P + h * Fk0, t + h, s_prev=self.laps.s_prev)
-                accel = system.space.unstack((np.asarray(F2, dtype=float) - F) / h)
+
+                def joint(q: np.ndarray, tq: float, pts: np.ndarray) -> np.ndarray:
+                    if len(pts):
+                        self.holder.points = pts
+                    return system.joint_field(q, tq, s_prev=self.laps.s_prev)
+
+                q0 = system.space.stack(P)
+                accel = system.space.unstack(
+                    accel_along_flow(joint, q0, t, F, points, velocities, self.config.dfdt_step)
+                )
                 if not _finite(accel):
                     raise FloatingPointError(f"joint dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001
@@ -303,14 +227,13 @@ class JointFieldController:
         out = []
         Fk = system.space.unstack(F)
         for i in range(k):
-            ctl = self.singles[i]
-            v = ctl._lift(Fk[i], positions[i])
+            v, saturated = lift(Fk[i], positions[i], self.config)
             a3 = None
             if accel is not None:
                 a3 = np.zeros(3)
                 a3[:n] = accel[i]
-            v, a3 = ctl._fence(positions[i], v, a3)
-            out.append(TickOutput(v, a3, Fk[i], ft))
+            v, a3 = geofence(positions[i], v, self.config.geofence, 3, a3)
+            out.append(TickOutput(v, a3, Fk[i], ft, saturated))
         return out
 
 
@@ -887,7 +810,7 @@ class Commander:
                 v = np.zeros(3)
             v = clamp_norm(v, m.max_speed)
             if m.geofence is not None:  # horizontal fence only: landing leaves the floor
-                v, _ = _geofence(st.pos, v, m.geofence, 2)
+                v, _ = geofence(st.pos, v, m.geofence, 2)
             sent = s.offboard.send(Setpoint(v, s.yaw, None), t_now)
             if math.isfinite(c.B):
                 self.landing_report["min_B"] = min(self.landing_report.get("min_B", math.inf), c.B)

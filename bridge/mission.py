@@ -12,7 +12,7 @@ overridden here. Format (every key but ``scenario`` is optional)::
     laps = 2                        # ... or laps of the curve (whichever comes first)
     method = "safe"                 # "safe" | "baseline"  (default: the scenario's)
     reverse = false
-    accel_feedforward = false       # send dF/dt along the flow as acceleration feed-forward
+    accel_feedforward = true        # send dF/dt along the flow as acceleration feed-forward (default)
     time_origin = "vehicle"         # t of c(s, t): the vehicle clock, or "mission" (0 at start)
     max_speed = 2.0                 # m/s, a clamp on every setpoint
     yaw = "fixed"                   # "fixed" (keep the takeoff heading) | "velocity"
@@ -211,7 +211,7 @@ class Mission:
     laps: float | None = None
     method: str = "safe"
     reverse: bool = False
-    accel_feedforward: bool = False
+    accel_feedforward: bool = True
     time_origin: str = "vehicle"
     max_speed: float = 2.0
     yaw: str = "fixed"
@@ -463,7 +463,7 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
     m.laps = rd.number(data, "laps", "", None, positive=True)
     if m.duration is None and m.laps is None:
         m.duration = scenario.duration
-    m.accel_feedforward = rd.boolean(data, "accel_feedforward", "", False)
+    m.accel_feedforward = rd.boolean(data, "accel_feedforward", "", True)
     m.time_origin = rd.string(data, "time_origin", "", "vehicle", ("vehicle", "mission"))
     m.max_speed = rd.number(data, "max_speed", "", 2.0 * scenario.params.v_r, positive=True)
     m.yaw = rd.string(data, "yaw", "", "fixed", ("fixed", "velocity"))

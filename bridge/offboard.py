@@ -24,6 +24,7 @@ import numpy as np
 
 from bridge.connection import Link, mavlink
 from flightvf.frames import enu_to_ned, yaw_enu_to_ned
+from flightvf.outer_loop import clamp_norm
 
 IGNORE_POSITION = 1 | 2 | 4
 IGNORE_ACCEL = 64 | 128 | 256
@@ -44,14 +45,6 @@ class Setpoint:
     velocity: np.ndarray  # (3,) world frame, m/s
     yaw: float  # world-frame yaw (from x, counter-clockwise), rad
     accel: np.ndarray | None = None  # (3,) world frame, m/s^2
-
-
-def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    """``v`` scaled down to norm ``limit`` if longer."""
-    n = float(np.linalg.norm(v))
-    if n > limit > 0.0:
-        return v * (limit / n)
-    return v
 
 
 def encode_setpoint(

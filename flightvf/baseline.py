@@ -31,6 +31,7 @@ import numpy as np
 
 from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
+from flightvf.field_terms import FieldTerms, field_terms_squeeze
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import euclidean_distance, prepare_inputs, smooth_distance
 
@@ -82,16 +83,31 @@ def _baseline_one(p, t, curve, O, V, params, reverse, s_prev, terms):
     F = F.copy()
     if not terms:
         return F
-    from flightvf.safe_field import FieldTerms
-
     sd = smooth_distance(p, O, params.h, V)
     B = sd.D_h - 0.5 * params.lam**2
     C_phi = float(sd.grad @ Phi) + sd.dD_dt
     return FieldTerms(
-        F, Phi, Phi_o, theta, 0.0, theta, B, sd.D_h, sd.grad, sd.dD_dt, o, cf.witness,
-        cf.s_star, cf.d, C_phi, cf.Phi_S, cf.Phi_T, None, None, cf.eta, None, sd.D_O,
-        "baseline",
-    )  # fmt: skip
+        F=F,
+        Phi=Phi,
+        Psi=Phi_o,
+        Theta1=theta,
+        Theta2=0.0,
+        Theta=theta,
+        B=B,
+        D_h=sd.D_h,
+        grad_D_h=sd.grad,
+        dD_h_dt=sd.dD_dt,
+        witness_obstacle=o,
+        witness_curve=cf.witness,
+        s_star=cf.s_star,
+        curve_distance=cf.d,
+        C_phi=C_phi,
+        Phi_S=cf.Phi_S,
+        Phi_T=cf.Phi_T,
+        eta_Phi=cf.eta,
+        D_O=sd.D_O,
+        method="baseline",
+    )
 
 
 def baseline_field(
@@ -145,8 +161,6 @@ def baseline_field(
     if not terms:
         return F[0] if single else F
 
-    from flightvf.safe_field import FieldTerms, field_terms_squeeze
-
     P_count = P2.shape[0]
     if O.shape[0] == 0:
         inf = np.full(P_count, np.inf)
@@ -160,8 +174,25 @@ def baseline_field(
     B = sd_D_h - 0.5 * params.lam**2
     C_phi = np.einsum("ij,ij->i", sd_grad, Phi) + sd_dt
     ft = FieldTerms(
-        F, Phi, Phi_o, theta.copy(), np.zeros(P_count), theta, B, sd_D_h, sd_grad, sd_dt,
-        witness_o, cf.witness, cf.s_star, cf.d, C_phi, cf.Phi_S, cf.Phi_T, None, None, cf.eta,
-        None, sd_DO, "baseline",
-    )  # fmt: skip
+        F=F,
+        Phi=Phi,
+        Psi=Phi_o,
+        Theta1=theta.copy(),
+        Theta2=np.zeros(P_count),
+        Theta=theta,
+        B=B,
+        D_h=sd_D_h,
+        grad_D_h=sd_grad,
+        dD_h_dt=sd_dt,
+        witness_obstacle=witness_o,
+        witness_curve=cf.witness,
+        s_star=cf.s_star,
+        curve_distance=cf.d,
+        C_phi=C_phi,
+        Phi_S=cf.Phi_S,
+        Phi_T=cf.Phi_T,
+        eta_Phi=cf.eta,
+        D_O=sd_DO,
+        method="baseline",
+    )
     return field_terms_squeeze(ft) if single else ft

@@ -35,6 +35,9 @@ import numpy as np
 
 from flightvf.safe_field import METHODS
 from flightvf.scenario import Scenario
+from flightvf.trace import SCALARS as _SCALARS
+from flightvf.trace import VECTORS as _VECTORS
+from flightvf.trace import compute_metrics
 
 __all__ = ["rk4_step", "integrate", "run_kinematic", "RunResult", "compute_metrics"]
 
@@ -119,21 +122,6 @@ class RunResult:
     def dFdt(self) -> np.ndarray:
         """‖ΔF‖/dt between consecutive steps (K,), the field's total derivative."""
         return np.linalg.norm(np.diff(self.F, axis=0), axis=1) / self.dt
-
-
-_SCALARS = (
-    "B",
-    "Theta",
-    "Theta1",
-    "Theta2",
-    "D_h",
-    "D_O",
-    "dD_h_dt",
-    "C_phi",
-    "curve_distance",
-    "s_star",
-)
-_VECTORS = ("Phi", "Psi", "witness_obstacle", "witness_curve")
 
 
 def _exact_source(scenario: Scenario) -> ObstacleSource:
@@ -243,42 +231,3 @@ def run_kinematic(
         cpu_time=cpu,
         evaluations=evaluations,
     )
-
-
-def compute_metrics(
-    t: np.ndarray,
-    P: np.ndarray,
-    F: np.ndarray,
-    true_distance: np.ndarray,
-    B: np.ndarray,
-    curve_distance: np.ndarray,
-    lam: float,
-    D_O: np.ndarray | None = None,
-    last: float = 10.0,
-) -> dict[str, float]:
-    """The run's figures from its time series (see the module docstring)."""
-    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
-    d = np.asarray(true_distance, dtype=float)
-    inside = d < 0.0
-    entries = int(inside[0]) + int(np.sum(inside[1:] & ~inside[:-1]))
-    below = d[:-1] < lam if len(d) > 1 else np.zeros(0, dtype=bool)
-    dFdt = np.linalg.norm(np.diff(F, axis=0), axis=1) / dt if dt > 0 else np.zeros(0)
-    tail = t >= t[-1] - last - 1e-9
-    err = np.asarray(curve_distance)[tail]
-    finite_B = np.asarray(B)[np.isfinite(B)]
-    k_min = int(np.argmin(d)) if len(d) else 0
-    D_O = np.asarray(D_O if D_O is not None else [], dtype=float)
-    D_O = D_O[np.isfinite(D_O)]
-    return {
-        "min_true_distance": float(np.min(d)) if len(d) else math.inf,
-        "min_true_distance_t": float(t[k_min]) if len(d) else math.nan,
-        "min_sample_distance": float(np.sqrt(2.0 * np.min(D_O))) if D_O.size else math.inf,
-        "min_B": float(np.min(finite_B)) if finite_B.size else math.inf,
-        "time_below_lambda": float(np.sum(below) * dt),
-        "max_dFdt": float(np.max(dFdt)) if dFdt.size else 0.0,
-        "max_dFdt_t": float(t[int(np.argmax(dFdt))]) if dFdt.size else math.nan,
-        "path_error_last10s": float(np.mean(err)) if err.size else math.nan,
-        "path_error_last10s_max": float(np.max(err)) if err.size else math.nan,
-        "collisions": entries,
-        "final_position": [float(x) for x in P[-1]],
-    }

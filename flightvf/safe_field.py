@@ -22,65 +22,60 @@ With no obstacle points (N = 0) F = Φ and B = +inf.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from flightvf.baseline import baseline_field
 from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
+from flightvf.field_terms import FieldTerms, field_terms_squeeze
 from flightvf.obstacle_field import _obstacle_field_one, obstacle_field_from_distance
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import _single as _smooth_distance_one
 from flightvf.smooth_distance import prepare_inputs, smooth_distance
 
-__all__ = ["FieldTerms", "safe_field", "METHODS", "field_terms_squeeze"]
+__all__ = [
+    "FieldTerms",
+    "safe_field",
+    "blend_weights",
+    "safe_blend_one",
+    "METHODS",
+    "field_terms_squeeze",
+]
 
 
-@dataclass
-class FieldTerms:
-    """F and every intermediate, for logging and plots.
+def blend_weights(B, C_phi, params: FieldParams):
+    """Θ1 (29), Θ2 (30) and Θ = sat(Θ1 + Θ2) (31), the one place they are written.
 
-    For one query point scalars are floats and vectors (n,); for P points
-    they carry a leading axis P.
+    ``B`` and ``C_phi`` = C^h(p, Φ, t) (26) are floats (the control loop: plain
+    ``min``/``max``, no numpy call overhead) or arrays of one shape.
     """
-
-    F: np.ndarray
-    Phi: np.ndarray
-    Psi: np.ndarray
-    Theta1: np.ndarray | float
-    Theta2: np.ndarray | float
-    Theta: np.ndarray | float
-    B: np.ndarray | float
-    D_h: np.ndarray | float
-    grad_D_h: np.ndarray
-    dD_h_dt: np.ndarray | float
-    witness_obstacle: np.ndarray
-    witness_curve: np.ndarray
-    s_star: np.ndarray | float
-    curve_distance: np.ndarray | float
-    C_phi: np.ndarray | float
-    Phi_S: np.ndarray | None = None
-    Phi_T: np.ndarray | None = None
-    Psi_S: np.ndarray | None = None
-    Psi_T: np.ndarray | None = None
-    eta_Phi: np.ndarray | float | None = None
-    eta_Psi: np.ndarray | float | None = None
-    D_O: np.ndarray | float | None = None
-    method: str = field(default="safe")
+    x1 = (B - params.B_in) / (params.B_in0 - params.B_in)
+    x2 = params.k_B * C_phi
+    if isinstance(B, float) and isinstance(C_phi, float):
+        Theta1 = min(max(x1, 0.0), 1.0)
+        Theta2 = min(max(x2, 0.0), 1.0)
+        return Theta1, Theta2, min(Theta1 + Theta2, 1.0)
+    Theta1 = np.clip(x1, 0.0, 1.0)
+    Theta2 = np.clip(x2, 0.0, 1.0)
+    return Theta1, Theta2, np.clip(Theta1 + Theta2, 0.0, 1.0)
 
 
-def field_terms_squeeze(ft: FieldTerms) -> FieldTerms:
-    """The single-point view of P = 1 terms: floats and (n,) vectors."""
-    for name, value in list(ft.__dict__.items()):
-        if isinstance(value, np.ndarray):
-            v = value[0]
-            setattr(ft, name, float(v) if v.ndim == 0 else v)
-    return ft
+def safe_blend_one(Phi: np.ndarray, D_h: float, grad: np.ndarray, dD_dt: float, M, params):
+    """(13), (26)–(32) for one point: the nominal field ``Phi`` made safe.
 
-
-def _sat(x: np.ndarray) -> np.ndarray:
-    return np.clip(x, 0.0, 1.0)
+    Returns (F, B, C_phi, Θ1, Θ2, Θ, Ψ terms or None when Θ = 1). Theorem 1 uses
+    nothing of Φ but that Θ2 > 0 only where C^h(p, Φ, t) > 0, so any bounded
+    nominal field (the curve field, "stay here", "go down") keeps B >= 0
+    forward invariant for ṗ = F.
+    """
+    B = D_h - 0.5 * params.lam**2  # (13)
+    C_phi = float(grad @ Phi) + dD_dt  # (26)
+    Theta1, Theta2, Theta = blend_weights(B, C_phi, params)
+    if Theta >= 1.0:
+        return Phi.copy(), B, C_phi, Theta1, Theta2, Theta, None
+    of = _obstacle_field_one(B, grad, dD_dt, M, params)
+    F = Theta * Phi + (1.0 - Theta) * of.Psi  # (32)
+    return F, B, C_phi, Theta1, Theta2, Theta, of
 
 
 def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms):
@@ -88,22 +83,36 @@ def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms):
     cf = _curve_field_one(p, t, curve, params, reverse, s_prev)
     Phi = cf.Phi
     D_h, grad, dD_dt, D_O, _ = _smooth_distance_one(p, O, V, params.h)
-    B = D_h - 0.5 * params.lam**2  # (13)
-    C_phi = float(grad @ Phi) + dD_dt  # (26)
-    Theta1 = min(max((B - params.B_in) / (params.B_in0 - params.B_in), 0.0), 1.0)  # (29)
-    Theta2 = min(max(params.k_B * C_phi, 0.0), 1.0)  # (30)
-    Theta = min(Theta1 + Theta2, 1.0)  # (31)
-    if Theta >= 1.0 and not terms:
-        return Phi.copy()
-    of = _obstacle_field_one(B, grad, dD_dt, M, params)
-    F = Theta * Phi + (1.0 - Theta) * of.Psi  # (32)
+    F, B, C_phi, Theta1, Theta2, Theta, of = safe_blend_one(Phi, D_h, grad, dD_dt, M, params)
     if not terms:
         return F
+    if of is None:  # Θ = 1: Ψ^h is not needed for F, but the terms report it
+        of = _obstacle_field_one(B, grad, dD_dt, M, params)
     return FieldTerms(
-        F, Phi, of.Psi, Theta1, Theta2, Theta, B, D_h, grad, dD_dt, p - grad, cf.witness,
-        cf.s_star, cf.d, C_phi, cf.Phi_S, cf.Phi_T, of.Psi_S, of.Psi_T, cf.eta, of.eta, D_O,
-        "safe",
-    )  # fmt: skip
+        F=F,
+        Phi=Phi,
+        Psi=of.Psi,
+        Theta1=Theta1,
+        Theta2=Theta2,
+        Theta=Theta,
+        B=B,
+        D_h=D_h,
+        grad_D_h=grad,
+        dD_h_dt=dD_dt,
+        witness_obstacle=p - grad,
+        witness_curve=cf.witness,
+        s_star=cf.s_star,
+        curve_distance=cf.d,
+        C_phi=C_phi,
+        Phi_S=cf.Phi_S,
+        Phi_T=cf.Phi_T,
+        Psi_S=of.Psi_S,
+        Psi_T=of.Psi_T,
+        eta_Phi=cf.eta,
+        eta_Psi=of.eta,
+        D_O=D_O,
+        method="safe",
+    )
 
 
 def safe_field(
@@ -153,45 +162,61 @@ def safe_field(
         if not terms:
             return Phi[0] if single else Phi
         ft = FieldTerms(
-            Phi,
-            Phi,
-            np.zeros_like(Phi),
-            ones,
-            zeros,
-            ones,
-            inf,
-            inf,
-            np.zeros_like(Phi),
-            zeros,
-            np.full_like(Phi, np.inf),
-            cf.witness,
-            cf.s_star,
-            cf.d,
-            zeros,
-            cf.Phi_S,
-            cf.Phi_T,
-            None,
-            None,
-            cf.eta,
-            None,
-            inf,
+            F=Phi,
+            Phi=Phi,
+            Psi=np.zeros_like(Phi),
+            Theta1=ones,
+            Theta2=zeros,
+            Theta=ones,
+            B=inf,
+            D_h=inf,
+            grad_D_h=np.zeros_like(Phi),
+            dD_h_dt=zeros,
+            witness_obstacle=np.full_like(Phi, np.inf),
+            witness_curve=cf.witness,
+            s_star=cf.s_star,
+            curve_distance=cf.d,
+            C_phi=zeros,
+            Phi_S=cf.Phi_S,
+            Phi_T=cf.Phi_T,
+            eta_Phi=cf.eta,
+            D_O=inf,
+            method="safe",
         )
         return field_terms_squeeze(ft) if single else ft
     sd = smooth_distance(P2, O, params.h, V)
     B = sd.D_h - 0.5 * params.lam**2  # (13)
     C_phi = np.einsum("ij,ij->i", sd.grad, Phi) + sd.dD_dt  # (26)
-    Theta1 = _sat((B - params.B_in) / (params.B_in0 - params.B_in))  # (29)
-    Theta2 = _sat(params.k_B * C_phi)  # (30)
-    Theta = _sat(Theta1 + Theta2)  # (31)
+    Theta1, Theta2, Theta = blend_weights(B, C_phi, params)  # (29)–(31)
     of = obstacle_field_from_distance(B, sd.grad, sd.dD_dt, M, params)
     F = Theta[:, None] * Phi + (1.0 - Theta)[:, None] * of.Psi  # (32)
     if not terms:
         return F[0] if single else F
     ft = FieldTerms(
-        F, Phi, of.Psi, Theta1, Theta2, Theta, B, sd.D_h, sd.grad, sd.dD_dt, sd.witness,
-        cf.witness, cf.s_star, cf.d, C_phi, cf.Phi_S, cf.Phi_T, of.Psi_S, of.Psi_T, cf.eta,
-        of.eta, sd.D_O, "safe",
-    )  # fmt: skip
+        F=F,
+        Phi=Phi,
+        Psi=of.Psi,
+        Theta1=Theta1,
+        Theta2=Theta2,
+        Theta=Theta,
+        B=B,
+        D_h=sd.D_h,
+        grad_D_h=sd.grad,
+        dD_h_dt=sd.dD_dt,
+        witness_obstacle=sd.witness,
+        witness_curve=cf.witness,
+        s_star=cf.s_star,
+        curve_distance=cf.d,
+        C_phi=C_phi,
+        Phi_S=cf.Phi_S,
+        Phi_T=cf.Phi_T,
+        Psi_S=of.Psi_S,
+        Psi_T=of.Psi_T,
+        eta_Phi=cf.eta,
+        eta_Psi=of.eta,
+        D_O=sd.D_O,
+        method="safe",
+    )
     return field_terms_squeeze(ft) if single else ft
 
 

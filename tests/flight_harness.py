@@ -43,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.demo import path_error as _path_error
-from bridge.demo import read_truth
+from flightlab.demo import path_error as _path_error
+from flightlab.demo import read_truth
 from tests.sitl_process import ROOT, SitlProcess, free_udp_ports
 from tests.udp_proxy import UdpProxy
 

@@ -11,13 +11,13 @@ import time
 import numpy as np
 import pytest
 
-from flightvf.campaign.backends import run_local, run_serial
-from flightvf.campaign.cli import main, run_campaign
-from flightvf.campaign.execute import execute_run, fly_kinematic
-from flightvf.campaign.report import summarize
-from flightvf.campaign.sampling import sample_run, write_scenario
-from flightvf.campaign.spec import load_campaign, parse_campaign
-from flightvf.campaign.store import COLUMNS, NONDETERMINISTIC, ResultStore, load_results
+from flightlab.campaign.backends import run_local, run_serial
+from flightlab.campaign.cli import main, run_campaign
+from flightlab.campaign.execute import execute_run, fly_kinematic
+from flightlab.campaign.report import summarize
+from flightlab.campaign.sampling import sample_run, write_scenario
+from flightlab.campaign.spec import load_campaign, parse_campaign
+from flightlab.campaign.store import COLUMNS, NONDETERMINISTIC, ResultStore, load_results
 
 TINY = load_campaign("tiny").with_overrides(runs=6)
 
@@ -105,7 +105,7 @@ def test_store_resumes_without_redoing_runs(tmp_path, serial_rows):
             assert stored[k] == r[k]
     # Nothing left: running again does no work. Another campaign in the same place is refused.
     assert run_campaign(TINY, out, backend="serial", progress=False, report=False)["new_runs"] == 0
-    from flightvf.campaign.store import StoreError
+    from flightlab.campaign.store import StoreError
 
     with pytest.raises(StoreError, match="another campaign"):
         ResultStore(out, TINY.with_overrides(seed=99))
@@ -120,7 +120,7 @@ def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
     cmd = [
         sys.executable,
         "-m",
-        "flightvf.campaign.cli",
+        "flightlab.campaign.cli",
         "run",
         str(spec_file),
         "--out",
@@ -210,7 +210,7 @@ def test_cli_validate_and_bad_file(tmp_path, capsys):
 
 def test_ray_backend_matches_local_pool(serial_rows):
     ray = pytest.importorskip("ray")
-    from flightvf.campaign.backends import run_ray
+    from flightlab.campaign.backends import run_ray
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -261,7 +261,7 @@ def test_team_runs_keep_their_separation_and_replay():
 def test_resume_refuses_results_of_other_code(tmp_path, serial_rows):
     import json
 
-    from flightvf.campaign.store import StoreError
+    from flightlab.campaign.store import StoreError
 
     out = tmp_path / "code"
     with ResultStore(out, TINY) as store:
@@ -277,10 +277,10 @@ def test_resume_refuses_results_of_other_code(tmp_path, serial_rows):
 
 
 def test_sensor_model_noise_and_stale_points():
-    from flightvf.campaign.sensor import NoisySensor
+    from flightlab.campaign.sensor import NoisySensor
 
     scenario = sample_run(TINY, 0)
-    from flightvf.campaign.execute import build_scenario
+    from flightlab.campaign.execute import build_scenario
 
     sc = build_scenario(scenario)
     n = sc.dimension

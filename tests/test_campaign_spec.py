@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from flightvf.campaign.report import clopper_pearson_upper
-from flightvf.campaign.spec import (
+from flightlab.campaign.report import clopper_pearson_upper
+from flightlab.campaign.spec import (
     EXAMPLES,
     CampaignError,
     Dist,

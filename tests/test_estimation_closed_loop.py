@@ -3,7 +3,7 @@ the feed-forward does not (crossing-fast: a ball crossing the path at ~0.8 v_r).
 
 import numpy as np
 
-from flightvf.reproduce_tracking import TrackedSource, run_one
+from flightlab.reproduce_tracking import TrackedSource, run_one
 from flightvf.scenario import builtin
 
 

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from bridge.demo import main, read_truth
+from flightlab.demo import main, read_truth
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 

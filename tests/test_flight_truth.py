@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from bridge.demo import read_truth
+from flightlab.demo import read_truth
 from sim.sitl.truth import TruthRecorder
 from sim.world import World
 

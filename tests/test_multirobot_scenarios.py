@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flightvf.multirobot import pairwise_distances
-from flightvf.reproduce_multirobot import LIMITATIONS, PARAMS, SCENARIOS, build, main, run
+from flightlab.reproduce_multirobot import LIMITATIONS, PARAMS, SCENARIOS, build, main, run
 from flightvf.runner import integrate
 from flightvf.safe_field import safe_field
 

@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from flightvf.reproduce import main, reproduce
+from flightlab.reproduce import main, reproduce
 from flightvf.scenario import builtin
 
 SHORT = {"paper-2d-static": 4.0, "paper-2d-dynamic": 11.0, "paper-3d-dynamic": 14.0}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from flightvf.scenario import builtin
-from sim.fly_field import fly_field
+from flightlab.fly import fly_field
 
 
 def test_safe_field_flown_by_the_quadrotor_keeps_clear_and_follows_the_circle():
@@ -34,7 +34,7 @@ def test_baseline_flown_the_same_way_is_hit_by_the_ball():
 
 
 def test_command_line_writes_the_plot_and_the_animation(tmp_path, capsys):
-    from sim.fly_field import main
+    from flightlab.fly import main
 
     png, gif = tmp_path / "p.png", tmp_path / "a.gif"
     rc = main(

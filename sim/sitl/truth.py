@@ -19,7 +19,7 @@ into ``collisions`` (a vehicle involved was armed) and ``collisions_disarmed``.
 :meth:`TruthRecorder.write` puts ``truth.csv`` and ``truth.json`` (the minima, when
 they happened, collisions, the world's safety summary) into a directory. Wired into
 the simulator CLI as ``--truth-dir DIR`` (written at exit, also on SIGTERM);
-``bridge.demo.read_truth`` reads the files back.
+``flightlab.demo.read_truth`` reads the files back.
 """
 
 from __future__ import annotations

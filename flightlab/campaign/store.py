@@ -21,8 +21,8 @@ import os
 import pathlib
 from collections.abc import Iterable
 
-from flightvf.campaign.sampling import SAMPLING_VERSION
-from flightvf.campaign.spec import CampaignSpec
+from flightlab.campaign.sampling import SAMPLING_VERSION
+from flightlab.campaign.spec import CampaignSpec
 
 # Column order of results.csv (records may not hold extra keys).
 COLUMNS = [

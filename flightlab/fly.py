@@ -9,7 +9,7 @@ measured two ways: the centre's signed distance to the true geometry (the figure
 of the kinematic runner) and the distance from the vehicle's collision shape
 (``world.safety``).
 
-    .venv/bin/python -m sim.fly_field paper-2d-dynamic --duration 30 --gif run.gif \\
+    .venv/bin/python -m flightlab.fly paper-2d-dynamic --duration 30 --gif run.gif \\
         --plot run.png --kinematic
 """
 
@@ -22,12 +22,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flightvf.outer_loop import OuterLoop
 from flightvf.safe_field import METHODS
+from flightvf.trace import Trace, compute_metrics
 from sim.world import World, resolve_scenario
 
-__all__ = ["FlightResult", "fly_field", "overview_camera", "main"]
-
-_KZ = 1.5  # 1/s, altitude hold gain for 2-D scenarios
+__all__ = [
+    "FlightResult",
+    "fly_field",
+    "fly_world",
+    "scenario_loop_config",
+    "flight_metrics",
+    "overview_camera",
+    "main",
+]
 
 
 @dataclass
@@ -35,12 +43,91 @@ class FlightResult:
     """Time series at the field rate and summary figures (``metrics``)."""
 
     t: np.ndarray
-    p: np.ndarray  # (K, 3) vehicle position
+    p: np.ndarray  # (K, 3) vehicle position (truth)
     F: np.ndarray  # (K, n) field
-    v: np.ndarray  # (K, 3) vehicle velocity
+    v: np.ndarray  # (K, 3) vehicle velocity (truth)
     center_distance: np.ndarray  # (K,) centre to true geometry (signed)
     curve_distance: np.ndarray  # (K,)
+    series: dict = field(default_factory=dict)  # every field term per tick (flightvf.trace)
     metrics: dict = field(default_factory=dict)
+
+
+def scenario_loop_config(scenario, *, max_speed: float | None = None, **overrides):
+    """The outer loop a scenario is flown with: the commander's defaults for a mission
+    made of it (max speed 2 v_r, the scenario's altitude), so every runner flies one law."""
+    from flightvf.outer_loop import OuterLoopConfig
+
+    v_max = 2.0 * scenario.params.v_r if max_speed is None else float(max_speed)
+    return OuterLoopConfig(
+        dimension=scenario.dimension,
+        max_speed=v_max,
+        altitude=float(scenario.altitude),
+        **overrides,
+    )
+
+
+def fly_world(
+    world: World,
+    loop: OuterLoop,
+    duration: float,
+    *,
+    rate: float = 50.0,
+    source=None,
+    use_estimate: bool = True,
+    on_step=None,
+) -> FlightResult:
+    """Fly ``loop`` (flightvf.outer_loop) with vehicle 0 of ``world`` for ``duration`` s.
+
+    Every ``1/rate`` s (whole physics steps) the loop reads the vehicle's state (its
+    estimator's, as the commander does, or the truth), the obstacle samples from
+    ``source(t, q)`` (default: the scenario's exact samples) and sends its setpoint;
+    safety is measured on the true state. ``on_step`` replaces ``world.step(k)`` (e.g.
+    to record frames). A failed evaluation holds position, as the commander does.
+    """
+    sc = world.scenario
+    n = sc.dimension
+    if source is None:
+
+        def source(t, q):
+            return sc.sample_obstacles(t)
+
+    k_steps = max(1, round(1.0 / (rate * world.dt)))
+    ticks = int(round(duration / (k_steps * world.dt)))
+    v = world.vehicles[0]
+    trace = Trace()
+    for _ in range(ticks):
+        t = world.t
+        st = v.estimated_state() if use_estimate else v.true_state
+        pts, vel = source(t, np.asarray(st.pos[:n], dtype=float))
+        out = loop.step(t, st.pos, pts, vel)
+        ok = out.velocity is not None and v.set_velocity_setpoint(
+            out.velocity.tolist(), accel_ff=None if out.accel is None else out.accel.tolist()
+        )
+        if not ok:
+            v.hold()
+        truth = v.true_state
+        d = float(sc.true_distance(truth.pos[:n], t)) if sc.obstacles else math.inf
+        F = out.F if out.F is not None else np.zeros(n)
+        trace.append(t, truth.pos, F, d, out.terms)
+        trace.add("v", np.asarray(truth.vel, dtype=float))
+        trace.add("setpoint", out.velocity if out.velocity is not None else np.zeros(3))
+        trace.add("saturated", bool(out.saturated))
+        if on_step is None:
+            world.step(k_steps)
+        else:
+            on_step(k_steps)
+    t, P, F, series = trace.arrays()
+    res = FlightResult(
+        t=t,
+        p=P,
+        F=F,
+        v=series.get("v", np.zeros((0, 3))),
+        center_distance=series["true_distance"],
+        curve_distance=series["curve_distance"],
+        series=series,
+    )
+    res.metrics = flight_metrics(res, world, n, sc.params.lam)
+    return res
 
 
 def fly_field(
@@ -70,70 +157,27 @@ def fly_field(
         **world_kw,
     )
     sc = w.scenario
-    method = method or sc.method
-    if method not in METHODS:
-        raise ValueError(f"method: one of {sorted(METHODS)}, got {method!r}")
-    field_fn = METHODS[method]
+    loop = OuterLoop(
+        sc.curve,
+        sc.params,
+        scenario_loop_config(sc, accel_feedforward=accel_ff),
+        method=method or sc.method,
+        reverse=sc.reverse,
+    )
     duration = sc.duration if duration is None else float(duration)
-    n = sc.dimension
-    k_steps = max(1, round(1.0 / (rate * w.dt)))
-    ticks = int(duration / (k_steps * w.dt))
-    v = w.vehicles[0]
     rec = None
+    on_step = None
     if recorder_fps:
         from sim.render import Recorder  # noqa: PLC0415
 
         rec = Recorder(w, fps=recorder_fps, camera=camera or overview_camera(sc))
-    s_prev = None
-    F_prev = None
-    rate_eff = 1.0 / (k_steps * w.dt)
-    out = {k: [] for k in ("t", "p", "F", "v", "cd", "dc")}
-    for _ in range(ticks):
-        t = w.t
-        st = v.estimated_state() if use_estimate else v.true_state
-        p = st.pos
-        q = p[:n]
-        pts, vel = sc.sample_obstacles(t)
-        ft = field_fn(
-            q, t, sc.curve, pts, vel, sc.params, reverse=sc.reverse, s_prev=s_prev, terms=True
-        )
-        s_prev = ft.s_star
-        F = np.asarray(ft.F, dtype=float)
-        if n == 2:
-            sp = [F[0], F[1], _KZ * (sc.altitude - p[2])]
-        else:
-            sp = F.tolist()
-        ff = None
-        if accel_ff and F_prev is not None:
-            # dF/dt along the flight by a backward difference: the velocity loop then
-            # need not lag a turning setpoint (PX4 offboard takes the same feed-forward).
-            a = (F - F_prev) * rate_eff
-            ff = [a[0], a[1], 0.0] if n == 2 else a.tolist()
-        F_prev = F
-        if not v.set_velocity_setpoint(sp, accel_ff=ff):
-            v.hold()
-        truth = v.true_state
-        out["t"].append(t)
-        out["p"].append(truth.pos)
-        out["v"].append(truth.vel)
-        out["F"].append(F)
-        out["cd"].append(float(ft.curve_distance))
-        out["dc"].append(float(sc.true_distance(truth.pos[:n], t)) if sc.obstacles else math.inf)
-        if rec is None:
-            w.step(k_steps)
-        else:
-            for _ in range(k_steps):
+
+        def on_step(k: int) -> None:
+            for _ in range(k):
                 w.step()
                 rec.poll()
-    res = FlightResult(
-        t=np.array(out["t"]),
-        p=np.array(out["p"]),
-        F=np.array(out["F"]),
-        v=np.array(out["v"]),
-        center_distance=np.array(out["dc"]),
-        curve_distance=np.array(out["cd"]),
-    )
-    res.metrics = _metrics(res, w, n)
+
+    res = fly_world(w, loop, duration, rate=rate, use_estimate=use_estimate, on_step=on_step)
     return res, w, rec
 
 
@@ -168,15 +212,19 @@ def _needs_ground(sc) -> bool:
     return not (sc.dimension == 3 and float(sc.start[2]) < 0.2)
 
 
-def _metrics(r: FlightResult, w: World, n: int) -> dict:
-    last = r.t >= r.t[-1] - 10.0 if len(r.t) else np.zeros(0, bool)
+def flight_metrics(r: FlightResult, w: World, n: int, lam: float) -> dict:
+    """The trace's safety figures (flightvf.trace) and the simulator's body-to-body truth."""
+    m = compute_metrics(
+        r.t, r.p[:, :n], r.F, r.center_distance, r.series["B"], r.curve_distance, lam,
+        D_O=r.series["D_O"],
+    )  # fmt: skip
     track = np.linalg.norm(r.v[:, :n] - r.F, axis=1) if len(r.t) else np.zeros(0)
     return {
+        **m,
         "duration": float(w.t),
-        "min_center_distance": float(np.min(r.center_distance)) if len(r.t) else math.inf,
+        "min_center_distance": m["min_true_distance"],
         "min_body_distance": float(w.safety.min_distance),
         "collisions": int(w.safety.collisions),
-        "path_error_last10s": float(np.mean(r.curve_distance[last])) if last.any() else math.nan,
         "velocity_tracking_rms": float(np.sqrt(np.mean(track**2))) if len(track) else math.nan,
         "velocity_tracking_max": float(np.max(track)) if len(track) else math.nan,
     }
@@ -209,6 +257,8 @@ def main(argv=None) -> int:
         recorder_fps=a.fps if a.gif else None,
     )
     for k, val in res.metrics.items():
+        if isinstance(val, list):
+            continue
         print(f"{k}: {val:.4g}" if isinstance(val, float) else f"{k}: {val}")
     if rec is not None:
         print("animation:", rec.save(a.gif))

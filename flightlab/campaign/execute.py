@@ -25,11 +25,9 @@ import time
 
 import numpy as np
 
-from flightvf.campaign.sampling import RunSample, SamplingError, run_streams, sample_run
-from flightvf.campaign.spec import CampaignSpec
-
-# Θ below this counts as "avoidance active" for the Assumption 3 measurement.
-ACTIVE_THETA = 1.0 - 1e-9
+from flightlab.campaign.rows import build_scenario, kinematic_metrics
+from flightlab.campaign.sampling import RunSample, SamplingError, run_streams, sample_run
+from flightlab.campaign.spec import CampaignSpec
 
 
 def _base_record(spec: CampaignSpec, index: int) -> dict:
@@ -89,7 +87,7 @@ def execute_run(spec: CampaignSpec, index: int) -> dict:
     rec.update(_describe(sample))
     try:
         if spec.mode == "sitl":
-            from flightvf.campaign.sitl import fly_sitl
+            from flightlab.campaign.sitl import fly_sitl
 
             rec.update(fly_sitl(sample))
         else:
@@ -110,15 +108,9 @@ def execute_run(spec: CampaignSpec, index: int) -> dict:
     return rec
 
 
-def build_scenario(sample: RunSample):
-    from flightvf.scenario import scenario_from_dict
-
-    return scenario_from_dict(sample.scenario, file=f"{sample.campaign}#{sample.index}")
-
-
 def fly_kinematic(sample: RunSample, *, return_result: bool = False):
     """The single-integrator run of ``flightvf.runner`` (ṗ = F(p, t)), with the sensor model."""
-    from flightvf.campaign.sensor import NoisySensor
+    from flightlab.campaign.sensor import NoisySensor
     from flightvf.runner import run_kinematic
 
     if sample.team is not None:
@@ -145,10 +137,9 @@ def fly_speed_limited(scenario, method: str, dt: float, source, v_max: float):
     Within Assumptions 1-3 ‖F‖ ≤ v_r, so the limit only bites beyond them, where
     the field (η = 0, Ψ^h = Ψ_T^h) asks for more than v_r to escape a fast obstacle.
     """
-    from types import SimpleNamespace
-
-    from flightvf.runner import compute_metrics, integrate
+    from flightvf.runner import integrate
     from flightvf.safe_field import METHODS
+    from flightvf.trace import Trace
 
     field_fn = METHODS[method]
     curve, params, reverse = scenario.curve, scenario.params, scenario.reverse
@@ -162,28 +153,24 @@ def fly_speed_limited(scenario, method: str, dt: float, source, v_max: float):
         return _saturate(field_fn(q, t, curve, pts, vel, params, reverse=reverse), v_max)
 
     ts, P = integrate(f, scenario.start, 0.0, scenario.duration, dt)
-    K = len(ts)
-    series = {k: np.full(K, np.nan) for k in ("B", "Theta", "dD_h_dt", "D_O", "curve_distance")}
-    series["witness_obstacle"] = np.full(P.shape, np.nan)
-    Fs = np.empty_like(P)
-    true_d = np.empty(K)
+    trace = Trace()
     s_prev = None
-    for k in range(K):
+    for k in range(len(ts)):
         pts, vel = source(ts[k], P[k])
         ft = field_fn(
             P[k], ts[k], curve, pts, vel, params, reverse=reverse, s_prev=s_prev, terms=True
         )
         s_prev = ft.s_star
-        Fs[k] = _saturate(np.asarray(ft.F, dtype=float), v_max)
-        for name in series:
-            v = getattr(ft, name, None)
-            if v is not None:
-                series[name][k] = v
-        true_d[k] = scenario.true_distance(P[k], ts[k])
-    metrics = compute_metrics(
-        ts, P, Fs, true_d, series["B"], series["curve_distance"], params.lam, D_O=series["D_O"]
-    )
-    return SimpleNamespace(t=ts, p=P, F=Fs, series=series, metrics=metrics)
+        F = _saturate(np.asarray(ft.F, dtype=float), v_max)
+        trace.append(ts[k], P[k], F, scenario.true_distance(P[k], ts[k]), ft)
+    return _result(trace, params.lam)
+
+
+def _result(trace, lam: float):
+    from types import SimpleNamespace
+
+    t, P, F, series = trace.arrays()
+    return SimpleNamespace(t=t, p=P, F=F, series=series, metrics=trace.metrics(lam))
 
 
 class _SensedObstacles:
@@ -204,11 +191,10 @@ def fly_team(sample: RunSample, *, return_result: bool = False):
     the coincidence set O_ij it is ‖p_i − p_j‖/√2. ``min_agent_distance`` is the
     closest pair in metres (kept ≥ ρ when the joint barrier holds).
     """
-    from types import SimpleNamespace
-
-    from flightvf.campaign.sensor import NoisySensor
+    from flightlab.campaign.sensor import NoisySensor
     from flightvf.multirobot import JointCurve, MultiRobotSystem, pairwise_distances
-    from flightvf.runner import compute_metrics, integrate
+    from flightvf.runner import integrate
+    from flightvf.trace import Trace
 
     scenario = build_scenario(sample)
     team = sample.team
@@ -223,30 +209,19 @@ def fly_team(sample: RunSample, *, return_result: bool = False):
     system = MultiRobotSystem(curve, team["rho"], scenario.params, obstacles=obstacles)
     p0 = np.concatenate([np.asarray(s, dtype=float) for s in team["starts"]])
     ts, P = integrate(system.rhs, p0, 0.0, scenario.duration, sample.dt)
-    K = len(ts)
-    series = {key: np.full(K, np.nan) for key in ("B", "Theta", "dD_h_dt", "D_O", "curve_distance")}
-    series["witness_obstacle"] = np.full(P.shape, np.nan)
-    Fs = np.empty_like(P)
-    config_d = np.empty(K)
+    trace = Trace()
     pair_min = math.inf
     s_prev = None
-    for j in range(K):
+    for j in range(len(ts)):
         ft = system.joint_field(P[j], ts[j], s_prev=s_prev, terms=True)
         s_prev = ft.s_star
-        Fs[j] = ft.F
-        for name in series:
-            v = getattr(ft, name, None)
-            if v is not None:
-                series[name][j] = v
         pos = P[j].reshape(k, m)
         pairs = float(pairwise_distances(pos).min())
         pair_min = min(pair_min, pairs)
         obs = float(np.min(scenario.true_distance(pos, ts[j]))) if scenario.obstacles else math.inf
-        config_d[j] = min(obs, pairs / math.sqrt(2.0))
-    metrics = compute_metrics(
-        ts, P, Fs, config_d, series["B"], series["curve_distance"], system.lam, D_O=series["D_O"]
-    )
-    result = SimpleNamespace(t=ts, p=P, F=Fs, series=series, metrics=metrics)
+        trace.append(ts[j], P[j], ft.F, min(obs, pairs / math.sqrt(2.0)), ft)
+    result = _result(trace, system.lam)
+    K, Fs = len(result.t), result.F
     row = kinematic_metrics(scenario, result)
     row["min_agent_distance"] = pair_min
     agent_speeds = np.sqrt((Fs.reshape(K, k, m) ** 2).sum(axis=2))
@@ -257,46 +232,3 @@ def fly_team(sample: RunSample, *, return_result: bool = False):
 def _saturate(F: np.ndarray, v_max: float) -> np.ndarray:
     norm = float(np.sqrt(F @ F))
     return F * (v_max / norm) if norm > v_max else F
-
-
-def kinematic_metrics(scenario, result) -> dict:
-    """Reduce a ``flightvf.runner.RunResult`` to the safety columns of a row."""
-    return metric_columns(
-        result.metrics,
-        steps=len(result.t),
-        max_speed=float(np.sqrt((np.asarray(result.F) ** 2).sum(axis=1)).max()),
-        psi_T=psi_T_max(result.p, result.series),
-        v_r=scenario.params.v_r,
-    )
-
-
-def metric_columns(m: dict, *, steps: int, max_speed: float, psi_T: float, v_r: float) -> dict:
-    """The safety columns of a row from ``flightvf.runner.compute_metrics`` figures ``m``,
-    the step count, the largest speed and :func:`psi_T_max` (Assumption 3: ‖Ψ_T^h‖ <= v_r)."""
-    return {
-        "min_true_distance": float(m["min_true_distance"]),
-        "min_point_distance": float(m["min_sample_distance"]),
-        "min_B": float(m["min_B"]),
-        "time_below_lambda": float(m["time_below_lambda"]),
-        "path_error": float(m["path_error_last10s"]),
-        "max_dFdt": float(m["max_dFdt"]),
-        "steps": int(steps),
-        "max_speed": float(max_speed),
-        "psi_T_max": psi_T,
-        "assumption3_measured": "broken" if psi_T > v_r else "held",
-    }
-
-
-def psi_T_max(P: np.ndarray, series: dict) -> float:
-    """max ‖Ψ_T^h‖ (22) over the steps with Θ < 1 (avoidance active); 0 if never active.
-
-    ‖Ψ_T^h‖ = |∂D^h/∂t| / ‖∇D^h‖, and ∇D^h = p − o*^h (16) from the logged witness.
-    """
-    theta = np.asarray(series["Theta"], dtype=float)
-    grad = np.asarray(P, dtype=float) - np.asarray(series["witness_obstacle"], dtype=float)
-    gnorm = np.sqrt((grad * grad).sum(axis=1))
-    ddt = np.abs(np.asarray(series["dD_h_dt"], dtype=float))
-    active = (theta < ACTIVE_THETA) & np.isfinite(gnorm) & (gnorm > 0.0) & np.isfinite(ddt)
-    if not active.any():
-        return 0.0
-    return float((ddt[active] / gnorm[active]).max())

@@ -19,7 +19,7 @@ max_dFdt               max over steps of ‖ΔF‖/dt of the joint field (m/s²)
 
 Usage::
 
-    python -m flightvf.reproduce_multirobot [--duration 30] [--dt 0.01] [--out docs/results]
+    python -m flightlab.reproduce_multirobot [--duration 30] [--dt 0.01] [--out docs/results]
 
 writes ``multirobot_fig4.png`` (k = 2 and k = 3 on one circle in opposite
 directions, like the paper's Fig. 4), ``multirobot_walls.png`` (k = 4 in a

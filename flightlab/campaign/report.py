@@ -131,9 +131,9 @@ def _fmt(x, digits: int = 4) -> str:
 
 def write_report(directory: str | pathlib.Path, spec=None, worst: int = 10) -> pathlib.Path:
     """Write report.md, margins.png and worst/run-<i>.toml into a campaign directory."""
-    from flightvf.campaign.sampling import sample_run, write_scenario
-    from flightvf.campaign.spec import load_campaign
-    from flightvf.campaign.store import load_results
+    from flightlab.campaign.sampling import sample_run, write_scenario
+    from flightlab.campaign.spec import load_campaign
+    from flightlab.campaign.store import load_results
 
     d = pathlib.Path(directory)
     campaign_file = d / "campaign.toml"

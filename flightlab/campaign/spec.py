@@ -259,7 +259,7 @@ class CampaignSpec:
         return parse_campaign(raw)
 
     def to_toml(self) -> str:
-        from flightvf.campaign.tomlio import dumps
+        from flightlab.campaign.tomlio import dumps
 
         return dumps(self.raw)
 

@@ -13,9 +13,9 @@ quadrotor takes off, follows the breathing saddle curve around the bobbing cube 
     commander/              the commander's log: vehicle1.tlog, ticks.csv, events.log, summary.json
     truth/                  the simulator's ground truth: truth.csv, truth.json
     trajectory.png margin.png field.png path_error.png   (``flightvf-commander plot``)
-    scene_3d.png            trajectory, curve and cube in 3-D (flightvf.plots)
+    scene_3d.png            trajectory, curve and cube in 3-D (flightlab.plots)
     top_view.png            the same from above, curve and cube at several times
-    safety.png              true distance (simulator), B and ||dF/dt|| over time (flightvf.plots)
+    safety.png              true distance (simulator), B and ||dF/dt|| over time (flightlab.plots)
     animation.gif           top view and height over time, the cube moving
     vehicle1.tlog           copy of the MAVLink log (both directions)
     summary.json            the figures printed at the end
@@ -308,7 +308,7 @@ def _ticks(log_dir: Path) -> dict[str, np.ndarray]:
 
 def _truth_run(scenario, cols: dict[str, np.ndarray], ticks: dict, t0: float, t1: float):
     """The flight as a flightvf.runner.RunResult (truth positions; B, F from the commander),
-    so that flightvf.plots draws it like a kinematic run."""
+    so that flightlab.plots draws it like a kinematic run."""
     from flightvf.runner import RunResult, compute_metrics
 
     t = cols["t"]
@@ -337,7 +337,7 @@ def _top_view(scenario, run, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flightvf.plots import obstacle_outline
+    from flightlab.plots import obstacle_outline
 
     fig, ax = plt.subplots(figsize=(6, 5.5))
     times = np.linspace(run.t[0], run.t[-1], 5)
@@ -380,7 +380,7 @@ def _animation(scenario, run, path: Path, frames: int = 60) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flightvf.plots import obstacle_outline
+    from flightlab.plots import obstacle_outline
 
     lo = run.p.min(axis=0) - 0.4
     hi = run.p.max(axis=0) + 0.4
@@ -423,7 +423,7 @@ def report(
 ) -> dict:
     """Figures into ``out`` and the summary figures (dict, also written to summary.json)."""
     from bridge.plot import plot_run
-    from flightvf.plots import plot_time_series, plot_trajectories
+    from flightlab.plots import plot_time_series, plot_trajectories
     from flightvf.scenario import builtin, load_scenario
 
     p = Path(scenario_name)

@@ -17,8 +17,8 @@ import multiprocessing
 import os
 from collections.abc import Iterator, Sequence
 
-from flightvf.campaign.execute import execute_run
-from flightvf.campaign.spec import CampaignSpec
+from flightlab.campaign.execute import execute_run
+from flightlab.campaign.spec import CampaignSpec
 
 
 def _chunks(indices: Sequence[int], size: int) -> list[list[int]]:
@@ -62,7 +62,7 @@ def run_local(
     # forkserver: safe even if this process holds threads (Ray, tqdm); the server
     # imports the campaign code once and forks cheap workers from it.
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["flightvf.campaign.execute"])
+    ctx.set_forkserver_preload(["flightlab.campaign.execute"])
     chunks = _chunks(indices, chunk_size(len(indices), workers))
     window = 4 * workers
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads)

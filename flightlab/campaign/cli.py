@@ -21,7 +21,7 @@ import signal
 import sys
 import time
 
-from flightvf.campaign.spec import EXAMPLES, CampaignError, CampaignSpec, load_campaign
+from flightlab.campaign.spec import EXAMPLES, CampaignError, CampaignSpec, load_campaign
 
 
 def run_campaign(
@@ -38,9 +38,9 @@ def run_campaign(
     allow_code_change: bool = False,
 ) -> dict:
     """Run (or resume) ``spec`` into directory ``out``; returns the report summary."""
-    from flightvf.campaign.backends import run_backend
-    from flightvf.campaign.report import summarize, write_report
-    from flightvf.campaign.store import ResultStore
+    from flightlab.campaign.backends import run_backend
+    from flightlab.campaign.report import summarize, write_report
+    from flightlab.campaign.store import ResultStore
 
     store = ResultStore(out, spec, overwrite=overwrite, allow_code_change=allow_code_change)
     pending = store.pending(spec.runs)
@@ -129,8 +129,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from flightvf.campaign.report import summarize, write_report
-    from flightvf.campaign.store import load_results
+    from flightlab.campaign.report import summarize, write_report
+    from flightlab.campaign.store import load_results
 
     path = write_report(args.directory, worst=args.worst)
     s = summarize(load_results(args.directory))
@@ -140,8 +140,8 @@ def cmd_report(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from flightvf.campaign.execute import execute_run
-    from flightvf.campaign.store import NONDETERMINISTIC, load_results
+    from flightlab.campaign.execute import execute_run
+    from flightlab.campaign.store import NONDETERMINISTIC, load_results
 
     spec = _load(args.campaign, args.seed)
     rec = execute_run(spec, args.index)
@@ -149,7 +149,7 @@ def cmd_replay(args) -> int:
     results = pathlib.Path(args.campaign).parent / "results.csv"
     meta = results.parent / "meta.json"
     if results.exists() and meta.exists() and args.seed is None:
-        from flightvf.campaign.store import code_fingerprint
+        from flightlab.campaign.store import code_fingerprint
 
         stored_code = json.loads(meta.read_text()).get("code")
         if stored_code != code_fingerprint(spec.mode):
@@ -185,8 +185,8 @@ def _same(a, b) -> bool:
 
 
 def cmd_export(args) -> int:
-    from flightvf.campaign.report import replay_command
-    from flightvf.campaign.sampling import sample_run, write_scenario
+    from flightlab.campaign.report import replay_command
+    from flightlab.campaign.sampling import sample_run, write_scenario
 
     spec = _load(args.campaign, args.seed)
     write_scenario(
@@ -197,7 +197,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from flightvf.campaign.sampling import sample_run
+    from flightlab.campaign.sampling import sample_run
 
     spec = _load(args.campaign)
     for i in range(min(args.draw, spec.runs)):
@@ -280,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         print("campaign: interrupted; stored runs are kept, run again to resume", file=sys.stderr)
         return 130
     except Exception as exc:
-        from flightvf.campaign.store import StoreError
+        from flightlab.campaign.store import StoreError
 
         if isinstance(exc, StoreError):
             print(f"campaign: {exc}", file=sys.stderr)

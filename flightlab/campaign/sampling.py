@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightvf.campaign.spec import CampaignSpec
-from flightvf.campaign.tomlio import dumps
+from flightlab.campaign.spec import CampaignSpec
+from flightlab.campaign.tomlio import dumps
 
 # M of (21): rotation about z, the paper's choice for the 3-D flights.
 M_3D = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]

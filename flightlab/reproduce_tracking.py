@@ -28,7 +28,7 @@ Reported per run: the minimum distance to the true geometry, min B as the field
 saw it (on its points), min B on the true samples, time with true distance
 below λ, and the RMS error of the point velocities and of ∂D^h/∂t the field used.
 
-Run: ``python -m flightvf.reproduce_tracking [--duration 60] [--out docs/results/...]``.
+Run: ``python -m flightlab.reproduce_tracking [--duration 60] [--out docs/results/...]``.
 """
 
 from __future__ import annotations

@@ -1,0 +1,80 @@
+"""SITL mode: one campaign run flown by a simulated quadrotor, in-process, no network.
+
+The simulator (``sim.world.World``: PyBullet rigid body, motors with lag and the
+PX4-like cascaded inner loop) flies the run; the outer loop here is the
+commander's job in miniature: at ``sitl.control_rate`` Hz read the vehicle's
+*estimated* state, evaluate the safe field F(p, t) on the obstacle points (exact
+or through the campaign's noisy sensor), and send F as a velocity setpoint. The
+MAVLink path (bridge + SITL endpoint) stays in the flight tests; without it
+thousands of runs are affordable.
+
+2-D runs are flown at the scenario's altitude, the vertical setpoint holding it.
+Safety is measured on the *true* vehicle centre against the true geometry
+(margin to λ, as in kinematic mode), and the simulator's own ground-truth
+monitor reports body contacts (``collision`` is either).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flightlab.campaign.rows import build_scenario, metric_columns, psi_T_max
+from flightlab.campaign.sampling import RunSample, run_seed_sequence
+from flightlab.campaign.sensor import NoisySensor
+
+
+def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
+    # Children 0 and 1 are the scenario and sensor streams; 2 seeds the simulator.
+    _, sensor, sim = run_seed_sequence(sample.seed, sample.index).spawn(3)
+    return np.random.default_rng(sensor), int(sim.generate_state(1)[0])
+
+
+def fly_sitl(sample: RunSample) -> dict:
+    """Fly ``sample`` in ``sim.world.World`` with the commander's outer loop; the row's
+    safety columns (see module doc)."""
+    from flightlab.fly import fly_world, scenario_loop_config
+    from flightvf.outer_loop import OuterLoop
+    from sim.world import World
+
+    scenario = build_scenario(sample)
+    sitl = sample.sitl
+    n = scenario.dimension
+    sensor_rng, sim_seed = _streams(sample)
+    source = None
+    if sample.noisy:
+        source = NoisySensor(scenario.obstacles, n, sensor_rng, sample.sensor)
+    start = np.asarray(scenario.start, dtype=float)
+    alt = float(scenario.altitude)
+    pos0 = (start[0], start[1], alt if n == 2 else start[2])
+    v_max = sample.labels["speed_limit"]
+    config = scenario_loop_config(scenario, max_speed=v_max if math.isfinite(v_max) else None)
+    loop = OuterLoop(
+        scenario.curve, scenario.params, config, method=sample.method, reverse=scenario.reverse
+    )
+    with World(
+        scenario,
+        n_vehicles=1,
+        airframe=sitl["airframe"],
+        seed=sim_seed,
+        positions=[pos0],
+        airborne=True,
+        ground=(n == 2 or min(pos0[2], 0.0) >= 0.0),
+    ) as world:
+        res = fly_world(world, loop, scenario.duration, rate=sitl["control_rate"], source=source)
+        safety = world.safety.summary()
+    P = res.p[:, :n]
+    K = len(res.t)
+    max_speed = (
+        float(np.sqrt((np.diff(P, axis=0) ** 2).sum(axis=1)).max() / (res.t[1] - res.t[0]))
+        if K > 1
+        else 0.0
+    )
+    row = metric_columns(
+        res.metrics, steps=K, max_speed=max_speed, psi_T=psi_T_max(P, res.series),
+        v_r=scenario.params.v_r,
+    )  # fmt: skip
+    row["body_min_distance"] = float(safety["min_distance"])
+    row["body_contact"] = int(safety["collisions"]) > 0
+    return row

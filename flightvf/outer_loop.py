@@ -1,0 +1,242 @@
+"""The outer-loop law: the field F(p, t) turned into the velocity setpoint a vehicle flies.
+
+This is the one place the law is written; the commander (``bridge``), the
+in-process quadrotor runner (``flightlab.fly``) and the campaign's quadrotor mode
+all call :class:`OuterLoop`, so a campaign measures what the commander flies.
+
+Per tick, for a vehicle at world position p (3,) (z up) with obstacle samples
+o_i(t), ȯ_i(t):
+
+1. F = F(p_{1..n}, t) from the method (safe field (32) or the baseline);
+2. the acceleration feed-forward a_ff = dF/dt *along the flow*,
+   d/dτ F(p + τF, t + τ) with the obstacles moving on, by a forward difference of
+   step ``dfdt_step`` (what PX4 offboard accepts beside a velocity setpoint:
+   without it the velocity loop lags a turning setpoint);
+3. lift to 3-D: a 2-D field is flown at ``altitude``, the vertical component a
+   P loop v_z = k_z (z_ref − z), bounded by ±max_speed/2;
+4. clamp ‖v‖ ≤ ``max_speed`` (the vehicle's limit; the field never asks for
+   more than v_r unless Assumption 3 fails or near a moving curve's centre,
+   where Φ_T grows without bound — the clamp is what the vehicle is sent and
+   ``saturated`` says so);
+5. geofence: at a wall of the box, the velocity and acceleration components
+   that push out are zeroed;
+6. lap counting from the unwrapped witness parameter s*, which is also the
+   warm start of the next tick's witness search.
+
+Anything non-finite is an error (``LoopOutput.error``), never a setpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightvf.curves import Curve
+from flightvf.field_terms import FieldTerms
+from flightvf.params import FieldParams
+
+__all__ = [
+    "OuterLoopConfig",
+    "LoopOutput",
+    "LapCounter",
+    "OuterLoop",
+    "lift",
+    "clamp_norm",
+    "geofence",
+    "accel_along_flow",
+]
+
+ALTITUDE_GAIN = 1.5  # 1/s: altitude hold of a 2-D field, about a 0.7 s time constant
+DFDT_STEP = 0.02  # s: forward-difference step of dF/dt along the flow
+
+
+@dataclass(frozen=True)
+class OuterLoopConfig:
+    """What shapes F into a setpoint; validated here, once.
+
+    ``max_speed`` is the setpoint clamp (m/s); ``altitude`` the flight height of a
+    2-D field; ``geofence`` a world box ``(lo (3,), hi (3,))`` or None.
+    """
+
+    dimension: int
+    max_speed: float
+    altitude: float = 1.0
+    altitude_gain: float = ALTITUDE_GAIN
+    accel_feedforward: bool = True
+    dfdt_step: float = DFDT_STEP
+    geofence: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __post_init__(self) -> None:
+        if self.dimension not in (2, 3):
+            raise ValueError(f"dimension: 2 or 3, got {self.dimension!r}")
+        for name in ("max_speed", "altitude_gain", "dfdt_step"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
+        if not math.isfinite(self.altitude):
+            raise ValueError(f"altitude: must be finite, got {self.altitude!r}")
+        if self.geofence is not None:
+            lo, hi = (np.asarray(b, dtype=float) for b in self.geofence)
+            if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
+                raise ValueError("geofence: (lo, hi) 3-vectors with hi > lo in every axis")
+            object.__setattr__(self, "geofence", (lo, hi))
+
+
+@dataclass
+class LoopOutput:
+    """One tick: the setpoint (3,) world frame, finite, or ``error``."""
+
+    velocity: np.ndarray | None
+    accel: np.ndarray | None = None
+    F: np.ndarray | None = None  # the field itself (n,)
+    terms: FieldTerms | None = None
+    saturated: bool = False  # the field asked for more than max_speed
+    error: str | None = None
+
+
+class LapCounter:
+    """Laps along the curve from the witness parameter s* (unwrapped); ``s_prev``, the last
+    finite s*, is also the warm start of the witness search."""
+
+    def __init__(self) -> None:
+        self.s_prev: float | None = None
+        self.travel = 0.0
+
+    def update(self, s: float) -> float:
+        if self.s_prev is not None and math.isfinite(s):
+            self.travel += (s - self.s_prev + math.pi) % (2 * math.pi) - math.pi
+        if math.isfinite(s):
+            self.s_prev = s
+        return self.count
+
+    @property
+    def count(self) -> float:
+        return abs(self.travel) / (2 * math.pi)
+
+
+def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """``v`` scaled down to norm ``limit`` if longer."""
+    norm = math.sqrt(float(v @ v))
+    if norm > limit > 0.0:
+        return v * (limit / norm)
+    return v
+
+
+def lift(F: np.ndarray, pos: np.ndarray, config: OuterLoopConfig) -> tuple[np.ndarray, bool]:
+    """Steps 3–4: the n-D field as a clamped 3-D velocity; (v (3,), saturated)."""
+    n = config.dimension
+    v = np.zeros(3)
+    v[:n] = F
+    if n == 2:
+        vz = config.altitude_gain * (config.altitude - float(pos[2]))
+        half = 0.5 * config.max_speed
+        v[2] = min(max(vz, -half), half)
+    norm = math.sqrt(float(v @ v))
+    return clamp_norm(v, config.max_speed), norm > config.max_speed
+
+
+def geofence(
+    pos: np.ndarray, v: np.ndarray, fence, axes: int = 3, a: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Step 5 on the first ``axes`` axes: at a wall of ``fence`` = (lo, hi), the velocity
+    component (and the acceleration's, in place) pushing out is zeroed; ``v`` is copied."""
+    if fence is None:
+        return v, a
+    lo, hi = fence
+    v = v.copy()
+    for j in range(axes):
+        if (pos[j] >= hi[j] and v[j] > 0) or (pos[j] <= lo[j] and v[j] < 0):
+            v[j] = 0.0
+            if a is not None:
+                a[j] = 0.0
+    return v, a
+
+
+def accel_along_flow(
+    field: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
+    p: np.ndarray,
+    t: float,
+    F: np.ndarray,
+    points: np.ndarray,
+    velocities: np.ndarray,
+    h: float = DFDT_STEP,
+) -> np.ndarray:
+    """Step 2: dF/dt along ṗ = F, (F(p + hF, t + h; o + hȯ) − F) / h.
+
+    ``field(p, t, points)`` evaluates F with the obstacle points given.
+    """
+    moved = points + h * velocities if len(points) else points
+    return (np.asarray(field(p + h * F, t + h, moved), dtype=float) - F) / h
+
+
+def _finite(*arrays) -> bool:
+    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+
+
+class OuterLoop:
+    """The law for one vehicle following ``curve`` with ``method``'s field (see module doc)."""
+
+    def __init__(
+        self,
+        curve: Curve,
+        params: FieldParams,
+        config: OuterLoopConfig,
+        *,
+        method: str = "safe",
+        reverse: bool = False,
+    ) -> None:
+        from flightvf.safe_field import METHODS
+
+        if method not in METHODS:
+            raise ValueError(f"method: one of {sorted(METHODS)}, got {method!r}")
+        if curve.n != config.dimension:
+            raise ValueError(f"curve is {curve.n}-D, config.dimension is {config.dimension}")
+        self.curve = curve
+        self.params = params
+        self.config = config
+        self.method = method
+        self.reverse = reverse
+        self._field = METHODS[method]
+        self.laps = LapCounter()
+
+    def field(self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False):
+        """F(p, t) (or its terms) for the obstacle samples, warm-started from the last s*."""
+        return self._field(
+            p, t, self.curve, points, velocities, self.params, reverse=self.reverse,
+            s_prev=self.laps.s_prev, terms=terms,
+        )  # fmt: skip
+
+    def step(
+        self, t: float, pos: np.ndarray, points: np.ndarray, velocities: np.ndarray
+    ) -> LoopOutput:
+        """One tick at world position ``pos`` (3,) with obstacle samples (N, n)."""
+        cfg = self.config
+        n = cfg.dimension
+        pos = np.asarray(pos, dtype=float)
+        p = pos[:n]
+        try:
+            ft = self.field(p, t, points, velocities, terms=True)
+            F = np.asarray(ft.F, dtype=float)
+            if not _finite(F):
+                raise FloatingPointError(f"F is not finite: {F!r}")
+            accel = None
+            if cfg.accel_feedforward:
+                accel = accel_along_flow(
+                    lambda q, tq, pts: self.field(q, tq, pts, velocities),
+                    p, t, F, points, velocities, cfg.dfdt_step,
+                )  # fmt: skip
+                if not _finite(accel):
+                    raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
+        except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
+            return LoopOutput(None, error=f"{type(exc).__name__}: {exc}")
+        self.laps.update(float(np.asarray(ft.s_star)))
+        v, saturated = lift(F, pos, cfg)
+        a3 = None
+        if accel is not None:
+            a3 = np.zeros(3)
+            a3[:n] = accel
+        v, a3 = geofence(pos, v, cfg.geofence, 3, a3)
+        return LoopOutput(v, a3, F, ft, saturated)

@@ -1,0 +1,95 @@
+"""The one outer-loop law (flightvf.outer_loop): what the commander, the in-process
+quadrotor runner and the campaign's quadrotor mode all send."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bridge.controller import FieldController
+from bridge.mission import builtin_mission_path, load_mission
+from flightlab.fly import scenario_loop_config
+from flightvf.curves import Circle
+from flightvf.outer_loop import OuterLoop, OuterLoopConfig, geofence, lift
+from flightvf.params import FieldParams
+from flightvf.scenario import builtin
+
+
+@pytest.mark.parametrize("name", ["paper-2d-dynamic", "paper-3d-dynamic"])
+def test_commander_and_campaign_send_the_same_setpoint(name):
+    mission = load_mission(builtin_mission_path(name))
+    sc = builtin(name)
+    commander = FieldController(mission)
+    campaign = OuterLoop(
+        sc.curve,
+        sc.params,
+        scenario_loop_config(sc, max_speed=mission.max_speed, geofence=mission.geofence),
+        method=sc.method,
+        reverse=sc.reverse,
+    )
+    rng = np.random.default_rng(3)
+    for k in range(40):
+        t = 0.25 * k
+        pos = np.array([*rng.uniform(-1.8, 1.8, 2), rng.uniform(0.6, 1.6)])
+        pts, vel = sc.sample_obstacles(t)
+        a = commander.compute(t, pos, pts, vel)
+        b = campaign.step(t, pos, pts, vel)
+        assert a.error is None and b.error is None
+        np.testing.assert_array_equal(a.velocity, b.velocity)
+        np.testing.assert_array_equal(a.accel, b.accel)
+        assert a.saturated == b.saturated
+
+
+def _loop(**kw):
+    cfg = OuterLoopConfig(dimension=2, max_speed=kw.pop("max_speed", 2.0), **kw)
+    return OuterLoop(Circle(1.0), FieldParams(v_r=1.0), cfg)
+
+
+def test_two_d_field_is_lifted_with_altitude_hold_and_clamped():
+    cfg = OuterLoopConfig(dimension=2, max_speed=1.0, altitude=1.0)
+    v, sat = lift(np.array([0.9, 0.0]), np.array([0.0, 0.0, 0.0]), cfg)
+    # v_z = 1.5 * 1 m, bounded by max_speed / 2, then the whole vector clamped
+    assert math.isclose(np.linalg.norm(v), 1.0) and sat
+    assert v[2] > 0 and math.isclose(v[2] / v[0], 0.5 / 0.9)
+    v, sat = lift(np.array([0.6, 0.0]), np.array([0.0, 0.0, 1.0]), cfg)
+    assert not sat and np.allclose(v, [0.6, 0.0, 0.0])
+
+
+def test_field_larger_than_the_limit_is_clamped_and_flagged():
+    loop = _loop(max_speed=0.5)
+    out = loop.step(0.0, np.array([0.3, 0.0, 1.0]), np.zeros((0, 2)), np.zeros((0, 2)))
+    assert out.error is None and out.saturated
+    assert math.isclose(np.linalg.norm(out.velocity), 0.5)
+    assert math.isclose(np.linalg.norm(out.F), 1.0)
+
+
+def test_non_finite_obstacle_input_is_an_error_not_a_setpoint():
+    loop = _loop()
+    out = loop.step(0.0, np.array([0.3, 0.0, 1.0]), np.full((3, 2), np.nan), np.zeros((3, 2)))
+    assert out.velocity is None and out.error
+
+
+def test_geofence_zeroes_outward_velocity_and_acceleration():
+    fence = (np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 2.0]))
+    a = np.array([1.0, 1.0, 1.0])
+    v, a = geofence(np.array([1.0, 0.0, 2.0]), np.array([0.5, 0.5, 0.5]), fence, 3, a)
+    assert np.allclose(v, [0.0, 0.5, 0.0]) and np.allclose(a, [0.0, 1.0, 0.0])
+
+
+def test_config_rejects_bad_values_by_name():
+    with pytest.raises(ValueError, match="max_speed"):
+        OuterLoopConfig(dimension=3, max_speed=math.nan)
+    with pytest.raises(ValueError, match="dimension"):
+        OuterLoopConfig(dimension=4, max_speed=1.0)
+    with pytest.raises(ValueError, match="geofence"):
+        OuterLoopConfig(dimension=3, max_speed=1.0, geofence=([0, 0, 0], [0, 1, 1]))
+
+
+def test_laps_count_the_unwrapped_witness_parameter():
+    loop = _loop()
+    for s in np.linspace(0.0, 4.0 * math.pi, 200):
+        p = np.array([1.2 * math.cos(s), 1.2 * math.sin(s), 1.0])
+        loop.step(0.0, p, np.zeros((0, 2)), np.zeros((0, 2)))
+    assert abs(loop.laps.count - 2.0) < 0.02
