@@ -82,7 +82,7 @@ def reproduce(
                     f"max|dF/dt| {mt['max_dFdt']:7.1f}  ({res.wall_time:.1f} s wall)"
                 )
         if out_dir is not None and plots:
-            from flightvf import plots as _plots
+            from flightlab import plots as _plots
 
             _plots.plot_trajectories(sc, results[sc.name], out_dir / f"{sc.name}-trajectories.png")
             _plots.plot_time_series(sc.name, results[sc.name], out_dir / f"{sc.name}-series.png")
