@@ -99,7 +99,7 @@ def fly_world(
         t = world.t
         st = v.estimated_state() if use_estimate else v.true_state
         pts, vel = source(t, np.asarray(st.pos[:n], dtype=float))
-        out = loop.step(t, st.pos, pts, vel)
+        out = loop.step(t, st.pos, pts, vel, st.vel)
         ok = out.velocity is not None and v.set_velocity_setpoint(
             out.velocity.tolist(), accel_ff=None if out.accel is None else out.accel.tolist()
         )
@@ -112,6 +112,8 @@ def fly_world(
         trace.add("v", np.asarray(truth.vel, dtype=float))
         trace.add("setpoint", out.velocity if out.velocity is not None else np.zeros(3))
         trace.add("saturated", bool(out.saturated))
+        trace.add("margin", float(out.margin))
+        trace.add("approach_speed", float(out.approach_speed))
         if on_step is None:
             world.step(k_steps)
         else:

@@ -23,6 +23,11 @@ o_i(t), ȯ_i(t):
 6. lap counting from the unwrapped witness parameter s*, which is also the
    warm start of the next tick's witness search.
 
+Before step 1, with a :class:`~flightvf.vehicle_model.MarginPolicy` (``margin``),
+the field is evaluated for the clearance λ + δ that the vehicle's lag needs
+(flightvf.vehicle_model, (L1)–(L3)); δ and the approach speed w it came from are
+in the output, every tick. λ itself stays the user's.
+
 Anything non-finite is an error (``LoopOutput.error``), never a setpoint.
 """
 
@@ -37,6 +42,12 @@ import numpy as np
 from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
 from flightvf.params import FieldParams
+from flightvf.vehicle_model import (
+    MarginPolicy,
+    inflated_params,
+    required_margin,
+    safety_margin,
+)
 
 __all__ = [
     "OuterLoopConfig",
@@ -68,6 +79,7 @@ class OuterLoopConfig:
     accel_feedforward: bool = True
     dfdt_step: float = DFDT_STEP
     geofence: tuple[np.ndarray, np.ndarray] | None = None
+    margin: MarginPolicy | None = None
 
     def __post_init__(self) -> None:
         if self.dimension not in (2, 3):
@@ -95,6 +107,8 @@ class LoopOutput:
     terms: FieldTerms | None = None
     saturated: bool = False  # the field asked for more than max_speed
     error: str | None = None
+    margin: float = 0.0  # δ (L3), m: the clearance flown is λ + δ
+    approach_speed: float = 0.0  # w (L2), m/s, the δ was sized for
 
 
 class LapCounter:
@@ -201,31 +215,77 @@ class OuterLoop:
         self.reverse = reverse
         self._field = METHODS[method]
         self.laps = LapCounter()
+        self._w_worst = 0.0
 
-    def field(self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False):
+    def field(
+        self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False, params=None
+    ):
         """F(p, t) (or its terms) for the obstacle samples, warm-started from the last s*."""
         return self._field(
-            p, t, self.curve, points, velocities, self.params, reverse=self.reverse,
-            s_prev=self.laps.s_prev, terms=terms,
+            p, t, self.curve, points, velocities, self.params if params is None else params,
+            reverse=self.reverse, s_prev=self.laps.s_prev, terms=terms,
         )  # fmt: skip
 
+    def margin(
+        self, p: np.ndarray, points: np.ndarray, velocities: np.ndarray, vel: np.ndarray | None
+    ) -> tuple[float, float]:
+        """(δ, w) for this tick (flightvf.vehicle_model (L2), (L3)); (0, 0) without a policy."""
+        policy = self.config.margin
+        if policy is None or policy.mode == "none" or len(points) == 0:
+            return 0.0, 0.0
+        if policy.mode == "worst":
+            v_o = (
+                float(np.sqrt((velocities * velocities).sum(axis=1)).max())
+                if len(velocities)
+                else 0.0
+            )
+            w = self.params.v_r + v_o
+        else:
+            if vel is None:
+                raise ValueError("margin mode 'approach' needs the vehicle's velocity")
+            v = np.asarray(vel, dtype=float)[: len(p)]
+            return required_margin(p, points, velocities, v, self.params, policy)
+        return safety_margin(w, policy), w
+
+    def _feedforward_allowed(self, delta: float, ft: FieldTerms) -> bool:
+        """With a vehicle margin, dF/dt is fed forward only in the clear (δ = 0, Θ = 1).
+
+        The margin is sized from responses to setpoint *steps* without feed-forward
+        (vehicle_model (L1)). Near an obstacle dF/dt along the ideal flow is large and
+        points where the single integrator would go, not where the lagging vehicle
+        must turn: measured, it saturated the velocity loop's acceleration and held
+        the radial response back for 0.4 s. On the curve it lowers the path error.
+        """
+        policy = self.config.margin
+        if policy is None or policy.mode == "none":
+            return True
+        return delta == 0.0 and float(ft.Theta) >= 1.0
+
     def step(
-        self, t: float, pos: np.ndarray, points: np.ndarray, velocities: np.ndarray
+        self,
+        t: float,
+        pos: np.ndarray,
+        points: np.ndarray,
+        velocities: np.ndarray,
+        vel: np.ndarray | None = None,
     ) -> LoopOutput:
-        """One tick at world position ``pos`` (3,) with obstacle samples (N, n)."""
+        """One tick at world position ``pos`` (3,), velocity ``vel`` (3,) if known, with
+        obstacle samples (N, n)."""
         cfg = self.config
         n = cfg.dimension
         pos = np.asarray(pos, dtype=float)
         p = pos[:n]
         try:
-            ft = self.field(p, t, points, velocities, terms=True)
+            delta, w = self.margin(p, points, velocities, vel)
+            params = inflated_params(self.params, delta) if delta > 0.0 else None
+            ft = self.field(p, t, points, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)
             if not _finite(F):
                 raise FloatingPointError(f"F is not finite: {F!r}")
             accel = None
-            if cfg.accel_feedforward:
+            if cfg.accel_feedforward and self._feedforward_allowed(delta, ft):
                 accel = accel_along_flow(
-                    lambda q, tq, pts: self.field(q, tq, pts, velocities),
+                    lambda q, tq, pts: self.field(q, tq, pts, velocities, params=params),
                     p, t, F, points, velocities, cfg.dfdt_step,
                 )  # fmt: skip
                 if not _finite(accel):
@@ -239,4 +299,4 @@ class OuterLoop:
             a3 = np.zeros(3)
             a3[:n] = accel
         v, a3 = geofence(pos, v, cfg.geofence, 3, a3)
-        return LoopOutput(v, a3, F, ft, saturated)
+        return LoopOutput(v, a3, F, ft, saturated, margin=delta, approach_speed=w)

@@ -44,6 +44,12 @@ def _base_record(spec: CampaignSpec, index: int) -> dict:
         "body_contact": False,
         "body_min_distance": math.nan,  # SITL only: vehicle body to obstacle bodies
         "min_agent_distance": math.nan,  # multi-agent only: closest pair of agents
+        # quadrotor mode only: the vehicle margin (flightvf.vehicle_model) and its envelope
+        "airframe": "",
+        "margin_mode": "",
+        "vehicle_margin_max": math.nan,
+        "laps": math.nan,
+        "envelope": "",
     }
 
 

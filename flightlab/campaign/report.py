@@ -60,6 +60,13 @@ def summarize(df) -> dict:
         _group_row("kept Assumption 3", kept),
         _group_row("broke Assumption 3", broke),
     ]
+    # Quadrotor runs carry the vehicle envelope, labelled from the draw before the flight
+    # (flightlab.campaign.sitl.envelope_label): those outside are counted apart.
+    if "envelope" in ok.columns and ok["envelope"].fillna("").astype(str).str.len().any():
+        env = ok["envelope"].fillna("").astype(str)
+        inside = ok[(env == "in") & ~ok["assumption_broken"].astype(bool)]
+        groups.append(_group_row("in the vehicle envelope (and Assumption 3)", inside))
+        groups.append(_group_row("outside the vehicle envelope", ok[env.str.startswith("out")]))
     path = ok["path_error"].replace([np.inf, -np.inf], np.nan).dropna()
     return {
         "runs": int(len(df)),

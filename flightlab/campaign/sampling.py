@@ -246,6 +246,7 @@ def sample_run(spec: CampaignSpec, index: int) -> RunSample:
         sitl={
             "airframe": d["sitl"]["airframe"],
             "control_rate": float(d["sitl"]["control_rate"].sample(rng)),
+            "margin": d["sitl"]["margin"],
         },
     )
 

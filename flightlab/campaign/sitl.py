@@ -31,11 +31,43 @@ def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
     return np.random.default_rng(sensor), int(sim.generate_state(1)[0])
 
 
+def envelope_label(scenario, policy, lam: float, speed: float = 0.0) -> str:
+    """ "in" or "out:<reason>", decided from the draw before the flight (never from its
+    outcome): the vehicle must be able to outrun every obstacle (max surface speed below
+    its speed limit, and v_r within it), and at the start, at rest, it must already have
+    the room its lag needs against each obstacle's approach, clearance − λ >= δ(w0)
+    (flightvf.vehicle_model (L3)). Whatever is in the envelope and fails is a violation."""
+    from flightvf.vehicle_model import safety_margin
+
+    resp = policy.response
+    if scenario.params.v_r > resp.speed_max:
+        return "out:v_r above the vehicle's speed"
+    n = scenario.dimension
+    start = np.asarray(scenario.start, dtype=float)[:n]
+    ts = np.linspace(0.0, float(scenario.duration), 41)
+    for ob in scenario.obstacles:
+        v_max = max(float(np.sqrt((ob.sample(t)[1] ** 2).sum(axis=1)).max()) for t in ts)
+        if v_max >= resp.speed_max:
+            return "out:obstacle faster than the vehicle"
+        pts, vel = ob.sample(0.0)
+        d = pts - start
+        r = np.sqrt((d * d).sum(axis=1))
+        k = int(np.argmin(r))
+        w0 = max(0.0, float(-(d[k] @ vel[k]) / max(r[k], 1e-9)))  # speed toward the start
+        room = float(ob.true_distance(start, 0.0)) - lam
+        if room < safety_margin(w0 + speed, policy):
+            return "out:no room to react at the start"
+    return "in"
+
+
 def fly_sitl(sample: RunSample) -> dict:
     """Fly ``sample`` in ``sim.world.World`` with the commander's outer loop; the row's
     safety columns (see module doc)."""
     from flightlab.fly import fly_world, scenario_loop_config
     from flightvf.outer_loop import OuterLoop
+    from flightvf.vehicle_model import MarginPolicy
+    from sim.airframes import load_airframe
+    from sim.sensors import StateNoise
     from sim.world import World
 
     scenario = build_scenario(sample)
@@ -49,7 +81,17 @@ def fly_sitl(sample: RunSample) -> dict:
     alt = float(scenario.altitude)
     pos0 = (start[0], start[1], alt if n == 2 else start[2])
     v_max = sample.labels["speed_limit"]
-    config = scenario_loop_config(scenario, max_speed=v_max if math.isfinite(v_max) else None)
+    airframe = load_airframe(sitl["airframe"])
+    policy = MarginPolicy(
+        response=airframe.vehicle_response(n),
+        mode=sitl.get("margin", "approach"),
+        period=1.0 / float(sitl["control_rate"]),
+        state_age=1.0 / StateNoise().rate,  # the estimator's sample period
+        position_sigma=3.0 * float(sample.sensor["noise"]) if sample.noisy else 0.0,
+    )
+    config = scenario_loop_config(
+        scenario, max_speed=v_max if math.isfinite(v_max) else None, margin=policy
+    )
     loop = OuterLoop(
         scenario.curve, scenario.params, config, method=sample.method, reverse=scenario.reverse
     )
@@ -75,6 +117,11 @@ def fly_sitl(sample: RunSample) -> dict:
         res.metrics, steps=K, max_speed=max_speed, psi_T=psi_T_max(P, res.series),
         v_r=scenario.params.v_r,
     )  # fmt: skip
+    row["airframe"] = airframe.name
+    row["margin_mode"] = policy.mode
+    row["vehicle_margin_max"] = float(np.max(res.series["margin"])) if K else 0.0
+    row["laps"] = float(loop.laps.count)
+    row["envelope"] = envelope_label(scenario, policy, float(scenario.params.lam), speed=0.0)
     row["body_min_distance"] = float(safety["min_distance"])
     row["body_contact"] = int(safety["collisions"]) > 0
     return row

@@ -223,6 +223,8 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "airframe": ("cf2x", {"allowed": None}),
         "altitude": (1.0, {"minimum": 0.0, "strict_minimum": True}),
         "control_rate": (50.0, {"minimum": 0.0, "strict_minimum": True}),
+        # The outer loop's vehicle margin (flightvf.vehicle_model): approach | worst | none
+        "margin": ("approach", {"allowed": None}),
     },
 }
 
@@ -329,6 +331,10 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
                 parsed[key] = parse_dist(value, where, **kwargs)
         dists[section] = parsed
 
+    from flightvf.vehicle_model import MARGIN_MODES
+
+    if dists["sitl"]["margin"] not in MARGIN_MODES:
+        raise CampaignError("sitl.margin", f"one of {list(MARGIN_MODES)}")
     if agents.high > 1 and dists["robot"]["max_speed"].high > 0.0:
         raise CampaignError("robot.max_speed", "a speed limit is for single-agent runs only")
     p = dists["params"]

@@ -66,6 +66,11 @@ COLUMNS = [
     "max_speed",
     "speed_limit",
     "steps",
+    "airframe",
+    "margin_mode",
+    "vehicle_margin_max",
+    "laps",
+    "envelope",
     "wall_time",
 ]
 BOOL_COLUMNS = (
@@ -76,6 +81,9 @@ BOOL_COLUMNS = (
     "assumption_broken",
 )
 TEXT_COLUMNS = (
+    "airframe",
+    "margin_mode",
+    "envelope",
     "status",
     "error",
     "mode",
@@ -89,7 +97,15 @@ NONDETERMINISTIC = ("wall_time",)
 
 
 # Source that computes a run's row (not the CLI, the store, the report, plots, MAVLink).
-_CAMPAIGN_CODE = ("spec.py", "sampling.py", "execute.py", "sensor.py", "sitl.py", "tomlio.py")
+_CAMPAIGN_CODE = (
+    "spec.py",
+    "sampling.py",
+    "execute.py",
+    "rows.py",
+    "sensor.py",
+    "sitl.py",
+    "tomlio.py",
+)
 _NOT_RUN_CODE = ("plots.py", "reproduce", "__main__.py")
 
 
@@ -98,8 +114,10 @@ def _run_sources(mode: str) -> list[pathlib.Path]:
 
     pkg = pathlib.Path(flightvf.__file__).parent
     files = [f for f in sorted(pkg.glob("*.py")) if not f.name.startswith(_NOT_RUN_CODE)]
-    files += [pkg / "campaign" / name for name in _CAMPAIGN_CODE]
+    campaign = pathlib.Path(__file__).parent
+    files += [campaign / name for name in _CAMPAIGN_CODE]
     if mode == "sitl":
+        files.append(campaign.parent / "fly.py")  # the in-process quadrotor flight
         import sim
 
         root = pathlib.Path(sim.__file__).parent

@@ -60,6 +60,16 @@ class Gains:
 
 
 @dataclass(frozen=True)
+class Response:
+    """The identified lag distance d(w) = w·lag + w²/(2·accel) per axis (``sim.identify``)."""
+
+    lag_xy: float
+    accel_xy: float
+    lag_z: float
+    accel_z: float
+
+
+@dataclass(frozen=True)
 class Airframe:
     """A quadrotor in X configuration, body frame FLU (x forward, y left, z up).
 
@@ -87,6 +97,7 @@ class Airframe:
     battery_cells: int
     endurance: float
     limits: Limits = field(default_factory=Limits)
+    response: Response | None = None  # [response], identified; None if never identified
     gains: Gains = field(default_factory=Gains)
     motor_xy: tuple = ()
     motor_dir: tuple = ()
@@ -98,6 +109,22 @@ class Airframe:
     @property
     def hover_rpm(self) -> float:
         return math.sqrt(self.weight / (4.0 * self.kf))
+
+    def vehicle_response(self, dimension: int = 3):
+        """The identified response as ``flightvf.vehicle_model.VehicleResponse``: the
+        horizontal fit for a 2-D field, the worse axis of each figure for a 3-D one."""
+        from flightvf.vehicle_model import VehicleResponse
+
+        r = self.response
+        if r is None:
+            raise AirframeError(f"{self.name}: no [response]; run python -m sim.identify")
+        lag, accel = r.lag_xy, r.accel_xy
+        if dimension == 3:
+            lag, accel = max(lag, r.lag_z), min(accel, r.accel_z)
+        return VehicleResponse(
+            lag=lag, accel=accel, speed_max=self.limits.max_velocity_xy,
+            radius=self.collision_radius,
+        )  # fmt: skip
 
     @property
     def max_thrust(self) -> float:
@@ -194,6 +221,18 @@ def load_airframe(name_or_path: str | pathlib.Path) -> Airframe:
     for k, v in vars(gains).items():
         if len(v) != 3 or any(not math.isfinite(x) or x < 0 for x in v):
             raise AirframeError(f"gains.{k}: must be three numbers >= 0")
+    response = None
+    if "response" in data:
+        rd = data["response"]
+        keys = ("lag_xy", "accel_xy", "lag_z", "accel_z")
+        unknown = set(rd) - set(keys)
+        if unknown:
+            raise AirframeError(f"response.{sorted(unknown)[0]}: unknown key; known: {keys}")
+        for k in keys:
+            if k not in rd:
+                raise AirframeError(f"response.{k}: is required")
+            _positive(rd, k, "response.")
+        response = Response(**{k: float(rd[k]) for k in keys})
     max_rpm = math.sqrt(num["thrust_to_weight"] * mass * G / (4.0 * num["kf"]))
     a = num["arm"] / math.sqrt(2.0)
     # X layout, FLU: front-left, back-left, back-right, front-right. Diagonal pairs spin
@@ -221,6 +260,7 @@ def load_airframe(name_or_path: str | pathlib.Path) -> Airframe:
         endurance=num["endurance"],
         limits=limits,
         gains=gains,
+        response=response,
         motor_xy=motor_xy,
         motor_dir=motor_dir,
     )

@@ -1,0 +1,232 @@
+"""What a real vehicle adds to ṗ = F: its lag distance, and the safety margin that covers it.
+
+Theorem 1 makes S^h = {B >= 0} forward invariant for the single integrator ṗ = F.
+A multirotor does not fly ṗ = F: it flies a velocity setpoint u through its inner
+loop (attitude, then thrust direction, then acceleration), so its velocity v
+reaches a change of u late and at bounded acceleration. Along the way its position
+falls behind (or runs ahead of) the single integrator by
+
+    e(t) = ∫ (u − v) dt ,
+
+and a change of the setpoint by w (m/s) leaves, once the vehicle has caught up, a
+position deficit ‖e‖ that we bound from the identified closed loop by the
+**lag distance**
+
+    d(w) = w·τ_e + w² / (2·a_e)                                          (L1)
+
+τ_e (s) is the response's effective dead time and lag, a_e (m/s²) the
+acceleration it sustains; both are identified per airframe from step responses
+of the simulator (``sim.identify``) as the smallest pair whose d(w) bounds every
+measured deficit (speed-up and braking steps, horizontal and vertical, up to the
+airframe's speed limit). The first term dominates small changes (a linear lag
+with time constant τ leaves w·τ), the second large ones (saturated acceleration).
+
+**The margin.** Near an obstacle the radial component of the relative velocity is
+what matters: the distance r_i = ‖p − o_i‖ to obstacle point o_i shrinks at
+
+    w_i = max(0, −u_i·v + ‖ȯ_i‖),   u_i = (p − o_i)/r_i                  (L2)
+
+with the vehicle's measured velocity v and the point's full speed: an obstacle
+that passes by now may turn toward the vehicle within its lag (an orbiting
+obstacle does; with the radial component −u_i·ȯ_i instead of ‖ȯ_i‖ the
+measured violation rate was 4 in 150 runs, see docs/safety-on-the-vehicle.md).
+Each point is judged on its own w_i: a fast obstacle behind a slow, nearer one is
+what the smooth distance's gradient would hide.
+If the field asked, at distance r, for the approach to stop, the vehicle would
+still close d(w) + w·(T + t_s) before it did: T is the outer-loop period (the
+setpoint is held that long) and t_s the age of the state it was computed from.
+A position uncertainty σ of the obstacle estimate adds directly. So the field is
+evaluated for the inflated clearance
+
+    λ_e = λ + δ,   δ = d(w) + w·(T + t_s) + σ                            (L3)
+
+with δ the largest δ_i = δ(w_i) among the points within reach, r_i − λ <
+δ_i + (r_in0 − λ) (those the inflated field already avoids), and, so that the
+blend (29) keeps its width in metres rather than shrinking as λ_e grows, the
+blend distances move out by δ as well:
+r_in = √(2 B_in + λ²) → r_in + δ, likewise r_in0, and
+B_in,e = ½((r_in + δ)² − λ_e²), B_in0,e = ½((r_in0 + δ)² − λ_e²).
+
+Argument. Let the vehicle reach the level set B_e = 0 (distance λ_e, as far as D^h
+measures distance) with approach speed w. From there the field asks for no
+approach (C^h(p, F, t) >= 0 at B_e = 0, Lemma 3 and (37)), i.e. a change of the
+radial velocity by at most w, which the vehicle completes within d(w) + w(T + t_s)
+by (L1). It therefore stays farther than λ_e − δ = λ. While it approaches more
+slowly, δ is smaller and the field lets it closer, but never closer than the
+distance it can still stop in. The assumptions are the ones of (L1): the inner loop
+behaves as identified (no wind gust or actuator failure beyond it), the field's
+radial demand changes by at most the approach speed (true within Assumption 3,
+where ‖Ψ^h‖ = v_r and Ψ^h never asks for approach below B_e = 0), and a_e is
+available for the radial change — the blend asks for tangential changes too, so the
+identification takes a_e from the saturated *norm* of the acceleration.
+
+Two choices of w are offered and compared in docs/safety-on-the-vehicle.md:
+``"approach"`` uses the measured w (L2) every tick; ``"worst"`` the worst case
+w = v_r + max ‖ȯ_i‖ for the whole flight (a constant λ_e, so Theorem 1 applies
+to the inflated field as it stands, at a large price in path error).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from flightvf.params import FieldParams
+
+__all__ = [
+    "VehicleResponse",
+    "MarginPolicy",
+    "MARGIN_MODES",
+    "lag_distance",
+    "approach_speeds",
+    "required_margin",
+    "safety_margin",
+    "safety_margin_array",
+    "inflated_params",
+]
+
+MARGIN_MODES = ("none", "approach", "worst")
+
+
+def _positive(name: str, value: float, *, zero_ok: bool = False) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not zero_ok):
+        rule = ">= 0" if zero_ok else "> 0"
+        raise ValueError(f"{name}: must be finite and {rule}, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class VehicleResponse:
+    """The identified closed-loop response of a vehicle to velocity setpoints (L1).
+
+    ``lag`` τ_e (s) and ``accel`` a_e (m/s²) bound the lag distance d(w);
+    ``speed_max`` (m/s) is the fastest the vehicle flies, ``radius`` (m) its body
+    radius (the mission check warns when λ does not cover it).
+    """
+
+    lag: float
+    accel: float
+    speed_max: float
+    radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        _positive("lag", self.lag, zero_ok=True)
+        _positive("accel", self.accel)
+        _positive("speed_max", self.speed_max)
+        _positive("radius", self.radius, zero_ok=True)
+
+
+@dataclass(frozen=True)
+class MarginPolicy:
+    """How the outer loop sizes the margin δ (L3).
+
+    ``mode``: "approach" (measured approach speed, the default), "worst" (the
+    constant worst case v_r + max obstacle speed) or "none" (the single
+    integrator's field, Theorem 1 as in the paper). ``period`` T and
+    ``state_age`` t_s in seconds; ``position_sigma`` σ in metres.
+    """
+
+    response: VehicleResponse
+    mode: str = "approach"
+    period: float = 0.02
+    state_age: float = 0.0
+    position_sigma: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MARGIN_MODES:
+            raise ValueError(f"mode: one of {list(MARGIN_MODES)}, got {self.mode!r}")
+        _positive("period", self.period, zero_ok=True)
+        _positive("state_age", self.state_age, zero_ok=True)
+        _positive("position_sigma", self.position_sigma, zero_ok=True)
+
+
+def lag_distance(w: float, response: VehicleResponse) -> float:
+    """d(w) = w·τ_e + w²/(2 a_e) (L1): the position deficit a setpoint change w leaves."""
+    w = max(float(w), 0.0)
+    return w * response.lag + w * w / (2.0 * response.accel)
+
+
+def approach_speeds(
+    p: np.ndarray, points: np.ndarray, velocities: np.ndarray, velocity: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(r_i, w_i) per obstacle point (L2): distance and how fast it can shrink, w_i >= 0.
+
+    w_i = max(0, −u_i·v + ‖ȯ_i‖) with u_i = (p − o_i)/r_i: the vehicle's *measured*
+    radial velocity, and the point's full speed in whatever direction it turns.
+    """
+    d = np.asarray(p, dtype=float)[None, :] - points
+    r = np.sqrt(np.einsum("ij,ij->i", d, d))
+    speed = np.sqrt(np.einsum("ij,ij->i", velocities, velocities))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = -np.einsum("ij,j->i", d, np.asarray(velocity, dtype=float)) / r + speed
+    w = np.where(np.isfinite(w) & (w > 0.0), w, 0.0)
+    return r, w
+
+
+def required_margin(
+    p: np.ndarray,
+    points: np.ndarray,
+    velocities: np.ndarray,
+    velocity: np.ndarray,
+    params: FieldParams,
+    policy: MarginPolicy,
+) -> tuple[float, float]:
+    """(δ, w) for this instant (L3), the largest margin any obstacle point asks for.
+
+    Every point is judged on its own approach speed, so a fast obstacle far away is
+    not hidden behind a slow one nearby (D^h and its gradient are dominated by the
+    nearest points). A point asks for its δ_i = δ(w_i) once it is within reach,
+    r_i − λ < δ_i + (r_in0 − λ): that is where the field, inflated by δ_i, starts to
+    avoid it (r_in0 = √(2 B_in0 + λ²), the outer edge of the blend (29)).
+    """
+    if len(points) == 0:
+        return 0.0, 0.0
+    r, w = approach_speeds(p, points, velocities, velocity)
+    delta = safety_margin_array(w, policy)
+    lam = params.lam
+    reach = math.sqrt(2.0 * params.B_in0 + lam * lam) - lam
+    threat = (r - lam) < delta + reach
+    if not threat.any():
+        return 0.0, 0.0
+    k = int(np.argmax(np.where(threat, delta, -np.inf)))
+    return float(delta[k]), float(w[k])
+
+
+def safety_margin_array(w: np.ndarray, policy: MarginPolicy) -> np.ndarray:
+    """:func:`safety_margin` for an array of approach speeds."""
+    w = np.maximum(np.asarray(w, dtype=float), 0.0)
+    resp = policy.response
+    return (
+        w * (resp.lag + policy.period + policy.state_age)
+        + w * w / (2.0 * resp.accel)
+        + policy.position_sigma
+    )
+
+
+def safety_margin(w: float, policy: MarginPolicy) -> float:
+    """δ = d(w) + w·(T + t_s) + σ (L3), in metres."""
+    w = max(float(w), 0.0)
+    return (
+        lag_distance(w, policy.response)
+        + w * (policy.period + policy.state_age)
+        + policy.position_sigma
+    )
+
+
+def inflated_params(params: FieldParams, delta: float) -> FieldParams:
+    """The field's parameters for clearance λ + δ, the blend moved out by δ (L3)."""
+    if not delta > 0.0:
+        return params
+    lam = params.lam
+    r_in = math.sqrt(2.0 * params.B_in + lam * lam) + delta
+    r_in0 = math.sqrt(2.0 * params.B_in0 + lam * lam) + delta
+    lam_e = lam + delta
+    return replace(
+        params,
+        lam=lam_e,
+        B_in=0.5 * (r_in * r_in - lam_e * lam_e),
+        B_in0=0.5 * (r_in0 * r_in0 - lam_e * lam_e),
+    )

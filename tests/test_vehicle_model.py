@@ -1,0 +1,122 @@
+"""The vehicle's lag distance and the margin the outer loop flies (flightvf.vehicle_model),
+and its identification from the simulator (sim.identify)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flightvf.params import FieldParams
+from flightvf.vehicle_model import (
+    MarginPolicy,
+    VehicleResponse,
+    inflated_params,
+    lag_distance,
+    required_margin,
+    safety_margin,
+)
+
+RESP = VehicleResponse(lag=0.2, accel=3.5, speed_max=3.0, radius=0.06)
+
+
+def test_lag_distance_is_the_linear_lag_plus_the_braking_distance():
+    assert lag_distance(0.0, RESP) == 0.0
+    assert math.isclose(lag_distance(2.0, RESP), 2.0 * 0.2 + 4.0 / 7.0)
+    assert lag_distance(-1.0, RESP) == 0.0  # moving apart needs no room
+
+
+@given(st.floats(0.0, 5.0), st.floats(0.0, 5.0))
+def test_margin_grows_with_approach_speed(w1, w2):
+    pol = MarginPolicy(RESP, period=0.02, state_age=0.02, position_sigma=0.01)
+    lo, hi = sorted((w1, w2))
+    assert safety_margin(lo, pol) <= safety_margin(hi, pol)
+    assert safety_margin(0.0, pol) == pytest.approx(0.01)
+
+
+@settings(deadline=None)
+@given(st.floats(0.0, 2.0))
+def test_inflated_params_move_every_level_set_out_by_delta(delta):
+    p = FieldParams(lam=0.1, B_in=0.05, B_in0=0.1)
+    q = inflated_params(p, delta)
+    assert q.lam == pytest.approx(p.lam + delta)
+    for B, Bq in ((p.B_in, q.B_in), (p.B_in0, q.B_in0)):
+        r = math.sqrt(2 * B + p.lam**2)
+        rq = math.sqrt(2 * Bq + q.lam**2)
+        assert rq == pytest.approx(r + delta, rel=1e-12)
+    assert q.B_in0 > q.B_in > 0
+
+
+def _disc(centre, radius=0.2, k=64):
+    a = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    return np.column_stack([np.cos(a), np.sin(a)]) * radius + centre
+
+
+def test_a_fast_far_obstacle_is_not_hidden_behind_a_slow_near_one():
+    params = FieldParams(lam=0.1, B_in=0.05, B_in0=0.1)
+    pol = MarginPolicy(RESP)
+    near = _disc([0.6, 0.0])
+    far = _disc([-1.6, 0.0])
+    pts = np.vstack([near, far])
+    vel = np.vstack([np.zeros_like(near), np.tile([2.0, 0.0], (len(far), 1))])
+    delta, w = required_margin(np.zeros(2), pts, vel, np.zeros(2), params, pol)
+    assert w == pytest.approx(2.0, rel=1e-6)  # the far disc's own approach speed
+    assert delta == pytest.approx(safety_margin(2.0, pol), rel=1e-6)
+    # moving away it may still turn back: its speed counts, the vehicle's own motion too
+    delta, w = required_margin(np.zeros(2), pts, -vel, np.zeros(2), params, pol)
+    assert w == pytest.approx(2.0, rel=1e-6)
+    fast = vel[len(near) :]
+    closer = _disc([-1.0, 0.0])
+    delta, w = required_margin(np.zeros(2), closer, fast, np.array([1.0, 0.0]), params, pol)
+    assert w == pytest.approx(1.0, abs=0.01)  # flying away from it at 1 m/s
+
+
+def test_an_approaching_point_out_of_reach_asks_for_no_margin():
+    params = FieldParams(lam=0.1, B_in=0.05, B_in0=0.1)
+    pol = MarginPolicy(RESP)
+    far = _disc([-6.0, 0.0])
+    vel = np.tile([0.5, 0.0], (len(far), 1))
+    assert required_margin(np.zeros(2), far, vel, np.zeros(2), params, pol) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [dict(lag=-0.1), dict(accel=0.0), dict(speed_max=math.nan), dict(radius=-1.0)],
+)
+def test_response_rejects_bad_values_by_name(bad):
+    kw = dict(lag=0.2, accel=3.0, speed_max=3.0, radius=0.1) | bad
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        VehicleResponse(**kw)
+
+
+def test_policy_rejects_an_unknown_mode():
+    with pytest.raises(ValueError, match="mode"):
+        MarginPolicy(RESP, mode="tuned")
+
+
+def test_identified_lag_distance_bounds_the_measured_steps():
+    """The shipped [response] of every airframe bounds fresh step responses of the
+    simulator (speed-up and braking, horizontal and vertical)."""
+    from sim.airframes import builtin_airframes, load_airframe
+    from sim.identify import step_response
+
+    for name in builtin_airframes():
+        af = load_airframe(name)
+        r = af.response
+        assert r is not None, f"{name} has no [response]"
+        v_xy = af.limits.max_velocity_xy
+        for w, axis, kind in (
+            (v_xy, "x", "brake"),
+            (0.5 * v_xy, "x", "speed-up"),
+            (0.5, "z", "brake"),
+        ):
+            s = step_response(name, w, axis, kind)
+            lag, acc = (r.lag_xy, r.accel_xy) if axis == "x" else (r.lag_z, r.accel_z)
+            bound = w * lag + w * w / (2.0 * acc)
+            assert 0.0 < s.deficit <= bound + 1e-9, (name, axis, kind, w, s.deficit, bound)
+            # and it is not a loose bound: within 40 % for large steps
+            if w >= 0.5 * v_xy:
+                assert s.deficit > 0.6 * bound
