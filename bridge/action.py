@@ -24,16 +24,9 @@ import math
 import time
 from collections.abc import Callable
 
-from bridge.connection import ARDUPILOT, PX4, Link, mavlink
+from bridge.connection import PX4, Link, mavlink
+from bridge.flavours import flavour
 from bridge.telemetry import Telemetry
-
-PX4_MAIN_AUTO = 4
-PX4_MAIN_OFFBOARD = 6
-PX4_SUB_TAKEOFF = 2
-PX4_SUB_LOITER = 3
-PX4_SUB_LAND = 6
-COPTER_GUIDED = 4
-COPTER_LAND = 9
 
 
 class VehicleRefused(RuntimeError):
@@ -178,33 +171,26 @@ class Action:
     def disarm(self, force: bool = False) -> None:
         self.command("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0 if force else 0.0)
 
-    def set_mode_px4(self, main: int, sub: int = 0, timeout: float = 3.0) -> None:
-        wanted = (main << 16) | (sub << 24)
-        what = f"switch to PX4 mode main={main} sub={sub}"
+    def set_mode(self, mode: int, sub: int = 0, timeout: float = 3.0) -> None:
+        """DO_SET_MODE with the custom mode (PX4: main, sub; ArduPilot: the mode number)."""
+        fl = flavour(self.tel.flavour)
+        what = f"switch to {fl.NAME} mode {fl.mode_name(fl.custom_mode(mode, sub))}"
+        params = (float(mode), float(sub)) if sub else (float(mode),)
         self.command(
             what,
             mavlink.MAV_CMD_DO_SET_MODE,
             float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-            float(main),
-            float(sub),
+            *params,
+        )
+        self.wait_until(
+            what + " (HEARTBEAT custom_mode)",
+            lambda: fl.is_mode(self.tel.custom_mode, mode, sub),
+            timeout,
         )
 
-        def in_mode() -> bool:
-            cm = self.tel.custom_mode
-            same_main = ((cm >> 16) & 0xFF) == main
-            return same_main and (sub == 0 or ((cm >> 24) & 0xFF) == sub) or cm == wanted
-
-        self.wait_until(what + " (HEARTBEAT custom_mode)", in_mode, timeout)
-
-    def set_mode_ardupilot(self, mode: int, timeout: float = 3.0) -> None:
-        what = f"switch to ArduCopter mode {mode}"
-        self.command(
-            what,
-            mavlink.MAV_CMD_DO_SET_MODE,
-            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-            float(mode),
-        )
-        self.wait_until(what + " (HEARTBEAT)", lambda: self.tel.custom_mode == mode, timeout)
+    def enter_control_mode(self) -> None:
+        """OFFBOARD (PX4) or GUIDED (ArduPilot): the mode our setpoints fly in."""
+        self.set_mode(*flavour(self.tel.flavour).control_mode_params())
 
     def takeoff(self, altitude: float, ground_z: float, timeout: float = 30.0) -> None:
         """Climb ``altitude`` metres above ``ground_z`` (world z); waits for 90 % of it."""
@@ -233,8 +219,9 @@ class Action:
         )
 
     def land(self) -> None:
-        if self.tel.flavour == ARDUPILOT:
-            self.set_mode_ardupilot(COPTER_LAND)
+        fl = flavour(self.tel.flavour)
+        if self.tel.flavour != PX4:
+            self.set_mode(*fl.land_mode_params())
             return
         try:
             self.command(
@@ -250,7 +237,7 @@ class Action:
             )
         except VehicleRefused as exc:
             self.say(f"{exc}; trying DO_SET_MODE AUTO.LAND")
-            self.set_mode_px4(PX4_MAIN_AUTO, PX4_SUB_LAND)
+            self.set_mode(*fl.land_mode_params())
 
     def wait_disarmed(self, timeout: float = 60.0) -> None:
         """Wait for touchdown and auto-disarm; disarm if the vehicle sits armed on the ground."""

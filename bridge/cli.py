@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.rate > 0 and args.rate <= 1000):
         print("--rate: must be in (0, 1000] Hz", file=sys.stderr)
         return 2
-    from bridge.controller import EXIT_USAGE, Commander, Options
+    from bridge.commander import EXIT_USAGE, Commander, Options
     from bridge.mission import MissionError, load_mission
 
     try:

@@ -1,254 +1,59 @@
-"""One MAVLink link to one vehicle: connect, heartbeat, flavour, signing, .tlog, the vehicle clock.
+"""One MAVLink link to one vehicle: open it, dispatch messages by type, send, log both ways.
 
-pymavlink does the wire format (ardupilotmega dialect, MAVLink 2). This module adds
-what a commander needs around it: waiting for the autopilot's heartbeat (not a
-GCS's, not the obstacle component's), telling PX4 from ArduPilot, MAVLink 2
-signing from a passphrase or a hex key, a telemetry log of both directions that
-pymavlink's tools read, and :class:`VehicleClock` -- the vehicle's time
-extrapolated between messages, so that a simulator running faster than real
-time is flown on its own clock.
+pymavlink does the wire format (ardupilotmega dialect, MAVLink 2, :mod:`bridge.wire`).
+The concerns around it live beside this module: who answered (:mod:`bridge.identity`),
+signing and its verifier (:mod:`bridge.signing`), the .tlog (:mod:`bridge.tlog`), the
+vehicle clock (:mod:`bridge.clock`), the obstacle points' fast frame parser
+(:mod:`bridge.framing`). Their names are re-exported here for the callers that
+import them from the link.
 """
 
 from __future__ import annotations
 
-import binascii
 import collections
-import hashlib
-import math
-import os
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
-os.environ.setdefault("MAVLINK20", "1")
+from bridge.clock import VehicleClock
+from bridge.flavours import ARDUPILOT, FLAVOURS, PX4
+from bridge.framing import OBSTACLE_DISTANCE_3D_ID, split_obstacle_points, x25_crc
+from bridge.identity import (
+    COMMANDER_COMPONENT_ID,
+    COMMANDER_SYSTEM_ID,
+    VehicleIdentity,
+    flavour_from_heartbeat,
+    identity_from_heartbeat,
+    is_autopilot_heartbeat,
+)
+from bridge.signing import SignatureVerifier, signing_key
+from bridge.tlog import TlogWriter
+from bridge.wire import LinkError, mavlink, mavutil
 
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set before the import)
-
-mavutil.set_dialect("ardupilotmega")
-mavlink = mavutil.mavlink
-
-# Our own identity on the link: an onboard computer (MAVSDK uses a similar pair).
-COMMANDER_SYSTEM_ID = 245
-COMMANDER_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
-
-PX4 = "px4"
-ARDUPILOT = "ardupilot"
-FLAVOURS = (PX4, ARDUPILOT)
-
-
-class LinkError(RuntimeError):
-    """The link could not be opened, or the vehicle did not answer in time."""
-
-
-@dataclass(frozen=True)
-class VehicleIdentity:
-    """Who answered the heartbeat wait."""
-
-    system_id: int
-    component_id: int
-    autopilot: int  # MAV_AUTOPILOT_*
-    vehicle_type: int  # MAV_TYPE_*
-    flavour: str  # "px4" | "ardupilot"
-
-
-def flavour_from_heartbeat(autopilot: int) -> str:
-    """PX4 or ArduPilot from HEARTBEAT.autopilot; anything else is refused by name."""
-    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
-        return PX4
-    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ARDUPILOT
-    name = mavlink.enums["MAV_AUTOPILOT"].get(autopilot)
-    label = name.name if name is not None else str(autopilot)
-    raise LinkError(
-        f"autopilot {label} is neither PX4 nor ArduPilot; "
-        "pass --autopilot px4|ardupilot to force one"
-    )
-
-
-def signing_key(text: str) -> bytes:
-    """A 32-byte MAVLink 2 signing key: 64 hex digits taken as is, anything else hashed.
-
-    SHA-256 of a passphrase is the convention of MAVProxy's ``signing setup``,
-    so a key set up there with the same passphrase matches.
-    """
-    s = text.strip()
-    if len(s) == 64:
-        try:
-            return bytes.fromhex(s)
-        except ValueError:
-            pass
-    if not s:
-        raise ValueError("--signing-key: empty key")
-    return hashlib.sha256(s.encode("utf-8")).digest()
-
-
-class TlogWriter:
-    """A .tlog: each message as an 8-byte big-endian wall-clock microsecond stamp + its bytes.
-
-    This is the format of ``mavutil.setup_logfile`` (read back by
-    ``mavutil.mavlink_connection(path)``, mavlogdump, ground stations); we write
-    both directions because pymavlink's UDP reader logs neither.
-    """
-
-    def __init__(self, path: str) -> None:
-        self._f = open(path, "wb")  # noqa: SIM115 (closed by close())
-
-    def write(self, msgbuf: bytes | bytearray) -> None:
-        if self._f is None:
-            return
-        usec = int(time.time() * 1.0e6) & ~3
-        self._f.write(struct.pack(">Q", usec) + bytes(msgbuf))
-
-    def flush(self) -> None:
-        if self._f is not None:
-            self._f.flush()
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
-
-
-class VehicleClock:
-    """The vehicle's time (seconds since its boot) extrapolated between timestamped messages.
-
-    The rate of vehicle time per wall second is estimated over a sliding window,
-    so a simulator at N x real time is followed; a backward jump (reboot,
-    simulator restart) resets the estimate.
-
-    :meth:`now` never runs backwards: a lockstep simulator waits for our setpoints,
-    so the extrapolation overshoots the next timestamp it sends; the clock then stays
-    at the value it already gave out until the vehicle's time catches up (only a
-    restart of the vehicle clock, > 1 s back, moves it back).
-    """
-
-    def __init__(self, window_s: float = 2.0) -> None:
-        self._samples: collections.deque[tuple[float, float]] = collections.deque()
-        self._window = window_s
-        self.rate = 1.0
-        self.t_last: float | None = None
-        self.wall_last: float | None = None
-        self._given = -math.inf  # the latest time :meth:`now` returned (monotonic floor)
-
-    def observe(self, t_vehicle: float, wall: float | None = None) -> None:
-        wall = time.monotonic() if wall is None else wall
-        if self.t_last is not None and t_vehicle < self.t_last - 1.0:
-            self._samples.clear()
-            self.rate = 1.0
-            self.t_last = None
-            self._given = -math.inf
-        if self.t_last is not None and t_vehicle < self.t_last:
-            return  # late duplicate / reordered packet: keep the newest
-        self._samples.append((wall, t_vehicle))
-        while len(self._samples) > 2 and wall - self._samples[0][0] > self._window:
-            self._samples.popleft()
-        w0, t0 = self._samples[0]
-        if wall - w0 > 0.1 and t_vehicle > t0:
-            self.rate = min(max((t_vehicle - t0) / (wall - w0), 1e-3), 1e4)
-        self.t_last, self.wall_last = t_vehicle, wall
-
-    @property
-    def valid(self) -> bool:
-        return self.t_last is not None
-
-    def now(self, wall: float | None = None) -> float:
-        """Vehicle time now; raises LinkError before the first timestamp."""
-        if self.t_last is None or self.wall_last is None:
-            raise LinkError("no timestamped message from the vehicle yet")
-        wall = time.monotonic() if wall is None else wall
-        t = self.t_last + self.rate * max(wall - self.wall_last, 0.0)
-        if t < self._given:
-            return self._given
-        self._given = t
-        return t
-
-    def wall_for(self, dt_vehicle: float) -> float:
-        """Wall seconds that ``dt_vehicle`` of vehicle time takes at the current rate."""
-        return dt_vehicle / self.rate
-
+__all__ = [
+    "ARDUPILOT",
+    "COMMANDER_COMPONENT_ID",
+    "COMMANDER_SYSTEM_ID",
+    "FLAVOURS",
+    "OBSTACLE_DISTANCE_3D_ID",
+    "PX4",
+    "Link",
+    "LinkError",
+    "SignatureVerifier",
+    "TlogWriter",
+    "VehicleClock",
+    "VehicleIdentity",
+    "flavour_from_heartbeat",
+    "is_autopilot_heartbeat",
+    "mavlink",
+    "mavutil",
+    "signing_key",
+    "split_obstacle_points",
+    "wait_heartbeat",
+    "x25_crc",
+]
 
 MessageHandler = Callable[[object], None]
-
-# ---- a fast path for the obstacle point flood -------------------------------------------
-# One OBSTACLE_DISTANCE_3D per surface point, hundreds per scan: pymavlink's Python decoder
-# (~30 us a message) cannot keep up with a simulator at N x real time, and the COMMAND_ACKs
-# queue behind the points. MAVLink 2 frames of this one message are split out of each
-# datagram here, CRC- (and signature-) checked and decoded with struct; everything else
-# goes to pymavlink.
-
-OBSTACLE_DISTANCE_3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
-_OD3D_CRC_EXTRA = mavlink.MAVLink_obstacle_distance_3d_message.crc_extra
-_OD3D = struct.Struct("<IfffffHBB")  # wire order: time_boot_ms, x, y, z, min, max, id, type, frame
-_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
-
-
-def x25_crc(data: bytes) -> int:
-    """MAVLink's CRC-16/MCRF4XX, via the C CRC-CCITT of binascii on bit-reversed bytes."""
-    c = binascii.crc_hqx(data.translate(_REV8), 0xFFFF)
-    return int(f"{c:016b}"[::-1], 2)
-
-
-def split_obstacle_points(
-    data: bytes,
-    decode: bool = True,
-    gate: Callable[[int], bool] | None = None,
-    verify: Callable[[bytes, int, int], bool] | None = None,
-    allow_unsigned: bool = True,
-) -> tuple[list[tuple], bytes]:
-    """OBSTACLE_DISTANCE_3D frames of a datagram decoded; the rest of the bytes.
-
-    Each decoded point is (src_system, src_component, time_boot_ms, obstacle_id, frame,
-    x, y, z); a frame that fails its CRC (or its signature) gives None. With
-    ``decode=False`` the frames are only skipped; ``gate(time_boot_ms)`` False skips a
-    frame before its CRC (scans the receiver does not want, e.g. above its rate limit).
-    Signed frames are checked by ``verify(frame, src_system, src_component)`` --
-    pymavlink's own ``check_signature``, so key, replay window and stream timestamps
-    are the link's -- or, without ``verify``, left to pymavlink with the rest.
-    Unsigned frames are refused when ``allow_unsigned`` is False.
-    """
-    points: list[tuple] = []
-    rest = bytearray()
-    i, n = 0, len(data)
-    unpack_t = struct.Struct("<I").unpack_from
-    while i < n:
-        if data[i] != 0xFD or i + 10 > n:
-            rest += data[i:]
-            break
-        plen = data[i + 1]
-        signed = data[i + 2] & 0x01
-        end = i + 12 + plen + (13 if signed else 0)
-        if end > n:
-            rest += data[i:]
-            break
-        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        if msgid != OBSTACLE_DISTANCE_3D_ID or (signed and verify is None):
-            rest += data[i:end]
-            i = end
-            continue
-        if not decode or plen < 4 or (gate is not None and not gate(unpack_t(data, i + 10)[0])):
-            i = end
-            continue
-        if signed:
-            if not verify(bytes(data[i:end]), data[i + 5], data[i + 6]):
-                points.append(None)
-                i = end
-                continue
-        elif not allow_unsigned:
-            points.append(None)
-            i = end
-            continue
-        body = data[i + 1 : i + 10 + plen]
-        crc = data[i + 10 + plen] | (data[i + 11 + plen] << 8)
-        if x25_crc(bytes(body) + bytes((_OD3D_CRC_EXTRA,))) == crc and plen <= _OD3D.size:
-            payload = bytes(data[i + 10 : i + 10 + plen]) + bytes(_OD3D.size - plen)
-            tb, x, y, z, _mn, _mx, oid, _st, frame = _OD3D.unpack(payload)
-            if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
-                points.append((data[i + 5], data[i + 6], tb, oid, frame, x, y, z))
-        else:
-            points.append(None)
-        i = end
-    return points, bytes(rest)
 
 
 class Link:
@@ -284,6 +89,12 @@ class Link:
         if key is not None:
             allow = (lambda _mav, _msgid: True) if allow_unsigned else None
             self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow)
+        # pymavlink's own check stores a stream's timestamp before the signature is checked
+        # (one forged frame locks the vehicle out): every signed frame, the obstacle
+        # points' fast path included, goes through ours instead.
+        self.verifier = SignatureVerifier(self.mav) if key is not None else None
+        if self.verifier is not None:
+            self.mav.check_signature = self.verifier
         self._handlers: dict[str, list[MessageHandler]] = collections.defaultdict(list)
         self._any: list[MessageHandler] = []
         self._point_handlers: list[Callable[[tuple], None]] = []
@@ -291,7 +102,7 @@ class Link:
         self.drop_points = False  # skip OBSTACLE_DISTANCE_3D without decoding (not used)
         # The fast path needs whole datagrams (UDP, not a TCP/serial byte stream).
         self._raw = isinstance(self.conn, mavutil.mavudp)
-        self._verify = self.mav.check_signature if key is not None else None
+        self._verify = self.verifier
         self._allow_unsigned = key is None or allow_unsigned
         self.received = 0
         self.bad = 0
@@ -406,20 +217,6 @@ class Link:
                 self.tlog.close()
 
 
-def is_autopilot_heartbeat(msg: object, system_id: int | None = None) -> bool:
-    """A vehicle's autopilot heartbeat: not a GCS, not an onboard computer, not a sensor."""
-    if msg.get_type() != "HEARTBEAT":
-        return False
-    if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-        return False
-    if msg.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
-        return False
-    src = msg.get_srcSystem()
-    if system_id is not None and src != system_id:
-        return False
-    return msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
-
-
 def wait_heartbeat(
     link: Link,
     timeout: float,
@@ -453,12 +250,4 @@ def wait_heartbeat(
             keepalive()
         link.wait(min(0.05, deadline - now))
         link.pump()
-    hb = found[0]
-    fl = flavour if flavour is not None else flavour_from_heartbeat(hb.autopilot)
-    return VehicleIdentity(
-        system_id=hb.get_srcSystem(),
-        component_id=hb.get_srcComponent(),
-        autopilot=hb.autopilot,
-        vehicle_type=hb.type,
-        flavour=fl,
-    )
+    return identity_from_heartbeat(found[0], flavour)

@@ -16,41 +16,89 @@ import json
 import math
 import os
 import time
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-TICK_COLUMNS = (
-    "t",
-    "wall",
-    "vehicle",
-    "px",
-    "py",
-    "pz",
-    "vx",
-    "vy",
-    "vz",
-    "Fx",
-    "Fy",
-    "Fz",
-    "cmd_vx",
-    "cmd_vy",
-    "cmd_vz",
-    "Theta",
-    "B",
-    "D_h",
-    "curve_distance",
-    "s_star",
-    "laps",
-    "n_obstacles",
-    "obstacle_age",
-    "state_age",
-    "compute_ms",
-    "latency_ms",
-    "mode",
-    "reason",
-)
+from flightvf.outer_loop import LoopOutput
+
+
+@dataclass
+class TickRow:
+    """One row of ticks.csv: one vehicle, one control tick. The columns are the fields.
+
+    A misspelt column is a TypeError where the row is built, not an empty column.
+    ``None`` is written as an empty cell (e.g. F before the first field evaluation).
+    New columns from the outer loop's :class:`~flightvf.outer_loop.LoopOutput` go into
+    :func:`loop_fields` (the one place a LoopOutput becomes row fields) and here.
+    """
+
+    t: float
+    wall: float
+    vehicle: int
+    px: float | None = None
+    py: float | None = None
+    pz: float | None = None
+    vx: float | None = None
+    vy: float | None = None
+    vz: float | None = None
+    Fx: float | None = None
+    Fy: float | None = None
+    Fz: float | None = None
+    cmd_vx: float | None = None
+    cmd_vy: float | None = None
+    cmd_vz: float | None = None
+    Theta: float | None = None
+    B: float | None = None
+    D_h: float | None = None
+    curve_distance: float | None = None
+    s_star: float | None = None
+    laps: float | None = None
+    n_obstacles: int | None = None
+    obstacle_age: float | None = None
+    state_age: float | None = None
+    compute_ms: float | None = None
+    latency_ms: float | None = None
+    mode: str = ""
+    reason: str = ""
+    saturated: int | None = None  # 1: the field asked for more than max_speed (clamped)
+
+    def cells(self) -> list[str]:
+        return [_num(getattr(self, c)) for c in TICK_COLUMNS]
+
+
+TICK_COLUMNS = tuple(f.name for f in fields(TickRow))
+
+
+def state_fields(pos: np.ndarray, vel: np.ndarray) -> dict[str, float]:
+    """The vehicle state (world frame) as row fields."""
+    return dict(px=pos[0], py=pos[1], pz=pos[2], vx=vel[0], vy=vel[1], vz=vel[2])
+
+
+def command_fields(velocity: np.ndarray) -> dict[str, float]:
+    """What went out on the wire as row fields."""
+    return dict(cmd_vx=velocity[0], cmd_vy=velocity[1], cmd_vz=velocity[2])
+
+
+def loop_fields(out: LoopOutput) -> dict[str, float]:
+    """A LoopOutput (the field, its terms, whether it was clamped) as row fields."""
+    row: dict[str, float] = {"saturated": int(bool(out.saturated))}
+    if out.F is not None:
+        F = np.zeros(3)
+        F[: len(out.F)] = out.F
+        row.update(Fx=F[0], Fy=F[1], Fz=F[2])
+    ft = out.terms
+    if ft is not None:
+        row.update(
+            Theta=float(np.asarray(ft.Theta)),
+            B=float(np.asarray(ft.B)),
+            D_h=float(np.asarray(ft.D_h)),
+            s_star=float(np.asarray(ft.s_star)),
+            curve_distance=float(np.asarray(ft.curve_distance)),
+        )
+    return row
 
 
 def _num(x: Any) -> Any:
@@ -116,10 +164,12 @@ class RunLog:
             self._events.write(f"{time.time():.3f} {line}\n")
             self._events.flush()
 
-    def tick(self, row: dict[str, Any]) -> None:
+    def tick(self, row: TickRow) -> None:
+        if not isinstance(row, TickRow):
+            raise TypeError(f"a tick row is a TickRow, not {type(row).__name__}")
         if self._writer is None:
             return
-        self._writer.writerow([_num(row.get(c)) for c in TICK_COLUMNS])
+        self._writer.writerow(row.cells())
         self._rows += 1
         now = time.monotonic()
         if now - self._last_flush > 0.5:
@@ -145,7 +195,10 @@ class RunLog:
         )
         return name
 
-    def summary(self, data: dict[str, Any]) -> None:
+    def summary(self, data: Any) -> None:
+        """summary.json from a dict or a dataclass (e.g. :class:`bridge.summary.RunSummary`)."""
+        if is_dataclass(data):
+            data = asdict(data)
         if self.dir is None:
             return
         with open(self.dir / "summary.json", "w") as f:

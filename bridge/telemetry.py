@@ -13,43 +13,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bridge.connection import ARDUPILOT, PX4, Link, VehicleClock, mavlink
+from bridge.connection import Link, VehicleClock, mavlink
+from bridge.flavours import flavour, mode_name
 from flightvf.frames import ned_to_enu, yaw_ned_to_enu
 
-# PX4 custom_mode = main << 16 | sub << 24 (px4_custom_mode.h).
-PX4_MAIN = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-}
-PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-ARDUCOPTER_MODES = {
-    0: "STABILIZE",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    5: "LOITER",
-    6: "RTL",
-    9: "LAND",
-}
-
-
-def mode_name(flavour: str, custom_mode: int) -> str:
-    """Human-readable flight mode from HEARTBEAT.custom_mode."""
-    if flavour == PX4:
-        main = (custom_mode >> 16) & 0xFF
-        sub = (custom_mode >> 24) & 0xFF
-        name = PX4_MAIN.get(main, f"MAIN{main}")
-        if main == 4:
-            name += "." + PX4_AUTO_SUB.get(sub, f"SUB{sub}")
-        return name
-    if flavour == ARDUPILOT:
-        return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
-    return str(custom_mode)
+# Faster than any multirotor we fly: a larger jump between two samples is not a flight.
+MAX_PLAUSIBLE_SPEED = 30.0  # m/s
+JUMP_SLACK_M = 0.5  # m of noise / EKF correction always allowed between two samples
+SETTLE_SAMPLES = 10  # consistent samples after a jump or a clock restart before flying on
+RESYNC_WALL_S = 0.3  # and at least this long (wall) after a clock restart
 
 
 @dataclass
@@ -60,6 +32,7 @@ class VehicleState:
     pos: np.ndarray
     vel: np.ndarray
     wall: float
+    epoch: int = 0  # the vehicle clock's restart count when it was taken
 
 
 @dataclass
@@ -83,6 +56,13 @@ class Telemetry:
     relative_alt: float | None = None
     last_heartbeat_wall: float | None = None
     state_updates: int = 0
+    # A position jump beyond what the vehicle can fly: said in the hold while it lasts.
+    implausible: str | None = None
+    position_jumps: int = 0
+    max_plausible_speed: float = MAX_PLAUSIBLE_SPEED
+    clock_jump: float = 0.0  # s the vehicle clock went back at its newest restart
+    _plausible_run: int = 0
+    _resync_samples: int = 0
     statustext: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
     on_statustext: object = None
 
@@ -121,22 +101,59 @@ class Telemetry:
         vel = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float))
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             return  # garbage in telemetry is dropped, the last good state stays
-        if self.state is not None and t < self.state.t:
-            return  # out of order
-        self.clock.observe(t)
-        self.state = VehicleState(t=t, pos=pos, vel=vel, wall=time.monotonic())
+        self._observe(t)
+        epoch = self.clock.restarts
+        prev = self.state
+        if prev is not None and prev.epoch == epoch and t < prev.t:
+            return  # out of order (a sample of before a clock restart is not "newer")
+        if prev is not None and prev.epoch == epoch:
+            self._check_plausible(prev, t, pos)
+        self.state = VehicleState(t=t, pos=pos, vel=vel, wall=time.monotonic(), epoch=epoch)
         self.state_updates += 1
+        self._resync_samples += 1
+
+    def _observe(self, t: float) -> None:
+        before = self.clock.t_last
+        if self.clock.observe(t):
+            self.clock_jump = (before or 0.0) - t
+            self._resync_samples = 0
+            self._plausible_run = 0
+            self.implausible = None  # judged again on the new clock
+
+    def _check_plausible(self, prev: VehicleState, t: float, pos: np.ndarray) -> None:
+        """Flag a jump no vehicle flies (an EKF reset, a glitch, a forged frame)."""
+        dt = max(t - prev.t, 0.0)
+        jump = float(np.linalg.norm(pos - prev.pos))
+        if jump > self.max_plausible_speed * dt + JUMP_SLACK_M:
+            self.position_jumps += 1
+            self._plausible_run = 0
+            self.implausible = (
+                f"position jumped {jump:.3g} m in {dt:.3g} s "
+                f"(> {self.max_plausible_speed:g} m/s): implausible"
+            )
+        elif self.implausible is not None:
+            self._plausible_run += 1
+            if self._plausible_run >= SETTLE_SAMPLES:
+                self.implausible = None  # consistent again: take it as where the vehicle is
+
+    def resyncing(self) -> bool:
+        """The vehicle clock restarted and too few samples of the new clock have come yet."""
+        if self.clock.restarts == 0:
+            return False
+        wall = self.clock.restart_wall
+        fresh = wall is not None and time.monotonic() - wall < RESYNC_WALL_S
+        return fresh or self._resync_samples < SETTLE_SAMPLES
 
     def _attitude(self, msg: object) -> None:
         if not self._mine(msg):
             return
         if math.isfinite(msg.yaw):
             self.yaw = yaw_ned_to_enu(float(msg.yaw))
-        self.clock.observe(msg.time_boot_ms * 1e-3)
+        self._observe(msg.time_boot_ms * 1e-3)
 
     def _system_time(self, msg: object) -> None:
         if self._mine(msg) and msg.time_boot_ms > 0:
-            self.clock.observe(msg.time_boot_ms * 1e-3)
+            self._observe(msg.time_boot_ms * 1e-3)
 
     def _sys_status(self, msg: object) -> None:
         if not self._mine(msg):
@@ -170,6 +187,10 @@ class Telemetry:
             self.on_statustext(self.system_id, int(msg.severity), text)
 
     # ---- derived ----------------------------------------------------------------
+    def in_control_mode(self) -> bool:
+        """In OFFBOARD (PX4) / GUIDED (ArduPilot), the mode our setpoints fly in."""
+        return flavour(self.flavour).in_control_mode(self.custom_mode)
+
     @property
     def mode(self) -> str:
         return mode_name(self.flavour, self.custom_mode)
@@ -188,6 +209,8 @@ class Telemetry:
         """Vehicle seconds since the newest state sample (inf before the first)."""
         if self.state is None or not self.clock.valid:
             return math.inf
+        if self.state.epoch != self.clock.restarts:
+            return math.inf  # a state of before the vehicle clock restarted is not fresh
         return max(self.clock.now() - self.state.t, 0.0)
 
     def last_refusal_text(self) -> str | None:

@@ -405,7 +405,7 @@ def test_stale_obstacles_and_field_errors_hold_then_resume(tmp_path):
     """Scripted vehicle + obstacle component over UDP: poses stop and return; a field fails."""
     import threading
 
-    from bridge.controller import Commander, Options
+    from bridge.commander import Commander, Options
 
     m = _mission(
         """

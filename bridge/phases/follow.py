@@ -1,0 +1,311 @@
+"""Follow: the control loop on the vehicle clock, one tick per period, holds when blind.
+
+Each tick: every vehicle's state, the obstacle estimate at t, the outer loop
+(:class:`bridge.controller.FieldController` or the joint field of several vehicles),
+one setpoint per vehicle and one :class:`bridge.logs.TickRow` per vehicle. It holds
+(zero velocity, :class:`bridge.holds.HoldTracker`) instead of flying when it cannot
+trust its inputs, in this order:
+
+- ``clock``: a vehicle clock jumped back (> 1 s, a reboot) and has not re-synced yet;
+- ``position``: a position jump the vehicle cannot have flown in the time elapsed;
+- ``state``: a vehicle state older than ``link.state_timeout``;
+- ``obstacles``: obstacle data older than ``obstacles.hold_after``;
+- ``field``: the field raised or gave a non-finite value (its inputs are saved).
+
+The outer loop never sends more than ``max_speed``; when the field asks for more
+(near the centre of a moving curve Φ_T grows without bound, issue 14) the tick is
+counted in :class:`Saturation` and said once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge.logs import TickRow, command_fields, loop_fields, state_fields
+from bridge.offboard import Setpoint
+from bridge.runtime import Runtime
+from bridge.session import VehicleSession
+
+PROGRESS_EVERY = 10.0  # vehicle s between progress lines
+
+
+@dataclass
+class Saturation:
+    """Ticks on which the field asked for more than ``max_speed`` (the setpoint was clamped)."""
+
+    count: int = 0
+    first_t: float | None = None
+    last_t: float | None = None
+    max_asked: float = 0.0  # m/s, the largest ‖F‖ asked for
+
+    def add(self, t: float, asked: float) -> bool:
+        """Count one clamped tick; True on the first."""
+        self.count += 1
+        if self.first_t is None:
+            self.first_t = t
+        self.last_t = t
+        self.max_asked = max(self.max_asked, asked)
+        return self.count == 1
+
+
+@dataclass
+class FollowStats:
+    """What the follow loop measured (the run summary reads it)."""
+
+    ticks: int = 0
+    missed: int = 0
+    follow_ticks: int | None = None  # ticks of the mission itself (``ticks`` adds the landing's)
+    compute_ms: list[float] = field(default_factory=list)
+    field_errors: int = 0
+    min_B: float = math.inf
+    min_Dh: float = math.inf
+    path_errors: list[tuple[float, float]] = field(default_factory=list)
+    laps: float = 0.0
+    t0: float | None = None
+    t1: float | None = None
+    wall0: float | None = None
+    wall1: float | None = None
+    cpu0: float | None = None
+    cpu1: float | None = None
+    elapsed: float = 0.0  # vehicle s of following, summed over clock restarts
+    saturation: Saturation = field(default_factory=Saturation)
+
+
+class Follow:
+    """The mission's control loop; :meth:`run` until duration/laps, a signal, or loss of control."""
+
+    def __init__(self, rt: Runtime, obstacles: object, controllers: list, joint: object) -> None:
+        self.rt = rt
+        self.obstacles = obstacles
+        self.controllers = controllers
+        self.joint = joint
+        self.stats = FollowStats()
+        self.coasting = False
+        self.outcome = "not started"
+
+    # ---- the loop ---------------------------------------------------------------------
+    def start(self) -> None:
+        st = self.stats
+        st.t0 = self.rt.now()
+        st.wall0 = time.monotonic()
+        st.cpu0 = time.process_time()
+
+    def run(self, regain) -> None:
+        """Tick until the mission ends; ``regain(session) -> (ok, outcome)`` after a mode loss.
+
+        Raises LinkError when a vehicle is lost (nothing heard for ``link.lost_after``).
+        """
+        from bridge.connection import LinkError
+
+        rt, m, st = self.rt, self.rt.m, self.stats
+        clock = rt.clock
+        period = rt.period
+        self.start()
+        for s in rt.sessions:
+            s.streaming = False  # the loop sends the setpoints now
+        rt.say(
+            f"following the field ({m.method}, {m.dimension}-D, "
+            f"{rt.o.rate:g} Hz on the vehicle clock"
+            + (f", {m.duration:g} s" if m.duration else "")
+            + (f", {m.laps:g} laps" if m.laps else "")
+            + ")"
+        )
+        next_t = last_now = clock.now()
+        restarts = clock.restarts
+        last_tick_wall = time.monotonic()
+        next_report = st.elapsed + PROGRESS_EVERY
+        while True:
+            now_t = clock.now()
+            if clock.restarts != restarts:
+                # The vehicle clock went back (a reboot): the mission's time goes on.
+                restarts, next_t = clock.restarts, now_t
+            else:
+                st.elapsed += max(now_t - last_now, 0.0)
+            last_now = now_t
+            if rt.stop_reason is not None:
+                self.outcome = f"interrupted ({rt.stop_reason})"
+                break
+            if m.duration is not None and st.elapsed >= m.duration:
+                self.outcome = "completed (duration)"
+                break
+            if m.laps is not None and st.laps >= m.laps:
+                self.outcome = "completed (laps)"
+                break
+            left = rt.left_control()
+            if left is not None:
+                ok, outcome = regain(left)
+                if ok:
+                    next_t = clock.now()
+                    continue
+                self.outcome = outcome
+                break
+            lost = rt.lost_link()
+            if lost is not None:
+                self.outcome = f"link lost ({lost.name})"
+                rt.say(f"{lost.name}: nothing heard for {m.lost_after:g} s: link lost")
+                raise LinkError(self.outcome)
+            rt.pace(next_t, last_tick_wall)
+            self.tick()
+            last_tick_wall = time.monotonic()
+            if st.elapsed >= next_report:
+                self._progress()
+                next_report += PROGRESS_EVERY
+            next_t += period
+            behind = clock.now() - next_t
+            if behind > period:
+                # Late: count the ticks that never went out and send the next one now.
+                st.missed += int(behind / period)
+                next_t = clock.now()
+        self.finish()
+
+    def finish(self) -> None:
+        rt, st = self.rt, self.stats
+        st.t1 = rt.now()
+        st.follow_ticks = st.ticks
+        st.wall1 = time.monotonic()
+        st.cpu1 = time.process_time()
+        if st.missed > 0.05 * max(st.ticks, 1):
+            rt.say(
+                f"WARNING: {st.missed} ticks missed against {st.ticks} sent: the commander "
+                f"could not keep {rt.o.rate:g} Hz at {rt.clock.rate:.1f} x real time; lower "
+                "--rate or the simulator's speed (late setpoints cost safety margin)"
+            )
+        sat = st.saturation
+        if sat.count:
+            rt.say(
+                f"the field asked for more than max_speed {rt.m.max_speed:g} m/s on "
+                f"{sat.count} ticks (t {sat.first_t:.2f} .. {sat.last_t:.2f} s, up to "
+                f"{sat.max_asked:.3g} m/s): every setpoint was clamped to max_speed"
+            )
+        if rt.holds.current is not None:
+            rt.holds.end(rt.now())
+
+    def _progress(self) -> None:
+        st = self.stats
+        c = st.compute_ms[-500:]
+        self.rt.say(
+            f"progress: {st.elapsed:.0f} s, {st.laps:.2f} laps, {st.ticks} ticks "
+            f"({st.missed} missed), min B {st.min_B:.4g}, holds {self.rt.holds.count}, "
+            f"tick {np.median(c):.2f} ms"
+        )
+
+    # ---- one tick ---------------------------------------------------------------------
+    def _hold_reason(self, ages: list[float], obs_age: float) -> tuple[str | None, str | None]:
+        """(kind, reason) of a hold the inputs call for, or (None, None)."""
+        m, sessions = self.rt.m, self.rt.sessions
+        for s in sessions:
+            if s.tel.resyncing():
+                return "clock", (f"{s.name} clock jumped back {s.tel.clock_jump:.2f} s (reboot?): "
+                                 "commanding zero velocity until it is re-synced")  # fmt: skip
+        for s in sessions:
+            if s.tel.implausible is not None:
+                return "position", f"{s.name} {s.tel.implausible}: commanding zero velocity"
+        worst = int(np.argmax(ages))
+        if ages[worst] > m.state_timeout:
+            return "state", (f"{sessions[worst].name} state is {ages[worst]:.2f} s old "
+                             f"(> {m.state_timeout:g} s): commanding zero velocity")  # fmt: skip
+        if self.obstacles.expected and obs_age > m.hold_after:
+            return "obstacles", (
+                "no obstacle data yet" if math.isinf(obs_age)
+                else f"obstacle data is {obs_age:.2f} s old (> {m.hold_after:g} s): "
+                "not flying blind"
+            )  # fmt: skip
+        return None, None
+
+    def _coast(self, obs_age: float) -> None:
+        if not (self.obstacles.expected and math.isfinite(obs_age)):
+            return
+        coasting = obs_age > self.rt.m.coast_after
+        if coasting and not self.coasting:
+            self.rt.say(f"obstacle data {obs_age:.2f} s old: tracks coasting (predicted)")
+        elif not coasting and self.coasting:
+            self.rt.say("obstacle data fresh again")
+        self.coasting = coasting
+
+    def _field(self, t_field: float, pts: np.ndarray, vel: np.ndarray) -> list:
+        positions = np.array([s.tel.state.pos for s in self.rt.sessions])
+        st = self.stats
+        if self.joint is not None:
+            outs = self.joint.compute(t_field, positions, pts, vel)
+            st.laps = self.joint.laps.count
+        else:
+            outs = [self.controllers[0].compute(t_field, positions[0], pts, vel)]
+            st.laps = self.controllers[0].laps.count
+        return outs
+
+    def tick(self) -> None:
+        """One control tick for every vehicle."""
+        rt, m, st = self.rt, self.rt.m, self.stats
+        wall0 = time.perf_counter()
+        t_now = rt.now()
+        t_field = t_now if m.time_origin == "vehicle" else st.elapsed
+        ages = [s.tel.state_age() for s in rt.sessions]
+        pts, vel, obs_age = self.obstacles.estimate(t_now)
+        kind, reason = self._hold_reason(ages, obs_age)
+        self._coast(obs_age)
+        outs: list = [None] * len(rt.sessions)
+        if reason is None:
+            outs = self._field(t_field, pts, vel)
+            err = next((o.error for o in outs if o.error), None)
+            if err is not None:
+                st.field_errors += 1
+                positions = np.array([s.tel.state.pos for s in rt.sessions])
+                name = rt.log.field_error(positions, t_field, pts, vel, err)
+                kind = "field"
+                reason = f"field error {err} (inputs saved to {name}): commanding zero velocity"
+        if reason is not None:
+            rt.holds.start(kind, reason, t_now)
+        elif rt.holds.current is not None:
+            rt.holds.end(t_now)
+        compute = (time.perf_counter() - wall0) * 1e3
+        st.compute_ms.append(compute)
+        st.ticks += 1
+        for i, s in enumerate(rt.sessions):
+            out = outs[i]
+            flying = reason is None and out is not None and out.velocity is not None
+            sent = self._send(s, out if flying else None, t_now)
+            row = TickRow(
+                t=t_now, wall=time.time(), vehicle=s.spec.system_id, obstacle_age=obs_age,
+                n_obstacles=len(pts), state_age=ages[i], compute_ms=compute,
+                latency_ms=ages[i] * 1e3 + compute, mode="follow" if flying else "hold",
+                reason=kind or "", laps=st.laps, **command_fields(sent.velocity),
+            )  # fmt: skip
+            if s.tel.state is not None:
+                row = _with(row, state_fields(s.tel.state.pos, s.tel.state.vel))
+            if out is not None and out.terms is not None:
+                row = _with(row, loop_fields(out))
+                self._measure(t_now, out)
+            rt.log.tick(row)
+
+    def _send(self, s: VehicleSession, out, t_now: float):
+        if out is None:
+            return s.offboard.hold(t_now, s.yaw)
+        v = out.velocity
+        if self.rt.m.yaw == "velocity" and float(np.hypot(v[0], v[1])) > 0.2:
+            s.yaw = math.atan2(v[1], v[0])
+        return s.offboard.send(Setpoint(v, s.yaw, out.accel), t_now)
+
+    def _measure(self, t_now: float, out) -> None:
+        st, ft = self.stats, out.terms
+        B = float(np.asarray(ft.B))
+        if math.isfinite(B):
+            st.min_B = min(st.min_B, B)
+            st.min_Dh = min(st.min_Dh, float(np.asarray(ft.D_h)))
+        st.path_errors.append((t_now, float(np.asarray(ft.curve_distance))))
+        if out.saturated and out.F is not None:
+            asked = float(np.linalg.norm(out.F))
+            if st.saturation.add(t_now, asked):
+                self.rt.say(
+                    f"the field asks for {asked:.3g} m/s, more than max_speed "
+                    f"{self.rt.m.max_speed:g} m/s: clamped (counted in the summary)"
+                )
+
+
+def _with(row: TickRow, values: dict) -> TickRow:
+    from dataclasses import replace
+
+    return replace(row, **values)

@@ -1,0 +1,135 @@
+"""What every phase of a run shares: the vehicles, the log, the holds, signals, the wait.
+
+:meth:`Runtime.spin` is the one wait of the commander: it reads every link, keeps
+our heartbeat and the zero-velocity hold streams going, and turns a signal into
+:class:`~bridge.session.Interrupted` where a step may be interrupted.
+:meth:`Runtime.pace` is the one pacing loop (the follow phase and the safe landing
+both tick on it) and :meth:`Runtime.lost_link` the one lost-link check.
+"""
+
+from __future__ import annotations
+
+import select
+import signal
+import time
+
+from bridge.holds import HoldTracker
+from bridge.logs import RunLog
+from bridge.mission import Mission
+from bridge.session import Interrupted, Options, VehicleSession
+
+
+class Runtime:
+    """The sessions, log and holds of one run, and the loop primitives on them."""
+
+    def __init__(self, mission: Mission, opts: Options, log: RunLog) -> None:
+        self.m = mission
+        self.o = opts
+        self.log = log
+        self.sessions: list[VehicleSession] = []
+        self.stop_reason: str | None = None
+        self.interruptible = False
+        self.landing = False  # the safe landing is under way (a second signal hurries it)
+        self.hurry = False  # a second signal: skip the safe landing
+        self.holds = HoldTracker(say=self.say)
+        self._next_hb = 0.0
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.o.rate
+
+    @property
+    def clock(self):
+        return self.sessions[0].tel.clock
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def say(self, text: str) -> None:
+        t = None
+        if self.sessions and self.sessions[0].tel is not None and self.sessions[0].tel.clock.valid:
+            t = self.sessions[0].tel.clock.now()
+        self.log.say(text, t)
+
+    # ---- signals ----------------------------------------------------------------------
+    def on_signal(self, signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        if self.stop_reason is None:
+            self.stop_reason = name
+            self.log.say(f"{name}: ending the mission, landing")
+        elif self.landing and not self.hurry:
+            self.hurry = True
+            self.log.say(f"{name} again: landing at once, where the vehicle is")
+        else:
+            self.log.say(f"{name} again: landing is already under way")
+
+    def check_stop(self) -> None:
+        if self.stop_reason is not None:
+            raise Interrupted(self.stop_reason)
+
+    # ---- the wait ---------------------------------------------------------------------
+    def spin(self, dt: float) -> None:
+        """Wait up to ``dt`` wall seconds: read every link, keep heartbeats and setpoint streams."""
+        fds = [s.link.conn.fd for s in self.sessions if s.link.conn.fd is not None]
+        if dt > 0 and fds:
+            try:
+                select.select(fds, [], [], dt)
+            except (OSError, ValueError):
+                time.sleep(dt)
+        elif dt > 0:
+            time.sleep(dt)
+        for s in self.sessions:
+            s.link.pump()
+        now = time.monotonic()
+        if now >= self._next_hb:
+            for s in self.sessions:
+                s.link.send_heartbeat()
+            self._next_hb = now + 1.0
+        period = self.period
+        for s in self.sessions:
+            if not s.streaming or s.offboard is None:
+                continue
+            # At the rate on the vehicle clock, and never slower than that in wall time:
+            # a lockstep simulator advances only when setpoints arrive, so waiting for its
+            # clock to move would stop both.
+            valid = s.tel is not None and s.tel.clock.valid
+            t = s.tel.clock.now() if valid else 0.0
+            if (valid and t - s.last_stream_t >= period) or now - s.last_stream_wall >= period:
+                s.offboard.hold(t, s.yaw)
+                s.last_stream_t = t
+                s.last_stream_wall = now
+        if self.interruptible and self.stop_reason is not None:
+            raise Interrupted(self.stop_reason)
+
+    def pace(self, next_t: float, last_wall: float) -> None:
+        """Spin until vehicle time ``next_t``, or one period of wall time after ``last_wall``.
+
+        The wall bound is for lockstep simulators: their clock moves only when our
+        setpoint arrives, so we tick at least at real-time rate.
+        """
+        clock = self.clock
+        period = self.period
+        while clock.now() < next_t and time.monotonic() - last_wall < period:
+            remaining = clock.wall_for(next_t - clock.now())
+            # Sleep only when it is worth a trip through the scheduler.
+            self.spin(min(remaining, 0.002) if remaining > 0.0005 else 0.0)
+        self.spin(0.0)
+
+    def lost_link(self) -> VehicleSession | None:
+        """The first vehicle not heard for ``link.lost_after`` wall seconds, if any."""
+        now = time.monotonic()
+        for s in self.sessions:
+            last = s.tel.last_heartbeat_wall if s.tel is not None else None
+            if last is not None and now - last > self.m.lost_after:
+                return s
+        return None
+
+    def silent(self, s: VehicleSession) -> bool:
+        """Nothing at all heard from this vehicle for ``link.lost_after`` wall seconds."""
+        if s.tel is None or s.tel.last_heartbeat_wall is None:
+            return False
+        return time.monotonic() - s.tel.last_heartbeat_wall > self.m.lost_after
+
+    def left_control(self) -> VehicleSession | None:
+        """The first vehicle out of our control mode (OFFBOARD / GUIDED), if any."""
+        return next((s for s in self.sessions if not s.tel.in_control_mode()), None)
