@@ -117,15 +117,10 @@ class Runtime:
 
     def lost_link(self) -> VehicleSession | None:
         """The first vehicle not heard for ``link.lost_after`` wall seconds, if any."""
-        now = time.monotonic()
-        for s in self.sessions:
-            last = s.tel.last_heartbeat_wall if s.tel is not None else None
-            if last is not None and now - last > self.m.lost_after:
-                return s
-        return None
+        return next((s for s in self.sessions if self.silent(s)), None)
 
     def silent(self, s: VehicleSession) -> bool:
-        """Nothing at all heard from this vehicle for ``link.lost_after`` wall seconds."""
+        """No heartbeat from this vehicle for ``link.lost_after`` wall seconds."""
         if s.tel is None or s.tel.last_heartbeat_wall is None:
             return False
         return time.monotonic() - s.tel.last_heartbeat_wall > self.m.lost_after

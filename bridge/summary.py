@@ -115,7 +115,7 @@ def build_summary(
 ) -> RunSummary:
     st = stats
     c = np.array(st.compute_ms) if st.compute_ms else np.zeros(1)
-    follow_s = st.elapsed if st.t1 is not None else 0.0
+    follow_s = st.follow_s
     follow_wall = (st.wall1 or 0.0) - (st.wall0 or 0.0)
     tail = [e for t, e in st.path_errors if st.t1 and t >= st.t1 - 10.0]
     ticks = st.follow_ticks if st.follow_ticks is not None else st.ticks

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from bridge.connection import LinkError
 from bridge.logs import TickRow, command_fields, loop_fields, state_fields
 from bridge.offboard import Setpoint
 from bridge.runtime import Runtime
@@ -71,7 +72,8 @@ class FollowStats:
     wall1: float | None = None
     cpu0: float | None = None
     cpu1: float | None = None
-    elapsed: float = 0.0  # vehicle s of following, summed over clock restarts
+    elapsed: float = 0.0  # vehicle s since the start, summed over clock restarts
+    follow_s: float = 0.0  # ``elapsed`` when the mission itself ended
     saturation: Saturation = field(default_factory=Saturation)
 
 
@@ -86,11 +88,26 @@ class Follow:
         self.stats = FollowStats()
         self.coasting = False
         self.outcome = "not started"
+        self._last_now: float | None = None
+        self._restarts = 0
+
+    def advance(self) -> float:
+        """Vehicle time now, after adding what passed since the last call to ``elapsed``.
+
+        A restart of the vehicle clock (it jumps back, :class:`bridge.clock.VehicleClock`)
+        adds nothing: the mission's time goes on where it was.
+        """
+        clock = self.rt.clock
+        now = clock.now()
+        if self._last_now is not None and clock.restarts == self._restarts:
+            self.stats.elapsed += max(now - self._last_now, 0.0)
+        self._last_now, self._restarts = now, clock.restarts
+        return now
 
     # ---- the loop ---------------------------------------------------------------------
     def start(self) -> None:
         st = self.stats
-        st.t0 = self.rt.now()
+        st.t0 = self.advance()
         st.wall0 = time.monotonic()
         st.cpu0 = time.process_time()
 
@@ -99,8 +116,6 @@ class Follow:
 
         Raises LinkError when a vehicle is lost (nothing heard for ``link.lost_after``).
         """
-        from bridge.connection import LinkError
-
         rt, m, st = self.rt, self.rt.m, self.stats
         clock = rt.clock
         period = rt.period
@@ -114,18 +129,14 @@ class Follow:
             + (f", {m.laps:g} laps" if m.laps else "")
             + ")"
         )
-        next_t = last_now = clock.now()
+        next_t = clock.now()
         restarts = clock.restarts
         last_tick_wall = time.monotonic()
         next_report = st.elapsed + PROGRESS_EVERY
         while True:
-            now_t = clock.now()
+            now_t = self.advance()
             if clock.restarts != restarts:
-                # The vehicle clock went back (a reboot): the mission's time goes on.
-                restarts, next_t = clock.restarts, now_t
-            else:
-                st.elapsed += max(now_t - last_now, 0.0)
-            last_now = now_t
+                restarts, next_t = clock.restarts, now_t  # pace on the new clock
             if rt.stop_reason is not None:
                 self.outcome = f"interrupted ({rt.stop_reason})"
                 break
@@ -164,7 +175,8 @@ class Follow:
 
     def finish(self) -> None:
         rt, st = self.rt, self.stats
-        st.t1 = rt.now()
+        st.t1 = self.advance()
+        st.follow_s = st.elapsed
         st.follow_ticks = st.ticks
         st.wall1 = time.monotonic()
         st.cpu1 = time.process_time()
@@ -241,7 +253,7 @@ class Follow:
         """One control tick for every vehicle."""
         rt, m, st = self.rt, self.rt.m, self.stats
         wall0 = time.perf_counter()
-        t_now = rt.now()
+        t_now = self.advance()
         t_field = t_now if m.time_origin == "vehicle" else st.elapsed
         ages = [s.tel.state_age() for s in rt.sessions]
         pts, vel, obs_age = self.obstacles.estimate(t_now)
@@ -306,6 +318,4 @@ class Follow:
 
 
 def _with(row: TickRow, values: dict) -> TickRow:
-    from dataclasses import replace
-
     return replace(row, **values)

@@ -1,0 +1,300 @@
+"""The commander's phases and parts without sockets: a link that only records.
+
+Telemetry, Offboard, Follow, the holds, the landing are the real classes; only the
+link is replaced by :class:`RecordingLink` (messages are delivered to its handlers as
+pymavlink decodes them, what is sent is kept and decoded back). The same phases over
+real sockets and processes: tests/test_bridge_units.py, test_bridge_sitl.py,
+test_commander_hostile.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import textwrap
+import time
+from collections import defaultdict
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bridge.action import Action
+from bridge.controller import FieldController
+from bridge.flavours import ardupilot, flavour, mode_name, px4
+from bridge.holds import HoldTracker
+from bridge.logs import TICK_COLUMNS, RunLog, TickRow, loop_fields
+from bridge.mission import loads_mission
+from bridge.obstacles import NoObstacles
+from bridge.offboard import Offboard
+from bridge.phases.follow import Follow
+from bridge.phases.landing import land_all
+from bridge.phases.prepare import regain
+from bridge.runtime import Runtime
+from bridge.session import EXIT_LINK, Options, VehicleSession
+from bridge.signing import SignatureVerifier, signing_key, timestamp_now
+from bridge.streams import STREAM_MESSAGES, request_rates
+from bridge.telemetry import Telemetry
+from bridge.wire import mavlink
+from flightvf.outer_loop import LoopOutput
+
+
+class _Capture:
+    def __init__(self) -> None:
+        self.data = bytearray()
+
+    def write(self, b: bytes) -> None:
+        self.data += b
+
+
+class RecordingLink:
+    """The Link interface without a socket: handlers by type, sent messages kept."""
+
+    def __init__(self) -> None:
+        self.out = _Capture()
+        self.mav = mavlink.MAVLink(self.out, srcSystem=245, srcComponent=191)
+        self.conn = SimpleNamespace(fd=None)
+        self.connect = "recording"
+        self.handlers: dict[str, list] = defaultdict(list)
+        self.sent: list = []
+        self.heartbeats = 0
+        self.verifier = None
+        self.received = self.bad = 0
+
+    def on(self, mtype: str, handler) -> None:
+        self.handlers[mtype].append(handler)
+
+    def deliver(self, msg, system: int = 1, component: int = 1) -> None:
+        tx = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        decoded = mavlink.MAVLink(None).parse_char(msg.pack(tx))
+        for h in self.handlers[decoded.get_type()]:
+            h(decoded)
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+    def send_heartbeat(self) -> None:
+        self.heartbeats += 1
+
+    def pump(self) -> int:
+        return 0
+
+    def commands(self) -> list:
+        return [m for m in mavlink.MAVLink(None).parse_buffer(bytes(self.out.data)) or []]
+
+
+def _mission(text: str):
+    return loads_mission(textwrap.dedent(text).lstrip(), "m.toml")
+
+
+MISSION = """
+scenario = "paper-3d-dynamic"
+max_speed = 1.0
+[obstacles]
+source = "none"
+[link]
+state_timeout = 0.5
+"""
+
+
+def _heartbeat(custom_mode: int = px4.custom_mode(px4.MAIN_OFFBOARD), armed: bool = True):
+    base = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom_mode, 4, 3
+    )
+
+
+def _position(t: float, ned=(0.3, -1.0, -1.0)):
+    return mavlink.MAVLink_local_position_ned_message(int(t * 1e3), *ned, 0.0, 0.0, 0.0)
+
+
+def _runtime(tmp_path, text: str = MISSION):
+    m = _mission(text)
+    log = RunLog(tmp_path, echo=False)
+    rt = Runtime(m, Options(rate=50.0, quiet=True), log)
+    said: list[str] = []
+    log.say = lambda text, t=None: said.append(text)
+    link = RecordingLink()
+    tel = Telemetry(link, 1, "px4")
+    s = VehicleSession(spec=m.vehicles[0], link=link, tel=tel)
+    s.ident = SimpleNamespace(system_id=1, flavour="px4")
+    s.offboard = Offboard(link, 1, 1, m.max_speed)
+    rt.sessions.append(s)
+    return m, rt, s, link, said
+
+
+def _follow(m, rt) -> Follow:
+    return Follow(rt, NoObstacles(m.dimension), [FieldController(m)], None)
+
+
+# ---- follow ------------------------------------------------------------------------------
+
+
+def test_follow_tick_flies_the_field_and_logs_a_row(tmp_path):
+    m, rt, s, link, _ = _runtime(tmp_path)
+    link.deliver(_heartbeat())
+    link.deliver(_position(5.0))
+    f = _follow(m, rt)
+    f.tick()
+    ctl = FieldController(m)
+    want = ctl.compute(rt.now(), s.tel.state.pos, np.zeros((0, 3)), np.zeros((0, 3)))
+    np.testing.assert_allclose(s.offboard.last.velocity, want.velocity, atol=0.05)
+    assert rt.holds.current is None and f.stats.ticks == 1
+    rt.log.close()
+    rows = (tmp_path / "ticks.csv").read_text().splitlines()
+    assert rows[0].split(",") == list(TICK_COLUMNS)
+    row = dict(zip(TICK_COLUMNS, rows[1].split(",")))
+    assert row["mode"] == "follow" and row["saturated"] == "0" and float(row["pz"]) == 1.0
+
+
+def test_follow_tick_holds_when_the_vehicle_clock_restarts(tmp_path):
+    m, rt, s, link, said = _runtime(tmp_path)
+    link.deliver(_heartbeat())
+    for k in range(5):
+        link.deliver(_position(100.0 + 0.01 * k))
+    f = _follow(m, rt)
+    f.tick()
+    assert rt.holds.current is None
+    link.deliver(_position(2.0, (1.0, 1.0, -1.0)))  # a reboot: 98 s back
+    f.tick()
+    assert rt.holds.kind == "clock" and "jumped back 98" in rt.holds.reason
+    assert s.offboard.last.velocity.tolist() == [0.0, 0.0, 0.0]
+    assert s.tel.state.t == pytest.approx(2.0)  # the new clock's sample is taken
+    for k in range(1, 12):
+        link.deliver(_position(2.0 + 0.01 * k, (1.0, 1.0, -1.0)))
+    time.sleep(0.31)
+    link.deliver(_position(2.5, (1.0, 1.0, -1.0)))
+    f.tick()
+    assert rt.holds.current is None and any(x.startswith("RESUME") for x in said)
+    assert f.stats.elapsed < 1.0  # the mission's time did not jump with the clock
+
+
+def test_a_restart_first_seen_on_attitude_still_lets_positions_in(tmp_path):
+    _, rt, s, link, _ = _runtime(tmp_path)
+    link.deliver(_position(100.0))
+    link.deliver(mavlink.MAVLink_attitude_message(2000, 0, 0, 0, 0, 0, 0))
+    assert s.tel.clock.restarts == 1
+    assert s.tel.state_age() == math.inf  # the old state is not fresh on the new clock
+    link.deliver(_position(2.01, (5.0, 0.0, -1.0)))
+    assert s.tel.state.t == pytest.approx(2.01, abs=2e-3) and s.tel.state.pos[1] == 5.0
+
+
+def test_position_jump_is_flagged_then_settles(tmp_path):
+    _, _, s, link, _ = _runtime(tmp_path)
+    link.deliver(_position(1.0))
+    link.deliver(_position(1.02, (1000.0, 0.0, -1.0)))
+    assert s.tel.implausible is not None and "1e+03 m" in s.tel.implausible
+    for k in range(10):
+        link.deliver(_position(1.04 + 0.02 * k, (1000.0, 0.0, -1.0)))
+    assert s.tel.implausible is None and s.tel.position_jumps == 1
+    link.deliver(_position(1.5, (1000.2, 0.0, -1.0)))  # 0.2 m in 0.3 s: a flight
+    assert s.tel.implausible is None
+
+
+def test_saturated_loop_output_is_counted_and_said_once(tmp_path):
+    m, rt, s, link, said = _runtime(tmp_path)
+    link.deliver(_heartbeat())
+    link.deliver(_position(5.0))
+    f = _follow(m, rt)
+    terms = SimpleNamespace(B=1.0, D_h=1.0, Theta=1.0, s_star=0.0, curve_distance=0.01)
+    out = LoopOutput(np.array([1.0, 0.0, 0.0]), None, np.array([7.0, 0.0, 0.0]), terms, True)
+    f._measure(5.0, out)
+    f._measure(5.5, out)
+    sat = f.stats.saturation
+    assert (sat.count, sat.first_t, sat.last_t, sat.max_asked) == (2, 5.0, 5.5, 7.0)
+    assert sum("more than max_speed" in x for x in said) == 1
+    assert loop_fields(out)["saturated"] == 1
+
+
+# ---- rows, holds, flavours, streams, signing ---------------------------------------------
+
+
+def test_tick_row_columns_are_its_fields_and_a_misspelt_one_is_an_error(tmp_path):
+    assert TICK_COLUMNS == tuple(f.name for f in dataclasses.fields(TickRow))
+    with pytest.raises(TypeError):
+        TickRow(t=0.0, wall=0.0, vehicle=1, Thetaa=1.0)
+    log = RunLog(tmp_path, echo=False)
+    with pytest.raises(TypeError):
+        log.tick({"t": 0.0})
+    log.close()
+
+
+def test_hold_tracker_kinds_counts_and_durations():
+    said: list[str] = []
+    h = HoldTracker(say=said.append)
+    assert h.start("state", "stale", 1.0) and not h.start("state", "stale again", 1.5)
+    assert h.start("obstacles", "blind", 2.0)  # another kind: the first ends quietly
+    assert h.end(3.5) == pytest.approx(1.5)
+    assert h.end(4.0) is None
+    assert (h.count, dict(h.by_kind), h.total_s) == (2, {"state": 1, "obstacles": 1}, 2.5)
+    assert said == ["HOLD: stale", "HOLD: blind", "RESUME after 1.50 s of hold (blind)"]
+
+
+def test_flavour_modules_decode_and_name_our_mode():
+    cm = px4.custom_mode(px4.MAIN_AUTO, px4.SUB_LAND)
+    assert px4.decode(cm) == (4, 6) and mode_name("px4", cm) == "AUTO.LAND"
+    assert px4.in_control_mode(px4.custom_mode(6)) and not px4.in_control_mode(cm)
+    assert ardupilot.in_control_mode(4) and mode_name("ardupilot", 9) == "LAND"
+    assert flavour("px4").is_manual("POSCTL") and flavour("ardupilot").is_manual("LOITER")
+    assert not px4.is_manual("AUTO.LOITER")  # PX4's failsafe hold, re-entered, not a pilot
+    with pytest.raises(ValueError):
+        flavour("betaflight")
+
+
+def test_stream_rates_are_requested_by_name():
+    link = RecordingLink()
+    request_rates(link, 1, position=50.0, attitude=20.0)
+    cmds = link.commands()
+    assert [(c.command, c.param1, c.param2) for c in cmds] == [
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, STREAM_MESSAGES["position"], 20000.0),
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, STREAM_MESSAGES["attitude"], 50000.0),
+    ]
+    with pytest.raises(TypeError, match="positon"):
+        request_rates(link, 1, positon=50.0)
+
+
+def test_signature_verifier_checks_the_signature_before_any_state():
+    key = signing_key("k")
+    rx = mavlink.MAVLink(None)
+    rx.signing.secret_key = key
+    rx.signing.timestamp = timestamp_now()
+    check = SignatureVerifier(rx)
+
+    def frame(k: bytes, ts: int) -> bytes:
+        tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        tx.signing.secret_key, tx.signing.sign_outgoing = k, True
+        tx.signing.link_id, tx.signing.timestamp = 0, ts
+        return bytes(_heartbeat().pack(tx))
+
+    now = timestamp_now()
+    assert not check(frame(signing_key("x"), 2**48 - 2), 1, 1)
+    assert rx.signing.stream_timestamps == {}  # the forged frame stored nothing
+    assert not check(frame(key, now + 3600 * 100_000), 1, 1)  # an hour ahead
+    assert check(frame(key, now), 1, 1) and not check(frame(key, now), 1, 1)
+    assert check.counts == {
+        "accepted": 1, "bad_signature": 1, "replay": 1, "future": 1, "short": 0
+    }  # fmt: skip
+
+
+# ---- prepare / landing decisions -----------------------------------------------------------
+
+
+def test_regain_leaves_a_pilot_alone(tmp_path):
+    _, rt, s, link, said = _runtime(tmp_path)
+    link.deliver(_heartbeat(px4.custom_mode(3)))  # POSCTL
+    ok, outcome = regain(rt, s)
+    assert not ok and s.pilot and outcome == "pilot took over (vehicle 1 in POSCTL)"
+
+
+def test_land_all_sends_nothing_to_a_silent_vehicle_and_does_not_wait(tmp_path):
+    _, rt, s, link, said = _runtime(tmp_path)
+    link.deliver(_heartbeat())
+    link.deliver(_position(5.0))
+    s.airborne = True
+    s.action = Action(link, s.tel, rt.spin, rt.say)
+    s.tel.last_heartbeat_wall = time.monotonic() - rt.m.lost_after - 1.0
+    t0 = time.monotonic()
+    assert land_all(rt) == EXIT_LINK
+    assert time.monotonic() - t0 < 1.0
+    assert link.commands() == []  # no NAV_LAND, no DO_SET_MODE
+    assert any("no land command" in x for x in said)
