@@ -427,6 +427,7 @@ def test_simulator_killed_commander_exits_promptly_with_the_link_code(tmp_path):
         during=during,
         timeout=30.0,
     )
+    print("simulator killed:", seen)
     assert seen["rc"] == 3, (seen, res.text[-3000:])
     assert seen["after_s"] < lost_after + 4.0, (seen, res.text[-3000:])
     assert "link lost" in res.text
