@@ -16,6 +16,7 @@ import signal
 import time
 
 from bridge.action import VehicleRefused
+from bridge.clock import VehicleClock
 from bridge.connection import LinkError
 from bridge.controller import FieldController, JointFieldController
 from bridge.holds import HoldTracker
@@ -34,6 +35,7 @@ from bridge.session import (
     EXIT_REFUSED,
     EXIT_USAGE,
     Interrupted,
+    ObstacleSource,
     Options,
     VehicleSession,
 )
@@ -72,7 +74,7 @@ class Commander:
         return self.rt.sessions
 
     @property
-    def clock(self):
+    def clock(self) -> VehicleClock:
         return self.rt.clock
 
     @property
@@ -189,7 +191,7 @@ class Commander:
         )
 
 
-def make_obstacles(m: Mission):
+def make_obstacles(m: Mission) -> ObstacleSource:
     """The mission's obstacle source: none, a static list, or the MAVLink tracker."""
     if m.obstacle_source == "none":
         return NoObstacles(m.dimension)

@@ -13,6 +13,7 @@ import select
 import signal
 import time
 
+from bridge.clock import VehicleClock
 from bridge.holds import HoldTracker
 from bridge.logs import RunLog
 from bridge.mission import Mission
@@ -39,7 +40,7 @@ class Runtime:
         return 1.0 / self.o.rate
 
     @property
-    def clock(self):
+    def clock(self) -> VehicleClock:
         return self.sessions[0].tel.clock
 
     def now(self) -> float:

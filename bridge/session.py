@@ -8,8 +8,12 @@ from dataclasses import dataclass
 from bridge.action import Action
 from bridge.connection import Link, VehicleIdentity
 from bridge.mission import VehicleSpec
+from bridge.obstacles import MavlinkObstacles, NoObstacles, StaticObstacles
 from bridge.offboard import Offboard
 from bridge.telemetry import Telemetry
+
+# Where the obstacle points of a tick come from (``estimate(t) -> (points, velocities, age)``).
+ObstacleSource = MavlinkObstacles | StaticObstacles | NoObstacles
 
 EXIT_OK = 0
 EXIT_ERROR = 1

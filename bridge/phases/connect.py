@@ -7,12 +7,12 @@ from bridge.connection import Link, LinkError, wait_heartbeat
 from bridge.obstacles import MavlinkObstacles
 from bridge.offboard import Offboard
 from bridge.runtime import Runtime
-from bridge.session import VehicleSession
+from bridge.session import ObstacleSource, VehicleSession
 from bridge.streams import request_home, request_rates
 from bridge.telemetry import Telemetry
 
 
-def connect(rt: Runtime, obstacles: object) -> None:
+def connect(rt: Runtime, obstacles: ObstacleSource) -> None:
     """One session per mission vehicle, each with an identified autopilot; raises LinkError."""
     m, o = rt.m, rt.o
     for spec in m.vehicles:

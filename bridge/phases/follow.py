@@ -21,15 +21,18 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from bridge.connection import LinkError
+from bridge.controller import FieldController, JointFieldController
 from bridge.logs import TickRow, command_fields, loop_fields, state_fields
 from bridge.offboard import Setpoint
 from bridge.runtime import Runtime
-from bridge.session import VehicleSession
+from bridge.session import ObstacleSource, VehicleSession
+from flightvf.outer_loop import LoopOutput
 
 PROGRESS_EVERY = 10.0  # vehicle s between progress lines
 
@@ -80,7 +83,13 @@ class FollowStats:
 class Follow:
     """The mission's control loop; :meth:`run` until duration/laps, a signal, or loss of control."""
 
-    def __init__(self, rt: Runtime, obstacles: object, controllers: list, joint: object) -> None:
+    def __init__(
+        self,
+        rt: Runtime,
+        obstacles: ObstacleSource,
+        controllers: list[FieldController],
+        joint: JointFieldController | None,
+    ) -> None:
         self.rt = rt
         self.obstacles = obstacles
         self.controllers = controllers
@@ -111,7 +120,7 @@ class Follow:
         st.wall0 = time.monotonic()
         st.cpu0 = time.process_time()
 
-    def run(self, regain) -> None:
+    def run(self, regain: Callable[[VehicleSession], tuple[bool, str]]) -> None:
         """Tick until the mission ends; ``regain(session) -> (ok, outcome)`` after a mode loss.
 
         Raises LinkError when a vehicle is lost (nothing heard for ``link.lost_after``).
@@ -238,7 +247,7 @@ class Follow:
             self.rt.say("obstacle data fresh again")
         self.coasting = coasting
 
-    def _field(self, t_field: float, pts: np.ndarray, vel: np.ndarray) -> list:
+    def _field(self, t_field: float, pts: np.ndarray, vel: np.ndarray) -> list[LoopOutput]:
         positions = np.array([s.tel.state.pos for s in self.rt.sessions])
         st = self.stats
         if self.joint is not None:
@@ -293,7 +302,7 @@ class Follow:
                 self._measure(t_now, out)
             rt.log.tick(row)
 
-    def _send(self, s: VehicleSession, out, t_now: float):
+    def _send(self, s: VehicleSession, out: LoopOutput | None, t_now: float) -> Setpoint:
         if out is None:
             return s.offboard.hold(t_now, s.yaw)
         v = out.velocity
@@ -301,7 +310,7 @@ class Follow:
             s.yaw = math.atan2(v[1], v[0])
         return s.offboard.send(Setpoint(v, s.yaw, out.accel), t_now)
 
-    def _measure(self, t_now: float, out) -> None:
+    def _measure(self, t_now: float, out: LoopOutput) -> None:
         st, ft = self.stats, out.terms
         B = float(np.asarray(ft.B))
         if math.isfinite(B):

@@ -20,8 +20,9 @@ from bridge.connection import LinkError
 from bridge.controller import Clearance, landing_field
 from bridge.logs import TickRow, command_fields, state_fields
 from bridge.offboard import Setpoint
+from bridge.phases.follow import Follow
 from bridge.runtime import Runtime
-from bridge.session import EXIT_LANDING, EXIT_LINK, EXIT_OK, VehicleSession
+from bridge.session import EXIT_LANDING, EXIT_LINK, EXIT_OK, ObstacleSource, VehicleSession
 from flightvf.outer_loop import clamp_norm, geofence
 
 
@@ -32,14 +33,20 @@ def _finite(v: np.ndarray) -> bool:
 class SafeLanding:
     """Clear, then descend; :meth:`run` returns when every vehicle is at the hand-over height."""
 
-    def __init__(self, rt: Runtime, obstacles: object, follow: object) -> None:
+    def __init__(self, rt: Runtime, obstacles: ObstacleSource, follow: Follow) -> None:
         self.rt = rt
         self.obstacles = obstacles
         self.follow = follow  # its tick flies the mission's field while we wait to be clear
         self.phase: str | None = None  # "clear" | "descend"
         self.report: dict = {}
 
-    def clearance(self, s: VehicleSession, pts, vel, nominal=None) -> tuple[Clearance, bool]:
+    def clearance(
+        self,
+        s: VehicleSession,
+        pts: np.ndarray,
+        vel: np.ndarray,
+        nominal: np.ndarray | None = None,
+    ) -> tuple[Clearance, bool]:
         """The landing field at the vehicle and whether it is clear to go down."""
         m = self.rt.m
         n = m.dimension
@@ -52,7 +59,7 @@ class SafeLanding:
         clear = c.B >= b0 and c.B + T * min(c.dD_dt, 0.0) >= b0
         return c, clear
 
-    def obstacles_now(self, t: float):
+    def obstacles_now(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         pts, vel, age = self.obstacles.estimate(t)
         blind = self.obstacles.expected and age > self.rt.m.hold_after
         return pts, vel, blind
