@@ -154,8 +154,8 @@ class Link:
                 verify=self._verify,
                 allow_unsigned=self._allow_unsigned,
             )
-            if points:
-                self.last_rx_wall = time.monotonic()
+            if any(p is not None for p in points):
+                self.last_rx_wall = time.monotonic()  # only frames that passed their checks
             for p in points:
                 if p is None:
                     self.bad += 1

@@ -134,7 +134,11 @@ def test_forged_obstacle_frame_does_not_cut_the_obstacle_stream_off():
         forged = _signed_frame(
             od, signing_key("not the key"), obs.mav.signing.link_id, 2**48 - 2, 200, 196
         )
+        heard = link.last_rx_wall
         raw.sendto(forged, ("127.0.0.1", port))
+        time.sleep(0.05)
+        link.pump()
+        assert link.last_rx_wall == heard  # a frame that failed its check is not "heard"
         for k in range(1, 4):
             scan(k)
         assert _pump_until(link, lambda: len(points) == 4), "the obstacle stream was cut off"
