@@ -83,8 +83,19 @@ def command_fields(velocity: np.ndarray) -> dict[str, float]:
 
 
 def loop_fields(out: LoopOutput) -> dict[str, float]:
-    """A LoopOutput (the field, its terms, whether it was clamped) as row fields."""
-    row: dict[str, float] = {"saturated": int(bool(out.saturated))}
+    """A LoopOutput (the field, its terms, its scalar flags and margins) as row fields.
+
+    Every scalar field of LoopOutput (``saturated`` today) goes into the column of the
+    same name, so a new one (e.g. a safety ``margin``) needs only its TickRow field;
+    ``tests/test_bridge_phases.py`` fails while that column is missing.
+    """
+    row: dict[str, float] = {}
+    for f in fields(out):
+        value = getattr(out, f.name)
+        if isinstance(value, bool):
+            row[f.name] = int(value)
+        elif isinstance(value, (int, float)):
+            row[f.name] = value
     if out.F is not None:
         F = np.zeros(3)
         F[: len(out.F)] = out.F

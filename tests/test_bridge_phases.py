@@ -219,6 +219,20 @@ def test_tick_row_columns_are_its_fields_and_a_misspelt_one_is_an_error(tmp_path
     log.close()
 
 
+def test_every_scalar_loop_output_field_has_its_tick_column():
+    out = LoopOutput(np.zeros(3))
+    scalars = [
+        f.name
+        for f in dataclasses.fields(LoopOutput)
+        if isinstance(getattr(out, f.name), (bool, int, float))
+    ]
+    assert "saturated" in scalars
+    missing = [name for name in scalars if name not in TICK_COLUMNS]
+    assert missing == [], f"add these LoopOutput fields to bridge.logs.TickRow: {missing}"
+    assert set(loop_fields(out)) >= set(scalars)
+    TickRow(t=0.0, wall=0.0, vehicle=1, **loop_fields(out))  # every key is a column
+
+
 def test_hold_tracker_kinds_counts_and_durations():
     said: list[str] = []
     h = HoldTracker(say=said.append)
