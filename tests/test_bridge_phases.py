@@ -312,3 +312,58 @@ def test_land_all_sends_nothing_to_a_silent_vehicle_and_does_not_wait(tmp_path):
     assert time.monotonic() - t0 < 1.0
     assert link.commands() == []  # no NAV_LAND, no DO_SET_MODE
     assert any("no land command" in x for x in said)
+
+
+class RecordingAction:
+    """The Action steps prepare() calls, in order (the real ones need a vehicle to answer)."""
+
+    def __init__(self) -> None:
+        self.steps: list[str] = []
+
+    def __getattr__(self, name: str):
+        def step(*args, **kw) -> None:
+            self.steps.append(name)
+
+        return step
+
+
+@pytest.mark.parametrize(
+    ("flavour_name", "flying", "steps"),
+    [
+        ("px4", False, ["wait_ready", "wait_until", "arm", "takeoff", "enter_control_mode"]),
+        ("ardupilot", False, ["wait_ready", "enter_control_mode", "arm", "takeoff"]),
+        ("px4", True, ["wait_ready", "wait_until", "enter_control_mode"]),
+    ],
+)
+def test_prepare_follows_each_flavours_flow(tmp_path, flavour_name, flying, steps):
+    from bridge.phases.prepare import prepare
+
+    _, rt, s, link, said = _runtime(tmp_path)
+    s.ident = SimpleNamespace(system_id=1, flavour=flavour_name)
+    s.tel.flavour = flavour_name
+    link.deliver(_position(5.0))
+    if flying:
+        s.tel.armed, s.tel.relative_alt = True, 1.0
+    s.action = RecordingAction()
+    prepare(rt, s)
+    assert s.action.steps == steps
+    assert s.streaming and s.airborne
+    mode = "OFFBOARD" if flavour_name == "px4" else "GUIDED"
+    assert f"vehicle 1: switching to {mode}" in said
+
+
+def test_landing_clearance_waits_for_an_obstacle_close_by(tmp_path):
+    from bridge.phases.landing import SafeLanding
+
+    m, rt, s, link, _ = _runtime(tmp_path)
+    link.deliver(_position(5.0, (0.0, 0.0, -1.0)))  # world (0, 0, 1), 1 m up
+    landing = SafeLanding(rt, NoObstacles(3), _follow(m, rt))
+    far = np.array([[5.0, 0.0, 1.0]])
+    near = np.array([[0.3, 0.0, 1.0]])
+    still = np.zeros((1, 3))
+    assert landing.clearance(s, far, still)[1]
+    c, clear = landing.clearance(s, near, still)
+    assert not clear and c.B < m.params.B_in0
+    # Far now but coming at 2 m/s: not clear either (it would arrive during the descent).
+    coming = np.array([[-2.0, 0.0, 0.0]])
+    assert not landing.clearance(s, np.array([[2.0, 0.0, 1.0]]), coming)[1]
