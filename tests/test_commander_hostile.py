@@ -10,6 +10,7 @@ test process. The kill -9 test flies the real simulator and commander processes.
 | the same at the obstacle stream (system 200, fast path) | the points still arrive |
 | a key holder's frame one year ahead | refused; the stream goes on |
 | a replayed signed frame | taken once |
+| an unsigned HEARTBEAT "in AUTO.LAND" on a signed link | refused, mode unchanged |
 | the vehicle clock jumps back 98 s (reboot) | hold ``clock``, re-sync, resume on the new clock |
 | a 1 km jump in LOCAL_POSITION_NED | hold ``position`` (said), zero velocity, then resume |
 | NaN position | dropped, no NaN on the wire |
@@ -193,6 +194,28 @@ def test_a_replayed_signed_frame_is_taken_once():
         assert len(got) == 1 and link.verifier.counts["replay"] == 2
     finally:
         raw.close()
+        link.close()
+
+
+def test_unsigned_spoofed_heartbeat_on_a_signed_link_changes_no_mode():
+    """An unsigned HEARTBEAT claiming the vehicle in LAND would end the mission if taken."""
+    from bridge.telemetry import Telemetry
+
+    port = free_udp_ports(1)[0]
+    link = Link(f"udpin:127.0.0.1:{port}", key=KEY)
+    tel = Telemetry(link, 1, "px4")
+    veh = _vehicle(port, KEY)
+    spoof = _vehicle(port, None)
+    try:
+        _beat(veh)  # OFFBOARD
+        assert _pump_until(link, lambda: tel.in_control_mode())
+        land = (4 << 16) | (6 << 24)  # AUTO.LAND
+        spoof.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, land, 4)
+        _pump_until(link, lambda: False, 0.3)
+        assert tel.mode == "OFFBOARD" and tel.in_control_mode()
+    finally:
+        spoof.close()
+        veh.close()
         link.close()
 
 
