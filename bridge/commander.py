@@ -63,7 +63,9 @@ class Commander:
         else:
             self.joint = None
             spec = mission.vehicles[0]
-            self.controllers = [FieldController(mission, curve=spec.curve, reverse=spec.reverse)]
+            self.controllers = [
+                FieldController(mission, curve=spec.curve, reverse=spec.reverse, rate=opts.rate)
+            ]
         self.following = Follow(self.rt, self.obstacles, self.controllers, self.joint)
         self.landing = SafeLanding(self.rt, self.obstacles, self.following)
         self.outcome = "not started"

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bridge.mission import Mission
+from bridge.mission import DEFAULT_RESPONSE, Mission
 from flightvf.curves import Curve
 from flightvf.multirobot import JointCurve, LiftedObstacle, MultiRobotSystem
 from flightvf.outer_loop import (
@@ -43,6 +43,7 @@ from flightvf.outer_loop import (
 from flightvf.params import FieldParams
 from flightvf.safe_field import safe_blend_one
 from flightvf.smooth_distance import smooth_distance
+from flightvf.vehicle_model import MarginPolicy
 
 __all__ = [
     "Clearance",
@@ -95,14 +96,26 @@ def _finite(*arrays: np.ndarray | float | None) -> bool:
     return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
 
 
-def loop_config(mission: Mission) -> OuterLoopConfig:
-    """The mission's outer-loop settings (flightvf.outer_loop), the one translation."""
+def loop_config(mission: Mission, rate: float = 50.0) -> OuterLoopConfig:
+    """The mission's outer-loop settings (flightvf.outer_loop), the one translation.
+
+    The vehicle margin (flightvf.vehicle_model) uses the mission's ``[response]`` (or
+    the conservative DEFAULT_RESPONSE), the tick period 1/``rate`` and, for the age of
+    the state, the period of the position stream the commander asks for.
+    """
+    policy = MarginPolicy(
+        response=mission.response if mission.response is not None else DEFAULT_RESPONSE,
+        mode=mission.margin,
+        period=1.0 / rate,
+        state_age=1.0 / max(rate, 50.0),
+    )
     return OuterLoopConfig(
         dimension=mission.dimension,
         max_speed=float(mission.max_speed),
         altitude=float(mission.altitude),
         accel_feedforward=bool(mission.accel_feedforward),
         geofence=mission.geofence,
+        margin=policy,
     )
 
 
@@ -115,11 +128,12 @@ class FieldController(OuterLoop):
         *,
         curve: Curve | None = None,
         reverse: bool | None = None,
+        rate: float = 50.0,
     ) -> None:
         super().__init__(
             curve if curve is not None else mission.curve,
             mission.params,
-            loop_config(mission),
+            loop_config(mission, rate),
             method=mission.method,
             reverse=mission.reverse if reverse is None else reverse,
         )
@@ -127,9 +141,15 @@ class FieldController(OuterLoop):
         self.n = mission.dimension
 
     def compute(
-        self, t: float, pos: np.ndarray, points: np.ndarray, velocities: np.ndarray
+        self,
+        t: float,
+        pos: np.ndarray,
+        points: np.ndarray,
+        velocities: np.ndarray,
+        vel: np.ndarray | None = None,
     ) -> TickOutput:
-        return self.step(t, pos, points, velocities)
+        """One tick; ``vel`` is the vehicle's measured velocity (the margin needs it)."""
+        return self.step(t, pos, points, velocities, vel)
 
 
 class _PointsHolder:

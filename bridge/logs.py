@@ -64,6 +64,8 @@ class TickRow:
     mode: str = ""
     reason: str = ""
     saturated: int | None = None  # 1: the field asked for more than max_speed (clamped)
+    margin: float | None = None  # δ (m): the clearance flown is λ + δ (flightvf.vehicle_model)
+    approach_speed: float | None = None  # w (m/s) the margin was sized for
 
     def cells(self) -> list[str]:
         return [_num(getattr(self, c)) for c in TICK_COLUMNS]

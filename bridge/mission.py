@@ -12,7 +12,7 @@ overridden here. Format (every key but ``scenario`` is optional)::
     laps = 2                        # ... or laps of the curve (whichever comes first)
     method = "safe"                 # "safe" | "baseline"  (default: the scenario's)
     reverse = false
-    accel_feedforward = true        # send dF/dt along the flow as acceleration feed-forward (default)
+    accel_feedforward = true        # dF/dt along the flow as acceleration feed-forward (default)
     time_origin = "vehicle"         # t of c(s, t): the vehicle clock, or "mission" (0 at start)
     max_speed = 2.0                 # m/s, a clamp on every setpoint
     yaw = "fixed"                   # "fixed" (keep the takeoff heading) | "velocity"
@@ -100,6 +100,7 @@ from flightvf.curves import Curve
 from flightvf.geometry import Obstacle
 from flightvf.params import FieldParams
 from flightvf.scenario import Scenario, ScenarioError, scenario_from_dict
+from flightvf.vehicle_model import MARGIN_MODES, VehicleResponse
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -237,6 +238,10 @@ class Mission:
     landing_horizon: float = 2.0
     vehicles: list[VehicleSpec] = field(default_factory=list)
     separation: float | None = None
+    # The vehicle's identified response (flightvf.vehicle_model) and the margin mode
+    # the outer loop sizes from it; DEFAULT_RESPONSE when the mission gives none.
+    response: VehicleResponse | None = None
+    margin: str = "approach"
 
     @property
     def dimension(self) -> int:
@@ -274,7 +279,13 @@ _TOP_KEYS = {
     "landing",
     "vehicles",
     "multirobot",
+    "response",
+    "margin",
 }
+_RESPONSE_KEYS = {"lag", "accel", "speed_max", "radius"}
+# A conservative response for a vehicle nobody identified: slower and laggier than
+# both shipped airframes (cf2x lag 0.204 s / 3.55 m/s^2; generic_quad 0.236 s / 2.72).
+DEFAULT_RESPONSE = VehicleResponse(lag=0.3, accel=2.5, speed_max=5.0, radius=0.0)
 _OBSTACLE_KEYS = {
     "source",
     "system_id",
@@ -504,6 +515,22 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
     m.landing_horizon = rd.number(land, "horizon", "landing", 2.0)
     if m.landing_horizon < 0:
         raise rd.error("landing.horizon", f"must be >= 0, got {m.landing_horizon}")
+
+    m.margin = rd.string(data, "margin", "", "approach", MARGIN_MODES)
+    resp = rd.table(data, "response", "")
+    rd.unknown(resp, _RESPONSE_KEYS, "response")
+    if resp:
+        for key in ("lag", "accel", "speed_max"):
+            if key not in resp:
+                raise rd.error(f"response.{key}", "is required (python -m sim.identify prints it)")
+        m.response = VehicleResponse(
+            lag=rd.number(resp, "lag", "response", None),
+            accel=rd.number(resp, "accel", "response", None, positive=True),
+            speed_max=rd.number(resp, "speed_max", "response", None, positive=True),
+            radius=rd.number(resp, "radius", "response", 0.0),
+        )
+        if m.response.lag < 0 or m.response.radius < 0:
+            raise rd.error("response", "lag and radius must be >= 0")
 
     if "geofence" in data:
         gf = rd.table(data, "geofence", "")

@@ -46,7 +46,7 @@ def _mission(text: str):
 
 
 def test_tick_velocity_is_the_field_in_3d():
-    m = _mission('scenario = "paper-3d-dynamic"\nmax_speed = 5.0\n')
+    m = _mission('scenario = "paper-3d-dynamic"\nmax_speed = 5.0\nmargin = "none"\n')
     ctl = FieldController(m)
     pts, vel = m.scenario.sample_obstacles(3.0)
     p = np.array([0.6, 0.1, 1.0])
@@ -60,7 +60,9 @@ def test_tick_velocity_is_the_field_in_3d():
 
 
 def test_tick_2d_holds_altitude_and_clamps_speed():
-    m = _mission('scenario = "paper-2d-dynamic"\naltitude = 1.2\nmax_speed = 0.8\n')
+    m = _mission(
+        'scenario = "paper-2d-dynamic"\naltitude = 1.2\nmax_speed = 0.8\nmargin = "none"\n'
+    )
     ctl = FieldController(m)
     pts, vel = m.scenario.sample_obstacles(0.0)
     low = ctl.compute(0.0, np.array([2.2, -0.3, 0.7]), pts, vel)
@@ -71,7 +73,10 @@ def test_tick_2d_holds_altitude_and_clamps_speed():
 
 
 def test_acceleration_feed_forward_is_dF_dt_along_the_flow():
-    m = _mission('scenario = "paper-3d-dynamic"\naccel_feedforward = true\nmax_speed = 5.0\n')
+    m = _mission(
+        'scenario = "paper-3d-dynamic"\naccel_feedforward = true\nmax_speed = 5.0\n'
+        'margin = "none"\n'
+    )
     ctl = FieldController(m)
     t, p = 2.0, np.array([1.2, 0.5, 1.1])
     pts, vel = m.scenario.sample_obstacles(t)
@@ -510,7 +515,9 @@ def test_stale_obstacles_and_field_errors_hold_then_resume(tmp_path):
 
 
 def test_baseline_method_behind_the_same_tick():
-    m = _mission('scenario = "paper-3d-dynamic"\nmethod = "baseline"\nmax_speed = 5.0\n')
+    m = _mission(
+        'scenario = "paper-3d-dynamic"\nmethod = "baseline"\nmax_speed = 5.0\nmargin = "none"\n'
+    )
     ctl = FieldController(m)
     pts, vel = m.scenario.sample_obstacles(1.0)
     from flightvf.baseline import baseline_field

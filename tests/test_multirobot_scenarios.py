@@ -8,8 +8,8 @@ the full 30 s runs are in docs/results/multirobot.md.
 import numpy as np
 import pytest
 
-from flightvf.multirobot import pairwise_distances
 from flightlab.reproduce_multirobot import LIMITATIONS, PARAMS, SCENARIOS, build, main, run
+from flightvf.multirobot import pairwise_distances
 from flightvf.runner import integrate
 from flightvf.safe_field import safe_field
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightvf.scenario import builtin
 from flightlab.fly import fly_field
+from flightvf.scenario import builtin
 
 
 def test_safe_field_flown_by_the_quadrotor_keeps_clear_and_follows_the_circle():

@@ -254,7 +254,8 @@ class Follow:
             outs = self.joint.compute(t_field, positions, pts, vel)
             st.laps = self.joint.laps.count
         else:
-            outs = [self.controllers[0].compute(t_field, positions[0], pts, vel)]
+            v0 = self.rt.sessions[0].tel.state.vel
+            outs = [self.controllers[0].compute(t_field, positions[0], pts, vel, v0)]
             st.laps = self.controllers[0].laps.count
         return outs
 

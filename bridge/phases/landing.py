@@ -24,6 +24,7 @@ from bridge.phases.follow import Follow
 from bridge.runtime import Runtime
 from bridge.session import EXIT_LANDING, EXIT_LINK, EXIT_OK, ObstacleSource, VehicleSession
 from flightvf.outer_loop import clamp_norm, geofence
+from flightvf.vehicle_model import inflated_params, required_margin
 
 
 def _finite(v: np.ndarray) -> bool:
@@ -52,12 +53,27 @@ class SafeLanding:
         n = m.dimension
         pos = s.tel.state.pos
         nom = np.zeros(n) if nominal is None else nominal
-        c = landing_field(pos[:n], pts, vel, m.params, nom)
+        params = self.landing_params(pos[:n], pts, vel, s.tel.state.vel[:n])
+        c = landing_field(pos[:n], pts, vel, params, nom)
         height = float(pos[2]) - s.ground_z
         T = max(height - m.handover_height, 0.0) / m.descent_speed + m.landing_horizon
-        b0 = m.params.B_in0
+        b0 = params.B_in0
         clear = c.B >= b0 and c.B + T * min(c.dD_dt, 0.0) >= b0
         return c, clear
+
+    def landing_params(self, p: np.ndarray, pts: np.ndarray, vel: np.ndarray, v: np.ndarray):
+        """The field's parameters for the way down: λ + δ with the vehicle margin of the
+        mission's outer loop (flightvf.vehicle_model), the same as while following."""
+        m = self.rt.m
+        ctl = self.follow.controllers[0] if self.follow.controllers else None
+        policy = ctl.config.margin if ctl is not None else None
+        if policy is None or policy.mode == "none" or len(pts) == 0:
+            return m.params
+        if policy.mode == "worst":
+            delta = ctl.margin(p, pts, vel, v)[0]
+        else:
+            delta = required_margin(p, pts, vel, v, m.params, policy)[0]
+        return inflated_params(m.params, delta)
 
     def obstacles_now(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         pts, vel, age = self.obstacles.estimate(t)
