@@ -12,7 +12,7 @@ overridden here. Format (every key but ``scenario`` is optional)::
     laps = 2                        # ... or laps of the curve (whichever comes first)
     method = "safe"                 # "safe" | "baseline"  (default: the scenario's)
     reverse = false
-    accel_feedforward = true        # send dF/dt along the flow as acceleration feed-forward (default)
+    accel_feedforward = true        # dF/dt along the flow as acceleration feed-forward
     time_origin = "vehicle"         # t of c(s, t): the vehicle clock, or "mission" (0 at start)
     max_speed = 2.0                 # m/s, a clamp on every setpoint
     yaw = "fixed"                   # "fixed" (keep the takeoff heading) | "velocity"
@@ -87,8 +87,6 @@ its own obstacle field (they stay where they are, apart).
 from __future__ import annotations
 
 import math
-import re
-import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -100,85 +98,24 @@ from flightvf.curves import Curve
 from flightvf.geometry import Obstacle
 from flightvf.params import FieldParams
 from flightvf.scenario import Scenario, ScenarioError, scenario_from_dict
+from flightvf.tomlfile import TomlDocument, TomlError, dataclass_defaults, parse_toml, read_toml
+from flightvf.tomlfile import line_index as line_index
+from flightvf.tomlfile import lookup_line as _lookup
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+# A mission's max_speed is the clamp on every setpoint; above the airframe's own limit it
+# clamps nothing (max_speed = 1e9 turned it off). The commander cannot read the vehicle's
+# airframe (sim/airframes/*.toml: max_velocity_xy cf2x 3 m/s, generic_quad 5 m/s; a real
+# PX4 vehicle's MPC_XY_VEL_MAX defaults to 12 m/s), so the bound is written here, above
+# every airframe we fly and below what a small multirotor can do.
+MAX_SPEED_LIMIT = 20.0  # m/s
 
 
-class MissionError(ValueError):
-    """A mission file breaks a rule: ``file``, ``line`` (1-based or None), ``field``, ``rule``."""
+class MissionError(TomlError):
+    """A mission file breaks a rule: ``file``, ``line`` (1-based or None), ``field``, ``rule``;
+    ``str()`` is ``file:line: field: rule``."""
 
     def __init__(self, file: str, field_path: str, rule: str, line: int | None = None) -> None:
-        self.file = file
-        self.field = field_path
-        self.rule = rule
-        self.line = line
-        where = f"{file}:{line}" if line else file
-        super().__init__(f"{where}: {field_path or '<top level>'}: {rule}")
-
-
-# ---------------------------------------------------------------------------
-# Where each key is written (tomllib gives no positions)
-# ---------------------------------------------------------------------------
-
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
-_KEY = re.compile(r"^\s*([A-Za-z0-9_\-\"'.]+)\s*=")
-_INLINE_KEY = re.compile(r"([A-Za-z0-9_\-]+)\s*=")
-
-
-def _unquote(part: str) -> str:
-    return part.strip().strip("\"'")
-
-
-def line_index(text: str) -> dict[str, int]:
-    """Dotted paths (``vehicles[1].curve.radius``) -> the line where they are written."""
-    index: dict[str, int] = {}
-    arrays: dict[str, int] = {}
-    prefix = ""
-
-    def resolve(parts: list[str]) -> str:
-        res = ""
-        for part in parts:
-            res = f"{res}.{part}" if res else part
-            if res in arrays:
-                res = f"{res}[{arrays[res]}]"
-        return res
-
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        m = _HEADER.match(line)
-        if m and "=" not in m.group(2):
-            parts = [_unquote(p) for p in m.group(2).split(".")]
-            if m.group(1) == "[[":
-                parent = resolve(parts[:-1])
-                key = f"{parent}.{parts[-1]}" if parent else parts[-1]
-                arrays[key] = arrays.get(key, -1) + 1
-                prefix = f"{key}[{arrays[key]}]"
-            else:
-                prefix = resolve(parts)
-            index.setdefault(prefix, lineno)
-            continue
-        m = _KEY.match(line)
-        if m:
-            key = ".".join(_unquote(p) for p in m.group(1).split("."))
-            path = f"{prefix}.{key}" if prefix else key
-            index.setdefault(path, lineno)
-            rest = line[m.end() :]
-            if "{" in rest:
-                for k in _INLINE_KEY.findall(rest.split("#", 1)[0]):
-                    index.setdefault(f"{path}.{k}", lineno)
-    return index
-
-
-def _lookup(index: dict[str, int], path: str) -> int | None:
-    p = path
-    while p:
-        if p in index:
-            return index[p]
-        cut = max(p.rfind("."), p.rfind("["))
-        p = p[:cut] if cut > 0 else ""
-    return None
+        super().__init__(file, field_path, rule, line)
 
 
 # ---------------------------------------------------------------------------
@@ -250,6 +187,9 @@ class Mission:
     def params(self) -> FieldParams:
         return self.scenario.params
 
+
+# Every optional key's default is the dataclass field's (written once, above).
+_DEFAULTS = dataclass_defaults(Mission)
 
 _TOP_KEYS = {
     "name",
@@ -394,15 +334,18 @@ def _build_curve(curve_table: dict, n: int) -> Curve:
 
 def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -> Mission:
     """Parse and validate mission TOML text; scenario paths are relative to ``base``."""
-    index = line_index(text)
-    rd = _Reader(file, index)
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise MissionError(
-            file, "", f"not valid TOML: {exc}", int(m.group(1)) if m else None
-        ) from None
+        doc = parse_toml(text, file)
+    except TomlError as exc:
+        raise MissionError(file, exc.field, exc.rule, exc.line) from None
+    return mission_from_document(doc, base)
+
+
+def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Mission:
+    """Validate a parsed mission file; scenario paths are relative to ``base``."""
+    file = doc.file
+    data = doc.data
+    rd = _Reader(file, doc.lines)
     rd.unknown(data, _TOP_KEYS, "")
     base = base if base is not None else Path(".")
 
@@ -414,9 +357,10 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
     except FileNotFoundError:
         raise rd.error("scenario", f"no scenario file or builtin scenario {ref!r}") from None
     try:
-        sc_data = tomllib.loads(sc_text)
-    except tomllib.TOMLDecodeError as exc:
-        raise rd.error("scenario", f"{sc_name} is not valid TOML: {exc}") from None
+        sc_doc = parse_toml(sc_text, sc_name)
+    except TomlError as exc:
+        raise rd.error("scenario", f"{sc_name} is not valid TOML: {exc.rule}") from None
+    sc_data = sc_doc.data
 
     # Overrides from the mission: keep which sections came from us, so an error
     # found by the scenario validator points at the right file and line.
@@ -452,56 +396,77 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
         for sc_prefix, m_prefix in ours.items():
             if exc.path == sc_prefix or exc.path.startswith((sc_prefix + ".", sc_prefix + "[")):
                 raise rd.error(m_prefix + exc.path[len(sc_prefix) :], exc.rule) from None
-        raise rd.error("scenario", f"in {sc_name}: {exc.path}: {exc.rule}") from None
+        where = f"{sc_name}:{sc_doc.line(exc.path)}" if sc_doc.line(exc.path) else sc_name
+        raise rd.error("scenario", f"in {where}: {exc.path}: {exc.rule}") from None
 
     n = scenario.dimension
+    D = _DEFAULTS
     m = Mission(name=rd.string(data, "name", "", scenario.name), file=file, scenario=scenario)
     m.method = scenario.method
     m.reverse = scenario.reverse
-    m.takeoff_altitude = rd.number(data, "takeoff_altitude", "", 1.0, positive=True)
+    m.takeoff_altitude = rd.number(
+        data, "takeoff_altitude", "", D["takeoff_altitude"], positive=True
+    )
     m.duration = rd.number(data, "duration", "", None, positive=True)
     m.laps = rd.number(data, "laps", "", None, positive=True)
     if m.duration is None and m.laps is None:
         m.duration = scenario.duration
-    m.accel_feedforward = rd.boolean(data, "accel_feedforward", "", True)
-    m.time_origin = rd.string(data, "time_origin", "", "vehicle", ("vehicle", "mission"))
+    m.accel_feedforward = rd.boolean(data, "accel_feedforward", "", D["accel_feedforward"])
+    m.time_origin = rd.string(data, "time_origin", "", D["time_origin"], ("vehicle", "mission"))
+    # Default: twice the field's speed (the scenario's v_r), not a constant.
     m.max_speed = rd.number(data, "max_speed", "", 2.0 * scenario.params.v_r, positive=True)
-    m.yaw = rd.string(data, "yaw", "", "fixed", ("fixed", "velocity"))
+    if m.max_speed > MAX_SPEED_LIMIT:
+        raise rd.error(
+            "max_speed",
+            f"must be <= {MAX_SPEED_LIMIT:g} m/s (the bound above every airframe's speed "
+            f"limit; the clamp on every setpoint), got {m.max_speed:g}",
+        )
+    m.yaw = rd.string(data, "yaw", "", D["yaw"], ("fixed", "velocity"))
     m.altitude = rd.number(data, "altitude", "", scenario.altitude, positive=True)
-    m.origin = rd.vector(data, "origin", "", 3, np.zeros(3))
+    m.origin = rd.vector(data, "origin", "", 3, D["origin"])
 
     m.obstacle_source = rd.string(
-        obst, "source", "obstacles", "mavlink", ("mavlink", "static", "none")
+        obst, "source", "obstacles", D["obstacle_source"], ("mavlink", "static", "none")
     )
-    m.obstacle_system_id = rd.integer(obst, "system_id", "obstacles", 200, 1, 255)
-    m.coast_after = rd.number(obst, "coast_after", "obstacles", 0.3, positive=True)
-    m.hold_after = rd.number(obst, "hold_after", "obstacles", 1.0, positive=True)
+    m.obstacle_system_id = rd.integer(
+        obst, "system_id", "obstacles", D["obstacle_system_id"], 1, 255
+    )
+    m.coast_after = rd.number(obst, "coast_after", "obstacles", D["coast_after"], positive=True)
+    m.hold_after = rd.number(obst, "hold_after", "obstacles", D["hold_after"], positive=True)
     if m.hold_after <= m.coast_after:
         raise rd.error(
             "obstacles.hold_after",
             f"must be > obstacles.coast_after ({m.coast_after}), got {m.hold_after}",
         )
     m.tracker = rd.table(obst, "tracker", "obstacles")
-    m.obstacle_use = rd.string(obst, "use", "obstacles", "poses", ("poses", "points", "both"))
-    m.obstacle_max_rate = rd.number(obst, "max_rate", "obstacles", 30.0, positive=True)
+    m.obstacle_use = rd.string(
+        obst, "use", "obstacles", D["obstacle_use"], ("poses", "points", "both")
+    )
+    m.obstacle_max_rate = rd.number(
+        obst, "max_rate", "obstacles", D["obstacle_max_rate"], positive=True
+    )
     m.static_obstacles = list(scenario.obstacles)
 
     link = rd.table(data, "link", "")
     rd.unknown(link, _LINK_KEYS, "link")
-    m.state_timeout = rd.number(link, "state_timeout", "link", 0.3, positive=True)
-    m.heartbeat_timeout = rd.number(link, "heartbeat_timeout", "link", 15.0, positive=True)
-    m.ready_timeout = rd.number(link, "ready_timeout", "link", 20.0, positive=True)
-    m.lost_after = rd.number(link, "lost_after", "link", 10.0, positive=True)
+    m.state_timeout = rd.number(link, "state_timeout", "link", D["state_timeout"], positive=True)
+    m.heartbeat_timeout = rd.number(
+        link, "heartbeat_timeout", "link", D["heartbeat_timeout"], positive=True
+    )
+    m.ready_timeout = rd.number(link, "ready_timeout", "link", D["ready_timeout"], positive=True)
+    m.lost_after = rd.number(link, "lost_after", "link", D["lost_after"], positive=True)
 
     land = rd.table(data, "landing", "")
     rd.unknown(land, _LANDING_KEYS, "landing")
-    m.landing_method = rd.string(land, "method", "landing", "safe", ("safe", "direct"))
-    m.clear_timeout = rd.number(land, "clear_timeout", "landing", 20.0)
+    m.landing_method = rd.string(land, "method", "landing", D["landing_method"], ("safe", "direct"))
+    m.clear_timeout = rd.number(land, "clear_timeout", "landing", D["clear_timeout"])
     if m.clear_timeout < 0:
         raise rd.error("landing.clear_timeout", f"must be >= 0, got {m.clear_timeout}")
-    m.descent_speed = rd.number(land, "descent_speed", "landing", 0.5, positive=True)
-    m.handover_height = rd.number(land, "handover_height", "landing", 0.25, positive=True)
-    m.landing_horizon = rd.number(land, "horizon", "landing", 2.0)
+    m.descent_speed = rd.number(land, "descent_speed", "landing", D["descent_speed"], positive=True)
+    m.handover_height = rd.number(
+        land, "handover_height", "landing", D["handover_height"], positive=True
+    )
+    m.landing_horizon = rd.number(land, "horizon", "landing", D["landing_horizon"])
     if m.landing_horizon < 0:
         raise rd.error("landing.horizon", f"must be >= 0, got {m.landing_horizon}")
 
@@ -562,10 +527,10 @@ def load_mission(path: str | Path) -> Mission:
     """Load and validate a mission file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MissionError(str(path), "", f"cannot read file: {exc.strerror}") from None
-    return loads_mission(text, str(path), path.parent)
+        doc = read_toml(path)
+    except TomlError as exc:
+        raise MissionError(str(path), exc.field, exc.rule, exc.line) from None
+    return mission_from_document(doc, path.parent)
 
 
 def builtin_mission_path(name: str) -> Path:

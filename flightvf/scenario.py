@@ -24,7 +24,6 @@ Any other key is an error (a typo must not be silently ignored).
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -37,11 +36,7 @@ from flightvf.geometry import Box, Cylinder, Motion, Obstacle, Polygon, Sphere, 
 from flightvf.geometry import sample_obstacles as _sample
 from flightvf.geometry import true_distance as _true_distance
 from flightvf.params import FieldParams, ParameterError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from flightvf.tomlfile import TomlError, dataclass_defaults, parse_toml, read_toml
 
 __all__ = [
     "Scenario",
@@ -49,6 +44,7 @@ __all__ = [
     "load_scenario",
     "loads_scenario",
     "scenario_from_dict",
+    "scenario_from_document",
     "builtin",
     "builtin_names",
 ]
@@ -57,15 +53,12 @@ METHOD_NAMES = ("safe", "baseline")
 MAX_POINTS_PER_OBSTACLE = 200_000
 
 
-class ScenarioError(ValueError):
-    """A scenario file breaks a rule. ``.file``, ``.path`` (dotted) and ``.rule``."""
+class ScenarioError(TomlError):
+    """A scenario file breaks a rule: ``.file``, ``.line``, ``.path`` (dotted), ``.rule``;
+    ``str()`` is ``file:line: path: rule``."""
 
-    def __init__(self, path: str, rule: str, file: str | None = None):
-        self.path = path
-        self.rule = rule
-        self.file = file
-        where = f"{file}: " if file else ""
-        super().__init__(f"{where}{path or '<top level>'}: {rule}")
+    def __init__(self, path: str, rule: str, file: str | None = None, line: int | None = None):
+        super().__init__(file, path, rule, line)
 
 
 @dataclass
@@ -99,6 +92,9 @@ class Scenario:
         """Minimum signed distance from p to the true obstacle geometry at t."""
         return _true_distance(self.obstacles, p, t)
 
+
+# The optional top-level keys take their defaults from the dataclass (written once).
+_DEFAULTS = dataclass_defaults(Scenario)
 
 # ---------------------------------------------------------------------------
 # Validation helpers
@@ -376,11 +372,11 @@ def scenario_from_dict(data: dict, file: str | None = None) -> Scenario:
     if isinstance(n, bool) or n not in (2, 3):
         raise top.error("dimension", f"must be 2 or 3, got {n!r}")
     duration = top.number("duration", positive=True)
-    altitude = top.number("altitude", 1.0, positive=True)
+    altitude = top.number("altitude", _DEFAULTS["altitude"], positive=True)
     start = top.vector("start", n)
-    method = top.string("method", "safe", choices=METHOD_NAMES)
-    reverse = top.boolean("reverse", False)
-    description = top.string("description", "")
+    method = top.string("method", _DEFAULTS["method"], choices=METHOD_NAMES)
+    reverse = top.boolean("reverse", _DEFAULTS["reverse"])
+    description = top.string("description", _DEFAULTS["description"])
     curve, spec = _curve(top.table("curve"), n)
     params = _params(top.table("params", {}), n)
     raw_obs = top.raw("obstacles", [])
@@ -421,23 +417,32 @@ def scenario_from_dict(data: dict, file: str | None = None) -> Scenario:
     )
 
 
+def scenario_from_document(doc) -> Scenario:
+    """Validate a :class:`flightvf.tomlfile.TomlDocument`; errors carry its file and line."""
+    try:
+        return scenario_from_dict(doc.data, doc.file)
+    except ScenarioError as e:
+        if e.line is not None:
+            raise
+        raise ScenarioError(e.path, e.rule, doc.file, doc.line(e.path)) from None
+
+
 def loads_scenario(text: str, file: str = "<string>") -> Scenario:
     """Parse and validate scenario TOML text."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError("", f"not valid TOML: {e}", file) from None
-    return scenario_from_dict(data, file)
+        doc = parse_toml(text, file)
+    except TomlError as e:
+        raise ScenarioError(e.field, e.rule, e.file, e.line) from None
+    return scenario_from_document(doc)
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario file."""
-    path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ScenarioError("", f"cannot read file: {e.strerror}", str(path)) from None
-    return loads_scenario(text, str(path))
+        doc = read_toml(path)
+    except TomlError as e:
+        raise ScenarioError(e.field, e.rule, e.file, e.line) from None
+    return scenario_from_document(doc)
 
 
 def _scenario_dir():

@@ -225,3 +225,34 @@ def test_landing_table_defaults_and_errors():
     assert e.field == "landing.method" and "safe, direct" in e.rule
     e = _err('scenario = "paper-2d-dynamic"\n[landing]\ndescent_sped = 1.0\n')
     assert e.field == "landing.descent_sped" and "unknown key" in e.rule
+
+
+def test_max_speed_is_bounded_by_the_airframe_limit():
+    e = _err(
+        """
+        scenario = "paper-2d-static"
+        max_speed = 1e9
+        """
+    )
+    assert e.field == "max_speed" and e.line == 2
+    assert "<= 20 m/s" in e.rule and "airframe" in e.rule
+    assert str(e).startswith("m.toml:2: max_speed: must be <= 20 m/s")
+    ok = loads_mission('scenario = "paper-2d-static"\nmax_speed = 20.0\n', "m.toml")
+    assert ok.max_speed == 20.0
+
+
+def test_defaults_come_from_the_dataclass():
+    import dataclasses
+
+    from bridge.mission import Mission
+
+    m = loads_mission('scenario = "paper-2d-static"\n', "m.toml")
+    for f in dataclasses.fields(Mission):
+        if f.name in ("accel_feedforward", "state_timeout", "coast_after", "landing_horizon"):
+            assert getattr(m, f.name) == f.default
+    assert m.accel_feedforward is True
+
+
+def test_missing_file_says_why(tmp_path):
+    with pytest.raises(MissionError, match="no such file"):
+        load_mission(tmp_path / "nope.toml")

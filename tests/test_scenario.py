@@ -142,7 +142,11 @@ def test_errors_name_the_field(old, new, path, rule):
     e = _err(GOOD.replace(old, new, 1))
     assert e.path == path, str(e)
     assert rule in e.rule, str(e)
-    assert str(e).startswith("bad.toml: " + path)
+    # file:line: field: rule (the line where the field, or its table, is written)
+    assert e.line is not None, str(e)
+    assert str(e).startswith(f"bad.toml:{e.line}: " + path)
+    written = (GOOD.replace(old, new, 1)).splitlines()[e.line - 1]
+    assert path.rsplit(".", 1)[-1].split("[")[0] in written or "[" in written, (written, str(e))
 
 
 def test_missing_and_malformed():
@@ -191,3 +195,24 @@ normal = [0.0, 1.0]
     assert sc.true_distance(np.array([0.0, 0.5]), 0.0) == pytest.approx(0.3)
     assert sc.true_distance(np.array([0.0, -1.5]), 0.0) == pytest.approx(0.5)
     assert sc.params.skew(2).shape == (2, 2)  # default M for even n
+
+
+def test_errors_give_the_line_of_the_field():
+    text = GOOD.replace("omega = [0.0, 0.0, 0.25]", "omega = [0.0, 0.25]")
+    e = _err(text)
+    assert e.line == text.splitlines().index("omega = [0.0, 0.25]") + 1
+    assert str(e) == f"bad.toml:{e.line}: obstacles[0].motion.omega: must have 3 entries, got 2"
+    e = _err(GOOD.replace('name = "t"\n', ""))  # a missing key: no line of its own
+    assert str(e).startswith("bad.toml: name: is required")
+    e = _err(GOOD.replace("[curve]", "[curve\n"))
+    assert e.line is not None and str(e).startswith(f"bad.toml:{e.line}: <top level>: not valid")
+
+
+def test_file_errors_say_why(tmp_path):
+    with pytest.raises(ScenarioError, match="no such file"):
+        load_scenario(tmp_path / "missing.toml")
+    with pytest.raises(ScenarioError, match="directory"):
+        load_scenario(tmp_path)
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ScenarioError, match="UTF-8"):
+        load_scenario(tmp_path / "bin.toml")
