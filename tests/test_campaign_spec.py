@@ -108,3 +108,45 @@ def test_clopper_pearson_upper_bound():
         assert clopper_pearson_upper(k, n) > k / n
     assert clopper_pearson_upper(5, 5) == 1.0
     assert math.isclose(clopper_pearson_upper(0, 1), 0.95)
+
+
+@pytest.mark.parametrize(
+    "data, field, rule",
+    [
+        ({"obstacles": {"count": 1_000_000}}, "obstacles.count", "<= 32"),
+        ({"obstacles": {"count": [1, 1_000_000]}}, "obstacles.count[1]", "<= 32"),
+        ({"obstacles": {"spacing": 1e-5}}, "obstacles.spacing", "too fine"),
+        ({"obstacles": {"size": 1e6}}, "obstacles.spacing", "too fine"),
+        ({"runs": 10**9}, "runs", "1000000"),
+        ({"duration": 1e9}, "duration", "<= 3600"),
+        ({"dt": 1e-9}, "dt", "steps per run"),
+        ({"sensor": {"rate": 1e9}}, "sensor.rate", "<= 1000"),
+        ({"sitl": {"control_rate": 1e9}}, "sitl.control_rate", "<= 1000"),
+    ],
+)
+def test_every_size_is_bounded(data, field, rule):
+    with pytest.raises(CampaignError) as exc:
+        parse_campaign(data)
+    assert exc.value.field == field and rule in exc.value.rule, str(exc.value)
+
+
+def test_file_errors_give_file_line_field(tmp_path):
+    path = tmp_path / "fam.toml"
+    path.write_text('name = "x"\nruns = 10\n\n[obstacles]\nshape = "box"\ncount = 1000000\n')
+    with pytest.raises(CampaignError) as exc:
+        load_campaign(path)
+    assert exc.value.line == 6 and exc.value.file == str(path)
+    assert str(exc.value).startswith(f"{path}:6: obstacles.count: must be <= 32")
+    path.write_text("runs = = 3\n")
+    with pytest.raises(CampaignError) as exc:
+        load_campaign(path)
+    assert str(exc.value).startswith(f"{path}:1: <top level>: not valid TOML")
+    with pytest.raises(CampaignError, match="no such file"):
+        load_campaign(tmp_path / "missing.toml")
+
+
+def test_overrides_keep_the_source(tmp_path):
+    path = tmp_path / "fam.toml"
+    path.write_text('name = "x"\nruns = 10\n')
+    spec = load_campaign(path).with_overrides(runs=3)
+    assert spec.source == str(path) and spec.runs == 3

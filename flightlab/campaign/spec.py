@@ -22,16 +22,12 @@ import hashlib
 import json
 import math
 import pathlib
-import sys
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from flightvf.tomlfile import TomlError, read_toml
 
 MODES = ("kinematic", "sitl")
 METHODS = ("safe", "baseline")
@@ -45,15 +41,24 @@ CURVE_KINDS = (
 )
 SHAPES = ("box", "sphere", "cylinder")
 MAX_AGENTS = 6
+# Every size a campaign file sets is bounded, so that a typo (count = 1000000) is an
+# error at once rather than a MemoryError after minutes of drawing.
+MAX_RUNS = 1_000_000
+MAX_OBSTACLES = 32
+MAX_STEPS = 1_000_000  # duration / dt of one run
+MAX_DURATION = 3600.0  # s of one run
+MAX_SENSOR_RATE = 1000.0  # Hz
+MAX_CONTROL_RATE = 1000.0  # Hz
 
 
-class CampaignError(ValueError):
-    """A campaign file is malformed; the message starts with the dotted field name."""
+class CampaignError(TomlError):
+    """A campaign file is malformed: ``field`` (dotted), ``rule``, and once read from a
+    file its ``file`` and ``line``; ``str()`` is ``file:line: field: rule``."""
 
-    def __init__(self, field_name: str, rule: str):
-        super().__init__(f"{field_name}: {rule}")
-        self.field = field_name
-        self.rule = rule
+    def __init__(
+        self, field_name: str, rule: str, file: str | None = None, line: int | None = None
+    ) -> None:
+        super().__init__(file, field_name, rule, line)
 
 
 @dataclass(frozen=True)
@@ -178,7 +183,7 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "tilt": (0.0, {"minimum": 0.0}),
     },
     "obstacles": {
-        "count": (1, {"integer": True, "minimum": 0}),
+        "count": (1, {"integer": True, "minimum": 0, "maximum": MAX_OBSTACLES}),
         "shape": ("box", {"allowed": SHAPES}),
         "size": (0.4, {"minimum": 0.0, "strict_minimum": True}),
         "speed": (0.5, {"minimum": 0.0}),
@@ -193,7 +198,7 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "noise": (0.0, {"minimum": 0.0}),
         "velocity_noise": (0.0, {"minimum": 0.0}),
         "dropout": (0.0, {"minimum": 0.0, "maximum": 1.0}),
-        "rate": (50.0, {"minimum": 0.0, "strict_minimum": True}),
+        "rate": (50.0, {"minimum": 0.0, "strict_minimum": True, "maximum": MAX_SENSOR_RATE}),
     },
     "params": {
         "v_r": (1.0, {"minimum": 0.0, "strict_minimum": True}),
@@ -222,7 +227,10 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
     "sitl": {
         "airframe": ("cf2x", {"allowed": None}),
         "altitude": (1.0, {"minimum": 0.0, "strict_minimum": True}),
-        "control_rate": (50.0, {"minimum": 0.0, "strict_minimum": True}),
+        "control_rate": (
+            50.0,
+            {"minimum": 0.0, "strict_minimum": True, "maximum": MAX_CONTROL_RATE},
+        ),
     },
 }
 
@@ -243,6 +251,7 @@ class CampaignSpec:
     dists: dict[str, dict[str, Any]]
     raw: dict = field(repr=False, default_factory=dict)
     description: str = ""
+    source: str = "<campaign>"  # the file it was read from (named in errors)
 
     def fingerprint(self) -> str:
         """Hash of everything that determines a run's result (not ``runs`` nor ``name``)."""
@@ -256,7 +265,7 @@ class CampaignSpec:
             raw["runs"] = runs
         if seed is not None:
             raw["seed"] = seed
-        return parse_campaign(raw)
+        return parse_campaign(raw, source=self.source)
 
     def to_toml(self) -> str:
         from flightlab.campaign.tomlio import dumps
@@ -284,8 +293,8 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise CampaignError("seed", f"must be an integer >= 0, got {seed!r}")
     runs = data.get("runs", _TOP["runs"])
-    if not isinstance(runs, int) or isinstance(runs, bool) or runs < 1:
-        raise CampaignError("runs", f"must be an integer >= 1, got {runs!r}")
+    if not isinstance(runs, int) or isinstance(runs, bool) or not 1 <= runs <= MAX_RUNS:
+        raise CampaignError("runs", f"must be an integer in [1, {MAX_RUNS}], got {runs!r}")
     mode = data.get("mode", _TOP["mode"])
     if mode not in MODES:
         raise CampaignError("mode", f"must be one of {list(MODES)}, got {mode!r}")
@@ -293,11 +302,21 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
     if method not in METHODS:
         raise CampaignError("method", f"must be one of {list(METHODS)}, got {method!r}")
     duration = parse_dist(
-        data.get("duration", _TOP["duration"]), "duration", minimum=0.0, strict_minimum=True
+        data.get("duration", _TOP["duration"]),
+        "duration",
+        minimum=0.0,
+        strict_minimum=True,
+        maximum=MAX_DURATION,
     )
     dt = data.get("dt", _TOP["dt"])
     if not _is_number(dt) or not (0.0 < dt <= 0.1):
         raise CampaignError("dt", f"must be a number in (0, 0.1], got {dt!r}")
+    if duration.high / dt > MAX_STEPS:
+        raise CampaignError(
+            "dt",
+            f"duration / dt must be <= {MAX_STEPS} steps per run, got "
+            f"{duration.high:g} / {dt:g} = {duration.high / dt:.3g}",
+        )
     dimension = parse_dist(
         data.get("dimension", _TOP["dimension"]), "dimension", integer=True, minimum=2, maximum=3
     )
@@ -336,6 +355,7 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
         raise CampaignError("params.B_in0", "must exceed params.B_in for every draw (B_in0 > B_in)")
     if mode == "sitl" and dimension.low < 2:
         raise CampaignError("dimension", "must be 2 or 3")
+    _check_obstacle_sampling(dists["obstacles"])
     return CampaignSpec(
         name=name,
         seed=seed,
@@ -349,7 +369,44 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
         dists=dists,
         raw=raw,
         description=description,
+        source=source,
     )
+
+
+def _check_obstacle_sampling(obstacles: dict) -> None:
+    """The largest obstacle at the finest spacing must be a valid scenario obstacle
+    (flightvf.scenario bounds its surface points): checked once here, not per run."""
+    from flightvf.scenario import ScenarioError, scenario_from_dict
+
+    if obstacles["count"].high == 0:
+        return
+    size = float(obstacles["size"].high)
+    spacing = float(obstacles["spacing"].low)
+    shapes = obstacles["shape"].values
+    for n in (2, 3):  # the paper's curves fix the dimension whatever the draw
+        for shape in shapes:
+            if shape == "box":
+                table: dict = {"shape": "box", "size": [size] * n}
+            elif shape == "sphere":
+                table = {"shape": "sphere", "radius": size / 2.0}
+            else:
+                table = {"shape": "cylinder", "radius": size / 2.0, "height": size}
+            doc = {
+                "name": "probe",
+                "dimension": n,
+                "duration": 1.0,
+                "start": [0.0] * n,
+                "curve": {"kind": "circle"},
+                "params": {"M": [[0, -1, 0], [1, 0, 0], [0, 0, 0]]} if n == 3 else {},
+                "obstacles": [dict(table, id="probe", spacing=spacing)],
+            }
+            try:
+                scenario_from_dict(doc)
+            except ScenarioError as exc:
+                raise CampaignError(
+                    "obstacles.spacing",
+                    f"{exc.rule} (a {shape} of size {size:g} m at spacing {spacing:g} m)",
+                ) from None
 
 
 def load_campaign(path: str | pathlib.Path) -> CampaignSpec:
@@ -358,10 +415,13 @@ def load_campaign(path: str | pathlib.Path) -> CampaignSpec:
     if not path.exists() and path.suffix == "" and (EXAMPLES / f"{path}.toml").exists():
         path = EXAMPLES / f"{path}.toml"
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(str(path), f"not valid TOML: {exc}") from exc
-    return parse_campaign(data, source=str(path))
+        doc = read_toml(path)
+    except TomlError as exc:
+        raise CampaignError(exc.field, exc.rule, exc.file, exc.line) from None
+    try:
+        return parse_campaign(doc.data, source=str(path))
+    except CampaignError as exc:
+        raise CampaignError(exc.field, exc.rule, doc.file, doc.line(exc.field)) from None
 
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent / "examples"
