@@ -315,3 +315,66 @@ def test_sensor_model_noise_and_stale_points():
     )
     err = np.concatenate([noisy(k / 50.0)[0] - sc.sample_obstacles(k / 50.0)[0] for k in range(40)])
     assert 0.008 < err.std() < 0.012
+
+
+def _one_line_error(capsys, *needles):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    for n in needles:
+        assert n in err[0], err[0]
+    return err[0]
+
+
+@pytest.mark.parametrize(
+    "argv, needles",
+    [
+        (["run", "tiny", "--workers", "0"], ["--workers", ">= 1", "got 0"]),
+        (["run", "tiny", "--workers", "-1"], ["--workers", "got -1"]),
+        (["run", "tiny", "--runs", "0"], ["--runs"]),
+        (["run", "tiny", "--seed", "-3"], ["--seed"]),
+        (["run", "tiny", "--ray-address", "127.0.0.1:1"], ["--ray-address", "cannot connect"]),
+        (["run", "tiny", "--ray-address", "bogus:thing"], ["--ray-address", "host:port"]),
+        (["replay", "tiny", "--index", "-1"], ["--index", "tiny.toml", "got -1"]),
+        (["replay", "tiny", "--index", "100000"], ["--index", "< "]),
+        (["export", "tiny", "--index", "-1", "-o", "x.toml"], ["--index"]),
+        (["report", "/nonexistent"], ["/nonexistent", "no such directory"]),
+        (["validate", "tiny", "--draw", "-1"], ["--draw"]),
+    ],
+)
+def test_cli_bad_options_are_one_line_exit_2(argv, needles, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    t0 = time.monotonic()
+    assert main(argv) == 2
+    assert time.monotonic() - t0 < 10.0  # fails fast (a dead Ray address too)
+    _one_line_error(capsys, *needles)
+    assert not (tmp_path / "runs").exists()  # nothing written for a bad command line
+
+
+def test_cli_validate_bounds_sizes_and_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "big.toml"
+    bad.write_text('name = "x"\n[obstacles]\ncount = 1000000\n')
+    t0 = time.monotonic()
+    assert main(["validate", str(bad)]) == 2
+    assert time.monotonic() - t0 < 10.0
+    _one_line_error(capsys, f"{bad}:3: obstacles.count", "<= 32")
+    bad.write_text('name = "x"\n[obstacles]\nspacing = 1e-5\n')
+    assert main(["validate", str(bad)]) == 2
+    _one_line_error(capsys, f"{bad}:3: obstacles.spacing", "too fine")
+
+
+def test_cli_report_of_a_directory_without_results(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    _one_line_error(capsys, str(tmp_path), "campaign.toml")
+
+
+def test_cli_run_where_every_run_errors_fails_and_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "allerr.toml"
+    bad.write_text(
+        'name = "allerr"\nruns = 2\nmode = "sitl"\nduration = 1.0\n'
+        '[sitl]\nairframe = "no-such-frame"\n'
+    )
+    rc = main(["run", str(bad), "--out", str(tmp_path / "out"), "--workers", "1", "--no-progress"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert f"{bad}: run 0: " in err and "no-such-frame" in err
+    assert "every one of the 2 new runs failed" in err

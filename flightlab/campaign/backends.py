@@ -15,10 +15,53 @@ from __future__ import annotations
 import itertools
 import multiprocessing
 import os
+import socket
 from collections.abc import Iterator, Sequence
 
 from flightlab.campaign.execute import execute_run
 from flightlab.campaign.spec import CampaignSpec
+
+RAY_CONNECT_TIMEOUT = 3.0  # wall s to reach a Ray head before giving up
+
+
+class BackendError(ValueError):
+    """A backend option is unusable (``--workers 0``, a Ray address nothing answers on);
+    the message names the option."""
+
+
+def check_workers(workers: int | None) -> None:
+    """``--workers``: None (every core) or an integer >= 1."""
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise BackendError(f"--workers: must be an integer >= 1, got {workers!r}")
+
+
+def check_ray_address(address: str | None, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """``--ray-address``: ``auto``, ``local``, ``host:port`` or ``ray://host:port``; an
+    explicit address must accept a TCP connection within ``timeout`` s (ray.init itself
+    waits minutes on a dead address, deaf to SIGTERM)."""
+    if address in (None, "auto", "local"):
+        return
+    rest = address.removeprefix("ray://")
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host or not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise BackendError(
+            f"--ray-address: expected auto, local, host:port or ray://host:port with a port "
+            f"in 1..65535, got {address!r}"
+        )
+    try:
+        with socket.create_connection((host.strip("[]"), int(port_text)), timeout=timeout):
+            pass
+    except TimeoutError:
+        raise BackendError(
+            f"--ray-address {address}: no answer from {host}:{port_text} within {timeout:g} s"
+        ) from None
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise BackendError(
+            f"--ray-address {address}: cannot connect to {host}:{port_text} ({reason})"
+        ) from None
 
 
 def _chunks(indices: Sequence[int], size: int) -> list[list[int]]:
@@ -52,10 +95,11 @@ def run_local(
     """A local process pool with ``workers`` processes (default: every core)."""
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    check_workers(workers)
     indices = list(indices)
     if not indices:
         return
-    workers = max(1, workers or os.cpu_count() or 1)
+    workers = workers or os.cpu_count() or 1
     if workers == 1:
         yield from run_serial(spec, indices)
         return
@@ -129,7 +173,12 @@ def run_ray(
         if address == "local" or address is None:
             ray.init(num_cpus=num_cpus, log_to_driver=False)
         else:
-            ray.init(address=address, log_to_driver=False)
+            check_ray_address(address)
+            try:
+                ray.init(address=address, log_to_driver=False)
+            except ConnectionError as exc:
+                first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise BackendError(f"--ray-address {address}: {first}") from None
         started = True
     try:
         if not indices:
@@ -162,6 +211,7 @@ def run_backend(
     ray_address: str | None = None,
 ) -> Iterator[dict]:
     """Dispatch on ``backend`` in {"local", "serial", "ray"}."""
+    check_workers(workers)
     if backend == "ray":
         return run_ray(spec, indices, ray_address)
     if backend == "serial":

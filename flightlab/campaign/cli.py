@@ -9,6 +9,10 @@
 
 Running the same ``run`` command again resumes: runs already in
 ``results.csv`` are not run again.
+
+Exit codes: 0 done; 1 every new run of ``run`` failed with an error (or ``replay``
+differs from the stored row); 2 bad input (campaign file, option, directory), one
+line on stderr naming the file and field or the option; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -21,7 +25,20 @@ import signal
 import sys
 import time
 
-from flightlab.campaign.spec import EXAMPLES, CampaignError, CampaignSpec, load_campaign
+from flightlab.campaign.spec import (
+    EXAMPLES,
+    MAX_RUNS,
+    CampaignError,
+    CampaignSpec,
+    load_campaign,
+)
+from flightvf.tomlfile import TomlError
+
+MAX_SHOWN_ERRORS = 5  # run errors printed as they happen (all are in results.csv)
+
+
+class UsageError(ValueError):
+    """A bad option or path: one line on stderr, exit 2."""
 
 
 def run_campaign(
@@ -56,6 +73,7 @@ def run_campaign(
             dynamic_ncols=True,
         )
     violations = errors = 0
+    say = bar.write if bar is not None else (lambda text: print(text, file=sys.stderr))
     t0 = time.perf_counter()
     try:
         with store:
@@ -64,7 +82,10 @@ def run_campaign(
             ):
                 store.append([rec])
                 violations += bool(rec.get("lambda_violation"))
-                errors += rec["status"] != "ok"
+                if rec["status"] == "error":
+                    if errors < MAX_SHOWN_ERRORS:
+                        say(f"{spec.source}: run {rec['index']}: {rec.get('error')}")
+                    errors += 1
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(violations=violations, errors=errors, refresh=False)
@@ -76,6 +97,7 @@ def run_campaign(
         store.write_parquet()
     summary = summarize(store.frame())
     summary["new_runs"] = len(pending)
+    summary["new_errors"] = errors
     summary["elapsed"] = elapsed
     if report:
         summary["report"] = str(write_report(out, spec))
@@ -102,15 +124,36 @@ def _print_summary(s: dict) -> None:
         print(f"report: {s['report']}")
 
 
+def _check_int(option: str, value: int | None, lo: int, hi: int | None = None) -> None:
+    if value is None:
+        return
+    if value < lo or (hi is not None and value > hi):
+        rule = f"must be >= {lo}" if hi is None else f"must be in [{lo}, {hi}]"
+        raise UsageError(f"{option}: {rule}, got {value}")
+
+
 def _load(path: str, seed: int | None = None, runs: int | None = None) -> CampaignSpec:
+    _check_int("--seed", seed, 0)
+    _check_int("--runs", runs, 1, MAX_RUNS)
     spec = load_campaign(path)
     if seed is not None or runs is not None:
         spec = spec.with_overrides(seed=seed, runs=runs)
     return spec
 
 
+def _check_index(spec: CampaignSpec, index: int) -> None:
+    if not 0 <= index < spec.runs:
+        raise UsageError(
+            f"--index: must be a run of {spec.source}, 0 <= index < {spec.runs}, got {index}"
+        )
+
+
 def cmd_run(args) -> int:
+    from flightlab.campaign.backends import check_ray_address, check_workers
+
+    check_workers(args.workers)
     spec = _load(args.campaign, args.seed, args.runs)
+    check_ray_address(args.ray_address)  # fail fast, before a results directory exists
     out = pathlib.Path(args.out) if args.out else _default_out(spec)
     backend = "ray" if args.ray_address else ("serial" if args.workers == 1 else "local")
     s = run_campaign(
@@ -125,6 +168,13 @@ def cmd_run(args) -> int:
         allow_code_change=args.allow_code_change,
     )
     _print_summary(s)
+    if s["new_runs"] > 0 and s["new_errors"] == s["new_runs"]:
+        print(
+            f"campaign: {spec.source}: every one of the {s['new_runs']} new runs failed "
+            "with an error (see the error column of results.csv)",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
@@ -132,6 +182,15 @@ def cmd_report(args) -> int:
     from flightlab.campaign.report import summarize, write_report
     from flightlab.campaign.store import load_results
 
+    _check_int("--worst", args.worst, 0)
+    d = pathlib.Path(args.directory)
+    if not d.is_dir():
+        why = "no such directory" if not d.exists() else "not a directory"
+        raise UsageError(f"{d}: {why} (a campaign results directory)")
+    if not (d / "campaign.toml").is_file():
+        raise UsageError(f"{d}: no campaign.toml here (not a campaign results directory)")
+    if not (d / "results.csv").is_file() and not (d / "results.parquet").is_file():
+        raise UsageError(f"{d}: no results.csv or results.parquet (no run stored yet)")
     path = write_report(args.directory, worst=args.worst)
     s = summarize(load_results(args.directory))
     s["report"] = str(path)
@@ -144,6 +203,7 @@ def cmd_replay(args) -> int:
     from flightlab.campaign.store import NONDETERMINISTIC, load_results
 
     spec = _load(args.campaign, args.seed)
+    _check_index(spec, args.index)
     rec = execute_run(spec, args.index)
     print(json.dumps(rec, indent=1, default=str))
     results = pathlib.Path(args.campaign).parent / "results.csv"
@@ -189,6 +249,7 @@ def cmd_export(args) -> int:
     from flightlab.campaign.sampling import sample_run, write_scenario
 
     spec = _load(args.campaign, args.seed)
+    _check_index(spec, args.index)
     write_scenario(
         sample_run(spec, args.index), args.output, replay_command(args.campaign, args.index)
     )
@@ -197,11 +258,17 @@ def cmd_export(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from flightlab.campaign.sampling import sample_run
+    from flightlab.campaign.sampling import SamplingError, sample_run
 
+    _check_int("--draw", args.draw, 0)
     spec = _load(args.campaign)
     for i in range(min(args.draw, spec.runs)):
-        sample_run(spec, i)
+        try:
+            sample_run(spec, i)
+        except SamplingError:
+            continue  # no admissible start: an "invalid" run, not a bad file
+        except (TomlError, ValueError) as exc:
+            raise UsageError(f"{spec.source}: run {i} draws a bad scenario: {exc}") from None
     print(
         f"{spec.name}: valid ({spec.runs} runs, seed {spec.seed}, fingerprint {spec.fingerprint()})"
     )
@@ -271,9 +338,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     # SIGTERM stops like Ctrl-C: stored rows stay, workers are shut down, resume later.
     signal.signal(signal.SIGTERM, _sigterm)
+    from flightlab.campaign.backends import BackendError
+
     try:
         return int(args.func(args) or 0)
-    except CampaignError as exc:
+    except (CampaignError, TomlError, UsageError, BackendError) as exc:
         print(f"campaign: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
