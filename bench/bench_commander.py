@@ -210,7 +210,7 @@ def flight(seconds: float, rate: float) -> None:
 
     root = Path(__file__).resolve().parents[1]
     sys.path.insert(0, str(root))
-    from tests.sitl_process import SitlProcess, free_udp_ports
+    from flightlab.processes import SitlProcess, free_udp_ports
 
     port = free_udp_ports(1)[0]
     with tempfile.TemporaryDirectory() as tmp:

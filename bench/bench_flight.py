@@ -4,8 +4,8 @@ simulator's ground truth: the SITL half of the table in docs/results/flight.md.
     python bench/bench_flight.py [--duration-2d-static 30] [--duration 60] [--out runs/bench-flight]
 
 Each row is one flight: the simulator and the commander as two processes over loopback
-MAVLink, lockstep at 25 Hz (tests/flight_harness.py), the same missions as
-tests/test_flight_scenarios.py but longer. Prints a Markdown table.
+MAVLink, lockstep at 25 Hz (flightlab/flights.py, the tests' harness too), the same
+missions as tests/test_flight_scenarios.py but longer. Prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.flight_harness import fly  # noqa: E402
-from tests.test_flight_scenarios import MISSION, figures  # noqa: E402
+from flightlab.flights import SCENARIO_MISSION as MISSION  # noqa: E402
+from flightlab.flights import flight_figures as figures  # noqa: E402
+from flightlab.flights import fly  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -16,10 +16,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from flightlab.processes import SitlProcess  # noqa: E402
 from sim.sitl import setpoints as S  # noqa: E402
 from sim.sitl.link import UdpLink  # noqa: E402
 from sim.sitl.signing import SigningPolicy, key_from_passphrase, timestamp_now  # noqa: E402
-from tests.sitl_process import SitlProcess  # noqa: E402
 
 
 class _Sink:
@@ -147,8 +147,8 @@ def bench_latency() -> None:
 if __name__ == "__main__":
     bench_decode()
     bench_latency()
+    from flightlab.processes import TEST_RATES
     from sim.sitl.telemetry import ONBOARD_RATES
-    from tests.sitl_process import TEST_RATES
 
     bench_speed(None, 1, dict(ONBOARD_RATES), "1 vehicle, PX4 onboard rates")
     bench_speed(None, 1, dict(TEST_RATES), "1 vehicle, test rates")

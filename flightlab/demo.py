@@ -2,10 +2,15 @@
 
     flightvf-demo --out runs/demo
 
-Starts the simulator (``python -m sim.sitl.cli``, headless PyBullet, in lockstep with the
-setpoints -- faster than real time and reproducible; ``--free --speed N`` runs it free at
-N x real time -- ground truth recorded with ``--truth-dir``) and the commander (``python -m
-bridge.cli``) as two processes talking MAVLink 2 over loopback UDP on free ports. The
+Starts the simulator (``python -m sim.sitl.cli``, headless PyBullet, ground truth recorded
+with ``--truth-dir``) and the commander (``python -m bridge.cli``) as two processes
+(``flightlab.processes``) talking MAVLink 2 over loopback UDP on free ports.
+
+The simulator runs in **lockstep** with the setpoints by default: one setpoint period per
+setpoint, faster than real time, reproducible, and -- what matters for a safety figure --
+never faster than the commander can follow. ``--free --speed N`` runs it free at N x real
+time instead (a commander that falls behind then shows in the figures; the output says
+which clock was used and warns about missed ticks). The
 quadrotor takes off, follows the breathing saddle curve around the bobbing cube for
 ``--laps`` laps (2), lands, and the run directory gets::
 
@@ -21,38 +26,40 @@ quadrotor takes off, follows the breathing saddle curve around the bobbing cube 
     summary.json            the figures printed at the end
 
 The summary's safety figures come from the simulator's ground truth, not from what
-the commander believed. Exit code: 0 flown, landed and no collision; 1 otherwise.
+the commander believed, measured to the scenario's obstacle (named in the report). Exit
+code: 0 flown, landed and no collision; 1 otherwise; 2 a bad option or scenario file (one
+line naming it). ``--scenario`` and ``--out`` paths are relative to the directory the
+demo is started in. On a terminal the commander's lines scroll above one live status
+line; with stdout not a terminal there is no status line.
 
 The bridge never imports ``sim``: both sides run as processes; this module only reads
-their files. :func:`path_error` and :func:`read_truth` are shared with the flight tests.
+their files (:func:`path_error` and :func:`read_truth` live in ``flightlab.flights``).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
-import queue
 import shutil
 import signal
-import socket
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-READY = "FLIGHTVF-SIM READY"
-EXIT = "FLIGHTVF-SIM EXIT"
+from flightlab.flights import path_error, read_truth
+from flightlab.processes import CommanderProcess, SitlError, SitlProcess, absolute, free_udp_ports
+from flightvf.scenario import Scenario
+
+__all__ = ["main", "path_error", "read_truth", "report", "resolve_scenario"]
 
 MISSION = """\
-# Written by flightvf-demo: the paper's 3-D dynamic scenario, cube observed over MAVLink.
-name = "demo-paper-3d-dynamic"
-scenario = "{scenario}"
+# Written by flightvf-demo: the scenario flown, its obstacles observed over MAVLink.
+name = "demo-{name}"
+scenario = {scenario}
 takeoff_altitude = 1.0
 laps = {laps}
 duration = {duration}
@@ -75,114 +82,92 @@ max = [4.0, 4.0, 3.0]
 
 
 # ---------------------------------------------------------------------------
-# Ground truth (files written by the simulator's --truth-dir)
+# Arguments
 # ---------------------------------------------------------------------------
 
 
-def read_truth(directory: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """(truth.json, truth.csv as {column: array}); ``*_mode`` columns stay text."""
-    d = Path(directory)
-    summary = json.loads((d / "truth.json").read_text())
-    with open(d / "truth.csv", newline="") as f:
-        rows = list(csv.reader(f))
-    header, body = rows[0], rows[1:]
-    cols: dict[str, np.ndarray] = {}
-    for k, name in enumerate(header):
-        vals = [r[k] for r in body]
-        if name.endswith("_mode"):
-            cols[name] = np.array(vals, dtype=object)
-        else:
-            cols[name] = np.array([float(x) for x in vals])
-    return summary, cols
+class UsageError(ValueError):
+    """A bad option: one line on stderr naming it, exit 2."""
 
 
-def path_error(curve, t: np.ndarray, P: np.ndarray, coarse: int = 720) -> np.ndarray:
-    """min_s ‖p_k − c(s, t_k)‖ for each row: a coarse grid in s, then a fine one around
-    the best sample (error below 1e-4 of the curve's length). A 2-D curve uses x, y."""
-    n = curve.n
-    P = np.asarray(P, dtype=float)[:, :n]
-    s0 = np.linspace(0.0, 2.0 * math.pi, coarse, endpoint=False)
-    ds = 2.0 * math.pi / coarse
-    fine = np.linspace(-ds, ds, 41)
-    out = np.empty(len(t))
-    for k, (tk, p) in enumerate(zip(t, P)):
-        c = curve.value(s0, float(tk))
-        j = int(np.argmin(np.sum((c - p) ** 2, axis=1)))
-        cf = curve.value(s0[j] + fine, float(tk))
-        out[k] = float(np.sqrt(np.min(np.sum((cf - p) ** 2, axis=1))))
-    return out
+def resolve_scenario(text: str) -> tuple[str, Scenario]:
+    """(what the simulator and the mission are given, the loaded scenario).
 
+    A file (``*.toml``, or any existing path) is relative to the caller's directory, as a
+    shell user expects, and handed on as an absolute path (the children run elsewhere);
+    anything else is a shipped scenario's name.
+    """
+    from flightvf.scenario import ScenarioError, builtin, load_scenario
 
-# ---------------------------------------------------------------------------
-# Processes
-# ---------------------------------------------------------------------------
-
-
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    looks_like_file = text.endswith(".toml") or os.sep in text or Path(text).exists()
     try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
+        if looks_like_file:
+            path = absolute(text)
+            return str(path), load_scenario(path)
+        return text, builtin(text)
+    except ScenarioError as exc:
+        shown = str(exc).replace(str(absolute(text)), text, 1)  # the path as it was typed
+        raise UsageError(f"--scenario: {shown}") from None
 
 
-def _root() -> Path:
-    return Path(__file__).resolve().parents[1]
+def _finite(option: str, value: float, lo: float = 0.0, hi: float | None = None) -> None:
+    ok = math.isfinite(value) and value > lo and (hi is None or value <= hi)
+    if not ok:
+        rng = f"in ({lo:g}, {hi:g}]" if hi is not None else f"> {lo:g}"
+        raise UsageError(f"{option}: must be a finite number {rng}, got {value!r}")
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(_root()) + os.pathsep + env.get("PYTHONPATH", "")
-    env.setdefault("MAVLINK20", "1")
-    return env
+def _speed(text: str) -> str:
+    if text == "max":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise UsageError(f"--speed: must be a number > 0 or 'max', got {text!r}") from None
+    _finite("--speed", v)
+    return f"{v:g}"
 
 
-class _Proc:
-    """A child process whose stdout lines are queued by a reader thread."""
+def check_args(args) -> None:
+    """Every option checked before anything starts (UsageError names the option)."""
+    _finite("--laps", args.laps)
+    _finite("--rate", args.rate, hi=1000.0)
+    _finite("--state-timeout", args.state_timeout)
+    _finite("--max-duration", args.max_duration)
+    _finite("--wall-timeout", args.wall_timeout)
+    args.speed = _speed(str(args.speed))
+    if args.gif_frames < 2:
+        raise UsageError(f"--gif-frames: must be >= 2, got {args.gif_frames}")
+    out = absolute(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {args.out} exists and is not a directory")
 
-    def __init__(self, cmd: list[str], log: Path, merge: bool) -> None:
-        self.log = open(log, "w")  # noqa: SIM115 (closed in stop)
-        self.merge = merge
-        self.proc = subprocess.Popen(
-            cmd,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT if merge else self.log,
-            text=True,
-            env=_env(),
-            cwd=_root(),
+
+def obstacle_phrase(scenario: Scenario) -> str:
+    """How the report names what the distance is measured to (``the box 'cube'``)."""
+    obs = scenario.obstacles
+    if not obs:
+        return "no obstacle"
+    if len(obs) == 1:
+        return f"the {_shape_name(obs[0])} {obs[0].id!r}"
+    return f"the nearest of {len(obs)} obstacles ({', '.join(repr(o.id) for o in obs)})"
+
+
+def _shape_name(ob) -> str:
+    return type(ob.shape).__name__.lower()
+
+
+def clock_phrase(args) -> str:
+    """How the simulator's clock runs, said in the demo's output."""
+    if args.free:
+        return (
+            f"free-running at {args.speed}x real time (--free): if the commander cannot "
+            "follow, the figures measure a commander that falls behind"
         )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.all: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            line = line.rstrip("\n")
-            if self.merge:
-                try:
-                    self.log.write(line + "\n")
-                    self.log.flush()
-                except ValueError:  # closed by stop() while a last line came in
-                    pass
-            self.all.append(line)
-            self.lines.put(line)
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5.0)
-        time.sleep(0.05)
-        self.log.close()
-        return self.proc.returncode
+    return (
+        f"lockstep: the simulator advances {1.0 / args.rate:g} s per setpoint, so the "
+        "figures do not depend on the machine's load (--free to run it free)"
+    )
 
 
 def _last_tick(path: Path) -> dict | None:
@@ -202,95 +187,119 @@ def _last_tick(path: Path) -> dict | None:
     return dict(zip(head.strip().split(","), rows[-1].split(",")))
 
 
-def fly(args, out: Path) -> tuple[int, dict]:
-    """Run both processes; returns (commander exit code, info)."""
-    from tqdm import tqdm
+class _Terminal:
+    """The demo's terminal: log lines scroll above one live status line (tqdm); with
+    stdout not a terminal (a pipe, a CI log) there is no status line, only the log lines."""
 
+    def __init__(self, laps: float, quiet: bool) -> None:
+        from tqdm import tqdm
+
+        self.quiet = quiet
+        self.live = not quiet and sys.stdout.isatty()
+        self._tqdm = tqdm
+        self.bar = tqdm(
+            total=float(laps),
+            unit="lap",
+            desc="flying",
+            file=sys.stdout,
+            disable=not self.live,
+            leave=False,
+            dynamic_ncols=True,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:g} laps {postfix}",
+        )
+
+    def line(self, text: str) -> None:
+        if self.quiet:
+            return
+        if self.live:
+            self._tqdm.write(text, file=sys.stdout)  # clears the status line, redraws it
+        else:
+            print(text, flush=True)
+
+    def status(self, laps: float, text: str) -> None:
+        if self.live:
+            self.bar.n = laps
+            self.bar.set_postfix_str(text)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def fly(args, out: Path, scenario_ref: str, scenario: Scenario) -> tuple[int, dict]:
+    """Run both processes; returns (commander exit code, info). ``out`` is absolute."""
     out.mkdir(parents=True, exist_ok=True)
     mission = out / "mission.toml"
     mission.write_text(
         MISSION.format(
-            scenario=args.scenario,
+            name=scenario.name,
+            scenario=json.dumps(scenario_ref),  # a TOML basic string (absolute path or name)
             laps=args.laps,
             duration=args.max_duration,
             state_timeout=args.state_timeout,
         )
     )
-    port = _free_port()
+    port = free_udp_ports(1)[0]
     truth_dir, log_dir = out / "truth", out / "commander"
     for d in (truth_dir, log_dir):
         if d.exists():
             shutil.rmtree(d)
-    sim_cmd = [
-        sys.executable, "-m", "sim.sitl.cli", args.scenario, "--speed", str(args.speed),
-        "--api-ports", str(port), "--api-local-ports", "0", "--no-gcs",
-        "--truth-dir", str(truth_dir), "--watch-pid", str(os.getpid()),
-        "--wall-timeout", str(args.wall_timeout), "--no-points",
-    ]  # fmt: skip
+    sim_args = ["--truth-dir", str(truth_dir), "--no-points"]
     if not args.free:
         # One setpoint period per setpoint: reproducible, and as fast as both processes go.
         # After 50 ms wall without a setpoint the world runs free at --speed, so that a
         # pause of the commander never stalls the clock both processes pace on.
-        sim_cmd += ["--lockstep", "--lockstep-dt", f"{1.0 / args.rate:g}"]
-        sim_cmd += ["--lockstep-timeout", "0.05"]
-    sim = _Proc(sim_cmd, out / "sim.log", merge=False)
+        sim_args += ["--lockstep", "--lockstep-dt", f"{1.0 / args.rate:g}"]
+        sim_args += ["--lockstep-timeout", "0.05"]
+    sim = SitlProcess(
+        scenario_ref,
+        speed=args.speed,
+        rates={},
+        connect=False,
+        api_ports=[port],
+        args=sim_args,
+        ready_timeout=60.0,
+        wall_timeout=args.wall_timeout,
+        log_path=out / "sim.log",
+    )
     cmd = None
     info: dict = {"port": port}
+    term = _Terminal(args.laps, args.quiet)
     try:
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                line = sim.lines.get(timeout=0.5)
-            except queue.Empty:
-                line = ""
-            if line.startswith(READY):
-                break
-            if not sim.alive() or time.monotonic() > deadline:
-                raise RuntimeError(f"the simulator did not start; see {out / 'sim.log'}")
-        cmd = _Proc(
-            [sys.executable, "-m", "bridge.cli", str(mission), "--connect",
-             f"udpin:127.0.0.1:{port}", "--rate", f"{args.rate:g}", "--log-dir", str(log_dir)],
-            out / "commander.log", merge=True,
-        )  # fmt: skip
-        bar = tqdm(
-            total=float(args.laps),
-            unit="lap",
-            desc="flying",
-            disable=args.quiet,
-            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:g} laps {postfix}",
-        )
+        try:
+            sim.start()
+        except SitlError:
+            raise RuntimeError(
+                f"the simulator did not start: {sim.reason()} (log: {out / 'sim.log'})"
+            ) from None
+        cmd = CommanderProcess(mission, port, log_dir, args.rate, log_path=out / "commander.log")
         wall_end = time.monotonic() + args.wall_timeout
         seen = 0
         while cmd.alive() and time.monotonic() < wall_end:
             time.sleep(0.25)
-            while seen < len(cmd.all):
-                if not args.quiet:
-                    bar.write(f"  commander: {cmd.all[seen]}")
+            while seen < len(cmd.lines):
+                term.line(f"  commander: {cmd.lines[seen]}")
                 seen += 1
             row = _last_tick(log_dir / "ticks.csv")
             if row is not None:
                 try:
                     laps = min(float(row["laps"]), float(args.laps))
-                    bar.n = laps
-                    bar.set_postfix_str(f"t={float(row['t']):.1f} s  B={float(row['B']):.3f}")
+                    term.status(laps, f"t={float(row['t']):.1f} s  B={float(row['B']):.3f}")
                 except (KeyError, ValueError):
                     pass
-        while seen < len(cmd.all):
-            if not args.quiet:
-                bar.write(f"  commander: {cmd.all[seen]}")
-            seen += 1
-        bar.close()
-        rc = cmd.proc.poll()
+        rc = cmd.returncode
         if rc is None:
             info["timeout"] = True
             rc = cmd.stop(signal.SIGINT, timeout=30.0)  # lands, then exits
+        cmd.wait(2.0)
+        while seen < len(cmd.lines):
+            term.line(f"  commander: {cmd.lines[seen]}")
+            seen += 1
     finally:
+        term.close()
         if cmd is not None:
-            cmd.stop(signal.SIGKILL)
+            cmd.kill()
         sim.stop()
-    info["sim_exit"] = next(
-        (json.loads(ln[len(EXIT) :]) for ln in sim.all if ln.startswith(EXIT)), None
-    )
+    info["sim_exit"] = sim.exit_stats
     return (rc if rc is not None else 1), info
 
 
@@ -374,6 +383,7 @@ def _top_view(scenario, run, path: Path) -> None:
 
 
 def _animation(scenario, run, path: Path, frames: int = 60) -> None:
+    what = obstacle_phrase(scenario).removeprefix("the ")
     import imageio.v2 as imageio
     import matplotlib
 
@@ -410,7 +420,7 @@ def _animation(scenario, run, path: Path, frames: int = 60) -> None:
             min(-0.02, float(run.true_distance.min())), float(run.true_distance.max()) + 0.1
         )
         az.set_xlabel("t [s]")
-        az.set_ylabel("true distance to the cube [m]")
+        az.set_ylabel(f"true distance to {what} [m]", fontsize=8)
         fig.tight_layout()
         fig.canvas.draw()
         images.append(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
@@ -419,15 +429,21 @@ def _animation(scenario, run, path: Path, frames: int = 60) -> None:
 
 
 def report(
-    out: Path, scenario_name: str, rc: int, info: dict, *, gif: bool = True, frames: int = 60
+    out: Path,
+    scenario: str | Scenario,
+    rc: int,
+    info: dict,
+    *,
+    gif: bool = True,
+    frames: int = 60,
 ) -> dict:
-    """Figures into ``out`` and the summary figures (dict, also written to summary.json)."""
+    """Figures into ``out`` and the summary figures (dict, also written to summary.json).
+    ``scenario``: the flown scenario, or its name / file as ``--scenario`` takes it."""
     from bridge.plot import plot_run
     from flightlab.plots import plot_time_series, plot_trajectories
-    from flightvf.scenario import builtin, load_scenario
 
-    p = Path(scenario_name)
-    scenario = load_scenario(p) if p.suffix == ".toml" else builtin(scenario_name)
+    if not isinstance(scenario, Scenario):
+        scenario = resolve_scenario(scenario)[1]
     log_dir = out / "commander"
     cs = json.loads((log_dir / "summary.json").read_text())
     truth, cols = read_truth(out / "truth")
@@ -454,6 +470,8 @@ def report(
     v0 = (sim_exit.get("vehicles") or [{}])[0]
     s = {
         "scenario": scenario.name,
+        "obstacle": obstacle_phrase(scenario),
+        "clock": info.get("clock", "lockstep"),
         "commander_exit_code": rc,
         "outcome": cs.get("outcome"),
         "laps": cs.get("laps"),
@@ -463,6 +481,7 @@ def report(
         "setpoint_rate_hz": cs.get("achieved_rate_hz"),
         "setpoint_rate_asked_hz": cs.get("rate_hz"),
         "holds": cs.get("holds"),
+        "missed_ticks": cs.get("missed_ticks"),
         "min_true_distance_m": float(truth["min_center_distance"]),  # "inf" is a str
         "min_true_body_distance_m": float(truth["min_body_distance"]),
         "vehicle_radius_m": truth["vehicle_radius"],
@@ -491,17 +510,24 @@ def _print_summary(s: dict, out: Path) -> None:
         f"flightvf-demo: {s['scenario']} -> {out}",
         f"  outcome            {s['outcome']} (commander exit {s['commander_exit_code']}), "
         f"{g('laps', '{:.2f}')} laps, landed and disarmed: {s['landed_and_disarmed']}",
-        f"  min TRUE distance  {g('min_true_distance_m')} m from the vehicle centre to the cube "
+        f"  min TRUE distance  {g('min_true_distance_m')} m from the vehicle centre to "
+        f"{s['obstacle']} "
         f"({g('min_true_body_distance_m')} m between the bodies; vehicle radius "
         f"{s['vehicle_radius_m']:g} m)   [simulator ground truth]",
         f"  collisions         {s['collisions']}",
         f"  path error         mean {g('path_error_mean_m')} m after 5 s of following; "
-        f"away from the cube (> 0.5 m) mean {g('path_error_mean_away_m')} m, "
+        f"away from obstacles (> 0.5 m) mean {g('path_error_mean_away_m')} m, "
         f"max {g('path_error_max_away_m')} m",
         f"  setpoint rate      {g('setpoint_rate_hz', '{:.1f}')} Hz of vehicle time "
         f"(asked {g('setpoint_rate_asked_hz', '{:g}')}), {g('real_time_factor', '{:.1f}')}x "
         f"real time, {s['holds']} holds",
+        f"  simulator clock    {s['clock']}",
     ]
+    if s.get("missed_ticks"):
+        lines.append(
+            f"  WARNING            the commander missed {s['missed_ticks']} ticks: the simulator "
+            "ran faster than it could follow (lockstep, the default, does not)"
+        )
     print("\n".join(lines))
 
 
@@ -522,34 +548,60 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--wall-timeout", type=float, default=300.0, help="wall seconds cap")
     ap.add_argument("--no-gif", action="store_true", help="skip the animation")
     ap.add_argument("--gif-frames", type=int, default=60, help="animation frames (60)")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar or commander output")
+    ap.add_argument("--quiet", action="store_true", help="no status line or commander output")
     return ap
+
+
+def _last_line(path: Path) -> str | None:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return None
+    return lines[-1].strip() if lines else None
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if not args.laps > 0 or not args.rate > 0:
-        print("--laps and --rate must be > 0", file=sys.stderr)
+    try:
+        check_args(args)
+        scenario_ref, scenario = resolve_scenario(args.scenario)
+    except UsageError as exc:
+        print(f"flightvf-demo: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
+    shown_out = Path(args.out)
+    out = absolute(args.out)  # the children run in the project root
+    info_clock = clock_phrase(args)
+    if not args.quiet:
+        print(
+            f"flightvf-demo: {scenario.name}, {args.laps:g} laps around "
+            f"{obstacle_phrase(scenario)} -> {shown_out}/\n  simulator clock: {info_clock}",
+            flush=True,
+        )
     t0 = time.monotonic()
     try:
-        rc, info = fly(args, out)
+        rc, info = fly(args, out, scenario_ref, scenario)
     except (RuntimeError, OSError) as exc:
         print(f"flightvf-demo: {exc}", file=sys.stderr)
         return 1
+    info["clock"] = "free-running" if args.free else "lockstep"
+    if args.free:
+        info["clock"] += f" at {args.speed}x real time"
     if (
         not (out / "commander" / "summary.json").exists()
         or not (out / "truth" / "truth.json").exists()
     ):
-        print(f"flightvf-demo: the flight left no logs; see {out}/sim.log, {out}/commander.log",
-              file=sys.stderr)  # fmt: skip
+        why = _last_line(out / "commander.log") or _last_line(out / "sim.log") or "no output"
+        print(
+            f"flightvf-demo: the flight left no logs (commander exit {rc}): {why} "
+            f"(logs: {shown_out}/commander.log, {shown_out}/sim.log)",
+            file=sys.stderr,
+        )
         return 1
     if not args.quiet:
         print("writing figures ...", flush=True)
-    s = report(out, args.scenario, rc, info, gif=not args.no_gif, frames=args.gif_frames)
-    _print_summary(s, out)
-    print(f"  wall time          {time.monotonic() - t0:.0f} s; files in {out}/")
+    s = report(out, scenario, rc, info, gif=not args.no_gif, frames=args.gif_frames)
+    _print_summary(s, shown_out)
+    print(f"  wall time          {time.monotonic() - t0:.0f} s; files in {shown_out}/")
     ok = rc == 0 and s["collisions"] == 0 and s["landed_and_disarmed"]
     return 0 if ok else 1
 

@@ -40,8 +40,8 @@ __all__ = [
 class TomlError(ValueError):
     """A TOML file breaks a rule: ``file``, ``line`` (1-based or None), ``field``, ``rule``.
 
-    ``str()`` is ``file:line: field: rule`` (``file: field: rule`` without a line,
-    ``field: rule`` without a file), one line, fit for a command line's stderr.
+    ``str()`` is ``file:line: field: rule``, leaving out what is not known (``file: rule``
+    for a file that cannot be read), one line, fit for a command line's stderr.
     """
 
     def __init__(
@@ -61,11 +61,8 @@ class TomlError(ValueError):
 
 def format_location(file: str | None, line: int | None, field_path: str, rule: str) -> str:
     """``file:line: field: rule`` with whatever of file and line is known."""
-    name = field_path or "<top level>"
-    if file is None:
-        return f"{name}: {rule}"
-    where = f"{file}:{line}" if line else file
-    return f"{where}: {name}: {rule}"
+    parts = [f"{file}:{line}" if file and line else file, field_path or None, rule]
+    return ": ".join(p for p in parts if p)
 
 
 # ---------------------------------------------------------------------------

@@ -140,7 +140,7 @@ def test_file_errors_give_file_line_field(tmp_path):
     path.write_text("runs = = 3\n")
     with pytest.raises(CampaignError) as exc:
         load_campaign(path)
-    assert str(exc.value).startswith(f"{path}:1: <top level>: not valid TOML")
+    assert str(exc.value).startswith(f"{path}:1: not valid TOML")
     with pytest.raises(CampaignError, match="no such file"):
         load_campaign(tmp_path / "missing.toml")
 

@@ -205,7 +205,7 @@ def test_errors_give_the_line_of_the_field():
     e = _err(GOOD.replace('name = "t"\n', ""))  # a missing key: no line of its own
     assert str(e).startswith("bad.toml: name: is required")
     e = _err(GOOD.replace("[curve]", "[curve\n"))
-    assert e.line is not None and str(e).startswith(f"bad.toml:{e.line}: <top level>: not valid")
+    assert e.line is not None and str(e).startswith(f"bad.toml:{e.line}: not valid")
 
 
 def test_file_errors_say_why(tmp_path):
