@@ -8,6 +8,7 @@ Exit codes: 0 mission done and landed (also after Ctrl-C/SIGTERM, once landed),
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -24,6 +25,20 @@ def _mission_arg(text: str) -> Path:
 
     shipped = builtin_mission_path(text)
     return shipped if shipped.exists() else p
+
+
+def _check_options(args: argparse.Namespace) -> str | None:
+    """The first bad option as one line for stderr (exit 2), or None."""
+    from bridge.mission import connection_error
+
+    if not (math.isfinite(args.rate) and 0 < args.rate <= 1000):
+        return f"--rate: must be a finite number in (0, 1000] Hz, got {args.rate!r}"
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        return f"--duration: must be a finite number > 0 (vehicle seconds), got {args.duration!r}"
+    why = connection_error(args.connect)
+    if why:
+        return f"--connect: {why}"
+    return None
 
 
 def fly_parser() -> argparse.ArgumentParser:
@@ -68,8 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "check":
         return _check(argv[1:])
     args = fly_parser().parse_args(argv)
-    if not (args.rate > 0 and args.rate <= 1000):
-        print("--rate: must be in (0, 1000] Hz", file=sys.stderr)
+    usage = _check_options(args)
+    if usage:
+        print(usage, file=sys.stderr)
         return 2
     from bridge.controller import EXIT_USAGE, Commander, Options
     from bridge.mission import MissionError, load_mission
@@ -80,9 +96,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mission error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.duration is not None:
-        if args.duration <= 0:
-            print("--duration: must be > 0", file=sys.stderr)
-            return EXIT_USAGE
         mission.duration = args.duration
     try:
         key = signing_key(args.signing_key) if args.signing_key is not None else None

@@ -119,6 +119,37 @@ class MissionError(TomlError):
 
 
 # ---------------------------------------------------------------------------
+# Connection strings (``--connect`` and ``[[vehicles]] connect``)
+# ---------------------------------------------------------------------------
+
+_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+_BIND_SCHEMES = ("udpin", "udp", "tcpin")  # port 0: the kernel picks one
+CONNECT_FORMS = (
+    "udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
+    "or a serial device (/dev/ttyACM0[,BAUD], COM3[,BAUD])"
+)
+
+
+def connection_error(text: str) -> str | None:
+    """Why ``text`` is not a pymavlink connection string we can open, or None if it is."""
+    if not isinstance(text, str) or not text.strip():
+        return f"expected {CONNECT_FORMS}; got {text!r}"
+    if text.startswith("/dev/") or text.upper().startswith("COM"):
+        device, _, baud = text.partition(",")
+        if baud and not (baud.isdigit() and int(baud) > 0):
+            return f"baud rate must be a positive integer, got {baud!r} in {text!r}"
+        return None
+    scheme, _, rest = text.partition(":")
+    host, sep, port = rest.rpartition(":")
+    if scheme not in _NET_SCHEMES or not sep or not host:
+        return f"expected {CONNECT_FORMS}; got {text!r}"
+    lo = 0 if scheme in _BIND_SCHEMES else 1
+    if not port.isdigit() or not lo <= int(port) <= 65535:
+        return f"port must be an integer in [{lo}, 65535], got {port!r} in {text!r}"
+    return None
+
+
+# ---------------------------------------------------------------------------
 # The mission
 # ---------------------------------------------------------------------------
 
@@ -502,6 +533,8 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
             phase=rd.number(v, "phase", pre, 0.0),
             origin=rd.vector(v, "origin", pre, 3, m.origin.copy()),
         )
+        if spec.connect is not None and (why := connection_error(spec.connect)):
+            raise rd.error(f"{pre}.connect", why)
         if spec.system_id in seen:
             raise rd.error(f"{pre}.system_id", f"duplicate system id {spec.system_id}")
         seen.add(spec.system_id)

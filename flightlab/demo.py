@@ -225,34 +225,42 @@ class _Terminal:
         self.bar.close()
 
 
+def mission_text(args, scenario_ref: str, scenario: Scenario) -> str:
+    """The mission the demo flies; ``scenario_ref`` is a name or an absolute path, so the
+    file reads the same from any directory."""
+    return MISSION.format(
+        name=scenario.name,
+        scenario=json.dumps(scenario_ref),  # a TOML basic string
+        laps=args.laps,
+        duration=args.max_duration,
+        state_timeout=args.state_timeout,
+    )
+
+
 def fly(args, out: Path, scenario_ref: str, scenario: Scenario) -> tuple[int, dict]:
     """Run both processes; returns (commander exit code, info). ``out`` is absolute."""
     out.mkdir(parents=True, exist_ok=True)
     mission = out / "mission.toml"
-    mission.write_text(
-        MISSION.format(
-            name=scenario.name,
-            scenario=json.dumps(scenario_ref),  # a TOML basic string (absolute path or name)
-            laps=args.laps,
-            duration=args.max_duration,
-            state_timeout=args.state_timeout,
-        )
-    )
+    mission.write_text(mission_text(args, scenario_ref, scenario))
     port = free_udp_ports(1)[0]
     truth_dir, log_dir = out / "truth", out / "commander"
     for d in (truth_dir, log_dir):
         if d.exists():
             shutil.rmtree(d)
     sim_args = ["--truth-dir", str(truth_dir), "--no-points"]
+    speed = args.speed
     if not args.free:
         # One setpoint period per setpoint: reproducible, and as fast as both processes go.
-        # After 50 ms wall without a setpoint the world runs free at --speed, so that a
-        # pause of the commander never stalls the clock both processes pace on.
+        # After 50 ms wall without a setpoint the world runs free, so that a pause of the
+        # commander never stalls the clock both processes pace on -- at real time, never
+        # faster: a stall of a loaded commander then costs as much vehicle time as wall
+        # time, as on a real vehicle (at 4x it cost a setpoint period per 10 ms of wall).
         sim_args += ["--lockstep", "--lockstep-dt", f"{1.0 / args.rate:g}"]
         sim_args += ["--lockstep-timeout", "0.05"]
+        speed = "1"
     sim = SitlProcess(
         scenario_ref,
-        speed=args.speed,
+        speed=speed,
         rates={},
         connect=False,
         api_ports=[port],
@@ -524,10 +532,13 @@ def _print_summary(s: dict, out: Path) -> None:
         f"  simulator clock    {s['clock']}",
     ]
     if s.get("missed_ticks"):
-        lines.append(
-            f"  WARNING            the commander missed {s['missed_ticks']} ticks: the simulator "
-            "ran faster than it could follow (lockstep, the default, does not)"
+        why = (
+            "it paused over 50 ms of wall time and the simulator ran on at real time"
+            if s["clock"] == "lockstep"
+            else "the free-running simulator ran faster than it could follow (lockstep, "
+            "the default, waits for it)"
         )
+        lines.append(f"  note               the commander missed {s['missed_ticks']} ticks: {why}")
     print("\n".join(lines))
 
 
@@ -541,7 +552,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run the simulator free at --speed instead of in lockstep with the setpoints",
     )
-    ap.add_argument("--speed", default="4", help="with --free: simulated/wall time ratio, or 'max'")
+    ap.add_argument(
+        "--speed",
+        default="4",
+        help="with --free: simulated/wall time ratio, or 'max' (lockstep runs real time "
+        "while the commander pauses)",
+    )
     ap.add_argument("--rate", type=float, default=25.0, help="setpoint rate, Hz of vehicle time")
     ap.add_argument("--state-timeout", type=float, default=1.0, help="commander hold after [s]")
     ap.add_argument("--max-duration", type=float, default=60.0, help="vehicle seconds cap")

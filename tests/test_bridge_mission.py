@@ -256,3 +256,50 @@ def test_defaults_come_from_the_dataclass():
 def test_missing_file_says_why(tmp_path):
     with pytest.raises(MissionError, match="no such file"):
         load_mission(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    "extra, needles",
+    [
+        (["--duration", "nan"], ["--duration", "nan"]),
+        (["--duration", "-1"], ["--duration"]),
+        (["--rate", "inf"], ["--rate"]),
+        (["--connect", "bogus:thing"], ["--connect", "udpin:HOST:PORT", "bogus:thing"]),
+        (["--connect", "udpin:127.0.0.1:99999"], ["--connect", "port", "99999"]),
+        (["--connect", "udpout:127.0.0.1:0"], ["--connect", "[1, 65535]"]),
+    ],
+)
+def test_cli_bad_options_are_usage_errors(extra, needles):
+    proc = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", "paper-3d-dynamic", *extra],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for n in needles:
+        assert n in err[0], err[0]
+
+
+def test_connection_strings():
+    from bridge.mission import connection_error
+
+    for ok in ("udpin:0.0.0.0:14540", "udpin:127.0.0.1:0", "udpout:10.0.0.2:14550",
+               "tcp:127.0.0.1:5760", "/dev/ttyACM0", "/dev/ttyUSB0,57600", "COM3,115200"):  # fmt: skip
+        assert connection_error(ok) is None, ok
+    for bad in ("bogus:thing", "udpin:127.0.0.1:99999", "udpin::14540", "udpin:14540", "",
+                "tcp:127.0.0.1:0", "/dev/ttyACM0,fast"):  # fmt: skip
+        assert connection_error(bad), bad
+
+
+def test_vehicle_connect_is_checked_with_its_line():
+    e = _err(
+        """
+        scenario = "paper-2d-static"
+        [[vehicles]]
+        connect = "udpin:127.0.0.1:70000"
+        """
+    )
+    assert e.field == "vehicles[0].connect" and e.line == 3 and "65535" in e.rule

@@ -4,6 +4,7 @@ with every promised file, a summary whose safety figures are the simulator's tru
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -44,3 +45,86 @@ def test_demo_writes_the_run_directory_and_a_truthful_summary(tmp_path, capsys):
 
 def test_demo_refuses_bad_arguments(capsys):
     assert main(["--laps", "0"]) == 2
+
+
+def _one_line(capsys, *needles) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    for n in needles:
+        assert n in err[0], err[0]
+    return err[0]
+
+
+@pytest.mark.parametrize(
+    "argv, needles",
+    [
+        (["--scenario", "missing.toml"], ["--scenario", "missing.toml", "no such file"]),
+        (["--scenario", "no-such-builtin"], ["--scenario", "no builtin scenario"]),
+        (["--laps", "nan"], ["--laps", "nan"]),
+        (["--laps", "inf"], ["--laps"]),
+        (["--rate", "0"], ["--rate"]),
+        (["--speed", "0"], ["--speed"]),
+        (["--speed", "fast"], ["--speed", "'max'"]),
+        (["--max-duration", "nan"], ["--max-duration"]),
+        (["--wall-timeout", "-1"], ["--wall-timeout"]),
+        (["--gif-frames", "1"], ["--gif-frames"]),
+    ],
+)
+def test_demo_bad_options_say_why_in_one_line(argv, needles, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    _one_line(capsys, *needles)
+    assert not (tmp_path / "runs").exists()  # nothing started, nothing written
+
+
+def test_demo_bad_scenario_file_names_file_line_field(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    text = Path(__file__).resolve().parents[1] / "flightvf/scenarios/paper-3d-dynamic.toml"
+    bad = text.read_text().replace("duration = ", "duration = -", 1)
+    (tmp_path / "runs" / "x.toml").write_text(bad)
+    assert main(["--scenario", "runs/x.toml"]) == 2
+    line = bad.splitlines().index(next(ln for ln in bad.splitlines() if "duration = -" in ln))
+    _one_line(capsys, f"runs/x.toml:{line + 1}: duration: must be > 0")
+
+
+def test_demo_mission_reads_from_any_directory(tmp_path, monkeypatch):
+    """A relative --scenario is the shell user's; the mission the commander reads names it
+    absolutely, so it loads from the project root (where the children run) too."""
+    from bridge.mission import load_mission
+    from flightlab.demo import build_parser, mission_text, obstacle_phrase, resolve_scenario
+
+    monkeypatch.chdir(tmp_path)
+    src = Path(__file__).resolve().parents[1] / "flightvf/scenarios/paper-3d-dynamic.toml"
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "x.toml").write_text(src.read_text().replace('"cube"', '"crate"'))
+    ref, sc = resolve_scenario("runs/x.toml")
+    assert Path(ref).is_absolute() and sc.obstacles[0].id == "crate"
+    assert obstacle_phrase(sc) == "the box 'crate'"
+    args = build_parser().parse_args(["--scenario", "runs/x.toml", "--out", "runs/d"])
+    out = tmp_path / "runs" / "d"
+    out.mkdir()
+    (out / "mission.toml").write_text(mission_text(args, ref, sc))
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    m = load_mission(out / "mission.toml")
+    assert m.scenario.obstacles[0].id == "crate" and m.laps == 2.0
+
+
+def test_demo_clock_is_lockstep_by_default_and_said():
+    from flightlab.demo import build_parser, clock_phrase
+
+    args = build_parser().parse_args([])
+    assert not args.free and clock_phrase(args).startswith("lockstep")
+    free = build_parser().parse_args(["--free", "--speed", "max"])
+    assert "free-running at max" in clock_phrase(free) and "falls behind" in clock_phrase(free)
+
+
+def test_demo_terminal_has_no_status_line_off_a_tty(capsys):
+    from flightlab.demo import _Terminal
+
+    term = _Terminal(2.0, quiet=False)
+    assert not term.live  # pytest's stdout is not a terminal
+    term.status(1.0, "t=3.0 s")
+    term.line("  commander: hello")
+    term.close()
+    assert capsys.readouterr().out == "  commander: hello\n"
