@@ -2,8 +2,9 @@
 
 One TOML format is read by the kinematic runner, the simulator and the
 commander (docs/ARCHITECTURE.md §3). Every rule is checked here, in one place;
-a bad file raises :class:`ScenarioError` naming the file, the dotted field path
-(``obstacles[0].motion.omega``) and the rule it breaks.
+a bad file raises :class:`ScenarioError` naming the file, the line, the dotted
+field path (``obstacles[0].motion.omega``) and the rule it breaks
+(``file:line: field: rule``; the lines come from :mod:`flightvf.tomlfile`).
 
 Top level::
 

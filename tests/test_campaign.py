@@ -378,3 +378,9 @@ def test_cli_run_where_every_run_errors_fails_and_names_the_file(tmp_path, capsy
     err = capsys.readouterr().err
     assert f"{bad}: run 0: " in err and "no-such-frame" in err
     assert "every one of the 2 new runs failed" in err
+
+
+def test_cli_export_to_an_unwritable_path_is_one_line(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    assert main(["export", "tiny", "--index", "0", "-o", str(tmp_path / "f" / "x.toml")]) == 2
+    _one_line_error(capsys, str(tmp_path / "f"))

@@ -348,6 +348,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("campaign: interrupted; stored runs are kept, run again to resume", file=sys.stderr)
         return 130
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        print(f"campaign: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
     except Exception as exc:
         from flightlab.campaign.store import StoreError
 

@@ -3,7 +3,8 @@
 The standard library reads TOML (``tomllib``) but does not write it; scenario
 files written out for replay only hold nested tables, arrays of tables, lists
 of numbers and strings, so a small writer keeps the dependency list short.
-Floats are written with ``repr`` so a file round-trips bit for bit.
+Floats are written with ``repr`` so a file round-trips bit for bit. Reading is
+``flightvf.tomlfile`` (the one reader, with line numbers).
 """
 
 from __future__ import annotations
