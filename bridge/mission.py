@@ -221,6 +221,7 @@ class Mission:
 
 # Every optional key's default is the dataclass field's (written once, above).
 _DEFAULTS = dataclass_defaults(Mission)
+_VEHICLE_DEFAULTS = dataclass_defaults(VehicleSpec)
 
 _TOP_KEYS = {
     "name",
@@ -530,7 +531,7 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
             system_id=rd.integer(v, "system_id", pre, i + 1, 1, 254),
             connect=rd.string(v, "connect", pre, None),
             reverse=rd.boolean(v, "reverse", pre, m.reverse),
-            phase=rd.number(v, "phase", pre, 0.0),
+            phase=rd.number(v, "phase", pre, _VEHICLE_DEFAULTS["phase"]),
             origin=rd.vector(v, "origin", pre, 3, m.origin.copy()),
         )
         if spec.connect is not None and (why := connection_error(spec.connect)):

@@ -96,6 +96,8 @@ class Scenario:
 
 # The optional top-level keys take their defaults from the dataclass (written once).
 _DEFAULTS = dataclass_defaults(Scenario)
+_OBSTACLE_DEFAULTS = dataclass_defaults(Obstacle)
+_MOTION_DEFAULTS = dataclass_defaults(Motion)
 
 # ---------------------------------------------------------------------------
 # Validation helpers
@@ -292,8 +294,8 @@ _MOTION_VECTORS = ("offset", "velocity", "amplitude", "omega", "phase")
 
 def _motion(tab: _Table, n: int) -> Motion:
     kw = {k: tab.vector(k, n, [0.0] * n) for k in _MOTION_VECTORS}
-    kw["yaw0"] = tab.number("yaw0", 0.0)
-    kw["yaw_rate"] = tab.number("yaw_rate", 0.0)
+    kw["yaw0"] = tab.number("yaw0", _MOTION_DEFAULTS["yaw0"])
+    kw["yaw_rate"] = tab.number("yaw_rate", _MOTION_DEFAULTS["yaw_rate"])
     tab.finish()
     return Motion(**kw, dim=n)
 
@@ -350,7 +352,7 @@ def _estimate_points(shape, spacing: float) -> float:
 def _obstacle(tab: _Table, n: int, index: int) -> Obstacle:
     oid = tab.string("id", f"obstacle{index}")
     kind = tab.string("shape", choices=_SHAPES)
-    spacing = tab.number("spacing", 0.05, positive=True)
+    spacing = tab.number("spacing", _OBSTACLE_DEFAULTS["spacing"], positive=True)
     tab.string("description", "")
     shape = _shape(tab, kind, n)
     if _estimate_points(shape, spacing) > MAX_POINTS_PER_OBSTACLE:

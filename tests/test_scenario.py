@@ -216,3 +216,18 @@ def test_file_errors_say_why(tmp_path):
     (tmp_path / "bin.toml").write_bytes(b"\xff\xfe\x00")
     with pytest.raises(ScenarioError, match="UTF-8"):
         load_scenario(tmp_path / "bin.toml")
+
+
+def test_defaults_are_the_dataclass_fields():
+    import dataclasses
+
+    from flightvf.geometry import Obstacle
+    from flightvf.scenario import Scenario
+
+    sc = loads_scenario(GOOD)
+    fields = {f.name: f.default for f in dataclasses.fields(Scenario)}
+    assert (sc.altitude, sc.method, sc.reverse, sc.description) == (
+        fields["altitude"], fields["method"], fields["reverse"], fields["description"],
+    )  # fmt: skip
+    spacing = {f.name: f.default for f in dataclasses.fields(Obstacle)}["spacing"]
+    assert sc.obstacles[0].spacing == spacing
