@@ -14,7 +14,7 @@ overridden here. Format (every key but ``scenario`` is optional)::
     reverse = false
     accel_feedforward = true        # dF/dt along the flow as acceleration feed-forward
     time_origin = "vehicle"         # t of c(s, t): the vehicle clock, or "mission" (0 at start)
-    max_speed = 2.0                 # m/s, a clamp on every setpoint
+    max_speed = 2.0                 # m/s, a clamp on every setpoint (default 2 v_r; <= 20)
     yaw = "fixed"                   # "fixed" (keep the takeoff heading) | "velocity"
     altitude = 1.0                  # flight height of a 2-D scenario (default: the scenario's)
     origin = [0, 0, 0]              # world position of the vehicle's LOCAL_NED origin
