@@ -143,6 +143,16 @@ def check_args(args) -> None:
         raise UsageError(f"--out: {args.out} exists and is not a directory")
 
 
+def make_out(args) -> Path:
+    """The run directory, created (absolute: the children run in the project root)."""
+    out = absolute(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot create {args.out}: {exc.strerror}") from None
+    return out
+
+
 def obstacle_phrase(scenario: Scenario) -> str:
     """How the report names what the distance is measured to (``the box 'cube'``)."""
     obs = scenario.obstacles
@@ -581,11 +591,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check_args(args)
         scenario_ref, scenario = resolve_scenario(args.scenario)
+        out = make_out(args)  # last: nothing is written for a bad command line
     except UsageError as exc:
         print(f"flightvf-demo: {exc}", file=sys.stderr)
         return 2
     shown_out = Path(args.out)
-    out = absolute(args.out)  # the children run in the project root
     info_clock = clock_phrase(args)
     if not args.quiet:
         print(

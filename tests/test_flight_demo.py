@@ -68,6 +68,8 @@ def _one_line(capsys, *needles) -> str:
         (["--max-duration", "nan"], ["--max-duration"]),
         (["--wall-timeout", "-1"], ["--wall-timeout"]),
         (["--gif-frames", "1"], ["--gif-frames"]),
+        (["--out", "/proc/no/such"], ["--out", "cannot create /proc/no/such"]),
+        (["--out", "/etc/passwd"], ["--out", "not a directory"]),
     ],
 )
 def test_demo_bad_options_say_why_in_one_line(argv, needles, tmp_path, monkeypatch, capsys):
