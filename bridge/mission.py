@@ -388,6 +388,9 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
         sc_text, sc_name = _scenario_text(ref, base)
     except FileNotFoundError:
         raise rd.error("scenario", f"no scenario file or builtin scenario {ref!r}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.reason if isinstance(exc, UnicodeDecodeError) else exc.strerror
+        raise rd.error("scenario", f"cannot read {ref!r}: {why}") from None
     try:
         sc_doc = parse_toml(sc_text, sc_name)
     except TomlError as exc:

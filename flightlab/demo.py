@@ -128,7 +128,7 @@ def _speed(text: str) -> str:
     return f"{v:g}"
 
 
-def check_args(args) -> None:
+def check_args(args: argparse.Namespace) -> None:
     """Every option checked before anything starts (UsageError names the option)."""
     _finite("--laps", args.laps)
     _finite("--rate", args.rate, hi=1000.0)
@@ -143,7 +143,7 @@ def check_args(args) -> None:
         raise UsageError(f"--out: {args.out} exists and is not a directory")
 
 
-def make_out(args) -> Path:
+def make_out(args: argparse.Namespace) -> Path:
     """The run directory, created (absolute: the children run in the project root)."""
     out = absolute(args.out)
     try:
@@ -167,7 +167,7 @@ def _shape_name(ob) -> str:
     return type(ob.shape).__name__.lower()
 
 
-def clock_phrase(args) -> str:
+def clock_phrase(args: argparse.Namespace) -> str:
     """How the simulator's clock runs, said in the demo's output."""
     if args.free:
         return (
@@ -235,7 +235,7 @@ class _Terminal:
         self.bar.close()
 
 
-def mission_text(args, scenario_ref: str, scenario: Scenario) -> str:
+def mission_text(args: argparse.Namespace, scenario_ref: str, scenario: Scenario) -> str:
     """The mission the demo flies; ``scenario_ref`` is a name or an absolute path, so the
     file reads the same from any directory."""
     return MISSION.format(
@@ -247,7 +247,9 @@ def mission_text(args, scenario_ref: str, scenario: Scenario) -> str:
     )
 
 
-def fly(args, out: Path, scenario_ref: str, scenario: Scenario) -> tuple[int, dict]:
+def fly(
+    args: argparse.Namespace, out: Path, scenario_ref: str, scenario: Scenario
+) -> tuple[int, dict]:
     """Run both processes; returns (commander exit code, info). ``out`` is absolute."""
     out.mkdir(parents=True, exist_ok=True)
     mission = out / "mission.toml"

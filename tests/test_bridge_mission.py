@@ -286,11 +286,13 @@ def test_cli_bad_options_are_usage_errors(extra, needles):
 def test_connection_strings():
     from bridge.mission import connection_error
 
-    for ok in ("udpin:0.0.0.0:14540", "udpin:127.0.0.1:0", "udpout:10.0.0.2:14550",
-               "tcp:127.0.0.1:5760", "/dev/ttyACM0", "/dev/ttyUSB0,57600", "COM3,115200"):  # fmt: skip
+    good = ["udpin:0.0.0.0:14540", "udpin:127.0.0.1:0", "udpout:10.0.0.2:14550"]
+    good += ["tcp:127.0.0.1:5760", "/dev/ttyACM0", "/dev/ttyUSB0,57600", "COM3,115200"]
+    for ok in good:
         assert connection_error(ok) is None, ok
-    for bad in ("bogus:thing", "udpin:127.0.0.1:99999", "udpin::14540", "udpin:14540", "",
-                "tcp:127.0.0.1:0", "/dev/ttyACM0,fast"):  # fmt: skip
+    bad_ones = ["bogus:thing", "udpin:127.0.0.1:99999", "udpin::14540", "udpin:14540", ""]
+    bad_ones += ["tcp:127.0.0.1:0", "/dev/ttyACM0,fast"]
+    for bad in bad_ones:
         assert connection_error(bad), bad
 
 
@@ -303,3 +305,12 @@ def test_vehicle_connect_is_checked_with_its_line():
         """
     )
     assert e.field == "vehicles[0].connect" and e.line == 3 and "65535" in e.rule
+
+
+def test_unreadable_scenario_file_is_named(tmp_path):
+    (tmp_path / "sc.toml").write_bytes(b"\xff\xfe bad")
+    (tmp_path / "m.toml").write_text('scenario = "sc.toml"\n')
+    with pytest.raises(MissionError) as info:
+        load_mission(tmp_path / "m.toml")
+    assert info.value.field == "scenario" and info.value.line == 1
+    assert "cannot read 'sc.toml'" in info.value.rule
