@@ -225,3 +225,92 @@ def test_landing_table_defaults_and_errors():
     assert e.field == "landing.method" and "safe, direct" in e.rule
     e = _err('scenario = "paper-2d-dynamic"\n[landing]\ndescent_sped = 1.0\n')
     assert e.field == "landing.descent_sped" and "unknown key" in e.rule
+
+
+def test_max_speed_is_bounded_by_the_airframe_limit():
+    e = _err(
+        """
+        scenario = "paper-2d-static"
+        max_speed = 1e9
+        """
+    )
+    assert e.field == "max_speed" and e.line == 2
+    assert "<= 20 m/s" in e.rule and "airframe" in e.rule
+    assert str(e).startswith("m.toml:2: max_speed: must be <= 20 m/s")
+    ok = loads_mission('scenario = "paper-2d-static"\nmax_speed = 20.0\n', "m.toml")
+    assert ok.max_speed == 20.0
+
+
+def test_defaults_come_from_the_dataclass():
+    import dataclasses
+
+    from bridge.mission import Mission
+
+    m = loads_mission('scenario = "paper-2d-static"\n', "m.toml")
+    for f in dataclasses.fields(Mission):
+        if f.name in ("accel_feedforward", "state_timeout", "coast_after", "landing_horizon"):
+            assert getattr(m, f.name) == f.default
+    assert m.accel_feedforward is True
+
+
+def test_missing_file_says_why(tmp_path):
+    with pytest.raises(MissionError, match="no such file"):
+        load_mission(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    "extra, needles",
+    [
+        (["--duration", "nan"], ["--duration", "nan"]),
+        (["--duration", "-1"], ["--duration"]),
+        (["--rate", "inf"], ["--rate"]),
+        (["--connect", "bogus:thing"], ["--connect", "udpin:HOST:PORT", "bogus:thing"]),
+        (["--connect", "udpin:127.0.0.1:99999"], ["--connect", "port", "99999"]),
+        (["--connect", "udpout:127.0.0.1:0"], ["--connect", "[1, 65535]"]),
+    ],
+)
+def test_cli_bad_options_are_usage_errors(extra, needles):
+    proc = subprocess.run(
+        [sys.executable, "-m", "bridge.cli", "paper-3d-dynamic", *extra],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for n in needles:
+        assert n in err[0], err[0]
+
+
+def test_connection_strings():
+    from bridge.mission import connection_error
+
+    good = ["udpin:0.0.0.0:14540", "udpin:127.0.0.1:0", "udpout:10.0.0.2:14550"]
+    good += ["tcp:127.0.0.1:5760", "/dev/ttyACM0", "/dev/ttyUSB0,57600", "COM3,115200"]
+    for ok in good:
+        assert connection_error(ok) is None, ok
+    bad_ones = ["bogus:thing", "udpin:127.0.0.1:99999", "udpin::14540", "udpin:14540", ""]
+    bad_ones += ["tcp:127.0.0.1:0", "/dev/ttyACM0,fast"]
+    for bad in bad_ones:
+        assert connection_error(bad), bad
+
+
+def test_vehicle_connect_is_checked_with_its_line():
+    e = _err(
+        """
+        scenario = "paper-2d-static"
+        [[vehicles]]
+        connect = "udpin:127.0.0.1:70000"
+        """
+    )
+    assert e.field == "vehicles[0].connect" and e.line == 3 and "65535" in e.rule
+
+
+def test_unreadable_scenario_file_is_named(tmp_path):
+    (tmp_path / "sc.toml").write_bytes(b"\xff\xfe bad")
+    (tmp_path / "m.toml").write_text('scenario = "sc.toml"\n')
+    with pytest.raises(MissionError) as info:
+        load_mission(tmp_path / "m.toml")
+    assert info.value.field == "scenario" and info.value.line == 1
+    assert "cannot read 'sc.toml'" in info.value.rule
