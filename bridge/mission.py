@@ -105,10 +105,10 @@ from flightvf.curves import Curve
 from flightvf.geometry import Obstacle
 from flightvf.params import FieldParams
 from flightvf.scenario import Scenario, ScenarioError, scenario_from_dict
-from flightvf.vehicle_model import MARGIN_MODES, VehicleResponse
 from flightvf.tomlfile import TomlDocument, TomlError, dataclass_defaults, parse_toml, read_toml
 from flightvf.tomlfile import line_index as line_index
 from flightvf.tomlfile import lookup_line as _lookup
+from flightvf.vehicle_model import MARGIN_MODES, VehicleResponse
 
 # A mission's max_speed is the clamp on every setpoint; above the airframe's own limit it
 # clamps nothing (max_speed = 1e9 turned it off). The commander cannot read the vehicle's

@@ -19,27 +19,47 @@ from flightvf.scenario import builtin
 
 @pytest.mark.parametrize("name", ["paper-2d-dynamic", "paper-3d-dynamic"])
 def test_commander_and_campaign_send_the_same_setpoint(name):
+    """The commander (mission file with the cf2x's [response]) and the campaign's
+    quadrotor mode (the airframe file) fly one law: same state in, same setpoint out."""
+    from dataclasses import replace
+
+    from flightlab.campaign.sitl import margin_policy
+    from sim.airframes import load_airframe
+
     mission = load_mission(builtin_mission_path(name))
     sc = builtin(name)
-    commander = FieldController(mission)
+    af = load_airframe("cf2x")
+    mission = replace(mission, response=af.vehicle_response(sc.dimension), margin="approach")
+    commander = FieldController(mission, rate=50.0)
+    policy = margin_policy(af, sc.dimension, 50.0, "approach")
+    assert policy == commander.config.margin
     campaign = OuterLoop(
         sc.curve,
         sc.params,
-        scenario_loop_config(sc, max_speed=mission.max_speed, geofence=mission.geofence),
+        scenario_loop_config(
+            sc, max_speed=mission.max_speed, geofence=mission.geofence, margin=policy
+        ),
         method=sc.method,
         reverse=sc.reverse,
     )
     rng = np.random.default_rng(3)
+    inflated = 0
     for k in range(40):
         t = 0.25 * k
         pos = np.array([*rng.uniform(-1.8, 1.8, 2), rng.uniform(0.6, 1.6)])
+        v = rng.uniform(-1.0, 1.0, 3)
         pts, vel = sc.sample_obstacles(t)
-        a = commander.compute(t, pos, pts, vel)
-        b = campaign.step(t, pos, pts, vel)
+        a = commander.compute(t, pos, pts, vel, v)
+        b = campaign.step(t, pos, pts, vel, v)
         assert a.error is None and b.error is None
         np.testing.assert_array_equal(a.velocity, b.velocity)
-        np.testing.assert_array_equal(a.accel, b.accel)
-        assert a.saturated == b.saturated
+        if a.accel is None:
+            assert b.accel is None
+        else:
+            np.testing.assert_array_equal(a.accel, b.accel)
+        assert a.saturated == b.saturated and a.margin == b.margin
+        inflated += a.margin > 0
+    assert inflated > 0  # the margin was exercised, not only the clear
 
 
 def _loop(**kw):

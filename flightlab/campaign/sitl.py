@@ -60,14 +60,28 @@ def envelope_label(scenario, policy, lam: float, speed: float = 0.0) -> str:
     return "in"
 
 
+def margin_policy(airframe, dimension: int, rate: float, mode: str, sigma: float = 0.0):
+    """The vehicle margin a quadrotor run flies: the airframe's identified response, the
+    tick period, the estimator's sample period as the state's age, 3σ of the sensor's
+    position noise (the commander's ``bridge.controller.loop_config`` builds the same)."""
+    from flightvf.vehicle_model import MarginPolicy
+    from sim.sensors import StateNoise
+
+    return MarginPolicy(
+        response=airframe.vehicle_response(dimension),
+        mode=mode,
+        period=1.0 / rate,
+        state_age=1.0 / StateNoise().rate,
+        position_sigma=3.0 * sigma,
+    )
+
+
 def fly_sitl(sample: RunSample) -> dict:
     """Fly ``sample`` in ``sim.world.World`` with the commander's outer loop; the row's
     safety columns (see module doc)."""
     from flightlab.fly import fly_world, scenario_loop_config
     from flightvf.outer_loop import OuterLoop
-    from flightvf.vehicle_model import MarginPolicy
     from sim.airframes import load_airframe
-    from sim.sensors import StateNoise
     from sim.world import World
 
     scenario = build_scenario(sample)
@@ -82,13 +96,8 @@ def fly_sitl(sample: RunSample) -> dict:
     pos0 = (start[0], start[1], alt if n == 2 else start[2])
     v_max = sample.labels["speed_limit"]
     airframe = load_airframe(sitl["airframe"])
-    policy = MarginPolicy(
-        response=airframe.vehicle_response(n),
-        mode=sitl.get("margin", "approach"),
-        period=1.0 / float(sitl["control_rate"]),
-        state_age=1.0 / StateNoise().rate,  # the estimator's sample period
-        position_sigma=3.0 * float(sample.sensor["noise"]) if sample.noisy else 0.0,
-    )
+    sigma = float(sample.sensor["noise"]) if sample.noisy else 0.0
+    policy = margin_policy(airframe, n, float(sitl["control_rate"]), sitl["margin"], sigma)
     config = scenario_loop_config(
         scenario, max_speed=v_max if math.isfinite(v_max) else None, margin=policy
     )
