@@ -24,16 +24,16 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.sitl import px4_modes as px4
-from sim.sitl.params import ARDUPILOT_PARAMS, C_CAST
-from sim.sitl.setpoints import ARDUPILOT_FRAMES, Setpoint
-from sim.sitl.vehicle_endpoint import (
+from sim.sitl.endpoint_core import (
     ACCEPTED,
     CAPABILITIES_COMMON,
     DENIED,
     FAILED,
     TEMPORARILY_REJECTED,
-    VehicleEndpoint,
 )
+from sim.sitl.params import ARDUPILOT_PARAMS, C_CAST
+from sim.sitl.setpoints import ARDUPILOT_FRAMES, Setpoint
+from sim.sitl.vehicle_endpoint import VehicleEndpoint
 
 STABILIZE = 0
 ALT_HOLD = 2

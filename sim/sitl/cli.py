@@ -155,9 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--offboard-proof-time",
         type=float,
-        default=1.0,
+        default=0.0,
         help="simulated seconds of setpoint stream before OFFBOARD is allowed "
-        "(1: PX4's documentation; 0: PX4's code, one recent setpoint suffices)",
+        "(0, default: PX4's offboardCheck.cpp, one setpoint newer than COM_OF_LOSS_T "
+        "suffices; 1: the stricter reading of PX4's user guide)",
     )
     g.add_argument(
         "--ready-time", type=float, default=1.0, help="simulated seconds until pre-arm checks pass"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import struct
+import zlib
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -72,6 +73,39 @@ PX4_PARAMS = (
     ParamDef("MPC_TKO_SPEED", REAL32, 1.5, 0.1, 5.0, "takeoff climb rate [m/s] (airframe's)"),
     ParamDef("MPC_LAND_SPEED", REAL32, 0.7, 0.1, 3.0, "landing descent rate [m/s] (airframe's)"),
     ParamDef("MAV_SYS_ID", INT32, 1, 1, 250, "system id (read only here)"),
+    # Read by MAVSDK's action plugin (get/set_return_to_launch_altitude, maximum speed).
+    ParamDef("RTL_RETURN_ALT", REAL32, 60.0, 0.0, 150.0, "RTL return altitude [m] (not flown)"),
+    ParamDef("RTL_DESCEND_ALT", REAL32, 30.0, 2.0, 100.0, "RTL loiter altitude [m] (not flown)"),
+    ParamDef("MPC_XY_CRUISE", REAL32, 5.0, 3.0, 20.0, "mission cruise speed [m/s] (reported)"),
+    ParamDef("NAV_ACC_RAD", REAL32, 0.5, 0.05, 200.0, "mission acceptance radius [m]"),
+    ParamDef("MIS_TKO_LAND_REQ", INT32, 0, 0, 5, "mission takeoff/landing required (none)"),
+    # Read at connection by MAVSDK's telemetry plugin (calibration health, HITL) and by
+    # QGroundControl (PX4's mavlink_parameters.cpp: "parameters QGC can't tolerate not
+    # finding"). Values are a calibrated PX4 SITL's.
+    ParamDef("SYS_HITL", INT32, 0, 0, 0, "hardware in the loop (off)"),
+    ParamDef("SYS_AUTOSTART", INT32, 4001, 0, 9999999, "airframe (generic quadrotor x)"),
+    ParamDef("SYS_PARAM_VER", INT32, 1, 0, 1000, "parameter version"),
+    ParamDef("MAV_TYPE", INT32, 2, 0, 50, "MAV_TYPE_QUADROTOR"),
+    ParamDef("CAL_ACC0_ID", INT32, 1310988, 0, 2**31 - 1, "accelerometer 0 (calibrated)"),
+    ParamDef("CAL_GYRO0_ID", INT32, 1310988, 0, 2**31 - 1, "gyroscope 0 (calibrated)"),
+    ParamDef("CAL_MAG0_ID", INT32, 197388, 0, 2**31 - 1, "magnetometer 0 (calibrated)"),
+    ParamDef("CAL_MAG0_ROT", INT32, 0, -1, 40, "magnetometer 0 rotation"),
+    ParamDef("CAL_MAG1_ID", INT32, 0, 0, 2**31 - 1, "magnetometer 1 (none)"),
+    ParamDef("CAL_MAG1_ROT", INT32, -1, -1, 40, "magnetometer 1 rotation"),
+    ParamDef("CAL_MAG2_ID", INT32, 0, 0, 2**31 - 1, "magnetometer 2 (none)"),
+    ParamDef("CAL_MAG2_ROT", INT32, -1, -1, 40, "magnetometer 2 rotation"),
+    ParamDef("CAL_MAG3_ID", INT32, 0, 0, 2**31 - 1, "magnetometer 3 (none)"),
+    ParamDef("CAL_MAG3_ROT", INT32, -1, -1, 40, "magnetometer 3 rotation"),
+    ParamDef("SENS_BOARD_ROT", INT32, 0, 0, 40, "board rotation"),
+    ParamDef("SENS_BOARD_X_OFF", REAL32, 0.0, -180.0, 180.0, "board roll offset [deg]"),
+    ParamDef("SENS_BOARD_Y_OFF", REAL32, 0.0, -180.0, 180.0, "board pitch offset [deg]"),
+    ParamDef("SENS_BOARD_Z_OFF", REAL32, 0.0, -180.0, 180.0, "board yaw offset [deg]"),
+    ParamDef("SENS_DPRES_OFF", REAL32, 0.0, -1000.0, 1000.0, "airspeed offset (none)"),
+    ParamDef("BAT_LOW_THR", REAL32, 0.15, 0.12, 0.5, "battery low threshold"),
+    ParamDef("BAT_CRIT_THR", REAL32, 0.07, 0.05, 0.5, "battery critical threshold"),
+    ParamDef("BAT_EMERGEN_THR", REAL32, 0.05, 0.03, 0.5, "battery emergency threshold"),
+    ParamDef("TRIG_MODE", INT32, 0, 0, 4, "camera trigger (off)"),
+    ParamDef("UAVCAN_ENABLE", INT32, 0, 0, 0, "UAVCAN (off)"),
 )
 
 # ArduPilot Copter names and units (cm, cm/s), as the ArduPilot parameter reference has them.
@@ -87,7 +121,16 @@ ARDUPILOT_PARAMS = (
 )
 
 # Identity, and figures the airframe fixes (reported, not settable).
-READ_ONLY = {"MAV_SYS_ID", "SYSID_THISMAV", "NAV_DLL_ACT", "MPC_TKO_SPEED", "MPC_LAND_SPEED"}
+READ_ONLY = {
+    "MAV_SYS_ID",
+    "SYSID_THISMAV",
+    "NAV_DLL_ACT",
+    "MPC_TKO_SPEED",
+    "MPC_LAND_SPEED",
+    "SYS_HITL",
+    "UAVCAN_ENABLE",
+}
+HASH_PARAM = "_HASH_CHECK"  # PX4: the list's hash, for a ground station's cache
 
 
 def encode_value(value: float, ptype: int, encoding: str) -> float:
@@ -168,6 +211,21 @@ class ParamStore:
             # A client that sends the wrong type is confused about the encoding; refuse.
             raise ParamError(f"{name} has type {d.type}, PARAM_SET said {wire_type}")
         return self.set(name, decode_value(wire_value, d.type, self.encoding))
+
+    def hash(self) -> int:
+        """A 32-bit hash of every name and value (PX4's param_hash_check, in spirit:
+        it changes when any value does)."""
+        h = 0
+        for name in self._order:
+            h = zlib.crc32(name.encode() + struct.pack("<d", self._values[name]), h)
+        return h
+
+    def hash_message(self) -> mavlink.MAVLink_param_value_message:
+        """PARAM_VALUE "_HASH_CHECK": UINT32 hash, bytewise in the float, index -1 (PX4)."""
+        wire = struct.unpack("<f", struct.pack("<I", self.hash()))[0]
+        return mavlink.MAVLink_param_value_message(
+            HASH_PARAM.encode(), wire, mavlink.MAV_PARAM_TYPE_UINT32, len(self._order), -1
+        )
 
     def value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
         """PARAM_VALUE for one parameter."""

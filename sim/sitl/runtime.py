@@ -120,6 +120,7 @@ class SitlRuntime:
                     ep.send(link, ep.build("LOCAL_POSITION_NED", link))
                     ep.send(link, ep.build("ATTITUDE_QUATERNION", link))
             ep.wall_heartbeat()
+            ep.poll_services()
         for pub in self.publishers:
             pub.publish(t)
 
