@@ -88,17 +88,43 @@ def _speed(text: str) -> float | None:
     return v
 
 
+def _number(low: float | None = None, *, strict: bool = True):
+    """argparse type: a finite float (> low, or >= low when not strict)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"need a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"need a finite number, got {text!r}")
+        if low is not None and (v <= low if strict else v < low):
+            raise argparse.ArgumentTypeError(
+                f"need {'>' if strict else '>='} {low:g}, got {text!r}"
+            )
+        return v
+
+    return parse
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line naming the option, exit 2 (no usage dump, no traceback)."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="flightvf-sim",
         description="PyBullet quadrotor world whose vehicles are MAVLink 2 systems like PX4 SITL.",
     )
     ap.add_argument("scenario", nargs="?", help="scenario TOML file or built-in name")
     ap.add_argument("-n", "--vehicles", type=int, default=1, help="number of vehicles (1)")
     ap.add_argument("--airframe", default="cf2x", help="airframe name or TOML file (cf2x)")
-    ap.add_argument("--dt", type=float, default=1.0 / 240.0, help="physics step [s] (1/240)")
+    ap.add_argument("--dt", type=_number(0.0), default=1.0 / 240.0, help="physics step [s] (1/240)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--spacing", type=float, default=0.5, help="vehicle spacing along x [m]")
+    ap.add_argument("--spacing", type=_number(), default=0.5, help="vehicle spacing along x [m]")
     ap.add_argument(
         "--positions",
         default=None,
@@ -118,15 +144,22 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="advance --lockstep-dt per setpoint of every streaming vehicle",
     )
-    g.add_argument("--lockstep-dt", type=float, default=0.02)
+    g.add_argument("--lockstep-dt", type=_number(0.0), default=0.02)
     g.add_argument(
         "--lockstep-timeout",
-        type=float,
+        type=_number(0.0),
         default=1.0,
         help="wall seconds without setpoints before running free at --speed",
     )
-    g.add_argument("--duration", type=float, default=None, help="stop at this simulated time")
-    g.add_argument("--wall-timeout", type=float, default=None, help="stop after wall seconds")
+    g.add_argument(
+        "--duration",
+        type=_number(0.0, strict=False),
+        default=None,
+        help="stop at this simulated time",
+    )
+    g.add_argument(
+        "--wall-timeout", type=_number(0.0), default=None, help="stop after wall seconds"
+    )
     g.add_argument("--watch-pid", type=int, default=None, help="exit when this process is gone")
     g = ap.add_argument_group("links")
     g.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
@@ -154,14 +187,17 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     g.add_argument(
         "--offboard-proof-time",
-        type=float,
+        type=_number(0.0, strict=False),
         default=0.0,
         help="simulated seconds of setpoint stream before OFFBOARD is allowed "
         "(0, default: PX4's offboardCheck.cpp, one setpoint newer than COM_OF_LOSS_T "
         "suffices; 1: the stricter reading of PX4's user guide)",
     )
     g.add_argument(
-        "--ready-time", type=float, default=1.0, help="simulated seconds until pre-arm checks pass"
+        "--ready-time",
+        type=_number(0.0, strict=False),
+        default=1.0,
+        help="simulated seconds until pre-arm checks pass",
     )
     g.add_argument(
         "--home",
@@ -225,8 +261,6 @@ def _rates(defaults: dict[str, float], overrides: dict[str, float], flag: str) -
 
 def build_runtime(args) -> SitlRuntime:
     """World, links, endpoints and publishers from parsed arguments."""
-    from sim.world import World  # noqa: PLC0415 (PyBullet loads only when a world is built)
-
     k = args.vehicles
     if not 1 <= k <= 32:
         raise SystemExit("--vehicles: 1..32")
@@ -243,8 +277,20 @@ def build_runtime(args) -> SitlRuntime:
             lat, lon, alt = (float(x) for x in args.home.split(","))
         except ValueError:
             raise SystemExit(f"--home: need LAT,LON,ALT, got {args.home!r}") from None
+        if not (
+            all(math.isfinite(v) for v in (lat, lon, alt))
+            and -90.0 <= lat <= 90.0
+            and -180.0 <= lon <= 180.0
+            and -1000.0 <= alt <= 10_000.0
+        ):
+            raise SystemExit(
+                f"--home: need lat in [-90, 90], lon in [-180, 180], alt in [-1000, 10000] m, "
+                f"got {args.home!r}"
+            )
         home = tm.Home(lat, lon, alt)
+    # PyBullet loads (and prints its banner) only once the arguments are known good.
     from sim.sensors import ObstacleSensing  # noqa: PLC0415
+    from sim.world import World  # noqa: PLC0415
 
     try:
         sensing = ObstacleSensing(
@@ -360,7 +406,13 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    rt = build_runtime(args)
+    try:
+        rt = build_runtime(args)
+    except SystemExit as exc:
+        if isinstance(exc.code, str):  # a usage error found while building: exit 2
+            print(f"flightvf-sim: error: {exc.code}", file=sys.stderr)
+            return 2
+        raise
     if args.truth_dir:
         from sim.sitl.truth import TruthRecorder  # noqa: PLC0415
 

@@ -206,7 +206,8 @@ class FlightModes:
                 self.vehicle.land()
         elif self.mode == px4.AUTO_MISSION:
             self.mission_step(t, s)
-        self.check_offboard_loss(t)
+        elif self.mode == px4.OFFBOARD:
+            self.check_offboard_loss(t)
         self.check_failsafe_action(t)
 
     def takeoff_done(self) -> None:

@@ -64,7 +64,14 @@ class ProtocolVersion(mavlink.MAVLink_message):
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, version: int, min_version: int, max_version: int) -> None:
+    def __init__(
+        self,
+        version: int,
+        min_version: int,
+        max_version: int,
+        spec_version_hash=None,
+        library_version_hash=None,
+    ) -> None:
         super().__init__(ProtocolVersion.id, ProtocolVersion.msgname)
         self._fieldnames = ProtocolVersion.fieldnames
         self._instance_field = None
@@ -72,8 +79,8 @@ class ProtocolVersion(mavlink.MAVLink_message):
         self.version = version
         self.min_version = min_version
         self.max_version = max_version
-        self.spec_version_hash = [0] * 8
-        self.library_version_hash = [0] * 8
+        self.spec_version_hash = list(spec_version_hash or [0] * 8)
+        self.library_version_hash = list(library_version_hash or [0] * 8)
 
     def pack(self, mav, force_mavlink1: bool = False) -> bytes:
         payload = self.unpacker.pack(

@@ -221,10 +221,11 @@ class ParamStore:
         return h
 
     def hash_message(self) -> mavlink.MAVLink_param_value_message:
-        """PARAM_VALUE "_HASH_CHECK": UINT32 hash, bytewise in the float, index -1 (PX4)."""
+        """PARAM_VALUE "_HASH_CHECK": UINT32 hash, bytewise in the float, index -1 (PX4;
+        the field is uint16, so -1 travels as 65535)."""
         wire = struct.unpack("<f", struct.pack("<I", self.hash()))[0]
         return mavlink.MAVLink_param_value_message(
-            HASH_PARAM.encode(), wire, mavlink.MAV_PARAM_TYPE_UINT32, len(self._order), -1
+            HASH_PARAM.encode(), wire, mavlink.MAV_PARAM_TYPE_UINT32, len(self._order), 0xFFFF
         )
 
     def value_message(self, name: str) -> mavlink.MAVLink_param_value_message:
