@@ -193,3 +193,42 @@ def test_cli_bad_numbers_are_one_line_exit_2(argv, option):
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and option in lines[0] and "Traceback" not in r.stderr
+
+
+def test_vehicle_tlog_time_agrees_with_vehicle_time(tmp_path):
+    """At 8x real time the vehicle's .tlog advances with simulated time: its stamps,
+    time_boot_ms and SYSTEM_TIME agree, so a replay reads like the flight."""
+    from pymavlink import mavutil  # noqa: PLC0415
+
+    with SitlProcess(speed=8.0, args=["--tlog-dir", str(tmp_path)]) as sitl:
+        t_wall = time.monotonic()
+        assert sitl.recv(0, "HEARTBEAT", timeout=5) is not None
+        first = sitl.recv(0, "SYSTEM_TIME", timeout=5)
+        last = sitl.recv(
+            0,
+            "SYSTEM_TIME",
+            timeout=10,
+            condition=lambda m: m.time_boot_ms > first.time_boot_ms + 8000,
+        )
+        assert last is not None
+        wall = time.monotonic() - t_wall
+    assert wall < 6.0  # 8 simulated seconds took a fraction of that in wall time
+    log = mavutil.mavlink_connection(str(tmp_path / "vehicle1.tlog"), dialect="ardupilotmega")
+    rows = []
+    while (m := log.recv_match(type=["SYSTEM_TIME", "ATTITUDE"])) is not None:
+        if m.get_srcSystem() == 1:
+            rows.append(m)
+    log.close()
+    st = [m for m in rows if m.get_type() == "SYSTEM_TIME"]
+    assert len(st) >= 8
+    for m in st:  # the log stamp is the vehicle's UNIX time (to a physics round)
+        assert abs(m._timestamp - m.time_unix_usec / 1e6) < 0.15
+    span_log = st[-1]._timestamp - st[0]._timestamp
+    span_boot = (st[-1].time_boot_ms - st[0].time_boot_ms) / 1000.0
+    assert span_log == pytest.approx(span_boot, abs=0.15) and span_boot > 7.0
+    att = [m for m in rows if m.get_type() == "ATTITUDE"]
+    assert all(
+        abs((a._timestamp - att[0]._timestamp) - (a.time_boot_ms - att[0].time_boot_ms) / 1e3)
+        < 0.15
+        for a in att
+    )

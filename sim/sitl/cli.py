@@ -24,6 +24,7 @@ import math
 import os
 import signal
 import sys
+from pathlib import Path
 
 from sim.sitl import telemetry as tm
 from sim.sitl.ardupilot import ArduPilotEndpoint
@@ -230,6 +231,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="write truth.csv/truth.json (true positions, distances, collisions) here at exit",
     )
+    g.add_argument(
+        "--tlog-dir",
+        default=None,
+        help="write vehicle<sysid>.tlog (both links, both directions) stamped with the "
+        "vehicle clock (start time + simulated time, as SYSTEM_TIME)",
+    )
     g.add_argument("--truth-period", type=float, default=0.05, help="truth.csv row period [s]")
     ap.add_argument("--log-level", default="WARNING")
     return ap
@@ -421,6 +428,26 @@ def main(argv: list[str] | None = None) -> int:
     def _stop(signum, frame):
         rt.stopped = True
 
+    tlogs = []
+    if args.tlog_dir:
+        from sim.sitl.tlog import VehicleTlog  # noqa: PLC0415
+
+        try:
+            Path(args.tlog_dir).mkdir(parents=True, exist_ok=True)
+            for ep in rt.endpoints:
+                tl = VehicleTlog(
+                    Path(args.tlog_dir) / f"vehicle{ep.sysid}.tlog",
+                    lambda ep=ep: ep.wall_epoch + rt.world.t,
+                )
+                tlogs.append(tl)
+                for link in ep.links:
+                    link.recorder = tl.write
+        except OSError as exc:
+            rt.close()
+            rt.world.close()
+            print(f"flightvf-sim: error: --tlog-dir: {exc}", file=sys.stderr)
+            return 2
+
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(READY, json.dumps(ready_info(rt)), flush=True)
@@ -440,6 +467,8 @@ def main(argv: list[str] | None = None) -> int:
             print(EXIT, json.dumps(rt.stats()), flush=True)
         except (BrokenPipeError, ValueError):  # the reader of stdout is gone
             pass
+        for tl in tlogs:
+            tl.close()
         rt.close()
         rt.world.close()
     return 0

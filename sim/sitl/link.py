@@ -102,6 +102,8 @@ class UdpLink:
         self._parser.robust_parsing = True
         self._peers: dict[tuple[str, int], float] = {}
         self._last_warn = 0.0
+        # Called with every frame sent and every accepted frame received (a .tlog).
+        self.recorder = None
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -141,6 +143,8 @@ class UdpLink:
     ) -> None:
         """Send to one address, or (``to=None``) to every destination."""
         buf = self.pack(msg, sysid, compid)
+        if self.recorder is not None:
+            self.recorder(buf)
         for addr in [to] if to is not None else self.destinations():
             self.send_raw(buf, addr)
 
@@ -214,6 +218,8 @@ class UdpLink:
             if len(self._peers) > MAX_PEERS:
                 oldest = min(self._peers, key=self._peers.get)
                 del self._peers[oldest]
+            if self.recorder is not None:
+                self.recorder(m.get_msgbuf())
             out.append(Received(m, addr, self, verdict == "accepted_signed"))
         if p.buf_len() > 0:
             self.stats.truncated += 1
