@@ -32,8 +32,14 @@ TYPES = [
     mavlink.MAVLink_mission_request_int_message,
     mavlink.MAVLink_timesync_message,
     mavlink.MAVLink_heartbeat_message,
+    # Added with the mission protocol, FTP and PX4's parameter answers.
+    mavlink.MAVLink_mission_item_int_message,
+    mavlink.MAVLink_mission_item_message,
+    mavlink.MAVLink_mission_ack_message,
+    mavlink.MAVLink_mission_set_current_message,
+    mavlink.MAVLink_file_transfer_protocol_message,
 ]
-COMMANDS = [400, 22, 21, 20, 176, 17, 192, 511, 510, 512, 520, 410, 0, 31337, 65535]
+COMMANDS = [400, 22, 21, 20, 176, 17, 192, 511, 510, 512, 520, 410, 0, 31337, 65535, 300, 224, 519]
 INT_RANGES = {
     "uint8_t": (0, 255),
     "int8_t": (-128, 127),
@@ -95,6 +101,7 @@ def _random_message(rng: random.Random, cls, sysid: int):
                         b"MIS_TAKEOFF_ALT",
                         b"COM_OBL_RC_ACT",
                         b"GUID_TIMEOUT",
+                        b"_HASH_CHECK",
                         rng.randbytes(rng.randrange(0, n + 1)),
                     ]
                 )
@@ -125,7 +132,7 @@ def test_random_well_formed_messages_never_raise(cls):
     enc = mavlink.MAVLink(sink, srcSystem=255, srcComponent=190)
     addr = ("127.0.0.1", 9)  # discard port: replies go nowhere
     try:
-        for k in range(3000):
+        for k in range(4200):  # 18 message types: every handler still gets its share
             msg = _random_message(rng, rng.choice(TYPES), 1)
             enc.send(msg)  # through a real frame, as from the wire
             for rx in link.decode_datagram(sink.data, addr):

@@ -353,6 +353,8 @@ class MissionResponder:
             return []
         if now - tr.last_recv > TIMEOUT_S:
             self.transfer = None
+            if tr.kind == "download" and tr.seq >= tr.count:
+                return []  # every item was sent; only the client's final ACK is missing
             self.stats["timeouts"] += 1
             self.notices.append((mavlink.MAV_SEVERITY_CRITICAL, "Operation timeout"))
             return []
