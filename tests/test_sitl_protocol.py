@@ -383,3 +383,18 @@ def test_cli_argument_checks():
             bad()
     args = cli.build_parser().parse_args(["crossing-fast", "-n", "2", "--lockstep"])
     assert args.vehicles == 2 and args.lockstep and args.speed == 1.0
+
+
+def test_px4_custom_mode_is_decoded_in_one_place():
+    """Issue 12: PX4's custom_mode packing lives in sim/sitl/px4_modes.py only."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "sim"
+    pattern = re.compile(r"(custom_mode\s*>>|\bsub\s*<<\s*24|\bmain\s*<<\s*16)")
+    offenders = [
+        str(p.relative_to(root))
+        for p in root.rglob("*.py")
+        if p.name != "px4_modes.py" and pattern.search(p.read_text())
+    ]
+    assert offenders == []
