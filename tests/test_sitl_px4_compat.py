@@ -56,6 +56,12 @@ def test_params_hash_unknown_names_and_rtl_altitude():
         c.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 12.0, mavlink.MAV_PARAM_TYPE_REAL32)
         v = sitl.recv(0, "PARAM_VALUE", condition=lambda m: m.param_id == "RTL_RETURN_ALT")
         assert v is not None and v.param_value == 12.0
+        # AUTOPILOT_VERSION says what is implemented, as PX4's does.
+        assert sitl.command_long(0, mavlink.MAV_CMD_REQUEST_MESSAGE, 148).result == OK
+        cap = sitl.recv(0, "AUTOPILOT_VERSION").capabilities
+        for bit in ("MISSION_INT", "MISSION_FLOAT", "MISSION_FENCE", "MISSION_RALLY"):
+            assert cap & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
+        assert not cap & mavlink.MAV_PROTOCOL_CAPABILITY_FTP  # FTP only NAKs
         # What MAVSDK's telemetry plugin and QGroundControl read at connection exists.
         for name in (b"CAL_GYRO0_ID", b"CAL_ACC0_ID", b"CAL_MAG0_ID", b"SYS_HITL", b"BAT_LOW_THR"):
             c.mav.param_request_read_send(1, 1, name, -1)
