@@ -232,3 +232,48 @@ def test_item_validation_table():
     assert (
         mi.item_error(replace(ok, params=(math.inf, 0, 0, 0))) == mavlink.MAV_MISSION_INVALID_PARAM1
     )
+
+
+def test_random_mission_traffic_never_raises_and_only_a_full_upload_replaces():
+    """Hostile or confused clients: random mission messages from two partners, with
+    random sequence numbers, types and times. Nothing raises; the stored mission
+    changes only at an ACCEPTED ack (or a clear), never to a partial list."""
+    import random  # noqa: PLC0415
+
+    rng = random.Random(3)
+    m = MissionResponder()
+    now = 0.0
+    for _ in range(4000):
+        now += rng.choice([0.0, 0.01, 0.3, 6.0])
+        src = rng.choice([GCS, GCS, (254, 1)])
+        mtype = rng.choice([0, 0, 0, 1, 2, 7])
+        kind = rng.randrange(7)
+        if kind == 0:
+            msg = mavlink.MAVLink_mission_count_message(1, 1, rng.choice([0, 1, 3, 600]), mtype)
+        elif kind == 1:
+            msg = _item(rng.randrange(4), rng.choice([16, 20, 21, 22, 178, 999]))
+            msg.mission_type = mtype
+        elif kind == 2:
+            msg = mavlink.MAVLink_mission_request_int_message(1, 1, rng.randrange(5), mtype)
+        elif kind == 3:
+            msg = mavlink.MAVLink_mission_request_list_message(1, 1, mtype)
+        elif kind == 4:
+            msg = mavlink.MAVLink_mission_ack_message(1, 1, rng.choice([0, 1, 15]), mtype)
+        elif kind == 5:
+            msg = mavlink.MAVLink_mission_clear_all_message(1, 1, rng.choice([0, 255, 9]))
+        else:
+            msg = mavlink.MAVLink_mission_set_current_message(1, 1, rng.randrange(6))
+        before = {t: list(v) for t, v in m.store.lists.items()}
+        replies = m.handle(_from(msg, src), now, "peer")
+        m.poll(now)
+        for t, items in m.store.lists.items():
+            if items != before[t] and items:
+                # A new non-empty list: only with an ACCEPTED ack, and numbered 0..n-1.
+                assert any(
+                    r.get_type() == "MISSION_ACK" and r.type == mavlink.MAV_MISSION_ACCEPTED
+                    for r in replies
+                )
+                assert [it.seq for it in items] == list(range(len(items)))
+        for r in replies:
+            assert r.target_system == src[0] and r.target_component == src[1]
+    assert m.stats["uploads"] >= 1 and m.stats["aborted"] > 10  # both paths were taken
