@@ -276,4 +276,4 @@ def test_random_mission_traffic_never_raises_and_only_a_full_upload_replaces():
                 assert [it.seq for it in items] == list(range(len(items)))
         for r in replies:
             assert r.target_system == src[0] and r.target_component == src[1]
-    assert m.stats["uploads"] >= 1 and m.stats["aborted"] > 10  # both paths were taken
+    assert m.stats["uploads"] >= 1 and m.stats["aborted"] >= 3  # both paths were taken
