@@ -186,6 +186,11 @@ def test_mission_over_the_wire_start_reached_current():
         (["-n", "2", "--spacing", "nan"], "--spacing"),
         (["--duration", "nan"], "--duration"),
         (["--dt", "-1"], "--dt"),
+        (["--api-port", "99999"], "--api-port"),
+        (["--sysid-base", "300"], "--sysid-base"),
+        (["--point-rate", "nan"], "--point-rate"),
+        (["--positions", "nan,0,0"], "--positions"),
+        (["-n", "3", "--api-port", "65534"], "--api-port"),
     ],
 )
 def test_cli_bad_numbers_are_one_line_exit_2(argv, option):

@@ -42,7 +42,10 @@ EXIT = "FLIGHTVF-SIM EXIT"
 
 def _ports(text: str | None, base: int, k: int, name: str) -> list[int]:
     if text is None:
-        return [base + i if base else 0 for i in range(k)]
+        ports = [base + i if base else 0 for i in range(k)]
+        if ports[-1] > 65535:
+            raise SystemExit(f"--{name.removesuffix('s')}: {base} + {k} vehicles passes port 65535")
+        return ports
     try:
         ports = [int(x) for x in text.split(",")]
     except ValueError:
@@ -74,6 +77,8 @@ def _positions(text: str | None, k: int) -> list[list[float]] | None:
         raise SystemExit(f"--positions: need X,Y,Z[,YAW];..., got {text!r}") from None
     if len(poses) != k or any(len(p) not in (3, 4) for p in poses):
         raise SystemExit(f"--positions: need {k} poses of 3 or 4 numbers, got {text!r}")
+    if not all(math.isfinite(v) for p in poses for v in p):
+        raise SystemExit(f"--positions: need finite numbers, got {text!r}")
     return poses
 
 
@@ -103,6 +108,21 @@ def _number(low: float | None = None, *, strict: bool = True):
             raise argparse.ArgumentTypeError(
                 f"need {'>' if strict else '>='} {low:g}, got {text!r}"
             )
+        return v
+
+    return parse
+
+
+def _integer(low: int, high: int):
+    """argparse type: an integer in [low, high] (ports, system ids)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"need an integer, got {text!r}") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"need {low}..{high}, got {text!r}")
         return v
 
     return parse
@@ -164,17 +184,25 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--watch-pid", type=int, default=None, help="exit when this process is gone")
     g = ap.add_argument_group("links")
     g.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
-    g.add_argument("--api-port", type=int, default=14540, help="API remote port base (14540+i)")
+    g.add_argument(
+        "--api-port", type=_integer(0, 65535), default=14540, help="API remote port base (14540+i)"
+    )
     g.add_argument("--api-ports", default=None, help="explicit API remote ports, comma-separated")
     g.add_argument("--bind", default="127.0.0.1", help="local address to bind")
-    g.add_argument("--api-local-port", type=int, default=14580, help="API local port base")
+    g.add_argument(
+        "--api-local-port", type=_integer(0, 65535), default=14580, help="API local port base"
+    )
     g.add_argument("--api-local-ports", default=None, help="explicit API local ports (0: any)")
     g.add_argument("--gcs-host", default="127.0.0.1")
-    g.add_argument("--gcs-port", type=int, default=14550, help="GCS remote port (all vehicles)")
-    g.add_argument("--gcs-local-port", type=int, default=18570, help="GCS local port base")
+    g.add_argument(
+        "--gcs-port", type=_integer(0, 65535), default=14550, help="GCS remote port (all vehicles)"
+    )
+    g.add_argument(
+        "--gcs-local-port", type=_integer(0, 65535), default=18570, help="GCS local port base"
+    )
     g.add_argument("--gcs-local-ports", default=None)
     g.add_argument("--no-gcs", action="store_true", help="no GCS link")
-    g.add_argument("--sysid-base", type=int, default=1)
+    g.add_argument("--sysid-base", type=_integer(1, 250), default=1)
     g.add_argument(
         "--rate",
         action="append",
@@ -210,21 +238,37 @@ def build_parser() -> argparse.ArgumentParser:
     g = ap.add_argument_group("signing")
     g.add_argument("--signing-key", default=None, help="32-byte secret as 64 hex digits")
     g.add_argument("--signing-passphrase", default=None, help="secret = SHA-256(passphrase)")
-    g.add_argument("--signing-link-id", type=int, default=0)
+    g.add_argument("--signing-link-id", type=_integer(0, 255), default=0)
     g = ap.add_argument_group("obstacles")
-    g.add_argument("--obstacle-sysid", type=int, default=OBSTACLE_SYSID)
-    g.add_argument("--point-rate", type=float, default=10.0, help="point scans per second")
+    g.add_argument("--obstacle-sysid", type=_integer(1, 255), default=OBSTACLE_SYSID)
+    g.add_argument("--point-rate", type=_number(0.0), default=10.0, help="point scans per second")
     g.add_argument("--no-points", action="store_true")
     g.add_argument("--no-poses", action="store_true")
     g.add_argument("--no-obstacles", action="store_true", help="publish no observations")
-    g.add_argument("--pose-rate", type=float, default=50.0, help="rigid-body pose rate [Hz]")
-    g.add_argument("--pose-pos-std", type=float, default=0.0, help="pose position noise [m]")
-    g.add_argument("--pose-yaw-std", type=float, default=0.0, help="pose yaw noise [rad]")
-    g.add_argument("--pose-dropout", type=float, default=0.0, help="pose loss probability")
-    g.add_argument("--point-sensor-rate", type=float, default=20.0, help="point scans [Hz]")
-    g.add_argument("--point-std", type=float, default=0.0, help="point noise [m]")
-    g.add_argument("--point-dropout", type=float, default=0.0, help="point loss probability")
-    g.add_argument("--point-range", type=float, default=None, help="points seen within [m]")
+    g.add_argument("--pose-rate", type=_number(0.0), default=50.0, help="rigid-body pose rate [Hz]")
+    g.add_argument(
+        "--pose-pos-std",
+        type=_number(0.0, strict=False),
+        default=0.0,
+        help="pose position noise [m]",
+    )
+    g.add_argument(
+        "--pose-yaw-std", type=_number(0.0, strict=False), default=0.0, help="pose yaw noise [rad]"
+    )
+    g.add_argument(
+        "--pose-dropout", type=_number(0.0, strict=False), default=0.0, help="pose loss probability"
+    )
+    g.add_argument("--point-sensor-rate", type=_number(0.0), default=20.0, help="point scans [Hz]")
+    g.add_argument(
+        "--point-std", type=_number(0.0, strict=False), default=0.0, help="point noise [m]"
+    )
+    g.add_argument(
+        "--point-dropout",
+        type=_number(0.0, strict=False),
+        default=0.0,
+        help="point loss probability",
+    )
+    g.add_argument("--point-range", type=_number(0.0), default=None, help="points seen within [m]")
     g = ap.add_argument_group("ground truth")
     g.add_argument(
         "--truth-dir",
@@ -237,7 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="write vehicle<sysid>.tlog (both links, both directions) stamped with the "
         "vehicle clock (start time + simulated time, as SYSTEM_TIME)",
     )
-    g.add_argument("--truth-period", type=float, default=0.05, help="truth.csv row period [s]")
+    g.add_argument(
+        "--truth-period", type=_number(0.0), default=0.05, help="truth.csv row period [s]"
+    )
     ap.add_argument("--log-level", default="WARNING")
     return ap
 
@@ -271,6 +317,8 @@ def build_runtime(args) -> SitlRuntime:
     k = args.vehicles
     if not 1 <= k <= 32:
         raise SystemExit("--vehicles: 1..32")
+    if args.sysid_base + k - 1 > 250:
+        raise SystemExit(f"--sysid-base: {args.sysid_base} + {k} vehicles passes system id 250")
     key = _signing(args)
     api_remote = _ports(args.api_ports, args.api_port, k, "api-ports")
     api_local = _ports(args.api_local_ports, args.api_local_port, k, "api-local-ports")
@@ -278,6 +326,7 @@ def build_runtime(args) -> SitlRuntime:
     api_rates = _rates(tm.ONBOARD_RATES, _pairs(args.rate, "rate"), "rate")
     gcs_rates = _rates(tm.NORMAL_RATES, _pairs(args.gcs_rate, "gcs-rate"), "gcs-rate")
     params = _pairs(args.param, "param")
+    positions = _positions(args.positions, k)
     home = tm.Home()
     if args.home:
         try:
@@ -321,11 +370,11 @@ def build_runtime(args) -> SitlRuntime:
             seed=args.seed,
             gui=args.gui,
             spacing=args.spacing,
-            positions=_positions(args.positions, k),
+            positions=positions,
             obstacle_sensing=sensing,
         )
     except (ValueError, OSError) as exc:  # a bad scenario names its field
-        raise SystemExit(f"flightvf-sim: {exc}") from None
+        raise SystemExit(str(exc).removeprefix("flightvf-sim: ")) from None
     cls = ArduPilotEndpoint if args.autopilot == "ardupilot" else VehicleEndpoint
     endpoints, publishers = [], []
     try:
