@@ -24,6 +24,7 @@ import math
 import os
 import signal
 import sys
+from pathlib import Path
 
 from sim.sitl import telemetry as tm
 from sim.sitl.ardupilot import ArduPilotEndpoint
@@ -41,7 +42,10 @@ EXIT = "FLIGHTVF-SIM EXIT"
 
 def _ports(text: str | None, base: int, k: int, name: str) -> list[int]:
     if text is None:
-        return [base + i if base else 0 for i in range(k)]
+        ports = [base + i if base else 0 for i in range(k)]
+        if ports[-1] > 65535:
+            raise SystemExit(f"--{name.removesuffix('s')}: {base} + {k} vehicles passes port 65535")
+        return ports
     try:
         ports = [int(x) for x in text.split(",")]
     except ValueError:
@@ -73,6 +77,8 @@ def _positions(text: str | None, k: int) -> list[list[float]] | None:
         raise SystemExit(f"--positions: need X,Y,Z[,YAW];..., got {text!r}") from None
     if len(poses) != k or any(len(p) not in (3, 4) for p in poses):
         raise SystemExit(f"--positions: need {k} poses of 3 or 4 numbers, got {text!r}")
+    if not all(math.isfinite(v) for p in poses for v in p):
+        raise SystemExit(f"--positions: need finite numbers, got {text!r}")
     return poses
 
 
@@ -88,17 +94,58 @@ def _speed(text: str) -> float | None:
     return v
 
 
+def _number(low: float | None = None, *, strict: bool = True):
+    """argparse type: a finite float (> low, or >= low when not strict)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"need a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"need a finite number, got {text!r}")
+        if low is not None and (v <= low if strict else v < low):
+            raise argparse.ArgumentTypeError(
+                f"need {'>' if strict else '>='} {low:g}, got {text!r}"
+            )
+        return v
+
+    return parse
+
+
+def _integer(low: int, high: int):
+    """argparse type: an integer in [low, high] (ports, system ids)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"need an integer, got {text!r}") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"need {low}..{high}, got {text!r}")
+        return v
+
+    return parse
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line naming the option, exit 2 (no usage dump, no traceback)."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="flightvf-sim",
         description="PyBullet quadrotor world whose vehicles are MAVLink 2 systems like PX4 SITL.",
     )
     ap.add_argument("scenario", nargs="?", help="scenario TOML file or built-in name")
     ap.add_argument("-n", "--vehicles", type=int, default=1, help="number of vehicles (1)")
     ap.add_argument("--airframe", default="cf2x", help="airframe name or TOML file (cf2x)")
-    ap.add_argument("--dt", type=float, default=1.0 / 240.0, help="physics step [s] (1/240)")
+    ap.add_argument("--dt", type=_number(0.0), default=1.0 / 240.0, help="physics step [s] (1/240)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--spacing", type=float, default=0.5, help="vehicle spacing along x [m]")
+    ap.add_argument("--spacing", type=_number(), default=0.5, help="vehicle spacing along x [m]")
     ap.add_argument(
         "--positions",
         default=None,
@@ -118,29 +165,44 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="advance --lockstep-dt per setpoint of every streaming vehicle",
     )
-    g.add_argument("--lockstep-dt", type=float, default=0.02)
+    g.add_argument("--lockstep-dt", type=_number(0.0), default=0.02)
     g.add_argument(
         "--lockstep-timeout",
-        type=float,
+        type=_number(0.0),
         default=1.0,
         help="wall seconds without setpoints before running free at --speed",
     )
-    g.add_argument("--duration", type=float, default=None, help="stop at this simulated time")
-    g.add_argument("--wall-timeout", type=float, default=None, help="stop after wall seconds")
+    g.add_argument(
+        "--duration",
+        type=_number(0.0, strict=False),
+        default=None,
+        help="stop at this simulated time",
+    )
+    g.add_argument(
+        "--wall-timeout", type=_number(0.0), default=None, help="stop after wall seconds"
+    )
     g.add_argument("--watch-pid", type=int, default=None, help="exit when this process is gone")
     g = ap.add_argument_group("links")
     g.add_argument("--api-host", default="127.0.0.1", help="where the API link sends")
-    g.add_argument("--api-port", type=int, default=14540, help="API remote port base (14540+i)")
+    g.add_argument(
+        "--api-port", type=_integer(0, 65535), default=14540, help="API remote port base (14540+i)"
+    )
     g.add_argument("--api-ports", default=None, help="explicit API remote ports, comma-separated")
     g.add_argument("--bind", default="127.0.0.1", help="local address to bind")
-    g.add_argument("--api-local-port", type=int, default=14580, help="API local port base")
+    g.add_argument(
+        "--api-local-port", type=_integer(0, 65535), default=14580, help="API local port base"
+    )
     g.add_argument("--api-local-ports", default=None, help="explicit API local ports (0: any)")
     g.add_argument("--gcs-host", default="127.0.0.1")
-    g.add_argument("--gcs-port", type=int, default=14550, help="GCS remote port (all vehicles)")
-    g.add_argument("--gcs-local-port", type=int, default=18570, help="GCS local port base")
+    g.add_argument(
+        "--gcs-port", type=_integer(0, 65535), default=14550, help="GCS remote port (all vehicles)"
+    )
+    g.add_argument(
+        "--gcs-local-port", type=_integer(0, 65535), default=18570, help="GCS local port base"
+    )
     g.add_argument("--gcs-local-ports", default=None)
     g.add_argument("--no-gcs", action="store_true", help="no GCS link")
-    g.add_argument("--sysid-base", type=int, default=1)
+    g.add_argument("--sysid-base", type=_integer(1, 250), default=1)
     g.add_argument(
         "--rate",
         action="append",
@@ -154,13 +216,17 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     g.add_argument(
         "--offboard-proof-time",
-        type=float,
-        default=1.0,
+        type=_number(0.0, strict=False),
+        default=0.0,
         help="simulated seconds of setpoint stream before OFFBOARD is allowed "
-        "(1: PX4's documentation; 0: PX4's code, one recent setpoint suffices)",
+        "(0, default: PX4's offboardCheck.cpp, one setpoint newer than COM_OF_LOSS_T "
+        "suffices; 1: the stricter reading of PX4's user guide)",
     )
     g.add_argument(
-        "--ready-time", type=float, default=1.0, help="simulated seconds until pre-arm checks pass"
+        "--ready-time",
+        type=_number(0.0, strict=False),
+        default=1.0,
+        help="simulated seconds until pre-arm checks pass",
     )
     g.add_argument(
         "--home",
@@ -172,28 +238,52 @@ def build_parser() -> argparse.ArgumentParser:
     g = ap.add_argument_group("signing")
     g.add_argument("--signing-key", default=None, help="32-byte secret as 64 hex digits")
     g.add_argument("--signing-passphrase", default=None, help="secret = SHA-256(passphrase)")
-    g.add_argument("--signing-link-id", type=int, default=0)
+    g.add_argument("--signing-link-id", type=_integer(0, 255), default=0)
     g = ap.add_argument_group("obstacles")
-    g.add_argument("--obstacle-sysid", type=int, default=OBSTACLE_SYSID)
-    g.add_argument("--point-rate", type=float, default=10.0, help="point scans per second")
+    g.add_argument("--obstacle-sysid", type=_integer(1, 255), default=OBSTACLE_SYSID)
+    g.add_argument("--point-rate", type=_number(0.0), default=10.0, help="point scans per second")
     g.add_argument("--no-points", action="store_true")
     g.add_argument("--no-poses", action="store_true")
     g.add_argument("--no-obstacles", action="store_true", help="publish no observations")
-    g.add_argument("--pose-rate", type=float, default=50.0, help="rigid-body pose rate [Hz]")
-    g.add_argument("--pose-pos-std", type=float, default=0.0, help="pose position noise [m]")
-    g.add_argument("--pose-yaw-std", type=float, default=0.0, help="pose yaw noise [rad]")
-    g.add_argument("--pose-dropout", type=float, default=0.0, help="pose loss probability")
-    g.add_argument("--point-sensor-rate", type=float, default=20.0, help="point scans [Hz]")
-    g.add_argument("--point-std", type=float, default=0.0, help="point noise [m]")
-    g.add_argument("--point-dropout", type=float, default=0.0, help="point loss probability")
-    g.add_argument("--point-range", type=float, default=None, help="points seen within [m]")
+    g.add_argument("--pose-rate", type=_number(0.0), default=50.0, help="rigid-body pose rate [Hz]")
+    g.add_argument(
+        "--pose-pos-std",
+        type=_number(0.0, strict=False),
+        default=0.0,
+        help="pose position noise [m]",
+    )
+    g.add_argument(
+        "--pose-yaw-std", type=_number(0.0, strict=False), default=0.0, help="pose yaw noise [rad]"
+    )
+    g.add_argument(
+        "--pose-dropout", type=_number(0.0, strict=False), default=0.0, help="pose loss probability"
+    )
+    g.add_argument("--point-sensor-rate", type=_number(0.0), default=20.0, help="point scans [Hz]")
+    g.add_argument(
+        "--point-std", type=_number(0.0, strict=False), default=0.0, help="point noise [m]"
+    )
+    g.add_argument(
+        "--point-dropout",
+        type=_number(0.0, strict=False),
+        default=0.0,
+        help="point loss probability",
+    )
+    g.add_argument("--point-range", type=_number(0.0), default=None, help="points seen within [m]")
     g = ap.add_argument_group("ground truth")
     g.add_argument(
         "--truth-dir",
         default=None,
         help="write truth.csv/truth.json (true positions, distances, collisions) here at exit",
     )
-    g.add_argument("--truth-period", type=float, default=0.05, help="truth.csv row period [s]")
+    g.add_argument(
+        "--tlog-dir",
+        default=None,
+        help="write vehicle<sysid>.tlog (both links, both directions) stamped with the "
+        "vehicle clock (start time + simulated time, as SYSTEM_TIME)",
+    )
+    g.add_argument(
+        "--truth-period", type=_number(0.0), default=0.05, help="truth.csv row period [s]"
+    )
     ap.add_argument("--log-level", default="WARNING")
     return ap
 
@@ -224,11 +314,11 @@ def _rates(defaults: dict[str, float], overrides: dict[str, float], flag: str) -
 
 def build_runtime(args) -> SitlRuntime:
     """World, links, endpoints and publishers from parsed arguments."""
-    from sim.world import World  # noqa: PLC0415 (PyBullet loads only when a world is built)
-
     k = args.vehicles
     if not 1 <= k <= 32:
         raise SystemExit("--vehicles: 1..32")
+    if args.sysid_base + k - 1 > 250:
+        raise SystemExit(f"--sysid-base: {args.sysid_base} + {k} vehicles passes system id 250")
     key = _signing(args)
     api_remote = _ports(args.api_ports, args.api_port, k, "api-ports")
     api_local = _ports(args.api_local_ports, args.api_local_port, k, "api-local-ports")
@@ -236,14 +326,27 @@ def build_runtime(args) -> SitlRuntime:
     api_rates = _rates(tm.ONBOARD_RATES, _pairs(args.rate, "rate"), "rate")
     gcs_rates = _rates(tm.NORMAL_RATES, _pairs(args.gcs_rate, "gcs-rate"), "gcs-rate")
     params = _pairs(args.param, "param")
+    positions = _positions(args.positions, k)
     home = tm.Home()
     if args.home:
         try:
             lat, lon, alt = (float(x) for x in args.home.split(","))
         except ValueError:
             raise SystemExit(f"--home: need LAT,LON,ALT, got {args.home!r}") from None
+        if not (
+            all(math.isfinite(v) for v in (lat, lon, alt))
+            and -90.0 <= lat <= 90.0
+            and -180.0 <= lon <= 180.0
+            and -1000.0 <= alt <= 10_000.0
+        ):
+            raise SystemExit(
+                f"--home: need lat in [-90, 90], lon in [-180, 180], alt in [-1000, 10000] m, "
+                f"got {args.home!r}"
+            )
         home = tm.Home(lat, lon, alt)
+    # PyBullet loads (and prints its banner) only once the arguments are known good.
     from sim.sensors import ObstacleSensing  # noqa: PLC0415
+    from sim.world import World  # noqa: PLC0415
 
     try:
         sensing = ObstacleSensing(
@@ -267,11 +370,11 @@ def build_runtime(args) -> SitlRuntime:
             seed=args.seed,
             gui=args.gui,
             spacing=args.spacing,
-            positions=_positions(args.positions, k),
+            positions=positions,
             obstacle_sensing=sensing,
         )
     except (ValueError, OSError) as exc:  # a bad scenario names its field
-        raise SystemExit(f"flightvf-sim: {exc}") from None
+        raise SystemExit(str(exc).removeprefix("flightvf-sim: ")) from None
     cls = ArduPilotEndpoint if args.autopilot == "ardupilot" else VehicleEndpoint
     endpoints, publishers = [], []
     try:
@@ -359,7 +462,13 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    rt = build_runtime(args)
+    try:
+        rt = build_runtime(args)
+    except SystemExit as exc:
+        if isinstance(exc.code, str):  # a usage error found while building: exit 2
+            print(f"flightvf-sim: error: {exc.code}", file=sys.stderr)
+            return 2
+        raise
     if args.truth_dir:
         from sim.sitl.truth import TruthRecorder  # noqa: PLC0415
 
@@ -367,6 +476,26 @@ def main(argv: list[str] | None = None) -> int:
 
     def _stop(signum, frame):
         rt.stopped = True
+
+    tlogs = []
+    if args.tlog_dir:
+        from sim.sitl.tlog import VehicleTlog  # noqa: PLC0415
+
+        try:
+            Path(args.tlog_dir).mkdir(parents=True, exist_ok=True)
+            for ep in rt.endpoints:
+                tl = VehicleTlog(
+                    Path(args.tlog_dir) / f"vehicle{ep.sysid}.tlog",
+                    lambda ep=ep: ep.wall_epoch + rt.world.t,
+                )
+                tlogs.append(tl)
+                for link in ep.links:
+                    link.recorder = tl.write
+        except OSError as exc:
+            rt.close()
+            rt.world.close()
+            print(f"flightvf-sim: error: --tlog-dir: {exc}", file=sys.stderr)
+            return 2
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
@@ -387,6 +516,8 @@ def main(argv: list[str] | None = None) -> int:
             print(EXIT, json.dumps(rt.stats()), flush=True)
         except (BrokenPipeError, ValueError):  # the reader of stdout is gone
             pass
+        for tl in tlogs:
+            tl.close()
         rt.close()
         rt.world.close()
     return 0
