@@ -56,6 +56,8 @@ from flightvf.scenario import Scenario
 
 __all__ = ["main", "path_error", "read_truth", "report", "resolve_scenario"]
 
+AIRFRAME = "cf2x"  # what flightvf-sim flies by default
+
 MISSION = """\
 # Written by flightvf-demo: the scenario flown, its obstacles observed over MAVLink.
 name = "demo-{name}"
@@ -65,6 +67,15 @@ laps = {laps}
 duration = {duration}
 accel_feedforward = true
 time_origin = "vehicle"
+margin = "{margin}"
+{params}
+# The simulated vehicle's identified response (sim/airframes/{airframe}.toml [response]):
+# the commander sizes its vehicle margin from it (flightvf.vehicle_model).
+[response]
+lag = {lag}
+accel = {accel}
+speed_max = {speed_max}
+radius = {radius}
 
 [obstacles]
 source = "mavlink"
@@ -132,6 +143,8 @@ def check_args(args: argparse.Namespace) -> None:
     """Every option checked before anything starts (UsageError names the option)."""
     _finite("--laps", args.laps)
     _finite("--rate", args.rate, hi=1000.0)
+    if args.v_r is not None:
+        _finite("--v-r", args.v_r, hi=20.0)
     _finite("--state-timeout", args.state_timeout)
     _finite("--max-duration", args.max_duration)
     _finite("--wall-timeout", args.wall_timeout)
@@ -238,12 +251,22 @@ class _Terminal:
 def mission_text(args: argparse.Namespace, scenario_ref: str, scenario: Scenario) -> str:
     """The mission the demo flies; ``scenario_ref`` is a name or an absolute path, so the
     file reads the same from any directory."""
+    from sim.airframes import load_airframe
+
+    resp = load_airframe(AIRFRAME).vehicle_response(scenario.dimension)
     return MISSION.format(
         name=scenario.name,
         scenario=json.dumps(scenario_ref),  # a TOML basic string
         laps=args.laps,
         duration=args.max_duration,
         state_timeout=args.state_timeout,
+        margin=args.margin,
+        params="" if args.v_r is None else f"\n[params]\nv_r = {args.v_r!r}\n",
+        airframe=AIRFRAME,
+        lag=resp.lag,
+        accel=resp.accel,
+        speed_max=resp.speed_max,
+        radius=resp.radius,
     )
 
 
@@ -571,6 +594,13 @@ def build_parser() -> argparse.ArgumentParser:
         "while the commander pauses)",
     )
     ap.add_argument("--rate", type=float, default=25.0, help="setpoint rate, Hz of vehicle time")
+    ap.add_argument("--v-r", type=float, default=None, help="the field's speed v_r, m/s")
+    ap.add_argument(
+        "--margin",
+        choices=("approach", "worst", "none"),
+        default="approach",
+        help="the vehicle margin (flightvf.vehicle_model); none: the paper's field as is",
+    )
     ap.add_argument("--state-timeout", type=float, default=1.0, help="commander hold after [s]")
     ap.add_argument("--max-duration", type=float, default=60.0, help="vehicle seconds cap")
     ap.add_argument("--wall-timeout", type=float, default=300.0, help="wall seconds cap")

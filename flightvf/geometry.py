@@ -577,3 +577,15 @@ def true_distance(obstacles, p: np.ndarray, t: float) -> float | np.ndarray:
         return math.inf if p.ndim == 1 else np.full(len(p), np.inf)
     ds = [o.true_distance(p, t) for o in obstacles]
     return np.min(np.stack(ds), axis=0) if np.ndim(ds[0]) else min(ds)
+
+
+def peak_surface_speed(obstacles, duration: float, samples: int = 81) -> float:
+    """The largest surface-point speed ‖ȯ_i(t)‖ over t in [0, duration] (sampled), m/s."""
+    ts = np.linspace(0.0, max(float(duration), 0.0), max(int(samples), 2))
+    peak = 0.0
+    for ob in obstacles:
+        for t in ts:
+            vel = ob.sample(float(t))[1]
+            if len(vel):
+                peak = max(peak, float(np.sqrt((vel * vel).sum(axis=1)).max()))
+    return peak

@@ -85,6 +85,8 @@ __all__ = [
     "safety_margin",
     "safety_margin_array",
     "inflated_params",
+    "EnvelopeCheck",
+    "check_envelope",
 ]
 
 MARGIN_MODES = ("none", "approach", "worst")
@@ -230,3 +232,61 @@ def inflated_params(params: FieldParams, delta: float) -> FieldParams:
         B_in=0.5 * (r_in * r_in - lam_e * lam_e),
         B_in0=0.5 * (r_in0 * r_in0 - lam_e * lam_e),
     )
+
+
+@dataclass(frozen=True)
+class EnvelopeCheck:
+    """Whether the vehicle can be made safe for a mission's speeds (:func:`check_envelope`).
+
+    ``inside`` is False when a rule that the margin cannot cover fails (``reasons``);
+    ``warnings`` do not leave the envelope but the user should know them. ``worst_w`` is
+    the worst approach speed v_r + v_o and ``worst_margin`` δ(worst_w) (L3): the distance
+    the field keeps beyond λ against a head-on approach.
+    """
+
+    inside: bool
+    reasons: tuple[str, ...]
+    warnings: tuple[str, ...]
+    worst_w: float
+    worst_margin: float
+
+
+def check_envelope(
+    params: FieldParams,
+    policy: MarginPolicy,
+    obstacle_speed: float,
+    max_speed: float | None = None,
+) -> EnvelopeCheck:
+    """The envelope the airframe can make safe, with the numbers.
+
+    Outside: v_r above the vehicle's speed (it cannot fly the field); an obstacle at or
+    above the vehicle's speed (it cannot be outrun, whatever the margin); an obstacle at
+    or above v_r (Assumption 3: Ψ^h cannot escape it, η = 0); a setpoint clamp below v_r
+    (the clamp cuts Ψ^h, which needs v_r to escape). Warnings: λ below the body radius
+    (λ is centre to surface, so the body touches first).
+    """
+    resp = policy.response
+    v_r, v_o = float(params.v_r), float(obstacle_speed)
+    reasons: list[str] = []
+    warnings: list[str] = []
+    if v_r > resp.speed_max:
+        reasons.append(f"v_r {v_r:g} m/s is above the vehicle's speed {resp.speed_max:g} m/s")
+    if v_o >= resp.speed_max:
+        reasons.append(
+            f"an obstacle moves at {v_o:.3g} m/s, not slower than the vehicle "
+            f"({resp.speed_max:g} m/s): it cannot be outrun"
+        )
+    if v_o >= v_r:
+        reasons.append(
+            f"an obstacle moves at {v_o:.3g} m/s >= v_r {v_r:g} m/s (Assumption 3: the "
+            "obstacle field cannot escape it)"
+        )
+    if max_speed is not None and max_speed < v_r:
+        reasons.append(f"max_speed {max_speed:g} m/s clamps the field below v_r {v_r:g} m/s")
+    if params.lam < resp.radius:
+        warnings.append(
+            f"lam {params.lam:g} m is below the body radius {resp.radius:g} m: lam is measured "
+            "from the vehicle's centre, so the body touches before lam is reached"
+        )
+    w = v_r + v_o
+    return EnvelopeCheck(not reasons, tuple(reasons), tuple(warnings), w, safety_margin(w, policy))
