@@ -66,6 +66,8 @@ class TickRow:
     saturated: int | None = None  # 1: the field asked for more than max_speed (clamped)
     margin: float | None = None  # δ (m): the clearance flown is λ + δ (flightvf.vehicle_model)
     approach_speed: float | None = None  # w (m/s) the margin was sized for
+    obstacle_speed: float | None = None  # m/s, the fastest obstacle point this tick
+    outside_envelope: int | None = None  # 1: that obstacle is one the vehicle cannot escape
 
     def cells(self) -> list[str]:
         return [_num(getattr(self, c)) for c in TICK_COLUMNS]

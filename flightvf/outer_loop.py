@@ -109,6 +109,8 @@ class LoopOutput:
     error: str | None = None
     margin: float = 0.0  # δ (L3), m: the clearance flown is λ + δ
     approach_speed: float = 0.0  # w (L2), m/s, the δ was sized for
+    obstacle_speed: float = 0.0  # m/s, the fastest obstacle point seen this tick
+    outside_envelope: bool = False  # that speed is one the vehicle cannot be made safe from
 
 
 class LapCounter:
@@ -184,6 +186,12 @@ def accel_along_flow(
     """
     moved = points + h * velocities if len(points) else points
     return (np.asarray(field(p + h * F, t + h, moved), dtype=float) - F) / h
+
+
+def _peak_speed(velocities: np.ndarray) -> float:
+    if not len(velocities):
+        return 0.0
+    return float(np.sqrt(np.einsum("ij,ij->i", velocities, velocities)).max())
 
 
 def _finite(*arrays) -> bool:
@@ -299,4 +307,12 @@ class OuterLoop:
             a3 = np.zeros(3)
             a3[:n] = accel
         v, a3 = geofence(pos, v, cfg.geofence, 3, a3)
-        return LoopOutput(v, a3, F, ft, saturated, margin=delta, approach_speed=w)
+        v_o = _peak_speed(velocities)
+        policy = cfg.margin
+        limit = (
+            self.params.v_r if policy is None else min(self.params.v_r, policy.response.speed_max)
+        )
+        return LoopOutput(
+            v, a3, F, ft, saturated, margin=delta, approach_speed=w, obstacle_speed=v_o,
+            outside_envelope=v_o >= limit,
+        )  # fmt: skip

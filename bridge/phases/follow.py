@@ -78,6 +78,8 @@ class FollowStats:
     elapsed: float = 0.0  # vehicle s since the start, summed over clock restarts
     follow_s: float = 0.0  # ``elapsed`` when the mission itself ended
     saturation: Saturation = field(default_factory=Saturation)
+    # the same counter for ticks with an obstacle the vehicle cannot be made safe from
+    outside: Saturation = field(default_factory=Saturation)
 
 
 class Follow:
@@ -202,6 +204,13 @@ class Follow:
                 f"{sat.count} ticks (t {sat.first_t:.2f} .. {sat.last_t:.2f} s, up to "
                 f"{sat.max_asked:.3g} m/s): every setpoint was clamped to max_speed"
             )
+        out_env = st.outside
+        if out_env.count:
+            rt.say(
+                f"outside the vehicle envelope on {out_env.count} ticks (t "
+                f"{out_env.first_t:.2f} .. {out_env.last_t:.2f} s, obstacles up to "
+                f"{out_env.max_asked:.3g} m/s)"
+            )
         if rt.holds.current is not None:
             rt.holds.end(rt.now())
 
@@ -318,6 +327,12 @@ class Follow:
             st.min_B = min(st.min_B, B)
             st.min_Dh = min(st.min_Dh, float(np.asarray(ft.D_h)))
         st.path_errors.append((t_now, float(np.asarray(ft.curve_distance))))
+        if out.outside_envelope and st.outside.add(t_now, out.obstacle_speed):
+            self.rt.say(
+                f"WARNING: an obstacle moves at {out.obstacle_speed:.3g} m/s, not slower than "
+                "min(v_r, the vehicle's speed): outside the vehicle envelope, the margin "
+                "cannot promise lam (counted in the summary)"
+            )
         if out.saturated and out.F is not None:
             asked = float(np.linalg.norm(out.F))
             if st.saturation.add(t_now, asked):

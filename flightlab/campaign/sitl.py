@@ -31,31 +31,26 @@ def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
     return np.random.default_rng(sensor), int(sim.generate_state(1)[0])
 
 
-def envelope_label(scenario, policy, lam: float, speed: float = 0.0) -> str:
+def envelope_label(scenario, policy, max_speed: float | None = None) -> str:
     """ "in" or "out:<reason>", decided from the draw before the flight (never from its
-    outcome): the vehicle must be able to outrun every obstacle (max surface speed below
-    its speed limit, and v_r within it), and at the start, at rest, it must already have
-    the room its lag needs against each obstacle's approach, clearance − λ >= δ(w0)
-    (flightvf.vehicle_model (L3)). Whatever is in the envelope and fails is a violation."""
-    from flightvf.vehicle_model import safety_margin
+    outcome): the rules of ``flightvf.vehicle_model.check_envelope`` (v_r and every
+    obstacle slower than the vehicle, Assumption 3, the clamp), and at the start, at rest,
+    the vehicle must already have the room its lag needs against each obstacle's approach,
+    clearance − λ >= δ(w0) (L3). Whatever is in the envelope and fails is a violation."""
+    from flightvf.geometry import peak_surface_speed
+    from flightvf.vehicle_model import check_envelope, safety_margin
 
-    resp = policy.response
-    if scenario.params.v_r > resp.speed_max:
-        return "out:v_r above the vehicle's speed"
+    v_o = peak_surface_speed(scenario.obstacles, scenario.duration, samples=41)
+    env = check_envelope(scenario.params, policy, v_o, max_speed)
+    if not env.inside:
+        return "out:" + env.reasons[0]
     n = scenario.dimension
     start = np.asarray(scenario.start, dtype=float)[:n]
-    ts = np.linspace(0.0, float(scenario.duration), 41)
     for ob in scenario.obstacles:
-        v_max = max(float(np.sqrt((ob.sample(t)[1] ** 2).sum(axis=1)).max()) for t in ts)
-        if v_max >= resp.speed_max:
-            return "out:obstacle faster than the vehicle"
-        pts, vel = ob.sample(0.0)
-        d = pts - start
-        r = np.sqrt((d * d).sum(axis=1))
-        k = int(np.argmin(r))
-        w0 = max(0.0, float(-(d[k] @ vel[k]) / max(r[k], 1e-9)))  # speed toward the start
-        room = float(ob.true_distance(start, 0.0)) - lam
-        if room < safety_margin(w0 + speed, policy):
+        vel = ob.sample(0.0)[1]
+        speed = np.sqrt((vel * vel).sum(axis=1))
+        room = float(ob.true_distance(start, 0.0)) - scenario.params.lam
+        if room < safety_margin(float(speed.max()), policy):
             return "out:no room to react at the start"
     return "in"
 
@@ -130,7 +125,7 @@ def fly_sitl(sample: RunSample) -> dict:
     row["margin_mode"] = policy.mode
     row["vehicle_margin_max"] = float(np.max(res.series["margin"])) if K else 0.0
     row["laps"] = float(loop.laps.count)
-    row["envelope"] = envelope_label(scenario, policy, float(scenario.params.lam), speed=0.0)
+    row["envelope"] = envelope_label(scenario, policy, config.max_speed)
     row["body_min_distance"] = float(safety["min_distance"])
     row["body_contact"] = int(safety["collisions"]) > 0
     return row
