@@ -55,10 +55,9 @@ def test_mission_ending_beside_the_moving_square_lands_without_contact(tmp_path)
 
 def test_clear_wait_is_bounded_then_it_lands_anyway_and_says_so(tmp_path):
     """``landing.clear_timeout``: after it the commander descends (avoidance still on)."""
-    # Its subject is the bounded wait, so it needs an ending that is not clear: the
-    # paper's field without the vehicle margin ends beside the square (with the margin
-    # the vehicle is kept farther off and is clear at once).
-    mission = 'margin = "none"\n' + MISSION + "[landing]\nclear_timeout = 0.3\n"
+    # Its subject is the bounded wait, so it needs an ending that cannot be clear: with
+    # B_in0 = 2 m² "clear" means about 2 m from the square, which sits on the curve.
+    mission = MISSION + "[params]\nB_in = 1.5\nB_in0 = 2.0\n[landing]\nclear_timeout = 0.3\n"
     res = fly(tmp_path, "paper-2d-dynamic", mission, lockstep=True, timeout=90)
     assert res.rc == 0, res.text
     land = res.summary["landing"]
