@@ -44,6 +44,7 @@ from flightvf.field_terms import FieldTerms
 from flightvf.params import FieldParams
 from flightvf.vehicle_model import (
     MarginPolicy,
+    blend_width,
     inflated_params,
     required_margin,
     safety_margin,
@@ -224,6 +225,7 @@ class OuterLoop:
         self._field = METHODS[method]
         self.laps = LapCounter()
         self._w_worst = 0.0
+        self._hold: tuple[float, float, float, float] | None = None  # (t, δ, w, width)
 
     def field(
         self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False, params=None
@@ -236,24 +238,45 @@ class OuterLoop:
 
     def margin(
         self, p: np.ndarray, points: np.ndarray, velocities: np.ndarray, vel: np.ndarray | None
-    ) -> tuple[float, float]:
-        """(δ, w) for this tick (flightvf.vehicle_model (L2), (L3)); (0, 0) without a policy."""
+    ) -> tuple[float, float, float]:
+        """(δ, w, blend width) for this tick (flightvf.vehicle_model (L2), (L3)); zeros
+        without a policy."""
         policy = self.config.margin
         if policy is None or policy.mode == "none" or len(points) == 0:
-            return 0.0, 0.0
+            return 0.0, 0.0, 0.0
         if policy.mode == "worst":
-            v_o = (
-                float(np.sqrt((velocities * velocities).sum(axis=1)).max())
-                if len(velocities)
-                else 0.0
-            )
-            w = self.params.v_r + v_o
-        else:
-            if vel is None:
-                raise ValueError("margin mode 'approach' needs the vehicle's velocity")
-            v = np.asarray(vel, dtype=float)[: len(p)]
-            return required_margin(p, points, velocities, v, self.params, policy)
-        return safety_margin(w, policy), w
+            # The worst case so far: a constant margin once the fastest obstacle was seen.
+            v_o = float(np.sqrt((velocities * velocities).sum(axis=1)).max())
+            self._w_worst = max(self._w_worst, self.params.v_r + v_o)
+            w = self._w_worst
+            return safety_margin(w, policy), w, float(blend_width(w, self.params, policy.response))
+        if vel is None:
+            raise ValueError("margin mode 'approach' needs the vehicle's velocity")
+        v = np.asarray(vel, dtype=float)[: len(p)]
+        return required_margin(p, points, velocities, v, self.params, policy)
+
+    def _held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
+        """δ and the blend width may rise at once but fall no faster than the vehicle can
+        shed approach speed (a_e): d δ/dt = (dδ/dw)·a_e. Measured w falls as soon as the
+        vehicle starts to turn away; letting δ follow it at once made the field swing back
+        toward the obstacle (Θ 0.37 -> 0.75 in one tick) and chatter."""
+        policy = self.config.margin
+        last = self._hold
+        if policy is None or last is None or not t > last[0]:
+            self._hold = (t, delta, w, width)
+            return delta, w, width
+        dt = t - last[0]
+        resp = policy.response
+        d_rate = resp.accel * (resp.lag + policy.period + policy.state_age) + last[2]
+        w_rate = resp.accel
+        width_rate = 2.0 * self.params.v_r
+        held = (
+            max(delta, last[1] - d_rate * dt),
+            max(w, last[2] - w_rate * dt),
+            max(width, last[3] - width_rate * dt),
+        )
+        self._hold = (t, *held)
+        return held
 
     def _feedforward_allowed(self, delta: float, ft: FieldTerms) -> bool:
         """With a vehicle margin, dF/dt is fed forward only in the clear (δ = 0, Θ = 1).
@@ -284,8 +307,8 @@ class OuterLoop:
         pos = np.asarray(pos, dtype=float)
         p = pos[:n]
         try:
-            delta, w = self.margin(p, points, velocities, vel)
-            params = inflated_params(self.params, delta) if delta > 0.0 else None
+            delta, w, width = self._held(t, *self.margin(p, points, velocities, vel))
+            params = inflated_params(self.params, delta, width) if delta > 0.0 else None
             ft = self.field(p, t, points, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)
             if not _finite(F):

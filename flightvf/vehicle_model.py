@@ -82,6 +82,7 @@ __all__ = [
     "lag_distance",
     "approach_speeds",
     "required_margin",
+    "blend_width",
     "safety_margin",
     "safety_margin_array",
     "inflated_params",
@@ -168,6 +169,19 @@ def approach_speeds(
     return r, w
 
 
+def blend_width(w, params: FieldParams, response: VehicleResponse):
+    """The blend's width in metres for approach speed w: max(r_in0 − r_in, 2 v_r w / a_e).
+
+    Across the blend (29) the field turns from Φ to Ψ^h, a change of up to 2 v_r; at
+    approach speed w it is crossed in width / w seconds, so the acceleration it asks for
+    is about 2 v_r w / width — within a_e when the width is at least 2 v_r w / a_e
+    (the paper's B_in, B_in0 give 0.13 m at λ = 0.1: 15 m/s² at 1 m/s).
+    """
+    lam = params.lam
+    base = math.sqrt(2.0 * params.B_in0 + lam * lam) - math.sqrt(2.0 * params.B_in + lam * lam)
+    return np.maximum(base, 2.0 * params.v_r * np.asarray(w, dtype=float) / response.accel)
+
+
 def required_margin(
     p: np.ndarray,
     points: np.ndarray,
@@ -175,26 +189,30 @@ def required_margin(
     velocity: np.ndarray,
     params: FieldParams,
     policy: MarginPolicy,
-) -> tuple[float, float]:
-    """(δ, w) for this instant (L3), the largest margin any obstacle point asks for.
+) -> tuple[float, float, float]:
+    """(δ, w, width) for this instant (L3): the largest margin any obstacle point asks for,
+    the approach speed it was sized for and the blend width for that speed.
 
     Every point is judged on its own approach speed, so a fast obstacle far away is
     not hidden behind a slow one nearby (D^h and its gradient are dominated by the
-    nearest points). A point asks for its δ_i = δ(w_i) once it is within reach,
-    r_i − λ < δ_i + (r_in0 − λ): that is where the field, inflated by δ_i, starts to
-    avoid it (r_in0 = √(2 B_in0 + λ²), the outer edge of the blend (29)).
+    nearest points). A point asks for its δ_i = δ(w_i) once it is within reach of the
+    inflated field, r_i − λ <= δ_i + (r_in − λ) + width_i (where that field starts to
+    avoid it; r_in = √(2 B_in + λ²)); over one more width before that its share ramps
+    up from 0, so δ is continuous in p.
     """
     if len(points) == 0:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     r, w = approach_speeds(p, points, velocities, velocity)
     delta = safety_margin_array(w, policy)
     lam = params.lam
-    reach = math.sqrt(2.0 * params.B_in0 + lam * lam) - lam
-    threat = (r - lam) < delta + reach
-    if not threat.any():
-        return 0.0, 0.0
-    k = int(np.argmax(np.where(threat, delta, -np.inf)))
-    return float(delta[k]), float(w[k])
+    width = blend_width(w, params, policy.response)
+    reach = math.sqrt(2.0 * params.B_in + lam * lam) - lam + width
+    ramp = np.clip((delta + reach + width - (r - lam)) / width, 0.0, 1.0)
+    asked = delta * ramp
+    k = int(np.argmax(asked))
+    if not asked[k] > 0.0:
+        return 0.0, 0.0, 0.0
+    return float(asked[k]), float(w[k]), float(width[k])
 
 
 def safety_margin_array(w: np.ndarray, policy: MarginPolicy) -> np.ndarray:
@@ -218,19 +236,23 @@ def safety_margin(w: float, policy: MarginPolicy) -> float:
     )
 
 
-def inflated_params(params: FieldParams, delta: float) -> FieldParams:
-    """The field's parameters for clearance λ + δ, the blend moved out by δ (L3)."""
+def inflated_params(params: FieldParams, delta: float, width: float | None = None) -> FieldParams:
+    """The field's parameters for clearance λ + δ (L3): r_in moves out by δ, and the blend
+    ends ``width`` beyond it (default: its own width, r_in0 − r_in)."""
     if not delta > 0.0:
         return params
     lam = params.lam
-    r_in = math.sqrt(2.0 * params.B_in + lam * lam) + delta
-    r_in0 = math.sqrt(2.0 * params.B_in0 + lam * lam) + delta
+    r_in = math.sqrt(2.0 * params.B_in + lam * lam)
+    r_in0 = math.sqrt(2.0 * params.B_in0 + lam * lam)
+    width = r_in0 - r_in if width is None else max(float(width), r_in0 - r_in)
     lam_e = lam + delta
+    r_in_e = r_in + delta
+    r_in0_e = r_in_e + width
     return replace(
         params,
         lam=lam_e,
-        B_in=0.5 * (r_in * r_in - lam_e * lam_e),
-        B_in0=0.5 * (r_in0 * r_in0 - lam_e * lam_e),
+        B_in=0.5 * (r_in_e * r_in_e - lam_e * lam_e),
+        B_in0=0.5 * (r_in0_e * r_in0_e - lam_e * lam_e),
     )
 
 

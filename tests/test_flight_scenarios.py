@@ -42,6 +42,11 @@ source = "mavlink"
 use = "poses"
 [link]
 state_timeout = 1.0
+[response]                 # the cf2x flown, as sim/airframes/cf2x.toml identifies it
+lag = 0.204
+accel = {accel}
+speed_max = 3.0
+radius = 0.06
 """
 
 # (scenario, follow duration in vehicle s): long enough to meet every obstacle once (the
@@ -92,9 +97,12 @@ def figures(res) -> dict:
     }
 
 
-def _fly(tmp_path, scenario, duration, method="safe", **kw):
-    body = MISSION.format(scenario=scenario, duration=duration, method=method)
-    return fly(tmp_path, scenario, body, lockstep=True, name=f"{scenario}-{method}", **kw)
+def _fly(tmp_path, scenario, duration, method="safe", margin="approach", **kw):
+    accel = 2.9 if scenario.startswith("paper-3d") else 3.55  # the worse axis in 3-D
+    body = MISSION.format(scenario=scenario, duration=duration, method=method, accel=accel)
+    body = f'margin = "{margin}"\n' + body
+    name = f"{scenario}-{method}-{margin}"
+    return fly(tmp_path, scenario, body, lockstep=True, name=name, **kw)
 
 
 def _landed(res) -> None:
@@ -136,12 +144,13 @@ def test_paper_scenario_safe_field(tmp_path, scenario, duration, request):
 
 
 @pytest.mark.slow
-def test_baseline_field_beside_the_safe_field(tmp_path, static_safe):
+def test_baseline_field_beside_the_safe_field(tmp_path):
     """The Euclidean baseline on the static scenario with the non-convex L, flown the same
     way: its field jumps (‖dF/dt‖ several times the safe field's) and it passes closer;
-    both judged by the same ground truth (figures in docs/results/flight.md)."""
-    safe_res = static_safe
-    res = _fly(tmp_path, "paper-2d-static", SCENARIOS[0][1], method="baseline")
+    both judged by the same ground truth (figures in docs/results/flight.md). The paper's
+    contrast of the two fields, so both fly without the vehicle margin."""
+    safe_res = _fly(tmp_path, "paper-2d-static", SCENARIOS[0][1], margin="none")
+    res = _fly(tmp_path, "paper-2d-static", SCENARIOS[0][1], method="baseline", margin="none")
     assert safe_res.rc == 0 and res.rc == 0, res.text
     assert res.summary["method"] == "baseline"
     safe, base = figures(safe_res), figures(res)

@@ -24,7 +24,7 @@ from bridge.phases.follow import Follow
 from bridge.runtime import Runtime
 from bridge.session import EXIT_LANDING, EXIT_LINK, EXIT_OK, ObstacleSource, VehicleSession
 from flightvf.outer_loop import clamp_norm, geofence
-from flightvf.vehicle_model import inflated_params, required_margin
+from flightvf.vehicle_model import inflated_params
 
 
 def _finite(v: np.ndarray) -> bool:
@@ -69,11 +69,8 @@ class SafeLanding:
         policy = ctl.config.margin if ctl is not None else None
         if policy is None or policy.mode == "none" or len(pts) == 0:
             return m.params
-        if policy.mode == "worst":
-            delta = ctl.margin(p, pts, vel, v)[0]
-        else:
-            delta = required_margin(p, pts, vel, v, m.params, policy)[0]
-        return inflated_params(m.params, delta)
+        delta, _, width = ctl.margin(p, pts, vel, v)
+        return inflated_params(m.params, delta, width)
 
     def obstacles_now(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         pts, vel, age = self.obstacles.estimate(t)
