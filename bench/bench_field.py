@@ -1,8 +1,10 @@
 """Benchmark of the core field evaluation (medians of repeated runs).
 
-Targets (issue 2): one F evaluation, time-varying 3-D curve, N = 1 000 obstacle
-points ≤ 150 µs and N = 100 000 ≤ 5 ms; a vectorised grid of 10 000 query
-points in 2-D with N = 200 ≤ 50 ms.
+Targets (issue 17): one F evaluation, time-varying 3-D curve, N = 1 000 obstacle
+points ≤ 15 µs and N = 100 000 ≤ 1 ms (the compiled kernel, `flightvf.field_kernel`);
+a vectorised grid of 10 000 query points in 2-D with N = 200 ≤ 50 ms. Each
+single-point figure is printed beside the numpy reference path
+(`safe_field_reference`, the previous implementation) measured in the same run.
 
     .venv/bin/python bench/bench_field.py [--repeat 7]
 """
@@ -21,7 +23,7 @@ import numpy as np
 from flightvf.baseline import baseline_field
 from flightvf.curves import paper_2d_dynamic_curve, paper_3d_dynamic_curve
 from flightvf.params import FieldParams
-from flightvf.safe_field import safe_field
+from flightvf.safe_field import safe_field, safe_field_reference
 from flightvf.smooth_distance import smooth_distance
 
 M21 = [[0, -1, 0], [1, 0, 0], [0, 0, 0]]
@@ -166,13 +168,20 @@ def main(argv=None) -> None:
     r = args.repeat
     near = [0.7, 0.05, 1.0]  # 0.1 m from the cube: Ψ^h is evaluated and blended
     far = [-2.2, -0.3, -0.1]  # the paper's start: Θ = 1, Ψ^h skipped
+    ref = safe_field_reference
     rows = [
-        ("F, 3-D dynamic curve, N=1000, near obstacle", single_point(1000, near, repeat=r), 150e-6),
-        ("F, 3-D dynamic curve, N=1000, far (Θ=1)", single_point(1000, far, repeat=r), 150e-6),
+        ("F, 3-D dynamic curve, N=1000, near obstacle", single_point(1000, near, repeat=r), 15e-6),
+        ("  numpy reference, same case", single_point(1000, near, ref, repeat=r), None),
+        ("F, 3-D dynamic curve, N=1000, far (Θ=1)", single_point(1000, far, repeat=r), 15e-6),
+        ("  numpy reference, same case", single_point(1000, far, ref, repeat=r), None),
         ("F + FieldTerms, N=1000, near", single_point(1000, near, terms=True, repeat=r), None),
+        ("  numpy reference, same case",
+         single_point(1000, near, ref, terms=True, repeat=r), None),
         ("baseline F, N=1000, near", single_point(1000, near, baseline_field, repeat=r), None),
         ("F, 3-D dynamic curve, N=100000, near",
-         single_point(100_000, near, number=10, repeat=r), 5e-3),
+         single_point(100_000, near, number=10, repeat=r), 1e-3),
+        ("  numpy reference, same case",
+         single_point(100_000, near, ref, number=10, repeat=r), None),
         ("grid 10000 points, 2-D dynamic curve, N=200", grid(repeat=r), 50e-3),
     ]  # fmt: skip
     O = cube_points(1000)
@@ -192,6 +201,8 @@ def main(argv=None) -> None:
         ok = "" if target is None else ("  ok" if t <= target else "  MISSED")
         print(f"{name:50s} {t * 1e6:10.1f} µs {tgt:>10s}{ok}")
     print(f"speed-up of F (N=1000, near) over the naive reference: {t_naive / rows[0][1]:.0f}x")
+    for k in (0, 2, 4, 7):
+        print(f"compiled vs numpy reference, {rows[k][0]}: {rows[k + 1][1] / rows[k][1]:.1f}x")
     if hasattr(os, "getloadavg"):
         print(f"load average during the run: {os.getloadavg()[0]:.2f} (2 cores)")
 

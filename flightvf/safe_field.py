@@ -22,8 +22,11 @@ With no obstacle points (N = 0) F = Φ and B = +inf.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from flightvf import field_kernel
 from flightvf.baseline import baseline_field
 from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
@@ -78,11 +81,16 @@ def safe_blend_one(Phi: np.ndarray, D_h: float, grad: np.ndarray, dD_dt: float, 
     return F, B, C_phi, Theta1, Theta2, Theta, of
 
 
-def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms):
-    """F for one query point (the control loop): floats and (n,) arrays throughout."""
+def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms, compiled=False):
+    """F for one query point (the control loop): floats and (n,) arrays throughout.
+
+    ``compiled``: D^h from the compiled kernel (curves the kernel does not know);
+    otherwise the numpy reference.
+    """
     cf = _curve_field_one(p, t, curve, params, reverse, s_prev)
     Phi = cf.Phi
-    D_h, grad, dD_dt, D_O, _ = _smooth_distance_one(p, O, V, params.h)
+    sd_one = field_kernel.smooth_distance_one if compiled else _smooth_distance_one
+    D_h, grad, dD_dt, D_O, _ = sd_one(p, O, V, params.h)
     F, B, C_phi, Theta1, Theta2, Theta, of = safe_blend_one(Phi, D_h, grad, dD_dt, M, params)
     if not terms:
         return F
@@ -111,6 +119,84 @@ def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms):
         eta_Phi=cf.eta,
         eta_Psi=of.eta,
         D_O=D_O,
+        method="safe",
+    )
+
+
+def _compiled_one(p, t, curve, points, velocities, params, reverse, s_prev, terms):
+    """F for one point through `flightvf.field_kernel`, or None if the call is not its case.
+
+    The kernel's case: p a finite C-contiguous float (n,) array, points (N ≥ 1, n) and
+    velocities (None or the same shape) float arrays, a curve of dimension n. The
+    finiteness of points and velocities is checked inside the kernel's pass over them.
+    Anything else (lists, grids, N = 0, bad shapes) goes the general way, which
+    validates and raises as before.
+    """
+    if not (
+        field_kernel.AVAILABLE
+        and type(p) is np.ndarray
+        and p.ndim == 1
+        and p.dtype == np.float64
+        and p.flags.c_contiguous
+        and type(points) is np.ndarray
+        and points.dtype == np.float64
+        and points.ndim == 2
+        and points.shape[0] > 0
+        and points.shape[1] == p.shape[0] == curve.n
+        and (
+            velocities is None
+            or (
+                type(velocities) is np.ndarray
+                and velocities.dtype == np.float64
+                and velocities.shape == points.shape
+            )
+        )
+        and all(map(math.isfinite, p.tolist()))
+    ):
+        return None
+    try:
+        t = float(t)
+    except TypeError:
+        return None
+    if not math.isfinite(t):
+        return None
+    n = p.shape[0]
+    M = field_kernel.skew_matrix(params, n)
+    data = field_kernel.curve_kernel_data(curve)
+    if data is None:
+        return _safe_field_one(
+            p, t, curve, points, velocities, M, params, reverse, s_prev, terms, compiled=True
+        )
+    sc, vec = field_kernel.safe_field_one(
+        p, t, data, points, velocities, M, params, reverse, s_prev
+    )
+    if not terms:
+        return vec[0]
+    x = dict(zip(field_kernel.SCALARS, sc.tolist()))
+    v = dict(zip(field_kernel.VECTORS, vec))
+    return FieldTerms(
+        F=v["F"],
+        Phi=v["Phi"],
+        Psi=v["Psi"],
+        Theta1=x["Theta1"],
+        Theta2=x["Theta2"],
+        Theta=x["Theta"],
+        B=x["B"],
+        D_h=x["D_h"],
+        grad_D_h=v["grad_D_h"],
+        dD_h_dt=x["dD_h_dt"],
+        witness_obstacle=p - v["grad_D_h"],
+        witness_curve=v["witness_curve"],
+        s_star=x["s_star"],
+        curve_distance=x["curve_distance"],
+        C_phi=x["C_phi"],
+        Phi_S=v["Phi_S"],
+        Phi_T=v["Phi_T"],
+        Psi_S=v["Psi_S"],
+        Psi_T=v["Psi_T"],
+        eta_Phi=x["eta_Phi"],
+        eta_Psi=x["eta_Psi"],
+        D_O=x["D_O"],
         method="safe",
     )
 
@@ -147,7 +233,31 @@ def safe_field(
         Previous witness parameter (warm start, always globally checked).
     terms : bool
         Return :class:`FieldTerms` with every intermediate instead of F.
+
+    One query point goes through the compiled kernel (`flightvf.field_kernel`) when
+    numba is available; grids, and the reference, through numpy.
     """
+    out = _compiled_one(p, t, curve, points, velocities, params, reverse, s_prev, terms)
+    if out is not None:
+        return out
+    return safe_field_reference(
+        p, t, curve, points, velocities, params, reverse=reverse, s_prev=s_prev, terms=terms
+    )
+
+
+def safe_field_reference(
+    p,
+    t: float,
+    curve: Curve,
+    points,
+    velocities,
+    params: FieldParams,
+    *,
+    reverse: bool = False,
+    s_prev=None,
+    terms: bool = False,
+) -> np.ndarray | FieldTerms:
+    """:func:`safe_field` computed by the numpy code only (the readable reference)."""
     single, P2, O, V = prepare_inputs(p, t, points, velocities, curve)
     n = P2.shape[1]
     M = params.skew(n)

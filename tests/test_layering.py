@@ -3,7 +3,7 @@
     floor 2  flightlab            experiments and apps (campaigns, reproduction, plots,
                                   the in-process quadrotor runner, the demo)
     floor 1  sim      bridge      the simulator and the commander, never each other
-    floor 0  flightvf             the mathematics: numpy, scipy, filterpy and the stdlib
+    floor 0  flightvf             the mathematics: numpy, scipy, filterpy, numba, the stdlib
 
 No exemption list: a module that needs something from a higher floor belongs there.
 """
@@ -18,7 +18,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FLOOR = {"flightvf": 0, "sim": 1, "bridge": 1, "flightlab": 2}
-MATH_MAY_IMPORT = {"flightvf", "numpy", "scipy", "filterpy", "tomli"}
+MATH_MAY_IMPORT = {"flightvf", "numpy", "scipy", "filterpy", "tomli", "numba"}
 
 
 def _module_name(path: pathlib.Path) -> str:
