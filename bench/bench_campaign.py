@@ -1,22 +1,26 @@
-"""Campaign throughput and the large kinematic campaign of the paper's parameter family.
+"""Campaign throughput (runs/s): one process vs the local pool, kinematic and quadrotor modes.
 
-    python bench/bench_campaign.py                 # runs/s: local pool vs one process
-    python bench/bench_campaign.py --big 10000     # + the 10 000-run campaign (resumable)
+    python bench/bench_campaign.py                       # paper-family + sitl-small
+    python bench/bench_campaign.py --campaign tiny --runs 40
+    python bench/bench_campaign.py --big 10000           # + the 10 000-run campaign (resumable)
 
-Prints medians; the machine is shared, so the load average is printed with
-every figure. The big campaign is stored in runs/bench-paper-family and resumes
-if interrupted (run the same command again).
+Each pool figure is measured twice in the same run, alternating, in fresh
+processes (the fork server is per process): with the current pool and with the
+previous one (fork server preloading only ``flightlab.campaign.execute``, thread
+variables set by the worker initializer). Prints medians, the CPU time of a run
+in one process, and the load average with every figure. The big campaign is
+stored in runs/bench-paper-family and resumes if interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
 import time
-
-from flightlab.campaign.backends import run_local, run_serial
-from flightlab.campaign.spec import load_campaign
 
 
 def load() -> str:
@@ -24,41 +28,94 @@ def load() -> str:
     return f"load {one:.2f}/{five:.2f} (1/5 min) on {os.cpu_count()} cores"
 
 
-def throughput(spec, n: int, workers: int) -> tuple[float, float]:
+def _previous_pool_context(mode: str):
+    """The pool's context before issue 17 (for the side-by-side figure)."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["flightlab.campaign.execute"])
+    return ctx
+
+
+def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
+    """One throughput trial in this process (called in a fresh subprocess)."""
+    from flightlab.campaign import backends
+    from flightlab.campaign.spec import load_campaign
+
+    if impl == "previous":
+        backends._pool_context = _previous_pool_context
+    spec = load_campaign(campaign)
     t0 = time.perf_counter()
-    rows = list(run_local(spec, range(n), workers=workers))
+    c0 = time.process_time()
+    rows = list(backends.run_local(spec, range(runs), workers=workers))
     wall = time.perf_counter() - t0
-    per_run = statistics.median(r["wall_time"] for r in rows)
-    return n / wall, per_run
+    bad = sum(r["status"] != "ok" for r in rows)
+    return {
+        "rate": runs / wall,
+        "cpu_per_run": (time.process_time() - c0) / runs,
+        "wall_per_run": statistics.median(r["wall_time"] for r in rows),
+        "errors": bad,
+    }
+
+
+def trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
+    out = subprocess.run(
+        [sys.executable, __file__, "--_trial", json.dumps([campaign, runs, workers, impl])],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--campaign", default="paper-family")
-    ap.add_argument("--runs", type=int, default=60, help="runs per throughput trial")
+    ap.add_argument("--campaign", action="append", help="default: paper-family and sitl-small")
+    ap.add_argument("--runs", type=int, default=60, help="runs per kinematic trial")
+    ap.add_argument("--runs-sitl", type=int, default=16, help="runs per sitl-mode trial")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--big", type=int, default=0, help="size of the large campaign (0: skip)")
     ap.add_argument("--out", default="runs/bench-paper-family")
+    ap.add_argument("--_trial", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    spec = load_campaign(args.campaign)
+    if args._trial:
+        print(json.dumps(_trial(*json.loads(args._trial))))
+        return
+    from flightlab.campaign.spec import load_campaign
+
     workers = os.cpu_count() or 1
-    print(f"campaign {spec.name} ({spec.mode}, duration {spec.duration.values}, dt {spec.dt})")
-    list(run_serial(spec, range(2)))  # warm imports
-    for w in sorted({1, workers}):
-        rates, per = [], []
+    for name in args.campaign or ["paper-family", "sitl-small"]:
+        spec = load_campaign(name)
+        runs = args.runs_sitl if spec.mode == "sitl" else args.runs
+        print(f"campaign {spec.name} ({spec.mode}, duration {spec.duration.values}), {runs} runs")
+        cases = [(1, "current"), (workers, "current"), (workers, "previous")]
+        results: dict = {c: [] for c in cases}
         for _ in range(args.repeats):
-            r, p = throughput(spec, args.runs, w)
-            rates.append(r)
-            per.append(p)
-        print(
-            f"workers {w}: median {statistics.median(rates):.2f} runs/s "
-            f"(trials {', '.join(f'{x:.2f}' for x in rates)}), median run "
-            f"{statistics.median(per) * 1e3:.0f} ms wall; {load()}"
-        )
+            for c in cases:
+                results[c].append(trial(name, runs, c[0], c[1]))
+        med = {}
+        for (w, impl), rs in results.items():
+            rates = [r["rate"] for r in rs]
+            med[(w, impl)] = statistics.median(rates)
+            label = "one process" if w == 1 else f"pool of {w}, {impl}"
+            extra = ""
+            if w == 1:
+                extra = f", CPU {statistics.median(r['cpu_per_run'] for r in rs) * 1e3:.0f} ms/run"
+            errors = sum(r["errors"] for r in rs)
+            print(
+                f"  {label:24s} median {med[(w, impl)]:6.2f} runs/s "
+                f"(trials {', '.join(f'{x:.2f}' for x in rates)}){extra}; errors {errors}"
+            )
+        if workers > 1:
+            one = med[(1, "current")]
+            print(
+                f"  pool / one process: current {med[(workers, 'current')] / one:.2f}x, "
+                f"previous {med[(workers, 'previous')] / one:.2f}x; {load()}"
+            )
     if args.big:
         from flightlab.campaign.cli import _print_summary, run_campaign
 
-        big = spec.with_overrides(runs=args.big)
+        big = load_campaign("paper-family").with_overrides(runs=args.big)
         print(f"big campaign: {args.big} runs into {args.out}; {load()}")
         s = run_campaign(big, args.out, progress=True)
         _print_summary(s)

@@ -34,10 +34,57 @@ def run_chunk(spec: CampaignSpec, indices: list[int]) -> list[dict]:
     return [execute_run(spec, i) for i in indices]
 
 
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+# What a run imports (the kinematic runner and the compiled field, the in-process
+# quadrotor): imported once by the fork server, so that every worker forked from it
+# starts with them instead of importing numpy/scipy/numba/pybullet itself.
+_PRELOAD = [
+    "flightlab.campaign.execute",
+    "flightlab.campaign.sensor",
+    "flightvf.runner",
+    "flightvf.safe_field",
+    "flightvf.trace",
+    "flightvf.multirobot",
+]
+_PRELOAD_SITL = ["flightlab.campaign.sitl", "flightlab.fly", "flightvf.outer_loop", "sim.world"]
+
+
 def _limit_threads() -> None:
-    # One BLAS thread per worker: the pool already uses every core.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    # One BLAS thread per worker: the pool already uses every core. (Only effective
+    # before numpy is imported; the pool sets it for the fork server, see _pool_context.)
+    for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
+
+
+def _pool_context(mode: str):
+    """The forkserver context with the server started here, single-threaded and preloaded.
+
+    Why the pool used to be slower than one process: every worker imported numpy,
+    scipy, numba (and the compiled kernels) and the main module again on its first
+    chunk (seconds on a loaded 2-core machine, for each pool), and OpenBLAS read its
+    thread count when the *server* imported numpy -- the workers' initializer set
+    OPENBLAS_NUM_THREADS=1 too late, so each worker could run a 2-thread BLAS on 2
+    cores. The server is therefore started with the thread variables set and the
+    run's modules (and ``__main__``, as the workers would import it anyway) preloaded.
+    """
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    preload = ["__main__", *_PRELOAD, *(_PRELOAD_SITL if mode == "sitl" else [])]
+    ctx.set_forkserver_preload(preload)
+    saved = {var: os.environ.get(var) for var in _THREAD_VARS}
+    try:
+        for var in _THREAD_VARS:
+            os.environ.setdefault(var, "1")
+        forkserver.ensure_running()  # no-op if this process already runs one
+    finally:
+        for var, value in saved.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
+    return ctx
 
 
 def run_serial(spec: CampaignSpec, indices: Sequence[int]) -> Iterator[dict]:
@@ -61,8 +108,7 @@ def run_local(
         return
     # forkserver: safe even if this process holds threads (Ray, tqdm); the server
     # imports the campaign code once and forks cheap workers from it.
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["flightlab.campaign.execute"])
+    ctx = _pool_context(spec.mode)
     chunks = _chunks(indices, chunk_size(len(indices), workers))
     window = 4 * workers
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads)
