@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from sim.airframes import Airframe, G
 
 __all__ = ["InnerLoop"]
@@ -25,11 +27,101 @@ __all__ = ["InnerLoop"]
 _TWO_PI = 2.0 * math.pi
 _YAW_LEAD = 0.6  # rad
 
+# The mutable state of the loop lives in one float row (the world stacks the rows of
+# all its vehicles so that `sim.fleet` steps them in one call): name -> (slot, size).
+# Keep in step with sim.fleet.SLOTS (tests/test_sim_fleet.py checks).
+_SLOTS = {
+    "pos_sp": (0, 3),
+    "pos_ctrl": (3, 3),
+    "vel_sp": (6, 3),
+    "acc_ff": (9, 3),
+    "yaw_sp": (12, 1),
+    "yaw_rate_sp": (13, 1),
+    "v_up_limit": (14, 1),
+    "v_down_limit": (15, 1),
+    "freeze_integrators": (16, 1),
+    "i_vel": (17, 3),
+    "i_rate": (20, 3),
+    "v_prev": (23, 3),
+    "w_prev": (27, 3),
+    "thrust": (31, 1),
+    "tilt_saturated": (32, 1),
+}
+_NX = 33
+_BOOL = ("freeze_integrators", "tilt_saturated")
+
+
+def _float_slot(i: int):
+    def get(self):
+        return float(self._x[i])
+
+    def set(self, value):
+        self._x[i] = value
+
+    return property(get, set)
+
+
+def _bool_slot(i: int):
+    def get(self):
+        return bool(self._x[i])
+
+    def set(self, value):
+        self._x[i] = 1.0 if value else 0.0
+
+    return property(get, set)
+
+
+def _vector_slot(i: int, n: int, kind=float):
+    def get(self):
+        return [kind(v) for v in self._x[i : i + n].tolist()]
+
+    def set(self, value):
+        self._x[i : i + n] = [float(v) for v in value]
+
+    return property(get, set)
+
+
+def _optional_slot(i: int):
+    # (x, y, z) or None; slot i + 3 says whether it is set.
+    def get(self):
+        x = self._x
+        return tuple(x[i : i + 3].tolist()) if x[i + 3] else None
+
+    def set(self, value):
+        if value is None:
+            self._x[i + 3] = 0.0
+        else:
+            self._x[i : i + 3] = value
+            self._x[i + 3] = 1.0
+
+    return property(get, set)
+
 
 class InnerLoop:
-    """Setpoints are attributes; :meth:`update` returns four rotor speed commands (RPM)."""
+    """Setpoints are attributes; :meth:`update` returns four rotor speed commands (RPM).
 
-    def __init__(self, airframe: Airframe, dt: float) -> None:
+    The setpoints, integrators and outputs are stored in ``state`` (a float row of
+    ``_NX`` slots; by default a private one, in a world a row of the fleet's array).
+    """
+
+    pos_sp = _vector_slot(0, 3)
+    pos_ctrl = _vector_slot(3, 3, bool)
+    vel_sp = _vector_slot(6, 3)
+    acc_ff = _vector_slot(9, 3)
+    yaw_sp = _float_slot(12)
+    yaw_rate_sp = _float_slot(13)
+    v_up_limit = _float_slot(14)
+    v_down_limit = _float_slot(15)
+    freeze_integrators = _bool_slot(16)
+    i_vel = _vector_slot(17, 3)
+    i_rate = _vector_slot(20, 3)
+    v_prev = _optional_slot(23)
+    w_prev = _optional_slot(27)
+    thrust = _float_slot(31)
+    tilt_saturated = _bool_slot(32)
+
+    def __init__(self, airframe: Airframe, dt: float, state: np.ndarray | None = None) -> None:
+        self._x = np.zeros(_NX) if state is None else state
         af = self.airframe = airframe
         self.dt = dt
         lim = af.limits

@@ -74,6 +74,9 @@ class Vehicle:
         drag: bool = True,
         ground_effect: bool = False,
         ground_z: float | None = 0.0,
+        *,
+        control_state: np.ndarray | None = None,
+        rpm_store: np.ndarray | None = None,
     ) -> None:
         self.index = index
         self.airframe = airframe
@@ -92,9 +95,9 @@ class Vehicle:
         self._drag_z = -airframe.drag_z
         # A vehicle resting on the ground skips the land detector until it rises.
         self._airborne_z = self.ground_z + rest_height + _AIRBORNE_HEIGHT
-        self.motors = Motors(airframe, dt)
+        self.motors = Motors(airframe, dt, rpm_store)
         self.wind = (0.0, 0.0, 0.0)  # air velocity at the vehicle, set by the world
-        self.control = InnerLoop(airframe, dt)
+        self.control = InnerLoop(airframe, dt, control_state)
         self.mode = "disarmed"
         self.landed = True
         self.t = 0.0
@@ -338,8 +341,8 @@ class Vehicle:
         """
         c = self.client
         body = self.body
-        pos, q = _get_pose(body, physicsClientId=c)
-        lin, ang = _get_velocity(body, physicsClientId=c)
+        pos, q = _get_pose(body, c)  # positional: keyword parsing costs ~0.3 µs a call
+        lin, ang = _get_velocity(body, c)
         self._pos, self._quat, self._lin, self._ang = pos, q, lin, ang
         self._steps += 1
         if self._steps % self._est_period == 0:
@@ -394,8 +397,47 @@ class Vehicle:
         wtx = r00 * tx + r01 * ty + r02 * tz
         wty = r10 * tx + r11 * ty + r12 * tz
         wtz = r20 * tx + r21 * ty + r22 * tz
-        _apply_force(body, -1, (fx, fy, fz), pos, _WORLD_FRAME, physicsClientId=c)
-        _apply_torque(body, -1, (wtx, wty, wtz), _WORLD_FRAME, physicsClientId=c)
+        _apply_force(body, -1, (fx, fy, fz), pos, _WORLD_FRAME, c)
+        _apply_torque(body, -1, (wtx, wty, wtz), _WORLD_FRAME, c)
+
+    # -------------------------------------------- hot path, compiled fleet (sim.fleet)
+    def _pre_step_read(self, buf: list) -> None:
+        """The Python half of a step when the world runs `sim.fleet`: read the body,
+        sample the estimate, run the land detector, and append this vehicle's kernel
+        inputs (pos, quat, lin, ang, mode, freeze, ground-effect height, wind) to ``buf``."""
+        c = self.client
+        body = self.body
+        pos, q = _get_pose(body, c)
+        lin, ang = _get_velocity(body, c)
+        self._pos, self._quat, self._lin, self._ang = pos, q, lin, ang
+        self._steps += 1
+        if self._steps % self._est_period == 0:
+            self._sample_estimate()
+        pz = pos[2]
+        if not self.landed or pz - self._airborne_z > 0.0:
+            self._landing_logic(pz, lin[0], lin[1], lin[2])
+        mode = self.mode
+        if mode == "disarmed":
+            code = 0.0
+        elif mode == "idle":
+            code = 1.0
+        else:
+            code = 2.0
+            self.t_armed += self.dt
+        buf += pos
+        buf += q
+        buf += lin
+        buf += ang
+        buf.append(code)
+        buf.append(1.0 if self.landed else 0.0)
+        buf.append(pz - self.ground_z if self._use_ground_effect else math.nan)
+        buf += self.wind
+
+    def _apply_wrench(self, w: list) -> None:
+        """Apply the world-frame force w[0:3] (at the body origin) and torque w[3:6]."""
+        c = self.client
+        _apply_force(self.body, -1, w[:3], self._pos, _WORLD_FRAME, c)
+        _apply_torque(self.body, -1, w[3:], _WORLD_FRAME, c)
 
     def _landing_logic(self, pz: float, vx: float, vy: float, vz: float) -> None:
         h = pz - self.ground_z - self.rest_height

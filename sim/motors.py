@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from sim.airframes import Airframe
 
 __all__ = ["Motors", "RPM_TO_RAD"]
@@ -23,9 +25,14 @@ _GROUND_EFFECT_MIN_H = 0.25
 
 
 class Motors:
-    """Four rotor speeds (RPM) and the body-frame wrench they produce."""
+    """Four rotor speeds (RPM) and the body-frame wrench they produce.
 
-    def __init__(self, airframe: Airframe, dt: float) -> None:
+    The speeds are stored in ``rpm_store`` (4 floats; by default private, in a world a
+    row of the fleet's array, see `sim.fleet`); ``rpm`` reads and writes them as a list.
+    """
+
+    def __init__(self, airframe: Airframe, dt: float, rpm_store: np.ndarray | None = None) -> None:
+        self._rpm = np.zeros(4) if rpm_store is None else rpm_store
         self.airframe = airframe
         self.kf = airframe.kf
         self.km = airframe.km
@@ -40,6 +47,14 @@ class Motors:
         self.ge_h_min = _GROUND_EFFECT_MIN_H * airframe.prop_radius
         self.prop_radius = airframe.prop_radius
         self.rpm = [0.0, 0.0, 0.0, 0.0]
+
+    @property
+    def rpm(self) -> list[float]:
+        return self._rpm.tolist()
+
+    @rpm.setter
+    def rpm(self, value) -> None:
+        self._rpm[:] = value
 
     def reset(self, rpm: float = 0.0) -> None:
         self.rpm = [rpm, rpm, rpm, rpm]

@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pybullet as p
 
+from sim import fleet
 from sim.airframes import Airframe, load_airframe
 from sim.drone import Vehicle
 from sim.obstacles import ObstacleSet
@@ -36,6 +37,9 @@ class World:
     (x, y, z) or (x, y, z, yaw)) says where. ``airborne=True`` starts them armed
     and holding those positions with the rotors at hover speed.
     ``ground=False`` removes the ground plane (for scenarios that use z < 0).
+    ``compiled=True`` (default, if numba is installed) steps the inner loops, rotors and
+    rotor drag of all vehicles in one compiled call (`sim.fleet`); ``False`` runs the
+    Python reference (`Vehicle._pre_step`), the same arithmetic.
     """
 
     def __init__(
@@ -59,6 +63,7 @@ class World:
         ground: bool = True,
         safety_margin: float = 100.0,
         wind: Wind | None = None,
+        compiled: bool = True,
     ) -> None:
         if n_vehicles < 1:
             raise ValueError(f"n_vehicles: must be >= 1, got {n_vehicles}")
@@ -76,6 +81,15 @@ class World:
         self.lidar_config = lidar
         self._drag = drag
         self._ground_effect = ground_effect
+        # Controller state and rotor speeds of every vehicle, one row each (sim.fleet).
+        self._ctl_state = np.zeros((n_vehicles, fleet.NX))
+        self._rpm = np.zeros((n_vehicles, 4))
+        self._wrench = np.zeros((n_vehicles, 6))
+        self._fleet_params = (
+            fleet.fleet_params(self.airframe, self.dt, drag)
+            if compiled and fleet.AVAILABLE
+            else None
+        )
         self.t = 0.0
         self.n_steps = 0
         self._wall0: float | None = None
@@ -183,6 +197,8 @@ class World:
             drag=self._drag,
             ground_effect=self._ground_effect,
             ground_z=self.ground_z,
+            control_state=self._ctl_state[index],
+            rpm_store=self._rpm[index],
         )
         v.landed = z <= ground + rest + 0.01
         return v
@@ -201,18 +217,30 @@ class World:
             self._wall0, self._t_wall0 = time.perf_counter(), self.t
         stepSimulation = p.stepSimulation
         wind = self.wind
+        P = self._fleet_params
+        X, RPM, OUT = self._ctl_state, self._rpm, self._wrench
+        n_v = len(vehicles)
+        fleet_step = fleet.fleet_step
         for _ in range(n):
             if wind is not None:
                 w = wind.step()
                 for v in vehicles:
                     v.wind = w
-            for v in vehicles:
-                v._pre_step()
+            if P is not None:
+                buf: list = []
+                for v in vehicles:
+                    v._pre_step_read(buf)
+                fleet_step(P, X, RPM, np.array(buf).reshape(n_v, fleet.IN_COLS), OUT)
+                for v, wrench in zip(vehicles, OUT.tolist()):
+                    v._apply_wrench(wrench)
+            else:
+                for v in vehicles:
+                    v._pre_step()
             self.n_steps += 1
             t = self.n_steps * dt
             if obstacles.moving:
                 obstacles.update(t)
-            stepSimulation(physicsClientId=c)
+            stepSimulation(c)
             self.t = t
             for v in vehicles:
                 v.t = t

@@ -1,0 +1,79 @@
+"""The compiled fleet step (sim.fleet) flies exactly like the Python reference (Vehicle._pre_step).
+
+Same arithmetic in the same order, so the trajectories are compared bit for bit;
+the tolerance below (1e-12) only leaves room for a libm that rounds a sin/cos/atan2
+differently from the one numba links.
+"""
+
+import numpy as np
+import pytest
+
+from sim import control, fleet
+from sim.wind import Wind
+from sim.world import World
+
+pytestmark = pytest.mark.skipif(not fleet.AVAILABLE, reason="numba not installed")
+
+
+def _fly(compiled: bool, airframe: str, **kw) -> np.ndarray:
+    w = World("paper-2d-dynamic", n_vehicles=3, airframe=airframe, seed=2, compiled=compiled, **kw)
+    try:
+        for v in w.vehicles:
+            v.takeoff(1.0)
+        rec = []
+        for k in range(240 * 7):
+            if k == 240 * 3:
+                w.vehicles[0].set_velocity_setpoint(
+                    [0.8, 0.3, 0.1], yaw_rate=0.7, accel_ff=[0.2, 0, 0]
+                )
+                w.vehicles[1].land()
+                w.vehicles[2].set_position_setpoint([0.5, 1.0, 1.5], yaw=2.5)
+            if k == 240 * 5:
+                w.vehicles[0].set_velocity_setpoint([-40.0, 0.0, 0.0], yaw=3.0)  # saturates
+                w.vehicles[2].disarm()  # falls
+            w.step()
+            rows = []
+            for v in w.vehicles:
+                s = v.true_state
+                rows.append(np.concatenate([s.pos, s.vel, s.quat_xyzw, v.rpm, [v.control.thrust]]))
+            rec.append(np.concatenate(rows))
+        modes = [v.mode for v in w.vehicles]
+        return np.array(rec), modes, [v.control.i_vel for v in w.vehicles]
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize(
+    "airframe, kw",
+    [
+        ("cf2x", {}),
+        ("generic_quad", {"ground_effect": True}),
+        ("cf2x", {"drag": False}),
+        ("cf2x", {"wind": Wind(mean=(1.5, 0.0, 0.0), gust_std=0.4, gust_tau=1.0)}),
+    ],
+)
+def test_compiled_fleet_equals_python_reference(airframe, kw):
+    a, modes_a, iv_a = _fly(True, airframe, **kw)
+    b, modes_b, iv_b = _fly(False, airframe, **kw)
+    assert modes_a == modes_b
+    assert np.allclose(iv_a, iv_b, rtol=0, atol=1e-12)
+    assert np.allclose(a, b, rtol=1e-12, atol=1e-12), np.abs(a - b).max()
+
+
+def test_state_slots_agree():
+    assert control._SLOTS == fleet.SLOTS and control._NX == fleet.NX
+
+
+def test_controller_attributes_are_views_of_the_world_rows():
+    w = World(n_vehicles=2, airborne=True, seed=0)
+    try:
+        v = w.vehicles[1]
+        v.set_velocity_setpoint([0.3, -0.2, 0.1], yaw_rate=0.4)
+        lo, n = fleet.SLOTS["vel_sp"]
+        assert w._ctl_state[1, lo : lo + n].tolist() == [0.3, -0.2, 0.1]
+        w.step(24)
+        assert v.control.thrust == w._ctl_state[1, fleet.SLOTS["thrust"][0]] > 0.0
+        assert v.rpm == tuple(w._rpm[1].tolist())
+        assert w.vehicles[0].control.vel_sp == [0.0, 0.0, 0.0]
+    finally:
+        w.close()
