@@ -1,17 +1,25 @@
 """Real-time factor of the simulator: 240 Hz physics, the inner loop of every vehicle every
-step, DIRECT mode, no camera. Prints medians over repeats (targets: 1 vehicle >= 100x,
-10 vehicles >= 10x), by wall clock and by this process's CPU time (the machine may be
-shared: CPU time is what the simulator itself costs).
+step, DIRECT mode, no camera. Prints medians over repeats (targets, issue 17: 1 / 10 / 20
+vehicles >= 500x / 50x / 25x), by wall clock and by this process's CPU time (the machine
+may be shared: CPU time is what the simulator itself costs).
 
-    .venv/bin/python bench/bench_sim.py [--repeats 5] [--seconds 20]
+    .venv/bin/python bench/bench_sim.py [--repeats 5] [--seconds 20] [--previous DIR]
+
+``--previous DIR``: a checkout of the previous implementation (e.g. ``git archive 48444cb |
+tar -x -C DIR``); every case is then also run there, alternating, in a subprocess with
+``PYTHONPATH=DIR``, and the ratio current / previous is printed. Without it, the
+Python reference path of this tree (``World(compiled=False)``) is the comparison.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import statistics
+import subprocess
+import sys
 import time
 
 import pybullet as p
@@ -73,42 +81,91 @@ def bare_bullet(seconds: float, repeats: int) -> tuple[float, float]:
     return statistics.median(out), statistics.median(cpu)
 
 
+CASES = [
+    ("bare Bullet step, 1 body, no controller", "bare", {}, None),
+    ("cf2x, 1 vehicle, no obstacles", 1, {}, 500.0),
+    ("cf2x, 10 vehicles, no obstacles", 10, {}, 50.0),
+    ("cf2x, 20 vehicles, no obstacles", 20, {}, 25.0),
+    ("generic_quad, 1 vehicle", 1, {"airframe": "generic_quad"}, None),
+    (
+        "cf2x, 1 vehicle, paper-2d-dynamic (moving obstacle, safety, sensing)",
+        1,
+        {"scenario": "paper-2d-dynamic"},
+        None,
+    ),
+    (
+        "cf2x, 1 vehicle, crossing-fast + lidar 360 x 3 rays at 10 Hz",
+        1,
+        {"scenario": "crossing-fast", "lidar": True},
+        None,
+    ),
+    ("cf2x, 10 vehicles, paper-2d-dynamic", 10, {"scenario": "paper-2d-dynamic"}, None),
+]
+
+
+def run_case(k: int, seconds: float, repeats: int, reference: bool = False) -> tuple:
+    _, n, kw, _ = CASES[k]
+    if n == "bare":
+        return bare_bullet(seconds, repeats)
+    kw = dict(kw)
+    if kw.pop("lidar", False):
+        kw["lidar"] = LIDAR
+    if reference:
+        kw["compiled"] = False
+    return rtf(n, seconds, repeats, **kw)
+
+
+def run_previous(directory: str, k: int, seconds: float, repeats: int) -> tuple:
+    """The same case with the previous implementation (a subprocess on that tree)."""
+    env = dict(os.environ, PYTHONPATH=os.path.abspath(directory))
+    out = subprocess.run(
+        [sys.executable, os.path.abspath(__file__), "--_case", json.dumps([k, seconds, repeats])],
+        env=env,
+        cwd=directory,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return tuple(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--previous", help="checkout of the previous implementation")
+    ap.add_argument("--only", help="comma-separated case numbers (0-based)")
+    ap.add_argument("--_case", help=argparse.SUPPRESS)
     a = ap.parse_args()
-    rows = [
-        ("bare Bullet step, 1 body, no controller", bare_bullet(a.seconds, a.repeats), None),
-        ("cf2x, 1 vehicle, no obstacles", rtf(1, a.seconds, a.repeats), 100.0),
-        ("cf2x, 10 vehicles, no obstacles", rtf(10, a.seconds, a.repeats), 10.0),
-        ("generic_quad, 1 vehicle", rtf(1, a.seconds, a.repeats, airframe="generic_quad"), 100.0),
-        (
-            "cf2x, 1 vehicle, paper-2d-dynamic (moving obstacle, safety, sensing)",
-            rtf(1, a.seconds, a.repeats, scenario="paper-2d-dynamic"),
-            None,
-        ),
-        (
-            "cf2x, 1 vehicle, crossing-fast + lidar 360 x 3 rays at 10 Hz",
-            rtf(1, a.seconds, a.repeats, scenario="crossing-fast", lidar=LIDAR),
-            None,
-        ),
-        (
-            "cf2x, 10 vehicles, paper-2d-dynamic",
-            rtf(10, a.seconds, a.repeats, scenario="paper-2d-dynamic"),
-            None,
-        ),
-    ]
+    if a._case:
+        k, seconds, repeats = json.loads(a._case)
+        print(json.dumps(run_case(k, seconds, repeats)))
+        return
+    ks = range(len(CASES)) if not a.only else [int(x) for x in a.only.split(",")]
+    what = f"previous ({a.previous})" if a.previous else "Python reference (compiled=False)"
+    rows = []
+    for k in ks:
+        now = run_case(k, a.seconds, a.repeats)
+        if CASES[k][1] == "bare":
+            before = now
+        elif a.previous:
+            before = run_previous(a.previous, k, a.seconds, a.repeats)
+        else:
+            before = run_case(k, a.seconds, a.repeats, reference=True)
+        rows.append((CASES[k][0], now, before, CASES[k][3]))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
         f"median real-time factor, {a.repeats} repeats of {a.seconds:g} s simulated, 240 Hz, "
-        f"{os.cpu_count()} CPUs, load average {load:.1f} at the end"
+        f"{os.cpu_count()} CPUs, load average {load:.1f} at the end; before = {what}"
     )
-    print("| case | wall-clock RTF | CPU-time RTF | target |")
-    print("|---|---:|---:|---:|")
-    for name, (x, y), target in rows:
+    print("| case | wall RTF | CPU RTF | before: wall / CPU | ratio (wall, CPU) | target |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, (x, y), (bx, by), target in rows:
         tgt = f">= {target:g}x" if target else ""
-        print(f"| {name} | {x:.1f}x | {y:.1f}x | {tgt} |")
+        print(
+            f"| {name} | {x:.1f}x | {y:.1f}x | {bx:.1f}x / {by:.1f}x | "
+            f"{x / bx:.2f} / {y / by:.2f} | {tgt} |"
+        )
 
 
 if __name__ == "__main__":

@@ -79,7 +79,10 @@ def fleet_params(airframe: Airframe, dt: float, drag: bool) -> np.ndarray:
 
 
 def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the reference, in order
-    """For each vehicle i: inner loop (if active), rotors, rotor drag, world wrench -> OUT[i]."""
+    """For each vehicle i: inner loop (if active), rotors, rotor drag, world wrench -> OUT[i].
+
+    ``IN[i·IN_COLS : (i+1)·IN_COLS]`` are vehicle i's inputs (see IN_COLS).
+    """
     dt, m, Jx, Jy, Jz = P[0], P[1], P[2], P[3], P[4]
     v_xy_max, amax, a_up_max, a_down_max = P[29], P[30], P[31], P[32]
     tan_tilt, rmax, ymax, T_max, T_min = P[33], P[34], P[35], P[36], P[37]
@@ -90,12 +93,13 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
     drag_xy, drag_z, rpm_to_rad, g = P[75], P[76], P[77], P[78]
     drag = P[79] != 0.0
     two_pi = 2.0 * math.pi
-    for i in range(IN.shape[0]):
+    for i in range(X.shape[0]):
         x = X[i]
-        px, py, pz = IN[i, 0], IN[i, 1], IN[i, 2]
-        qx_, qy_, qz_, qw_ = IN[i, 3], IN[i, 4], IN[i, 5], IN[i, 6]
-        vx, vy, vz = IN[i, 7], IN[i, 8], IN[i, 9]
-        mode = IN[i, 13]
+        b = i * IN_COLS
+        px, py, pz = IN[b + 0], IN[b + 1], IN[b + 2]
+        qx_, qy_, qz_, qw_ = IN[b + 3], IN[b + 4], IN[b + 5], IN[b + 6]
+        vx, vy, vz = IN[b + 7], IN[b + 8], IN[b + 9]
+        mode = IN[b + 13]
         # quaternion -> rotation matrix (as Vehicle._pre_step)
         xx, yy, zz = qx_ * qx_, qy_ * qy_, qz_ * qz_
         xy_, xz, yz = qx_ * qy_, qx_ * qz_, qy_ * qz_
@@ -108,11 +112,11 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
         elif mode == MODE_IDLE:
             c0 = c1 = c2 = c3 = idle
         else:
-            awx, awy, awz = IN[i, 10], IN[i, 11], IN[i, 12]
+            awx, awy, awz = IN[b + 10], IN[b + 11], IN[b + 12]
             wx = r00 * awx + r10 * awy + r20 * awz
             wy = r01 * awx + r11 * awy + r21 * awz
             wz = r02 * awx + r12 * awy + r22 * awz
-            freeze = IN[i, 14] != 0.0
+            freeze = IN[b + 14] != 0.0
             x[16] = 1.0 if freeze else 0.0
             # --- InnerLoop.update ---
             vsx, vsy, vsz = x[6], x[7], x[8]
@@ -298,7 +302,7 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
         w[0], w[1], w[2], w[3] = w0, w1, w2, w3
         s0, s1, s2, s3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
         kfe = kf
-        height = IN[i, 15]
+        height = IN[b + 15]
         if not math.isnan(height):
             h = height if height > ge_h_min else ge_h_min
             q = prop_radius / (4.0 * h)
@@ -314,7 +318,7 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
             s = (w0 + w1 + w2 + w3) * rpm_to_rad
             kxy = drag_xy * s
             kz = drag_z * s
-            ax, ay, az = vx - IN[i, 16], vy - IN[i, 17], vz - IN[i, 18]
+            ax, ay, az = vx - IN[b + 16], vy - IN[b + 17], vz - IN[b + 18]
             ux = kxy * (r00 * ax + r10 * ay + r20 * az)
             uy = kxy * (r01 * ax + r11 * ay + r21 * az)
             uz = kz * (r02 * ax + r12 * ay + r22 * az)
@@ -330,7 +334,8 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
 
 
 if numba is not None:
-    _sig = "void(float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])"
+    # IN is flat (N·IN_COLS,): the world fills it from one list of floats without a reshape.
+    _sig = "void(float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1])"
     fleet_step = numba.njit(_sig, cache=True, nogil=True)(_kernel)
 else:  # pragma: no cover
     fleet_step = None

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import pathlib
 import time
+from array import array
 
 import numpy as np
 import pybullet as p
@@ -219,7 +220,6 @@ class World:
         wind = self.wind
         P = self._fleet_params
         X, RPM, OUT = self._ctl_state, self._rpm, self._wrench
-        n_v = len(vehicles)
         fleet_step = fleet.fleet_step
         for _ in range(n):
             if wind is not None:
@@ -230,7 +230,7 @@ class World:
                 buf: list = []
                 for v in vehicles:
                     v._pre_step_read(buf)
-                fleet_step(P, X, RPM, np.array(buf).reshape(n_v, fleet.IN_COLS), OUT)
+                fleet_step(P, X, RPM, np.frombuffer(array("d", buf)), OUT)
                 for v, wrench in zip(vehicles, OUT.tolist()):
                     v._apply_wrench(wrench)
             else:
