@@ -172,31 +172,32 @@ def _compiled_one(p, t, curve, points, velocities, params, reverse, s_prev, term
     )
     if not terms:
         return vec[0]
-    x = dict(zip(field_kernel.SCALARS, sc.tolist()))
-    v = dict(zip(field_kernel.VECTORS, vec))
+    # Rows and slots in the order of field_kernel.VECTORS and field_kernel.SCALARS.
+    F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T = vec
+    Theta1, Theta2, Theta, B, D_h, dD_dt, s_star, d, C_phi, eta_Phi, eta_Psi, D_O = sc.tolist()
     return FieldTerms(
-        F=v["F"],
-        Phi=v["Phi"],
-        Psi=v["Psi"],
-        Theta1=x["Theta1"],
-        Theta2=x["Theta2"],
-        Theta=x["Theta"],
-        B=x["B"],
-        D_h=x["D_h"],
-        grad_D_h=v["grad_D_h"],
-        dD_h_dt=x["dD_h_dt"],
-        witness_obstacle=p - v["grad_D_h"],
-        witness_curve=v["witness_curve"],
-        s_star=x["s_star"],
-        curve_distance=x["curve_distance"],
-        C_phi=x["C_phi"],
-        Phi_S=v["Phi_S"],
-        Phi_T=v["Phi_T"],
-        Psi_S=v["Psi_S"],
-        Psi_T=v["Psi_T"],
-        eta_Phi=x["eta_Phi"],
-        eta_Psi=x["eta_Psi"],
-        D_O=x["D_O"],
+        F=F,
+        Phi=Phi,
+        Psi=Psi,
+        Theta1=Theta1,
+        Theta2=Theta2,
+        Theta=Theta,
+        B=B,
+        D_h=D_h,
+        grad_D_h=grad,
+        dD_h_dt=dD_dt,
+        witness_obstacle=p - grad,
+        witness_curve=c,
+        s_star=s_star,
+        curve_distance=d,
+        C_phi=C_phi,
+        Phi_S=Phi_S,
+        Phi_T=Phi_T,
+        Psi_S=Psi_S,
+        Psi_T=Psi_T,
+        eta_Phi=eta_Phi,
+        eta_Psi=eta_Psi,
+        D_O=D_O,
         method="safe",
     )
 
