@@ -199,47 +199,48 @@ class InnerLoop:
         """
         dt = self.dt
         m = self.m
+        # The state row as Python floats (one conversion), written back once at the end.
+        st = self._x.tolist()
         # --- position P -> velocity setpoint (per axis) ---
-        vsx, vsy, vsz = self.vel_sp
-        pcx, pcy, pcz = self.pos_ctrl
+        vsx, vsy, vsz = st[6], st[7], st[8]
+        pcx, pcy, pcz = st[3], st[4], st[5]
         if pcx or pcy or pcz:
             kp = self.kp_pos
-            ps = self.pos_sp
             if pcx:
-                vsx += kp[0] * (ps[0] - px)
+                vsx += kp[0] * (st[0] - px)
             if pcy:
-                vsy += kp[1] * (ps[1] - py)
+                vsy += kp[1] * (st[1] - py)
             if pcz:
-                vsz += kp[2] * (ps[2] - pz)
+                vsz += kp[2] * (st[2] - pz)
         h2 = vsx * vsx + vsy * vsy
         vmax = self.v_xy_max
         if h2 > vmax * vmax:
             s = vmax / math.sqrt(h2)
             vsx *= s
             vsy *= s
-        lim = self.v_up_limit
+        lim = st[14]
         if vsz > lim:
             vsz = lim
         else:
-            lim = -self.v_down_limit
+            lim = -st[15]
             if vsz < lim:
                 vsz = lim
         # --- velocity PID -> acceleration setpoint ---
         ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
         kvx, kvy, kvz = self.kp_vel
-        ivx, ivy, ivz = self.i_vel
-        ffx, ffy, ffz = self.acc_ff
+        ivx, ivy, ivz = st[17], st[18], st[19]
+        ffx, ffy, ffz = st[9], st[10], st[11]
         ax = kvx * ex + ivx + ffx
         ay = kvy * ey + ivy + ffy
         az = kvz * ez + ivz + ffz
         if self._vel_d:
             kd = self.kd_vel
-            if self.v_prev is not None:
-                ux, uy, uz = self.v_prev
+            if st[26]:
+                ux, uy, uz = st[23], st[24], st[25]
                 ax -= kd[0] * (vx - ux) / dt
                 ay -= kd[1] * (vy - uy) / dt
                 az -= kd[2] * (vz - uz) / dt
-            self.v_prev = (vx, vy, vz)
+            st[23:27] = vx, vy, vz, 1.0
         h2 = ax * ax + ay * ay
         amax = self.a_xy_max
         sat_xy = h2 > amax * amax
@@ -271,9 +272,10 @@ class InnerLoop:
             s = h_max / math.sqrt(h2)
             fx *= s
             fy *= s
-        self.tilt_saturated = tilt_sat
+        st[32] = 1.0 if tilt_sat else 0.0
         # Conditional integration (anti-windup): no integration into a saturated output.
-        if not self.freeze_integrators:
+        freeze = st[16]
+        if not freeze:
             ki = self.ki_vel
             if not (sat_xy or tilt_sat):
                 ivx += ki[0] * ex * dt
@@ -287,12 +289,12 @@ class InnerLoop:
                     ivz = lim
                 elif ivz < -self.a_down_max:
                     ivz = -self.a_down_max
-            self.i_vel = [ivx, ivy, ivz]
+            st[17:20] = ivx, ivy, ivz
         # --- attitude: body z along f, heading yaw_sp ---
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         b3x, b3y, b3z = fx / fn, fy / fn, fz / fn
         ymax = self.rate_y_max
-        yr = self.yaw_rate_sp
+        yr = st[13]
         if yr > ymax:
             yr = ymax
         elif yr < -ymax:
@@ -301,13 +303,13 @@ class InnerLoop:
         # The heading target runs at most _YAW_LEAD rad ahead of the heading, so a
         # large yaw step never makes a large (or 180°, singular) attitude error.
         yaw = math.atan2(r10, r00)
-        e = (self.yaw_sp + yr * dt - yaw + math.pi) % _TWO_PI - math.pi
+        e = (st[12] + yr * dt - yaw + math.pi) % _TWO_PI - math.pi
         if e > _YAW_LEAD or e < -_YAW_LEAD:
             e = _YAW_LEAD if e > 0 else -_YAW_LEAD
             if yr:  # a rate command cannot outrun the vehicle
-                self.yaw_sp = yaw + e
+                st[12] = yaw + e
         else:
-            self.yaw_sp += yr * dt
+            st[12] += yr * dt
         psi = yaw + e
         cy, sy = math.cos(psi), math.sin(psi)
         # b2 = b3 × (cos ψ, sin ψ, 0), normalised; b1 = b2 × b3
@@ -332,23 +334,23 @@ class InnerLoop:
         T = fx * r02 + fy * r12 + fz * r22
         if T < 0.0:
             T = 0.0
-        self.thrust = T
+        st[31] = T
         # --- body-rate PID -> torque ---
         krx, kry, krz = self.kp_rate
-        irx, iry, irz = self.i_rate
+        irx, iry, irz = st[20], st[21], st[22]
         dx, dy, dz = qx - wx, qy - wy, qz - wz
         alx = krx * dx + irx
         aly = kry * dy + iry
         alz = krz * dz + irz
         if self._rate_d:
             kdr = self.kd_rate
-            if self.w_prev is not None:
-                ox, oy, oz = self.w_prev
+            if st[30]:
+                ox, oy, oz = st[27], st[28], st[29]
                 alx -= kdr[0] * (wx - ox) / dt
                 aly -= kdr[1] * (wy - oy) / dt
                 alz -= kdr[2] * (wz - oz) / dt
-            self.w_prev = (wx, wy, wz)
-        if not self.freeze_integrators:
+            st[27:31] = wx, wy, wz, 1.0
+        if not freeze:
             ki = self.ki_rate
             irx += ki[0] * dx * dt
             irx = 5.0 if irx > 5.0 else (-5.0 if irx < -5.0 else irx)
@@ -356,7 +358,8 @@ class InnerLoop:
             iry = 5.0 if iry > 5.0 else (-5.0 if iry < -5.0 else iry)
             irz += ki[2] * dz * dt
             irz = 2.0 if irz > 2.0 else (-2.0 if irz < -2.0 else irz)
-            self.i_rate = [irx, iry, irz]
+            st[20:23] = irx, iry, irz
+        self._x[:] = st
         Jx, Jy, Jz = self.Jx, self.Jy, self.Jz
         # τ = J α + ω × Jω
         tx = Jx * alx + (Jz - Jy) * wy * wz
