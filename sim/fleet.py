@@ -334,8 +334,12 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
 
 
 if numba is not None:
-    # IN is flat (N·IN_COLS,): the world fills it from one list of floats without a reshape.
-    _sig = "void(float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1])"
+    from numba import types as _t
+
+    # IN is a flat array.array("d") of N·IN_COLS floats: the world builds it from one list
+    # of floats and passes it as is (no numpy conversion, no reshape).
+    _f8 = _t.float64
+    _sig = _t.void(_f8[::1], _f8[:, ::1], _f8[:, ::1], _t.PyArray(_f8, 1, "C"), _f8[:, ::1])
     fleet_step = numba.njit(_sig, cache=True, nogil=True)(_kernel)
 else:  # pragma: no cover
     fleet_step = None

@@ -230,7 +230,7 @@ class World:
                 buf: list = []
                 for v in vehicles:
                     v._pre_step_read(buf)
-                fleet_step(P, X, RPM, np.frombuffer(array("d", buf)), OUT)
+                fleet_step(P, X, RPM, array("d", buf), OUT)
                 for v, wrench in zip(vehicles, OUT.tolist()):
                     v._apply_wrench(wrench)
             else:
