@@ -257,7 +257,7 @@ def smooth_distance_one(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: f
     """
     n = p.shape[0]
     O = np.ascontiguousarray(O, dtype=float)
-    V = _EMPTY[n] if V is None else np.ascontiguousarray(V, dtype=float)
+    V = _no_velocities(n) if V is None else np.ascontiguousarray(V, dtype=float)
     grad = np.empty(n)
     D_h, dD, D_O, nearest, status = _smooth_distance_kernel(
         np.ascontiguousarray(p, dtype=float), O, V, float(h), grad
@@ -266,7 +266,15 @@ def smooth_distance_one(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: f
     return D_h, grad, dD, D_O, nearest
 
 
-_EMPTY = {n: np.zeros((0, n)) for n in range(1, 17)}
+_EMPTY: dict[int, np.ndarray] = {}
+
+
+def _no_velocities(n: int) -> np.ndarray:
+    """The (0, n) array the kernels read as "no velocities" (static obstacles)."""
+    V = _EMPTY.get(n)
+    if V is None:
+        V = _EMPTY[n] = np.zeros((0, n))
+    return V
 
 
 def _raise_status(status: int) -> None:
@@ -618,7 +626,9 @@ def safe_field_one(p, t, data, O, V, M, params, reverse, s_prev):
         table,
         math.nan if s_prev is None else float(s_prev),
         O if O.flags.c_contiguous else np.ascontiguousarray(O),
-        _EMPTY[n] if V is None else (V if V.flags.c_contiguous else np.ascontiguousarray(V)),
+        _no_velocities(n)
+        if V is None
+        else (V if V.flags.c_contiguous else np.ascontiguousarray(V)),
         M if M.flags.c_contiguous else np.ascontiguousarray(M, dtype=float),
         params_vector(params),
         bool(reverse),

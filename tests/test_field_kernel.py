@@ -199,3 +199,16 @@ def test_read_only_and_non_contiguous_inputs():
     one = safe_field(p, 0.7, curve, O, V, params, terms=True)
     ref = safe_field_reference(p, 0.7, curve, O, V, params, terms=True)
     assert_terms_equal(one, ref)
+
+
+def test_static_obstacles_in_a_high_dimension():
+    n = 20
+    rng = np.random.default_rng(5)
+    curve = Circle(1.0, np.zeros(n))
+    O = rng.normal(size=(30, n)) * 0.2 + curve.value(0.3)
+    params = FieldParams(k_B=40.0)
+    p = O[0] + 0.1
+    one = safe_field(p, 0.0, curve, O, None, params, terms=True)
+    ref = safe_field_reference(p, 0.0, curve, O, None, params, terms=True)
+    assert_terms_equal(one, ref)
+    assert one.dD_h_dt == 0.0
