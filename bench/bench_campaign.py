@@ -7,7 +7,9 @@
 Each pool figure is measured twice in the same run, alternating, in fresh
 processes (the fork server is per process): with the current pool and with the
 previous one (fork server preloading only ``flightlab.campaign.execute``, thread
-variables set by the worker initializer). Prints medians, the CPU time of a run
+variables set by the worker initializer). Besides runs/s over the whole trial
+(start-up included) it prints when the first row arrived and the steady rate
+(runs after the first quarter). Prints medians, the CPU time of a run
 in one process, and the load average with every figure. The big campaign is
 stored in runs/bench-paper-family and resumes if interrupted.
 """
@@ -47,11 +49,19 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
     spec = load_campaign(campaign)
     t0 = time.perf_counter()
     c0 = time.process_time()
-    rows = list(backends.run_local(spec, range(runs), workers=workers))
+    rows, arrivals = [], []
+    for row in backends.run_local(spec, range(runs), workers=workers):
+        rows.append(row)
+        arrivals.append(time.perf_counter() - t0)
     wall = time.perf_counter() - t0
     bad = sum(r["status"] != "ok" for r in rows)
+    # Steady state: the runs after the first quarter, over the time they took.
+    q = len(arrivals) // 4
+    steady = (len(arrivals) - 1 - q) / max(arrivals[-1] - arrivals[q], 1e-9)
     return {
         "rate": runs / wall,
+        "first_row": arrivals[0],
+        "steady": steady,
         "cpu_per_run": (time.process_time() - c0) / runs,
         "wall_per_run": statistics.median(r["wall_time"] for r in rows),
         "errors": bad,
@@ -102,9 +112,12 @@ def main() -> None:
             if w == 1:
                 extra = f", CPU {statistics.median(r['cpu_per_run'] for r in rs) * 1e3:.0f} ms/run"
             errors = sum(r["errors"] for r in rs)
+            first = statistics.median(r["first_row"] for r in rs)
+            steady = statistics.median(r["steady"] for r in rs)
             print(
                 f"  {label:24s} median {med[(w, impl)]:6.2f} runs/s "
-                f"(trials {', '.join(f'{x:.2f}' for x in rates)}){extra}; errors {errors}"
+                f"(trials {', '.join(f'{x:.2f}' for x in rates)}), first row after {first:.2f} s,"
+                f" steady {steady:.2f} runs/s{extra}; errors {errors}"
             )
         if workers > 1:
             one = med[(1, "current")]

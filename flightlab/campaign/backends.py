@@ -12,9 +12,11 @@ depend on the backend, the worker, the chunking or the order.
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import multiprocessing
 import os
+import threading
 from collections.abc import Iterator, Sequence
 
 from flightlab.campaign.execute import execute_run
@@ -58,7 +60,14 @@ def _limit_threads() -> None:
 
 
 def _pool_context(mode: str):
-    """The forkserver context with the server started here, single-threaded and preloaded.
+    """``fork`` from this process if it is single-threaded, else a preloaded fork server.
+
+    With no other thread in this process (the CLI without a progress thread, a
+    script), the workers are forked from it after it imported what a run needs:
+    they start in milliseconds with every module (and the compiled kernels) loaded,
+    sharing their pages copy-on-write. ProcessPoolExecutor launches all workers before
+    its manager thread starts when the method is fork, so no thread is forked. With
+    threads (Ray, tqdm's monitor) forking is unsafe, and the fork server below is used.
 
     Why the pool used to be slower than one process: every worker imported numpy,
     scipy, numba (and the compiled kernels) and the main module again on its first
@@ -70,8 +79,13 @@ def _pool_context(mode: str):
     """
     from multiprocessing import forkserver
 
+    modules = [*_PRELOAD, *(_PRELOAD_SITL if mode == "sitl" else [])]
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        for name in modules:
+            importlib.import_module(name)
+        return multiprocessing.get_context("fork")
     ctx = multiprocessing.get_context("forkserver")
-    preload = ["__main__", *_PRELOAD, *(_PRELOAD_SITL if mode == "sitl" else [])]
+    preload = ["__main__", *modules]
     ctx.set_forkserver_preload(preload)
     saved = {var: os.environ.get(var) for var in _THREAD_VARS}
     try:
@@ -106,8 +120,6 @@ def run_local(
     if workers == 1:
         yield from run_serial(spec, indices)
         return
-    # forkserver: safe even if this process holds threads (Ray, tqdm); the server
-    # imports the campaign code once and forks cheap workers from it.
     ctx = _pool_context(spec.mode)
     chunks = _chunks(indices, chunk_size(len(indices), workers))
     window = 4 * workers
