@@ -53,10 +53,32 @@ _PRELOAD_SITL = ["flightlab.campaign.sitl", "flightlab.fly", "flightvf.outer_loo
 
 
 def _limit_threads() -> None:
-    # One BLAS thread per worker: the pool already uses every core. (Only effective
-    # before numpy is imported; the pool sets it for the fork server, see _pool_context.)
+    """One BLAS thread per worker: the pool already uses every core.
+
+    The environment variables only act on a library loaded after them (the fork
+    server's); a forked worker inherits the parent's OpenBLAS, so it is also told
+    directly, through its ``*_set_num_threads`` entry point, when one is loaded.
+    """
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
+    try:
+        import ctypes
+
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "openblas" in line.lower()}
+        for path in paths:
+            lib = ctypes.CDLL(path)
+            for name in (
+                "openblas_set_num_threads",
+                "scipy_openblas_set_num_threads64_",
+                "openblas_set_num_threads64_",
+            ):
+                fn = getattr(lib, name, None)
+                if fn is not None:
+                    fn(1)
+                    break
+    except (OSError, ValueError, IndexError):  # no /proc, no OpenBLAS: nothing to limit
+        pass
 
 
 def _pool_context(mode: str):
