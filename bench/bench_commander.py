@@ -170,15 +170,26 @@ def main() -> None:
         assert len(pts) == args.points
         t += dt
 
-    # The same tick with exact (static-list) points: no tracker.
-    exact = []
+    # The same tick with exact (static-list) points: no tracker; then with the numpy
+    # reference field (the previous implementation) in a second controller, same run.
     pts_exact = body + center0
-    for k in range(args.ticks):
-        ang = 2 * np.pi * k / args.ticks
-        p = np.array([np.cos(ang), np.sin(ang), 1.0])
-        w0 = time.perf_counter()
-        out = ctl.compute(k * dt, p, pts_exact, np.zeros_like(pts_exact))
-        exact.append(time.perf_counter() - w0)
+
+    def exact_ticks(c) -> list[float]:
+        out_t = []
+        for k in range(args.ticks):
+            ang = 2 * np.pi * k / args.ticks
+            p = np.array([np.cos(ang), np.sin(ang), 1.0])
+            w0 = time.perf_counter()
+            c.compute(k * dt, p, pts_exact, np.zeros_like(pts_exact))
+            out_t.append(time.perf_counter() - w0)
+        return out_t
+
+    from flightvf.safe_field import safe_field_reference
+
+    ref_ctl = FieldController(mission)
+    ref_ctl._field = safe_field_reference
+    exact = exact_ticks(ctl)
+    exact_ref = exact_ticks(ref_ctl)
 
     def fmt(name: str, xs: list[float]) -> None:
         a = np.array(xs) * 1e3
@@ -191,6 +202,8 @@ def main() -> None:
     fmt("tick: state in -> setpoint out (tracker)", ticks)
     fmt("  same, CPU time of the thread", cpu)
     fmt("field only (exact points, no tracker)", exact)
+    fmt("  same, numpy reference field (previous)", exact_ref)
+    print(f"  ratio previous / compiled (medians): {np.median(exact_ref) / np.median(exact):.1f}x")
     fmt(f"ingest {args.points} OBSTACLE_DISTANCE_3D, pymavlink", frames)
     fmt(f"ingest {args.points} OBSTACLE_DISTANCE_3D, fast path", fast)
     budget = 1.0 / args.rate
