@@ -46,6 +46,11 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
 
     if impl == "previous":
         backends._pool_context = _previous_pool_context
+    elif impl == "forkserver":  # the current pool's fallback when this process has threads
+        import threading
+
+        stop = threading.Event()
+        threading.Thread(target=stop.wait, daemon=True).start()
     spec = load_campaign(campaign)
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -98,7 +103,8 @@ def main() -> None:
         spec = load_campaign(name)
         runs = args.runs_sitl if spec.mode == "sitl" else args.runs
         print(f"campaign {spec.name} ({spec.mode}, duration {spec.duration.values}), {runs} runs")
-        cases = [(1, "current"), (workers, "current"), (workers, "previous")]
+        cases = [(1, "current"), (workers, "current"), (workers, "forkserver")]
+        cases.append((workers, "previous"))
         results: dict = {c: [] for c in cases}
         for _ in range(args.repeats):
             for c in cases:
@@ -123,6 +129,7 @@ def main() -> None:
             one = med[(1, "current")]
             print(
                 f"  pool / one process: current {med[(workers, 'current')] / one:.2f}x, "
+                f"fork server {med[(workers, 'forkserver')] / one:.2f}x, "
                 f"previous {med[(workers, 'previous')] / one:.2f}x; {load()}"
             )
     if args.big:
