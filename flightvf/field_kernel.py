@@ -118,9 +118,9 @@ def _ipow(r, k):
     return e
 
 
-@_jit("Tuple((f8, f8, f8, i8, i8))(R1, R2, R2, f8, W1)")
-def _smooth_distance_kernel(p, O, V, h, grad):
-    """D^h, ∂D^h/∂t, D_O, argmin and status; ∇D^h into ``grad``.
+@_jit("Tuple((f8, f8, f8, i8, i8))(R1, R2, R2, f8, W1, b1)")
+def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
+    """D^h, ∂D^h/∂t, D_O, argmin (if ``want_nearest``, else −1) and status; ∇D^h into ``grad``.
 
     Same formulas as `smooth_distance._single`: d_i = ½‖p − o_i‖², D_O = min d_i,
     e_i = (D_O/d_i)^(1/h) (an integer power when 1/h is an integer ≤ 64),
@@ -130,21 +130,40 @@ def _smooth_distance_kernel(p, O, V, h, grad):
     N, n = O.shape
     has_v = V.shape[0] == N and N > 0
     q_O = math.inf
-    nearest = 0
+    nearest = -1  # not computed unless want_nearest
     # Pass 1: the nearest point (q = 2·d). A NaN or inf coordinate makes q NaN or inf;
     # only then are the coordinates looked at (q also overflows for finite |o − p| > 1e154).
-    for i in range(N):
-        q = 0.0
-        for j in range(n):
-            x = O[i, j] - p[j]
-            q += x * x
-        if q < q_O:
-            q_O = q
-            nearest = i
-        elif not q <= _HUGE:
-            for j in range(n):
-                if not math.isfinite(O[i, j]):
+    if n == 3 and not want_nearest:
+        # Minimum only, branch-free over a flat view: the compiler vectorises it.
+        Of = O.reshape(N * 3)
+        p0, p1, p2 = p[0], p[1], p[2]
+        bad = False
+        for i in range(N):
+            k3 = 3 * i
+            x0 = Of[k3] - p0
+            x1 = Of[k3 + 1] - p1
+            x2 = Of[k3 + 2] - p2
+            q = x0 * x0 + x1 * x1 + x2 * x2
+            q_O = min(q_O, q)
+            bad |= not q <= _HUGE
+        if bad:
+            for k in range(N * 3):
+                if not math.isfinite(Of[k]):
                     return 0.0, 0.0, 0.0, 0, BAD_POINTS
+    else:
+        nearest = 0
+        for i in range(N):
+            q = 0.0
+            for j in range(n):
+                x = O[i, j] - p[j]
+                q += x * x
+            if q < q_O:
+                q_O = q
+                nearest = i
+            elif not q <= _HUGE:
+                for j in range(n):
+                    if not math.isfinite(O[i, j]):
+                        return 0.0, 0.0, 0.0, 0, BAD_POINTS
     D_O = 0.5 * q_O
     k = 1.0 / h
     ki = round(k)
@@ -160,12 +179,16 @@ def _smooth_distance_kernel(p, O, V, h, grad):
     if n == 3 and has_v and integer and kint == 5:
         # The control loop's case (3-D, moving points, h = 0.2) without a branch in the
         # loop, so that the compiler vectorises it.
+        # Flat views: a constant stride of 3 lets the compiler vectorise the loads.
+        Of = O.reshape(N * 3)
+        Vf = V.reshape(N * 3)
         g0 = g1 = g2 = 0.0
         p0, p1, p2 = p[0], p[1], p[2]
         for i in range(N):
-            x0 = O[i, 0] - p0
-            x1 = O[i, 1] - p1
-            x2 = O[i, 2] - p2
+            k3 = 3 * i
+            x0 = Of[k3] - p0
+            x1 = Of[k3 + 1] - p1
+            x2 = Of[k3 + 2] - p2
             di = max(0.5 * (x0 * x0 + x1 * x1 + x2 * x2), _TINY)
             inv = 1.0 / di
             r = D_Oc * inv
@@ -176,7 +199,7 @@ def _smooth_distance_kernel(p, O, V, h, grad):
             g0 += b * x0
             g1 += b * x1
             g2 += b * x2
-            dD += b * (x0 * V[i, 0] + x1 * V[i, 1] + x2 * V[i, 2])
+            dD += b * (x0 * Vf[k3] + x1 * Vf[k3 + 1] + x2 * Vf[k3 + 2])
         grad[0], grad[1], grad[2] = g0, g1, g2
     elif n == 3:
         g0 = g1 = g2 = 0.0
@@ -260,7 +283,7 @@ def smooth_distance_one(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: f
     V = _no_velocities(n) if V is None else np.ascontiguousarray(V, dtype=float)
     grad = np.empty(n)
     D_h, dD, D_O, nearest, status = _smooth_distance_kernel(
-        np.ascontiguousarray(p, dtype=float), O, V, float(h), grad
+        np.ascontiguousarray(p, dtype=float), O, V, float(h), grad, True
     )
     _raise_status(status)
     return D_h, grad, dD, D_O, nearest
@@ -495,7 +518,7 @@ def _safe_field_kernel(p, t, kind, cp, table, s_prev, O, V, M, prm, reverse, sc,
     for j in range(n):
         Phi[j] = eta_Phi * Phi_S[j] + Phi_T[j]
     # D^h (10)–(16).
-    D_h, dD_dt, D_O, _, status = _smooth_distance_kernel(p, O, V, h, grad)
+    D_h, dD_dt, D_O, _, status = _smooth_distance_kernel(p, O, V, h, grad, False)
     if status != OK:
         return status
     # Blend weights (13), (26), (29)–(31), as safe_field.blend_weights.
