@@ -150,6 +150,21 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
             for k in range(N * 3):
                 if not math.isfinite(Of[k]):
                     return 0.0, 0.0, 0.0, 0, BAD_POINTS
+    elif n == 2 and not want_nearest:
+        Of = O.reshape(N * 2)
+        p0, p1 = p[0], p[1]
+        bad = False
+        for i in range(N):
+            k2 = 2 * i
+            x0 = Of[k2] - p0
+            x1 = Of[k2 + 1] - p1
+            q = x0 * x0 + x1 * x1
+            q_O = min(q_O, q)
+            bad |= not q <= _HUGE
+        if bad:
+            for k in range(N * 2):
+                if not math.isfinite(Of[k]):
+                    return 0.0, 0.0, 0.0, 0, BAD_POINTS
     else:
         nearest = 0
         for i in range(N):
@@ -221,11 +236,13 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
                 dD += b * (x0 * V[i, 0] + x1 * V[i, 1] + x2 * V[i, 2])
         grad[0], grad[1], grad[2] = g0, g1, g2
     elif n == 2:
+        Of = O.reshape(N * 2)
+        Vf = V.reshape(V.shape[0] * 2)
         g0 = g1 = 0.0
         p0, p1 = p[0], p[1]
         for i in range(N):
-            x0 = O[i, 0] - p0
-            x1 = O[i, 1] - p1
+            x0 = Of[2 * i] - p0
+            x1 = Of[2 * i + 1] - p1
             di = max(0.5 * (x0 * x0 + x1 * x1), _TINY)
             inv = 1.0 / di
             r = D_Oc * inv
@@ -235,7 +252,7 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
             g0 += b * x0
             g1 += b * x1
             if has_v:
-                dD += b * (x0 * V[i, 0] + x1 * V[i, 1])
+                dD += b * (x0 * Vf[2 * i] + x1 * Vf[2 * i + 1])
         grad[0], grad[1] = g0, g1
     else:
         for i in range(N):
