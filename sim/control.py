@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from sim.airframes import Airframe, G
 
 __all__ = ["InnerLoop"]
@@ -25,11 +27,101 @@ __all__ = ["InnerLoop"]
 _TWO_PI = 2.0 * math.pi
 _YAW_LEAD = 0.6  # rad
 
+# The mutable state of the loop lives in one float row (the world stacks the rows of
+# all its vehicles so that `sim.fleet` steps them in one call): name -> (slot, size).
+# Keep in step with sim.fleet.SLOTS (tests/test_sim_fleet.py checks).
+_SLOTS = {
+    "pos_sp": (0, 3),
+    "pos_ctrl": (3, 3),
+    "vel_sp": (6, 3),
+    "acc_ff": (9, 3),
+    "yaw_sp": (12, 1),
+    "yaw_rate_sp": (13, 1),
+    "v_up_limit": (14, 1),
+    "v_down_limit": (15, 1),
+    "freeze_integrators": (16, 1),
+    "i_vel": (17, 3),
+    "i_rate": (20, 3),
+    "v_prev": (23, 3),
+    "w_prev": (27, 3),
+    "thrust": (31, 1),
+    "tilt_saturated": (32, 1),
+}
+_NX = 33
+_BOOL = ("freeze_integrators", "tilt_saturated")
+
+
+def _float_slot(i: int):
+    def get(self):
+        return float(self._x[i])
+
+    def set(self, value):
+        self._x[i] = value
+
+    return property(get, set)
+
+
+def _bool_slot(i: int):
+    def get(self):
+        return bool(self._x[i])
+
+    def set(self, value):
+        self._x[i] = 1.0 if value else 0.0
+
+    return property(get, set)
+
+
+def _vector_slot(i: int, n: int, kind=float):
+    def get(self):
+        return [kind(v) for v in self._x[i : i + n].tolist()]
+
+    def set(self, value):
+        self._x[i : i + n] = [float(v) for v in value]
+
+    return property(get, set)
+
+
+def _optional_slot(i: int):
+    # (x, y, z) or None; slot i + 3 says whether it is set.
+    def get(self):
+        x = self._x
+        return tuple(x[i : i + 3].tolist()) if x[i + 3] else None
+
+    def set(self, value):
+        if value is None:
+            self._x[i + 3] = 0.0
+        else:
+            self._x[i : i + 3] = value
+            self._x[i + 3] = 1.0
+
+    return property(get, set)
+
 
 class InnerLoop:
-    """Setpoints are attributes; :meth:`update` returns four rotor speed commands (RPM)."""
+    """Setpoints are attributes; :meth:`update` returns four rotor speed commands (RPM).
 
-    def __init__(self, airframe: Airframe, dt: float) -> None:
+    The setpoints, integrators and outputs are stored in ``state`` (a float row of
+    ``_NX`` slots; by default a private one, in a world a row of the fleet's array).
+    """
+
+    pos_sp = _vector_slot(0, 3)
+    pos_ctrl = _vector_slot(3, 3, bool)
+    vel_sp = _vector_slot(6, 3)
+    acc_ff = _vector_slot(9, 3)
+    yaw_sp = _float_slot(12)
+    yaw_rate_sp = _float_slot(13)
+    v_up_limit = _float_slot(14)
+    v_down_limit = _float_slot(15)
+    freeze_integrators = _bool_slot(16)
+    i_vel = _vector_slot(17, 3)
+    i_rate = _vector_slot(20, 3)
+    v_prev = _optional_slot(23)
+    w_prev = _optional_slot(27)
+    thrust = _float_slot(31)
+    tilt_saturated = _bool_slot(32)
+
+    def __init__(self, airframe: Airframe, dt: float, state: np.ndarray | None = None) -> None:
+        self._x = np.zeros(_NX) if state is None else state
         af = self.airframe = airframe
         self.dt = dt
         lim = af.limits
@@ -107,47 +199,48 @@ class InnerLoop:
         """
         dt = self.dt
         m = self.m
+        # The state row as Python floats (one conversion), written back once at the end.
+        st = self._x.tolist()
         # --- position P -> velocity setpoint (per axis) ---
-        vsx, vsy, vsz = self.vel_sp
-        pcx, pcy, pcz = self.pos_ctrl
+        vsx, vsy, vsz = st[6], st[7], st[8]
+        pcx, pcy, pcz = st[3], st[4], st[5]
         if pcx or pcy or pcz:
             kp = self.kp_pos
-            ps = self.pos_sp
             if pcx:
-                vsx += kp[0] * (ps[0] - px)
+                vsx += kp[0] * (st[0] - px)
             if pcy:
-                vsy += kp[1] * (ps[1] - py)
+                vsy += kp[1] * (st[1] - py)
             if pcz:
-                vsz += kp[2] * (ps[2] - pz)
+                vsz += kp[2] * (st[2] - pz)
         h2 = vsx * vsx + vsy * vsy
         vmax = self.v_xy_max
         if h2 > vmax * vmax:
             s = vmax / math.sqrt(h2)
             vsx *= s
             vsy *= s
-        lim = self.v_up_limit
+        lim = st[14]
         if vsz > lim:
             vsz = lim
         else:
-            lim = -self.v_down_limit
+            lim = -st[15]
             if vsz < lim:
                 vsz = lim
         # --- velocity PID -> acceleration setpoint ---
         ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
         kvx, kvy, kvz = self.kp_vel
-        ivx, ivy, ivz = self.i_vel
-        ffx, ffy, ffz = self.acc_ff
+        ivx, ivy, ivz = st[17], st[18], st[19]
+        ffx, ffy, ffz = st[9], st[10], st[11]
         ax = kvx * ex + ivx + ffx
         ay = kvy * ey + ivy + ffy
         az = kvz * ez + ivz + ffz
         if self._vel_d:
             kd = self.kd_vel
-            if self.v_prev is not None:
-                ux, uy, uz = self.v_prev
+            if st[26]:
+                ux, uy, uz = st[23], st[24], st[25]
                 ax -= kd[0] * (vx - ux) / dt
                 ay -= kd[1] * (vy - uy) / dt
                 az -= kd[2] * (vz - uz) / dt
-            self.v_prev = (vx, vy, vz)
+            st[23:27] = vx, vy, vz, 1.0
         h2 = ax * ax + ay * ay
         amax = self.a_xy_max
         sat_xy = h2 > amax * amax
@@ -179,9 +272,10 @@ class InnerLoop:
             s = h_max / math.sqrt(h2)
             fx *= s
             fy *= s
-        self.tilt_saturated = tilt_sat
+        st[32] = 1.0 if tilt_sat else 0.0
         # Conditional integration (anti-windup): no integration into a saturated output.
-        if not self.freeze_integrators:
+        freeze = st[16]
+        if not freeze:
             ki = self.ki_vel
             if not (sat_xy or tilt_sat):
                 ivx += ki[0] * ex * dt
@@ -195,12 +289,12 @@ class InnerLoop:
                     ivz = lim
                 elif ivz < -self.a_down_max:
                     ivz = -self.a_down_max
-            self.i_vel = [ivx, ivy, ivz]
+            st[17:20] = ivx, ivy, ivz
         # --- attitude: body z along f, heading yaw_sp ---
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         b3x, b3y, b3z = fx / fn, fy / fn, fz / fn
         ymax = self.rate_y_max
-        yr = self.yaw_rate_sp
+        yr = st[13]
         if yr > ymax:
             yr = ymax
         elif yr < -ymax:
@@ -209,13 +303,13 @@ class InnerLoop:
         # The heading target runs at most _YAW_LEAD rad ahead of the heading, so a
         # large yaw step never makes a large (or 180°, singular) attitude error.
         yaw = math.atan2(r10, r00)
-        e = (self.yaw_sp + yr * dt - yaw + math.pi) % _TWO_PI - math.pi
+        e = (st[12] + yr * dt - yaw + math.pi) % _TWO_PI - math.pi
         if e > _YAW_LEAD or e < -_YAW_LEAD:
             e = _YAW_LEAD if e > 0 else -_YAW_LEAD
             if yr:  # a rate command cannot outrun the vehicle
-                self.yaw_sp = yaw + e
+                st[12] = yaw + e
         else:
-            self.yaw_sp += yr * dt
+            st[12] += yr * dt
         psi = yaw + e
         cy, sy = math.cos(psi), math.sin(psi)
         # b2 = b3 × (cos ψ, sin ψ, 0), normalised; b1 = b2 × b3
@@ -240,23 +334,23 @@ class InnerLoop:
         T = fx * r02 + fy * r12 + fz * r22
         if T < 0.0:
             T = 0.0
-        self.thrust = T
+        st[31] = T
         # --- body-rate PID -> torque ---
         krx, kry, krz = self.kp_rate
-        irx, iry, irz = self.i_rate
+        irx, iry, irz = st[20], st[21], st[22]
         dx, dy, dz = qx - wx, qy - wy, qz - wz
         alx = krx * dx + irx
         aly = kry * dy + iry
         alz = krz * dz + irz
         if self._rate_d:
             kdr = self.kd_rate
-            if self.w_prev is not None:
-                ox, oy, oz = self.w_prev
+            if st[30]:
+                ox, oy, oz = st[27], st[28], st[29]
                 alx -= kdr[0] * (wx - ox) / dt
                 aly -= kdr[1] * (wy - oy) / dt
                 alz -= kdr[2] * (wz - oz) / dt
-            self.w_prev = (wx, wy, wz)
-        if not self.freeze_integrators:
+            st[27:31] = wx, wy, wz, 1.0
+        if not freeze:
             ki = self.ki_rate
             irx += ki[0] * dx * dt
             irx = 5.0 if irx > 5.0 else (-5.0 if irx < -5.0 else irx)
@@ -264,7 +358,8 @@ class InnerLoop:
             iry = 5.0 if iry > 5.0 else (-5.0 if iry < -5.0 else iry)
             irz += ki[2] * dz * dt
             irz = 2.0 if irz > 2.0 else (-2.0 if irz < -2.0 else irz)
-            self.i_rate = [irx, iry, irz]
+            st[20:23] = irx, iry, irz
+        self._x[:] = st
         Jx, Jy, Jz = self.Jx, self.Jy, self.Jz
         # τ = J α + ω × Jω
         tx = Jx * alx + (Jz - Jy) * wy * wz

@@ -12,10 +12,12 @@ depend on the backend, the worker, the chunking or the order.
 
 from __future__ import annotations
 
+import importlib
 import itertools
 import multiprocessing
 import os
 import socket
+import threading
 from collections.abc import Iterator, Sequence
 
 from flightlab.campaign.execute import execute_run
@@ -77,10 +79,91 @@ def run_chunk(spec: CampaignSpec, indices: list[int]) -> list[dict]:
     return [execute_run(spec, i) for i in indices]
 
 
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+# What a run imports (the kinematic runner and the compiled field, the in-process
+# quadrotor): imported once by the fork server, so that every worker forked from it
+# starts with them instead of importing numpy/scipy/numba/pybullet itself.
+_PRELOAD = [
+    "flightlab.campaign.execute",
+    "flightlab.campaign.sensor",
+    "flightvf.runner",
+    "flightvf.safe_field",
+    "flightvf.trace",
+    "flightvf.multirobot",
+]
+_PRELOAD_SITL = ["flightlab.campaign.sitl", "flightlab.fly", "flightvf.outer_loop", "sim.world"]
+
+
 def _limit_threads() -> None:
-    # One BLAS thread per worker: the pool already uses every core.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    """One BLAS thread per worker: the pool already uses every core.
+
+    The environment variables only act on a library loaded after them (the fork
+    server's); a forked worker inherits the parent's OpenBLAS, so it is also told
+    directly, through its ``*_set_num_threads`` entry point, when one is loaded.
+    """
+    for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
+    try:
+        import ctypes
+
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "openblas" in line.lower()}
+        for path in paths:
+            lib = ctypes.CDLL(path)
+            for name in (
+                "openblas_set_num_threads",
+                "scipy_openblas_set_num_threads64_",
+                "openblas_set_num_threads64_",
+            ):
+                fn = getattr(lib, name, None)
+                if fn is not None:
+                    fn(1)
+                    break
+    except (OSError, ValueError, IndexError):  # no /proc, no OpenBLAS: nothing to limit
+        pass
+
+
+def _pool_context(mode: str):
+    """``fork`` from this process if it is single-threaded, else a preloaded fork server.
+
+    With no other thread in this process (the CLI without a progress thread, a
+    script), the workers are forked from it after it imported what a run needs:
+    they start in milliseconds with every module (and the compiled kernels) loaded,
+    sharing their pages copy-on-write. ProcessPoolExecutor launches all workers before
+    its manager thread starts when the method is fork, so no thread is forked. With
+    threads (Ray, tqdm's monitor) forking is unsafe, and the fork server below is used.
+
+    Why the pool used to be slower than one process: every worker imported numpy,
+    scipy, numba (and the compiled kernels) and the main module again on its first
+    chunk (seconds on a loaded 2-core machine, for each pool), and OpenBLAS read its
+    thread count when the *server* imported numpy -- the workers' initializer set
+    OPENBLAS_NUM_THREADS=1 too late, so each worker could run a 2-thread BLAS on 2
+    cores. The server is therefore started with the thread variables set and the
+    run's modules (and ``__main__``, as the workers would import it anyway) preloaded.
+    """
+    from multiprocessing import forkserver
+
+    modules = [*_PRELOAD, *(_PRELOAD_SITL if mode == "sitl" else [])]
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        for name in modules:
+            importlib.import_module(name)
+        return multiprocessing.get_context("fork")
+    ctx = multiprocessing.get_context("forkserver")
+    preload = ["__main__", *modules]
+    ctx.set_forkserver_preload(preload)
+    saved = {var: os.environ.get(var) for var in _THREAD_VARS}
+    try:
+        for var in _THREAD_VARS:
+            os.environ.setdefault(var, "1")
+        forkserver.ensure_running()  # no-op if this process already runs one
+    finally:
+        for var, value in saved.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
+    return ctx
 
 
 def run_serial(spec: CampaignSpec, indices: Sequence[int]) -> Iterator[dict]:
@@ -103,10 +186,7 @@ def run_local(
     if workers == 1:
         yield from run_serial(spec, indices)
         return
-    # forkserver: safe even if this process holds threads (Ray, tqdm); the server
-    # imports the campaign code once and forks cheap workers from it.
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["flightlab.campaign.execute"])
+    ctx = _pool_context(spec.mode)
     chunks = _chunks(indices, chunk_size(len(indices), workers))
     window = 4 * workers
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads)
