@@ -29,7 +29,11 @@ MARGIN = 0.05  # m beyond the vehicle radius (half the paper's lambda = 0.1)
 SETTLE = 5.0  # s of following before the path error counts
 FREE_FOR = 2.5  # s with Θ = 1 before the path error counts (a swerve takes ~2 s back)
 PATH_FREE_MAX = 0.25  # m
-PATH_MIN = 0.15  # m (runs gave 0.002-0.10; the 3-D curve moves, the quadrotor lags it)
+# m: the paper's field gave 0.002-0.10 m; with the vehicle margin the detours around the
+# obstacles that sit on these curves are wider and the last third of a 9-18 s flight is
+# still on its way back (0.17-0.20 m measured): the price of the margin
+# (docs/safety-on-the-vehicle.md).
+PATH_MIN = 0.25
 
 MISSION = """
 scenario = "{scenario}"
