@@ -22,6 +22,17 @@ from flightlab.flights import flight_figures as figures  # noqa: E402
 from flightlab.flights import fly  # noqa: E402
 
 
+def _response(scenario: str) -> str:
+    """The flown cf2x's identified response (sim/airframes/cf2x.toml), as a mission table."""
+    from sim.airframes import load_airframe
+
+    r = load_airframe("cf2x").vehicle_response(3 if scenario.startswith("paper-3d") else 2)
+    return (
+        f"\n[response]\nlag = {r.lag}\naccel = {r.accel}\nspeed_max = {r.speed_max}\n"
+        f"radius = {r.radius}\n"
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0, help="follow s (dynamic scenarios)")
@@ -29,20 +40,24 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/bench-flight")
     ap.add_argument("--scenarios", default="paper-2d-static,paper-2d-dynamic,paper-3d-dynamic")
     ap.add_argument("--methods", default="safe,baseline")
+    ap.add_argument("--margins", default="approach,none", help="vehicle margin modes to fly")
     args = ap.parse_args(argv)
     out = Path(args.out)
     rows = []
     for sc in args.scenarios.split(","):
         dur = args.duration_2d_static if sc == "paper-2d-static" else args.duration
         for method in args.methods.split(","):
-            w0 = time.monotonic()
-            body = MISSION.format(scenario=sc, duration=dur, method=method)
-            res = fly(out, sc, body, lockstep=True, timeout=4 * dur + 120, name=f"{sc}-{method}")
-            f = figures(res)
-            f["wall"] = time.monotonic() - w0
-            f["rc"] = res.rc
-            rows.append((sc, method, dur, f))
-            print(sc, method, f, flush=True)
+            for margin in args.margins.split(","):
+                w0 = time.monotonic()
+                body = MISSION.format(scenario=sc, duration=dur, method=method)
+                body = f'margin = "{margin}"\n' + body + _response(sc)
+                name = f"{sc}-{method}-{margin}"
+                res = fly(out, sc, body, lockstep=True, timeout=4 * dur + 120, name=name)
+                f = figures(res)
+                f["wall"] = time.monotonic() - w0
+                f["rc"] = res.rc
+                rows.append((sc, f"{method}, margin {margin}", dur, f))
+                print(sc, method, margin, f, flush=True)
     print()
     print("| scenario | method | follow [s] | min true distance, centre / body [m] | collisions"
           " following (landing) | path error last 10 s [m] | max ‖dF/dt‖ [m/s²] |"

@@ -38,7 +38,7 @@ def envelope_table(df, v_bins: np.ndarray, o_bins: np.ndarray) -> tuple[np.ndarr
     return rate, count
 
 
-def envelope_figure(dirs, labels, out, title: str = "") -> pathlib.Path:
+def envelope_figure(dirs, labels, out, title: str = "", first: int | None = None) -> pathlib.Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -47,6 +47,8 @@ def envelope_figure(dirs, labels, out, title: str = "") -> pathlib.Path:
     from flightlab.campaign.store import load_results
 
     frames = [load_results(d) for d in dirs]
+    if first is not None:  # the same draws in every panel
+        frames = [f[f["index"] < first] for f in frames]
     v_hi = max(float(f["v_r"].max()) for f in frames)
     o_hi = max(float(f["max_obstacle_speed"].max()) for f in frames)
     v_bins = np.linspace(0.5, max(v_hi, 0.6) + 1e-9, 7)
@@ -87,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--labels", nargs="+", help="one label per directory")
     ap.add_argument("--out", required=True)
     ap.add_argument("--title", default="")
+    ap.add_argument("--first", type=int, default=None, help="only runs with index < FIRST")
     a = ap.parse_args(argv)
     labels = a.labels or [pathlib.Path(d).name for d in a.dirs]
     if len(labels) != len(a.dirs):
@@ -96,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         if not (pathlib.Path(d) / "results.csv").is_file():
             print(f"envelope: {d}: no results.csv", file=sys.stderr)
             return 2
-    print(envelope_figure(a.dirs, labels, a.out, a.title))
+    print(envelope_figure(a.dirs, labels, a.out, a.title, a.first))
     return 0
 
 
