@@ -5,7 +5,12 @@ the white noise of the estimate. Obstacles are seen two ways, each with its own
 noise, rate and dropout (:class:`ObstacleSensing`): rigid-body poses, as a
 motion-capture system gives them, and surface points with stable integer ids
 (point k of obstacle j always has the same id), as a tracked depth sensor
-would. A lidar (``rayTestBatch``, at most 16 383 rays a call) is optional.
+would. Two anonymous range sensors are optional, mounted on the vehicle and
+measuring in its body frame (FLU) at the scan time, as real ones do: a lidar
+(``rayTestBatch``, at most 16 383 rays a call; pattern, range, noise, dropouts,
+rate in :class:`LidarConfig`) and a depth camera (:mod:`sim.depth_camera`).
+Each scan carries the vehicle's true pose at the scan time, so a receiver can
+put it in the world frame (and the truth can be checked).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ __all__ = [
     "LidarScan",
     "noisy_state",
     "lidar_directions",
+    "cast_lidar",
     "MAX_RAYS_PER_BATCH",
 ]
 
@@ -105,7 +111,15 @@ class ObstacleSensing:
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """A scanning lidar on the vehicle: ``n_azimuth`` × ``n_elevation`` rays."""
+    """A scanning lidar on the vehicle: ``n_azimuth`` × ``n_elevation`` rays.
+
+    Pattern: azimuths evenly over ``azimuth_deg`` (lo, hi; (0, 360) is a full
+    turn, body frame, counter-clockwise from the nose), beams evenly between the
+    lowest and highest ``elevation_deg``. ``range`` (m) the maximum, ``min_range``
+    the minimum range; ``std`` (m) white range noise; each return is lost with
+    probability ``dropout``; one scan every 1/``rate`` s. ``mount`` is the sensor's
+    position in the body frame (m).
+    """
 
     n_azimuth: int = 180
     n_elevation: int = 1
@@ -113,6 +127,10 @@ class LidarConfig:
     range: float = 10.0
     rate: float = 10.0
     std: float = 0.0
+    dropout: float = 0.0
+    azimuth_deg: tuple = (0.0, 360.0)
+    min_range: float = 0.0
+    mount: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         n = self.n_azimuth * self.n_elevation
@@ -123,11 +141,23 @@ class LidarConfig:
         _check("range", self.range, strict=True)
         _check("rate", self.rate, strict=True)
         _check("std", self.std)
+        _check("min_range", self.min_range)
+        if self.min_range >= self.range:
+            raise ValueError(f"min_range: must be < range ({self.range}), got {self.min_range}")
+        if not 0.0 <= self.dropout <= 1.0:
+            raise ValueError(f"dropout: must be in [0, 1], got {self.dropout!r}")
+        lo, hi = (float(a) for a in self.azimuth_deg)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi <= lo + 360.0):
+            raise ValueError(f"azimuth_deg: need lo < hi <= lo + 360, got {self.azimuth_deg!r}")
+        if len(self.mount) != 3 or not all(math.isfinite(float(c)) for c in self.mount):
+            raise ValueError(f"mount: need finite (x, y, z), got {self.mount!r}")
 
 
 def lidar_directions(cfg: LidarConfig) -> np.ndarray:
     """Unit ray directions in the body frame, (n_azimuth·n_elevation, 3)."""
-    az = np.linspace(0.0, 2.0 * np.pi, cfg.n_azimuth, endpoint=False)
+    a_lo, a_hi = np.radians(cfg.azimuth_deg)
+    full = a_hi - a_lo >= 2.0 * np.pi - 1e-9
+    az = np.linspace(a_lo, a_hi, cfg.n_azimuth, endpoint=not full and cfg.n_azimuth > 1)
     lo, hi = np.radians(cfg.elevation_deg)
     el = (
         np.array([0.5 * (lo + hi)])
@@ -165,13 +195,22 @@ class PoseObservation:
 
 @dataclass(frozen=True)
 class LidarScan:
-    """One lidar sweep at time t from ``origin``: hit points (K, 3), world, and the
-    PyBullet body each ray hit (K,) (obstacles, the ground, other vehicles)."""
+    """One scan at time t from ``origin`` (a lidar's or a depth camera's): hit
+    points (K, 3), world (noisy, as measured), the PyBullet body each return hit
+    (K,) (obstacles, the ground, other vehicles: truth, for evaluation), the
+    same returns in the vehicle's body frame FLU ``points_body`` (what the
+    sensor reports), and the vehicle's pose at the scan time (``vehicle_pos``,
+    ``vehicle_quat`` xyzw, truth). ``max_range`` is the sensor's range."""
 
     t: float
     origin: np.ndarray
     hits: np.ndarray
     body_ids: np.ndarray
+    points_body: np.ndarray | None = None
+    vehicle_pos: np.ndarray | None = None
+    vehicle_quat: np.ndarray | None = None
+    max_range: float = 0.0
+    kind: str = "lidar"
 
 
 @dataclass
@@ -181,19 +220,24 @@ class Observations:
     points: list = field(default_factory=list)
     poses: list = field(default_factory=list)
     lidar: list = field(default_factory=list)  # LidarScan
+    depth: list = field(default_factory=list)  # LidarScan (kind "depth")
 
     def __bool__(self) -> bool:
-        return bool(self.points or self.poses or self.lidar)
+        return bool(self.points or self.poses or self.lidar or self.depth)
 
 
 class VehicleSensors:
     """One vehicle's obstacle sensors; the world calls :meth:`update` every step."""
 
-    def __init__(self, world, vehicle, cfg: ObstacleSensing, lidar: LidarConfig | None) -> None:
+    def __init__(
+        self, world, vehicle, cfg: ObstacleSensing, lidar: LidarConfig | None, depth=None
+    ) -> None:
         self.world = world
         self.vehicle = vehicle
         self.cfg = cfg
         self.lidar = lidar
+        self.depth = depth  # sim.depth_camera.DepthCameraConfig | None
+        self._depth_period = max(1, round(1.0 / (depth.rate * world.dt))) if depth else 0
         self.rng = np.random.default_rng([int(world.seed), 7919, vehicle.index])
         dt = world.dt
         self._pose_period = max(1, round(1.0 / (cfg.pose_rate * dt)))
@@ -203,8 +247,8 @@ class VehicleSensors:
         self._k = 0
         self._buf = Observations()
         n_obs = max(1, len(world.obstacles))
-        self.max_buffered = {"points": 64, "poses": 256 * n_obs, "lidar": 16}
-        self.dropped = {"points": 0, "poses": 0, "lidar": 0}
+        self.max_buffered = {"points": 64, "poses": 256 * n_obs, "lidar": 16, "depth": 16}
+        self.dropped = {"points": 0, "poses": 0, "lidar": 0, "depth": 0}
         # Stable point ids: point k of obstacle j is id base_j + k, in scenario order.
         self.id_base = []
         n = 0
@@ -215,7 +259,9 @@ class VehicleSensors:
         self._ids = np.arange(n)
         self._ids.setflags(write=False)
         has_obs = len(world.obstacles) > 0
-        self.active = (has_obs and (cfg.poses or cfg.points)) or lidar is not None
+        self.active = (
+            (has_obs and (cfg.poses or cfg.points)) or lidar is not None or depth is not None
+        )
 
     def take(self) -> Observations:
         out, self._buf = self._buf, Observations()
@@ -243,6 +289,8 @@ class VehicleSensors:
                 self._points(t, obstacles)
         if self.lidar is not None and k % self._lidar_period == 0:
             self._scan(t)
+        if self.depth is not None and k % self._depth_period == 0:
+            self._depth(t)
 
     def _poses(self, t: float, obstacles) -> None:
         cfg = self.cfg
@@ -284,32 +332,65 @@ class VehicleSensors:
         else:
             self._push("points", PointObservation(t=t, ids=ids[keep], positions=P[keep]))
 
-    def _scan(self, t: float) -> None:
-        hits, ids, origin = lidar_scan(
-            self.world.client, self.vehicle, self._dirs, self.lidar, self.rng
+    def _pose_now(self) -> tuple[np.ndarray, np.ndarray]:
+        import pybullet as p  # noqa: PLC0415 (only the range sensors need the engine here)
+
+        # The pose now (the vehicle's cached one is from before the last physics step).
+        pos, quat = p.getBasePositionAndOrientation(
+            self.vehicle.body, physicsClientId=self.world.client
         )
-        self._push("lidar", LidarScan(t, origin, hits, ids))
+        return np.asarray(pos, dtype=float), np.asarray(quat, dtype=float)
+
+    def _scan(self, t: float) -> None:
+        pos, quat = self._pose_now()
+        r0 = self.vehicle.airframe.collision_radius * 1.5
+        self._push(
+            "lidar",
+            cast_lidar(self.world.client, t, pos, quat, self._dirs, self.lidar, self.rng, r0),
+        )
+
+    def _depth(self, t: float) -> None:
+        from sim.depth_camera import render_depth  # noqa: PLC0415
+
+        pos, quat = self._pose_now()
+        self._push("depth", render_depth(self.world.client, t, pos, quat, self.depth, self.rng))
 
 
-def lidar_scan(
-    client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rng
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hit points (K, 3), world, hit body ids (K,) and the origin (3,) of rays cast from
-    the vehicle.
+def body_to_world(points_body: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """x_world = p + R(q) x_body for (K, 3) rows."""
+    from sim.state import quat_to_matrix  # noqa: PLC0415
 
-    ``rayTestBatch`` in chunks of at most 16 383 rays; rays start just outside the
-    vehicle's own shape."""
+    R = np.array(quat_to_matrix(*quat_xyzw)).reshape(3, 3)
+    return np.asarray(pos, dtype=float) + np.asarray(points_body, dtype=float) @ R.T
+
+
+def cast_lidar(
+    client: int,
+    t: float,
+    pos: np.ndarray,
+    quat_xyzw: np.ndarray,
+    dirs_body: np.ndarray,
+    cfg: LidarConfig,
+    rng,
+    r0: float = 0.0,
+) -> LidarScan:
+    """One lidar scan from a vehicle at pose (pos, quat) at time t.
+
+    ``rayTestBatch`` in chunks of at most 16 383 rays from the sensor's mount,
+    starting ``max(r0, min_range)`` out (outside the vehicle's own shape). The
+    range gets white noise ``cfg.std``; each return is lost with probability
+    ``cfg.dropout``. Returns hit points in the body frame (what is reported)
+    and in the world frame (the same, noisy, for convenience)."""
     import pybullet as p  # noqa: PLC0415 (only the lidar needs the engine here)
 
     from sim.state import quat_to_matrix  # noqa: PLC0415
 
-    # The pose now (the vehicle's cached one is from before the last physics step).
-    pos, quat = p.getBasePositionAndOrientation(vehicle.body, physicsClientId=client)
-    R = np.array(quat_to_matrix(*quat)).reshape(3, 3)
+    R = np.array(quat_to_matrix(*quat_xyzw)).reshape(3, 3)
     d = dirs_body @ R.T
-    o = np.asarray(pos, dtype=float)
-    r0 = vehicle.airframe.collision_radius * 1.5
-    start = o + r0 * d
+    mount = np.asarray(cfg.mount, dtype=float)
+    o = np.asarray(pos, dtype=float) + R @ mount
+    r_start = max(r0, cfg.min_range)
+    start = o + r_start * d
     end = o + cfg.range * d
     ids_all, frac_all = [], []
     for a in range(0, len(d), MAX_RAYS_PER_BATCH):
@@ -322,12 +403,35 @@ def lidar_scan(
         frac_all += [r[2] for r in res]
     body = np.asarray(ids_all, dtype=int)
     hit = body >= 0
-    # hit point = start + fraction (end - start): no per-ray tuples to unpack
-    frac = np.asarray(frac_all, dtype=float)[hit, None]
-    hits = start[hit] + frac * (end[hit] - start[hit])
-    ids = body[hit]
-    if cfg.std > 0.0 and len(hits):
-        u = hits - o
-        rng_ = np.linalg.norm(u, axis=1, keepdims=True)
-        hits = o + u * (1.0 + cfg.std * rng.standard_normal((len(hits), 1)) / rng_)
-    return hits, ids, o
+    if cfg.dropout > 0.0:
+        hit &= rng.random(len(body)) >= cfg.dropout
+    frac = np.asarray(frac_all, dtype=float)[hit]
+    rng_ = r_start + frac * (cfg.range - r_start)
+    if cfg.std > 0.0 and len(rng_):
+        rng_ = rng_ + cfg.std * rng.standard_normal(len(rng_))
+    pb = mount + rng_[:, None] * dirs_body[hit]
+    hits = o + rng_[:, None] * d[hit]
+    return LidarScan(
+        t=t,
+        origin=o,
+        hits=hits,
+        body_ids=body[hit],
+        points_body=pb,
+        vehicle_pos=np.asarray(pos, dtype=float).copy(),
+        vehicle_quat=np.asarray(quat_xyzw, dtype=float).copy(),
+        max_range=cfg.range,
+        kind="lidar",
+    )
+
+
+def lidar_scan(
+    client: int, vehicle, dirs_body: np.ndarray, cfg: LidarConfig, rng
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hit points (K, 3), world, hit body ids (K,) and the origin (3,) of rays cast from
+    the vehicle (its pose now)."""
+    import pybullet as p  # noqa: PLC0415
+
+    pos, quat = p.getBasePositionAndOrientation(vehicle.body, physicsClientId=client)
+    r0 = vehicle.airframe.collision_radius * 1.5
+    scan = cast_lidar(client, 0.0, np.asarray(pos), np.asarray(quat), dirs_body, cfg, rng, r0)
+    return scan.hits, scan.body_ids, scan.origin

@@ -54,6 +54,7 @@ class World:
         state_noise: StateNoise | None = None,
         obstacle_sensing: ObstacleSensing | None = None,
         lidar: LidarConfig | None = None,
+        depth_camera=None,  # sim.depth_camera.DepthCameraConfig | None
         drag: bool = True,
         ground_effect: bool = False,
         ground: bool = True,
@@ -118,7 +119,8 @@ class World:
             self.obstacles.update(0.0)
             self.safety = SafetyMonitor(self, margin=safety_margin)
             self._sensors = [
-                VehicleSensors(self, v, self.obstacle_sensing, lidar) for v in self.vehicles
+                VehicleSensors(self, v, self.obstacle_sensing, lidar, depth_camera)
+                for v in self.vehicles
             ]
             self.safety.update(0.0)
         except BaseException:
