@@ -1,0 +1,588 @@
+"""Anonymous point clouds -> obstacle points with velocities (lidar, depth camera, sectors).
+
+A range sensor returns anonymous points, re-sampled every scan, only on the near
+side, from a moving vehicle. :class:`CloudTracker` turns a sequence of such scans
+(already in the world frame, see :func:`scan_to_world`) into points o_i and
+velocities ȯ_i for the field:
+
+1. **Validate** (counted as the point tracker counts): non-finite or out-of-range
+   returns are refused one by one; a scan older than the last one
+   (``out_of_order``) or at the same time (``duplicate_timestamp``) is refused whole.
+2. **Downsample** on a voxel grid of edge ``voxel``: one point (the mean) per voxel.
+3. **Segment**: grid cells of edge ``cluster_distance`` that share a face, edge or
+   corner are one cluster (connected components, ``scipy.sparse.csgraph``); a
+   cluster with fewer than ``min_points`` returns is ``clutter``.
+4. **Associate** clusters with tracks: each track predicts its centroid to the scan
+   time; the cost is the squared Mahalanobis distance d² = eᵀ S⁻¹ e of the centroid
+   innovation e, S = P_pp + s² I (P_pp the track's position covariance, s the
+   centroid's own uncertainty: visibility changes move the centroid of what is seen,
+   by up to ``gate_floor`` plus a third of the cluster's extent). Pairs beyond the
+   χ²_n quantile ``gate_probability`` are impossible; the rest go to the optimal
+   assignment (``scipy.optimize.linear_sum_assignment``). A cluster near a track
+   but outside its gate is counted as ``gated`` and starts a track of its own.
+5. **Measure** each matched track's motion by aligning its recent points (its
+   model, predicted to the scan time) with the new cluster: ICP, point to point,
+   about the vertical axis (yaw) and in translation, trimmed. The aligned reference
+   point is the position measurement z_p of a constant-velocity Kalman filter
+   (``filterpy.kalman.KalmanFilter``, state x = [p, v], F = [[I, dt I], [0, I]],
+   Q = q [[dt³/3, dt²/2], [dt²/2, dt]] ⊗ I, H = [I 0], R = σ² I); the aligned yaw is
+   the measurement of a second, scalar filter on [ψ, ω] (same model, q_yaw, σ_yaw),
+   **only where the shape allows it**: a cluster whose horizontal outline is a
+   circle (fit residual below ``round_tolerance`` of its radius) has no observable
+   yaw, and its ω stays 0. If ICP fails (too few pairs) the centroid shift is the
+   measurement, with a larger R.
+6. **Every point of a cluster gets its velocity** ȯ = v + ω e_z × (o − p).
+   A track whose speed is within noise of zero (‖v‖ < max(``static_speed``,
+   3 σ_v) and |ω| < max(``static_yaw_rate``, 3 σ_ω)) is **static** and reports
+   ȯ = 0 exactly: the static background (walls, parked objects) is static.
+7. **Unseen parts stay**: a track keeps the points it saw over the last
+   ``keep_points`` s in its own frame (voxelised, newest per voxel) and reports them
+   all, moved with its estimated motion; a track that sees nothing coasts for
+   ``max_silence`` s with its points. So a scan that misses part of an obstacle
+   (occlusion, dropouts, field of view) removes no point from what the field sees
+   and cannot make D^h larger: the reported set contains the current scan's points.
+
+Pure numpy/scipy/filterpy; 2-D (x, y) and 3-D (x, y, z, z up) clouds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from scipy.stats import chi2
+
+from .tracker import ObstacleEstimate
+
+__all__ = [
+    "CLOUD_REASONS",
+    "CloudTrackerConfig",
+    "CloudTracker",
+    "CloudTrack",
+    "CloudUpdateReport",
+    "scan_to_world",
+    "sectors_to_points",
+    "voxel_downsample",
+    "cluster_cells",
+]
+
+CLOUD_REASONS = (
+    "non_finite",
+    "non_finite_time",
+    "out_of_range",
+    "out_of_order",
+    "duplicate_timestamp",
+    "clutter",
+    "gated",
+)
+
+
+@dataclass(frozen=True)
+class CloudTrackerConfig:
+    """Settings of :class:`CloudTracker`, validated in one place (``ValueError`` names
+    the field). Lengths in m, times in s, q in m²/s³ (rad²/s³ for q_yaw)."""
+
+    dimension: int = 3
+    voxel: float = 0.05
+    cluster_distance: float = 0.25
+    min_points: int = 2
+    q: float = 1.0
+    sigma: float = 0.02
+    q_yaw: float = 1.0
+    sigma_yaw: float = 0.03
+    yaw_rate: bool = True
+    round_tolerance: float = 0.08
+    gate_probability: float = 0.9999
+    gate_floor: float = 0.1
+    sigma_v0: float = 2.0
+    sigma_w0: float = 2.0
+    max_silence: float = 0.5
+    keep_points: float = 0.5
+    static_speed: float = 0.05
+    static_yaw_rate: float = 0.05
+    icp_iterations: int = 6
+    icp_max_points: int = 300
+    max_abs_position: float = 1e6
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.dimension not in (2, 3):
+            raise ValueError(f"dimension: must be 2 or 3, got {self.dimension!r}")
+        for k in ("voxel", "cluster_distance", "q", "sigma", "q_yaw", "sigma_yaw",
+                  "sigma_v0", "sigma_w0", "max_silence", "max_abs_position"):  # fmt: skip
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k}: must be a finite number > 0, got {v!r}")
+        for k in ("keep_points", "static_speed", "static_yaw_rate", "gate_floor",
+                  "round_tolerance"):  # fmt: skip
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k}: must be a finite number >= 0, got {v!r}")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ValueError(f"gate_probability: must be in (0, 1), got {self.gate_probability}")
+        if self.min_points < 1 or self.icp_iterations < 0 or self.icp_max_points < 3:
+            raise ValueError("min_points >= 1, icp_iterations >= 0, icp_max_points >= 3")
+        if self.voxel > self.cluster_distance:
+            raise ValueError(
+                f"voxel: must be <= cluster_distance ({self.cluster_distance}), got {self.voxel}"
+            )
+
+
+@dataclass
+class CloudUpdateReport:
+    """What one scan did: points used, clusters, matched/created tracks, refusals."""
+
+    accepted: int = 0
+    clusters: int = 0
+    matched: int = 0
+    created: list[int] = field(default_factory=list)
+    rejected: dict[str, int] = field(default_factory=dict)
+
+
+def scan_to_world(points_body: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """Body-frame returns (K, 3) to world: x = p + R(q) x_b, with the vehicle's pose at
+    the scan time (position (3,), unit quaternion x, y, z, w)."""
+    x, y, z, w = (float(c) for c in quat_xyzw)
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return np.asarray(pos, dtype=float) + np.asarray(points_body, dtype=float).reshape(-1, 3) @ R.T
+
+
+def sectors_to_points(
+    distances_cm: np.ndarray,
+    increment_deg: float,
+    angle_offset_deg: float,
+    min_cm: int,
+    max_cm: int,
+) -> np.ndarray:
+    """OBSTACLE_DISTANCE (MAV_FRAME_BODY_FRD) to 2-D points in the body frame FLU, (K, 2).
+
+    Sector i is centred on the clockwise angle angle_offset + i·increment from the
+    nose; its value in cm is a return at that distance, ``max_cm + 1`` no obstacle,
+    UINT16_MAX unknown; values below ``min_cm`` are not measurements."""
+    d = np.asarray(distances_cm, dtype=np.int64)
+    i = np.flatnonzero((d >= min_cm) & (d <= max_cm))
+    theta_cw = np.radians(angle_offset_deg + increment_deg * i)
+    r = d[i] * 0.01
+    return np.stack([r * np.cos(theta_cw), -r * np.sin(theta_cw)], axis=1)
+
+
+def voxel_downsample(P: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """The mean point of each occupied voxel (V, n) and the voxel of each input row (K,)."""
+    keys = np.floor(P / voxel).astype(np.int64)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    V = np.zeros((len(counts), P.shape[1]))
+    for j in range(P.shape[1]):
+        V[:, j] = np.bincount(inv, weights=P[:, j], minlength=len(counts))
+    return V / counts[:, None], inv
+
+
+def _offsets(n: int) -> np.ndarray:
+    """Half of the 3ⁿ − 1 neighbour offsets (the other half is their negatives)."""
+    g = np.array(np.meshgrid(*([(-1, 0, 1)] * n), indexing="ij")).reshape(n, -1).T
+    keep = [tuple(o) > (0,) * n for o in g]
+    return g[np.array(keep)]
+
+
+def cluster_cells(P: np.ndarray, size: float) -> tuple[np.ndarray, int]:
+    """Connected components of the grid cells of edge ``size`` occupied by P (K, n):
+    cells touching by a face, edge or corner are connected. Returns a label per row
+    and the number of clusters."""
+    K, n = P.shape
+    if K == 0:
+        return np.zeros(0, dtype=int), 0
+    c = np.floor(P / size).astype(np.int64)
+    c -= c.min(axis=0)
+    span = c.max(axis=0) + 3
+    mult = np.cumprod(np.concatenate([[1], span[:-1]]))
+    key = (c + 1) @ mult  # +1: neighbours of the border stay non-negative
+    ukey, inv = np.unique(key, return_inverse=True)
+    inv = inv.reshape(-1)
+    C = len(ukey)
+    rows, cols = [], []
+    for off in _offsets(n):
+        nk = ukey + off @ mult
+        j = np.searchsorted(ukey, nk)
+        j[j >= C] = C - 1
+        hit = ukey[j] == nk
+        rows.append(np.flatnonzero(hit))
+        cols.append(j[hit])
+    r = np.concatenate(rows)
+    g = coo_matrix((np.ones(len(r)), (r, np.concatenate(cols))), shape=(C, C))
+    m, lab = connected_components(g, directed=False)
+    return lab[inv], m
+
+
+def _rot(psi: float, n: int) -> np.ndarray:
+    c, s = math.cos(psi), math.sin(psi)
+    if n == 2:
+        return np.array([[c, -s], [s, c]])
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _cv_filter(n: int, x0: np.ndarray, P0: np.ndarray) -> KalmanFilter:
+    kf = KalmanFilter(dim_x=2 * n, dim_z=n)
+    kf.x = x0.reshape(-1, 1).astype(float)
+    kf.P = P0.astype(float)
+    kf.H = np.hstack([np.eye(n), np.zeros((n, n))])
+    return kf
+
+
+def _cv_FQ(n: int, dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretisation of the continuous white-noise-acceleration model."""
+    F1 = np.array([[1.0, dt], [0.0, 1.0]])
+    Q1 = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    I = np.eye(n)
+    return np.kron(F1, I), np.kron(Q1, I)
+
+
+def _is_round(P2: np.ndarray, tol: float) -> bool:
+    """Is the horizontal outline a circle (Kasa fit: x² + y² = 2ax + 2by + c)?"""
+    if len(P2) < 5:
+        return True  # too few points to see a shape
+    A = np.column_stack([2 * P2[:, 0], 2 * P2[:, 1], np.ones(len(P2))])
+    b = np.sum(P2 * P2, axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    if not r2 > 0:
+        return False
+    r = math.sqrt(r2)
+    res = np.sqrt(np.sum((P2 - sol[:2]) ** 2, axis=1)) - r
+    return float(np.sqrt(np.mean(res**2))) < tol * r
+
+
+class CloudTrack:
+    """One cluster track: a filterpy CV filter on its reference point p, a scalar
+    filterpy CV filter on its yaw ψ, and its model points in its own frame
+    (rel = R(ψ)ᵀ (o − p)) with the time each was last seen."""
+
+    def __init__(self, tid: int, t: float, pts: np.ndarray, cfg: CloudTrackerConfig) -> None:
+        n = cfg.dimension
+        self.id = tid
+        self.n = n
+        c = pts.mean(axis=0)
+        P0 = np.diag([cfg.sigma**2] * n + [cfg.sigma_v0**2] * n)
+        self.kf = _cv_filter(n, np.concatenate([c, np.zeros(n)]), P0)
+        self.yaw = KalmanFilter(dim_x=2, dim_z=1)
+        self.yaw.x = np.zeros((2, 1))
+        self.yaw.P = np.diag([1e-12, cfg.sigma_w0**2])
+        self.yaw.H = np.array([[1.0, 0.0]])
+        self.yaw_observable = False
+        self.t = t  # time of the filters' state
+        self.last_seen = t
+        self.created = t
+        self.hits = 1
+        self.centroid_offset = np.zeros(n)  # last measured centroid - p, in the track frame
+        self.rel = pts - c
+        self.rel_t = np.full(len(pts), t)
+        self.extent = float(np.max(np.linalg.norm(pts - c, axis=1))) if len(pts) else 0.0
+
+    # -- state
+    @property
+    def p(self) -> np.ndarray:
+        return self.kf.x[: self.n, 0]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.kf.x[self.n :, 0]
+
+    @property
+    def psi(self) -> float:
+        return float(self.yaw.x[0, 0])
+
+    @property
+    def omega(self) -> float:
+        return float(self.yaw.x[1, 0])
+
+    def predict(self, t: float, cfg: CloudTrackerConfig) -> None:
+        dt = t - self.t
+        if dt <= 0.0:
+            return
+        F, Q = _cv_FQ(self.n, dt, cfg.q)
+        self.kf.predict(F=F, Q=Q)
+        Fy, Qy = _cv_FQ(1, dt, cfg.q_yaw if self.yaw_observable else 1e-12)
+        self.yaw.predict(F=Fy, Q=Qy)
+        self.t = t
+
+    def state_at(self, t: float, cfg: CloudTrackerConfig):
+        """(p, v, ψ, ω, P) extrapolated to t without changing the track."""
+        dt = max(t - self.t, 0.0)
+        F, Q = _cv_FQ(self.n, dt, cfg.q)
+        x = F @ self.kf.x[:, 0]
+        P = F @ self.kf.P @ F.T + Q
+        n = self.n
+        return x[:n], x[n:], self.psi + dt * self.omega, self.omega, P
+
+    def is_static(self, cfg: CloudTrackerConfig) -> bool:
+        n = self.n
+        sv = math.sqrt(max(float(np.max(np.linalg.eigvalsh(self.kf.P[n:, n:]))), 0.0))
+        sw = math.sqrt(max(float(self.yaw.P[1, 1]), 0.0)) if self.yaw_observable else 0.0
+        slow = float(np.linalg.norm(self.v)) < max(cfg.static_speed, 3.0 * sv)
+        still = abs(self.omega) < max(cfg.static_yaw_rate, 3.0 * sw)
+        return slow and still and self.hits >= 3
+
+    def world_points(self, p: np.ndarray, psi: float) -> np.ndarray:
+        return p + self.rel @ _rot(psi, self.n).T
+
+
+class CloudTracker:
+    """Tracks of anonymous clusters; ``update(t, points)`` per scan, ``estimate(t)``."""
+
+    def __init__(self, config: CloudTrackerConfig | None = None, **overrides) -> None:
+        if config is None:
+            config = CloudTrackerConfig(**overrides)
+        elif overrides:
+            from dataclasses import replace  # noqa: PLC0415
+
+            config = replace(config, **overrides)
+        self.cfg = config
+        self.tracks: list[CloudTrack] = []
+        self.t_last: float | None = None
+        self._next_id = 0
+        self.stats: dict[str, int] = {r: 0 for r in CLOUD_REASONS}
+        self.stats.update(scans=0, accepted=0, created=0, dropped=0, matched=0, icp_fallback=0)
+        self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
+        self.rng = np.random.default_rng(config.seed)
+
+    # ------------------------------------------------------------------ update
+    def update(self, t: float, points: np.ndarray) -> CloudUpdateReport:
+        """One scan at time t: world-frame returns (K, n)."""
+        cfg = self.cfg
+        n = cfg.dimension
+        rep = CloudUpdateReport()
+        P = np.asarray(points, dtype=float).reshape(-1, n)
+        if not math.isfinite(t):
+            self._refuse(rep, "non_finite_time", len(P))
+            return rep
+        if self.t_last is not None and t <= self.t_last:
+            self._refuse(rep, "duplicate_timestamp" if t == self.t_last else "out_of_order", len(P))
+            return rep
+        finite = np.all(np.isfinite(P), axis=1)
+        if not finite.all():
+            self._refuse(rep, "non_finite", int((~finite).sum()))
+            P = P[finite]
+        inside = np.all(np.abs(P) <= cfg.max_abs_position, axis=1)
+        if not inside.all():
+            self._refuse(rep, "out_of_range", int((~inside).sum()))
+            P = P[inside]
+        self.t_last = t
+        self.stats["scans"] += 1
+        for tr in self.tracks:
+            tr.predict(t, cfg)
+        clusters = self._segment(P, rep)
+        rep.clusters = len(clusters)
+        matched = self._associate(t, clusters, rep)
+        for j, (V, raw) in enumerate(clusters):
+            if j not in matched:
+                tr = CloudTrack(self._next_id, t, V, cfg)
+                self._next_id += 1
+                self.tracks.append(tr)
+                rep.created.append(tr.id)
+                self.stats["created"] += 1
+        # drop silent tracks and old model points
+        keep = []
+        for tr in self.tracks:
+            if t - tr.last_seen > cfg.max_silence:
+                self.stats["dropped"] += 1
+                continue
+            old = tr.rel_t < t - max(cfg.keep_points, 0.0) - 1e-9
+            if old.any() and tr.last_seen == t:  # unseen tracks keep their last points
+                tr.rel, tr.rel_t = tr.rel[~old], tr.rel_t[~old]
+            keep.append(tr)
+        self.tracks = keep
+        rep.accepted = len(P)
+        self.stats["accepted"] += len(P)
+        return rep
+
+    def _refuse(self, rep: CloudUpdateReport, reason: str, k: int) -> None:
+        if k:
+            self.stats[reason] += k
+            rep.rejected[reason] = rep.rejected.get(reason, 0) + k
+
+    def _segment(self, P: np.ndarray, rep: CloudUpdateReport) -> list[tuple[np.ndarray, int]]:
+        cfg = self.cfg
+        if len(P) == 0:
+            return []
+        V, vox = voxel_downsample(P, cfg.voxel)
+        raw_per_voxel = np.bincount(vox, minlength=len(V))
+        lab, m = cluster_cells(V, cfg.cluster_distance)
+        out = []
+        raw = np.bincount(lab, weights=raw_per_voxel, minlength=m).astype(int)
+        order = np.argsort(lab, kind="stable")
+        bounds = np.searchsorted(lab[order], np.arange(m + 1))
+        for k in range(m):
+            if raw[k] < cfg.min_points:
+                self._refuse(rep, "clutter", int(raw[k]))
+                continue
+            out.append((V[order[bounds[k] : bounds[k + 1]]], int(raw[k])))
+        return out
+
+    def _associate(self, t: float, clusters, rep: CloudUpdateReport) -> set[int]:
+        cfg = self.cfg
+        n = cfg.dimension
+        T, C = len(self.tracks), len(clusters)
+        if T == 0 or C == 0:
+            return set()
+        cent = np.array([V.mean(axis=0) for V, _ in clusters])
+        ext = np.array([float(np.max(np.linalg.norm(V - c, axis=1))) for (V, _), c in
+                        zip(clusters, cent)])  # fmt: skip
+        cost = np.full((T, C), np.inf)
+        near = np.zeros((T, C), dtype=bool)
+        for i, tr in enumerate(self.tracks):
+            pc = tr.p + _rot(tr.psi, n) @ tr.centroid_offset
+            e = cent - pc
+            Ppp = tr.kf.P[:n, :n]
+            for j in range(C):
+                s = cfg.gate_floor + (max(ext[j], tr.extent)) / 3.0
+                S = Ppp + (s * s + cfg.sigma**2) * np.eye(n)
+                d2 = float(e[j] @ np.linalg.solve(S, e[j]))
+                if d2 <= self._gate:
+                    cost[i, j] = d2
+                elif np.linalg.norm(e[j]) < 2.0 * (ext[j] + tr.extent + cfg.cluster_distance):
+                    near[i, j] = True
+        big = 1e12
+        rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+        matched = set()
+        for i, j in zip(rows, cols):
+            if not np.isfinite(cost[i, j]):
+                continue
+            self._measure(self.tracks[i], t, clusters[j][0])
+            matched.add(int(j))
+            rep.matched += 1
+            self.stats["matched"] += 1
+        for j in range(C):
+            if j not in matched and near[:, j].any():
+                self._refuse(rep, "gated", 1)
+        return matched
+
+    def _icp(self, src: np.ndarray, dst: np.ndarray, c: np.ndarray, with_yaw: bool):
+        """Align src (the track's points at the predicted pose) to dst (the new cluster)
+        about the reference c: dst ≈ R(δψ)(src − c) + c + δt. Returns (δt, δψ, ok)."""
+        cfg = self.cfg
+        n = src.shape[1]
+        if len(dst) > cfg.icp_max_points:
+            dst = dst[self.rng.choice(len(dst), cfg.icp_max_points, replace=False)]
+        if len(src) < 3 or len(dst) < 3 or cfg.icp_iterations == 0:
+            return np.zeros(n), 0.0, False
+        tree = cKDTree(src)
+        dt_ = np.zeros(n)
+        dpsi = 0.0
+        ok = False
+        for _ in range(cfg.icp_iterations):
+            # move dst back by the current estimate, match to src; keep mutual nearest
+            # neighbours only (a face seen for the first time has no partner in the
+            # model and must not drag the fit), trimmed at 3 × the median distance
+            Rm = _rot(-dpsi, n)
+            back = (dst - c - dt_) @ Rm.T + c
+            dist, idx = tree.query(back)
+            _, back_idx = cKDTree(back).query(src[idx])
+            mutual = back_idx == np.arange(len(back))
+            lim = max(3.0 * float(np.median(dist[mutual])) if mutual.any() else 0.0,
+                      1.5 * cfg.voxel)  # fmt: skip
+            use = mutual & (dist <= lim)
+            if use.sum() < 3:
+                break
+            a = src[idx[use]] - c  # model, about c
+            b = dst[use] - c  # measurement, about c
+            am, bm = a.mean(axis=0), b.mean(axis=0)
+            if with_yaw:
+                A, B = a[:, :2] - am[:2], b[:, :2] - bm[:2]
+                num = float(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]))
+                den = float(np.sum(A[:, 0] * B[:, 0] + A[:, 1] * B[:, 1]))
+                new_psi = math.atan2(num, den)
+            else:
+                new_psi = 0.0
+            new_t = bm - _rot(new_psi, n) @ am
+            step = abs(new_psi - dpsi) + float(np.linalg.norm(new_t - dt_))
+            dpsi, dt_ = new_psi, new_t
+            ok = True
+            if step < 1e-5:
+                break
+        return dt_, dpsi, ok
+
+    def _measure(self, tr: CloudTrack, t: float, V: np.ndarray) -> None:
+        cfg = self.cfg
+        n = cfg.dimension
+        p_pred, psi_pred = tr.p.copy(), tr.psi
+        src = tr.world_points(p_pred, psi_pred)
+        tr.yaw_observable = cfg.yaw_rate and not _is_round(
+            np.concatenate([tr.rel, (V - p_pred) @ _rot(psi_pred, n)])[:, :2], cfg.round_tolerance
+        )
+        dt_, dpsi, ok = self._icp(src, V, p_pred, tr.yaw_observable)
+        R = cfg.sigma**2 * np.eye(n)
+        if ok:
+            z = p_pred + dt_
+        else:
+            self.stats["icp_fallback"] += 1
+            pc = p_pred + _rot(psi_pred, n) @ tr.centroid_offset
+            z = p_pred + (V.mean(axis=0) - pc)
+            s = cfg.gate_floor + tr.extent / 3.0
+            R = (cfg.sigma**2 + s * s) * np.eye(n)
+        tr.kf.update(z.reshape(-1, 1), R=R)
+        if tr.yaw_observable and ok:
+            tr.yaw.update(np.array([[psi_pred + dpsi]]), R=np.array([[cfg.sigma_yaw**2]]))
+        p, psi = tr.p, tr.psi
+        Rt = _rot(psi, n)
+        rel_new = (V - p) @ Rt  # R(ψ)ᵀ (o − p) for each row
+        tr.centroid_offset = rel_new.mean(axis=0)
+        # model: old points plus the new ones, newest per voxel
+        rel = np.concatenate([rel_new, tr.rel])
+        rel_t = np.concatenate([np.full(len(rel_new), t), tr.rel_t])
+        keys = np.floor(rel / cfg.voxel).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)  # first = newest (listed first)
+        tr.rel, tr.rel_t = rel[first], rel_t[first]
+        tr.extent = float(np.max(np.linalg.norm(rel_new - tr.centroid_offset, axis=1)))
+        tr.last_seen = t
+        tr.hits += 1
+
+    # ---------------------------------------------------------------- estimate
+    def estimate(self, t: float, with_cov: bool = False) -> ObstacleEstimate:
+        """Every track's points at t with their velocities (ȯ = v + ω e_z × (o − p);
+        0 for static tracks), ages and (optionally) the [o, ȯ] covariance of the track."""
+        cfg = self.cfg
+        n = cfg.dimension
+        pts, vel, ages, ids, covs = [], [], [], [], []
+        for tr in self.tracks:
+            p, v, psi, w, P = tr.state_at(t, cfg)
+            o = tr.world_points(p, psi)
+            if tr.is_static(cfg):
+                ov = np.zeros_like(o)
+            else:
+                r = o - p
+                ov = np.tile(v, (len(o), 1))
+                if tr.yaw_observable:
+                    ov[:, 0] -= w * r[:, 1]
+                    ov[:, 1] += w * r[:, 0]
+            pts.append(o)
+            vel.append(ov)
+            ages.append(np.full(len(o), max(t - tr.last_seen, 0.0)))
+            ids += [tr.id] * len(o)
+            if with_cov:
+                covs.append(np.broadcast_to(P, (len(o), 2 * n, 2 * n)))
+        if not pts:
+            z = np.zeros((0, n))
+            return ObstacleEstimate(z, z.copy(), np.zeros((0, 2 * n, 2 * n)) if with_cov else None,
+                                    np.zeros(0), [], t)  # fmt: skip
+        return ObstacleEstimate(
+            np.concatenate(pts),
+            np.concatenate(vel),
+            np.concatenate(covs) if with_cov else None,
+            np.concatenate(ages),
+            ids,
+            t,
+        )
+
+    def track_ages(self, t: float) -> dict[int, float]:
+        return {tr.id: max(t - tr.last_seen, 0.0) for tr in self.tracks}
