@@ -384,7 +384,7 @@ class CloudTracker:
         clusters = self._segment(P, rep)
         rep.clusters = len(clusters)
         matched = self._associate(t, clusters, rep)
-        for j, (V, raw) in enumerate(clusters):
+        for j, (V, _raw) in enumerate(clusters):
             if j not in matched:
                 tr = CloudTrack(self._next_id, t, V, cfg)
                 self._next_id += 1

@@ -1,0 +1,351 @@
+"""Obstacles as range sensors see them: anonymous lidar / depth clouds -> velocities -> F.
+
+The kinematic runner flies a scenario (ṗ = F(p, t), RK4) while the simulator's
+PyBullet world provides the sensor: at each scan time the obstacle bodies are put
+at their pose of that time and a lidar (``rayTestBatch``) or a depth camera
+(PyBullet depth image) is cast from the vehicle's position p (lifted to the
+scenario's altitude in 2-D), heading along its direction of travel. The returns
+are in the body frame, go to the world frame with the pose at the scan time
+(``scan_to_world``), lose the ground, and go to the anonymous
+``CloudTracker`` (no ids): the field flies on its points and velocities.
+
+Sources (``--modes``):
+
+- ``exact``: the true surface samples and velocities;
+- ``points-ids``: every surface sample with its stable id, 100 Hz, σ = 5 mm
+  (``reproduce_tracking``'s ``tracked-points``: association given);
+- ``lidar``: a 360° lidar, 10 Hz, 720 × 1 (2-D) or 360 × 16 beams over ±30° (3-D);
+- ``lidar-sectors``: the same lidar as PX4/ArduPilot get it on OBSTACLE_DISTANCE:
+  72 sectors of 5°, the minimum range per sector in cm (2-D only);
+- ``depth``: one forward depth camera 87° × 58°, 64 × 48, 15 Hz;
+- ``depth-ring``: four of them (0/90/180/270°);
+- ``no-ff``: the true samples with ȯ = 0.
+
+Every sensor with range noise (lidar σ = 1 cm, depth σ = 5 mm + 0.5 %·z²) and
+20 % of the returns lost. Reported: closed-loop min true distance and collisions,
+the RMS error of the point velocities the field used against the simulator's
+truth (the rigid-body velocity of the nearest obstacle at each reported point),
+and the velocity NEES of the cluster tracks.
+
+Run: ``python -m flightlab.reproduce_sensing --duration 60 [--json out.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from flightvf.estimation.cloud import (
+    CloudTracker,
+    CloudTrackerConfig,
+    scan_to_world,
+    sectors_to_points,
+)
+from flightvf.runner import run_kinematic
+from flightvf.scenario import Scenario, builtin
+
+SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast")
+MODES = ("exact", "points-ids", "lidar", "lidar-sectors", "depth", "depth-ring", "no-ff")
+
+
+def true_velocity_at(scenario: Scenario, pts: np.ndarray, t: float) -> np.ndarray:
+    """Rigid-body velocity of the nearest obstacle at each point: v_c + ω e_z × (o − c)."""
+    n = scenario.dimension
+    if len(pts) == 0:
+        return np.zeros((0, n))
+    d = np.array([np.abs(np.atleast_1d(ob.true_distance(pts, t))) for ob in scenario.obstacles])
+    j = np.argmin(d, axis=0)
+    out = np.zeros_like(pts)
+    for k, ob in enumerate(scenario.obstacles):
+        m = j == k
+        if not m.any():
+            continue
+        c = ob.motion.center(t)
+        r = pts[m] - c
+        v = np.tile(ob.motion.center_velocity(t), (int(m.sum()), 1))
+        w = float(ob.motion.yaw_rate)
+        v[:, 0] -= w * r[:, 1]
+        v[:, 1] += w * r[:, 0]
+        out[m] = v
+    return out
+
+
+def sector_ranges(points_body: np.ndarray, max_range: float, n: int = 72) -> np.ndarray:
+    """Horizontal body-frame returns -> OBSTACLE_DISTANCE distances (cm, uint16):
+    sector i centred on the clockwise angle 360 i / n from the nose, the minimum
+    range in it; max+1 where nothing was returned (PX4/ArduPilot convention)."""
+    inc = 360.0 / n
+    max_cm = int(round(max_range * 100))
+    d = np.full(n, max_cm + 1, dtype=np.int64)
+    if len(points_body):
+        xy = points_body[:, :2]
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        cw = np.degrees(-np.arctan2(xy[:, 1], xy[:, 0])) % 360.0
+        i = np.round(cw / inc).astype(int) % n
+        cm = np.clip(np.round(r * 100).astype(np.int64), 0, max_cm)
+        np.minimum.at(d, i, cm)
+    return d
+
+
+class SensedCloudSource:
+    """``obstacle_source(t, p)``: a simulated range sensor on the kinematic vehicle,
+    an anonymous ``CloudTracker`` on its scans."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        sensor: str = "lidar",
+        *,
+        seed: int = 0,
+        noise: bool = True,
+        dropout: float = 0.2,
+        tracker: dict | None = None,
+    ) -> None:
+        import pybullet as pb  # noqa: PLC0415
+
+        from sim.depth_camera import DepthCameraConfig  # noqa: PLC0415
+        from sim.sensors import LidarConfig, lidar_directions  # noqa: PLC0415
+        from sim.world import World  # noqa: PLC0415
+
+        self.sc = scenario
+        self.n = scenario.dimension
+        self.sensor = sensor
+        self.world = World(scenario, seed=seed)
+        self._pb = pb
+        # the kinematic vehicle is a point: park the simulator's body out of sight
+        v = self.world.vehicles[0]
+        pb.resetBasePositionAndOrientation(
+            v.body, [0.0, 0.0, -100.0], [0, 0, 0, 1], physicsClientId=self.world.client
+        )
+        self.rng = np.random.default_rng([seed, 11])
+        if sensor in ("lidar", "lidar-sectors"):
+            if self.n == 2 or sensor == "lidar-sectors":
+                self.lidar = LidarConfig(
+                    n_azimuth=720, range=8.0, rate=10.0, std=0.01 * noise, dropout=dropout
+                )
+            else:
+                self.lidar = LidarConfig(
+                    n_azimuth=360,
+                    n_elevation=16,
+                    elevation_deg=(-30.0, 30.0),
+                    range=8.0,
+                    rate=10.0,
+                    std=0.01 * noise,
+                    dropout=dropout,
+                )
+            self.dirs = lidar_directions(self.lidar)
+            self.rate = self.lidar.rate
+        elif sensor in ("depth", "depth-ring"):
+            self.depth = DepthCameraConfig(
+                width=64,
+                height=48,
+                far=6.0,
+                rate=15.0,
+                std=0.005 * noise,
+                std_quadratic=0.005 * noise,
+                dropout=dropout,
+                yaw_offsets_deg=(0.0,) if sensor == "depth" else (0.0, 90.0, 180.0, 270.0),
+                mount=(0.0, 0.0, 0.0),
+            )
+            self.rate = self.depth.rate
+        else:
+            raise ValueError(
+                f"sensor must be lidar, lidar-sectors, depth or depth-ring: {sensor!r}"
+            )
+        cfg = dict(dimension=self.n, sigma=0.01, q=0.5, q_yaw=0.1, sigma_yaw=0.01)
+        if sensor == "lidar-sectors":
+            cfg.update(cluster_distance=0.35, sigma=0.03, min_points=1)
+        cfg.update(tracker or {})
+        self.tracker = CloudTracker(CloudTrackerConfig(**cfg))
+        self.next_scan = -math.inf
+        self.yaw = 0.0
+        self._p_prev: np.ndarray | None = None
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self.vel_sq_err: list[float] = []
+        self.nees: list[float] = []
+        self.scan_points: list[int] = []
+        self.update_s: list[float] = []
+
+    def close(self) -> None:
+        self.world.close()
+
+    def _pose(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.zeros(3)
+        pos[: self.n] = p
+        if self.n == 2:
+            pos[2] = self.sc.altitude
+        if self._p_prev is not None:
+            d = p[:2] - self._p_prev[:2]
+            if float(np.hypot(*d)) > 1e-6:
+                self.yaw = math.atan2(d[1], d[0])
+        self._p_prev = np.array(p, dtype=float)
+        return pos, np.array([0.0, 0.0, math.sin(0.5 * self.yaw), math.cos(0.5 * self.yaw)])
+
+    def _scan(self, t: float, p: np.ndarray) -> None:
+        from sim.depth_camera import render_depth  # noqa: PLC0415
+        from sim.sensors import cast_lidar  # noqa: PLC0415
+
+        pos, quat = self._pose(p)
+        self.world.obstacles.update(t)
+        c = self.world.client
+        if self.sensor.startswith("lidar"):
+            scan = cast_lidar(c, t, pos, quat, self.dirs, self.lidar, self.rng, 0.05)
+        else:
+            scan = render_depth(c, t, pos, quat, self.depth, self.rng)
+        pb_ = scan.points_body
+        if self.sensor == "lidar-sectors":
+            d = sector_ranges(pb_, self.lidar.range)
+            xy = sectors_to_points(d, 5.0, 0.0, 5, int(round(self.lidar.range * 100)))
+            pb_ = np.column_stack([xy, np.zeros(len(xy))])
+        W = scan_to_world(pb_, pos, quat)
+        W = W[W[:, 2] > 0.05]  # the ground is not an obstacle of the field
+        P = W[:, : self.n]
+        self.scan_points.append(len(P))
+        t0 = time.perf_counter()
+        self.tracker.update(t, P)
+        self.update_s.append(time.perf_counter() - t0)
+        self._nees(t)
+
+    def _nees(self, t: float) -> None:
+        n = self.n
+        for tr in self.tracker.tracks:
+            if tr.last_seen != t or tr.hits < 5:
+                continue
+            vt = true_velocity_at(self.sc, tr.p[None, :], t)[0]
+            e = tr.v - vt
+            Pvv = tr.kf.P[n:, n:]
+            self.nees.append(float(e @ np.linalg.solve(Pvv, e)))
+
+    def __call__(self, t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        hit = self._cache.get(t)
+        if hit is not None:
+            return hit
+        if t >= self.next_scan:
+            self._scan(t, np.asarray(p, dtype=float))
+            self.next_scan = (
+                t + 1.0 / self.rate
+                if math.isinf(self.next_scan)
+                else self.next_scan + 1.0 / self.rate
+            )
+            if self.next_scan <= t:
+                self.next_scan = t + 1.0 / self.rate
+        e = self.tracker.estimate(t)
+        if len(self._cache) >= 2:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[t] = (e.points, e.velocities)
+        if len(e.points):
+            vt = true_velocity_at(self.sc, e.points, t)
+            self.vel_sq_err.append(float(np.mean(np.sum((e.velocities - vt) ** 2, axis=1))))
+        return self._cache[t]
+
+
+def make_source(scenario: Scenario, mode: str, seed: int, duration: float):
+    if mode == "exact":
+        return None
+    if mode == "no-ff":
+        from flightlab.reproduce_tracking import zero_ff_source  # noqa: PLC0415
+
+        return zero_ff_source(scenario)
+    if mode == "points-ids":
+        from flightlab.reproduce_tracking import TrackedSource  # noqa: PLC0415
+
+        return TrackedSource(scenario, "points", seed=seed, duration=duration)
+    return SensedCloudSource(scenario, mode, seed=seed)
+
+
+def run_one(name: str, mode: str, duration: float | None = None, dt: float = 0.005,
+            seed: int = 0) -> dict:  # fmt: skip
+    sc = builtin(name)
+    duration = sc.duration if duration is None else float(duration)
+    src = make_source(sc, mode, seed, duration)
+    wall0 = time.perf_counter()
+    try:
+        res = run_kinematic(sc, "safe", dt=dt, duration=duration, obstacle_source=src)
+    finally:
+        if isinstance(src, SensedCloudSource):
+            src.close()
+    m = res.metrics
+    row = {
+        "scenario": name,
+        "mode": mode,
+        "seed": seed,
+        "duration": duration,
+        "min_true_distance": m["min_true_distance"],
+        "time_below_lambda": m["time_below_lambda"],
+        "collisions": m["collisions"],
+        "min_B_field": m["min_B"],
+        "wall_s": time.perf_counter() - wall0,
+    }
+    if isinstance(src, SensedCloudSource):
+        row["vel_rms_err"] = float(np.sqrt(np.mean(src.vel_sq_err))) if src.vel_sq_err else None
+        nees = np.array(src.nees)
+        n = sc.dimension
+        if len(nees):
+            from scipy.stats import chi2  # noqa: PLC0415
+
+            lo, hi = chi2.ppf([0.025, 0.975], n)
+            row["nees_mean"] = float(nees.mean())
+            row["nees_dof"] = n
+            row["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
+        row["scan_points_median"] = float(np.median(src.scan_points))
+        row["update_ms_median"] = 1e3 * float(np.median(src.update_s))
+        row["tracker_stats"] = {k: v for k, v in src.tracker.stats.items() if v}
+    elif src is not None and hasattr(src, "vel_sq_err"):
+        row["vel_rms_err"] = float(np.sqrt(np.mean(src.vel_sq_err)))
+    return row
+
+
+def markdown(rows: Sequence[dict]) -> str:
+    head = (
+        "| scenario | source | min true dist (m) | t < λ (s) | collisions | point vel RMSE (m/s) "
+        "| NEES mean (dof) | NEES in 95 % | returns/scan | update ms |\n"
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+    )
+    out = []
+    for r in rows:
+        v = r.get("vel_rms_err")
+        nm = r.get("nees_mean")
+        vs = "—" if v is None else f"{v:.3f}"
+        ns = "—" if nm is None else "{:.2f} ({})".format(nm, r["nees_dof"])
+        n95 = "—" if nm is None else "{:.0f} %".format(100 * r["nees_in_95"])
+        up = "—" if "update_ms_median" not in r else "{:.2f}".format(r["update_ms_median"])
+        pts = r.get("scan_points_median", "—")
+        out.append(
+            f"| {r['scenario']} | {r['mode']} | {r['min_true_distance']:.4f} | "
+            f"{r['time_below_lambda']:.3f} | {r['collisions']} | {vs} | {ns} | {n95} | "
+            f"{pts} | {up} |"
+        )
+    return head + "\n".join(out) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    ap.add_argument("--modes", nargs="+", default=list(MODES))
+    ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    rows = []
+    for name in a.scenarios:
+        for mode in a.modes:
+            if mode == "lidar-sectors" and builtin(name).dimension != 2:
+                continue
+            row = run_one(name, mode, a.duration, seed=a.seed)
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "tracker_stats"}), flush=True)
+    print(markdown(rows))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
