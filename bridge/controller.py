@@ -46,7 +46,7 @@ from bridge.connection import (
 )
 from bridge.logs import RunLog
 from bridge.mission import Mission, VehicleSpec
-from bridge.obstacles import MavlinkObstacles, NoObstacles, StaticObstacles
+from bridge.obstacles import CloudObstacles, MavlinkObstacles, NoObstacles, StaticObstacles
 from bridge.offboard import Offboard, Setpoint
 from bridge.telemetry import Telemetry
 from flightvf.curves import Curve
@@ -345,6 +345,14 @@ class Commander:
             return NoObstacles(m.dimension)
         if m.obstacle_source == "static":
             return StaticObstacles(m.static_obstacles, m.dimension)
+        if m.obstacle_source in ("lidar", "depth"):
+            # anonymous range returns: no scenario obstacle is known in advance
+            return CloudObstacles(
+                m.dimension,
+                system_id=m.obstacle_system_id,
+                tracker=m.tracker,
+                keep_tracks=3.0 * m.hold_after,
+            )
         if not m.scenario.obstacles:
             # Nothing to observe: do not wait for data that will never come.
             return NoObstacles(m.dimension)
@@ -422,7 +430,7 @@ class Commander:
             )
             s = VehicleSession(spec=spec, link=link)
             self.sessions.append(s)
-            if isinstance(self.obstacles, MavlinkObstacles):
+            if isinstance(self.obstacles, (MavlinkObstacles, CloudObstacles)):
                 self.obstacles.attach(link, spec.origin)
         for s in self.sessions:
             self.say(f"{s.name}: waiting for a heartbeat on {s.link.connect}")

@@ -24,6 +24,8 @@ overridden here. Format (every key but ``scenario`` is optional)::
 
     [obstacles]
     source = "mavlink"   # "mavlink" (observations from system_id) | "static" | "none"
+                         # | "lidar" | "depth" (anonymous range returns: bridge.obstacles.CloudObstacles,
+                         #   tracker = keys of flightvf.estimation.cloud.CloudTrackerConfig)
     system_id = 200
     coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)
     hold_after = 1.0     # s without obstacle data: hold rather than fly blind
@@ -471,7 +473,7 @@ def loads_mission(text: str, file: str = "<string>", base: Path | None = None) -
     m.origin = rd.vector(data, "origin", "", 3, np.zeros(3))
 
     m.obstacle_source = rd.string(
-        obst, "source", "obstacles", "mavlink", ("mavlink", "static", "none")
+        obst, "source", "obstacles", "mavlink", ("mavlink", "static", "none", "lidar", "depth")
     )
     m.obstacle_system_id = rd.integer(obst, "system_id", "obstacles", 200, 1, 255)
     m.coast_after = rd.number(obst, "coast_after", "obstacles", 0.3, positive=True)

@@ -5,7 +5,8 @@ docs/ARCHITECTURE.md §8), in the vehicle's MAV_FRAME_LOCAL_NED:
 
 - ``OBSTACLE_DISTANCE_3D`` from component 196: one surface point per message,
   ``obstacle_id`` its stable id, ``time_boot_ms`` the measurement time;
-- ``ODOMETRY`` from component 1 + b: the pose (and twist) of rigid body b, the
+- ``ODOMETRY`` from component 25 + b (MAV_COMP_ID_USER1 + b): the pose (and twist)
+  of rigid body b, the
   b-th obstacle of the scenario, whose surface samples the tracker moves with
   the estimated pose (o = c + R r, ȯ = v + ω × R r).
 
@@ -14,9 +15,13 @@ frame's world origin); a 2-D mission keeps x, y. Points of one timestamp are
 handed to the tracker as one batch. The same observation arriving on several
 vehicles' links is taken once.
 
-Three sources share one interface, ``estimate(t) -> (points, velocities, age)``:
-:class:`MavlinkObstacles`, :class:`StaticObstacles` (a known list, exact),
-:class:`NoObstacles`.
+Anonymous range-sensor returns (``OBSTACLE_DISTANCE`` sectors, ``OBSTACLE_DISTANCE_3D``
+with ``obstacle_id`` = UINT16_MAX in body FRD) go to :class:`CloudObstacles` (the
+anonymous-cloud tracker, ``flightvf.estimation.cloud``).
+
+Four sources share one interface, ``estimate(t) -> (points, velocities, age)``:
+:class:`MavlinkObstacles`, :class:`CloudObstacles`, :class:`StaticObstacles` (a known
+list, exact), :class:`NoObstacles`.
 """
 
 from __future__ import annotations
@@ -178,7 +183,7 @@ class MavlinkObstacles:
     def _pose(self, msg: object, origin: np.ndarray) -> None:
         if not self._from(msg):
             return
-        index = msg.get_srcComponent() - 1
+        index = msg.get_srcComponent() - BODY_COMPONENT_BASE
         if not 0 <= index < len(self.body_ids):
             if index not in self.unknown_bodies:
                 self.unknown_bodies.add(index)
@@ -242,5 +247,238 @@ class MavlinkObstacles:
             point_messages=self.point_messages,
             pose_messages=self.pose_messages,
             ignored=self.ignored,
+        )
+        return s
+
+
+BODY_COMPONENT_BASE = mavlink.MAV_COMP_ID_USER1  # 25: rigid body b sends ODOMETRY from 25 + b
+UNKNOWN_OBSTACLE_ID = 0xFFFF
+_FRD = np.array([1.0, -1.0, -1.0])  # FRD <-> FLU
+
+
+class PoseHistory:
+    """The vehicle's recent poses from its telemetry (LOCAL_POSITION_NED,
+    ATTITUDE_QUATERNION), world ENU, to put a scan taken at time t in the world frame.
+
+    Position is interpolated linearly, the attitude by normalised linear
+    interpolation of the quaternions (sign-aligned), both clamped to the newest
+    sample (a scan is never newer than its vehicle's telemetry by more than a
+    telemetry period)."""
+
+    def __init__(self, origin: np.ndarray, horizon: float = 2.0) -> None:
+        self.origin = np.asarray(origin, dtype=float)
+        self.horizon = horizon
+        self.pos_t: list[float] = []
+        self.pos: list[np.ndarray] = []
+        self.att_t: list[float] = []
+        self.att: list[np.ndarray] = []
+
+    def _push(self, ts: list, xs: list, t: float, x: np.ndarray) -> None:
+        if ts and t <= ts[-1]:
+            return
+        ts.append(t)
+        xs.append(x)
+        while ts and ts[0] < t - self.horizon:
+            ts.pop(0)
+            xs.pop(0)
+
+    def add_position(self, t: float, ned: np.ndarray) -> None:
+        if np.all(np.isfinite(ned)):
+            self._push(self.pos_t, self.pos, t, ned_to_enu(ned) + self.origin)
+
+    def add_attitude(self, t: float, q_wxyz_ned_frd: np.ndarray) -> None:
+        if np.all(np.isfinite(q_wxyz_ned_frd)) and np.linalg.norm(q_wxyz_ned_frd) > 1e-6:
+            q = quat_ned_frd_to_enu_flu(np.asarray(q_wxyz_ned_frd, dtype=float))
+            self._push(self.att_t, self.att, t, np.array([q[1], q[2], q[3], q[0]]))
+
+    @staticmethod
+    def _interp(ts: list, xs: list, t: float) -> np.ndarray:
+        i = int(np.searchsorted(ts, t))
+        if i <= 0:
+            return xs[0]
+        if i >= len(ts):
+            return xs[-1]
+        a = (t - ts[i - 1]) / (ts[i] - ts[i - 1])
+        x0, x1 = xs[i - 1], xs[i]
+        if len(x0) == 4 and float(x0 @ x1) < 0.0:
+            x1 = -x1
+        x = (1.0 - a) * x0 + a * x1
+        return x / np.linalg.norm(x) if len(x) == 4 else x
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(position (3,), quat xyzw) at t, or None before the first of each."""
+        if not self.pos or not self.att:
+            return None
+        return self._interp(self.pos_t, self.pos, t), self._interp(self.att_t, self.att, t)
+
+
+class CloudObstacles:
+    """Anonymous range-sensor returns -> ``CloudTracker`` -> points and velocities for F.
+
+    Listens to the obstacle component (system 200, component 196) on each vehicle's
+    link: ``OBSTACLE_DISTANCE`` (72 horizontal sectors, MAV_FRAME_BODY_FRD, cm) and
+    ``OBSTACLE_DISTANCE_3D`` with ``obstacle_id`` = UINT16_MAX (anonymous returns in
+    MAV_FRAME_BODY_FRD, m; one batch per scan, every return of a scan with the
+    scan's ``time_boot_ms``). Each scan goes to the world frame with the vehicle's
+    pose *at the scan time* (``PoseHistory`` of its telemetry: latency-compensated),
+    loses the returns below ``ground_z`` + ``ground_clearance`` (the ground is not an
+    obstacle of the field), and becomes one ``CloudTracker.update``. A 3-D scan is
+    complete when a newer one starts or ``settle`` s of vehicle time have passed.
+    Scans of several vehicles at the same time are one update.
+    """
+
+    expected = True
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        system_id: int = 200,
+        tracker: dict | None = None,
+        keep_tracks: float = 3.0,
+        ground_z: float = 0.0,
+        ground_clearance: float = 0.05,
+        settle: float = 0.02,
+    ) -> None:
+        from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
+
+        cfg = dict(tracker or {})
+        cfg.setdefault("dimension", n)
+        cfg.setdefault("max_silence", min(keep_tracks, 1.0))
+        self.tracker = CloudTracker(CloudTrackerConfig(**cfg))
+        self.n = n
+        self.system_id = system_id
+        self.ground = ground_z + ground_clearance
+        self.settle = settle
+        self.poses: list[PoseHistory] = []
+        self._pending: dict[float, list[np.ndarray]] = defaultdict(list)
+        self._newest_scan: float = -math.inf
+        self._clock = -math.inf  # newest vehicle time seen on any link
+        self.last_data_t: float | None = None
+        self.sector_messages = 0
+        self.point_messages = 0
+        self.ignored = 0
+        self.no_pose = 0
+        self.scans = 0
+
+    # ------------------------------------------------------------- receiving
+    def attach(self, link: Link, origin: np.ndarray) -> None:
+        hist = PoseHistory(origin)
+        self.poses.append(hist)
+        k = len(self.poses) - 1
+        link.on("LOCAL_POSITION_NED", lambda m: self._telemetry_pos(m, hist))
+        link.on("ATTITUDE_QUATERNION", lambda m: self._telemetry_att(m, hist))
+        link.on("OBSTACLE_DISTANCE", lambda m: self._sectors(m, k))
+        link.on("OBSTACLE_DISTANCE_3D", lambda m: self._point(
+            (m.get_srcSystem(), m.get_srcComponent(), m.time_boot_ms, m.obstacle_id,
+             m.frame, m.x, m.y, m.z), k))  # fmt: skip
+        if hasattr(link, "on_obstacle_point"):
+            link.on_obstacle_point(lambda p: self._point(p, k))
+
+    def _vehicle(self, m: object) -> bool:
+        return (
+            m.get_srcSystem() != self.system_id
+            and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1
+        )
+
+    def _telemetry_pos(self, m: object, hist: PoseHistory) -> None:
+        if self._vehicle(m):
+            t = m.time_boot_ms * 1e-3
+            hist.add_position(t, np.array([m.x, m.y, m.z], dtype=float))
+            self._clock = max(self._clock, t)
+
+    def _telemetry_att(self, m: object, hist: PoseHistory) -> None:
+        if self._vehicle(m):
+            t = m.time_boot_ms * 1e-3
+            hist.add_attitude(t, np.array([m.q1, m.q2, m.q3, m.q4], dtype=float))
+            self._clock = max(self._clock, t)
+
+    def _to_world(self, k: int, t: float, pb_flu: np.ndarray) -> np.ndarray | None:
+        from flightvf.estimation.cloud import scan_to_world
+
+        pose = self.poses[k].at(t)
+        if pose is None:
+            self.no_pose += 1
+            return None
+        W = scan_to_world(pb_flu, *pose)
+        return W[W[:, 2] > self.ground]
+
+    def _sectors(self, m: object, k: int) -> None:
+        from flightvf.estimation.cloud import sectors_to_points
+
+        if m.get_srcSystem() != self.system_id:
+            return
+        if m.frame != mavlink.MAV_FRAME_BODY_FRD:
+            self.ignored += 1
+            return
+        inc = float(m.increment_f) if m.increment_f else float(m.increment)
+        xy = sectors_to_points(
+            np.asarray(m.distances), inc, float(m.angle_offset), m.min_distance, m.max_distance
+        )
+        self.sector_messages += 1
+        t = m.time_usec * 1e-6
+        W = self._to_world(k, t, np.column_stack([xy, np.zeros(len(xy))]))
+        if W is not None:
+            self._pending[t].append(W)
+            self._newest_scan = max(self._newest_scan, t)
+
+    def _point(self, p: tuple, k: int) -> None:
+        src_sys, src_comp, time_boot_ms, pid, frame, x, y, z = p
+        if src_sys != self.system_id or src_comp != POINT_COMPONENT:
+            return
+        if pid != UNKNOWN_OBSTACLE_ID or frame != mavlink.MAV_FRAME_BODY_FRD:
+            self.ignored += 1
+            return
+        t = time_boot_ms * 1e-3
+        self.point_messages += 1
+        self._pending[t].append((k, x, -y, -z))  # FRD -> FLU
+        self._newest_scan = max(self._newest_scan, t)
+
+    # ------------------------------------------------------------- tracking
+    def flush(self, t_now: float | None = None) -> None:
+        """Hand complete scans to the tracker, oldest first."""
+        if not self._pending:
+            return
+        now = max(self._clock, -math.inf if t_now is None else t_now)
+        for ts in sorted(self._pending):
+            if ts >= self._newest_scan and now - ts < self.settle:
+                break  # the newest scan may still be arriving
+            parts = self._pending.pop(ts)
+            clouds = [p for p in parts if isinstance(p, np.ndarray)]
+            rows = [p for p in parts if not isinstance(p, np.ndarray)]
+            if rows:
+                R = np.array(rows, dtype=float)
+                for k in np.unique(R[:, 0]).astype(int):
+                    W = self._to_world(k, ts, R[R[:, 0] == k, 1:])
+                    if W is not None:
+                        clouds.append(W)
+            if not clouds:
+                continue
+            P = np.concatenate(clouds)[:, : self.n]
+            rep = self.tracker.update(ts, P)
+            self.scans += 1
+            if rep.accepted or not rep.rejected:
+                if self.last_data_t is None or ts > self.last_data_t:
+                    self.last_data_t = ts
+
+    def age(self, t: float) -> float:
+        return math.inf if self.last_data_t is None else max(t - self.last_data_t, 0.0)
+
+    def estimate(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
+        self.flush(t)
+        if self.last_data_t is None:
+            return np.zeros((0, self.n)), np.zeros((0, self.n)), math.inf
+        est = self.tracker.estimate(max(t, self.last_data_t))
+        return est.points, est.velocities, self.age(t)
+
+    def stats(self) -> dict:
+        s = {k: v for k, v in self.tracker.stats.items() if v}
+        s.update(
+            tracks=len(self.tracker.tracks),
+            scans=self.scans,
+            sector_messages=self.sector_messages,
+            point_messages=self.point_messages,
+            ignored=self.ignored,
+            no_pose=self.no_pose,
         )
         return s

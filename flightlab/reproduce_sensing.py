@@ -76,23 +76,6 @@ def true_velocity_at(scenario: Scenario, pts: np.ndarray, t: float) -> np.ndarra
     return out
 
 
-def sector_ranges(points_body: np.ndarray, max_range: float, n: int = 72) -> np.ndarray:
-    """Horizontal body-frame returns -> OBSTACLE_DISTANCE distances (cm, uint16):
-    sector i centred on the clockwise angle 360 i / n from the nose, the minimum
-    range in it; max+1 where nothing was returned (PX4/ArduPilot convention)."""
-    inc = 360.0 / n
-    max_cm = int(round(max_range * 100))
-    d = np.full(n, max_cm + 1, dtype=np.int64)
-    if len(points_body):
-        xy = points_body[:, :2]
-        r = np.hypot(xy[:, 0], xy[:, 1])
-        cw = np.degrees(-np.arctan2(xy[:, 1], xy[:, 0])) % 360.0
-        i = np.round(cw / inc).astype(int) % n
-        cm = np.clip(np.round(r * 100).astype(np.int64), 0, max_cm)
-        np.minimum.at(d, i, cm)
-    return d
-
-
 class SensedCloudSource:
     """``obstacle_source(t, p)``: a simulated range sensor on the kinematic vehicle,
     an anonymous ``CloudTracker`` on its scans."""
@@ -189,7 +172,7 @@ class SensedCloudSource:
 
     def _scan(self, t: float, p: np.ndarray) -> None:
         from sim.depth_camera import render_depth  # noqa: PLC0415
-        from sim.sensors import cast_lidar  # noqa: PLC0415
+        from sim.sensors import cast_lidar, sector_distances  # noqa: PLC0415
 
         pos, quat = self._pose(p)
         self.world.obstacles.update(t)
@@ -200,7 +183,7 @@ class SensedCloudSource:
             scan = render_depth(c, t, pos, quat, self.depth, self.rng)
         pb_ = scan.points_body
         if self.sensor == "lidar-sectors":
-            d = sector_ranges(pb_, self.lidar.range)
+            d = sector_distances(pb_, self.lidar.range)
             xy = sectors_to_points(d, 5.0, 0.0, 5, int(round(self.lidar.range * 100)))
             pb_ = np.column_stack([xy, np.zeros(len(xy))])
         W = scan_to_world(pb_, pos, quat)

@@ -34,9 +34,13 @@ __all__ = [
     "lidar_directions",
     "cast_lidar",
     "MAX_RAYS_PER_BATCH",
+    "N_SECTORS",
+    "sector_distances",
+    "body_to_world",
 ]
 
 MAX_RAYS_PER_BATCH = 16383
+N_SECTORS = 72  # OBSTACLE_DISTANCE: 72 sectors of 5 degrees
 
 
 def _check(name: str, value: float, lo: float = 0.0, strict: bool = False) -> None:
@@ -435,3 +439,20 @@ def lidar_scan(
     r0 = vehicle.airframe.collision_radius * 1.5
     scan = cast_lidar(client, 0.0, np.asarray(pos), np.asarray(quat), dirs_body, cfg, rng, r0)
     return scan.hits, scan.body_ids, scan.origin
+
+
+def sector_distances(points_body: np.ndarray, max_range: float) -> np.ndarray:
+    """Body-frame (FLU) horizontal returns -> the 72 OBSTACLE_DISTANCE distances (cm).
+
+    Sector i is centred on the clockwise angle 5 i degrees from the nose and holds
+    the smallest range in it; ``max_distance + 1`` where nothing returned (the
+    sensor looked and saw nothing, PX4's and ArduPilot's convention)."""
+    max_cm = min(int(round(max_range * 100)), 0xFFFE - 1)
+    d = np.full(N_SECTORS, max_cm + 1, dtype=np.int64)
+    if len(points_body):
+        x, y = points_body[:, 0], points_body[:, 1]
+        r = np.hypot(x, y)
+        cw = np.degrees(-np.arctan2(y, x)) % 360.0
+        i = np.round(cw / (360.0 / N_SECTORS)).astype(int) % N_SECTORS
+        np.minimum.at(d, i, np.clip(np.round(r * 100).astype(np.int64), 0, max_cm))
+    return d

@@ -187,6 +187,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--point-std", type=float, default=0.0, help="point noise [m]")
     g.add_argument("--point-dropout", type=float, default=0.0, help="point loss probability")
     g.add_argument("--point-range", type=float, default=None, help="points seen within [m]")
+    g.add_argument(
+        "--lidar",
+        default=None,
+        help="mount a lidar, KEY=VALUE,... of sim.sensors.LidarConfig (e.g. n_azimuth=720,"
+        "std=0.01,dropout=0.2; 'default' for the defaults): OBSTACLE_DISTANCE (1 beam) or "
+        "anonymous OBSTACLE_DISTANCE_3D (several beams)",
+    )
+    g.add_argument(
+        "--depth-camera",
+        default=None,
+        help="mount a depth camera, KEY=VALUE,... of sim.depth_camera.DepthCameraConfig: "
+        "anonymous OBSTACLE_DISTANCE_3D",
+    )
     g = ap.add_argument_group("ground truth")
     g.add_argument(
         "--truth-dir",
@@ -220,6 +233,37 @@ def _rates(defaults: dict[str, float], overrides: dict[str, float], flag: str) -
             raise SystemExit(f"--{flag}: {name} rate must be >= 0")
         rates[name] = hz
     return rates
+
+
+def _sensor_config(cls, text: str | None, flag: str):
+    if text is None:
+        return None
+    kw = {}
+    if text.strip() not in ("", "default"):
+        for item in text.split(","):
+            k, sep, v = item.partition("=")
+            if not sep:
+                raise SystemExit(f"--{flag}: need KEY=VALUE, got {item!r}")
+            parts = v.split(":")
+            try:
+                vals = [float(x) if "." in x or "e" in x else int(x) for x in parts]
+            except ValueError:
+                raise SystemExit(f"--{flag}: {k}: not a number: {v!r}") from None
+            kw[k.strip()] = tuple(vals) if len(vals) > 1 else vals[0]
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"--{flag}: {exc}") from None
+
+
+def _range_sensors(args):
+    from sim.depth_camera import DepthCameraConfig  # noqa: PLC0415
+    from sim.sensors import LidarConfig  # noqa: PLC0415
+
+    return (
+        _sensor_config(LidarConfig, getattr(args, "lidar", None), "lidar"),
+        _sensor_config(DepthCameraConfig, getattr(args, "depth_camera", None), "depth-camera"),
+    )
 
 
 def build_runtime(args) -> SitlRuntime:
@@ -258,6 +302,7 @@ def build_runtime(args) -> SitlRuntime:
         )
     except ValueError as exc:
         raise SystemExit(f"obstacle sensing: {exc}") from None
+    lidar, depth = _range_sensors(args)
     try:
         world = World(
             args.scenario,
@@ -269,6 +314,8 @@ def build_runtime(args) -> SitlRuntime:
             spacing=args.spacing,
             positions=_positions(args.positions, k),
             obstacle_sensing=sensing,
+            lidar=lidar,
+            depth_camera=depth,
         )
     except (ValueError, OSError) as exc:  # a bad scenario names its field
         raise SystemExit(f"flightvf-sim: {exc}") from None
@@ -310,7 +357,7 @@ def build_runtime(args) -> SitlRuntime:
             except ValueError as exc:
                 raise SystemExit(f"--param: {exc}") from None
             endpoints.append(ep)
-            if not args.no_obstacles and len(world.obstacles):
+            if not args.no_obstacles and (len(world.obstacles) or lidar or depth):
                 publishers.append(
                     ObstaclePublisher(
                         world,

@@ -7,10 +7,33 @@ and each goes out on vehicle i's API link from system id 200 (configurable):
   per point, from component 196 (MAV_COMP_ID_OBSTACLE_AVOIDANCE), frame
   MAV_FRAME_LOCAL_NED, ``obstacle_id`` = the point's stable id (uint16), x/y/z the point
   in local NED, min/max_distance the sensor's range (0 and ``max_range``);
-- rigid bodies: one ``ODOMETRY`` per pose sample, from component ``1 + body index`` (the
-  component id names the body), ``frame_id = child_frame_id = MAV_FRAME_LOCAL_NED``:
-  position, attitude quaternion (w, x, y, z: body FRD in NED), linear velocity and
-  angular velocity, all in local NED. Covariances are unknown (first element NaN).
+- rigid bodies: one ``ODOMETRY`` per pose sample, from component
+  ``BODY_COMPID_BASE + body index`` (25 + b: MAV_COMP_ID_USER1.., user-defined ids,
+  so the component id names the body and no obstacle looks like an autopilot),
+  ``frame_id = child_frame_id = MAV_FRAME_LOCAL_NED``: position, attitude quaternion
+  (w, x, y, z: body FRD in NED), linear velocity and angular velocity, all in local
+  NED. Covariances are unknown (first element NaN).
+- range sensors (the simulator's lidar and depth camera, anonymous returns), as a
+  real vehicle's sensors or companion computer send them, both in
+  MAV_FRAME_BODY_FRD of the vehicle at the scan time:
+
+  * ``OBSTACLE_DISTANCE`` (the horizontal lidar: what PX4 collision prevention and
+    ArduPilot proximity consume): 72 sectors, ``increment_f`` = 5°, sector i
+    centred on the clockwise angle ``angle_offset`` + 5 i from the nose
+    (``angle_offset`` = 0), the smallest range in the sector in cm,
+    ``max_distance + 1`` where the sensor sees nothing, UINT16_MAX where it does
+    not look; ``min_distance``/``max_distance`` the sensor's range in cm;
+    ``time_usec`` the scan time; sensor type LASER;
+  * ``OBSTACLE_DISTANCE_3D`` for 3-D clouds (lidar with several beams, depth
+    camera): one message per return, ``obstacle_id`` = UINT16_MAX (unknown: the
+    returns are anonymous), x/y/z in body FRD (m), min/max_distance in m, and all
+    the returns of one scan carry the scan's ``time_boot_ms`` (a batch per scan;
+    a receiver puts them in the world frame with the vehicle pose at that time).
+    Sensor type LASER (lidar) or INFRARED (depth camera).
+
+Every component that sends announces itself with a 1 Hz ``HEARTBEAT``
+(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID): SDKs and ground stations see
+an onboard sensor computer, not a second vehicle.
 
 Every OBSTACLE_DISTANCE_3D of one scan carries the scan's time_boot_ms, so a receiver
 can regroup a scan. Frames of one scan are packed several to a datagram (MAVLink over
@@ -29,12 +52,17 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from sim.sensors import N_SECTORS, sector_distances
 from sim.sitl.link import UdpLink
 
 log = logging.getLogger(__name__)
 
 OBSTACLE_SYSID = 200
 POINTS_COMPID = mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE  # 196
+BODY_COMPID_BASE = mavlink.MAV_COMP_ID_USER1  # 25: body b sends from 25 + b
+MAX_BODIES = mavlink.MAV_COMP_ID_USER75 - mavlink.MAV_COMP_ID_USER1 + 1  # 75
+UNKNOWN_ID = 0xFFFF  # obstacle_id of an anonymous return
+FRD = np.array([1.0, -1.0, -1.0])  # FLU -> FRD
 MAX_DATAGRAM_BYTES = 1400  # stay under a typical MTU
 _NAN21 = [math.nan] + [0.0] * 20
 
@@ -103,6 +131,9 @@ class ObstaclePublisher:
         max_range: float = 100.0,
         points: bool = True,
         poses: bool = True,
+        sectors: bool = True,
+        cloud: bool = True,
+        heartbeat_period: float = 1.0,
     ) -> None:
         self.world = world
         self.index = index
@@ -117,11 +148,48 @@ class ObstaclePublisher:
         self.sent_poses = 0
         self._warned_ids = False
         self._seq = 0
+        self.sectors = sectors
+        self.cloud = cloud
+        self.sent_sectors = 0
+        self.sent_cloud = 0
+        self.heartbeat_period = heartbeat_period
+        self._next_hb = 0.0
+        self._components: set[int] = set()
+
+    def components(self) -> list[int]:
+        """The component ids this publisher sends from (each with its heartbeat)."""
+        comps = set()
+        if self.points or self.cloud:
+            comps.add(POINTS_COMPID)
+        if self.poses:
+            n = min(len(self.world.obstacles), MAX_BODIES)
+            comps.update(BODY_COMPID_BASE + b for b in range(n))
+        return sorted(comps)
+
+    def _heartbeats(self, t: float) -> None:
+        if t < self._next_hb:
+            return
+        self._next_hb = t + self.heartbeat_period
+        for comp in self.components():
+            m = mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
+            self.link.send(m, self.sysid, comp)
 
     def publish(self, t: float) -> None:
+        self._heartbeats(t)
         obs = self.world.obstacle_observations(self.index)
         if not obs:
             return
+        for scan in obs.lidar:
+            self._send_scan(scan)
+        for scan in obs.depth:
+            self._send_scan(scan)
         if self.poses:
             for pose in obs.poses:
                 self._send_pose(pose)
@@ -173,6 +241,67 @@ class ObstaclePublisher:
             self.sent_points += 1
         self._flush(batch, dests)
 
+    def _send_scan(self, scan) -> None:
+        """A lidar or depth scan: OBSTACLE_DISTANCE (horizontal lidar) and/or anonymous
+        OBSTACLE_DISTANCE_3D returns in body FRD, stamped with the scan time."""
+        pb = np.asarray(scan.points_body, dtype=float).reshape(-1, 3)
+        horizontal = scan.kind == "lidar" and (len(pb) == 0 or np.all(np.abs(pb[:, 2]) < 1e-9))
+        if self.sectors and horizontal:
+            self._send_sectors(scan, pb)
+        if self.cloud and not horizontal:
+            self._send_cloud(scan, pb)
+
+    def _send_sectors(self, scan, pb: np.ndarray) -> None:
+        d = sector_distances(pb, scan.max_range)
+        max_cm = min(int(round(scan.max_range * 100)), 0xFFFE - 1)
+        m = mavlink.MAVLink_obstacle_distance_message(
+            int(round(scan.t * 1e6)),
+            mavlink.MAV_DISTANCE_SENSOR_LASER,
+            d.tolist(),
+            5,
+            1,
+            max_cm,
+            360.0 / N_SECTORS,
+            0.0,
+            mavlink.MAV_FRAME_BODY_FRD,
+        )
+        self.link.send(m, self.sysid, POINTS_COMPID)
+        self.sent_sectors += 1
+
+    def _send_cloud(self, scan, pb: np.ndarray) -> None:
+        if len(pb) == 0:
+            return
+        frd = pb * FRD
+        ms = int(round(scan.t * 1000.0)) & 0xFFFFFFFF
+        sensor = (
+            mavlink.MAV_DISTANCE_SENSOR_LASER
+            if scan.kind == "lidar"
+            else mavlink.MAV_DISTANCE_SENSOR_INFRARED
+        )
+        frame = mavlink.MAV_FRAME_BODY_FRD
+        batch = bytearray()
+        dests = self.link.destinations()
+        fast = not self.link.signing.enabled
+        rmax = float(scan.max_range)
+        for x, y, z in frd.tolist():
+            if fast:
+                buf = pack_obstacle_distance_3d(
+                    self._seq, self.sysid, POINTS_COMPID, ms, sensor, frame, UNKNOWN_ID,
+                    x, y, z, 0.0, rmax,
+                )  # fmt: skip
+                self._seq += 1
+            else:
+                m = mavlink.MAVLink_obstacle_distance_3d_message(
+                    ms, sensor, frame, UNKNOWN_ID, x, y, z, 0.0, rmax
+                )
+                buf = self.link.pack(m, self.sysid, POINTS_COMPID)
+            if len(batch) + len(buf) > MAX_DATAGRAM_BYTES:
+                self._flush(batch, dests)
+                batch = bytearray()
+            batch += buf
+            self.sent_cloud += 1
+        self._flush(batch, dests)
+
     def _flush(self, batch: bytearray, dests) -> None:
         if batch:
             for addr in dests:
@@ -205,8 +334,8 @@ class ObstaclePublisher:
             mavlink.MAV_ESTIMATOR_TYPE_MOCAP,
             100,
         )
-        compid = 1 + int(pose.body_index)
-        if compid > 255:
+        if int(pose.body_index) >= MAX_BODIES:
             return
+        compid = BODY_COMPID_BASE + int(pose.body_index)
         self.link.send(m, self.sysid, compid)
         self.sent_poses += 1
