@@ -24,8 +24,8 @@ overridden here. Format (every key but ``scenario`` is optional)::
 
     [obstacles]
     source = "mavlink"   # "mavlink" (observations from system_id) | "static" | "none"
-                         # | "lidar" | "depth" (anonymous range returns: bridge.obstacles.CloudObstacles,
-                         #   tracker = keys of flightvf.estimation.cloud.CloudTrackerConfig)
+                         # | "lidar" | "depth": anonymous range returns (bridge.obstacles.CloudObstacles;
+                         #   tracker = keys of estimation.cloud.CloudTrackerConfig)
     system_id = 200
     coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)
     hold_after = 1.0     # s without obstacle data: hold rather than fly blind
