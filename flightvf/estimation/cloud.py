@@ -543,7 +543,18 @@ class CloudTracker:
         keys = np.floor(rel / cfg.voxel).astype(np.int64)
         _, first = np.unique(keys, axis=0, return_index=True)  # first = newest (listed first)
         tr.rel, tr.rel_t = rel[first], rel_t[first]
-        tr.extent = float(np.max(np.linalg.norm(rel_new - tr.centroid_offset, axis=1)))
+        # Re-anchor the reference point at the model's centroid: p' = p + R m,
+        # v' = v + ω e_z × R m, rel' = rel − m (the same rigid motion, re-parametrised).
+        # A reference far from the points would couple yaw errors into translation.
+        m = tr.rel.mean(axis=0)
+        d = Rt @ m
+        tr.kf.x[:n, 0] += d
+        if tr.yaw_observable:
+            tr.kf.x[n, 0] -= tr.omega * d[1]
+            tr.kf.x[n + 1, 0] += tr.omega * d[0]
+        tr.rel = tr.rel - m
+        tr.centroid_offset = tr.centroid_offset - m
+        tr.extent = float(np.max(np.linalg.norm(rel_new - m - tr.centroid_offset, axis=1)))
         tr.last_seen = t
         tr.hits += 1
 
