@@ -24,7 +24,7 @@ overridden here. Format (every key but ``scenario`` is optional)::
 
     [obstacles]
     source = "mavlink"   # "mavlink" (observations from system_id) | "static" | "none"
-                         # | "lidar" | "depth": anonymous range returns (bridge.obstacles.CloudObstacles;
+                         # | "lidar" | "depth": anonymous returns (obstacles.CloudObstacles;
                          #   tracker = keys of estimation.cloud.CloudTrackerConfig)
     system_id = 200
     coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)

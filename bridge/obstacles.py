@@ -337,7 +337,7 @@ class CloudObstacles:
         tracker: dict | None = None,
         keep_tracks: float = 3.0,
         ground_z: float = 0.0,
-        ground_clearance: float = 0.05,
+        ground_clearance: float = 0.15,
         settle: float = 0.02,
     ) -> None:
         from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig

@@ -17,11 +17,11 @@ Sources (``--modes``):
 - ``lidar``: a 360° lidar, 10 Hz, 720 × 1 (2-D) or 360 × 16 beams over ±30° (3-D);
 - ``lidar-sectors``: the same lidar as PX4/ArduPilot get it on OBSTACLE_DISTANCE:
   72 sectors of 5°, the minimum range per sector in cm (2-D only);
-- ``depth``: one forward depth camera 87° × 58°, 64 × 48, 15 Hz;
+- ``depth``: one forward depth camera 87° × 58°, 64 × 48, 15 Hz, 5 m;
 - ``depth-ring``: four of them (0/90/180/270°);
 - ``no-ff``: the true samples with ȯ = 0.
 
-Every sensor with range noise (lidar σ = 1 cm, depth σ = 5 mm + 0.5 %·z²) and
+Every sensor with range noise (lidar σ = 1 cm, depth σ = 5 mm + 0.002 z² m⁻¹) and
 20 % of the returns lost. Reported: closed-loop min true distance and collisions,
 the RMS error of the point velocities the field used against the simulator's
 truth (the rigid-body velocity of the nearest obstacle at each reported point),
@@ -51,6 +51,7 @@ from flightvf.runner import run_kinematic
 from flightvf.scenario import Scenario, builtin
 
 SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast")
+GROUND_CLEARANCE = 0.15  # m: returns below this height are the ground (depth noise ~ z²)
 MODES = ("exact", "points-ids", "lidar", "lidar-sectors", "depth", "depth-ring", "no-ff")
 
 
@@ -128,10 +129,10 @@ class SensedCloudSource:
             self.depth = DepthCameraConfig(
                 width=64,
                 height=48,
-                far=6.0,
+                far=5.0,
                 rate=15.0,
                 std=0.005 * noise,
-                std_quadratic=0.005 * noise,
+                std_quadratic=0.002 * noise,
                 dropout=dropout,
                 yaw_offsets_deg=(0.0,) if sensor == "depth" else (0.0, 90.0, 180.0, 270.0),
                 mount=(0.0, 0.0, 0.0),
@@ -142,6 +143,8 @@ class SensedCloudSource:
                 f"sensor must be lidar, lidar-sectors, depth or depth-ring: {sensor!r}"
             )
         cfg = dict(dimension=self.n, sigma=0.01, q=0.5, q_yaw=0.1, sigma_yaw=0.01)
+        if self.n == 3:
+            cfg.update(min_points=4)
         if sensor == "lidar-sectors":
             cfg.update(cluster_distance=0.35, sigma=0.03, min_points=1)
         cfg.update(tracker or {})
@@ -187,7 +190,7 @@ class SensedCloudSource:
             xy = sectors_to_points(d, 5.0, 0.0, 5, int(round(self.lidar.range * 100)))
             pb_ = np.column_stack([xy, np.zeros(len(xy))])
         W = scan_to_world(pb_, pos, quat)
-        W = W[W[:, 2] > 0.05]  # the ground is not an obstacle of the field
+        W = W[W[:, 2] > GROUND_CLEARANCE]  # the ground is not an obstacle of the field
         P = W[:, : self.n]
         self.scan_points.append(len(P))
         t0 = time.perf_counter()

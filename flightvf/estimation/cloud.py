@@ -101,7 +101,7 @@ class CloudTrackerConfig:
     gate_probability: float = 0.9999
     gate_floor: float = 0.1
     sigma_v0: float = 2.0
-    sigma_w0: float = 2.0
+    sigma_w0: float = 1.0
     max_silence: float = 0.5
     keep_points: float = 0.5
     static_speed: float = 0.05
@@ -352,7 +352,9 @@ class CloudTracker:
         self.t_last: float | None = None
         self._next_id = 0
         self.stats: dict[str, int] = {r: 0 for r in CLOUD_REASONS}
-        self.stats.update(scans=0, accepted=0, created=0, dropped=0, matched=0, icp_fallback=0)
+        self.stats.update(
+            scans=0, accepted=0, created=0, dropped=0, matched=0, icp_fallback=0, yaw_gated=0
+        )
         self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
         self.rng = np.random.default_rng(config.seed)
 
@@ -532,7 +534,16 @@ class CloudTracker:
             R = (cfg.sigma**2 + s * s) * np.eye(n)
         tr.kf.update(z.reshape(-1, 1), R=R)
         if tr.yaw_observable and ok:
-            tr.yaw.update(np.array([[psi_pred + dpsi]]), R=np.array([[cfg.sigma_yaw**2]]))
+            # A yaw from points spread over a horizontal radius ρ is known to about σ/ρ;
+            # an innovation beyond the gate is an ICP failure (a face seen for the first
+            # time, a sliding fit), not a turn: refused and counted.
+            rho = float(np.sqrt(np.mean(np.sum((V[:, :2] - V[:, :2].mean(axis=0)) ** 2, axis=1))))
+            s_psi = max(cfg.sigma_yaw, cfg.sigma / max(rho, cfg.voxel))
+            S = float(tr.yaw.P[0, 0]) + s_psi**2
+            if dpsi * dpsi / S <= float(chi2.ppf(cfg.gate_probability, 1)):
+                tr.yaw.update(np.array([[psi_pred + dpsi]]), R=np.array([[s_psi**2]]))
+            else:
+                self.stats["yaw_gated"] += 1
         p, psi = tr.p, tr.psi
         Rt = _rot(psi, n)
         rel_new = (V - p) @ Rt  # R(ψ)ᵀ (o − p) for each row
