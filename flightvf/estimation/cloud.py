@@ -32,9 +32,9 @@ velocities ȯ_i for the field:
    yaw, and its ω stays 0. If ICP fails (too few pairs) the centroid shift is the
    measurement, with a larger R.
 6. **Every point of a cluster gets its velocity** ȯ = v + ω e_z × (o − p).
-   A track whose speed is within noise of zero (‖v‖ < max(``static_speed``,
-   3 σ_v) and |ω| < max(``static_yaw_rate``, 3 σ_ω)) is **static** and reports
-   ȯ = 0 exactly: the static background (walls, parked objects) is static.
+   A track slower than ``static_speed`` (and turning slower than
+   ``static_yaw_rate``) is **static** and reports ȯ = 0 exactly: the static
+   background (walls, parked objects) is static, not jittering with the noise.
 7. **Unseen parts stay**: a track keeps the points it saw over the last
    ``keep_points`` s in its own frame (voxelised, newest per voxel) and reports them
    all, moved with its estimated motion; a track that sees nothing coasts for
@@ -104,8 +104,8 @@ class CloudTrackerConfig:
     sigma_w0: float = 1.0
     max_silence: float = 0.5
     keep_points: float = 0.5
-    static_speed: float = 0.05
-    static_yaw_rate: float = 0.05
+    static_speed: float = 0.08
+    static_yaw_rate: float = 0.1
     icp_iterations: int = 6
     icp_max_points: int = 300
     max_abs_position: float = 1e6
@@ -326,11 +326,11 @@ class CloudTrack:
         return x[:n], x[n:], self.psi + dt * self.omega, self.omega, P
 
     def is_static(self, cfg: CloudTrackerConfig) -> bool:
-        n = self.n
-        sv = math.sqrt(max(float(np.max(np.linalg.eigvalsh(self.kf.P[n:, n:]))), 0.0))
-        sw = math.sqrt(max(float(self.yaw.P[1, 1]), 0.0)) if self.yaw_observable else 0.0
-        slow = float(np.linalg.norm(self.v)) < max(cfg.static_speed, 3.0 * sv)
-        still = abs(self.omega) < max(cfg.static_yaw_rate, 3.0 * sw)
+        """Speed below ``static_speed`` and yaw rate below ``static_yaw_rate`` (after 3
+        scans). Not "within noise of zero": a noisy track of a moving object must keep
+        its velocity (calling it static drops the feed-forward, the unsafe side)."""
+        slow = float(np.linalg.norm(self.v)) < cfg.static_speed
+        still = abs(self.omega) < cfg.static_yaw_rate
         return slow and still and self.hits >= 3
 
     def world_points(self, p: np.ndarray, psi: float) -> np.ndarray:
@@ -353,7 +353,14 @@ class CloudTracker:
         self._next_id = 0
         self.stats: dict[str, int] = {r: 0 for r in CLOUD_REASONS}
         self.stats.update(
-            scans=0, accepted=0, created=0, dropped=0, matched=0, icp_fallback=0, yaw_gated=0
+            scans=0,
+            accepted=0,
+            created=0,
+            dropped=0,
+            matched=0,
+            icp_fallback=0,
+            yaw_gated=0,
+            fragments=0,
         )
         self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
         self.rng = np.random.default_rng(config.seed)
@@ -457,11 +464,30 @@ class CloudTracker:
         big = 1e12
         rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
         matched = set()
-        for i, j in zip(rows, cols):
-            if not np.isfinite(cost[i, j]):
-                continue
-            self._measure(self.tracks[i], t, clusters[j][0])
-            matched.add(int(j))
+        pairs = {int(i): [int(j)] for i, j in zip(rows, cols) if np.isfinite(cost[i, j])}
+        matched.update(j for js in pairs.values() for j in js)
+        # A fragment of a matched track's object (the cluster split by dropouts or an
+        # occlusion) is measured with it rather than starting a ghost track.
+        if pairs and len(matched) < C:
+            trees = {
+                i: cKDTree(self.tracks[i].world_points(self.tracks[i].p, self.tracks[i].psi))
+                for i in pairs
+            }
+            for j in range(C):
+                if j in matched:
+                    continue
+                best, gap = None, 1.5 * cfg.cluster_distance
+                for i, tree in trees.items():
+                    d = float(np.min(tree.query(clusters[j][0])[0]))
+                    if d < gap:
+                        best, gap = i, d
+                if best is not None:
+                    pairs[best].append(j)
+                    matched.add(j)
+                    self.stats["fragments"] += 1
+        for i, js in pairs.items():
+            V = np.concatenate([clusters[j][0] for j in js])
+            self._measure(self.tracks[i], t, V)
             rep.matched += 1
             self.stats["matched"] += 1
         for j in range(C):
@@ -548,12 +574,21 @@ class CloudTracker:
         Rt = _rot(psi, n)
         rel_new = (V - p) @ Rt  # R(ψ)ᵀ (o − p) for each row
         tr.centroid_offset = rel_new.mean(axis=0)
-        # model: old points plus the new ones, newest per voxel
-        rel = np.concatenate([rel_new, tr.rel])
-        rel_t = np.concatenate([np.full(len(rel_new), t), tr.rel_t])
-        keys = np.floor(rel / cfg.voxel).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)  # first = newest (listed first)
-        tr.rel, tr.rel_t = rel[first], rel_t[first]
+        # model: every new point (so the scan's points are reported exactly as seen),
+        # plus the old points in voxels the new ones do not occupy
+        if len(tr.rel):
+            k_new = np.unique(np.floor(rel_new / cfg.voxel).astype(np.int64), axis=0)
+            k_old = np.floor(tr.rel / cfg.voxel).astype(np.int64)
+            both = np.concatenate([k_new, k_old])
+            _, inv = np.unique(both, axis=0, return_inverse=True)
+            inv = inv.reshape(-1)
+            taken = np.zeros(inv.max() + 1, dtype=bool)
+            taken[inv[: len(k_new)]] = True
+            old = ~taken[inv[len(k_new) :]]
+            tr.rel = np.concatenate([rel_new, tr.rel[old]])
+            tr.rel_t = np.concatenate([np.full(len(rel_new), t), tr.rel_t[old]])
+        else:
+            tr.rel, tr.rel_t = rel_new, np.full(len(rel_new), t)
         # Re-anchor the reference point at the model's centroid: p' = p + R m,
         # v' = v + ω e_z × R m, rel' = rel − m (the same rigid motion, re-parametrised).
         # A reference far from the points would couple yaw errors into translation.
