@@ -106,8 +106,8 @@ class CloudTrackerConfig:
     keep_points: float = 0.5
     static_speed: float = 0.08
     static_yaw_rate: float = 0.1
-    icp_iterations: int = 6
-    icp_max_points: int = 300
+    icp_iterations: int = 4
+    icp_max_points: int = 150
     max_abs_position: float = 1e6
     seed: int = 0
 
@@ -178,10 +178,21 @@ def sectors_to_points(
     return np.stack([r * np.cos(theta_cw), -r * np.sin(theta_cw)], axis=1)
 
 
+def _flat_keys(cells: np.ndarray) -> np.ndarray:
+    """Integer grid cells (K, n) -> one int64 per row, equal iff the cells are equal
+    (np.unique on rows is several times slower than on a flat key)."""
+    c = cells - cells.min(axis=0)
+    span = c.max(axis=0) + 1
+    mult = np.cumprod(np.concatenate([[1], span[:-1]]))
+    return c @ mult
+
+
 def voxel_downsample(P: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """The mean point of each occupied voxel (V, n) and the voxel of each input row (K,)."""
-    keys = np.floor(P / voxel).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    if len(P) == 0:
+        return np.zeros((0, P.shape[1])), np.zeros(0, dtype=int)
+    keys = _flat_keys(np.floor(P / voxel).astype(np.int64))
+    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     V = np.zeros((len(counts), P.shape[1]))
     for j in range(P.shape[1]):
@@ -241,11 +252,16 @@ def _cv_filter(n: int, x0: np.ndarray, P0: np.ndarray) -> KalmanFilter:
 
 
 def _cv_FQ(n: int, dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact discretisation of the continuous white-noise-acceleration model."""
-    F1 = np.array([[1.0, dt], [0.0, 1.0]])
-    Q1 = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    """Exact discretisation of the continuous white-noise-acceleration model:
+    F = [[I, dt I], [0, I]], Q = q [[dt³/3 I, dt²/2 I], [dt²/2 I, dt I]]."""
     I = np.eye(n)
-    return np.kron(F1, I), np.kron(Q1, I)
+    F = np.eye(2 * n)
+    F[:n, n:] = dt * I
+    Q = np.empty((2 * n, 2 * n))
+    Q[:n, :n] = (q * dt**3 / 3.0) * I
+    Q[:n, n:] = Q[n:, :n] = (q * dt**2 / 2.0) * I
+    Q[n:, n:] = (q * dt) * I
+    return F, Q
 
 
 def _is_round(P2: np.ndarray, tol: float) -> bool:
@@ -501,7 +517,9 @@ class CloudTracker:
         cfg = self.cfg
         n = src.shape[1]
         if len(dst) > cfg.icp_max_points:
-            dst = dst[self.rng.choice(len(dst), cfg.icp_max_points, replace=False)]
+            dst = dst[self.rng.integers(0, len(dst), cfg.icp_max_points)]
+        if len(src) > 2 * cfg.icp_max_points:
+            src = src[self.rng.integers(0, len(src), 2 * cfg.icp_max_points)]
         if len(src) < 3 or len(dst) < 3 or cfg.icp_iterations == 0:
             return np.zeros(n), 0.0, False
         tree = cKDTree(src)
@@ -515,10 +533,14 @@ class CloudTracker:
             Rm = _rot(-dpsi, n)
             back = (dst - c - dt_) @ Rm.T + c
             dist, idx = tree.query(back)
-            _, back_idx = cKDTree(back).query(src[idx])
-            mutual = back_idx == np.arange(len(back))
-            lim = max(3.0 * float(np.median(dist[mutual])) if mutual.any() else 0.0,
-                      1.5 * cfg.voxel)  # fmt: skip
+            # one partner per model point (its nearest measurement): a cheap stand-in
+            # for mutual nearest neighbours without a second tree
+            order = np.lexsort((dist, idx))
+            first = np.ones(len(order), dtype=bool)
+            first[1:] = idx[order[1:]] != idx[order[:-1]]
+            mutual = np.zeros(len(idx), dtype=bool)
+            mutual[order[first]] = True
+            lim = max(3.0 * float(np.median(dist[mutual])), 1.5 * cfg.voxel)
             use = mutual & (dist <= lim)
             if use.sum() < 3:
                 break
@@ -577,14 +599,9 @@ class CloudTracker:
         # model: every new point (so the scan's points are reported exactly as seen),
         # plus the old points in voxels the new ones do not occupy
         if len(tr.rel):
-            k_new = np.unique(np.floor(rel_new / cfg.voxel).astype(np.int64), axis=0)
-            k_old = np.floor(tr.rel / cfg.voxel).astype(np.int64)
-            both = np.concatenate([k_new, k_old])
-            _, inv = np.unique(both, axis=0, return_inverse=True)
-            inv = inv.reshape(-1)
-            taken = np.zeros(inv.max() + 1, dtype=bool)
-            taken[inv[: len(k_new)]] = True
-            old = ~taken[inv[len(k_new) :]]
+            cells = np.floor(np.concatenate([rel_new, tr.rel]) / cfg.voxel).astype(np.int64)
+            keys = _flat_keys(cells)
+            old = ~np.isin(keys[len(rel_new) :], keys[: len(rel_new)])
             tr.rel = np.concatenate([rel_new, tr.rel[old]])
             tr.rel_t = np.concatenate([np.full(len(rel_new), t), tr.rel_t[old]])
         else:
