@@ -321,9 +321,10 @@ class CloudObstacles:
     MAV_FRAME_BODY_FRD, m; one batch per scan, every return of a scan with the
     scan's ``time_boot_ms``). Each scan goes to the world frame with the vehicle's
     pose *at the scan time* (``PoseHistory`` of its telemetry: latency-compensated),
-    loses the returns below ``ground_z`` + ``ground_clearance`` (the ground is not an
-    obstacle of the field), and becomes one ``CloudTracker.update``. A 3-D scan is
-    complete when a newer one starts or ``settle`` s of vehicle time have passed.
+    loses the 3-D returns below ``ground_z`` + ``ground_clearance`` (the ground is not
+    an obstacle of the field; horizontal sectors are kept), and becomes one
+    ``CloudTracker.update``. A 3-D scan is complete when a newer one starts or
+    ``settle`` s of vehicle time have passed.
     Scans of several vehicles at the same time are one update.
     """
 
@@ -393,7 +394,9 @@ class CloudObstacles:
             hist.add_attitude(t, np.array([m.q1, m.q2, m.q3, m.q4], dtype=float))
             self._clock = max(self._clock, t)
 
-    def _to_world(self, k: int, t: float, pb_flu: np.ndarray) -> np.ndarray | None:
+    def _to_world(
+        self, k: int, t: float, pb_flu: np.ndarray, ground: bool = True
+    ) -> np.ndarray | None:
         from flightvf.estimation.cloud import scan_to_world
 
         pose = self.poses[k].at(t)
@@ -401,7 +404,7 @@ class CloudObstacles:
             self.no_pose += 1
             return None
         W = scan_to_world(pb_flu, *pose)
-        return W[W[:, 2] > self.ground]
+        return W[W[:, 2] > self.ground] if ground else W
 
     def _sectors(self, m: object, k: int) -> None:
         from flightvf.estimation.cloud import sectors_to_points
@@ -417,7 +420,8 @@ class CloudObstacles:
         )
         self.sector_messages += 1
         t = m.time_usec * 1e-6
-        W = self._to_world(k, t, np.column_stack([xy, np.zeros(len(xy))]))
+        # horizontal sectors: a return is an obstacle at the sensor's height, never the ground
+        W = self._to_world(k, t, np.column_stack([xy, np.zeros(len(xy))]), ground=False)
         if W is not None:
             self._pending[t].append(W)
             self._newest_scan = max(self._newest_scan, t)

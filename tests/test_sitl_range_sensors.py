@@ -1,0 +1,122 @@
+"""Range sensors on the wire (real simulator process, 127.0.0.1): the obstacle
+component's heartbeat and component ids, OBSTACLE_DISTANCE sectors and anonymous
+OBSTACLE_DISTANCE_3D returns in body FRD, and the commander's CloudObstacles turning
+them into tracked obstacle velocities with the vehicle pose at the scan time."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from bridge.connection import Link, mavlink
+from bridge.obstacles import CloudObstacles
+from flightvf.scenario import builtin
+from tests.sitl_process import SitlProcess, free_udp_ports
+
+pytestmark = pytest.mark.timeout(120) if hasattr(pytest.mark, "timeout") else []
+
+
+def _pump_until(link: Link, seconds: float, each=None) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        link.wait(0.02)
+        link.pump()
+        if each is not None:
+            each()
+
+
+def _collect(link: Link, kinds: set[str]) -> dict[str, list]:
+    got: dict[str, list] = {k: [] for k in kinds}
+    for k in kinds:
+        link.on(k, lambda m, k=k: got[k].append(m))
+    return got
+
+
+def test_obstacle_component_heartbeat_sectors_and_tracked_velocity():
+    sc = builtin("paper-2d-dynamic")
+    (port,) = free_udp_ports(1)
+    args = ["--lidar", "n_azimuth=720,rate=10.0", "--no-points", "--no-poses"]
+    with SitlProcess("paper-2d-dynamic", speed=2.0, connect=False, api_ports=[port], args=args):
+        link = Link(f"udpin:127.0.0.1:{port}")
+        try:
+            got = _collect(link, {"HEARTBEAT", "OBSTACLE_DISTANCE", "ODOMETRY"})
+            cloud = CloudObstacles(2, tracker={"sigma": 0.03, "q": 0.5, "cluster_distance": 0.35,
+                                               "yaw_rate": False,
+                                               "min_points": 1})  # fmt: skip
+            cloud.attach(link, np.zeros(3))
+            err, ref = [], []
+            ob = sc.obstacles[0]
+
+            def check() -> None:
+                t = cloud._clock
+                pts, vel, age = cloud.estimate(t)
+                if t < 3.0 or len(pts) == 0 or age > 0.2:
+                    return
+                r = pts - ob.motion.center(t)
+                vt = ob.motion.center_velocity(t) + ob.motion.yaw_rate * np.stack(
+                    [-r[:, 1], r[:, 0]], 1
+                )
+                err.append(np.mean(np.sum((vel - vt) ** 2, axis=1)))
+                ref.append(np.mean(np.sum(vt**2, axis=1)))
+
+            _pump_until(link, 10.0, check)
+        finally:
+            link.close()
+    hb = [m for m in got["HEARTBEAT"] if m.get_srcSystem() == 200]
+    assert hb, "the obstacle component announces itself"
+    assert {m.get_srcComponent() for m in hb} == {mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE}
+    assert all(m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER for m in hb)
+    assert all(m.autopilot == mavlink.MAV_AUTOPILOT_INVALID for m in hb)
+    od = got["OBSTACLE_DISTANCE"]
+    assert len(od) > 20
+    m = od[-1]
+    assert m.frame == mavlink.MAV_FRAME_BODY_FRD and m.increment_f == 5.0
+    assert len(m.distances) == 72 and m.sensor_type == mavlink.MAV_DISTANCE_SENSOR_LASER
+    d = np.array(m.distances)
+    assert np.all(d <= m.max_distance + 1) and np.any(d < m.max_distance)
+    assert np.sum(d == m.max_distance + 1) > 36  # most of the circle sees nothing
+    # tracked: the rotating square's points and velocities against the truth
+    t = cloud.last_data_t
+    pts, vel, age = cloud.estimate(t)
+    assert age == 0.0 and len(pts) > 3
+    assert np.mean(np.abs(ob.true_distance(pts, t)) < 0.25) > 0.8  # 5°: 0.2 m at 2.5 m
+    # 72 sectors of 5° give 2-4 returns on the square, at fixed bearings: its velocity
+    # is barely observable (measured: RMSE about the true speed, docs/results/sensing.md);
+    # the estimates stay finite and bounded
+    assert len(err) > 50
+    rmse, speed = float(np.sqrt(np.mean(err))), float(np.sqrt(np.mean(ref)))
+    print(f"sectors: velocity RMSE {rmse:.3f} m/s, true RMS speed {speed:.3f} m/s")
+    assert rmse < 2.0 * speed, (rmse, speed)
+    s = cloud.stats()
+    assert s["sector_messages"] == len(od) and s["scans"] > 20 and s["no_pose"] <= 2
+
+
+def test_anonymous_3d_returns_in_body_frd_give_the_cube_and_its_velocity():
+    sc = builtin("paper-3d-dynamic")
+    (port,) = free_udp_ports(1)
+    args = ["--lidar", "n_azimuth=360,n_elevation=32,elevation_deg=-5.0:40.0,rate=10.0",
+            "--no-points"]  # fmt: skip
+    with SitlProcess("paper-3d-dynamic", speed=2.0, connect=False, api_ports=[port], args=args):
+        link = Link(f"udpin:127.0.0.1:{port}")
+        try:
+            got = _collect(link, {"HEARTBEAT", "OBSTACLE_DISTANCE_3D", "ODOMETRY"})
+            cloud = CloudObstacles(3, tracker={"sigma": 0.01, "q": 0.5})
+            cloud.attach(link, np.zeros(3))
+            _pump_until(link, 8.0, lambda: cloud.estimate(cloud._clock))
+        finally:
+            link.close()
+    hb = {m.get_srcComponent() for m in got["HEARTBEAT"] if m.get_srcSystem() == 200}
+    assert hb == {mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE, mavlink.MAV_COMP_ID_USER1}
+    odo = {m.get_srcComponent() for m in got["ODOMETRY"] if m.get_srcSystem() == 200}
+    assert odo == {mavlink.MAV_COMP_ID_USER1}  # body 0 on a user component, not 1
+    s = cloud.stats()
+    assert s["point_messages"] > 1000 and s["scans"] > 20 and s["ignored"] == 0
+    t = cloud.last_data_t
+    pts, vel, _ = cloud.estimate(t)
+    ob = sc.obstacles[0]
+    on = np.abs(ob.true_distance(pts, t)) < 0.1
+    assert on.sum() > 8 and on.mean() > 0.8  # the cube, little else (ground removed)
+    vt = ob.motion.center_velocity(t)
+    assert np.linalg.norm(np.mean(vel[on], axis=0) - vt) < 0.15
