@@ -193,10 +193,55 @@ class SensedCloudSource:
         W = W[W[:, 2] > GROUND_CLEARANCE]  # the ground is not an obstacle of the field
         P = W[:, : self.n]
         self.scan_points.append(len(P))
+        sees = self._sees(pos, quat)
         t0 = time.perf_counter()
-        self.tracker.update(t, P)
+        self.tracker.update(t, P, sees=sees)
         self.update_s.append(time.perf_counter() - t0)
         self._nees(t)
+
+    def _sees(self, pos: np.ndarray, quat: np.ndarray):
+        """The sensor's view this scan as ``sees(world points) -> bool`` (no occlusion)."""
+        from sim.state import quat_to_matrix  # noqa: PLC0415
+
+        R = np.array(quat_to_matrix(*quat)).reshape(3, 3)
+        n = self.n
+
+        def lift(W: np.ndarray) -> np.ndarray:
+            if n == 3:
+                return W
+            return np.column_stack([W, np.full(len(W), self.sc.altitude)])
+
+        if self.sensor.startswith("lidar"):
+            cfg = self.lidar
+            lo, hi = np.radians(cfg.elevation_deg)
+            half = 0.5 * np.radians(max(360.0 / cfg.n_azimuth, 1.0))
+
+            def sees(W: np.ndarray) -> np.ndarray:
+                b = (lift(W) - pos) @ R
+                r = np.linalg.norm(b, axis=1)
+                el = np.arcsin(np.clip(b[:, 2] / np.maximum(r, 1e-9), -1, 1))
+                ok = r <= cfg.range
+                if n == 3:
+                    ok &= (el >= lo - half) & (el <= hi + half)
+                return ok
+
+            return sees
+        cfg = self.depth
+        th = np.tan(np.radians(cfg.hfov_deg) / 2)
+        tv = np.tan(np.radians(cfg.fov_deg) / 2)
+        yaws = np.radians(cfg.yaw_offsets_deg)
+
+        def sees(W: np.ndarray) -> np.ndarray:
+            b = (lift(W) - pos) @ R
+            ok = np.zeros(len(b), dtype=bool)
+            for a in yaws:
+                x = np.cos(a) * b[:, 0] + np.sin(a) * b[:, 1]
+                y = -np.sin(a) * b[:, 0] + np.cos(a) * b[:, 1]
+                z = b[:, 2]
+                ok |= (x > cfg.near) & (x < cfg.far) & (np.abs(y) <= th * x) & (np.abs(z) <= tv * x)
+            return ok
+
+        return sees
 
     def _nees(self, t: float) -> None:
         n = self.n

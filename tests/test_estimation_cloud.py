@@ -219,3 +219,24 @@ def test_estimate_cost_and_shape_for_a_large_cloud():
     e = tr.estimate(0.1, with_cov=True)
     assert e.points.shape == e.velocities.shape and e.cov.shape == (len(e.points), 6, 6)
     assert np.all(np.isfinite(e.velocities))
+
+
+def test_out_of_view_track_is_kept_and_held_a_missed_one_is_dropped():
+    P, _, _ = _square(0.0, v=(0.0, 0.0))
+    cfg = CloudTrackerConfig(dimension=2, sigma=0.005, max_silence=0.3, max_unseen=2.0)
+    for sees in (lambda W: np.zeros(len(W), dtype=bool), lambda W: np.ones(len(W), dtype=bool)):
+        tr = CloudTracker(cfg)
+        for k in range(5):
+            tr.update(0.1 * k, P + [0.05 * k, 0.0])  # 0.5 m/s
+        for k in range(5, 20):
+            tr.update(0.1 * k, np.zeros((0, 2)), sees=sees)
+        e = tr.estimate(1.9)
+        if sees(P)[0]:
+            assert len(tr.tracks) == 0  # looked and saw nothing: gone after max_silence
+        else:
+            assert len(tr.tracks) == 1  # looked elsewhere: kept
+            # extrapolated for max_silence (0.3 s at 0.5 m/s), then held
+            x_last = P[:, 0].mean() + 0.2
+            assert abs(e.points[:, 0].mean() - (x_last + 0.15)) < 0.05
+    tr.update(4.0, np.zeros((0, 2)), sees=lambda W: np.zeros(len(W), dtype=bool))
+    assert tr.stats["dropped"] >= 1

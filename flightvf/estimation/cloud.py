@@ -35,7 +35,12 @@ velocities ȯ_i for the field:
    A track slower than ``static_speed`` (and turning slower than
    ``static_yaw_rate``) is **static** and reports ȯ = 0 exactly: the static
    background (walls, parked objects) is static, not jittering with the noise.
-7. **Unseen parts stay**: a track keeps the points it saw over the last
+7. **Out of view is not gone**: with ``update(..., sees=...)`` (the sensor's field
+   of view and range this scan) a track the sensor did not look at is kept for
+   ``max_unseen`` s (extrapolated for ``max_silence``, then held) instead of being
+   dropped after ``max_silence``: a forward camera turning away from an obstacle
+   must not delete it from the field.
+8. **Unseen parts stay**: a track keeps the points it saw over the last
    ``keep_points`` s in its own frame (voxelised, newest per voxel) and reports them
    all, moved with its estimated motion; a track that sees nothing coasts for
    ``max_silence`` s with its points. So a scan that misses part of an obstacle
@@ -103,6 +108,7 @@ class CloudTrackerConfig:
     sigma_v0: float = 2.0
     sigma_w0: float = 1.0
     max_silence: float = 0.5
+    max_unseen: float = 5.0
     keep_points: float = 0.5
     static_speed: float = 0.08
     static_yaw_rate: float = 0.1
@@ -115,7 +121,8 @@ class CloudTrackerConfig:
         if self.dimension not in (2, 3):
             raise ValueError(f"dimension: must be 2 or 3, got {self.dimension!r}")
         for k in ("voxel", "cluster_distance", "q", "sigma", "q_yaw", "sigma_yaw",
-                  "sigma_v0", "sigma_w0", "max_silence", "max_abs_position"):  # fmt: skip
+                  "sigma_v0", "sigma_w0", "max_silence", "max_unseen",
+                  "max_abs_position"):  # fmt: skip
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{k}: must be a finite number > 0, got {v!r}")
@@ -304,6 +311,7 @@ class CloudTrack:
         self.rel = pts - c
         self.rel_t = np.full(len(pts), t)
         self.extent = float(np.max(np.linalg.norm(pts - c, axis=1))) if len(pts) else 0.0
+        self.out_of_view = False
 
     # -- state
     @property
@@ -382,8 +390,15 @@ class CloudTracker:
         self.rng = np.random.default_rng(config.seed)
 
     # ------------------------------------------------------------------ update
-    def update(self, t: float, points: np.ndarray) -> CloudUpdateReport:
-        """One scan at time t: world-frame returns (K, n)."""
+    def update(self, t: float, points: np.ndarray, sees=None) -> CloudUpdateReport:
+        """One scan at time t: world-frame returns (K, n).
+
+        ``sees(points (K, n)) -> bool (K,)``, if given, says which world points the
+        sensor looked at this scan (field of view and range). A track the sensor did
+        not look at is *out of view*, not missing: it is kept for ``max_unseen`` s
+        instead of ``max_silence`` (its points extrapolated for at most
+        ``max_silence``, then held), so turning the sensor away does not delete an
+        obstacle from the field."""
         cfg = self.cfg
         n = cfg.dimension
         rep = CloudUpdateReport()
@@ -405,7 +420,8 @@ class CloudTracker:
         self.t_last = t
         self.stats["scans"] += 1
         for tr in self.tracks:
-            tr.predict(t, cfg)
+            # extrapolated at most max_silence past its last measurement, then held
+            tr.predict(min(t, tr.last_seen + cfg.max_silence), cfg)
         clusters = self._segment(P, rep)
         rep.clusters = len(clusters)
         matched = self._associate(t, clusters, rep)
@@ -419,7 +435,13 @@ class CloudTracker:
         # drop silent tracks and old model points
         keep = []
         for tr in self.tracks:
-            if t - tr.last_seen > cfg.max_silence:
+            if tr.last_seen != t and sees is not None:
+                p, _, psi, _, _ = tr.state_at(min(t, tr.last_seen + cfg.max_silence), cfg)
+                tr.out_of_view = not bool(np.any(sees(tr.world_points(p, psi))))
+            elif tr.last_seen == t:
+                tr.out_of_view = False
+            limit = cfg.max_unseen if tr.out_of_view else cfg.max_silence
+            if t - tr.last_seen > limit:
                 self.stats["dropped"] += 1
                 continue
             old = tr.rel_t < t - max(cfg.keep_points, 0.0) - 1e-9
@@ -565,6 +587,7 @@ class CloudTracker:
     def _measure(self, tr: CloudTrack, t: float, V: np.ndarray) -> None:
         cfg = self.cfg
         n = cfg.dimension
+        tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
         p_pred, psi_pred = tr.p.copy(), tr.psi
         src = tr.world_points(p_pred, psi_pred)
         tr.yaw_observable = cfg.yaw_rate and not _is_round(
@@ -629,7 +652,8 @@ class CloudTracker:
         n = cfg.dimension
         pts, vel, ages, ids, covs = [], [], [], [], []
         for tr in self.tracks:
-            p, v, psi, w, P = tr.state_at(t, cfg)
+            # extrapolate at most max_silence past the last measurement, then hold
+            p, v, psi, w, P = tr.state_at(min(t, tr.last_seen + cfg.max_silence), cfg)
             o = tr.world_points(p, psi)
             if tr.is_static(cfg):
                 ov = np.zeros_like(o)
