@@ -387,6 +387,7 @@ class CloudTracker:
             fragments=0,
         )
         self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
+        self._gate1 = float(chi2.ppf(config.gate_probability, 1))
         self.rng = np.random.default_rng(config.seed)
 
     # ------------------------------------------------------------------ update
@@ -611,7 +612,7 @@ class CloudTracker:
             rho = float(np.sqrt(np.mean(np.sum((V[:, :2] - V[:, :2].mean(axis=0)) ** 2, axis=1))))
             s_psi = max(cfg.sigma_yaw, cfg.sigma / max(rho, cfg.voxel))
             S = float(tr.yaw.P[0, 0]) + s_psi**2
-            if dpsi * dpsi / S <= float(chi2.ppf(cfg.gate_probability, 1)):
+            if dpsi * dpsi / S <= self._gate1:
                 tr.yaw.update(np.array([[psi_pred + dpsi]]), R=np.array([[s_psi**2]]))
             else:
                 self.stats["yaw_gated"] += 1
