@@ -89,7 +89,7 @@ def test_obstacle_points_and_poses_match_the_scenario():
                 assert m.frame == mavlink.MAV_FRAME_LOCAL_NED
                 scans.setdefault(m.time_boot_ms, {})[m.obstacle_id] = np.array([m.x, m.y, m.z])
             else:
-                assert m.get_srcComponent() == 1  # body index 0
+                assert m.get_srcComponent() == mavlink.MAV_COMP_ID_USER1  # body 0: 25 + b
                 assert m.frame_id == mavlink.MAV_FRAME_LOCAL_NED
                 poses.append(m)
     n_points = len(ball.body_points)
