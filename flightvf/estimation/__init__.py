@@ -4,10 +4,12 @@
 ``models`` (CV/CA kinematics, white-noise Q, steady-state error bounds),
 ``point_tracks`` (one filterpy KalmanFilter per point), ``batch`` (vectorised
 clouds of point tracks), ``rigid_body`` and ``rotations`` (pose tracks with
-angular velocity). Pure numpy/scipy/filterpy: no I/O.
+angular velocity), ``cloud`` (anonymous range-sensor clouds: clusters, assignment,
+ICP, velocities per cluster). Pure numpy/scipy/filterpy: no I/O.
 """
 
 from .batch import BatchedPointTracks
+from .cloud import CloudTracker, CloudTrackerConfig
 from .models import KinematicModel, steady_state, steady_state_error, tune_q, velocity_error_bound
 from .point_tracks import PointTrack, PointTracks
 from .rigid_body import RigidBodyTrack, RotationTrack
@@ -23,6 +25,8 @@ from .tracker import (
 __all__ = [
     "REASONS",
     "BatchedPointTracks",
+    "CloudTracker",
+    "CloudTrackerConfig",
     "KinematicModel",
     "ObstacleEstimate",
     "ObstacleTracker",
