@@ -339,7 +339,7 @@ class CloudObstacles:
         keep_tracks: float = 3.0,
         ground_z: float = 0.0,
         ground_clearance: float = 0.15,
-        settle: float = 0.02,
+        settle: float = 0.05,
     ) -> None:
         from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
 
@@ -361,6 +361,8 @@ class CloudObstacles:
         self.ignored = 0
         self.no_pose = 0
         self.scans = 0
+        self.late_returns = 0
+        self._flushed: float | None = None
 
     # ------------------------------------------------------------- receiving
     def attach(self, link: Link, origin: np.ndarray) -> None:
@@ -443,8 +445,14 @@ class CloudObstacles:
         """Hand complete scans to the tracker, oldest first."""
         if not self._pending:
             return
-        now = max(self._clock, -math.inf if t_now is None else t_now)
+        # the vehicle clock of the telemetry (the commander's own clock may run ahead)
+        now = self._clock if math.isfinite(self._clock) else (t_now or -math.inf)
         for ts in sorted(self._pending):
+            if self._flushed is not None and ts <= self._flushed:
+                # the tail of a scan already handed over (it arrived after its settle
+                # time): dropped and counted, the tracker has moved on
+                self.late_returns += len(self._pending.pop(ts))
+                continue
             if ts >= self._newest_scan and now - ts < self.settle:
                 break  # the newest scan may still be arriving
             parts = self._pending.pop(ts)
@@ -459,6 +467,7 @@ class CloudObstacles:
             if not clouds:
                 continue
             P = np.concatenate(clouds)[:, : self.n]
+            self._flushed = ts
             rep = self.tracker.update(ts, P)
             self.scans += 1
             if rep.accepted or not rep.rejected:
@@ -484,5 +493,6 @@ class CloudObstacles:
             point_messages=self.point_messages,
             ignored=self.ignored,
             no_pose=self.no_pose,
+            late_returns=self.late_returns,
         )
         return s

@@ -1,0 +1,54 @@
+"""A real flight (simulator + commander processes over loopback) with the obstacle known
+only through an anonymous lidar: the simulator's lidar sends OBSTACLE_DISTANCE_3D
+returns (obstacle_id = UINT16_MAX, body FRD, per-scan time), the commander's
+``[obstacles] source = "lidar"`` tracks them (CloudObstacles) and flies the safe field
+on the tracked points and velocities. Judged by the simulator's ground truth."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.flight_harness import fly
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(240)]
+
+MARGIN = 0.05  # m beyond the vehicle radius, as in test_flight_scenarios.py
+
+MISSION = """
+scenario = "paper-3d-dynamic"
+takeoff_altitude = 1.0
+duration = {duration}
+accel_feedforward = true
+[obstacles]
+source = "lidar"
+[obstacles.tracker]
+sigma = 0.01
+q = 0.5
+q_yaw = 0.1
+min_points = 4
+"""
+
+LIDAR = "n_azimuth=360,n_elevation=24,elevation_deg=-30.0:30.0,range=6.0,std=0.01,dropout=0.2"
+
+
+def test_anonymous_lidar_flight_is_safe(tmp_path):
+    res = fly(
+        tmp_path,
+        "paper-3d-dynamic",
+        MISSION.format(duration=20.0),
+        speed=2.0,
+        sim_args=["--lidar", LIDAR, "--no-points", "--no-poses"],
+    )
+    assert res.rc == 0, res.text
+    obs = res.summary["obstacles"]
+    assert obs["point_messages"] > 10000 and obs["scans"] > 100, obs
+    # whole scans reach the tracker: no scan is split into a refused tail
+    assert obs.get("duplicate_timestamp", 0) == 0
+    assert obs["late_returns"] < 0.01 * obs["point_messages"], obs
+    assert min(float(r["Theta"]) for r in res.follow_rows()) < 1.0  # it met the cube
+    f = res.follow_safety()
+    print(res.summary.get("mission"), f, obs)
+    assert f["collisions"] == 0, f["events"]
+    assert f["min_center"] >= float(res.truth["vehicle_radius"]) + MARGIN, f
+    v = res.sim_stats["vehicles"][0]
+    assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
