@@ -50,7 +50,38 @@ from flightvf.estimation.cloud import (
 from flightvf.runner import run_kinematic
 from flightvf.scenario import Scenario, builtin
 
-SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast")
+SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast", "two-crossing")
+
+
+def two_crossing() -> Scenario:
+    """crossing-fast with a second ball crossing along x, out of phase: two anonymous
+    objects that pass close to each other near the circle's centre (association)."""
+    from importlib import resources  # noqa: PLC0415
+
+    import tomllib  # noqa: PLC0415
+
+    from flightvf.scenario import scenario_from_dict  # noqa: PLC0415
+
+    text = resources.files("flightvf.scenarios").joinpath("crossing-fast.toml").read_text()
+    data = tomllib.loads(text)
+    data["name"] = "two-crossing"
+    data["description"] = "Two balls crossing the circular path, along y and along x"
+    b2 = {
+        "id": "ball2",
+        "shape": "sphere",
+        "radius": 0.2,
+        "spacing": 0.05,
+        "motion": {"offset": [0.0, 0.0, 1.0], "amplitude": [3.0, 0.0, 0.0],
+                   "omega": [0.25, 0.0, 0.0], "phase": [1.5, 0.0, 0.0]},
+    }  # fmt: skip
+    data["obstacles"] = list(data["obstacles"]) + [b2]
+    return scenario_from_dict(data)
+
+
+def scenario(name: str) -> Scenario:
+    return two_crossing() if name == "two-crossing" else builtin(name)
+
+
 GROUND_CLEARANCE = 0.15  # m: returns below this height are the ground (depth noise ~ z²)
 MODES = ("exact", "points-ids", "lidar", "lidar-sectors", "depth", "depth-ring", "no-ff")
 
@@ -292,7 +323,7 @@ def make_source(scenario: Scenario, mode: str, seed: int, duration: float):
 
 def run_one(name: str, mode: str, duration: float | None = None, dt: float = 0.005,
             seed: int = 0) -> dict:  # fmt: skip
-    sc = builtin(name)
+    sc = scenario(name)
     duration = sc.duration if duration is None else float(duration)
     src = make_source(sc, mode, seed, duration)
     wall0 = time.perf_counter()
@@ -366,7 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = []
     for name in a.scenarios:
         for mode in a.modes:
-            if mode == "lidar-sectors" and builtin(name).dimension != 2:
+            if mode == "lidar-sectors" and scenario(name).dimension != 2:
                 continue
             row = run_one(name, mode, a.duration, seed=a.seed)
             rows.append(row)
