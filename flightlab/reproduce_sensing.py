@@ -393,7 +393,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--nees", action="store_true", help="only the NEES consistency experiment")
     a = ap.parse_args(argv)
+    if a.nees:
+        for kw in ({}, {"sigma": 0.02}, {"n_returns": 20}, {"dropout": 0.0}):
+            print(json.dumps({**kw, **nees_experiment(seed=a.seed, **kw)}), flush=True)
+        return 0
     rows = []
     for name in a.scenarios:
         for mode in a.modes:
@@ -411,3 +416,58 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def nees_experiment(
+    runs: int = 20, steps: int = 100, dt: float = 0.1, q: float = 0.5, sigma: float = 0.01,
+    dropout: float = 0.2, n_returns: int = 60, seed: int = 0,
+) -> dict:  # fmt: skip
+    """Velocity NEES of the cloud tracker on a truth drawn from its own motion model.
+
+    A 0.6 m square (2-D) whose centre follows the CV model with white acceleration of
+    density q (the tracker's q), seen from the origin on its near faces by
+    ``n_returns`` anonymous returns *re-sampled at random every scan* (a sensor's
+    returns do not stick to body points), noise σ, ``dropout`` lost. Reported: the
+    mean NEES of the velocity (2 dof expected) and the fraction of samples inside
+    the χ²₂ 95 % interval."""
+    from scipy.stats import chi2  # noqa: PLC0415
+
+    rng = np.random.default_rng(seed)
+    nees = []
+    side = 0.6
+    for _ in range(runs):
+        tr = CloudTracker(CloudTrackerConfig(dimension=2, sigma=sigma, q=q, yaw_rate=False))
+        c = np.array([3.0, 0.0])
+        v = rng.normal(0.0, 0.5, 2)
+        for k in range(steps):
+            # exact CV sample of one step
+            L = np.linalg.cholesky(q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
+            for j in range(2):
+                w = L @ rng.standard_normal(2)
+                c[j] += v[j] * dt + w[0]
+                v[j] += w[1]
+            # random points on the two faces seen from the origin
+            u = rng.uniform(-side / 2, side / 2, n_returns)
+            face = rng.integers(0, 2, n_returns)
+            pts = np.where(
+                face[:, None] == 0,
+                np.column_stack([np.full(n_returns, -side / 2 * np.sign(c[0])), u]),
+                np.column_stack([u, np.full(n_returns, -side / 2 * np.sign(c[1]))]),
+            )
+            keep = rng.random(n_returns) >= dropout
+            Z = c + pts[keep] + sigma * rng.standard_normal((int(keep.sum()), 2))
+            tr.update(k * dt, Z)
+            if k >= 20 and len(tr.tracks) == 1:
+                t0 = tr.tracks[0]
+                e = t0.v - v
+                nees.append(float(e @ np.linalg.solve(t0.kf.P[2:, 2:], e)))
+    nees = np.array(nees)
+    lo, hi = chi2.ppf([0.025, 0.975], 2)
+    return {
+        "samples": len(nees),
+        "nees_mean": float(nees.mean()),
+        "in_95": float(np.mean((nees >= lo) & (nees <= hi))),
+        "q": q,
+        "sigma": sigma,
+        "n_returns": n_returns,
+    }
