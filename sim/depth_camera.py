@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.sensors import LidarScan
+from sim.scan import LidarScan
 
 __all__ = ["DepthCameraConfig", "render_depth", "camera_rays"]
 

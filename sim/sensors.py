@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.scan import LidarScan
 from sim.state import VehicleState, quat_to_rpy, rpy_to_quat
 
 __all__ = [
@@ -195,26 +196,6 @@ class PoseObservation:
     quat_xyzw: np.ndarray
     velocity: np.ndarray
     angular_velocity: np.ndarray
-
-
-@dataclass(frozen=True)
-class LidarScan:
-    """One scan at time t from ``origin`` (a lidar's or a depth camera's): hit
-    points (K, 3), world (noisy, as measured), the PyBullet body each return hit
-    (K,) (obstacles, the ground, other vehicles: truth, for evaluation), the
-    same returns in the vehicle's body frame FLU ``points_body`` (what the
-    sensor reports), and the vehicle's pose at the scan time (``vehicle_pos``,
-    ``vehicle_quat`` xyzw, truth). ``max_range`` is the sensor's range."""
-
-    t: float
-    origin: np.ndarray
-    hits: np.ndarray
-    body_ids: np.ndarray
-    points_body: np.ndarray | None = None
-    vehicle_pos: np.ndarray | None = None
-    vehicle_quat: np.ndarray | None = None
-    max_range: float = 0.0
-    kind: str = "lidar"
 
 
 @dataclass

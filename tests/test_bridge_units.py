@@ -428,7 +428,7 @@ def test_stale_obstacles_and_field_errors_hold_then_resume(tmp_path):
     cmdr.log.say = lambda text, t=None: said.append(text)
     veh = _fake_vehicle(port, None)
     obs = mavutil.mavlink_connection(
-        f"udpout:127.0.0.1:{port}", source_system=200, source_component=1, dialect="ardupilotmega"
+        f"udpout:127.0.0.1:{port}", source_system=200, source_component=25, dialect="ardupilotmega"
     )
     stop = threading.Event()
     clock = {"t": 10.0, "poses": True}
