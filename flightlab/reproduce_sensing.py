@@ -414,10 +414,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
-
 def nees_experiment(
     runs: int = 20, steps: int = 100, dt: float = 0.1, q: float = 0.5, sigma: float = 0.01,
     dropout: float = 0.2, n_returns: int = 60, seed: int = 0,
@@ -471,3 +467,7 @@ def nees_experiment(
         "sigma": sigma,
         "n_returns": n_returns,
     }
+
+
+if __name__ == "__main__":
+    sys.exit(main())
