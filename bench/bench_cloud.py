@@ -7,6 +7,9 @@ static wall; the returns are spread over the objects, with 1 cm noise and 20 %
 dropouts, re-sampled every scan (anonymous: new points each time). The tracks
 exist before the timing starts (the steady state of a flight).
 
+Wall and process-CPU medians are both printed: on a shared machine the CPU time
+is the steadier figure (numpy may use more than one thread, so CPU can exceed wall).
+
 Run: .venv/bin/python bench/bench_cloud.py
 """
 
@@ -41,31 +44,41 @@ def scene(rng, n_returns: int, t: float, k: int = 6) -> np.ndarray:
     return P[keep] + 0.01 * rng.standard_normal((int(keep.sum()), 3))
 
 
-def bench(n_returns: int, frames: int) -> tuple[float, float, int, int]:
+def bench(n_returns: int, frames: int) -> tuple[float, float, float, int, int]:
     rng = np.random.default_rng(0)
     tr = CloudTracker(CloudTrackerConfig(dimension=3, sigma=0.01))
     dt = 0.1
     scans = [scene(rng, int(n_returns / 0.8), k * dt) for k in range(frames + 5)]
     for k in range(5):
         tr.update(k * dt, scans[k])
-    times, est = [], []
+    times, cpu, est = [], [], []
     for k in range(5, frames + 5):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         tr.update(k * dt, scans[k])
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         t1 = time.perf_counter()
         e = tr.estimate(k * dt + 0.02)
         est.append(time.perf_counter() - t1)
     n_scan = int(np.median([len(s) for s in scans]))
-    return 1e3 * float(np.median(times)), 1e3 * float(np.median(est)), n_scan, len(e.points)
+    return (
+        1e3 * float(np.median(times)),
+        1e3 * float(np.median(cpu)),
+        1e3 * float(np.median(est)),
+        n_scan,
+        len(e.points),
+    )
 
 
 def main() -> None:
-    print("| returns per scan | tracks | update median (ms) | estimate median (ms) | points out |")
-    print("|---:|---:|---:|---:|---:|")
+    print(
+        "| returns per scan | tracks | update median wall (ms) | update median CPU (ms) "
+        "| estimate median (ms) | points out |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|")
     for n, frames in ((2000, 60), (20000, 30)):
-        u, e, ns, npts = bench(n, frames)
-        print(f"| {ns} | 7 | {u:.2f} | {e:.2f} | {npts} |")
+        u, c, e, ns, npts = bench(n, frames)
+        print(f"| {ns} | 7 | {u:.2f} | {c:.2f} | {e:.2f} | {npts} |")
 
 
 if __name__ == "__main__":
