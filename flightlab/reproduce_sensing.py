@@ -173,11 +173,14 @@ class SensedCloudSource:
             raise ValueError(
                 f"sensor must be lidar, lidar-sectors, depth or depth-ring: {sensor!r}"
             )
-        cfg = dict(dimension=self.n, sigma=0.01, q=0.5, q_yaw=0.1, sigma_yaw=0.01)
+        # σ of the cluster measurement: not the sensor's noise (1 cm) but what a
+        # changing view does to an ICP fit (measured: 1 cm gives spurious velocities
+        # of 0.4 m/s near a static cube seen from a passing vehicle; 3 cm does not)
+        cfg = dict(dimension=self.n, sigma=0.03, q=0.5, q_yaw=0.1, sigma_yaw=0.01)
         if self.n == 3:
             cfg.update(min_points=4)
         if sensor == "lidar-sectors":
-            cfg.update(cluster_distance=0.35, sigma=0.03, min_points=1)
+            cfg.update(cluster_distance=0.35, sigma=0.05, min_points=1)
         cfg.update(tracker or {})
         self.tracker = CloudTracker(CloudTrackerConfig(**cfg))
         self.next_scan = -math.inf

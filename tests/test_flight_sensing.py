@@ -22,7 +22,7 @@ accel_feedforward = true
 [obstacles]
 source = "lidar"
 [obstacles.tracker]
-sigma = 0.01
+sigma = 0.03
 q = 0.5
 q_yaw = 0.1
 min_points = 4

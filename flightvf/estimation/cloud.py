@@ -97,8 +97,8 @@ class CloudTrackerConfig:
     voxel: float = 0.05
     cluster_distance: float = 0.25
     min_points: int = 2
-    q: float = 1.0
-    sigma: float = 0.02
+    q: float = 0.5
+    sigma: float = 0.03
     q_yaw: float = 1.0
     sigma_yaw: float = 0.03
     yaw_rate: bool = True
