@@ -363,6 +363,7 @@ class CloudObstacles:
         self.scans = 0
         self.late_returns = 0
         self._flushed: float | None = None
+        self._views: dict[float, object] = {}  # scan time -> sees(points) of that scan
 
     # ------------------------------------------------------------- receiving
     def attach(self, link: Link, origin: np.ndarray) -> None:
@@ -427,6 +428,30 @@ class CloudObstacles:
         if W is not None:
             self._pending[t].append(W)
             self._newest_scan = max(self._newest_scan, t)
+            self._views[t] = self._sector_view(k, t, m, inc)
+
+    def _sector_view(self, k: int, t: float, m: object, inc: float):
+        """``sees(world points)``: inside a sector the sensor looked into (not
+        UINT16_MAX) and within its range: a track there that got no return is
+        missing; elsewhere it is out of view (kept, CloudTracker ``max_unseen``)."""
+        pos, q = self.poses[k].at(t)
+        x, y, z, w = q
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        d = np.asarray(m.distances, dtype=np.int64)
+        looked = d != 0xFFFF
+        rmax = m.max_distance * 0.01
+        off = float(m.angle_offset)
+        n = self.n
+
+        def sees(P: np.ndarray) -> np.ndarray:
+            rel = P[:, :2] - pos[:2]
+            r = np.hypot(rel[:, 0], rel[:, 1])
+            bearing_cw = np.degrees(yaw - np.arctan2(rel[:, 1], rel[:, 0]))
+            i = np.round((bearing_cw - off) / inc).astype(int) % len(d)
+            ok = looked[i] & (r <= rmax)
+            return ok if n == 2 else ok & (np.abs(P[:, 2] - pos[2]) < 0.5)
+
+        return sees
 
     def _point(self, p: tuple, k: int) -> None:
         src_sys, src_comp, time_boot_ms, pid, frame, x, y, z = p
@@ -452,6 +477,7 @@ class CloudObstacles:
                 # the tail of a scan already handed over (it arrived after its settle
                 # time): dropped and counted, the tracker has moved on
                 self.late_returns += len(self._pending.pop(ts))
+                self._views.pop(ts, None)
                 continue
             if ts >= self._newest_scan and now - ts < self.settle:
                 break  # the newest scan may still be arriving
@@ -468,7 +494,7 @@ class CloudObstacles:
                 continue
             P = np.concatenate(clouds)[:, : self.n]
             self._flushed = ts
-            rep = self.tracker.update(ts, P)
+            rep = self.tracker.update(ts, P, sees=self._views.pop(ts, None))
             self.scans += 1
             if rep.accepted or not rep.rejected:
                 if self.last_data_t is None or ts > self.last_data_t:

@@ -100,3 +100,24 @@ def test_sectors_become_horizontal_points_at_the_vehicle_height():
     c.flush(0.3)
     pts, _, _ = c.estimate(0.3)
     assert np.allclose(pts, [[1.5, 1.0]], atol=1e-6)  # ENU: east 1.5, north 1.0
+
+
+def test_sectors_not_looked_into_keep_a_track_sectors_looked_into_drop_it():
+    for looked in (True, False):
+        c = CloudObstacles(2, tracker={"min_points": 1, "max_silence": 0.3, "max_unseen": 5.0})
+        _attach(c)
+        for k in range(40):
+            _feed_pose(c, 0.1 * k, (0.0, 0.0, -1.0), 0.0)
+        d = [801] * 72
+        d[0] = 200  # 2 m straight ahead (north)
+        for k in range(5):
+            c._sectors(Msg(200, 196, frame=mavlink.MAV_FRAME_BODY_FRD, increment_f=5.0,
+                           increment=5, angle_offset=0.0, distances=list(d), min_distance=5,
+                           max_distance=800, time_usec=int(1e5 * k)), 0)  # fmt: skip
+        e = [801 if looked else 0xFFFF] * 72  # nothing ahead now, or not looking
+        for k in range(5, 20):
+            c._sectors(Msg(200, 196, frame=mavlink.MAV_FRAME_BODY_FRD, increment_f=5.0,
+                           increment=5, angle_offset=0.0, distances=list(e), min_distance=5,
+                           max_distance=800, time_usec=int(1e5 * k)), 0)  # fmt: skip
+        c.flush(3.9)
+        assert len(c.tracker.tracks) == (0 if looked else 1)
