@@ -22,7 +22,7 @@ from bridge.controller import FieldController, JointFieldController
 from bridge.holds import HoldTracker
 from bridge.logs import RunLog
 from bridge.mission import Mission
-from bridge.obstacles import MavlinkObstacles, NoObstacles, StaticObstacles
+from bridge.obstacles import CloudObstacles, MavlinkObstacles, NoObstacles, StaticObstacles
 from bridge.phases.connect import connect
 from bridge.phases.follow import Follow
 from bridge.phases.landing import SafeLanding, land_all
@@ -199,6 +199,14 @@ def make_obstacles(m: Mission) -> ObstacleSource:
         return NoObstacles(m.dimension)
     if m.obstacle_source == "static":
         return StaticObstacles(m.static_obstacles, m.dimension)
+    if m.obstacle_source in ("lidar", "depth"):
+        # anonymous range returns: no scenario obstacle is known in advance
+        return CloudObstacles(
+            m.dimension,
+            system_id=m.obstacle_system_id,
+            tracker=m.tracker,
+            keep_tracks=3.0 * m.hold_after,
+        )
     if not m.scenario.obstacles:
         # Nothing to observe: do not wait for data that will never come.
         return NoObstacles(m.dimension)

@@ -31,6 +31,8 @@ overridden here. Format (every key but ``scenario`` is optional)::
 
     [obstacles]
     source = "mavlink"   # "mavlink" (observations from system_id) | "static" | "none"
+                         # | "lidar" | "depth": anonymous returns (obstacles.CloudObstacles;
+                         #   tracker = keys of estimation.cloud.CloudTrackerConfig)
     system_id = 200
     coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)
     hold_after = 1.0     # s without obstacle data: hold rather than fly blind
@@ -479,7 +481,11 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
     m.origin = rd.vector(data, "origin", "", 3, D["origin"])
 
     m.obstacle_source = rd.string(
-        obst, "source", "obstacles", D["obstacle_source"], ("mavlink", "static", "none")
+        obst,
+        "source",
+        "obstacles",
+        D["obstacle_source"],
+        ("mavlink", "static", "none", "lidar", "depth"),
     )
     m.obstacle_system_id = rd.integer(
         obst, "system_id", "obstacles", D["obstacle_system_id"], 1, 255

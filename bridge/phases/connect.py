@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from bridge.action import Action
 from bridge.connection import Link, LinkError, wait_heartbeat
-from bridge.obstacles import MavlinkObstacles
+from bridge.obstacles import CloudObstacles, MavlinkObstacles
 from bridge.offboard import Offboard
 from bridge.runtime import Runtime
 from bridge.session import ObstacleSource, VehicleSession
@@ -27,7 +27,7 @@ def connect(rt: Runtime, obstacles: ObstacleSource) -> None:
         )
         s = VehicleSession(spec=spec, link=link)
         rt.sessions.append(s)
-        if isinstance(obstacles, MavlinkObstacles):
+        if isinstance(obstacles, (MavlinkObstacles, CloudObstacles)):
             obstacles.attach(link, spec.origin)
     for s in rt.sessions:
         rt.say(f"{s.name}: waiting for a heartbeat on {s.link.connect}")
