@@ -240,3 +240,43 @@ def test_out_of_view_track_is_kept_and_held_a_missed_one_is_dropped():
             assert abs(e.points[:, 0].mean() - (x_last + 0.15)) < 0.05
     tr.update(4.0, np.zeros((0, 2)), sees=lambda W: np.zeros(len(W), dtype=bool))
     assert tr.stats["dropped"] >= 1
+
+
+def _lattice_scan(origin, center, half, n_az=360, elevation=(-5.0, 40.0), n_el=32):
+    """A fixed beam lattice (lidar, 1° azimuth × n_el rows) cast on an axis-aligned box."""
+    az = np.radians(np.arange(n_az) * 360.0 / n_az)
+    A, E = np.meshgrid(az, np.radians(np.linspace(*elevation, n_el)))
+    d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (center - half - origin) / d, (center + half - origin) / d
+    near = np.nanmax(np.minimum(t1, t2), axis=1)
+    far = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit = (near <= far) & (near > 0)
+    return origin + near[hit, None] * d[hit]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_face_on_a_fixed_beam_lattice_does_not_alias_into_a_sliding_velocity(seed):
+    """A static sensor's beams hit a vertical face at the same points every scan: a
+    shift by one beam column (1° at 3 m = 5.2 cm per 0.1 s scan) fits the face as well
+    as no shift. The vehicle's pose jitter (0.11° yaw, 2 mm, as measured in SITL) once
+    locked the track onto that alias, a cube bobbing vertically got 0.5-1 m/s sideways
+    and its kept points smeared 0.3 m along the face (paper-3d-dynamic over MAVLink)."""
+    rng = np.random.default_rng(seed)
+    tr = CloudTracker(sigma=0.01, q=0.5)
+    o = np.array([-2.2, -0.3, 0.1])
+    times = [0.1, *(np.arange(19, 110) / 10.0)]  # one scan, then a gap (SITL start-up)
+    for t in times:
+        P = _lattice_scan(o, np.array([1.0, 0.0, 1.0 + 0.5 * math.sin(t / 4)]), 0.2)
+        a = math.radians(rng.normal(0.0, 0.11))
+        R = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+        P = o + (P - o) @ R.T + rng.normal(0.0, 0.002, 3)
+        tr.update(t, P[P[:, 2] > 0.15])
+    t = times[-1]
+    c = np.array([1.0, 0.0, 1.0 + 0.5 * math.sin(t / 4)])
+    e = tr.estimate(t)
+    on = np.max(np.abs(e.points - c) - 0.2, axis=1) < 0.1  # inside or within 0.1 m
+    assert len(tr.tracks) == 1 and on.mean() > 0.9, on.mean()
+    # along the face (y) the cube does not move; before the fix -0.56 and -1.07 m/s.
+    # (x and z still carry the view's re-sampling error, up to 0.13 m/s: not this bug.)
+    assert abs(float(e.velocities[:, 1].mean())) < 0.1, e.velocities.mean(axis=0)

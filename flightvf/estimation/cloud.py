@@ -383,6 +383,7 @@ class CloudTracker:
             dropped=0,
             matched=0,
             icp_fallback=0,
+            icp_realigned=0,
             yaw_gated=0,
             fragments=0,
         )
@@ -534,9 +535,17 @@ class CloudTracker:
                 self._refuse(rep, "gated", 1)
         return matched
 
-    def _icp(self, src: np.ndarray, dst: np.ndarray, c: np.ndarray, with_yaw: bool):
+    def _icp(
+        self,
+        src: np.ndarray,
+        dst: np.ndarray,
+        c: np.ndarray,
+        with_yaw: bool,
+        init: np.ndarray | None = None,
+    ):
         """Align src (the track's points at the predicted pose) to dst (the new cluster)
-        about the reference c: dst ≈ R(δψ)(src − c) + c + δt. Returns (δt, δψ, ok)."""
+        about the reference c: dst ≈ R(δψ)(src − c) + c + δt, starting from δt = ``init``
+        (0). Returns (δt, δψ, ok)."""
         cfg = self.cfg
         n = src.shape[1]
         if len(dst) > cfg.icp_max_points:
@@ -546,7 +555,7 @@ class CloudTracker:
         if len(src) < 3 or len(dst) < 3 or cfg.icp_iterations == 0:
             return np.zeros(n), 0.0, False
         tree = cKDTree(src)
-        dt_ = np.zeros(n)
+        dt_ = np.zeros(n) if init is None else np.asarray(init, dtype=float).copy()
         dpsi = 0.0
         ok = False
         for _ in range(cfg.icp_iterations):
@@ -585,6 +594,20 @@ class CloudTracker:
                 break
         return dt_, dpsi, ok
 
+    def _fit_cost(
+        self, src: np.ndarray, dst: np.ndarray, c: np.ndarray, dt_: np.ndarray, dpsi: float
+    ) -> float:
+        """Two-sided truncated chamfer cost of src moved by (δt, δψ) about c against dst:
+        the mean of min(d, τ)² from each set to the other, τ = 2 voxels. Unlike ICP's
+        one-sided, trimmed pairing, points left without a partner on either side count."""
+        if len(src) == 0 or len(dst) == 0:
+            return math.inf
+        tau = 2.0 * self.cfg.voxel
+        moved = (src - c) @ _rot(dpsi, src.shape[1]).T + c + dt_
+        d1 = cKDTree(dst).query(moved)[0]
+        d2 = cKDTree(moved).query(dst)[0]
+        return float(np.mean(np.minimum(d1, tau) ** 2) + np.mean(np.minimum(d2, tau) ** 2))
+
     def _measure(self, tr: CloudTrack, t: float, V: np.ndarray) -> None:
         cfg = self.cfg
         n = cfg.dimension
@@ -595,6 +618,23 @@ class CloudTracker:
             np.concatenate([tr.rel, (V - p_pred) @ _rot(psi_pred, n)])[:, :2], cfg.round_tolerance
         )
         dt_, dpsi, ok = self._icp(src, V, p_pred, tr.yaw_observable)
+        # A face re-sampled by fixed beams fits itself shifted by one beam spacing as
+        # well as unshifted: ICP started at the prediction stays on such an alias and
+        # the velocity locks onto spacing / scan period (tests: the beam lattice). A
+        # second start at the centroid shift, kept if the two-sided fit of the last
+        # scan's points is clearly better (an alias leaves a column unmatched at each end).
+        pc = p_pred + _rot(psi_pred, n) @ tr.centroid_offset
+        shift = V.mean(axis=0) - pc
+        if ok and float(np.linalg.norm(shift - dt_)) > 0.5 * cfg.voxel:
+            dt2, dpsi2, ok2 = self._icp(src, V, p_pred, tr.yaw_observable, init=shift)
+            if ok2:
+                last = src[tr.rel_t == tr.last_seen]
+                # clearly better only: dropouts move the centroid of a static wall
+                if self._fit_cost(last, V, p_pred, dt2, dpsi2) < 0.5 * self._fit_cost(
+                    last, V, p_pred, dt_, dpsi
+                ):
+                    dt_, dpsi = dt2, dpsi2
+                    self.stats["icp_realigned"] += 1
         R = cfg.sigma**2 * np.eye(n)
         if ok:
             z = p_pred + dt_
