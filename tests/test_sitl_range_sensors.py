@@ -102,7 +102,10 @@ def test_anonymous_3d_returns_in_body_frd_give_the_cube_and_its_velocity():
         link = Link(f"udpin:127.0.0.1:{port}")
         try:
             got = _collect(link, {"HEARTBEAT", "OBSTACLE_DISTANCE_3D", "ODOMETRY"})
-            cloud = CloudObstacles(3, tracker={"sigma": 0.01, "q": 0.5})
+            # sigma: the tracker's 3 cm (what re-sampled views do to the fit,
+            # docs/results/sensing.md), not the lidar's 1 cm: with 1 cm the velocity
+            # jitters by 5-7 cm/s per axis and is > 0.15 m/s off in 16 % of the scans
+            cloud = CloudObstacles(3, tracker={"sigma": 0.03, "q": 0.5})
             cloud.attach(link, np.zeros(3))
             _pump_until(link, 8.0, lambda: cloud.estimate(cloud._clock))
         finally:
