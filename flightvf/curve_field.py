@@ -7,9 +7,17 @@ Witness point (7)–(8)
     s*(p, t) = argmin_s ‖p − c(s, t)‖², D = p − c(s*, t), d = ‖D‖.
     The first-order condition is g(s) = −(p − c)·c_s = 0, with
     g'(s) = ‖c_s‖² − (p − c)·c_ss. We search globally over K equally spaced
-    samples and refine the best one by safeguarded Newton steps
+    samples f_k = ‖p − c(s_k)‖² and refine by safeguarded Newton steps
     s ← s − g/g' (clipped to one sample spacing, with the Gauss–Newton
     curvature ‖c_s‖² where g' is not safely positive) until |Δs| < 1e-12.
+    Not only the best sample is refined: every coarse local minimum j with
+    f_j − L_j/4 ≤ min_k f_k, L_j the largest second difference
+    f_{k−1} − 2f_k + f_{k+1} ≈ f''·ds² at k = j−1, j, j+1, may hide the nearest
+    point (a sample is within ds/2 of its basin's minimum, so it overestimates
+    it by at most ≈ L_j/8; the factor 2 covers the estimate of f''), and the
+    nearest refined one wins. Two branches 1e-3 m apart in distance
+    (near the centre of an ellipse) are thus both refined; the first-found
+    wins an exact tie.
 
 Static part
     N = −D/d (toward the curve), T = c_s/‖c_s‖ (along increasing s),
@@ -20,6 +28,34 @@ Feed-forward of a moving curve
     Φ_T = −∂D/∂t at fixed p = d/dt c(s*(p, t), t) = c_t + c_s·ṡ*, where
     implicit differentiation of g(s*, t) = 0 gives
     ṡ* = (c_t·c_s − D·c_st) / (D·c_ss − ‖c_s‖²).
+
+Near a focal point: the condition number of the witness is capped
+    The denominator −g'(s*) = D·c_ss − ‖c_s‖² vanishes where p is at a centre
+    of curvature (the centre of a circle: every curve point is nearest). With
+    the condition number κ = ‖c_s‖²/|D·c_ss − ‖c_s‖²| (κ = r/ρ for a circle
+    of radius r, ρ = distance of p from its centre; κ < 1 outside a convex
+    curve) the exact witness slides at ‖c_s·ṡ*‖ = κ·|c_t·T − D·c_st/‖c_s‖|,
+    unbounded as ρ → 0: 383 m/s 1 mm from the centre of the paper's 2-D
+    dynamic curve at t = 3. We use ṡ* with |D·c_ss − ‖c_s‖²| floored at
+    ‖c_s‖²/κ_max, κ_max = :data:`KAPPA_MAX` = 10 (sign kept), so that
+
+    * Φ_T is exact wherever κ ≤ κ_max (a circle: ρ ≥ r/10, 99 % of its disc;
+      everywhere outside a convex curve), and the spec's central-difference
+      check holds there;
+    * everywhere ‖Φ_T‖ ≤ ‖c_t‖ + κ_max·|c_t·T − D·c_st/‖c_s‖|, a bound set
+      by the curve's own motion (the paper's 2-D dynamic curve at t = 3:
+      ‖Φ_T‖ ≤ 11·0.256 m/s, reached 2.3 m/s for ρ < 0.15 m);
+    * convergence is untouched: the term changed is along c_s ⊥ D, and
+      V̇ = D·(ṗ − c_t − c_s·ṡ*) = D·(ṗ − c_t) for any ṡ* (D·c_s = 0 at the
+      witness), so V̇ = −η·G·d (Proposition 2) still holds exactly;
+    * ‖Φ‖ = v_r wherever the Φ_T used is ≤ v_r (η is computed from it); the
+      static test vectors (Φ_T = 0) do not change.
+
+    Inside the capped region the exact ṡ* had no physical meaning anyway: the
+    distance profile along the curve is nearly flat and the witness is an
+    ill-conditioned argmin. Where the bounded ‖Φ_T‖ still exceeds v_r, η = 0
+    (spec §1.6): Φ = Φ_T chases the curve at up to the bound above, and the
+    outer loop clamps it to max_speed and flags `saturated`.
 
 Normalisation
     η = −Φ_S·Φ_T + √((Φ_S·Φ_T)² + v_r² − ‖Φ_T‖²) is the positive root of
@@ -38,12 +74,13 @@ import numpy as np
 from flightvf.curves import TWO_PI, Curve
 from flightvf.params import FieldParams
 
-__all__ = ["witness_parameter", "curve_field", "CurveFieldTerms", "coarse_samples"]
+__all__ = ["witness_parameter", "curve_field", "CurveFieldTerms", "coarse_samples", "KAPPA_MAX"]
 
 _NEWTON_TOL = 1e-12
 _NEWTON_MAX_ITER = 40
 _NEWTON_ACCEPT = 1e-7  # a true Newton step this small leaves an error ~1e-14
 _TWO_OVER_PI = 2.0 / np.pi
+KAPPA_MAX = 10.0  # cap of the witness condition number in ṡ* (module docstring)
 
 
 def coarse_samples(curve: Curve, t: float, K: int | None = None):
@@ -125,38 +162,88 @@ def _newton1(p: np.ndarray, t: float, curve: Curve, s: float, step_max: float):
     return (s0, phi0) if phi > phi0 else (s, phi)
 
 
-def _parabola(dist: np.ndarray, k, ds: float):
-    """Vertex offset of the parabola through the samples k−1, k, k+1 (periodic), |δ| ≤ ds/2."""
+def _parabola(dist: np.ndarray, r: np.ndarray, k: np.ndarray, ds: float):
+    """Vertex offsets of the parabolas through the samples k−1, k, k+1 (periodic) of rows r."""
     K = dist.shape[-1]
-    rows = np.arange(dist.shape[0])
-    f_m = dist[rows, (k - 1) % K]
-    f_0 = dist[rows, k]
-    f_p = dist[rows, (k + 1) % K]
+    f_m = dist[r, (k - 1) % K]
+    f_0 = dist[r, k]
+    f_p = dist[r, (k + 1) % K]
     curv = f_m - 2.0 * f_0 + f_p
     delta = np.zeros_like(curv)
     np.divide(0.5 * ds * (f_m - f_p), curv, out=delta, where=curv > 0)
     return np.clip(delta, -0.5 * ds, 0.5 * ds)
 
 
+def _candidates(dist: np.ndarray, tol: np.ndarray):
+    """Coarse local minima the grid's error bound cannot rule out: (rows, samples, margins).
+
+    Rows of ``dist`` (P, K) are the samples f_k = ‖p − c(s_k)‖² − ‖p‖² of one query
+    point; ``tol`` (P,) the rounding tolerance. Near a local minimum s_m of f the
+    nearest sample s_j is within ds/2, so f(s_j) − f(s_m) ≤ ½·f''(ξ)·(ds/2)² ≈ L_j/8
+    with L_j the largest second difference f_{k−1} − 2f_k + f_{k+1} ≈ f''·ds² at
+    k = j−1, j, j+1. The sample j can hide a point nearer than the best sample only
+    if f_j − margin_j ≤ min_k f_k, margin_j = L_j/4 + tol (a factor 2 for the estimate
+    of f''): those are refined, the others ruled out. Returned in row-major order.
+    """
+    K = dist.shape[1]
+    ext = np.concatenate((dist[:, -2:], dist, dist[:, :2]), axis=1)  # periodic, 2 each side
+    f_m = ext[:, 1 : K + 1]
+    f_p = ext[:, 3 : K + 3]
+    sd = f_m + f_p
+    sd -= 2.0 * dist
+    best = np.min(dist, axis=1)
+    # A cheap first cut with the largest second difference of the row, then L_j.
+    limit = best + 0.25 * np.maximum(np.max(sd, axis=1), 0.0) + tol
+    r, j = np.nonzero(dist <= limit[:, None])  # few per row; then the local minima
+    c = j + 2  # column of sample j in ext
+    e = [ext[r, c + o] for o in (-2, -1, 0, 1, 2)]
+    local = (e[2] <= e[1]) & (e[2] <= e[3])
+    r, j, e = r[local], j[local], [x[local] for x in e]
+    L = np.maximum(
+        np.maximum(e[0] + e[2] - 2.0 * e[1], e[1] + e[3] - 2.0 * e[2]), e[2] + e[4] - 2.0 * e[3]
+    )
+    margin = 0.25 * np.maximum(L, 0.0) + tol[r]
+    keep = e[2] - margin <= best[r]
+    return r[keep], j[keep], margin[keep]
+
+
+def _vertex(dist: np.ndarray, k: int, ds: float) -> float:
+    """Offset of the parabola vertex through the samples k−1, k, k+1 (periodic), |δ| ≤ ds/2."""
+    K = dist.shape[0]
+    f_m, f_0, f_p = float(dist[(k - 1) % K]), float(dist[k]), float(dist[(k + 1) % K])
+    curv = f_m - 2.0 * f_0 + f_p
+    if curv > 0:
+        return min(max(0.5 * ds * (f_m - f_p) / curv, -0.5 * ds), 0.5 * ds)
+    return 0.0
+
+
+def _same_basin(s_a, s_b, ds: float):
+    """|s_a − s_b| ≤ ds on the circle: a coarse sample in the basin of a refined point."""
+    return np.abs((np.asarray(s_a) - s_b + np.pi) % TWO_PI - np.pi) <= ds
+
+
 def _witness_one(p: np.ndarray, t: float, curve: Curve, s_prev, K) -> float:
     s_grid, C, C2 = coarse_samples(curve, t, K)
     ds = TWO_PI / s_grid.shape[0]
-    dist = C2 - 2.0 * (C @ p)
+    dist = C2 - 2.0 * (C @ p)  # ‖p − c_k‖² − ‖p‖²
     k = int(np.argmin(dist))
+    p2 = float(p @ p)
+    # dist = ‖c‖² − 2p·c loses ~1e-16·(‖p‖² + ‖c‖²) to cancellation.
+    tol = 1e-12 * (p2 + float(C2[k]))
+    _, cand, margin = _candidates(dist[None, :], np.array([tol]))
+    s_best, phi_best = math.nan, math.inf
     if s_prev is not None and math.isfinite(s_prev):
-        p2 = float(p @ p)
-        s_w, phi_w = _newton1(p, t, curve, float(s_prev), ds)
-        # Tolerance: dist = ‖c‖² − 2p·c loses ~1e-16·(‖p‖² + ‖c‖²) to cancellation.
-        if phi_w <= float(dist[k]) + p2 + 1e-12 * (p2 + float(C2[k])):
-            return s_w % TWO_PI
-    Km = s_grid.shape[0]
-    f_m, f_0, f_p = float(dist[(k - 1) % Km]), float(dist[k]), float(dist[(k + 1) % Km])
-    curv = f_m - 2.0 * f_0 + f_p
-    s0 = float(s_grid[k])
-    if curv > 0:
-        s0 += min(max(0.5 * ds * (f_m - f_p) / curv, -0.5 * ds), 0.5 * ds)
-    s_star, _ = _newton1(p, t, curve, s0, ds)
-    return s_star % TWO_PI
+        # Warm start: kept unless a candidate outside its basin is better (the global
+        # check: the nearest branch can jump); ties keep the warm branch.
+        s_best, phi_best = _newton1(p, t, curve, float(s_prev), ds)
+        keep = ~_same_basin(s_grid[cand], s_best, ds) & (dist[cand] + p2 - margin < phi_best)
+        cand = cand[keep]
+        phi_best -= tol
+    for j in cand.tolist():
+        s_j, phi_j = _newton1(p, t, curve, float(s_grid[j]) + _vertex(dist, j, ds), ds)
+        if phi_j < phi_best:
+            s_best, phi_best = s_j, phi_j
+    return s_best % TWO_PI
 
 
 def witness_parameter(
@@ -169,10 +256,11 @@ def witness_parameter(
 ) -> float | np.ndarray:
     """Parameter s* of the nearest curve point, s* = argmin_s ‖p − c(s, t)‖² (7).
 
-    Global: the best of K samples is refined by Newton to |Δs| < 1e-12.
-    ``s_prev`` (previous s*, float or (P,)) is a warm start that is only
-    accepted if its refined distance is no larger than the best coarse
-    sample's (the global check: the nearest branch can jump).
+    Global: every coarse local minimum of the K samples that the grid's error
+    bound cannot rule out is refined by Newton to |Δs| < 1e-12, and the nearest
+    wins. ``s_prev`` (previous s*, float or (P,)) is a warm start, refined first
+    and kept unless a candidate outside its basin refines to a nearer point (the
+    global check: the nearest branch can jump); ties keep the warm branch.
 
     ``p`` is (n,) -> float, or (P, n) -> (P,). Result in [0, 2π).
     """
@@ -190,21 +278,28 @@ def witness_parameter(
     for j in range(P2.shape[1]):
         dist += np.multiply.outer(P2[:, j], Cm2[j])
     k = np.argmin(dist, axis=1)
-    s0 = s_grid[k] + _parabola(dist, k, step_max)
+    p2 = np.einsum("ij,ij->i", P2, P2)
+    tol = 1e-12 * (p2 + C2[k])
+    r, j, margin = _candidates(dist, tol)  # row-major: ascending j within a row
     if s_prev is not None and np.all(np.isfinite(s_prev)):
-        p2 = np.einsum("ij,ij->i", P2, P2)
-        phi_coarse = dist[np.arange(P2.shape[0]), k] + p2
-        s_w, phi_w = _newton(
-            P2, t, curve, np.broadcast_to(np.asarray(s_prev, float), s0.shape), step_max
-        )
-        redo = phi_w > phi_coarse + 1e-12 * (p2 + C2[k])
-        s_star = s_w
-        if np.any(redo):
-            s_r, _ = _newton(P2[redo], t, curve, s0[redo], step_max)
-            s_star = s_star.copy()
-            s_star[redo] = s_r
+        s_prev = np.broadcast_to(np.asarray(s_prev, float), k.shape)
+        s_star, phi_star = _newton(P2, t, curve, s_prev, step_max)
+        keep = ~_same_basin(s_grid[j], s_star[r], step_max)
+        keep &= dist[r, j] - margin + p2[r] < phi_star[r]
+        r, j = r[keep], j[keep]
+        phi_star = phi_star - tol  # ties keep the warm branch
     else:
-        s_star, _ = _newton(P2, t, curve, s0, step_max)
+        s_star = np.full(k.shape, np.nan)
+        phi_star = np.full(k.shape, np.inf)
+    if r.size:
+        s0 = s_grid[j] + _parabola(dist, r, j, step_max)
+        s_c, phi_c = _newton(P2[r], t, curve, s0, step_max)
+        # The first best candidate of each row (stable sort), if it beats the warm start.
+        order = np.lexsort((phi_c, r))
+        first = order[np.r_[True, r[order][1:] != r[order][:-1]]]
+        win = phi_c[first] < phi_star[r[first]]
+        s_star = s_star.copy()
+        s_star[r[first][win]] = s_c[first][win]
     return np.mod(s_star, TWO_PI)
 
 
@@ -254,7 +349,10 @@ def _curve_field_one(
         c_t, c_st = curve._tjet1(s_star, t)
         num = float(c_t @ c_s) - float(D @ c_st)
         den = float(D @ c_ss) - cs2
-        s_dot = num / den if abs(den) > 1e-12 * max(cs2, 1e-300) else 0.0
+        floor = cs2 / KAPPA_MAX  # condition number ‖c_s‖²/|den| at most κ_max
+        if abs(den) < floor:
+            den = floor if den > 0.0 else -floor
+        s_dot = num / den if den != 0.0 else 0.0
         Phi_T = c_t + s_dot * c_s
     a = float(Phi_S @ Phi_T)
     b2 = float(Phi_T @ Phi_T)
@@ -305,11 +403,13 @@ def curve_field(
         c_st = curve._c_st(s_star, t)
         num = np.einsum("ij,ij->i", c_t, c_s) - np.einsum("ij,ij->i", D, c_st)
         den = np.einsum("ij,ij->i", D, c_ss) - cs2
-        # den = −g'(s*) < 0 at a strict minimum; it vanishes only at a focal
-        # point (p at the centre of curvature) where s* itself is not smooth.
-        ok = np.abs(den) > 1e-12 * np.maximum(cs2, 1e-300)
+        # den = −g'(s*) < 0 at a strict minimum; it vanishes at a focal point
+        # (p at the centre of curvature), where s* is not smooth: the condition
+        # number ‖c_s‖²/|den| is capped at κ_max (see the module docstring).
+        floor = cs2 / KAPPA_MAX
+        den = np.where(np.abs(den) < floor, np.where(den > 0.0, floor, -floor), den)
         s_dot = np.zeros_like(num)
-        np.divide(num, den, out=s_dot, where=ok)
+        np.divide(num, den, out=s_dot, where=den != 0.0)
         Phi_T = c_t + c_s * s_dot[:, None]
     a = np.einsum("ij,ij->i", Phi_S, Phi_T)
     b2 = np.einsum("ij,ij->i", Phi_T, Phi_T)

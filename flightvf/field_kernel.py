@@ -9,8 +9,10 @@ both equal for n ∈ {2, 3, 4, 6}).
 What the kernel fuses
     * the witness search s* (7) of the analytic curves (`Ellipse`/`Circle`,
       `FigureEight`, the paper's dynamic curves): coarse samples from a cached
-      trigonometric table, the same parabolic vertex and safeguarded Newton
-      as `curve_field._witness_one`, then Φ (spec §1);
+      trigonometric table, the same candidates (every coarse local minimum the
+      grid's error bound cannot rule out), parabolic vertex and safeguarded
+      Newton as `curve_field._witness_one`, then Φ (spec §1) with the same cap
+      of the witness condition number in ṡ*;
     * D^h, ∇D^h and ∂D^h/∂t (10)–(16) in two passes over the points (the
       minimum D_O, then the log-domain sum D^h = D_O·S^(−h), S = Σ (D_O/d_i)^(1/h)),
       reading the caller's (N, n) C-contiguous arrays in place (no transpose copy);
@@ -34,6 +36,7 @@ import math
 
 import numpy as np
 
+from flightvf.curve_field import KAPPA_MAX
 from flightvf.curves import Circle, Ellipse, FigureEight, Paper2DDynamicCurve, Paper3DDynamicCurve
 
 try:  # numba is a dependency; the numpy reference remains if it cannot be imported
@@ -55,6 +58,7 @@ _TWO_OVER_PI = 2.0 / math.pi
 _TWO_PI = 2.0 * math.pi
 _GRAD_FLOOR = 1e-150
 _TO_REL_FLOOR = 1e-12
+_KAPPA_MAX = KAPPA_MAX
 
 # Curve kinds of the kernel (0: not compiled).
 KIND_ELLIPSE, KIND_EIGHT, KIND_PAPER2D, KIND_PAPER3D = 1, 2, 3, 4
@@ -179,6 +183,9 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
                 for j in range(n):
                     if not math.isfinite(O[i, j]):
                         return 0.0, 0.0, 0.0, 0, BAD_POINTS
+    # ‖p − o‖² overflows for ‖p − o‖ ≳ 1.3e154: capped at the largest float, as
+    # smooth_distance._single (D^h ≤ D_O stays conservative, and finite).
+    q_O = min(q_O, _HUGE)
     D_O = 0.5 * q_O
     k = 1.0 / h
     ki = round(k)
@@ -204,7 +211,7 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
             x0 = Of[k3] - p0
             x1 = Of[k3 + 1] - p1
             x2 = Of[k3 + 2] - p2
-            di = max(0.5 * (x0 * x0 + x1 * x1 + x2 * x2), _TINY)
+            di = max(0.5 * min(x0 * x0 + x1 * x1 + x2 * x2, _HUGE), _TINY)
             inv = 1.0 / di
             r = D_Oc * inv
             r2 = r * r
@@ -223,7 +230,7 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
             x0 = O[i, 0] - p0
             x1 = O[i, 1] - p1
             x2 = O[i, 2] - p2
-            di = max(0.5 * (x0 * x0 + x1 * x1 + x2 * x2), _TINY)
+            di = max(0.5 * min(x0 * x0 + x1 * x1 + x2 * x2, _HUGE), _TINY)
             inv = 1.0 / di
             r = D_Oc * inv
             e = _ipow(r, kint) if integer else math.exp(math.log(max(r, _TINY)) * k)
@@ -243,7 +250,7 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
         for i in range(N):
             x0 = Of[2 * i] - p0
             x1 = Of[2 * i + 1] - p1
-            di = max(0.5 * (x0 * x0 + x1 * x1), _TINY)
+            di = max(0.5 * min(x0 * x0 + x1 * x1, _HUGE), _TINY)
             inv = 1.0 / di
             r = D_Oc * inv
             e = _ipow(r, kint) if integer else math.exp(math.log(max(r, _TINY)) * k)
@@ -260,7 +267,7 @@ def _smooth_distance_kernel(p, O, V, h, grad, want_nearest):
             for j in range(n):
                 x = O[i, j] - p[j]
                 q += x * x
-            di = max(0.5 * q, _TINY)
+            di = max(0.5 * min(q, _HUGE), _TINY)
             inv = 1.0 / di
             r = D_Oc * inv
             e = _ipow(r, kint) if integer else math.exp(math.log(max(r, _TINY)) * k)
@@ -426,7 +433,6 @@ def _witness(p, t, kind, cp, table, s_prev, jet):
     K = table.shape[0]
     ds = _TWO_PI / K
     best = math.inf
-    k_best = 0
     f_k = np.empty(K)
     C2_best = 0.0
     ct2 = math.cos(t / 2)
@@ -456,24 +462,58 @@ def _witness(p, t, kind, cp, table, s_prev, jet):
         f_k[k] = f
         if f < best:
             best = f
-            k_best = k
             C2_best = C2
-    if math.isfinite(s_prev):
-        p2 = 0.0
-        for j in range(n):
-            p2 += p[j] * p[j]
-        s_w, phi_w = _newton1(p, t, kind, cp, s_prev, ds, jet)
-        if phi_w <= best + p2 + 1e-12 * (p2 + C2_best):
-            return s_w % _TWO_PI
-    f_m = f_k[(k_best - 1) % K]
-    f_0 = f_k[k_best]
-    f_p = f_k[(k_best + 1) % K]
-    curv = f_m - 2.0 * f_0 + f_p
-    s0 = table[k_best, 0]
-    if curv > 0:
-        s0 += min(max(0.5 * ds * (f_m - f_p) / curv, -0.5 * ds), 0.5 * ds)
-    s_star, _ = _newton1(p, t, kind, cp, s0, ds, jet)
-    return s_star % _TWO_PI
+    p2 = 0.0
+    for j in range(n):
+        p2 += p[j] * p[j]
+    tol = 1e-12 * (p2 + C2_best)
+    # The coarse local minima the grid's error bound cannot rule out, as
+    # curve_field._candidates: f_j ≤ both neighbours and f_j − L_j/4 ≤ f_best, L_j the
+    # largest second difference at j−1, j, j+1.
+    sd = np.empty(K)
+    L_max = 0.0
+    f_m = f_k[K - 1]
+    for k in range(K):
+        f_0 = f_k[k]
+        f_p = f_k[k + 1] if k + 1 < K else f_k[0]
+        sd[k] = max(f_m + f_p - 2.0 * f_0, 0.0)
+        L_max = max(L_max, sd[k])
+        f_m = f_0
+    s_best = math.nan
+    phi_best = math.inf
+    warm = math.isfinite(s_prev)
+    phi_w = math.inf
+    if warm:
+        s_best, phi_w = _newton1(p, t, kind, cp, s_prev, ds, jet)
+        phi_best = phi_w - tol  # ties keep the warm branch
+    limit = best + 0.25 * L_max + tol  # no margin_k exceeds it: a cheap first test
+    for k in range(K):
+        f_0 = f_k[k]
+        if f_0 > limit:
+            continue
+        km = k - 1 if k > 0 else K - 1
+        kp = k + 1 if k + 1 < K else 0
+        f_m = f_k[km]
+        f_p = f_k[kp]
+        if not (f_0 <= f_m and f_0 <= f_p):
+            continue
+        margin = 0.25 * max(sd[k], max(sd[km], sd[kp])) + tol
+        if f_0 - margin > best:
+            continue
+        s0 = table[k, 0]
+        if warm:
+            # as curve_field._witness_one: skip the warm basin and what cannot beat it
+            if abs((s0 - s_best + math.pi) % _TWO_PI - math.pi) <= ds:
+                continue
+            if f_0 + p2 - margin >= phi_w:
+                continue
+        curv = f_m - 2.0 * f_0 + f_p
+        if curv > 0:
+            s0 += min(max(0.5 * ds * (f_m - f_p) / curv, -0.5 * ds), 0.5 * ds)
+        s_j, phi_j = _newton1(p, t, kind, cp, s0, ds, jet)
+        if phi_j < phi_best:
+            s_best, phi_best = s_j, phi_j
+    return s_best % _TWO_PI
 
 
 # --------------------------------------------------------------------------- F
@@ -520,7 +560,10 @@ def _safe_field_kernel(p, t, kind, cp, table, s_prev, O, V, M, prm, reverse, sc,
             num += tj[0, j] * jet[1, j] - D * tj[1, j]
             den += D * jet[2, j]
         den -= cs2
-        s_dot = num / den if abs(den) > 1e-12 * max(cs2, 1e-300) else 0.0
+        floor = cs2 / _KAPPA_MAX  # as curve_field: condition number capped at κ_max
+        if abs(den) < floor:
+            den = floor if den > 0.0 else -floor
+        s_dot = num / den if den != 0.0 else 0.0
         for j in range(n):
             Phi_T[j] = tj[0, j] + s_dot * jet[1, j]
     else:
@@ -548,28 +591,44 @@ def _safe_field_kernel(p, t, kind, cp, table, s_prev, O, V, M, prm, reverse, sc,
     Theta2 = min(max(k_B * C_phi, 0.0), 1.0)
     Theta = min(Theta1 + Theta2, 1.0)
     # Ψ^h (17)–(25), as obstacle_field._obstacle_field_one.
-    gn2 = 0.0
+    # As obstacle_field._obstacle_field_one: directions from g = ∇D^h/max|∂_j D^h| (‖∇D^h‖²
+    # overflows for points ≳ 1e154 away) and T_O up to the positive scale of g and M.
+    g_max = 0.0
     for j in range(n):
-        gn2 += grad[j] * grad[j]
-    gn = math.sqrt(gn2)
+        g_max = max(g_max, abs(grad[j]))
+    inv_g = 1.0 / g_max if g_max > 0.0 else 1.0
+    gs2 = 0.0
+    for j in range(n):
+        x = grad[j] * inv_g
+        gs2 += x * x
+    gs = math.sqrt(gs2)
+    gn = g_max * gs
     G = _TWO_OVER_PI * math.atan(k_G * abs(B))
     H = math.sqrt(max(1.0 - G * G, 0.0))
     rate = 0.0
     if gn > _GRAD_FLOOR:
+        m_max = 0.0
+        for j in range(n):
+            for m in range(n):
+                m_max = max(m_max, abs(M[j, m]))
+        inv_m = 1.0 / m_max if m_max > 0.0 else 1.0
         T_O = np.empty(n)
         tn2 = 0.0
+        mh2 = 0.0
         for j in range(n):
             x = 0.0
             for m in range(n):
-                x += M[j, m] * grad[m]
+                Mh = M[j, m] * inv_m
+                x += Mh * (grad[m] * inv_g)
+                mh2 += Mh * Mh
             T_O[j] = x
             tn2 += x * x
         tn = math.sqrt(tn2)
         sign = 1.0 if B > 0.0 else (-1.0 if B < 0.0 else 0.0)
         rate = dD_dt / gn
-        circulate = tn > _TO_REL_FLOOR * gn
+        circulate = tn > _TO_REL_FLOOR * math.sqrt(mh2) * gs
         for j in range(n):
-            n_hat = grad[j] / gn
+            n_hat = grad[j] * inv_g / gs
             Psi_S[j] = (-G * sign) * n_hat
             if circulate:
                 Psi_S[j] = Psi_S[j] + (H / tn) * T_O[j]

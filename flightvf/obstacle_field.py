@@ -16,7 +16,8 @@ C^h(p, v, t) = ∇D^h·v + ∂D^h/∂t (26), at B = 0 the first term of Ψ_S is
 0, T_O ⊥ ∇D^h, and C^h(p, Ψ^h, t) = 0 (Lemma 3, (27)).
 
 Degenerate cases, all finite: ∇D^h = 0 (Assumption 1 fails) gives Ψ_S = H·0
-and Ψ_T = 0; T_O = 0 (odd n, ∇D^h in the kernel of M: Assumption 2 fails)
+and Ψ_T = 0; T_O = 0 (odd n, ∇D^h in the kernel of M: Assumption 2 fails;
+tested relative to ‖M‖·‖∇D^h‖, so the scale of a valid M never matters)
 drops the circulation term, so ‖Ψ_S‖ = G < 1; ‖Ψ_T‖ > v_r (Assumption 3
 fails) sets η = 0.
 """
@@ -35,7 +36,19 @@ __all__ = ["obstacle_field", "obstacle_field_from_distance", "ObstacleFieldTerms
 
 _TWO_OVER_PI = 2.0 / np.pi
 _GRAD_FLOOR = 1e-150  # below this ‖∇D^h‖ the normal direction is undefined
-_TO_REL_FLOOR = 1e-12  # ‖T_O‖ < 1e-12·‖∇D^h‖ counts as T_O = 0
+_TO_REL_FLOOR = 1e-12  # ‖M̂·∇D^h‖ < 1e-12·‖M̂‖·‖∇D^h‖ counts as T_O = 0
+
+
+def unit_skew(M: np.ndarray) -> tuple[np.ndarray, float]:
+    """(M̂, ‖M̂‖_F) with M̂ = M / max|M_ij|: the direction T_O/‖T_O‖ without the scale of M.
+
+    T_O/‖T_O‖ does not depend on the scale of M, and the test T_O = 0 must not
+    either: for M = 1e-13·R the plain ‖T_O‖ falls below any absolute floor
+    (and its square underflows for ‖M‖ ≲ 1e-154), silently dropping the circulation.
+    """
+    m = float(np.max(np.abs(M)))
+    Mh = M * (1.0 / m) if m > 0.0 else M
+    return Mh, math.sqrt(float(np.sum(Mh * Mh)))
 
 
 @dataclass
@@ -60,14 +73,23 @@ def obstacle_field_from_distance(
     params: FieldParams,
 ) -> ObstacleFieldTerms:
     """Ψ^h (24) from the barrier B (P,), ∇D^h (P, n), ∂D^h/∂t (P,) and the skew M."""
-    gn = np.sqrt(np.einsum("ij,ij->i", grad_D_h, grad_D_h))
+    # Directions from ∇D^h/max|∂_j D^h|: ‖∇D^h‖² overflows for points ≳ 1e154 away.
+    m = np.max(np.abs(grad_D_h), axis=1)
+    g = np.zeros_like(grad_D_h)
+    np.divide(grad_D_h, m[:, None], out=g, where=(m > 0.0)[:, None])
+    gs = np.sqrt(np.einsum("ij,ij->i", g, g))  # ∈ [1, √n] where ∇D^h ≠ 0
+    gn = m * gs
     ok = gn > _GRAD_FLOOR
     n_hat = np.zeros_like(grad_D_h)
-    np.divide(grad_D_h, gn[:, None], out=n_hat, where=ok[:, None])
-    T_O = np.einsum("ij,kj->ik", grad_D_h, M)  # rows M·∇D^h (18); einsum: no threaded BLAS
-    tn = np.sqrt(np.einsum("ij,ij->i", T_O, T_O))
+    np.divide(g, gs[:, None], out=n_hat, where=ok[:, None])
+    with np.errstate(over="ignore"):
+        T_O = np.einsum("ij,kj->ik", grad_D_h, M)  # rows M·∇D^h (18); einsum: no threaded BLAS
+    Mh, Mh_norm = unit_skew(M)
+    Th = np.einsum("ij,kj->ik", g, Mh)  # T_O up to a positive scale
+    tn = np.sqrt(np.einsum("ij,ij->i", Th, Th))
     t_hat = np.zeros_like(T_O)
-    np.divide(T_O, tn[:, None], out=t_hat, where=(ok & (tn > _TO_REL_FLOOR * gn))[:, None])
+    circulate = ok & (tn > _TO_REL_FLOOR * Mh_norm * gs)
+    np.divide(Th, tn[:, None], out=t_hat, where=circulate[:, None])
     G = _TWO_OVER_PI * np.arctan(params.k_G * np.abs(B))  # ‖D^{h,λ}‖ = |B|
     H = np.sqrt(np.maximum(1.0 - G * G, 0.0))
     # D^{h,λ}/‖D^{h,λ}‖ = sign(B)·n̂ (0 at B = 0, where G = 0 as well).
@@ -87,17 +109,23 @@ def _obstacle_field_one(
     B: float, grad_D_h: np.ndarray, dD_h_dt: float, M: np.ndarray, params: FieldParams
 ) -> ObstacleFieldTerms:
     """Ψ^h for one query point in floats and (n,) arrays (same maths as the vectorised path)."""
-    gn = math.sqrt(float(grad_D_h @ grad_D_h))
-    T_O = M @ grad_D_h  # (18)
+    m = float(np.max(np.abs(grad_D_h)))
+    g = grad_D_h * (1.0 / m) if m > 0.0 else grad_D_h  # ‖∇D^h‖² may overflow, ‖g‖² cannot
+    gs = math.sqrt(float(g @ g))
+    gn = m * gs
+    with np.errstate(over="ignore"):
+        T_O = M @ grad_D_h  # (18)
     G = _TWO_OVER_PI * math.atan(params.k_G * abs(B))
     H = math.sqrt(max(1.0 - G * G, 0.0))
     if gn > _GRAD_FLOOR:
-        n_hat = grad_D_h / gn
-        tn = math.sqrt(float(T_O @ T_O))
+        n_hat = g / gs
+        Mh, Mh_norm = unit_skew(M)
+        Th = Mh @ g  # T_O up to a positive scale
+        tn = math.sqrt(float(Th @ Th))
         sign = (B > 0.0) - (B < 0.0)
         Psi_S = (-G * sign) * n_hat
-        if tn > _TO_REL_FLOOR * gn:
-            Psi_S = Psi_S + (H / tn) * T_O
+        if tn > _TO_REL_FLOOR * Mh_norm * gs:
+            Psi_S = Psi_S + (H / tn) * Th
         rate = dD_h_dt / gn
         Psi_T = -rate * n_hat
     else:

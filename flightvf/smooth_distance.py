@@ -49,6 +49,7 @@ __all__ = [
 ]
 
 _TINY = np.finfo(float).tiny
+_HUGE = np.finfo(float).max
 _BLOCK = 1 << 16  # query rows × points per block of the vectorised path (stays in cache)
 _CHUNK = 1 << 20
 
@@ -168,10 +169,12 @@ def _block(Pc: np.ndarray, Oc: np.ndarray, V: np.ndarray | None, ov: np.ndarray 
     n = Pc.shape[1]
     OcT = Oc.T.copy()  # contiguous coordinate rows
     q = None  # q_i = ‖p − o_i‖² = 2·d_i; the factor 2 is folded into the scalars below
-    for j in range(n):
-        qj = np.subtract.outer(Pc[:, j], OcT[j])
-        qj *= qj
-        q = qj if q is None else np.add(q, qj, out=q)
+    with np.errstate(over="ignore"):
+        for j in range(n):
+            qj = np.subtract.outer(Pc[:, j], OcT[j])
+            qj *= qj
+            q = qj if q is None else np.add(q, qj, out=q)
+    np.minimum(q, _HUGE, out=q)  # ‖p − o_i‖ ≳ 1.3e154 overflows: see _single
     rows = np.arange(Pc.shape[0])
     nearest = np.argmin(q, axis=1)
     q_O = q[rows, nearest]
@@ -196,9 +199,14 @@ def _single(p: np.ndarray, O: np.ndarray, V: np.ndarray | None, h: float):
     """One query point. Works on the transposed (n, N) differences: numpy's inner
     loops then run over the N points instead of over n = 2..6 coordinates."""
     dT = np.subtract(O.T, p[:, None], order="C")  # rows o_i,j − p_j, (n, N), contiguous
-    d = dT[0] * dT[0]
-    for j in range(1, dT.shape[0]):
-        d += dT[j] * dT[j]
+    with np.errstate(over="ignore"):
+        d = dT[0] * dT[0]
+        for j in range(1, dT.shape[0]):
+            d += dT[j] * dT[j]
+    # ‖p − o_i‖² overflows for ‖p − o_i‖ ≳ 1.3e154: cap it at the largest float. The capped
+    # d_i is smaller than the true one, so D^h ≤ D_O (Lemma 1) stays conservative, and a
+    # point that far has B ≈ 1e307, Θ1 = 1: F = Φ.
+    np.minimum(d, _HUGE, out=d)
     d *= 0.5
     nearest = int(np.argmin(d))
     D_O = float(d[nearest])

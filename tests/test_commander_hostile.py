@@ -399,7 +399,8 @@ def test_field_asking_more_than_max_speed_is_clamped_counted_and_said(tmp_path):
     with ScriptedVehicle(port) as veh:
         try:
             # 0.05 m north of the centre of c(s, t) = 1.5 (cos s + cos(t/4), sin s) at t = 3
-            # (it moves at 0.26 m/s along x): ‖Φ‖ = Φ_T ~ 7 m/s there (issue 14).
+            # (it moves at 0.26 m/s along x): ‖Φ‖ = Φ_T = 2.3 m/s there (issue 14: bounded
+            # by the witness condition-number cap, 7.4 m/s before; still > max_speed).
             veh.t = 3.0
             veh.pos = [0.05, 1.5 + 1.5 * math.cos(0.75), -1.0]  # NED
             _start(cmdr)

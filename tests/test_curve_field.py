@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from flightvf.curve_field import curve_field, witness_parameter
+from flightvf.curve_field import KAPPA_MAX, curve_field, witness_parameter
 from flightvf.curves import (
     Circle,
     Ellipse,
@@ -203,3 +203,71 @@ def test_non_finite_warm_start_is_ignored():
         assert witness_parameter(p, 0.0, curve, s_prev=bad) == pytest.approx(np.pi / 4)
         s = witness_parameter(np.array([p, -p]), 0.0, curve, s_prev=np.array([bad, 0.0]))
         assert np.allclose(s, [np.pi / 4, 5 * np.pi / 4])
+
+
+def _focal_ellipse():
+    """The ellipse of issue 14 (2 × 1, shifted by 0.03 in s) as a user function."""
+    return FunctionCurve(
+        lambda s, t: np.column_stack([2 * np.cos(s + 0.03), np.sin(s + 0.03)]), 2, static=True
+    )
+
+
+def test_witness_refines_every_branch_the_grid_cannot_rule_out():
+    # Issue 14 item 6: near the centre the two ends of the minor axis are ~2e-4 m apart
+    # in distance; the best coarse sample lies on the farther one.
+    curve = _focal_ellipse()
+    p = np.array([0.05, 1e-4])
+    best = brute_force_distance(p, 0.0, curve)
+    s = witness_parameter(p, 0.0, curve)
+    assert np.linalg.norm(p - curve.value(s, 0.0)) == pytest.approx(best, abs=1e-9)
+    s_vec = witness_parameter(np.array([p, -p]), 0.0, curve)
+    for q, sv in zip((p, -p), s_vec):
+        d = np.linalg.norm(q - curve.value(sv, 0.0))
+        assert d == pytest.approx(brute_force_distance(q, 0.0, curve), abs=1e-9)
+    # A warm start on the farther branch is not accepted either.
+    s_far = 4.7157296
+    s_w = witness_parameter(p, 0.0, curve, s_prev=s_far)
+    assert np.linalg.norm(p - curve.value(s_w, 0.0)) == pytest.approx(best, abs=1e-9)
+    s_wv = witness_parameter(p[None], 0.0, curve, s_prev=np.array([s_far]))
+    assert np.linalg.norm(p - curve.value(s_wv[0], 0.0)) == pytest.approx(best, abs=1e-9)
+
+
+def _near_centre_of_paper_2d(t, r):
+    return np.array([1.5 * np.cos(t / 4), r])
+
+
+def test_feed_forward_is_bounded_at_the_centre_of_a_moving_curve():
+    # Issue 14 item 5: the exact witness velocity grows like 1/ρ at the centre of
+    # curvature (‖Φ‖ = 1.66, 7.4, 38, 383 m/s at ρ = 0.2 … 0.001 m, t = 3).
+    curve = paper_2d_dynamic_curve()
+    params = FieldParams()
+    t = 3.0
+    c_t = 0.375 * abs(np.sin(t / 4))  # ‖c_t‖ of the paper's curve
+    bound = c_t * (1 + KAPPA_MAX)  # ‖c_t‖ + κ_max·|c_t·T| (c_st = 0)
+    for r in (0.2, 0.05, 0.01, 0.001, 1e-9, 0.0):
+        for sign in (1.0, -1.0):
+            p = _near_centre_of_paper_2d(t, sign * r)
+            ft = curve_field(p, t, curve, params, terms=True)
+            many = curve_field(p[None], t, curve, params, terms=True)
+            assert np.linalg.norm(ft.Phi_T) <= bound + 1e-12, (r, ft.Phi_T)
+            assert np.linalg.norm(many.Phi_T[0]) <= bound + 1e-12
+            if r >= 1e-3:  # closer, every curve point is nearest to ~r²: s* is a near-tie
+                assert np.allclose(many.Phi[0], ft.Phi, atol=1e-12)
+            # Proposition 2 is untouched: the witness slides along c_s ⊥ D.
+            assert float(ft.D @ (ft.Phi - curve.c_t(ft.s_star, t))) == pytest.approx(
+                -ft.eta * ft.G * ft.d, abs=1e-9
+            )
+
+
+def test_feed_forward_is_exact_where_the_witness_is_well_conditioned():
+    # κ = ‖c_s‖²/|D·c_ss − ‖c_s‖²| = r/ρ for a circle: exact for ρ ≥ r/κ_max.
+    curve = paper_2d_dynamic_curve()
+    params = FieldParams()
+    t = 3.0
+    rho = 1.5 / KAPPA_MAX * 1.05
+    p = _near_centre_of_paper_2d(t, rho)
+    ft = curve_field(p, t, curve, params, terms=True)
+    w = [curve.value(witness_parameter(p, tt, curve), tt) for tt in (t + 1e-6, t - 1e-6)]
+    fd = (w[0] - w[1]) / 2e-6
+    assert np.allclose(ft.Phi_T, fd, atol=1e-5)
+    assert np.linalg.norm(ft.Phi_T) > params.v_r  # the exact Φ_T already exceeds v_r here

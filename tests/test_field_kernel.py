@@ -212,3 +212,78 @@ def test_static_obstacles_in_a_high_dimension():
     ref = safe_field_reference(p, 0.0, curve, O, None, params, terms=True)
     assert_terms_equal(one, ref)
     assert one.dD_h_dt == 0.0
+
+
+def _shifted_ellipse():
+    """The issue-14 ellipse 2·cos(s + 0.03), sin(s + 0.03) as an Ellipse the kernel knows."""
+    curve = Ellipse(2.0, 1.0)
+    c, s = math.cos(0.03), math.sin(0.03)
+    curve._A = np.array([2 * c, s])
+    curve._B = np.array([-2 * s, c])
+    return curve
+
+
+def test_compiled_witness_refines_every_branch_the_grid_cannot_rule_out():
+    curve = _shifted_ellipse()
+    params = FieldParams()
+    O = np.array([[5.0, 5.0]])
+    grid = np.linspace(0, 2 * np.pi, 400_000, endpoint=False)
+    C = curve.value(grid, 0.0)
+    for p in (np.array([0.05, 1e-4]), np.array([-0.05, -1e-4]), np.array([0.3, 2e-3])):
+        best = np.min(np.linalg.norm(C - p, axis=1))
+        for s_prev in (None, 4.7157296, 1.507):
+            one = safe_field(p, 0.0, curve, O, None, params, s_prev=s_prev, terms=True)
+            ref = safe_field_reference(p, 0.0, curve, O, None, params, s_prev=s_prev, terms=True)
+            assert one.curve_distance == pytest.approx(best, abs=1e-9), (p, s_prev)
+            assert_terms_equal(one, ref)
+
+
+@pytest.mark.parametrize("r", [0.2, 0.05, 0.01, 1e-3, 1e-9, 0.0])
+@pytest.mark.parametrize("t", [0.5, 3.0, 9.0])
+def test_compiled_equals_reference_at_the_centre_of_a_moving_curve(r, t):
+    for curve, centre in (
+        (paper_2d_dynamic_curve(), np.array([1.5 * math.cos(t / 4), 0.0])),
+        (paper_3d_dynamic_curve(), np.array([0.0, 0.0, 0.5 * math.cos(t / 2) + 1.0])),
+    ):
+        params = FieldParams(M=_skew(curve.n, np.random.default_rng(0)))
+        O = centre + np.full(curve.n, 3.0)
+        # Generic directions: the axes of the 3-D curve are planes of symmetry (exact ties).
+        for u in np.eye(2) if curve.n == 2 else np.array([[0.6, 0.7, 0.39], [-0.8, 0.1, -0.59]]):
+            p = centre + r * u / np.linalg.norm(u)
+            one = safe_field(p, t, curve, O[None], None, params, terms=True)
+            ref = safe_field_reference(p, t, curve, O[None], None, params, terms=True)
+            if r >= 1e-3:  # closer, the nearest point is a near-tie between branches
+                assert_terms_equal(one, ref)
+            assert one.curve_distance == pytest.approx(ref.curve_distance, abs=1e-12)
+            assert np.linalg.norm(one.Phi_T) < 5.0 and np.linalg.norm(ref.Phi_T) < 5.0
+
+
+def test_compiled_circulation_does_not_depend_on_the_scale_of_M():
+    curve = paper_2d_dynamic_curve()
+    R = np.array([[0.0, -1.0], [1.0, 0.0]])
+    p = np.array([0.2, 0.0])
+    O = np.array([[0.0, 0.0]])
+    ref = safe_field(p, 0.0, curve, O, None, FieldParams(M=R), terms=True)
+    for scale in (1e-13, 1e-200):
+        params = FieldParams(M=scale * R)
+        one = safe_field(p, 0.0, curve, O, None, params, terms=True)
+        assert_terms_equal(one, safe_field_reference(p, 0.0, curve, O, None, params, terms=True))
+        assert np.allclose(one.Psi_S, ref.Psi_S, atol=1e-12) and abs(one.Psi_S[1]) > 0.5
+
+
+@pytest.mark.parametrize("far", [2e154, 1e300])
+def test_compiled_far_points_are_finite(far):
+    curve = paper_3d_dynamic_curve()
+    params = FieldParams(M=[[0, -1, 0], [1, 0, 0], [0, 0, 0]])
+    p = np.array([1.0, 0.0, 1.0])
+    for O in (np.array([[far, 0.0, 0.0]]), np.array([[far, far, 0.0], [-far, 0.0, far]])):
+        V = np.ones_like(O)
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            one = safe_field(p, 0.0, curve, O, V, params, terms=True)
+            ref = safe_field_reference(p, 0.0, curve, O, V, params, terms=True)
+        for ft in (one, ref):
+            assert np.all(np.isfinite(ft.F)) and math.isfinite(ft.D_h) and math.isfinite(ft.B)
+            assert np.allclose(ft.F, ft.Phi) and ft.D_h <= ft.D_O
+        a, b = field_kernel.smooth_distance_one(p, O, V, 0.2), smooth_distance_single(p, O, V, 0.2)
+        assert all(np.all(np.isfinite(x)) for x in a[:4])
+        assert a[0] == pytest.approx(b[0], rel=1e-12) and a[3] == pytest.approx(b[3], rel=1e-12)

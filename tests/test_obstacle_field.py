@@ -114,3 +114,16 @@ def test_circulates_on_the_boundary_and_converges_to_it():
 def test_odd_dimension_needs_M():
     with pytest.raises(ParameterError, match="M"):
         obstacle_field(np.zeros(3), np.ones((1, 3)), None, FieldParams())
+
+
+def test_circulation_does_not_depend_on_the_scale_of_M():
+    # Issue 14 item 7: M = 1e-13·R is valid (skew, nonzero); T_O/‖T_O‖ is the same
+    # direction as for R, so the field must circulate the same way.
+    p = np.array([0.2, 0.0])
+    O = np.array([[0.0, 0.0]])
+    R = np.array([[0.0, -1.0], [1.0, 0.0]])
+    ref = obstacle_field(p, O, None, FieldParams(M=R))
+    for scale in (1e-13, 1e-200, 1e100):
+        Psi = obstacle_field(p, O, None, FieldParams(M=scale * R))
+        assert np.allclose(Psi, ref, atol=1e-12), (scale, Psi, ref)
+    assert abs(ref[1]) > 0.5

@@ -159,3 +159,18 @@ def test_bad_inputs_raise():
         smooth_distance(np.zeros(2), np.zeros((3, 3)), 0.2)
     with pytest.raises(ValueError, match="h"):
         smooth_distance(np.zeros(2), np.zeros((3, 2)), 0.0)
+
+
+@pytest.mark.parametrize("far", [2e154, 1e200, 1e300])
+def test_points_beyond_the_square_root_of_the_largest_float_are_finite(far):
+    # Issue 14 item 7: ‖p − o‖² overflows for ‖p − o‖ ≳ 1.3e154.
+    p = np.array([0.0, 0.0, 0.0])
+    for O in (np.array([[far, 0.0, 0.0]]), np.array([[far, 0.0, 0.0], [0.0, -far, far]])):
+        V = np.ones_like(O)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with np.errstate(over="raise", invalid="raise", divide="raise"):
+                for sd in (smooth_distance(p, O, 0.2, V), smooth_distance(p[None], O, 0.2, V)):
+                    assert _finite(sd) and np.all(np.isfinite(sd.D_O))
+                    assert float(np.squeeze(sd.D_h)) <= float(np.squeeze(sd.D_O))
+                    assert float(np.squeeze(sd.D_h)) > 1e300
