@@ -241,7 +241,7 @@ def _witness_one(p: np.ndarray, t: float, curve: Curve, s_prev, K) -> float:
         phi_best -= tol
     for j in cand.tolist():
         s_j, phi_j = _newton1(p, t, curve, float(s_grid[j]) + _vertex(dist, j, ds), ds)
-        if phi_j < phi_best:
+        if phi_j < phi_best or s_best != s_best:  # the first one also if phi overflowed
             s_best, phi_best = s_j, phi_j
     return s_best % TWO_PI
 
@@ -297,7 +297,7 @@ def witness_parameter(
         # The first best candidate of each row (stable sort), if it beats the warm start.
         order = np.lexsort((phi_c, r))
         first = order[np.r_[True, r[order][1:] != r[order][:-1]]]
-        win = phi_c[first] < phi_star[r[first]]
+        win = (phi_c[first] < phi_star[r[first]]) | np.isnan(s_star[r[first]])
         s_star = s_star.copy()
         s_star[r[first][win]] = s_c[first][win]
     return np.mod(s_star, TWO_PI)

@@ -511,7 +511,7 @@ def _witness(p, t, kind, cp, table, s_prev, jet):
         if curv > 0:
             s0 += min(max(0.5 * ds * (f_m - f_p) / curv, -0.5 * ds), 0.5 * ds)
         s_j, phi_j = _newton1(p, t, kind, cp, s0, ds, jet)
-        if phi_j < phi_best:
+        if phi_j < phi_best or s_best != s_best:  # the first one also if phi overflowed
             s_best, phi_best = s_j, phi_j
     return s_best % _TWO_PI
 

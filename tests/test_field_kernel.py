@@ -7,6 +7,7 @@ relative, s* to 1e-9 (Newton converges to |Δs| < 1e-12 in both).
 """
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -287,3 +288,19 @@ def test_compiled_far_points_are_finite(far):
         a, b = field_kernel.smooth_distance_one(p, O, V, 0.2), smooth_distance_single(p, O, V, 0.2)
         assert all(np.all(np.isfinite(x)) for x in a[:4])
         assert a[0] == pytest.approx(b[0], rel=1e-12) and a[3] == pytest.approx(b[3], rel=1e-12)
+
+
+def test_a_query_point_beyond_the_square_root_of_the_largest_float_is_finite():
+    # ‖p − c‖² overflows for p ≳ 1.3e154 from the curve; every candidate's distance is
+    # then inf and the witness search must still return one of them (not NaN).
+    curve = paper_3d_dynamic_curve()
+    params = FieldParams(M=[[0, -1, 0], [1, 0, 0], [0, 0, 0]])
+    O = np.zeros((1, 3))
+    for x in (1e160, 1e300):
+        p = np.array([x, 0.0, 1.0])
+        assert np.all(np.isfinite(safe_field(p, 0.0, curve, O, None, params)))
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")  # the numpy reference overflows on the way
+            for F in (safe_field_reference(p, 0.0, curve, O, None, params),
+                      safe_field_reference(p[None], 0.0, curve, O, None, params)):  # fmt: skip
+                assert np.all(np.isfinite(F))
