@@ -174,29 +174,43 @@ def _parabola(dist: np.ndarray, r: np.ndarray, k: np.ndarray, ds: float):
     return np.clip(delta, -0.5 * ds, 0.5 * ds)
 
 
-def _candidates(dist: np.ndarray, tol: np.ndarray):
+def _grid_bounds(curve: Curve, C: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """(c̄, max a, max‖b‖) of the samples C, a = Δ²‖c − c̄‖², b = Δ²c; cached with C."""
+    cache = curve.__dict__.get("_flightvf_grid_bounds")
+    if cache is not None and cache[0] is C:
+        return cache[1]
+    c_bar = C.mean(axis=0)
+    Cc = C - c_bar
+    a = np.einsum("ij,ij->i", Cc, Cc)
+    a = np.roll(a, 1) + np.roll(a, -1) - 2.0 * a
+    b = np.roll(C, 1, axis=0) + np.roll(C, -1, axis=0) - 2.0 * C
+    out = (c_bar, max(float(np.max(a)), 0.0), math.sqrt(float(np.max(np.einsum("ij,ij->i", b, b)))))
+    curve.__dict__["_flightvf_grid_bounds"] = (C, out)
+    return out
+
+
+def _candidates(dist: np.ndarray, best: np.ndarray, tol: np.ndarray, P: np.ndarray, bounds):
     """Coarse local minima the grid's error bound cannot rule out: (rows, samples, margins).
 
-    Rows of ``dist`` (P, K) are the samples f_k = ‖p − c(s_k)‖² − ‖p‖² of one query
-    point; ``tol`` (P,) the rounding tolerance. Near a local minimum s_m of f the
-    nearest sample s_j is within ds/2, so f(s_j) − f(s_m) ≤ ½·f''(ξ)·(ds/2)² ≈ L_j/8
-    with L_j the largest second difference f_{k−1} − 2f_k + f_{k+1} ≈ f''·ds² at
-    k = j−1, j, j+1. The sample j can hide a point nearer than the best sample only
-    if f_j − margin_j ≤ min_k f_k, margin_j = L_j/4 + tol (a factor 2 for the estimate
-    of f''): those are refined, the others ruled out. Returned in row-major order.
+    Rows of ``dist`` (P, K) are the samples f_k = ‖p − c(s_k)‖² − ‖p‖² of the query
+    points ``P`` (P, n), ``best`` (P,) their minima, ``tol`` (P,) the rounding
+    tolerance, ``bounds`` from :func:`_grid_bounds`. Near a local minimum s_m of f
+    the nearest sample s_j is within ds/2, so f(s_j) − f(s_m) ≤ ½·f''(ξ)·(ds/2)²
+    ≈ L_j/8 with L_j the largest second difference f_{k−1} − 2f_k + f_{k+1} ≈ f''·ds²
+    at k = j−1, j, j+1. The sample j can hide a point nearer than the best sample
+    only if f_j − margin_j ≤ min_k f_k, margin_j = L_j/4 + tol (a factor 2 for the
+    estimate of f''): those are refined, the others ruled out. Returned in row-major
+    order (ascending j within a row).
     """
     K = dist.shape[1]
-    ext = np.concatenate((dist[:, -2:], dist, dist[:, :2]), axis=1)  # periodic, 2 each side
-    f_m = ext[:, 1 : K + 1]
-    f_p = ext[:, 3 : K + 3]
-    sd = f_m + f_p
-    sd -= 2.0 * dist
-    best = np.min(dist, axis=1)
-    # A cheap first cut with the largest second difference of the row, then L_j.
-    limit = best + 0.25 * np.maximum(np.max(sd, axis=1), 0.0) + tol
-    r, j = np.nonzero(dist <= limit[:, None])  # few per row; then the local minima
-    c = j + 2  # column of sample j in ext
-    e = [ext[r, c + o] for o in (-2, -1, 0, 1, 2)]
+    # First cut without a (P, K) pass: the second difference is a_k − 2(p − c̄)·b_k with
+    # a = Δ²‖c − c̄‖², b = Δ²c (`_grid_bounds`), so L_j ≤ max a + 2‖p − c̄‖·max‖b‖.
+    c_bar, a_max, b_max = bounds
+    Pc = P - c_bar
+    L_bound = a_max + 2.0 * np.sqrt(np.einsum("ij,ij->i", Pc, Pc)) * b_max
+    limit = best + 0.25 * L_bound * (1.0 + 1e-9) + 2.0 * tol
+    r, j = np.nonzero(dist <= limit[:, None])  # few per row
+    e = [dist[r, (j + o) % K] for o in (-2, -1, 0, 1, 2)]
     local = (e[2] <= e[1]) & (e[2] <= e[3])
     r, j, e = r[local], j[local], [x[local] for x in e]
     L = np.maximum(
@@ -230,7 +244,10 @@ def _witness_one(p: np.ndarray, t: float, curve: Curve, s_prev, K) -> float:
     p2 = float(p @ p)
     # dist = ‖c‖² − 2p·c loses ~1e-16·(‖p‖² + ‖c‖²) to cancellation.
     tol = 1e-12 * (p2 + float(C2[k]))
-    _, cand, margin = _candidates(dist[None, :], np.array([tol]))
+    bounds = _grid_bounds(curve, C)
+    _, cand, margin = _candidates(
+        dist[None, :], dist[k : k + 1], np.array([tol]), p[None, :], bounds
+    )
     s_best, phi_best = math.nan, math.inf
     if s_prev is not None and math.isfinite(s_prev):
         # Warm start: kept unless a candidate outside its basin is better (the global
@@ -280,7 +297,8 @@ def witness_parameter(
     k = np.argmin(dist, axis=1)
     p2 = np.einsum("ij,ij->i", P2, P2)
     tol = 1e-12 * (p2 + C2[k])
-    r, j, margin = _candidates(dist, tol)  # row-major: ascending j within a row
+    best = dist[np.arange(k.shape[0]), k]
+    r, j, margin = _candidates(dist, best, tol, P2, _grid_bounds(curve, C))  # row-major
     if s_prev is not None and np.all(np.isfinite(s_prev)):
         s_prev = np.broadcast_to(np.asarray(s_prev, float), k.shape)
         s_star, phi_star = _newton(P2, t, curve, s_prev, step_max)
