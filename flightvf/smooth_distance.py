@@ -265,22 +265,36 @@ def smooth_distance(p, points, h: float, velocities=None) -> SmoothDistance:
 
 
 def euclidean_distance(p, points) -> EuclideanDistance:
-    """Euclidean distance ‖p − o‖ to the nearest point o of ``points`` (for comparison)."""
+    """Euclidean distance ‖p − o‖ to the nearest point o of ``points`` (for comparison).
+
+    ‖p − o‖² overflows for ‖p − o‖ ≳ 1.3e154: the ranking then uses the differences
+    scaled by their largest magnitude, and the distance is a hypot (no overflow).
+    """
     P = np.asarray(p, dtype=float)
     n = P.shape[-1]
     O = _check_points(points, n)
     if P.ndim == 1:
         dT = np.subtract(O.T, P[:, None], order="C")
-        d2 = dT[0] * dT[0]
-        for j in range(1, n):
-            d2 += dT[j] * dT[j]
+        with np.errstate(over="ignore"):
+            d2 = dT[0] * dT[0]
+            for j in range(1, n):
+                d2 += dT[j] * dT[j]
         i = int(np.argmin(d2))
-        return EuclideanDistance(float(np.sqrt(d2[i])), O[i].copy(), i)
+        if not math.isfinite(float(d2[i])):
+            dT = dT / float(np.max(np.abs(dT)))
+            i = int(np.argmin(np.einsum("ji,ji->i", dT, dT)))
+        return EuclideanDistance(float(np.hypot.reduce(O[i] - P)), O[i].copy(), i)
     rows = max(1, _CHUNK // max(1, O.shape[0] * n))
     idx = []
     for s in range(0, P.shape[0], rows):
         diff = P[s : s + rows, None, :] - O[None, :, :]
-        idx.append(np.argmin(np.einsum("bij,bij->bi", diff, diff), axis=1))
+        with np.errstate(over="ignore"):
+            d2 = np.einsum("bij,bij->bi", diff, diff)
+        far = ~np.isfinite(np.min(d2, axis=1))
+        if np.any(far):
+            sc = diff[far] / np.max(np.abs(diff[far]), axis=(1, 2))[:, None, None]
+            d2[far] = np.einsum("bij,bij->bi", sc, sc)
+        idx.append(np.argmin(d2, axis=1))
     index = np.concatenate(idx)
     W = O[index]
-    return EuclideanDistance(np.linalg.norm(P - W, axis=1), W, index)
+    return EuclideanDistance(np.hypot.reduce(P - W, axis=1), W, index)

@@ -174,3 +174,16 @@ def test_points_beyond_the_square_root_of_the_largest_float_are_finite(far):
                     assert _finite(sd) and np.all(np.isfinite(sd.D_O))
                     assert float(np.squeeze(sd.D_h)) <= float(np.squeeze(sd.D_O))
                     assert float(np.squeeze(sd.D_h)) > 1e300
+
+
+def test_euclidean_distance_to_points_beyond_1e154_is_finite_and_exact():
+    # The baseline's nearest point: ‖p − o‖² overflowed (RuntimeWarning, inf distance).
+    p = np.array([0.0, 0.0])
+    O = np.array([[3e154, 4e154], [1e200, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with np.errstate(over="raise", invalid="raise"):
+            one = euclidean_distance(p, O)
+            many = euclidean_distance(p[None], O)
+    assert one.index == 0 and one.distance == pytest.approx(5e154, rel=1e-15)
+    assert many.index[0] == 0 and many.distance[0] == pytest.approx(5e154, rel=1e-15)
