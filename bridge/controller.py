@@ -140,16 +140,9 @@ class FieldController(OuterLoop):
         self.m = mission
         self.n = mission.dimension
 
-    def compute(
-        self,
-        t: float,
-        pos: np.ndarray,
-        points: np.ndarray,
-        velocities: np.ndarray,
-        vel: np.ndarray | None = None,
-    ) -> TickOutput:
-        """One tick; ``vel`` is the vehicle's measured velocity (the margin needs it)."""
-        return self.step(t, pos, points, velocities, vel)
+    # One tick: (t, pos, points, velocities, vel), vel the measured velocity (the margin
+    # needs it); the name the commander's phases use for OuterLoop.step.
+    compute = OuterLoop.step
 
 
 class _PointsHolder:

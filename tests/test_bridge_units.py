@@ -118,8 +118,14 @@ def test_geofence_cuts_outward_components():
     p_out = np.array([0.0, 0.0, 2.5])  # above the fence: the field points down, which is kept
     F_out = safe_field(p_out, 0.0, m.curve, *none, m.params)
     assert F_out[2] < 0 and ctl.compute(0.0, p_out, *none).velocity[2] == pytest.approx(F_out[2])
+    # (0, 0.9, 1) is on the curve's symmetry plane: two witness branches tie, and the
+    # warm start keeps its own, so compare with the field warm-started the same way.
+    s_before = ctl.laps.s_prev
     inside = ctl.compute(0.0, np.array([0.0, 0.9, 1.0]), np.zeros((0, 3)), np.zeros((0, 3)))
-    F = safe_field(np.array([0.0, 0.9, 1.0]), 0.0, m.curve, np.zeros((0, 3)), None, m.params)
+    F = safe_field(
+        np.array([0.0, 0.9, 1.0]), 0.0, m.curve, np.zeros((0, 3)), None, m.params,
+        s_prev=s_before,
+    )  # fmt: skip
     np.testing.assert_allclose(inside.velocity, F)
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from flightlab.flights import flight_figures
 from tests.flight_harness import fly
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
@@ -58,47 +59,9 @@ radius = 0.06
 SCENARIOS = [("paper-2d-static", 9.0), ("paper-2d-dynamic", 18.0), ("paper-3d-dynamic", 10.0)]
 
 
-def _free_mask(res, t: np.ndarray, hold: float = FREE_FOR) -> np.ndarray:
-    """Truth rows at times when the obstacle field has been off (Θ = 1) for ``hold`` s."""
-    rows = res.follow_rows()
-    tt = np.array([float(r["t"]) for r in rows])
-    on = np.array([float(r["Theta"]) < 0.999 for r in rows])
-    last_on = np.full(len(t), -np.inf)
-    k = np.searchsorted(tt, t, side="right") - 1
-    on_times = np.where(on, tt, -np.inf)
-    running = np.maximum.accumulate(on_times) if len(on_times) else on_times
-    ok = k >= 0
-    last_on[ok] = running[k[ok]]
-    return ok & (t - last_on >= hold) & (t <= tt[-1] if len(tt) else False)
-
-
 def figures(res) -> dict:
     """Ground-truth figures of one flight (what the table in flight.md reports)."""
-    t0, t1 = res.follow_window()
-    t, err = res.path_error()
-    settled = res.in_window(t0 + SETTLE, t1)
-    free = settled & _free_mask(res, t)
-    last = res.in_window(t1 - (t1 - t0 - SETTLE) / 3.0, t1)
-    tail = res.in_window(t1 - 10.0, t1)
-    rows = res.follow_rows()
-    F = np.array([[float(r[k]) for k in ("Fx", "Fy", "Fz")] for r in rows])
-    # Ticks are 1/rate apart in vehicle time (the logged t is an extrapolated clock).
-    dFdt = np.linalg.norm(np.diff(F, axis=0), axis=1) * float(res.summary["rate_hz"])
-    safety = res.follow_safety()
-    return {
-        "collisions": safety["collisions"],
-        "landing_collisions": safety["landing_collisions"],
-        "min_center": safety["min_center"],
-        "min_body": safety["min_body"],
-        "radius": float(res.truth["vehicle_radius"]),
-        "path_last10s": float(np.mean(err[tail])),
-        "path_free_max": float(np.max(err[free])) if free.any() else float("nan"),
-        "path_free_n": int(free.sum()),
-        "path_min_last": float(np.min(err[last])),
-        "max_dFdt": float(np.max(dFdt)),
-        "rate_hz": res.summary.get("achieved_rate_hz"),
-        "follow_s": t1 - t0,
-    }
+    return flight_figures(res, SETTLE, FREE_FOR)
 
 
 def _fly(tmp_path, scenario, duration, method="safe", margin="approach", **kw):
