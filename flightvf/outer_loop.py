@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -226,6 +226,7 @@ class OuterLoop:
         self.laps = LapCounter()
         self._w_worst = 0.0
         self._hold: tuple[float, float, float, float] | None = None  # (t, δ, w, width)
+        self._t_last: float | None = None
 
     def field(
         self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False, params=None
@@ -237,11 +238,16 @@ class OuterLoop:
         )  # fmt: skip
 
     def margin(
-        self, p: np.ndarray, points: np.ndarray, velocities: np.ndarray, vel: np.ndarray | None
+        self,
+        p: np.ndarray,
+        points: np.ndarray,
+        velocities: np.ndarray,
+        vel: np.ndarray | None,
+        policy: MarginPolicy | None = None,
     ) -> tuple[float, float, float]:
         """(δ, w, blend width) for this tick (flightvf.vehicle_model (L2), (L3)); zeros
-        without a policy."""
-        policy = self.config.margin
+        without a policy. ``policy`` replaces the configured one (measured delays)."""
+        policy = self.config.margin if policy is None else policy
         if policy is None or policy.mode == "none" or len(points) == 0:
             return 0.0, 0.0, 0.0
         if policy.mode == "worst":
@@ -254,6 +260,24 @@ class OuterLoop:
             raise ValueError("margin mode 'approach' needs the vehicle's velocity")
         v = np.asarray(vel, dtype=float)[: len(p)]
         return required_margin(p, points, velocities, v, self.params, policy)
+
+    def _measured_policy(self, t: float, state_age: float | None) -> MarginPolicy | None:
+        """The policy with the delays of this tick: T is at least the time since the last
+        tick and t_s at least the measured age of the state. A commander that falls behind
+        (missed ticks, a slow link) holds a setpoint longer and flies an older state, and
+        (L3) charges w for every second of it."""
+        policy = self.config.margin
+        if policy is None:
+            return None
+        period, age = policy.period, policy.state_age
+        if self._t_last is not None and t > self._t_last:
+            period = max(period, t - self._t_last)
+        if state_age is not None and math.isfinite(state_age):
+            age = max(age, float(state_age))
+        self._t_last = t
+        if period == policy.period and age == policy.state_age:
+            return policy
+        return replace(policy, period=period, state_age=age)
 
     def _held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
         """δ and the blend width may rise at once but fall no faster than the vehicle can
@@ -299,15 +323,17 @@ class OuterLoop:
         points: np.ndarray,
         velocities: np.ndarray,
         vel: np.ndarray | None = None,
+        state_age: float | None = None,
     ) -> LoopOutput:
         """One tick at world position ``pos`` (3,), velocity ``vel`` (3,) if known, with
-        obstacle samples (N, n)."""
+        obstacle samples (N, n); ``state_age`` (s), the measured age of pos and vel."""
         cfg = self.config
         n = cfg.dimension
         pos = np.asarray(pos, dtype=float)
         p = pos[:n]
         try:
-            delta, w, width = self._held(t, *self.margin(p, points, velocities, vel))
+            policy = self._measured_policy(t, state_age)
+            delta, w, width = self._held(t, *self.margin(p, points, velocities, vel, policy))
             params = inflated_params(self.params, delta, width) if delta > 0.0 else None
             ft = self.field(p, t, points, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)

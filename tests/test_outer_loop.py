@@ -113,3 +113,29 @@ def test_laps_count_the_unwrapped_witness_parameter():
         p = np.array([1.2 * math.cos(s), 1.2 * math.sin(s), 1.0])
         loop.step(0.0, p, np.zeros((0, 2)), np.zeros((0, 2)))
     assert abs(loop.laps.count - 2.0) < 0.02
+
+
+def test_a_late_tick_and_a_stale_state_raise_the_margin():
+    """(L3) charges w for the time the setpoint is held and for the age of the state: a
+    commander that falls behind gets a larger δ, measured, not the configured period."""
+    from flightvf.vehicle_model import MarginPolicy, VehicleResponse
+
+    resp = VehicleResponse(lag=0.2, accel=3.5, speed_max=3.0)
+    policy = MarginPolicy(resp, period=0.02, state_age=0.02)
+    sc = builtin("paper-2d-dynamic")
+    pts, vel = sc.sample_obstacles(0.0)
+    centre = pts.mean(axis=0)
+    pos = np.array([centre[0] + 0.9, centre[1], 1.0])
+    v = np.array([-1.0, 0.0, 0.0])  # flying at the square
+
+    def margins(dt: float, age: float | None) -> float:
+        cfg = scenario_loop_config(sc, margin=policy)
+        loop = OuterLoop(sc.curve, sc.params, cfg)
+        loop.step(0.0, pos, pts, vel, v)
+        return loop.step(dt, pos, pts, vel, v, state_age=age).margin
+
+    on_time = margins(0.02, 0.02)
+    assert on_time > 0.0
+    assert margins(0.5, 0.02) > on_time + 0.3  # ~0.48 s more hold at w >= 1 m/s
+    assert margins(0.02, 0.4) > on_time + 0.3  # a state 0.4 s old
+    assert margins(0.02, None) == pytest.approx(on_time)

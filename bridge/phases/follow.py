@@ -263,8 +263,12 @@ class Follow:
             outs = self.joint.compute(t_field, positions, pts, vel)
             st.laps = self.joint.laps.count
         else:
-            v0 = self.rt.sessions[0].tel.state.vel
-            outs = [self.controllers[0].compute(t_field, positions[0], pts, vel, v0)]
+            s0 = self.rt.sessions[0]
+            outs = [
+                self.controllers[0].compute(
+                    t_field, positions[0], pts, vel, s0.tel.state.vel, s0.tel.state_age()
+                )
+            ]
             st.laps = self.controllers[0].laps.count
         return outs
 
