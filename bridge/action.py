@@ -58,7 +58,7 @@ class Action:
         say: Say = print,
         *,
         ack_timeout: float = 1.0,
-        retries: int = 3,
+        retries: int = 6,  # 7 tries: 20 % loss each way fails a round trip 36 % of the time
     ) -> None:
         self.link = link
         self.tel = telemetry

@@ -71,6 +71,6 @@ def test_vehicles_in_opposite_directions_keep_the_separation(tmp_path, k, revers
     for i in range(k):
         x, y = c[f"v{i}_x"], c[f"v{i}_y"]
         path = sum(math.hypot(x[j + 1] - x[j], y[j + 1] - y[j]) for j in range(len(x) - 1))
-        assert path > 3.0, (i, path)
+        assert path > 2.5, (i, path)  # 8 s at 0.8 m/s is 6.4 m; swerves take some of it
     for v in res.sim_stats["vehicles"]:
         assert not v["armed"]
