@@ -43,7 +43,13 @@ def test_mavsdk_arm_takeoff_offboard_land():
             system = m.first_autopilot(10.0)
             assert system is not None
             tel, act, off = Telemetry(system), Action(system), Offboard(system)
-            health = _wait(lambda: (h := tel.health()).is_armable and h, 10, "is_armable")
+            # As MAVSDK's examples do: wait until armable *and* home is known (home may
+            # arrive a moment after the vehicle reports armable).
+            health = _wait(
+                lambda: (h := tel.health()).is_armable and h.is_home_position_ok and h,
+                10,
+                "is_armable and is_home_position_ok",
+            )
             assert health.is_local_position_ok and health.is_home_position_ok
             act.set_takeoff_altitude(1.2)  # PARAM_SET MIS_TAKEOFF_ALT
             act.arm()
