@@ -37,8 +37,7 @@ from flightvf.outer_loop import (
     OuterLoop,
     OuterLoopConfig,
     accel_along_flow,
-    geofence,
-    lift,
+    shape_setpoint,
 )
 from flightvf.params import FieldParams
 from flightvf.safe_field import safe_blend_one
@@ -211,11 +210,7 @@ class JointFieldController:
         out = []
         Fk = system.space.unstack(F)
         for i in range(k):
-            v, saturated = lift(Fk[i], positions[i], self.config)
-            a3 = None
-            if accel is not None:
-                a3 = np.zeros(3)
-                a3[:n] = accel[i]
-            v, a3 = geofence(positions[i], v, self.config.geofence, 3, a3)
+            a_i = None if accel is None else accel[i]
+            v, a3, saturated = shape_setpoint(Fk[i], a_i, positions[i], self.config)
             out.append(TickOutput(v, a3, Fk[i], ft, saturated))
         return out

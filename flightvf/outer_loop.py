@@ -56,6 +56,7 @@ __all__ = [
     "LapCounter",
     "OuterLoop",
     "lift",
+    "shape_setpoint",
     "clamp_norm",
     "geofence",
     "accel_along_flow",
@@ -189,6 +190,20 @@ def accel_along_flow(
     return (np.asarray(field(p + h * F, t + h, moved), dtype=float) - F) / h
 
 
+def shape_setpoint(
+    F: np.ndarray, accel: np.ndarray | None, pos: np.ndarray, config: OuterLoopConfig
+) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """Steps 3–5 for one vehicle: the n-D field and its dF/dt as the clamped, fenced 3-D
+    velocity and acceleration setpoints; (v (3,), a (3,) or None, saturated)."""
+    v, saturated = lift(F, pos, config)
+    a3 = None
+    if accel is not None:
+        a3 = np.zeros(3)
+        a3[: config.dimension] = accel
+    v, a3 = geofence(pos, v, config.geofence, 3, a3)
+    return v, a3, saturated
+
+
 def _peak_speed(velocities: np.ndarray) -> float:
     if not len(velocities):
         return 0.0
@@ -252,7 +267,7 @@ class OuterLoop:
             return 0.0, 0.0, 0.0
         if policy.mode == "worst":
             # The worst case so far: a constant margin once the fastest obstacle was seen.
-            v_o = float(np.sqrt((velocities * velocities).sum(axis=1)).max())
+            v_o = _peak_speed(velocities)
             self._w_worst = max(self._w_worst, self.params.v_r + v_o)
             w = self._w_worst
             return safety_margin(w, policy), w, float(blend_width(w, self.params, policy.response))
@@ -350,12 +365,7 @@ class OuterLoop:
         except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
             return LoopOutput(None, error=f"{type(exc).__name__}: {exc}")
         self.laps.update(float(np.asarray(ft.s_star)))
-        v, saturated = lift(F, pos, cfg)
-        a3 = None
-        if accel is not None:
-            a3 = np.zeros(3)
-            a3[:n] = accel
-        v, a3 = geofence(pos, v, cfg.geofence, 3, a3)
+        v, a3, saturated = shape_setpoint(F, accel, pos, cfg)
         v_o = _peak_speed(velocities)
         policy = cfg.margin
         limit = (
