@@ -31,7 +31,7 @@ import numpy as np
 
 from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
-from flightvf.field_terms import FieldTerms, field_terms_squeeze
+from flightvf.field_terms import FieldTerms, curve_terms, field_terms_squeeze
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import euclidean_distance, prepare_inputs, smooth_distance
 
@@ -87,8 +87,8 @@ def _baseline_one(p, t, curve, O, V, params, reverse, s_prev, terms):
     B = sd.D_h - 0.5 * params.lam**2
     C_phi = float(sd.grad @ Phi) + sd.dD_dt
     return FieldTerms(
+        **curve_terms(cf),
         F=F,
-        Phi=Phi,
         Psi=Phi_o,
         Theta1=theta,
         Theta2=0.0,
@@ -98,13 +98,7 @@ def _baseline_one(p, t, curve, O, V, params, reverse, s_prev, terms):
         grad_D_h=sd.grad,
         dD_h_dt=sd.dD_dt,
         witness_obstacle=o,
-        witness_curve=cf.witness,
-        s_star=cf.s_star,
-        curve_distance=cf.d,
         C_phi=C_phi,
-        Phi_S=cf.Phi_S,
-        Phi_T=cf.Phi_T,
-        eta_Phi=cf.eta,
         D_O=sd.D_O,
         method="baseline",
     )
@@ -174,8 +168,8 @@ def baseline_field(
     B = sd_D_h - 0.5 * params.lam**2
     C_phi = np.einsum("ij,ij->i", sd_grad, Phi) + sd_dt
     ft = FieldTerms(
+        **curve_terms(cf),
         F=F,
-        Phi=Phi,
         Psi=Phi_o,
         Theta1=theta.copy(),
         Theta2=np.zeros(P_count),
@@ -185,13 +179,7 @@ def baseline_field(
         grad_D_h=sd_grad,
         dD_h_dt=sd_dt,
         witness_obstacle=witness_o,
-        witness_curve=cf.witness,
-        s_star=cf.s_star,
-        curve_distance=cf.d,
         C_phi=C_phi,
-        Phi_S=cf.Phi_S,
-        Phi_T=cf.Phi_T,
-        eta_Phi=cf.eta,
         D_O=sd_DO,
         method="baseline",
     )

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FieldTerms", "field_terms_squeeze"]
+__all__ = ["FieldTerms", "field_terms_squeeze", "curve_terms"]
 
 
 @dataclass(kw_only=True)
@@ -40,6 +40,20 @@ class FieldTerms:
     eta_Psi: np.ndarray | float | None = None
     D_O: np.ndarray | float | None = None
     method: str = field(default="safe")
+
+
+def curve_terms(cf) -> dict:
+    """The curve field's share of :class:`FieldTerms`, from its CurveFieldTerms ``cf``
+    (Φ and its parts, the witness c(s*) and s*, the distance to the curve)."""
+    return {
+        "Phi": cf.Phi,
+        "witness_curve": cf.witness,
+        "s_star": cf.s_star,
+        "curve_distance": cf.d,
+        "Phi_S": cf.Phi_S,
+        "Phi_T": cf.Phi_T,
+        "eta_Phi": cf.eta,
+    }
 
 
 def field_terms_squeeze(ft: FieldTerms) -> FieldTerms:

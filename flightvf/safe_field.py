@@ -30,7 +30,7 @@ from flightvf import field_kernel
 from flightvf.baseline import baseline_field
 from flightvf.curve_field import _curve_field_one, curve_field
 from flightvf.curves import Curve
-from flightvf.field_terms import FieldTerms, field_terms_squeeze
+from flightvf.field_terms import FieldTerms, curve_terms, field_terms_squeeze
 from flightvf.obstacle_field import _obstacle_field_one, obstacle_field_from_distance
 from flightvf.params import FieldParams
 from flightvf.smooth_distance import _single as _smooth_distance_one
@@ -97,8 +97,8 @@ def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms, compil
     if of is None:  # Θ = 1: Ψ^h is not needed for F, but the terms report it
         of = _obstacle_field_one(B, grad, dD_dt, M, params)
     return FieldTerms(
+        **curve_terms(cf),
         F=F,
-        Phi=Phi,
         Psi=of.Psi,
         Theta1=Theta1,
         Theta2=Theta2,
@@ -108,15 +108,9 @@ def _safe_field_one(p, t, curve, O, V, M, params, reverse, s_prev, terms, compil
         grad_D_h=grad,
         dD_h_dt=dD_dt,
         witness_obstacle=p - grad,
-        witness_curve=cf.witness,
-        s_star=cf.s_star,
-        curve_distance=cf.d,
         C_phi=C_phi,
-        Phi_S=cf.Phi_S,
-        Phi_T=cf.Phi_T,
         Psi_S=of.Psi_S,
         Psi_T=of.Psi_T,
-        eta_Phi=cf.eta,
         eta_Psi=of.eta,
         D_O=D_O,
         method="safe",
@@ -273,8 +267,8 @@ def safe_field_reference(
         if not terms:
             return Phi[0] if single else Phi
         ft = FieldTerms(
+            **curve_terms(cf),
             F=Phi,
-            Phi=Phi,
             Psi=np.zeros_like(Phi),
             Theta1=ones,
             Theta2=zeros,
@@ -284,13 +278,7 @@ def safe_field_reference(
             grad_D_h=np.zeros_like(Phi),
             dD_h_dt=zeros,
             witness_obstacle=np.full_like(Phi, np.inf),
-            witness_curve=cf.witness,
-            s_star=cf.s_star,
-            curve_distance=cf.d,
             C_phi=zeros,
-            Phi_S=cf.Phi_S,
-            Phi_T=cf.Phi_T,
-            eta_Phi=cf.eta,
             D_O=inf,
             method="safe",
         )
@@ -304,8 +292,8 @@ def safe_field_reference(
     if not terms:
         return F[0] if single else F
     ft = FieldTerms(
+        **curve_terms(cf),
         F=F,
-        Phi=Phi,
         Psi=of.Psi,
         Theta1=Theta1,
         Theta2=Theta2,
@@ -315,15 +303,9 @@ def safe_field_reference(
         grad_D_h=sd.grad,
         dD_h_dt=sd.dD_dt,
         witness_obstacle=sd.witness,
-        witness_curve=cf.witness,
-        s_star=cf.s_star,
-        curve_distance=cf.d,
         C_phi=C_phi,
-        Phi_S=cf.Phi_S,
-        Phi_T=cf.Phi_T,
         Psi_S=of.Psi_S,
         Psi_T=of.Psi_T,
-        eta_Phi=cf.eta,
         eta_Psi=of.eta,
         D_O=sd.D_O,
         method="safe",
