@@ -65,6 +65,7 @@ class Clearance:
     B: float
     dD_dt: float
     Theta: float
+    D_h: float = math.inf  # the smooth distance itself, whatever λ the field was flown for
 
 
 def landing_field(
@@ -88,7 +89,7 @@ def landing_field(
     sd = smooth_distance(p, points, params.h, velocities)
     D_h, grad, dD = float(sd.D_h), np.asarray(sd.grad, dtype=float), float(sd.dD_dt)
     F, B, _, _, _, theta, _ = safe_blend_one(nominal, D_h, grad, dD, params.skew(len(p)), params)
-    return Clearance(np.asarray(F, dtype=float), B, dD, theta)
+    return Clearance(np.asarray(F, dtype=float), B, dD, theta, D_h)
 
 
 def _finite(*arrays: np.ndarray | float | None) -> bool:

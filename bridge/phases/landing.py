@@ -111,8 +111,10 @@ class SafeLanding:
             if m.geofence is not None:  # horizontal fence only: landing leaves the floor
                 v, _ = geofence(st.pos, v, m.geofence, 2)
             sent = s.offboard.send(Setpoint(v, s.yaw, None), t_now)
-            if math.isfinite(c.B):
-                self.report["min_B"] = min(self.report.get("min_B", math.inf), c.B)
+            if math.isfinite(c.D_h):
+                # Theorem 1's barrier for the user's λ; c.B is for λ + δ (the margin).
+                B_user = c.D_h - 0.5 * m.params.lam**2
+                self.report["min_B"] = min(self.report.get("min_B", math.inf), B_user)
             rt.log.tick(TickRow(
                 t=t_now, wall=time.time(), vehicle=s.spec.system_id, mode="land",
                 reason="descend" if down else ("done" if id(s) in done else "wait"),
