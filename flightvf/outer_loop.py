@@ -43,8 +43,11 @@ from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
 from flightvf.params import FieldParams
 from flightvf.vehicle_model import (
+    NO_MARGIN,
+    Margin,
     MarginPolicy,
     blend_width,
+    displaced_points,
     inflated_params,
     required_margin,
     safety_margin,
@@ -55,6 +58,7 @@ __all__ = [
     "LoopOutput",
     "LapCounter",
     "OuterLoop",
+    "MarginGovernor",
     "lift",
     "shape_setpoint",
     "clamp_norm",
@@ -214,6 +218,127 @@ def _finite(*arrays) -> bool:
     return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
 
 
+class MarginGovernor:
+    """The vehicle margin of one outer loop, tick after tick (flightvf.vehicle_model).
+
+    It keeps what the margin needs across ticks: the time of the last tick (a tick
+    that comes late holds its setpoint longer, and (L3) charges for it), the held δ
+    (δ falls no faster than the vehicle sheds approach speed) and, for the "worst"
+    policy, the worst approach speed seen. The single vehicle's loop and the joint
+    loop of several vehicles use it alike; for the joint loop p, the points and the
+    velocities are configuration-space vectors.
+    """
+
+    def __init__(self, params: FieldParams, policy: MarginPolicy | None) -> None:
+        self.params = params
+        self.policy = policy
+        self._w_worst = 0.0
+        self._hold: tuple[float, float, float, float] | None = None  # (t, δ, w, width)
+        self._t_last: float | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.policy is not None and self.policy.mode != "none"
+
+    def margin(
+        self,
+        p: np.ndarray,
+        points: np.ndarray,
+        velocities: np.ndarray,
+        vel: np.ndarray | None,
+        policy: MarginPolicy | None = None,
+    ) -> Margin:
+        """The margin at p for this instant ((L2), (L3)); none without a policy.
+        ``policy`` replaces the configured one (measured delays)."""
+        policy = self.policy if policy is None else policy
+        if policy is None or policy.mode == "none" or len(points) == 0:
+            return NO_MARGIN
+        if policy.mode == "worst":
+            # The worst case so far: a constant margin once the fastest obstacle was seen.
+            v_o = _peak_speed(velocities)
+            self._w_worst = max(self._w_worst, self.params.v_r + v_o)
+            w = self._w_worst
+            return Margin(
+                safety_margin(w, policy), w, float(blend_width(w, self.params, policy.response))
+            )
+        if vel is None:
+            raise ValueError("margin mode 'approach' needs the vehicle's velocity")
+        v = np.asarray(vel, dtype=float)[: len(p)]
+        return required_margin(p, points, velocities, v, self.params, policy)
+
+    def measured_policy(self, t: float, state_age: float | None) -> MarginPolicy | None:
+        """The policy with the delays of this tick: T is at least the time since the last
+        tick and t_s at least the measured age of the state. A commander that falls behind
+        (missed ticks, a slow link) holds a setpoint longer and flies an older state, and
+        (L3) charges w for every second of it."""
+        policy = self.policy
+        if policy is None:
+            return None
+        period, age = policy.period, policy.state_age
+        if self._t_last is not None and t > self._t_last:
+            period = max(period, t - self._t_last)
+        if state_age is not None and math.isfinite(state_age):
+            age = max(age, float(state_age))
+        self._t_last = t
+        if period == policy.period and age == policy.state_age:
+            return policy
+        return replace(policy, period=period, state_age=age)
+
+    def held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
+        """δ and the blend width may rise at once but fall no faster than the vehicle can
+        shed approach speed (a_e): d δ/dt = (dδ/dw)·a_e. Measured w falls as soon as the
+        vehicle starts to turn away; letting δ follow it at once made the field swing back
+        toward the obstacle (Θ 0.37 -> 0.75 in one tick) and chatter."""
+        policy = self.policy
+        last = self._hold
+        if policy is None or last is None or not t > last[0]:
+            self._hold = (t, delta, w, width)
+            return delta, w, width
+        dt = t - last[0]
+        resp = policy.response
+        d_rate = resp.accel * (resp.lag + policy.period + policy.state_age) + last[2]
+        w_rate = resp.accel
+        width_rate = 2.0 * self.params.v_r
+        held = (
+            max(delta, last[1] - d_rate * dt),
+            max(w, last[2] - w_rate * dt),
+            max(width, last[3] - width_rate * dt),
+        )
+        self._hold = (t, *held)
+        return held
+
+    def tick(
+        self,
+        t: float,
+        p: np.ndarray,
+        points: np.ndarray,
+        velocities: np.ndarray,
+        vel: np.ndarray | None,
+        state_age: float | None,
+    ) -> tuple[Margin, np.ndarray, FieldParams | None]:
+        """One tick: (the held margin, the points displaced by (L4), the inflated params or
+        None). The field is then evaluated at p for those points and params."""
+        now = self.margin(p, points, velocities, vel, self.measured_policy(t, state_age))
+        delta, w, width = self.held(t, now.delta, now.approach_speed, now.width)
+        if not delta > 0.0:
+            return NO_MARGIN, points, None
+        held = Margin(delta, w, width, now.per_point)
+        return held, displaced_points(p, points, now), inflated_params(self.params, delta, width)
+
+    def feedforward_allowed(self, delta: float, Theta: float) -> bool:
+        """With a vehicle margin, dF/dt is fed forward only in the clear (δ = 0, Θ = 1).
+
+        The margin is sized from responses to setpoint *steps* without feed-forward
+        (vehicle_model (L1)). Near an obstacle dF/dt along the ideal flow is large and
+        points where the single integrator would go, not where the lagging vehicle
+        must turn: measured, it saturated the velocity loop's acceleration and held
+        the radial response back for 0.4 s. On the curve it lowers the path error.
+        """
+        if not self.active:
+            return True
+        return delta == 0.0 and float(Theta) >= 1.0
+
+
 class OuterLoop:
     """The law for one vehicle following ``curve`` with ``method``'s field (see module doc)."""
 
@@ -239,9 +364,7 @@ class OuterLoop:
         self.reverse = reverse
         self._field = METHODS[method]
         self.laps = LapCounter()
-        self._w_worst = 0.0
-        self._hold: tuple[float, float, float, float] | None = None  # (t, δ, w, width)
-        self._t_last: float | None = None
+        self.governor = MarginGovernor(params, config.margin)
 
     def field(
         self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False, params=None
@@ -258,78 +381,9 @@ class OuterLoop:
         points: np.ndarray,
         velocities: np.ndarray,
         vel: np.ndarray | None,
-        policy: MarginPolicy | None = None,
-    ) -> tuple[float, float, float]:
-        """(δ, w, blend width) for this tick (flightvf.vehicle_model (L2), (L3)); zeros
-        without a policy. ``policy`` replaces the configured one (measured delays)."""
-        policy = self.config.margin if policy is None else policy
-        if policy is None or policy.mode == "none" or len(points) == 0:
-            return 0.0, 0.0, 0.0
-        if policy.mode == "worst":
-            # The worst case so far: a constant margin once the fastest obstacle was seen.
-            v_o = _peak_speed(velocities)
-            self._w_worst = max(self._w_worst, self.params.v_r + v_o)
-            w = self._w_worst
-            return safety_margin(w, policy), w, float(blend_width(w, self.params, policy.response))
-        if vel is None:
-            raise ValueError("margin mode 'approach' needs the vehicle's velocity")
-        v = np.asarray(vel, dtype=float)[: len(p)]
-        return required_margin(p, points, velocities, v, self.params, policy)
-
-    def _measured_policy(self, t: float, state_age: float | None) -> MarginPolicy | None:
-        """The policy with the delays of this tick: T is at least the time since the last
-        tick and t_s at least the measured age of the state. A commander that falls behind
-        (missed ticks, a slow link) holds a setpoint longer and flies an older state, and
-        (L3) charges w for every second of it."""
-        policy = self.config.margin
-        if policy is None:
-            return None
-        period, age = policy.period, policy.state_age
-        if self._t_last is not None and t > self._t_last:
-            period = max(period, t - self._t_last)
-        if state_age is not None and math.isfinite(state_age):
-            age = max(age, float(state_age))
-        self._t_last = t
-        if period == policy.period and age == policy.state_age:
-            return policy
-        return replace(policy, period=period, state_age=age)
-
-    def _held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
-        """δ and the blend width may rise at once but fall no faster than the vehicle can
-        shed approach speed (a_e): d δ/dt = (dδ/dw)·a_e. Measured w falls as soon as the
-        vehicle starts to turn away; letting δ follow it at once made the field swing back
-        toward the obstacle (Θ 0.37 -> 0.75 in one tick) and chatter."""
-        policy = self.config.margin
-        last = self._hold
-        if policy is None or last is None or not t > last[0]:
-            self._hold = (t, delta, w, width)
-            return delta, w, width
-        dt = t - last[0]
-        resp = policy.response
-        d_rate = resp.accel * (resp.lag + policy.period + policy.state_age) + last[2]
-        w_rate = resp.accel
-        width_rate = 2.0 * self.params.v_r
-        held = (
-            max(delta, last[1] - d_rate * dt),
-            max(w, last[2] - w_rate * dt),
-            max(width, last[3] - width_rate * dt),
-        )
-        self._hold = (t, *held)
-        return held
-
-    def _feedforward_allowed(self, delta: float, ft: FieldTerms) -> bool:
-        """With a vehicle margin, dF/dt is fed forward only in the clear (δ = 0, Θ = 1).
-
-        The margin is sized from responses to setpoint *steps* without feed-forward
-        (vehicle_model (L1)). Near an obstacle dF/dt along the ideal flow is large and
-        points where the single integrator would go, not where the lagging vehicle
-        must turn: measured, it saturated the velocity loop's acceleration and held
-        the radial response back for 0.4 s. On the curve it lowers the path error.
-        """
-        policy = self.config.margin
-        if policy is None or policy.mode == "none":
-            return True
-        return delta == 0.0 and float(ft.Theta) >= 1.0
+    ) -> Margin:
+        """The margin at p for this instant, without touching the tick's state."""
+        return self.governor.margin(p, points, velocities, vel)
 
     def step(
         self,
@@ -347,18 +401,17 @@ class OuterLoop:
         pos = np.asarray(pos, dtype=float)
         p = pos[:n]
         try:
-            policy = self._measured_policy(t, state_age)
-            delta, w, width = self._held(t, *self.margin(p, points, velocities, vel, policy))
-            params = inflated_params(self.params, delta, width) if delta > 0.0 else None
-            ft = self.field(p, t, points, velocities, terms=True, params=params)
+            mg, pts, params = self.governor.tick(t, p, points, velocities, vel, state_age)
+            delta, w = mg.delta, mg.approach_speed
+            ft = self.field(p, t, pts, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)
             if not _finite(F):
                 raise FloatingPointError(f"F is not finite: {F!r}")
             accel = None
-            if cfg.accel_feedforward and self._feedforward_allowed(delta, ft):
+            if cfg.accel_feedforward and self.governor.feedforward_allowed(delta, ft.Theta):
                 accel = accel_along_flow(
-                    lambda q, tq, pts: self.field(q, tq, pts, velocities, params=params),
-                    p, t, F, points, velocities, cfg.dfdt_step,
+                    lambda q, tq, o: self.field(q, tq, o, velocities, params=params),
+                    p, t, F, pts, velocities, cfg.dfdt_step,
                 )  # fmt: skip
                 if not _finite(accel):
                     raise FloatingPointError(f"dF/dt is not finite: {accel!r}")

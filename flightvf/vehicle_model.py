@@ -60,6 +60,15 @@ where ‖Ψ^h‖ = v_r and Ψ^h never asks for approach below B_e = 0), and a_e 
 available for the radial change — the blend asks for tangential changes too, so the
 identification takes a_e from the saturated *norm* of the acceleration.
 
+**Each point its own margin.** δ is the largest δ_i, and inflating λ by δ gives every
+point that margin. Between two obstacles that is wrong in a way that matters: the
+slow one weighs on D^h as if it approached as fast as the fast one, and the field
+flees it into the other. So the points are displaced before the field is evaluated,
+
+    o_i' = o_i − (δ − δ_i)·u_i                                           (L4)
+
+which keeps each point at its own λ + δ_i (:func:`displaced_points`).
+
 Two choices of w are offered and compared in docs/safety-on-the-vehicle.md:
 ``"approach"`` uses the measured w (L2) every tick; ``"worst"`` the worst case
 w = v_r + max ‖ȯ_i‖ for the whole flight (a constant λ_e, so Theorem 1 applies
@@ -69,7 +78,7 @@ to the inflated field as it stands, at a large price in path error).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -81,7 +90,10 @@ __all__ = [
     "MARGIN_MODES",
     "lag_distance",
     "approach_speeds",
+    "Margin",
+    "NO_MARGIN",
     "required_margin",
+    "displaced_points",
     "blend_width",
     "safety_margin",
     "safety_margin_array",
@@ -182,6 +194,24 @@ def blend_width(w, params: FieldParams, response: VehicleResponse):
     return np.maximum(base, 2.0 * params.v_r * np.asarray(w, dtype=float) / response.accel)
 
 
+@dataclass(frozen=True)
+class Margin:
+    """The vehicle margin of one tick: δ (L3), the w it was sized for, the blend width,
+    and every obstacle point's own share δ_i (L4).
+
+    ``delta`` = max_i δ_i is the clearance added to λ; ``per_point`` (N,) holds the
+    ramped δ_i of each point (None when no point asks for a margin).
+    """
+
+    delta: float = 0.0
+    approach_speed: float = 0.0
+    width: float = 0.0
+    per_point: np.ndarray | None = field(default=None, compare=False)
+
+
+NO_MARGIN = Margin()
+
+
 def required_margin(
     p: np.ndarray,
     points: np.ndarray,
@@ -189,9 +219,9 @@ def required_margin(
     velocity: np.ndarray,
     params: FieldParams,
     policy: MarginPolicy,
-) -> tuple[float, float, float]:
-    """(δ, w, width) for this instant (L3): the largest margin any obstacle point asks for,
-    the approach speed it was sized for and the blend width for that speed.
+) -> Margin:
+    """The margin for this instant (L3): the largest δ_i any obstacle point asks for, the
+    approach speed it was sized for, the blend width for that speed, and every δ_i.
 
     Every point is judged on its own approach speed, so a fast obstacle far away is
     not hidden behind a slow one nearby (D^h and its gradient are dominated by the
@@ -201,7 +231,7 @@ def required_margin(
     up from 0, so δ is continuous in p.
     """
     if len(points) == 0:
-        return 0.0, 0.0, 0.0
+        return NO_MARGIN
     r, w = approach_speeds(p, points, velocities, velocity)
     delta = safety_margin_array(w, policy)
     lam = params.lam
@@ -211,8 +241,32 @@ def required_margin(
     asked = delta * ramp
     k = int(np.argmax(asked))
     if not asked[k] > 0.0:
-        return 0.0, 0.0, 0.0
-    return float(asked[k]), float(w[k]), float(width[k])
+        return NO_MARGIN
+    return Margin(float(asked[k]), float(w[k]), float(width[k]), asked)
+
+
+def displaced_points(p: np.ndarray, points: np.ndarray, margin: Margin) -> np.ndarray:
+    """Each point's own margin (L4): o_i' = o_i − (δ − δ_i)·u_i, u_i = (p − o_i)/r_i.
+
+    The field is evaluated for one clearance λ_e = λ + δ, δ = max_i δ_i. Inflating λ
+    alone gives every point the largest margin, so a slow obstacle weighs on D^h as if
+    it approached as fast as the fastest one: measured, a vehicle between two closing
+    obstacles fled the slow, nearer one into the fast one (run 1746 of vehicle-cf2x,
+    3.5 cm inside λ). Moving each point away from the vehicle by δ − δ_i makes
+    ‖p − o_i'‖ − λ_e = r_i − λ − δ_i: every point is kept at its own margin. At p the
+    displaced points give D^h, ∇D^h and ∂D^h/∂t of the distances r_i + (δ − δ_i)
+    exactly: ∇½‖p − o_i'‖² = (r_i + δ − δ_i)·u_i, and ȯ_i' = ȯ_i moves it at the same
+    radial rate.
+    """
+    if margin.per_point is None or not margin.delta > 0.0 or len(points) == 0:
+        return points
+    pts = np.asarray(points, dtype=float)
+    d = np.asarray(p, dtype=float)[None, :] - pts
+    r = np.sqrt(np.einsum("ij,ij->i", d, d))
+    shift = np.maximum(margin.delta - margin.per_point, 0.0)
+    # At r = 0 there is no direction to move along; the point stays (it is inside λ).
+    scale = np.divide(shift, r, out=np.zeros_like(r), where=r > 0.0)
+    return pts - scale[:, None] * d
 
 
 def safety_margin_array(w: np.ndarray, policy: MarginPolicy) -> np.ndarray:

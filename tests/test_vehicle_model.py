@@ -12,8 +12,11 @@ from hypothesis import strategies as st
 
 from flightvf.params import FieldParams
 from flightvf.vehicle_model import (
+    NO_MARGIN,
+    Margin,
     MarginPolicy,
     VehicleResponse,
+    displaced_points,
     inflated_params,
     lag_distance,
     required_margin,
@@ -62,15 +65,18 @@ def test_a_fast_far_obstacle_is_not_hidden_behind_a_slow_near_one():
     far = _disc([-1.6, 0.0])
     pts = np.vstack([near, far])
     vel = np.vstack([np.zeros_like(near), np.tile([2.0, 0.0], (len(far), 1))])
-    delta, w, _ = required_margin(np.zeros(2), pts, vel, np.zeros(2), params, pol)
+    mg = required_margin(np.zeros(2), pts, vel, np.zeros(2), params, pol)
+    delta, w = mg.delta, mg.approach_speed
     assert w == pytest.approx(2.0, rel=1e-6)  # the far disc's own approach speed
     assert delta == pytest.approx(safety_margin(2.0, pol), rel=1e-6)
     # moving away it may still turn back: its speed counts, the vehicle's own motion too
-    delta, w, _ = required_margin(np.zeros(2), pts, -vel, np.zeros(2), params, pol)
+    mg = required_margin(np.zeros(2), pts, -vel, np.zeros(2), params, pol)
+    delta, w = mg.delta, mg.approach_speed
     assert w == pytest.approx(2.0, rel=1e-6)
     fast = vel[len(near) :]
     closer = _disc([-1.0, 0.0])
-    delta, w, _ = required_margin(np.zeros(2), closer, fast, np.array([1.0, 0.0]), params, pol)
+    mg = required_margin(np.zeros(2), closer, fast, np.array([1.0, 0.0]), params, pol)
+    delta, w = mg.delta, mg.approach_speed
     assert w == pytest.approx(1.0, abs=0.05)  # flying away from it at 1 m/s
 
 
@@ -79,7 +85,7 @@ def test_an_approaching_point_out_of_reach_asks_for_no_margin():
     pol = MarginPolicy(RESP)
     far = _disc([-6.0, 0.0])
     vel = np.tile([0.5, 0.0], (len(far), 1))
-    assert required_margin(np.zeros(2), far, vel, np.zeros(2), params, pol) == (0.0, 0.0, 0.0)
+    assert required_margin(np.zeros(2), far, vel, np.zeros(2), params, pol) == NO_MARGIN
 
 
 @pytest.mark.parametrize(
@@ -120,3 +126,58 @@ def test_identified_lag_distance_bounds_the_measured_steps():
             # and it is not a loose bound: within 40 % for large steps
             if w >= 0.5 * v_xy:
                 assert s.deficit > 0.6 * bound
+
+
+def test_displaced_points_keep_each_point_at_its_own_margin():
+    """(L4): ‖p − o_i'‖ = r_i + δ − δ_i, and D^h of the displaced points has the gradient
+    and time derivative of D^h over the offset distances."""
+    from flightvf.smooth_distance import smooth_distance
+
+    rng = np.random.default_rng(7)
+    h = 0.2
+    for n in (2, 3):
+        p = rng.normal(size=n)
+        pts = p + rng.normal(size=(12, n))
+        vel = rng.normal(size=(12, n))
+        per_point = rng.uniform(0.0, 0.8, 12)
+        mg = Margin(float(per_point.max()), 1.0, 0.2, per_point)
+        moved = displaced_points(p, pts, mg)
+        r = np.linalg.norm(p - pts, axis=1)
+        c = mg.delta - per_point
+        np.testing.assert_allclose(np.linalg.norm(p - moved, axis=1), r + c, rtol=1e-12)
+
+        def offset_D(q, t, pts=pts, vel=vel, c=c):
+            # D^h (10) of ½(‖q − o_i(t)‖ + c_i)², the offsets held fixed
+            d = 0.5 * (np.linalg.norm(q - (pts + t * vel), axis=1) + c) ** 2
+            return float(np.sum(d ** (-1.0 / h)) ** (-h))
+
+        sd = smooth_distance(p, moved, h, vel)
+        eps = 1e-6
+        grad = [(offset_D(p + eps * e, 0.0) - offset_D(p - eps * e, 0.0)) / (2 * eps)
+                for e in np.eye(n)]  # fmt: skip
+        np.testing.assert_allclose(float(sd.D_h), offset_D(p, 0.0), rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(sd.grad), grad, rtol=1e-5, atol=1e-9)
+        dt = (offset_D(p, eps) - offset_D(p, -eps)) / (2 * eps)
+        np.testing.assert_allclose(float(sd.dD_dt), dt, rtol=1e-5, atol=1e-9)
+    # No margin, or a point at the vehicle: nothing moves.
+    assert displaced_points(p, pts, NO_MARGIN) is pts
+    at = np.vstack([p, pts[:1]])
+    moved = displaced_points(p, at, Margin(0.5, 1.0, 0.2, np.array([0.0, 0.5])))
+    np.testing.assert_array_equal(moved, at)
+
+
+def test_a_vehicle_between_two_closing_obstacles_keeps_lambda():
+    """Run 1746 of vehicle-cf2x: the vehicle starts between two obstacles 0.56 m and 0.72 m
+    away, both closing, the farther one faster. With one margin for every point (λ + max δ_i)
+    it fled the slow, nearer obstacle into the fast one and came 3.5 cm inside λ (0.065 m);
+    each point at its own margin (L4) keeps λ."""
+    pytest.importorskip("pybullet")
+    from flightlab.campaign.sampling import sample_run
+    from flightlab.campaign.sitl import fly_sitl
+    from flightlab.campaign.spec import load_campaign
+
+    sample = sample_run(load_campaign("vehicle-cf2x"), 1746)
+    row = fly_sitl(sample)
+    assert row["envelope"] == "in"  # labelled before it flies, from the draw
+    assert row["min_true_distance"] >= sample.scenario["params"]["lam"]
+    assert not row["body_contact"]

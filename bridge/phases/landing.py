@@ -69,8 +69,10 @@ class SafeLanding:
         policy = ctl.config.margin if ctl is not None else None
         if policy is None or policy.mode == "none" or len(pts) == 0:
             return m.params
-        delta, _, width = ctl.margin(p, pts, vel, v)
-        return inflated_params(m.params, delta, width)
+        # One λ + δ for every point (not each its own, (L4)): on the way down the vehicle
+        # keeps the largest margin from all of them.
+        mg = ctl.margin(p, pts, vel, v)
+        return inflated_params(m.params, mg.delta, mg.width)
 
     def obstacles_now(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         pts, vel, age = self.obstacles.estimate(t)
