@@ -170,8 +170,9 @@ def envelope_lines(m, env) -> list[str]:
     ]
     if len(m.vehicles) > 1:
         lines.append(
-            "WARNING: the joint field of several vehicles flies without the vehicle margin "
-            "(it is sized per vehicle; not done for the configuration space yet)"
+            f"{len(m.vehicles)} vehicles, one joint field: the margin is evaluated in "
+            "configuration space (flightvf.joint_loop), a pair's centres keep "
+            "separation + sqrt(2)*margin"
         )
     lines += [f"WARNING: {w}" for w in env.warnings]
     if env.inside:

@@ -58,7 +58,7 @@ class Commander:
         self.rt = Runtime(mission, opts, self.log)
         self.obstacles = make_obstacles(mission)
         if len(mission.vehicles) > 1:
-            self.joint: JointFieldController | None = JointFieldController(mission)
+            self.joint: JointFieldController | None = JointFieldController(mission, rate=opts.rate)
             self.controllers: list[FieldController] = []
         else:
             self.joint = None

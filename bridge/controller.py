@@ -30,14 +30,12 @@ import numpy as np
 
 from bridge.mission import DEFAULT_RESPONSE, Mission
 from flightvf.curves import Curve
-from flightvf.multirobot import JointCurve, LiftedObstacle, MultiRobotSystem
+from flightvf.joint_loop import JointOuterLoop
+from flightvf.multirobot import JointCurve
 from flightvf.outer_loop import (
-    LapCounter,
     LoopOutput,
     OuterLoop,
     OuterLoopConfig,
-    accel_along_flow,
-    shape_setpoint,
 )
 from flightvf.params import FieldParams
 from flightvf.safe_field import safe_blend_one
@@ -145,73 +143,22 @@ class FieldController(OuterLoop):
     compute = OuterLoop.step
 
 
-class _PointsHolder:
-    """The tracker's latest estimate as a LiftedObstacle source (``sample(t)``)."""
+class JointFieldController(JointOuterLoop):
+    """The mission's joint outer loop for k vehicles (flightvf.joint_loop): one
+    configuration-space field, per-vehicle setpoints, the team's vehicle margin."""
 
-    def __init__(self) -> None:
-        self.points = np.zeros((0, 3))
-        self.velocities = np.zeros((0, 3))
-
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        return self.points, self.velocities
-
-
-class JointFieldController:
-    """One configuration-space field for k vehicles (flightvf.multirobot); per-vehicle setpoints."""
-
-    def __init__(self, mission: Mission) -> None:
+    def __init__(self, mission: Mission, rate: float = 50.0) -> None:
         self.m = mission
         self.n = mission.dimension
-        self.k = len(mission.vehicles)
         curves = [v.curve if v.curve is not None else mission.curve for v in mission.vehicles]
         dirs = [-1.0 if v.reverse else 1.0 for v in mission.vehicles]
         phases = [v.phase for v in mission.vehicles]
-        self.curve = JointCurve(curves, phases=phases, directions=dirs)
-        rho = float(mission.separation)
-        self.holder = _PointsHolder()
-        self.free = MultiRobotSystem(self.curve, rho, mission.params)
-        self.with_obstacles = MultiRobotSystem(
-            self.curve, rho, mission.params, obstacles=[LiftedObstacle(self.holder)]
+        super().__init__(
+            JointCurve(curves, phases=phases, directions=dirs),
+            float(mission.separation),
+            mission.params,
+            loop_config(mission, rate),
         )
-        self.config = loop_config(mission)
-        self.laps = LapCounter()  # also keeps s_prev, the last finite s* (warm start)
 
-    def compute(
-        self, t: float, positions: np.ndarray, points: np.ndarray, velocities: np.ndarray
-    ) -> list[TickOutput]:
-        n, k = self.n, self.k
-        P = np.asarray(positions, dtype=float)[:, :n]
-        try:
-            if len(points):
-                self.holder.points, self.holder.velocities = points, velocities
-                system = self.with_obstacles
-            else:
-                system = self.free
-            ft = system.joint_field(P, t, s_prev=self.laps.s_prev, terms=True)
-            F = np.asarray(ft.F, dtype=float)
-            if not _finite(F):
-                raise FloatingPointError(f"joint F is not finite: {F!r}")
-            accel = None
-            if self.m.accel_feedforward:
-
-                def joint(q: np.ndarray, tq: float, pts: np.ndarray) -> np.ndarray:
-                    if len(pts):
-                        self.holder.points = pts
-                    return system.joint_field(q, tq, s_prev=self.laps.s_prev)
-
-                q0 = system.space.stack(P)
-                accel = system.space.unstack(
-                    accel_along_flow(joint, q0, t, F, points, velocities, self.config.dfdt_step)
-                )
-                if not _finite(accel):
-                    raise FloatingPointError(f"joint dF/dt is not finite: {accel!r}")
-        except Exception as exc:  # noqa: BLE001
-            return [TickOutput(None, error=f"{type(exc).__name__}: {exc}") for _ in range(k)]
-        self.laps.update(float(np.asarray(ft.s_star)))
-        out = []
-        Fk = system.space.unstack(F)
-        for i in range(k):
-            a_i = None if accel is None else accel[i]
-            v, a3, saturated = shape_setpoint(Fk[i], a_i, positions[i], self.config)
-            out.append(TickOutput(v, a3, Fk[i], ft, saturated))
-        return out
+    # One tick: (t, positions (k, 3), points, velocities, vels (k, 3), state age).
+    compute = JointOuterLoop.step

@@ -155,8 +155,9 @@ def test_joint_field_keeps_two_vehicles_apart():
     P = np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]])
     dt = 0.02
     min_sep = math.inf
+    V = np.zeros((2, 3))
     for k in range(400):
-        outs = ctl.compute(k * dt, P, np.zeros((0, 2)), np.zeros((0, 2)))
+        outs = ctl.compute(k * dt, P, np.zeros((0, 2)), np.zeros((0, 2)), V)
         assert all(o.error is None for o in outs)
         V = np.array([o.velocity for o in outs])
         P = P + dt * V

@@ -260,7 +260,10 @@ class Follow:
         positions = np.array([s.tel.state.pos for s in self.rt.sessions])
         st = self.stats
         if self.joint is not None:
-            outs = self.joint.compute(t_field, positions, pts, vel)
+            sessions = self.rt.sessions
+            vels = np.array([s.tel.state.vel for s in sessions])
+            age = max(s.tel.state_age() for s in sessions)
+            outs = self.joint.compute(t_field, positions, pts, vel, vels, age)
             st.laps = self.joint.laps.count
         else:
             s0 = self.rt.sessions[0]
