@@ -1,8 +1,9 @@
 """Two and three quadrotors on one circle, some in opposite directions, flown by one
 commander process with one joint configuration-space field (flightvf.multirobot), each
-vehicle on its own MAVLink link: no pair ever closer than the separation rho (less LAG
-for the quadrotors' lag behind F), no contact, by the simulator's ground truth
-(centre-to-centre and body-to-body, every physics step)."""
+vehicle on its own MAVLink link: no pair ever closer than the separation rho, no contact,
+by the simulator's ground truth (centre-to-centre and body-to-body, every physics step).
+The quadrotors lag F; the vehicle margin, evaluated in configuration space
+(flightvf.joint_loop), covers the lag."""
 
 from __future__ import annotations
 
@@ -15,9 +16,6 @@ from tests.flight_harness import fly, truth_min
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 
 RHO = 0.3  # m, the mission's separation
-# The joint field keeps the kinematic agents >= rho apart; a quadrotor lags its setpoint,
-# so its true centre distance may dip by a few mm (seen: 0.2992 m once): 5 % allowed.
-LAG = 0.05
 
 SCENARIO = (
     'name = "open-circle"\ndimension = 2\naltitude = 1.0\nduration = 30.0\n'
@@ -63,7 +61,7 @@ def test_vehicles_in_opposite_directions_keep_the_separation(tmp_path, k, revers
     t = res.truth
     assert len(t["pairs"]) == k * (k - 1) // 2
     print({tuple(p["vehicles"]): p["min_center_distance"] for p in t["pairs"]})
-    assert truth_min(t, "min_pair_center_distance") >= (1.0 - LAG) * RHO, t["pairs"]
+    assert truth_min(t, "min_pair_center_distance") >= RHO, t["pairs"]
     assert truth_min(t, "min_pair_body_distance") > 0.0, t["pairs"]
     assert t["collisions"] == 0, t["collision_events"]
     # They did travel: each vehicle covered most of a lap's worth of arc.
