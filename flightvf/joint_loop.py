@@ -91,10 +91,12 @@ class JointOuterLoop:
         velocities: np.ndarray,
         vel: np.ndarray | None = None,
         state_age: float | None = None,
+        uncertainty: np.ndarray | None = None,
     ) -> list[LoopOutput]:
         """One tick for every vehicle: world positions (k, 3), workspace obstacle samples
-        (N, m), the vehicles' measured velocities (k, 3) if known and the age of the
-        oldest state; one LoopOutput per vehicle (all with the same error if any)."""
+        (N, m), the vehicles' measured velocities (k, 3) if known, the age of the oldest
+        state and a bound on each sample's position error (N,) if known; one LoopOutput
+        per vehicle (all with the same error if any)."""
         k, m = self.k, self.m
         positions = np.asarray(positions, dtype=float)
         space = self.space
@@ -107,7 +109,13 @@ class JointOuterLoop:
             else:
                 system = self.free
             O, V = system.forbidden_points(x, t)
-            mg, O_e, params = self.governor.tick(t, x, O, V, xdot, state_age)
+            lifted = None
+            if uncertainty is not None and len(points):
+                # The lifted points come last, all N of them once per vehicle; the pairs'
+                # sets are the vehicles' own positions, known exactly.
+                own = len(O) - k * len(points)
+                lifted = np.concatenate([np.zeros(own), np.tile(uncertainty, k)])
+            mg, O_e, params = self.governor.tick(t, x, O, V, xdot, state_age, lifted)
             params = system.params if params is None else params
             s_prev = self.laps.s_prev
             ft = safe_field(x, t, self.curve, O_e, V, params, s_prev=s_prev, terms=True)

@@ -247,9 +247,11 @@ class MarginGovernor:
         velocities: np.ndarray,
         vel: np.ndarray | None,
         policy: MarginPolicy | None = None,
+        uncertainty: np.ndarray | None = None,
     ) -> Margin:
         """The margin at p for this instant ((L2), (L3)); none without a policy.
-        ``policy`` replaces the configured one (measured delays)."""
+        ``policy`` replaces the configured one (measured delays); ``uncertainty`` (N,)
+        bounds each point's position error (m)."""
         policy = self.policy if policy is None else policy
         if policy is None or policy.mode == "none" or len(points) == 0:
             return NO_MARGIN
@@ -258,13 +260,17 @@ class MarginGovernor:
             v_o = _peak_speed(velocities)
             self._w_worst = max(self._w_worst, self.params.v_r + v_o)
             w = self._w_worst
-            return Margin(
-                safety_margin(w, policy), w, float(blend_width(w, self.params, policy.response))
-            )
+            extra = 0.0 if uncertainty is None or not len(uncertainty) else float(max(uncertainty))
+            width = float(blend_width(w, self.params, policy.response))
+            return Margin(safety_margin(w, policy) + max(extra, 0.0), w, width)
         if vel is None:
             raise ValueError("margin mode 'approach' needs the vehicle's velocity")
         v = np.asarray(vel, dtype=float)[: len(p)]
-        return required_margin(p, points, velocities, v, self.params, policy)
+        if uncertainty is not None and len(uncertainty) != len(points):
+            raise ValueError(
+                f"uncertainty: one per obstacle point ({len(points)}), got {len(uncertainty)}"
+            )
+        return required_margin(p, points, velocities, v, self.params, policy, uncertainty)
 
     def measured_policy(self, t: float, state_age: float | None) -> MarginPolicy | None:
         """The policy with the delays of this tick: T is at least the time since the last
@@ -315,10 +321,12 @@ class MarginGovernor:
         velocities: np.ndarray,
         vel: np.ndarray | None,
         state_age: float | None,
+        uncertainty: np.ndarray | None = None,
     ) -> tuple[Margin, np.ndarray, FieldParams | None]:
         """One tick: (the held margin, the points displaced by (L4), the inflated params or
         None). The field is then evaluated at p for those points and params."""
-        now = self.margin(p, points, velocities, vel, self.measured_policy(t, state_age))
+        policy = self.measured_policy(t, state_age)
+        now = self.margin(p, points, velocities, vel, policy, uncertainty)
         delta, w, width = self.held(t, now.delta, now.approach_speed, now.width)
         if not delta > 0.0:
             return NO_MARGIN, points, None
@@ -393,15 +401,19 @@ class OuterLoop:
         velocities: np.ndarray,
         vel: np.ndarray | None = None,
         state_age: float | None = None,
+        uncertainty: np.ndarray | None = None,
     ) -> LoopOutput:
         """One tick at world position ``pos`` (3,), velocity ``vel`` (3,) if known, with
-        obstacle samples (N, n); ``state_age`` (s), the measured age of pos and vel."""
+        obstacle samples (N, n); ``state_age`` (s), the measured age of pos and vel;
+        ``uncertainty`` (N,), a bound on each sample's position error (m), if known."""
         cfg = self.config
         n = cfg.dimension
         pos = np.asarray(pos, dtype=float)
         p = pos[:n]
         try:
-            mg, pts, params = self.governor.tick(t, p, points, velocities, vel, state_age)
+            mg, pts, params = self.governor.tick(
+                t, p, points, velocities, vel, state_age, uncertainty
+            )
             delta, w = mg.delta, mg.approach_speed
             ft = self.field(p, t, pts, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)

@@ -219,6 +219,7 @@ def required_margin(
     velocity: np.ndarray,
     params: FieldParams,
     policy: MarginPolicy,
+    uncertainty: np.ndarray | None = None,
 ) -> Margin:
     """The margin for this instant (L3): the largest δ_i any obstacle point asks for, the
     approach speed it was sized for, the blend width for that speed, and every δ_i.
@@ -229,11 +230,16 @@ def required_margin(
     inflated field, r_i − λ <= δ_i + (r_in − λ) + width_i (where that field starts to
     avoid it; r_in = √(2 B_in + λ²)); over one more width before that its share ramps
     up from 0, so δ is continuous in p.
+
+    ``uncertainty`` (N,), metres, bounds each point's position error (e.g. 3σ of its
+    track's covariance): it adds to that point's δ_i as σ does in (L3).
     """
     if len(points) == 0:
         return NO_MARGIN
     r, w = approach_speeds(p, points, velocities, velocity)
     delta = safety_margin_array(w, policy)
+    if uncertainty is not None:
+        delta = delta + np.maximum(np.asarray(uncertainty, dtype=float), 0.0)
     lam = params.lam
     width = blend_width(w, params, policy.response)
     reach = math.sqrt(2.0 * params.B_in + lam * lam) - lam + width

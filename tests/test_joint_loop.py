@@ -63,3 +63,20 @@ def test_joint_loop_refuses_a_curve_of_another_dimension():
     curve = JointCurve([circle, circle])
     with pytest.raises(ValueError, match="per vehicle"):
         JointOuterLoop(curve, 0.3, FieldParams(), OuterLoopConfig(dimension=3, max_speed=2.0))
+
+
+def test_joint_margin_counts_each_lifted_points_uncertainty():
+    circle = Circle(radius=1.0)
+    curve = JointCurve([circle, circle], phases=[0.0, math.pi])
+    params = FieldParams(v_r=1.0, lam=0.1, B_in=0.05, B_in0=0.1)
+    config = OuterLoopConfig(dimension=2, max_speed=3.0, margin=MarginPolicy(RESP))
+    P = np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]])
+    V = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    pts = np.array([[1.3, 0.0]])
+    vel = np.array([[-0.5, 0.0]])
+    sure = JointOuterLoop(curve, 0.3, params, config).step(0.0, P, pts, vel, V)
+    unsure = JointOuterLoop(curve, 0.3, params, config).step(
+        0.0, P, pts, vel, V, uncertainty=np.array([0.2])
+    )
+    assert sure[0].error is None and unsure[0].error is None
+    assert unsure[0].margin == pytest.approx(sure[0].margin + 0.2, rel=1e-9)

@@ -181,3 +181,32 @@ def test_a_vehicle_between_two_closing_obstacles_keeps_lambda():
     assert row["envelope"] == "in"  # labelled before it flies, from the draw
     assert row["min_true_distance"] >= sample.scenario["params"]["lam"]
     assert not row["body_contact"]
+
+
+def test_a_points_position_uncertainty_adds_to_its_own_margin():
+    """σ of (L3) per point: a track's 3σ bound adds to that point's δ_i only."""
+    params = FieldParams(lam=0.1, B_in=0.05, B_in0=0.1)
+    pol = MarginPolicy(RESP)
+    pts = np.array([[0.8, 0.0], [-0.8, 0.0]])
+    vel = np.array([[-1.0, 0.0], [1.0, 0.0]])  # both approach at 1 m/s
+    base = required_margin(np.zeros(2), pts, vel, np.zeros(2), params, pol)
+    unsure = required_margin(
+        np.zeros(2), pts, vel, np.zeros(2), params, pol, uncertainty=np.array([0.0, 0.05])
+    )
+    assert unsure.delta == pytest.approx(base.delta + 0.05, rel=1e-9)
+    assert unsure.per_point[0] == pytest.approx(base.per_point[0], rel=1e-12)
+
+
+def test_estimate_position_bound_is_three_sigma_of_the_trace():
+    from flightvf.estimation.tracker import ObstacleEstimate
+
+    cov = np.zeros((2, 4, 4))
+    cov[0, :2, :2] = np.diag([0.01**2, 0.02**2])
+    cov[1, :2, :2] = np.diag([0.0, 0.0])
+    cov[:, 2:, 2:] = 1.0  # velocity variances do not count
+    est = ObstacleEstimate(np.zeros((2, 2)), np.zeros((2, 2)), cov, np.zeros(2))
+    np.testing.assert_allclose(est.position_bound(), [3.0 * math.sqrt(5e-4), 0.0])
+    assert (
+        ObstacleEstimate(np.zeros((1, 2)), np.zeros((1, 2)), None, np.zeros(1)).position_bound()
+        is None
+    )

@@ -263,14 +263,22 @@ class Follow:
             sessions = self.rt.sessions
             vels = np.array([s.tel.state.vel for s in sessions])
             age = max(s.tel.state_age() for s in sessions)
-            outs = self.joint.compute(t_field, positions, pts, vel, vels, age)
+            outs = self.joint.compute(
+                t_field, positions, pts, vel, vels, age, self.obstacles.uncertainty
+            )
             st.laps = self.joint.laps.count
         else:
             s0 = self.rt.sessions[0]
             outs = [
                 self.controllers[0].compute(
-                    t_field, positions[0], pts, vel, s0.tel.state.vel, s0.tel.state_age()
-                )
+                    t_field,
+                    positions[0],
+                    pts,
+                    vel,
+                    s0.tel.state.vel,
+                    s0.tel.state_age(),
+                    self.obstacles.uncertainty,
+                )  # fmt: skip
             ]
             st.laps = self.controllers[0].laps.count
         return outs
