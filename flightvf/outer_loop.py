@@ -117,6 +117,7 @@ class LoopOutput:
     approach_speed: float = 0.0  # w (L2), m/s, the δ was sized for
     obstacle_speed: float = 0.0  # m/s, the fastest obstacle point seen this tick
     outside_envelope: bool = False  # that speed is one the vehicle cannot be made safe from
+    uncertainty: float = 0.0  # m, the largest position bound of an obstacle point this tick
 
 
 class LapCounter:
@@ -212,6 +213,10 @@ def _peak_speed(velocities: np.ndarray) -> float:
     if not len(velocities):
         return 0.0
     return float(np.sqrt(np.einsum("ij,ij->i", velocities, velocities)).max())
+
+
+def _largest(values: np.ndarray | None) -> float:
+    return 0.0 if values is None or not len(values) else float(np.max(values))
 
 
 def _finite(*arrays) -> bool:
@@ -438,5 +443,5 @@ class OuterLoop:
         )
         return LoopOutput(
             v, a3, F, ft, saturated, margin=delta, approach_speed=w, obstacle_speed=v_o,
-            outside_envelope=v_o >= limit,
+            outside_envelope=v_o >= limit, uncertainty=_largest(uncertainty),
         )  # fmt: skip
