@@ -68,7 +68,7 @@ class TickRow:
     approach_speed: float | None = None  # w (m/s) the margin was sized for
     obstacle_speed: float | None = None  # m/s, the fastest obstacle point this tick
     outside_envelope: int | None = None  # 1: that obstacle is one the vehicle cannot escape
-    uncertainty: float | None = None  # m, the largest 3σ position bound of a tracked point
+    uncertainty: float | None = None  # m, the largest 3σ distance error of a tracked point
 
     def cells(self) -> list[str]:
         return [_num(getattr(self, c)) for c in TICK_COLUMNS]

@@ -42,9 +42,9 @@ class NoObstacles:
     """No obstacles: F = Φ."""
 
     expected = False
-    # A bound on each estimated point's position error (m), one per point of the last
-    # estimate, or None where the source knows none (the vehicle margin adds it).
-    uncertainty: np.ndarray | None = None
+    # Each estimated point's position covariance (N, n, n) for the last estimate, or None
+    # where the source knows none (the vehicle margin adds its 3σ along the line of sight).
+    position_cov: np.ndarray | None = None
 
     def __init__(self, n: int) -> None:
         self.n = n
@@ -63,7 +63,7 @@ class StaticObstacles:
     """A known obstacle list (geometry + scripted motion), sampled exactly at t."""
 
     expected = False
-    uncertainty: np.ndarray | None = None
+    position_cov: np.ndarray | None = None
 
     def __init__(self, obstacles: list[Obstacle], n: int) -> None:
         self.obstacles = obstacles
@@ -86,7 +86,7 @@ class MavlinkObstacles:
     """Observations from the obstacle component, tracked; ``age`` is the newest data's age."""
 
     expected = True
-    uncertainty: np.ndarray | None = None
+    position_cov: np.ndarray | None = None
 
     def __init__(
         self,
@@ -234,7 +234,7 @@ class MavlinkObstacles:
     def estimate(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         self.flush()
         if self.last_data_t is None:
-            self.uncertainty = None
+            self.position_cov = None
             return np.zeros((0, self.n)), np.zeros((0, self.n)), math.inf
         # Never extrapolate backwards past the newest data (the tracker's clock is the data's).
         te = max(t, self.last_data_t)
@@ -245,7 +245,7 @@ class MavlinkObstacles:
             return c[1] + (te - c[0]) * c[2], c[2], self.age(t)
         est = self.tracker.estimate(te)
         self._cache = (te, est.points, est.velocities)
-        self.uncertainty = est.position_bound()
+        self.position_cov = None if est.cov is None else est.position_cov
         return est.points, est.velocities, self.age(t)
 
     def stats(self) -> dict:
@@ -336,7 +336,7 @@ class CloudObstacles:
     """
 
     expected = True
-    uncertainty: np.ndarray | None = None
+    position_cov: np.ndarray | None = None
 
     def __init__(
         self,

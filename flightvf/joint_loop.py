@@ -36,6 +36,7 @@ from flightvf.outer_loop import (
 )
 from flightvf.params import FieldParams
 from flightvf.safe_field import safe_field
+from flightvf.vehicle_model import radial_bound
 
 __all__ = ["JointOuterLoop"]
 
@@ -91,11 +92,11 @@ class JointOuterLoop:
         velocities: np.ndarray,
         vel: np.ndarray | None = None,
         state_age: float | None = None,
-        uncertainty: np.ndarray | None = None,
+        position_cov: np.ndarray | None = None,
     ) -> list[LoopOutput]:
         """One tick for every vehicle: world positions (k, 3), workspace obstacle samples
         (N, m), the vehicles' measured velocities (k, 3) if known, the age of the oldest
-        state and a bound on each sample's position error (N,) if known; one LoopOutput
+        state and each sample's position covariance (N, m, m) if known; one LoopOutput
         per vehicle (all with the same error if any)."""
         k, m = self.k, self.m
         positions = np.asarray(positions, dtype=float)
@@ -110,11 +111,15 @@ class JointOuterLoop:
                 system = self.free
             O, V = system.forbidden_points(x, t)
             lifted = None
-            if uncertainty is not None and len(points):
-                # The lifted points come last, all N of them once per vehicle; the pairs'
-                # sets are the vehicles' own positions, known exactly.
+            if position_cov is not None and len(points):
+                # The lifted points come last, all N of them once per vehicle j, and the
+                # line of sight of a lifted point is vehicle j's own (x differs from it in
+                # block j only). The pairs' sets are the vehicles' positions, known exactly.
                 own = len(O) - k * len(points)
-                lifted = np.concatenate([np.zeros(own), np.tile(uncertainty, k)])
+                P = positions[:, :m]
+                lifted = np.concatenate(
+                    [np.zeros(own)] + [radial_bound(P[j], points, position_cov) for j in range(k)]
+                )
             mg, O_e, params = self.governor.tick(t, x, O, V, xdot, state_age, lifted)
             params = system.params if params is None else params
             s_prev = self.laps.s_prev
@@ -147,7 +152,14 @@ class JointOuterLoop:
             v, a3, saturated = shape_setpoint(Fk[i], a_i, positions[i], self.config)
             out.append(
                 LoopOutput(
-                    v, a3, Fk[i], ft, saturated, margin=mg.delta, approach_speed=mg.approach_speed
-                )
+                    v,
+                    a3,
+                    Fk[i],
+                    ft,
+                    saturated,
+                    margin=mg.delta,
+                    approach_speed=mg.approach_speed,
+                    uncertainty=0.0 if lifted is None else float(lifted.max()),
+                )  # fmt: skip
             )
         return out

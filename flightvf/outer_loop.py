@@ -49,6 +49,7 @@ from flightvf.vehicle_model import (
     blend_width,
     displaced_points,
     inflated_params,
+    radial_bound,
     required_margin,
     safety_margin,
 )
@@ -117,7 +118,7 @@ class LoopOutput:
     approach_speed: float = 0.0  # w (L2), m/s, the δ was sized for
     obstacle_speed: float = 0.0  # m/s, the fastest obstacle point seen this tick
     outside_envelope: bool = False  # that speed is one the vehicle cannot be made safe from
-    uncertainty: float = 0.0  # m, the largest position bound of an obstacle point this tick
+    uncertainty: float = 0.0  # m, the largest 3σ distance error of an obstacle point
 
 
 class LapCounter:
@@ -406,16 +407,20 @@ class OuterLoop:
         velocities: np.ndarray,
         vel: np.ndarray | None = None,
         state_age: float | None = None,
-        uncertainty: np.ndarray | None = None,
+        position_cov: np.ndarray | None = None,
     ) -> LoopOutput:
         """One tick at world position ``pos`` (3,), velocity ``vel`` (3,) if known, with
         obstacle samples (N, n); ``state_age`` (s), the measured age of pos and vel;
-        ``uncertainty`` (N,), a bound on each sample's position error (m), if known."""
+        ``position_cov`` (N, n, n), each sample's position covariance, if known (its 3σ
+        along the line of sight adds to that point's margin)."""
         cfg = self.config
         n = cfg.dimension
         pos = np.asarray(pos, dtype=float)
         p = pos[:n]
+        uncertainty = None
         try:
+            if position_cov is not None and len(points):
+                uncertainty = radial_bound(p, points, position_cov)
             mg, pts, params = self.governor.tick(
                 t, p, points, velocities, vel, state_age, uncertainty
             )

@@ -94,6 +94,7 @@ __all__ = [
     "NO_MARGIN",
     "required_margin",
     "displaced_points",
+    "radial_bound",
     "blend_width",
     "safety_margin",
     "safety_margin_array",
@@ -249,6 +250,28 @@ def required_margin(
     if not asked[k] > 0.0:
         return NO_MARGIN
     return Margin(float(asked[k]), float(w[k]), float(width[k]), asked)
+
+
+def radial_bound(
+    p: np.ndarray, points: np.ndarray, position_cov: np.ndarray, k: float = 3.0
+) -> np.ndarray:
+    """k·σ_r,i per point (m): k standard deviations of the error of the distance r_i.
+
+    To first order the distance error is u_i·(ô_i − o_i), u_i = (p − o_i)/r_i, so its
+    variance is u_iᵀ P_i u_i with P_i the point's position covariance (N, n, n). Along u_i
+    is what (L3) needs: the trace would charge the error across the line of sight too
+    (measured: a static L tracked from poses got 6.4 cm from the trace, where the
+    distance's own 3σ is smaller by up to √n).
+    """
+    P = np.asarray(position_cov, dtype=float)
+    d = np.asarray(p, dtype=float)[None, :] - points
+    r = np.sqrt(np.einsum("ij,ij->i", d, d))
+    u = np.divide(d, r[:, None], out=np.zeros_like(d), where=r[:, None] > 0.0)
+    var = np.einsum("ij,ijk,ik->i", u, P, u)
+    # At r = 0 there is no line of sight: the trace stands in (>= the variance along
+    # any direction).
+    var = np.where(r > 0.0, var, np.einsum("ijj->i", P))
+    return k * np.sqrt(np.maximum(var, 0.0))
 
 
 def displaced_points(p: np.ndarray, points: np.ndarray, margin: Margin) -> np.ndarray:

@@ -65,7 +65,7 @@ def test_joint_loop_refuses_a_curve_of_another_dimension():
         JointOuterLoop(curve, 0.3, FieldParams(), OuterLoopConfig(dimension=3, max_speed=2.0))
 
 
-def test_joint_margin_counts_each_lifted_points_uncertainty():
+def test_joint_margin_counts_each_lifted_points_distance_error():
     circle = Circle(radius=1.0)
     curve = JointCurve([circle, circle], phases=[0.0, math.pi])
     params = FieldParams(v_r=1.0, lam=0.1, B_in=0.05, B_in0=0.1)
@@ -75,8 +75,10 @@ def test_joint_margin_counts_each_lifted_points_uncertainty():
     pts = np.array([[1.3, 0.0]])
     vel = np.array([[-0.5, 0.0]])
     sure = JointOuterLoop(curve, 0.3, params, config).step(0.0, P, pts, vel, V)
+    cov = np.diag([0.2 / 3.0, 0.01]) ** 2  # 0.2 m of 3σ along x, the line of sight
     unsure = JointOuterLoop(curve, 0.3, params, config).step(
-        0.0, P, pts, vel, V, uncertainty=np.array([0.2])
+        0.0, P, pts, vel, V, position_cov=cov[None]
     )
     assert sure[0].error is None and unsure[0].error is None
     assert unsure[0].margin == pytest.approx(sure[0].margin + 0.2, rel=1e-9)
+    assert unsure[0].uncertainty == pytest.approx(0.2, rel=1e-9)

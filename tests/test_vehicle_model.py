@@ -19,6 +19,7 @@ from flightvf.vehicle_model import (
     displaced_points,
     inflated_params,
     lag_distance,
+    radial_bound,
     required_margin,
     safety_margin,
 )
@@ -197,16 +198,16 @@ def test_a_points_position_uncertainty_adds_to_its_own_margin():
     assert unsure.per_point[0] == pytest.approx(base.per_point[0], rel=1e-12)
 
 
-def test_estimate_position_bound_is_three_sigma_of_the_trace():
-    from flightvf.estimation.tracker import ObstacleEstimate
-
-    cov = np.zeros((2, 4, 4))
-    cov[0, :2, :2] = np.diag([0.01**2, 0.02**2])
-    cov[1, :2, :2] = np.diag([0.0, 0.0])
-    cov[:, 2:, 2:] = 1.0  # velocity variances do not count
-    est = ObstacleEstimate(np.zeros((2, 2)), np.zeros((2, 2)), cov, np.zeros(2))
-    np.testing.assert_allclose(est.position_bound(), [3.0 * math.sqrt(5e-4), 0.0])
-    assert (
-        ObstacleEstimate(np.zeros((1, 2)), np.zeros((1, 2)), None, np.zeros(1)).position_bound()
-        is None
-    )
+def test_radial_bound_is_three_sigma_of_the_distance_error():
+    """3σ of r_i's error: the covariance along the line of sight only, not across it."""
+    p = np.zeros(2)
+    pts = np.array([[1.0, 0.0], [0.0, 2.0], [0.0, 0.0]])
+    P = np.zeros((3, 2, 2))
+    P[:] = np.diag([0.01**2, 0.05**2])  # sure along x, unsure along y
+    b = radial_bound(p, pts, P)
+    # at the point itself, with no line of sight, the trace: >= any direction's variance
+    np.testing.assert_allclose(b, [0.03, 0.15, 3.0 * math.hypot(0.01, 0.05)])
+    # Monte Carlo: the distance's spread is what the bound says
+    rng = np.random.default_rng(1)
+    o = pts[0] + rng.multivariate_normal(np.zeros(2), P[0], 200_000)
+    assert np.std(np.linalg.norm(o - p, axis=1)) == pytest.approx(0.01, rel=0.02)

@@ -264,7 +264,7 @@ class Follow:
             vels = np.array([s.tel.state.vel for s in sessions])
             age = max(s.tel.state_age() for s in sessions)
             outs = self.joint.compute(
-                t_field, positions, pts, vel, vels, age, self.obstacles.uncertainty
+                t_field, positions, pts, vel, vels, age, self.obstacles.position_cov
             )
             st.laps = self.joint.laps.count
         else:
@@ -277,7 +277,7 @@ class Follow:
                     vel,
                     s0.tel.state.vel,
                     s0.tel.state_age(),
-                    self.obstacles.uncertainty,
+                    self.obstacles.position_cov,
                 )  # fmt: skip
             ]
             st.laps = self.controllers[0].laps.count

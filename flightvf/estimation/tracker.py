@@ -184,16 +184,6 @@ class ObstacleEstimate:
         n = self.points.shape[1]
         return self.cov[:, :n, :n]
 
-    def position_bound(self, k: float = 3.0) -> np.ndarray | None:
-        """k·√(trace P_pp) per point (m): k standard deviations of the position error
-        along its worst direction, or more (the trace bounds the largest eigenvalue).
-        None without covariances."""
-        if self.cov is None:
-            return None
-        n = self.points.shape[1]
-        var = np.einsum("ijj->i", self.cov[:, :n, :n])
-        return k * np.sqrt(np.maximum(var, 0.0))
-
     @property
     def velocity_cov(self) -> np.ndarray:
         n = self.points.shape[1]
