@@ -47,7 +47,19 @@ velocities ȯ_i for the field:
    (occlusion, dropouts, field of view) removes no point from what the field sees
    and cannot make D^h larger: the reported set contains the current scan's points.
 
-Pure numpy/scipy/filterpy; 2-D (x, y) and 3-D (x, y, z, z up) clouds.
+2-D (x, y) and 3-D (x, y, z, z up) clouds.
+
+How it is computed: the per-point and per-pair work is compiled (numba), one
+module per step: :mod:`.cloud_grid` (voxels, connected cells), :mod:`.cloud_assign`
+(gating costs), :mod:`.cloud_align` (ICP, chamfer cost, roundness, model update)
+on the uniform grid of :mod:`.cloud_nn` (exact nearest neighbours), and
+:mod:`.cloud_kalman` (filterpy's CV predict and update equations, in place on the
+tracks' filterpy ``KalmanFilter`` state). The assignment stays scipy's. The
+previous numpy/scipy implementation is kept as :mod:`.cloud_reference`; the two give
+the same clusters, tracks and velocities up to rounding (``tests/test_cloud_fast.py``)
+and ``bench/bench_cloud.py`` measures both in the same run. The kernels are compiled
+(or loaded from the on-disk cache) when the first tracker is built, never inside
+``update``.
 """
 
 from __future__ import annotations
@@ -58,11 +70,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
+from . import cloud_align, cloud_assign, cloud_grid, cloud_kalman, cloud_nn
 from .tracker import ObstacleEstimate
 
 __all__ = [
@@ -75,6 +85,7 @@ __all__ = [
     "sectors_to_points",
     "voxel_downsample",
     "cluster_cells",
+    "warm_up",
 ]
 
 CLOUD_REASONS = (
@@ -185,62 +196,58 @@ def sectors_to_points(
     return np.stack([r * np.cos(theta_cw), -r * np.sin(theta_cw)], axis=1)
 
 
-def _flat_keys(cells: np.ndarray) -> np.ndarray:
-    """Integer grid cells (K, n) -> one int64 per row, equal iff the cells are equal
-    (np.unique on rows is several times slower than on a flat key)."""
-    c = cells - cells.min(axis=0)
-    span = c.max(axis=0) + 1
-    mult = np.cumprod(np.concatenate([[1], span[:-1]]))
-    return c @ mult
-
-
 def voxel_downsample(P: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """The mean point of each occupied voxel (V, n) and the voxel of each input row (K,)."""
+    """The mean point of each occupied voxel (V, n), in flat-key order, and the voxel
+    of each input row (K,)."""
+    P = np.ascontiguousarray(P, dtype=float)
     if len(P) == 0:
-        return np.zeros((0, P.shape[1])), np.zeros(0, dtype=int)
-    keys = _flat_keys(np.floor(P / voxel).astype(np.int64))
-    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    V = np.zeros((len(counts), P.shape[1]))
-    for j in range(P.shape[1]):
-        V[:, j] = np.bincount(inv, weights=P[:, j], minlength=len(counts))
-    return V / counts[:, None], inv
-
-
-def _offsets(n: int) -> np.ndarray:
-    """Half of the 3ⁿ − 1 neighbour offsets (the other half is their negatives)."""
-    g = np.array(np.meshgrid(*([(-1, 0, 1)] * n), indexing="ij")).reshape(n, -1).T
-    keep = [tuple(o) > (0,) * n for o in g]
-    return g[np.array(keep)]
+        return np.zeros((0, P.shape[1])), np.zeros(0, dtype=np.int64)
+    return cloud_grid.voxel_means(P, float(voxel))
 
 
 def cluster_cells(P: np.ndarray, size: float) -> tuple[np.ndarray, int]:
     """Connected components of the grid cells of edge ``size`` occupied by P (K, n):
     cells touching by a face, edge or corner are connected. Returns a label per row
-    and the number of clusters."""
-    K, n = P.shape
-    if K == 0:
-        return np.zeros(0, dtype=int), 0
-    c = np.floor(P / size).astype(np.int64)
-    c -= c.min(axis=0)
-    span = c.max(axis=0) + 3
-    mult = np.cumprod(np.concatenate([[1], span[:-1]]))
-    key = (c + 1) @ mult  # +1: neighbours of the border stay non-negative
-    ukey, inv = np.unique(key, return_inverse=True)
-    inv = inv.reshape(-1)
-    C = len(ukey)
-    rows, cols = [], []
-    for off in _offsets(n):
-        nk = ukey + off @ mult
-        j = np.searchsorted(ukey, nk)
-        j[j >= C] = C - 1
-        hit = ukey[j] == nk
-        rows.append(np.flatnonzero(hit))
-        cols.append(j[hit])
-    r = np.concatenate(rows)
-    g = coo_matrix((np.ones(len(r)), (r, np.concatenate(cols))), shape=(C, C))
-    m, lab = connected_components(g, directed=False)
-    return lab[inv], m
+    (numbered in the order of each cluster's first cell) and the number of clusters."""
+    P = np.ascontiguousarray(P, dtype=float)
+    lab, m = cloud_grid.cell_labels(P, float(size), _OFFSETS[P.shape[1]])
+    return lab, int(m)
+
+
+_OFFSETS = {n: cloud_grid.neighbour_offsets(n) for n in (2, 3)}
+_WARM = False
+
+
+def warm_up() -> None:
+    """Compile every kernel for the argument types ``update`` passes (or load it from
+    numba's on-disk cache), once per process: a first call inside a control loop
+    would otherwise cost seconds. Called by :class:`CloudTracker`'s constructor."""
+    global _WARM
+    if _WARM:
+        return
+    rng = np.random.default_rng(0)
+    for n in (2, 3):
+        cfg = CloudTrackerConfig(dimension=n, voxel=0.05, cluster_distance=0.25)
+        tr = CloudTracker.__new__(CloudTracker)
+        tr._setup(cfg)
+        box = rng.uniform(-0.3, 0.3, (60, n)) + 2.0
+        for k in range(4):  # create, match, measure with yaw (an elongated box)
+            P = box * np.r_[1.0, 0.3, np.ones(n - 2)] + 0.05 * k
+            tr.update(0.1 * k, P)
+        V = np.ascontiguousarray(box)
+        c = V[0].copy()
+        cloud_align.fit_costs(V, V, c, c, 0.0, c, 0.0, 0.1)
+        cloud_align.icp(V, V, c, False, c, 2, 0.05)
+        cloud_align.icp(V, V, c, True, c, 2, 0.05)
+        cloud_align.is_round(V, V, c, 0.0, 0.08)
+        cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
+        cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
+        cloud_kalman.position_update(np.zeros(2), np.eye(2), np.zeros(1), 1.0)
+        cloud_kalman.cv_predict(np.zeros(2 * n), np.eye(2 * n), 0.1, 1.0)
+        cloud_kalman.position_update(np.zeros(2 * n), np.eye(2 * n), np.zeros(n), 1.0)
+        voxel_downsample(V, 0.05)
+        cluster_cells(V, 0.25)
+    _WARM = True
 
 
 def _rot(psi: float, n: int) -> np.ndarray:
@@ -271,25 +278,13 @@ def _cv_FQ(n: int, dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     return F, Q
 
 
-def _is_round(P2: np.ndarray, tol: float) -> bool:
-    """Is the horizontal outline a circle (Kasa fit: x² + y² = 2ax + 2by + c)?"""
-    if len(P2) < 5:
-        return True  # too few points to see a shape
-    A = np.column_stack([2 * P2[:, 0], 2 * P2[:, 1], np.ones(len(P2))])
-    b = np.sum(P2 * P2, axis=1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
-    if not r2 > 0:
-        return False
-    r = math.sqrt(r2)
-    res = np.sqrt(np.sum((P2 - sol[:2]) ** 2, axis=1)) - r
-    return float(np.sqrt(np.mean(res**2))) < tol * r
-
-
 class CloudTrack:
     """One cluster track: a filterpy CV filter on its reference point p, a scalar
     filterpy CV filter on its yaw ψ, and its model points in its own frame
-    (rel = R(ψ)ᵀ (o − p)) with the time each was last seen."""
+    (rel = R(ψ)ᵀ (o − p)) with the time each was last seen.
+
+    The filters' state (``kf.x``, ``kf.P``, ``yaw.x``, ``yaw.P``) is filterpy's; their
+    predict and update are evaluated by :mod:`.cloud_kalman` (the same equations)."""
 
     def __init__(self, tid: int, t: float, pts: np.ndarray, cfg: CloudTrackerConfig) -> None:
         n = cfg.dimension
@@ -308,8 +303,8 @@ class CloudTrack:
         self.created = t
         self.hits = 1
         self.centroid_offset = np.zeros(n)  # last measured centroid - p, in the track frame
-        self.rel = pts - c
-        self.rel_t = np.full(len(pts), t)
+        self.rel = np.ascontiguousarray(pts - c)
+        self.rel_t = np.full(len(pts), float(t))
         self.extent = float(np.max(np.linalg.norm(pts - c, axis=1))) if len(pts) else 0.0
         self.out_of_view = False
 
@@ -331,13 +326,13 @@ class CloudTrack:
         return float(self.yaw.x[1, 0])
 
     def predict(self, t: float, cfg: CloudTrackerConfig) -> None:
+        """Both filters forward to t (nothing if t is not later than their state)."""
         dt = t - self.t
         if dt <= 0.0:
             return
-        F, Q = _cv_FQ(self.n, dt, cfg.q)
-        self.kf.predict(F=F, Q=Q)
-        Fy, Qy = _cv_FQ(1, dt, cfg.q_yaw if self.yaw_observable else 1e-12)
-        self.yaw.predict(F=Fy, Q=Qy)
+        cloud_kalman.cv_predict(self.kf.x.reshape(-1), self.kf.P, dt, float(cfg.q))
+        qy = float(cfg.q_yaw) if self.yaw_observable else 1e-12
+        cloud_kalman.cv_predict(self.yaw.x.reshape(-1), self.yaw.P, dt, qy)
         self.t = t
 
     def state_at(self, t: float, cfg: CloudTrackerConfig):
@@ -371,6 +366,10 @@ class CloudTracker:
             from dataclasses import replace  # noqa: PLC0415
 
             config = replace(config, **overrides)
+        warm_up()  # before any state: the warm-up runs throw-away trackers
+        self._setup(config)
+
+    def _setup(self, config: CloudTrackerConfig) -> None:
         self.cfg = config
         self.tracks: list[CloudTrack] = []
         self.t_last: float | None = None
@@ -390,6 +389,10 @@ class CloudTracker:
         self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
         self._gate1 = float(chi2.ppf(config.gate_probability, 1))
         self.rng = np.random.default_rng(config.seed)
+        # floats once: an int in the config (voxel = 1) must not compile another kernel
+        self._voxel = float(config.voxel)
+        self._cd = float(config.cluster_distance)
+        self._zero = np.zeros(config.dimension)
 
     # ------------------------------------------------------------------ update
     def update(self, t: float, points: np.ndarray, sees=None) -> CloudUpdateReport:
@@ -411,30 +414,32 @@ class CloudTracker:
         if self.t_last is not None and t <= self.t_last:
             self._refuse(rep, "duplicate_timestamp" if t == self.t_last else "out_of_order", len(P))
             return rep
-        finite = np.all(np.isfinite(P), axis=1)
+        finite = np.isfinite(P).all(axis=1)
         if not finite.all():
             self._refuse(rep, "non_finite", int((~finite).sum()))
             P = P[finite]
-        inside = np.all(np.abs(P) <= cfg.max_abs_position, axis=1)
+        inside = (np.abs(P) <= cfg.max_abs_position).all(axis=1)
         if not inside.all():
             self._refuse(rep, "out_of_range", int((~inside).sum()))
             P = P[inside]
+        P = np.ascontiguousarray(P)
+        t = float(t)
         self.t_last = t
         self.stats["scans"] += 1
         for tr in self.tracks:
             # extrapolated at most max_silence past its last measurement, then held
             tr.predict(min(t, tr.last_seen + cfg.max_silence), cfg)
-        clusters = self._segment(P, rep)
+        clusters, cent, ext = self._segment(P, rep)
         rep.clusters = len(clusters)
-        matched = self._associate(t, clusters, rep)
-        for j, (V, _raw) in enumerate(clusters):
+        matched = self._associate(t, clusters, cent, ext, rep)
+        for j, V in enumerate(clusters):
             if j not in matched:
                 tr = CloudTrack(self._next_id, t, V, cfg)
                 self._next_id += 1
                 self.tracks.append(tr)
                 rep.created.append(tr.id)
                 self.stats["created"] += 1
-        # drop silent tracks and old model points
+        # drop silent tracks (old model points went in cloud_align.update_model)
         keep = []
         for tr in self.tracks:
             if tr.last_seen != t and sees is not None:
@@ -446,9 +451,6 @@ class CloudTracker:
             if t - tr.last_seen > limit:
                 self.stats["dropped"] += 1
                 continue
-            old = tr.rel_t < t - max(cfg.keep_points, 0.0) - 1e-9
-            if old.any() and tr.last_seen == t:  # unseen tracks keep their last points
-                tr.rel, tr.rel_t = tr.rel[~old], tr.rel_t[~old]
             keep.append(tr)
         self.tracks = keep
         rep.accepted = len(P)
@@ -460,74 +462,51 @@ class CloudTracker:
             self.stats[reason] += k
             rep.rejected[reason] = rep.rejected.get(reason, 0) + k
 
-    def _segment(self, P: np.ndarray, rep: CloudUpdateReport) -> list[tuple[np.ndarray, int]]:
+    def _segment(self, P: np.ndarray, rep: CloudUpdateReport):
+        """Clusters of at least ``min_points`` returns (voxel means), their centroids
+        and extents; smaller ones counted as clutter."""
         cfg = self.cfg
+        n = cfg.dimension
         if len(P) == 0:
-            return []
-        V, vox = voxel_downsample(P, cfg.voxel)
-        raw_per_voxel = np.bincount(vox, minlength=len(V))
-        lab, m = cluster_cells(V, cfg.cluster_distance)
-        out = []
-        raw = np.bincount(lab, weights=raw_per_voxel, minlength=m).astype(int)
-        order = np.argsort(lab, kind="stable")
-        bounds = np.searchsorted(lab[order], np.arange(m + 1))
-        for k in range(m):
-            if raw[k] < cfg.min_points:
-                self._refuse(rep, "clutter", int(raw[k]))
-                continue
-            out.append((V[order[bounds[k] : bounds[k + 1]]], int(raw[k])))
-        return out
+            return [], np.zeros((0, n)), np.zeros(0)
+        V, bounds, raw, cent, ext = cloud_grid.segment(P, self._voxel, self._cd, _OFFSETS[n])
+        ok = raw >= cfg.min_points
+        if not ok.all():
+            self._refuse(rep, "clutter", int(raw[~ok].sum()))
+        ks = np.flatnonzero(ok)
+        clusters = [V[bounds[k] : bounds[k + 1]] for k in ks.tolist()]
+        return clusters, cent[ks], ext[ks]
 
-    def _associate(self, t: float, clusters, rep: CloudUpdateReport) -> set[int]:
+    def _associate(self, t: float, clusters, cent, ext, rep: CloudUpdateReport) -> set[int]:
         cfg = self.cfg
         n = cfg.dimension
         T, C = len(self.tracks), len(clusters)
         if T == 0 or C == 0:
             return set()
-        cent = np.array([V.mean(axis=0) for V, _ in clusters])
-        ext = np.array([float(np.max(np.linalg.norm(V - c, axis=1))) for (V, _), c in
-                        zip(clusters, cent)])  # fmt: skip
-        cost = np.full((T, C), np.inf)
-        near = np.zeros((T, C), dtype=bool)
+        pc = np.empty((T, n))
+        Ppp = np.empty((T, n, n))
+        ext_t = np.empty(T)
         for i, tr in enumerate(self.tracks):
-            pc = tr.p + _rot(tr.psi, n) @ tr.centroid_offset
-            e = cent - pc
-            Ppp = tr.kf.P[:n, :n]
-            for j in range(C):
-                s = cfg.gate_floor + (max(ext[j], tr.extent)) / 3.0
-                S = Ppp + (s * s + cfg.sigma**2) * np.eye(n)
-                d2 = float(e[j] @ np.linalg.solve(S, e[j]))
-                if d2 <= self._gate:
-                    cost[i, j] = d2
-                elif np.linalg.norm(e[j]) < 2.0 * (ext[j] + tr.extent + cfg.cluster_distance):
-                    near[i, j] = True
+            pc[i] = tr.p + _rot(tr.psi, n) @ tr.centroid_offset
+            Ppp[i] = tr.kf.P[:n, :n]
+            ext_t[i] = tr.extent
+        cost, near = cloud_assign.gate_costs(
+            pc, Ppp, ext_t, cent, ext, float(cfg.gate_floor), float(cfg.sigma) ** 2,
+            self._gate, self._cd,
+        )  # fmt: skip
         big = 1e12
-        rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
-        matched = set()
-        pairs = {int(i): [int(j)] for i, j in zip(rows, cols) if np.isfinite(cost[i, j])}
-        matched.update(j for js in pairs.values() for j in js)
+        fin = np.isfinite(cost)
+        rows, cols = linear_sum_assignment(np.where(fin, cost, big))
+        pairs = {int(i): [int(j)] for i, j in zip(rows, cols) if fin[i, j]}
+        matched = {j for js in pairs.values() for j in js}
         # A fragment of a matched track's object (the cluster split by dropouts or an
         # occlusion) is measured with it rather than starting a ghost track.
         if pairs and len(matched) < C:
-            trees = {
-                i: cKDTree(self.tracks[i].world_points(self.tracks[i].p, self.tracks[i].psi))
-                for i in pairs
-            }
-            for j in range(C):
-                if j in matched:
-                    continue
-                best, gap = None, 1.5 * cfg.cluster_distance
-                for i, tree in trees.items():
-                    d = float(np.min(tree.query(clusters[j][0])[0]))
-                    if d < gap:
-                        best, gap = i, d
-                if best is not None:
-                    pairs[best].append(j)
-                    matched.add(j)
-                    self.stats["fragments"] += 1
+            self._fragments(clusters, pairs, matched)
         for i, js in pairs.items():
-            V = np.concatenate([clusters[j][0] for j in js])
-            self._measure(self.tracks[i], t, V)
+            V = clusters[js[0]] if len(js) == 1 else np.concatenate([clusters[j] for j in js])
+            c = cent[js[0]] if len(js) == 1 else V.mean(axis=0)
+            self._measure(self.tracks[i], t, V, c)
             rep.matched += 1
             self.stats["matched"] += 1
         for j in range(C):
@@ -535,153 +514,118 @@ class CloudTracker:
                 self._refuse(rep, "gated", 1)
         return matched
 
-    def _icp(
-        self,
-        src: np.ndarray,
-        dst: np.ndarray,
-        c: np.ndarray,
-        with_yaw: bool,
-        init: np.ndarray | None = None,
-    ):
-        """Align src (the track's points at the predicted pose) to dst (the new cluster)
-        about the reference c: dst ≈ R(δψ)(src − c) + c + δt, starting from δt = ``init``
-        (0). Returns (δt, δψ, ok)."""
+    def _fragments(self, clusters, pairs: dict[int, list[int]], matched: set[int]) -> None:
+        """Each unmatched cluster closer than 1.5 cluster_distance to a matched track's
+        points joins the nearest such track (the first on ties, in track order)."""
         cfg = self.cfg
-        n = src.shape[1]
-        if len(dst) > cfg.icp_max_points:
-            dst = dst[self.rng.integers(0, len(dst), cfg.icp_max_points)]
-        if len(src) > 2 * cfg.icp_max_points:
-            src = src[self.rng.integers(0, len(src), 2 * cfg.icp_max_points)]
-        if len(src) < 3 or len(dst) < 3 or cfg.icp_iterations == 0:
-            return np.zeros(n), 0.0, False
-        tree = cKDTree(src)
-        dt_ = np.zeros(n) if init is None else np.asarray(init, dtype=float).copy()
-        dpsi = 0.0
-        ok = False
-        for _ in range(cfg.icp_iterations):
-            # move dst back by the current estimate, match to src; keep mutual nearest
-            # neighbours only (a face seen for the first time has no partner in the
-            # model and must not drag the fit), trimmed at 3 × the median distance
-            Rm = _rot(-dpsi, n)
-            back = (dst - c - dt_) @ Rm.T + c
-            dist, idx = tree.query(back)
-            # one partner per model point (its nearest measurement): a cheap stand-in
-            # for mutual nearest neighbours without a second tree
-            order = np.lexsort((dist, idx))
-            first = np.ones(len(order), dtype=bool)
-            first[1:] = idx[order[1:]] != idx[order[:-1]]
-            mutual = np.zeros(len(idx), dtype=bool)
-            mutual[order[first]] = True
-            lim = max(3.0 * float(np.median(dist[mutual])), 1.5 * cfg.voxel)
-            use = mutual & (dist <= lim)
-            if use.sum() < 3:
-                break
-            a = src[idx[use]] - c  # model, about c
-            b = dst[use] - c  # measurement, about c
-            am, bm = a.mean(axis=0), b.mean(axis=0)
-            if with_yaw:
-                A, B = a[:, :2] - am[:2], b[:, :2] - bm[:2]
-                num = float(np.sum(A[:, 0] * B[:, 1] - A[:, 1] * B[:, 0]))
-                den = float(np.sum(A[:, 0] * B[:, 0] + A[:, 1] * B[:, 1]))
-                new_psi = math.atan2(num, den)
-            else:
-                new_psi = 0.0
-            new_t = bm - _rot(new_psi, n) @ am
-            step = abs(new_psi - dpsi) + float(np.linalg.norm(new_t - dt_))
-            dpsi, dt_ = new_psi, new_t
-            ok = True
-            if step < 1e-5:
-                break
-        return dt_, dpsi, ok
+        gap0 = 1.5 * cfg.cluster_distance
+        world, box, grids = {}, {}, {}
+        for i in pairs:
+            tr = self.tracks[i]
+            w = np.ascontiguousarray(tr.world_points(tr.p, tr.psi))
+            world[i], box[i] = w, (w.min(axis=0), w.max(axis=0))
+        for j, Vj in enumerate(clusters):
+            if j in matched:
+                continue
+            lo, hi = Vj.min(axis=0), Vj.max(axis=0)
+            best, gap = None, gap0
+            for i, w in world.items():
+                blo, bhi = box[i]
+                # the boxes' gap bounds the points' distance from below
+                sep = np.maximum(np.maximum(blo - hi, lo - bhi), 0.0)
+                if float(np.sqrt(sep @ sep)) >= gap:
+                    continue
+                if i not in grids:  # cells of edge gap0 >= gap: one ring suffices
+                    grids[i] = cloud_nn.build(w, gap0)
+                d = cloud_nn.min_distance_grid(Vj, grids[i], gap)
+                if d < gap:
+                    best, gap = i, d
+            if best is not None:
+                pairs[best].append(j)
+                matched.add(j)
+                self.stats["fragments"] += 1
 
-    def _fit_cost(
-        self, src: np.ndarray, dst: np.ndarray, c: np.ndarray, dt_: np.ndarray, dpsi: float
-    ) -> float:
-        """Two-sided truncated chamfer cost of src moved by (δt, δψ) about c against dst:
-        the mean of min(d, τ)² from each set to the other, τ = 2 voxels. Unlike ICP's
-        one-sided, trimmed pairing, points left without a partner on either side count."""
-        if len(src) == 0 or len(dst) == 0:
-            return math.inf
-        tau = 2.0 * self.cfg.voxel
-        moved = (src - c) @ _rot(dpsi, src.shape[1]).T + c + dt_
-        d1 = cKDTree(dst).query(moved)[0]
-        d2 = cKDTree(moved).query(dst)[0]
-        return float(np.mean(np.minimum(d1, tau) ** 2) + np.mean(np.minimum(d2, tau) ** 2))
+    def _subsets(self, src_n: int, dst_n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """ICP's random subsets (with replacement, as the reference draws them: the
+        measurement first, then the model)."""
+        m = self.cfg.icp_max_points
+        di = self.rng.integers(0, dst_n, m) if dst_n > m else None
+        si = self.rng.integers(0, src_n, 2 * m) if src_n > 2 * m else None
+        return si, di
 
-    def _measure(self, tr: CloudTrack, t: float, V: np.ndarray) -> None:
+    def _icp(self, tr: CloudTrack, V: np.ndarray, p_pred, psi_pred, with_yaw, init):
+        si, di = self._subsets(len(tr.rel), len(V))
+        rel = tr.rel if si is None else tr.rel[si]
+        src = cloud_align.rotate_points(rel, self._zero, psi_pred, p_pred)
+        dst = V if di is None else V[di]
+        return cloud_align.icp(
+            src, dst, p_pred, with_yaw, init, self.cfg.icp_iterations, self._voxel
+        )
+
+    def _measure(self, tr: CloudTrack, t: float, V: np.ndarray, cV: np.ndarray) -> None:
+        """Steps 5 and 6 for one matched track and its cluster V (centroid cV)."""
         cfg = self.cfg
         n = cfg.dimension
         tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
         p_pred, psi_pred = tr.p.copy(), tr.psi
-        src = tr.world_points(p_pred, psi_pred)
-        tr.yaw_observable = cfg.yaw_rate and not _is_round(
-            np.concatenate([tr.rel, (V - p_pred) @ _rot(psi_pred, n)])[:, :2], cfg.round_tolerance
+        tr.yaw_observable = bool(cfg.yaw_rate) and not cloud_align.is_round(
+            tr.rel, V, p_pred, psi_pred, float(cfg.round_tolerance)
         )
-        dt_, dpsi, ok = self._icp(src, V, p_pred, tr.yaw_observable)
+        dt_, dpsi, ok = self._icp(tr, V, p_pred, psi_pred, tr.yaw_observable, self._zero)
         # A face re-sampled by fixed beams fits itself shifted by one beam spacing as
         # well as unshifted: ICP started at the prediction stays on such an alias and
         # the velocity locks onto spacing / scan period (tests: the beam lattice). A
         # second start at the centroid shift, kept if the two-sided fit of the last
         # scan's points is clearly better (an alias leaves a column unmatched at each end).
         pc = p_pred + _rot(psi_pred, n) @ tr.centroid_offset
-        shift = V.mean(axis=0) - pc
+        shift = cV - pc
         if ok and float(np.linalg.norm(shift - dt_)) > 0.5 * cfg.voxel:
-            dt2, dpsi2, ok2 = self._icp(src, V, p_pred, tr.yaw_observable, init=shift)
+            dt2, dpsi2, ok2 = self._icp(tr, V, p_pred, psi_pred, tr.yaw_observable, shift)
             if ok2:
-                last = src[tr.rel_t == tr.last_seen]
-                # clearly better only: dropouts move the centroid of a static wall
-                if self._fit_cost(last, V, p_pred, dt2, dpsi2) < 0.5 * self._fit_cost(
-                    last, V, p_pred, dt_, dpsi
-                ):
+                last = np.ascontiguousarray(tr.rel[tr.rel_t == tr.last_seen])
+                last = cloud_align.rotate_points(last, self._zero, psi_pred, p_pred)
+                f1, f2 = cloud_align.fit_costs(
+                    last, V, p_pred, dt_, dpsi, dt2, dpsi2, 2.0 * self._voxel
+                )
+                if f2 < 0.5 * f1:  # clearly better only: dropouts move a wall's centroid
                     dt_, dpsi = dt2, dpsi2
                     self.stats["icp_realigned"] += 1
-        R = cfg.sigma**2 * np.eye(n)
+        r = cfg.sigma**2
         if ok:
             z = p_pred + dt_
         else:
             self.stats["icp_fallback"] += 1
-            pc = p_pred + _rot(psi_pred, n) @ tr.centroid_offset
-            z = p_pred + (V.mean(axis=0) - pc)
+            z = p_pred + (cV - pc)
             s = cfg.gate_floor + tr.extent / 3.0
-            R = (cfg.sigma**2 + s * s) * np.eye(n)
-        tr.kf.update(z.reshape(-1, 1), R=R)
+            r = cfg.sigma**2 + s * s
+        cloud_kalman.position_update(tr.kf.x.reshape(-1), tr.kf.P, z, float(r))
         if tr.yaw_observable and ok:
             # A yaw from points spread over a horizontal radius ρ is known to about σ/ρ;
             # an innovation beyond the gate is an ICP failure (a face seen for the first
             # time, a sliding fit), not a turn: refused and counted.
-            rho = float(np.sqrt(np.mean(np.sum((V[:, :2] - V[:, :2].mean(axis=0)) ** 2, axis=1))))
+            h = V[:, :2] - cV[:2]
+            rho = math.sqrt(float(np.mean(np.sum(h * h, axis=1))))
             s_psi = max(cfg.sigma_yaw, cfg.sigma / max(rho, cfg.voxel))
             S = float(tr.yaw.P[0, 0]) + s_psi**2
             if dpsi * dpsi / S <= self._gate1:
-                tr.yaw.update(np.array([[psi_pred + dpsi]]), R=np.array([[s_psi**2]]))
+                cloud_kalman.position_update(
+                    tr.yaw.x.reshape(-1), tr.yaw.P, np.array([psi_pred + dpsi]), float(s_psi**2)
+                )
             else:
                 self.stats["yaw_gated"] += 1
-        p, psi = tr.p, tr.psi
-        Rt = _rot(psi, n)
-        rel_new = (V - p) @ Rt  # R(ψ)ᵀ (o − p) for each row
-        tr.centroid_offset = rel_new.mean(axis=0)
-        # model: every new point (so the scan's points are reported exactly as seen),
-        # plus the old points in voxels the new ones do not occupy
-        if len(tr.rel):
-            cells = np.floor(np.concatenate([rel_new, tr.rel]) / cfg.voxel).astype(np.int64)
-            keys = _flat_keys(cells)
-            old = ~np.isin(keys[len(rel_new) :], keys[: len(rel_new)])
-            tr.rel = np.concatenate([rel_new, tr.rel[old]])
-            tr.rel_t = np.concatenate([np.full(len(rel_new), t), tr.rel_t[old]])
-        else:
-            tr.rel, tr.rel_t = rel_new, np.full(len(rel_new), t)
-        # Re-anchor the reference point at the model's centroid: p' = p + R m,
-        # v' = v + ω e_z × R m, rel' = rel − m (the same rigid motion, re-parametrised).
-        # A reference far from the points would couple yaw errors into translation.
-        m = tr.rel.mean(axis=0)
-        d = Rt @ m
+        # Model: every new point, the old ones in voxels the new ones do not occupy,
+        # re-anchored at the model's centroid m: p' = p + R m, v' = v + ω e_z × R m
+        # (the same rigid motion, re-parametrised; a reference far from the points
+        # would couple yaw errors into translation), trimmed to keep_points seconds.
+        rel, rel_t, m, co, extent = cloud_align.update_model(
+            V, tr.p.copy(), tr.psi, tr.rel, tr.rel_t, t, self._voxel, max(cfg.keep_points, 0.0)
+        )
+        d = _rot(tr.psi, n) @ m
         tr.kf.x[:n, 0] += d
         if tr.yaw_observable:
             tr.kf.x[n, 0] -= tr.omega * d[1]
             tr.kf.x[n + 1, 0] += tr.omega * d[0]
-        tr.rel = tr.rel - m
-        tr.centroid_offset = tr.centroid_offset - m
-        tr.extent = float(np.max(np.linalg.norm(rel_new - m - tr.centroid_offset, axis=1)))
+        tr.rel, tr.rel_t, tr.centroid_offset, tr.extent = rel, rel_t, co, float(extent)
         tr.last_seen = t
         tr.hits += 1
 

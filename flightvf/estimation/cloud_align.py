@@ -1,0 +1,263 @@
+"""A track's motion from its model points and a new cluster, compiled: step 5 of :mod:`.cloud`.
+
+Each function is the numpy reference's (:mod:`.cloud_reference`, the methods of the
+same names) as one compiled loop, with the grid of :mod:`.cloud_nn` in place of
+``cKDTree``:
+
+* :func:`icp`: trimmed point-to-point ICP in translation and yaw about the
+  vertical (one partner per model point, trimmed at 3 × the median distance);
+* :func:`fit_costs`: the two-sided truncated chamfer cost of two candidate motions
+  (the alias re-start's test), sharing the grid of the new cluster;
+* :func:`is_round`: is the horizontal outline a circle (Kasa fit);
+* :func:`update_model`: the new points into the track's frame, merged with the old
+  ones in the voxels they do not occupy, re-anchored at the centroid, trimmed to
+  ``keep_points`` seconds.
+
+Points are (N, 2) or (N, 3) (x, y[, z], z up); rotations are about z. The random
+subsets that ICP works on are drawn by the caller (with the tracker's generator,
+in the reference's order), so the kernels are deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import cloud_nn
+from ._numba import jit
+from .cloud_grid import _cells, _find_or_add, _lookup, _table
+
+__all__ = ["icp", "fit_costs", "is_round", "update_model", "rotate_points"]
+
+
+@jit
+def rotate_points(X, c, psi, t):
+    """R(ψ)(X − c) + c + t for each row (R about z; z, if any, only shifted)."""
+    N, n = X.shape
+    cs, sn = math.cos(psi), math.sin(psi)
+    out = np.empty((N, n))
+    for i in range(N):
+        u0, u1 = X[i, 0] - c[0], X[i, 1] - c[1]
+        out[i, 0] = cs * u0 - sn * u1 + c[0] + t[0]
+        out[i, 1] = sn * u0 + cs * u1 + c[1] + t[1]
+        for j in range(2, n):
+            out[i, j] = X[i, j] + t[j]
+    return out
+
+
+@jit
+def icp(src, dst, c, with_yaw, init, iterations, voxel):
+    """Align src (the model at the predicted pose) to dst (the new cluster) about c:
+    dst ≈ R(δψ)(src − c) + c + δt, from δt = ``init``. Returns (δt, δψ, ok).
+
+    Each iteration moves dst back by the estimate, pairs each measurement with its
+    nearest model point, keeps for each model point only its nearest measurement (a
+    face seen for the first time has no partner in the model and must not drag the
+    fit), trims at max(3 × median, 1.5 voxels) and solves the 2-D Procrustes problem
+    in closed form; it stops when the step is below 1e-5 or fewer than 3 pairs remain."""
+    n = src.shape[1]
+    Ns, Nd = src.shape[0], dst.shape[0]
+    dt_ = init.copy()
+    dpsi = 0.0
+    ok = False
+    if Ns < 3 or Nd < 3 or iterations == 0:
+        return np.zeros(n), 0.0, False
+    grid = cloud_nn.build(src, 2.0 * voxel)
+    dist = np.empty(Nd)
+    idx = np.empty(Nd, dtype=np.int64)
+    owner = np.empty(Ns, dtype=np.int64)
+    sel = np.empty(Nd)
+    zero = np.zeros(n)
+    for _ in range(iterations):
+        back = rotate_points(dst, c + dt_, -dpsi, -dt_)  # R(−δψ)(dst − c − δt) + c
+        d, k = cloud_nn.nearest_all(grid, back, math.inf)
+        dist[:] = d
+        idx[:] = k
+        owner[:] = -1
+        for i in range(Nd):  # nearest measurement per model point, the first on ties
+            o = owner[idx[i]]
+            if o < 0 or dist[i] < dist[o]:
+                owner[idx[i]] = i
+        m = 0
+        for i in range(Nd):
+            if owner[idx[i]] == i:
+                sel[m] = dist[i]
+                m += 1
+        lim = max(3.0 * np.median(sel[:m]), 1.5 * voxel)
+        am = np.zeros(n)
+        bm = np.zeros(n)
+        use = 0
+        for i in range(Nd):
+            if owner[idx[i]] == i and dist[i] <= lim:
+                use += 1
+                for j in range(n):
+                    am[j] += src[idx[i], j] - c[j]
+                    bm[j] += dst[i, j] - c[j]
+        if use < 3:
+            break
+        am /= use
+        bm /= use
+        new_psi = 0.0
+        if with_yaw:
+            num = 0.0
+            den = 0.0
+            for i in range(Nd):
+                if owner[idx[i]] == i and dist[i] <= lim:
+                    a0 = src[idx[i], 0] - c[0] - am[0]
+                    a1 = src[idx[i], 1] - c[1] - am[1]
+                    b0 = dst[i, 0] - c[0] - bm[0]
+                    b1 = dst[i, 1] - c[1] - bm[1]
+                    num += a0 * b1 - a1 * b0
+                    den += a0 * b0 + a1 * b1
+            new_psi = math.atan2(num, den)
+        new_t = bm - rotate_points(am.reshape(1, n), zero, new_psi, zero)[0]
+        step = abs(new_psi - dpsi) + math.sqrt(np.sum((new_t - dt_) ** 2))
+        dpsi = new_psi
+        dt_ = new_t
+        ok = True
+        if step < 1e-5:
+            break
+    return dt_, dpsi, ok
+
+
+@jit
+def _chamfer(moved, dst, grid_dst, tau):
+    g = cloud_nn.build(moved, tau)
+    d1, _ = cloud_nn.nearest_all(grid_dst, moved, tau)
+    d2, _ = cloud_nn.nearest_all(g, dst, tau)
+    s1 = 0.0
+    for d in d1:
+        s1 += min(d, tau) ** 2
+    s2 = 0.0
+    for d in d2:
+        s2 += min(d, tau) ** 2
+    return s1 / d1.shape[0] + s2 / d2.shape[0]
+
+
+@jit
+def fit_costs(src, dst, c, dt1, psi1, dt2, psi2, tau):
+    """Two-sided truncated chamfer cost of src moved by (δt₁, δψ₁) and by (δt₂, δψ₂)
+    about c against dst: mean min(d, τ)² from each set to the other, summed. Points
+    left without a partner on either side count (unlike ICP's trimmed pairing), which
+    is what tells a beam-lattice alias from the true shift. inf for an empty set."""
+    if src.shape[0] == 0 or dst.shape[0] == 0:
+        return math.inf, math.inf
+    grid = cloud_nn.build(dst, tau)
+    f1 = _chamfer(rotate_points(src, c, psi1, dt1), dst, grid, tau)
+    f2 = _chamfer(rotate_points(src, c, psi2, dt2), dst, grid, tau)
+    return f1, f2
+
+
+@jit
+def is_round(rel, V, p, psi, tol):
+    """Is the horizontal outline of the model (rel, track frame) and the new cluster V
+    (world, brought to the track frame by p, ψ) a circle? Kasa fit x² + y² = 2ax + 2by
+    + c in the least-squares sense, round if the RMS radial residual is below
+    ``tol`` × r. Fewer than 5 points: round (too few to see a shape).
+
+    Solved on coordinates centred at their mean (the fit is translation-equivariant)
+    through the 3 × 3 normal equations, by a least-squares solve so that a degenerate
+    outline (collinear points) gets the minimum-norm solution as ``lstsq`` on the rows."""
+    N = rel.shape[0] + V.shape[0]
+    if N < 5:
+        return True
+    cs, sn = math.cos(psi), math.sin(psi)
+    X = np.empty((N, 2))
+    for i in range(rel.shape[0]):
+        X[i, 0] = rel[i, 0]
+        X[i, 1] = rel[i, 1]
+    k = rel.shape[0]
+    for i in range(V.shape[0]):  # R(ψ)ᵀ (o − p)
+        u0, u1 = V[i, 0] - p[0], V[i, 1] - p[1]
+        X[k + i, 0] = cs * u0 + sn * u1
+        X[k + i, 1] = -sn * u0 + cs * u1
+    mx = 0.0
+    my = 0.0
+    for i in range(N):
+        mx += X[i, 0]
+        my += X[i, 1]
+    mx /= N
+    my /= N
+    M = np.zeros((3, 3))
+    r = np.zeros(3)
+    for i in range(N):
+        x, y = X[i, 0] - mx, X[i, 1] - my
+        a = (2.0 * x, 2.0 * y, 1.0)
+        b = x * x + y * y
+        for u in range(3):
+            r[u] += a[u] * b
+            for w in range(3):
+                M[u, w] += a[u] * a[w]
+    sol = np.linalg.lstsq(M, r.reshape(3, 1))[0][:, 0]
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    if not r2 > 0:
+        return False
+    rad = math.sqrt(r2)
+    s = 0.0
+    for i in range(N):
+        e = math.sqrt((X[i, 0] - mx - sol[0]) ** 2 + (X[i, 1] - my - sol[1]) ** 2) - rad
+        s += e * e
+    return math.sqrt(s / N) < tol * rad
+
+
+@jit
+def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
+    """The track's model after a measurement at t with pose (p, ψ) and cluster V.
+
+    New points rel_new = R(ψ)ᵀ(V − p) are all kept (the scan's points are reported
+    exactly as seen); an old point stays only if its voxel (edge ``voxel``, in the
+    track frame) holds no new point. The reference point is moved to the merged
+    model's centroid m (the caller moves p by R(ψ) m: the same rigid motion,
+    re-parametrised, so yaw errors do not couple into translation), and points
+    older than ``horizon`` are then dropped. Returns (rel, rel_t, m, centroid
+    offset of the new points, extent of the new points about their centroid)."""
+    n = V.shape[1]
+    Nn, No = V.shape[0], rel.shape[0]
+    cs, sn = math.cos(psi), math.sin(psi)
+    allp = np.empty((Nn + No, n))
+    for i in range(Nn):
+        u0, u1 = V[i, 0] - p[0], V[i, 1] - p[1]
+        allp[i, 0] = cs * u0 + sn * u1
+        allp[i, 1] = -sn * u0 + cs * u1
+        for j in range(2, n):
+            allp[i, j] = V[i, j] - p[j]
+    allp[Nn:] = rel
+    cent = np.zeros(n)
+    for i in range(Nn):
+        cent += allp[i]
+    cent /= max(Nn, 1)
+    ext = 0.0
+    for i in range(Nn):
+        ext = max(ext, np.sum((allp[i] - cent) ** 2))
+    keep = np.ones(Nn + No, dtype=np.bool_)
+    if No:
+        key, _ = _cells(allp, voxel, 0)
+        tk, tv = _table(Nn)
+        for i in range(Nn):
+            _find_or_add(tk, tv, key[i], i)
+        for i in range(Nn, Nn + No):
+            keep[i] = _lookup(tk, tv, key[i]) < 0
+    m = np.zeros(n)
+    cnt = 0
+    for i in range(Nn + No):
+        if keep[i]:
+            m += allp[i]
+            cnt += 1
+    m /= max(cnt, 1)
+    cut = t - horizon - 1e-9
+    out = 0
+    for i in range(Nn + No):
+        ti = t if i < Nn else rel_t[i - Nn]
+        if keep[i] and ti >= cut:
+            out += 1
+    new_rel = np.empty((out, n))
+    new_t = np.empty(out)
+    k = 0
+    for i in range(Nn + No):
+        ti = t if i < Nn else rel_t[i - Nn]
+        if keep[i] and ti >= cut:
+            new_rel[k] = allp[i] - m
+            new_t[k] = ti
+            k += 1
+    return new_rel, new_t, m, cent - m, math.sqrt(ext)

@@ -1,0 +1,74 @@
+"""Gating costs of clusters against tracks, compiled: step 4 of :mod:`.cloud`.
+
+The cost of cluster j for track i is the squared Mahalanobis distance of the
+centroid innovation e = c_j − (p_i + R(ψ_i) o_i) (o_i the track's last centroid
+offset), d² = eᵀ S⁻¹ e with S = P_pp + (s² + σ²) I, s = gate_floor + max(extent_j,
+extent_i)/3: a centroid moves with what is seen, by up to a third of the object.
+Pairs beyond the χ²_n gate are impossible (cost inf); those of them whose centroids
+are still within 2 (extent_j + extent_i + cluster_distance) are *near* (a cluster
+that would have been this track's but for the gate: counted as ``gated``). The
+reference evaluates the T × C pairs with one ``np.linalg.solve`` each; here they are
+one loop (S is at most 3 × 3, solved by Cholesky: it is symmetric positive definite).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._numba import jit
+
+__all__ = ["gate_costs"]
+
+
+@jit
+def _mahalanobis2(S, e):
+    """eᵀ S⁻¹ e for a symmetric positive definite S (n ≤ 3), by Cholesky S = L Lᵀ."""
+    n = e.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = math.sqrt(s) if s > 0 else 0.0
+            else:
+                L[i, j] = s / L[j, j]
+    y = np.zeros(n)  # L y = e: d² = |y|²
+    d2 = 0.0
+    for i in range(n):
+        s = e[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+        d2 += y[i] * y[i]
+    return d2
+
+
+@jit
+def gate_costs(pc, Ppp, ext_t, cent, ext_c, gate_floor, sigma2, gate, cluster_distance):
+    """(cost (T, C) with inf outside the gate, near (T, C) bool) for tracks' predicted
+    centroids pc (T, n), position covariances Ppp (T, n, n) and extents ext_t (T,)
+    against clusters' centroids cent (C, n) and extents ext_c (C,)."""
+    T, n = pc.shape
+    C = cent.shape[0]
+    cost = np.full((T, C), math.inf)
+    near = np.zeros((T, C), dtype=np.bool_)
+    S = np.empty((n, n))
+    e = np.empty(n)
+    for i in range(T):
+        for j in range(C):
+            s = gate_floor + max(ext_c[j], ext_t[i]) / 3.0
+            for a in range(n):
+                e[a] = cent[j, a] - pc[i, a]
+                for b in range(n):
+                    S[a, b] = Ppp[i, a, b]
+                S[a, a] += s * s + sigma2
+            d2 = _mahalanobis2(S, e)
+            if d2 <= gate:
+                cost[i, j] = d2
+            elif math.sqrt(np.sum(e * e)) < 2.0 * (ext_c[j] + ext_t[i] + cluster_distance):
+                near[i, j] = True
+    return cost, near

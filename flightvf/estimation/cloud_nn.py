@@ -1,0 +1,196 @@
+"""Nearest neighbours in a point set: a uniform grid, exact, compiled.
+
+The cloud tracker asks three kinds of nearest-neighbour questions of small point
+sets (a few hundred to some ten thousand points, rebuilt every scan): ICP's
+nearest model point of each measurement (exact, any distance), the two-sided
+chamfer cost (distances truncated at τ) and the fragment test (is a cluster within
+a gap of a track?). A k-d tree answers them, but building and querying one from
+Python costs tens of microseconds per call, which is the tracker's budget for a
+whole track. A uniform grid costs a counting sort to build and, for points near
+the set, a look at the 3ⁿ cells around the query.
+
+The grid (``build``) sorts the points by cell (CSR: ``start[c]:start[c + 1]`` are
+the rows of cell c). A query (``nearest``) visits the cells in rings of growing
+Chebyshev radius r around its own cell and stops after ring r once the best
+distance is ≤ r·h: every point in a cell of ring r + 1 or further is at least r·h
+away (the query lies inside its cell). So the answer is the exact nearest point,
+as a k-d tree's (ties aside), not an approximation. With ``rmax`` the search stops
+at radius rmax (the truncated questions need nothing beyond it).
+
+The cell edge h is the caller's, doubled until the dense cell array has at most
+max(4 N, 64) cells, so memory stays O(N) for any extent (a 100 m wall). Points are
+(N, 2) or (N, 3); a 2-D set is a 3-D one with a single layer of cells.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._numba import jit
+
+__all__ = ["build", "nearest", "nearest_all", "min_distance", "min_distance_grid"]
+
+
+@jit
+def _coord(X, i, j):
+    """X[i, j], or 0 for the missing z of a 2-D set."""
+    return X[i, j] if j < X.shape[1] else 0.0
+
+
+@jit
+def build(X, h):
+    """The grid of the rows of X (N, n) with cell edge ≥ h: (lo, h, dims, start, Xs, perm).
+
+    ``Xs`` (N, 3) holds the points sorted by cell (z = 0 in 2-D) and ``perm`` their
+    rows in X; ``start`` (cells + 1) the CSR offsets of each cell in ``Xs``."""
+    N = X.shape[0]
+    lo = np.zeros(3)
+    hi = np.zeros(3)
+    for j in range(3):
+        lo[j] = math.inf
+        hi[j] = -math.inf
+    for i in range(N):
+        for j in range(3):
+            x = _coord(X, i, j)
+            lo[j] = min(lo[j], x)
+            hi[j] = max(hi[j], x)
+    if N == 0:
+        lo[:] = 0.0
+        hi[:] = 0.0
+    limit = max(4 * N, 64)
+    dims = np.ones(3, dtype=np.int64)
+    while True:
+        total = 1.0
+        for j in range(3):
+            total *= math.floor((hi[j] - lo[j]) / h) + 1.0
+        if total <= limit:
+            break
+        h *= 2.0  # a sparse extent: coarser cells, the same exact answers
+    for j in range(3):
+        dims[j] = np.int64(math.floor((hi[j] - lo[j]) / h)) + 1
+    ncell = dims[0] * dims[1] * dims[2]
+    cell = np.empty(N, dtype=np.int64)
+    start = np.zeros(ncell + 1, dtype=np.int64)
+    for i in range(N):
+        c = 0
+        stride = 1
+        for j in range(3):
+            k = min(np.int64((_coord(X, i, j) - lo[j]) / h), dims[j] - 1)
+            c += k * stride
+            stride *= dims[j]
+        cell[i] = c
+        start[c + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    perm = np.empty(N, dtype=np.int64)
+    Xs = np.empty((N, 3))
+    for i in range(N):
+        k = fill[cell[i]]
+        fill[cell[i]] += 1
+        perm[k] = i
+        for j in range(3):
+            Xs[k, j] = _coord(X, i, j)
+    return lo, h, dims, start, Xs, perm
+
+
+@jit
+def _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti):
+    lo, h, dims, start, Xs, perm = grid
+    c = cx + dims[0] * (cy + dims[1] * cz)
+    for k in range(start[c], start[c + 1]):
+        d0 = Xs[k, 0] - q0
+        d1 = Xs[k, 1] - q1
+        d2 = Xs[k, 2] - q2
+        d = d0 * d0 + d1 * d1 + d2 * d2
+        if d < best:
+            best = d
+            besti = k
+    return best, besti
+
+
+@jit
+def nearest(grid, q0, q1, q2, rmax):
+    """(squared distance, row in X) of the point nearest to q; (inf, −1) if none is
+    closer than ``rmax`` (inf: exact nearest of a non-empty set)."""
+    lo, h, dims, start, Xs, perm = grid
+    if Xs.shape[0] == 0:
+        return math.inf, -1
+    q = (q0, q1, q2)
+    qc = np.empty(3, dtype=np.int64)
+    r0 = 0
+    rlast = 0
+    for j in range(3):
+        # far queries: clamp before the cast (the ring bounds below only need the side)
+        f = max(min(math.floor((q[j] - lo[j]) / h), 1e15), -1e15)
+        qc[j] = np.int64(f)
+        r0 = max(r0, max(-qc[j], qc[j] - (dims[j] - 1)))
+        rlast = max(rlast, max(qc[j], dims[j] - 1 - qc[j]))
+    best = math.inf if rmax == math.inf else rmax * rmax
+    besti = -1
+    r = r0
+    while r <= rlast:
+        x0, x1 = max(qc[0] - r, 0), min(qc[0] + r, dims[0] - 1)
+        y0, y1 = max(qc[1] - r, 0), min(qc[1] + r, dims[1] - 1)
+        z0, z1 = max(qc[2] - r, 0), min(qc[2] + r, dims[2] - 1)
+        for cx in range(x0, x1 + 1):
+            ax = abs(cx - qc[0]) == r
+            for cy in range(y0, y1 + 1):
+                if ax or abs(cy - qc[1]) == r:
+                    for cz in range(z0, z1 + 1):
+                        best, besti = _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti)
+                else:  # inside the ring's x-y square: only its two z faces
+                    cz = qc[2] - r
+                    if cz >= 0:
+                        best, besti = _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti)
+                    cz = qc[2] + r
+                    if cz <= dims[2] - 1 and r > 0:
+                        best, besti = _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti)
+        bound = r * h  # every unvisited point is at least this far
+        if besti >= 0 and best <= bound * bound:
+            break
+        if bound >= rmax:
+            break
+        r += 1
+    if besti < 0:
+        return math.inf, -1
+    return best, perm[besti]
+
+
+@jit
+def nearest_all(grid, Q, rmax):
+    """Distances (not squared) and rows of the nearest grid point for each row of Q
+    (inf and −1 beyond ``rmax``)."""
+    M = Q.shape[0]
+    dist = np.empty(M)
+    idx = np.empty(M, dtype=np.int64)
+    for i in range(M):
+        d2, k = nearest(grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), rmax)
+        dist[i] = math.sqrt(d2)
+        idx[i] = k
+    return dist, idx
+
+
+@jit
+def min_distance(A, B, rmax):
+    """min over rows a of A, b of B of |a − b|, if below ``rmax`` (else inf)."""
+    return min_distance_grid(A, build(B, rmax), rmax)
+
+
+@jit
+def min_distance_grid(A, grid, rmax):
+    """:func:`min_distance` to the points of ``grid`` (of any cell edge)."""
+    if A.shape[0] == 0 or grid[4].shape[0] == 0:
+        return math.inf
+    best = rmax
+    found = False
+    for i in range(A.shape[0]):
+        d2, k = nearest(grid, _coord(A, i, 0), _coord(A, i, 1), _coord(A, i, 2), best)
+        if k >= 0:
+            d = math.sqrt(d2)
+            if d < best:
+                best = d
+                found = True
+    return best if found else math.inf
