@@ -72,7 +72,15 @@ from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
-from . import cloud_align, cloud_assign, cloud_grid, cloud_kalman, cloud_nn
+from . import (
+    cloud_align,
+    cloud_assign,
+    cloud_grid,
+    cloud_kalman,
+    cloud_measure,
+    cloud_nn,
+    cloud_random,
+)
 from .tracker import ObstacleEstimate
 
 __all__ = [
@@ -215,6 +223,11 @@ def cluster_cells(P: np.ndarray, size: float) -> tuple[np.ndarray, int]:
 
 
 _OFFSETS = {n: cloud_grid.neighbour_offsets(n) for n in (2, 3)}
+_FLAG_STATS = (
+    (cloud_measure.FALLBACK, "icp_fallback"),
+    (cloud_measure.REALIGNED, "icp_realigned"),
+    (cloud_measure.YAW_GATED, "yaw_gated"),
+)
 _WARM = False
 
 
@@ -237,9 +250,13 @@ def warm_up() -> None:
         V = np.ascontiguousarray(box)
         c = V[0].copy()
         cloud_align.fit_costs(V, V, c, c, 0.0, c, 0.0, 0.1)
-        cloud_align.icp(V, V, c, False, c, 2, 0.05)
-        cloud_align.icp(V, V, c, True, c, 2, 0.05)
-        cloud_align.is_round(V, V, c, 0.0, 0.08)
+        st = cloud_random.load_state(np.random.default_rng(0))
+        for yaw in (False, True):
+            cloud_measure.measure(
+                np.zeros(2 * n), np.eye(2 * n), np.zeros(2), np.eye(2), V, np.zeros(len(V)),
+                0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
+                0.1, 0.5,
+            )  # fmt: skip
         cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
         cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
         cloud_kalman.position_update(np.zeros(2), np.eye(2), np.zeros(1), 1.0)
@@ -503,12 +520,16 @@ class CloudTracker:
         # occlusion) is measured with it rather than starting a ghost track.
         if pairs and len(matched) < C:
             self._fragments(clusters, pairs, matched)
+        # the generator's state into the kernels and back: the subsets ICP draws are
+        # numpy's own (rng.integers), in the reference's order
+        self._st = cloud_random.load_state(self.rng)
         for i, js in pairs.items():
             V = clusters[js[0]] if len(js) == 1 else np.concatenate([clusters[j] for j in js])
             c = cent[js[0]] if len(js) == 1 else V.mean(axis=0)
             self._measure(self.tracks[i], t, V, c)
             rep.matched += 1
             self.stats["matched"] += 1
+        cloud_random.store_state(self.rng, self._st)
         for j in range(C):
             if j not in matched and near[:, j].any():
                 self._refuse(rep, "gated", 1)
@@ -545,86 +566,24 @@ class CloudTracker:
                 matched.add(j)
                 self.stats["fragments"] += 1
 
-    def _subsets(self, src_n: int, dst_n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """ICP's random subsets (with replacement, as the reference draws them: the
-        measurement first, then the model)."""
-        m = self.cfg.icp_max_points
-        di = self.rng.integers(0, dst_n, m) if dst_n > m else None
-        si = self.rng.integers(0, src_n, 2 * m) if src_n > 2 * m else None
-        return si, di
-
-    def _icp(self, tr: CloudTrack, V: np.ndarray, p_pred, psi_pred, with_yaw, init):
-        si, di = self._subsets(len(tr.rel), len(V))
-        rel = tr.rel if si is None else tr.rel[si]
-        src = cloud_align.rotate_points(rel, self._zero, psi_pred, p_pred)
-        dst = V if di is None else V[di]
-        return cloud_align.icp(
-            src, dst, p_pred, with_yaw, init, self.cfg.icp_iterations, self._voxel
-        )
-
     def _measure(self, tr: CloudTrack, t: float, V: np.ndarray, cV: np.ndarray) -> None:
-        """Steps 5 and 6 for one matched track and its cluster V (centroid cV)."""
+        """Steps 5 and 6 for one matched track and its cluster V (centroid cV): one
+        compiled call (:func:`.cloud_measure.measure`), drawing from ``self._st``."""
         cfg = self.cfg
-        n = cfg.dimension
         tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
-        p_pred, psi_pred = tr.p.copy(), tr.psi
-        tr.yaw_observable = bool(cfg.yaw_rate) and not cloud_align.is_round(
-            tr.rel, V, p_pred, psi_pred, float(cfg.round_tolerance)
-        )
-        dt_, dpsi, ok = self._icp(tr, V, p_pred, psi_pred, tr.yaw_observable, self._zero)
-        # A face re-sampled by fixed beams fits itself shifted by one beam spacing as
-        # well as unshifted: ICP started at the prediction stays on such an alias and
-        # the velocity locks onto spacing / scan period (tests: the beam lattice). A
-        # second start at the centroid shift, kept if the two-sided fit of the last
-        # scan's points is clearly better (an alias leaves a column unmatched at each end).
-        pc = p_pred + _rot(psi_pred, n) @ tr.centroid_offset
-        shift = cV - pc
-        if ok and float(np.linalg.norm(shift - dt_)) > 0.5 * cfg.voxel:
-            dt2, dpsi2, ok2 = self._icp(tr, V, p_pred, psi_pred, tr.yaw_observable, shift)
-            if ok2:
-                last = np.ascontiguousarray(tr.rel[tr.rel_t == tr.last_seen])
-                last = cloud_align.rotate_points(last, self._zero, psi_pred, p_pred)
-                f1, f2 = cloud_align.fit_costs(
-                    last, V, p_pred, dt_, dpsi, dt2, dpsi2, 2.0 * self._voxel
-                )
-                if f2 < 0.5 * f1:  # clearly better only: dropouts move a wall's centroid
-                    dt_, dpsi = dt2, dpsi2
-                    self.stats["icp_realigned"] += 1
-        r = cfg.sigma**2
-        if ok:
-            z = p_pred + dt_
-        else:
-            self.stats["icp_fallback"] += 1
-            z = p_pred + (cV - pc)
-            s = cfg.gate_floor + tr.extent / 3.0
-            r = cfg.sigma**2 + s * s
-        cloud_kalman.position_update(tr.kf.x.reshape(-1), tr.kf.P, z, float(r))
-        if tr.yaw_observable and ok:
-            # A yaw from points spread over a horizontal radius ρ is known to about σ/ρ;
-            # an innovation beyond the gate is an ICP failure (a face seen for the first
-            # time, a sliding fit), not a turn: refused and counted.
-            h = V[:, :2] - cV[:2]
-            rho = math.sqrt(float(np.mean(np.sum(h * h, axis=1))))
-            s_psi = max(cfg.sigma_yaw, cfg.sigma / max(rho, cfg.voxel))
-            S = float(tr.yaw.P[0, 0]) + s_psi**2
-            if dpsi * dpsi / S <= self._gate1:
-                cloud_kalman.position_update(
-                    tr.yaw.x.reshape(-1), tr.yaw.P, np.array([psi_pred + dpsi]), float(s_psi**2)
-                )
-            else:
-                self.stats["yaw_gated"] += 1
-        # Model: every new point, the old ones in voxels the new ones do not occupy,
-        # re-anchored at the model's centroid m: p' = p + R m, v' = v + ω e_z × R m
-        # (the same rigid motion, re-parametrised; a reference far from the points
-        # would couple yaw errors into translation), trimmed to keep_points seconds.
-        rel, rel_t, m, co, extent = cloud_align.update_model(
-            V, tr.p.copy(), tr.psi, tr.rel, tr.rel_t, t, self._voxel, max(cfg.keep_points, 0.0)
-        )
-        d = _rot(tr.psi, n) @ m
-        tr.kf.x[:n, 0] += d
-        if tr.yaw_observable:
-            tr.kf.x[n, 0] -= tr.omega * d[1]
-            tr.kf.x[n + 1, 0] += tr.omega * d[0]
+        rel, rel_t, co, extent, flags = cloud_measure.measure(
+            tr.kf.x.reshape(-1), tr.kf.P, tr.yaw.x.reshape(-1), tr.yaw.P,
+            tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
+            V, cV, self._st,
+            bool(cfg.yaw_rate), float(cfg.round_tolerance), float(cfg.sigma),
+            float(cfg.sigma_yaw), float(cfg.gate_floor), self._voxel,
+            int(cfg.icp_iterations), int(cfg.icp_max_points), self._gate1,
+            t, float(max(cfg.keep_points, 0.0)),
+        )  # fmt: skip
+        tr.yaw_observable = bool(flags & cloud_measure.YAW_OBSERVABLE)
+        for bit, name in _FLAG_STATS:
+            if flags & bit:
+                self.stats[name] += 1
         tr.rel, tr.rel_t, tr.centroid_offset, tr.extent = rel, rel_t, co, float(extent)
         tr.last_seen = t
         tr.hits += 1

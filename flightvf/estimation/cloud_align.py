@@ -63,7 +63,7 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     ok = False
     if Ns < 3 or Nd < 3 or iterations == 0:
         return np.zeros(n), 0.0, False
-    grid = cloud_nn.build(src, 2.0 * voxel)
+    grid = cloud_nn.build(src, voxel)  # ~1 model point per cell: rings 0-1 suffice
     dist = np.empty(Nd)
     idx = np.empty(Nd, dtype=np.int64)
     owner = np.empty(Ns, dtype=np.int64)

@@ -49,20 +49,59 @@ def cv_predict(x, P, dt, q):
 
 
 @jit
+def _spd_inverse(S):
+    """Inverse of a small symmetric positive definite matrix (Gauss-Jordan; no pivoting
+    is needed for SPD)."""
+    n = S.shape[0]
+    A = S.copy()
+    inv = np.eye(n)
+    for k in range(n):
+        d = A[k, k]
+        for j in range(n):
+            A[k, j] /= d
+            inv[k, j] /= d
+        for i in range(n):
+            if i != k:
+                f = A[i, k]
+                for j in range(n):
+                    A[i, j] -= f * A[k, j]
+                    inv[i, j] -= f * inv[k, j]
+    return inv
+
+
+@jit
 def position_update(x, P, z, r):
     """Kalman update of x (2n,), P (2n, 2n) with a position z (n,), R = r I, in place
-    (Joseph form)."""
+    (Joseph form: P ← A − A Kᵀ_(:, :n) + r K Kᵀ with A = (I − KH) P)."""
     m = x.shape[0]
     n = m // 2
-    S = P[:n, :n].copy()
+    S = np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            S[a, b] = P[a, b]
+        S[a, a] += r
+    Si = _spd_inverse(S)
+    K = np.zeros((m, n))
+    for a in range(m):
+        for b in range(n):
+            for j in range(n):
+                K[a, b] += P[a, j] * Si[j, b]
+    y = np.empty(n)  # the innovation, before x changes
     for j in range(n):
-        S[j, j] += r
-    K = np.ascontiguousarray(P[:, :n]) @ np.linalg.inv(S)
-    y = z - x[:n]
+        y[j] = z[j] - x[j]
     for a in range(m):
         for j in range(n):
             x[a] += K[a, j] * y[j]
-    IKH = np.eye(m)
-    IKH[:, :n] -= K
-    Pn = IKH @ P @ IKH.T + r * (K @ K.T)
-    P[:, :] = Pn
+    A = np.empty((m, m))
+    for a in range(m):
+        for b in range(m):
+            s = P[a, b]
+            for j in range(n):
+                s -= K[a, j] * P[j, b]
+            A[a, b] = s
+    for a in range(m):
+        for b in range(m):
+            s = A[a, b]
+            for j in range(n):
+                s += -A[a, j] * K[b, j] + r * K[a, j] * K[b, j]
+            P[a, b] = s

@@ -97,58 +97,61 @@ def build(X, h):
 
 
 @jit
-def _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti):
-    lo, h, dims, start, Xs, perm = grid
-    c = cx + dims[0] * (cy + dims[1] * cz)
-    for k in range(start[c], start[c + 1]):
-        d0 = Xs[k, 0] - q0
-        d1 = Xs[k, 1] - q1
-        d2 = Xs[k, 2] - q2
-        d = d0 * d0 + d1 * d1 + d2 * d2
-        if d < best:
-            best = d
-            besti = k
-    return best, besti
-
-
-@jit
 def nearest(grid, q0, q1, q2, rmax):
     """(squared distance, row in X) of the point nearest to q; (inf, −1) if none is
     closer than ``rmax`` (inf: exact nearest of a non-empty set)."""
     lo, h, dims, start, Xs, perm = grid
     if Xs.shape[0] == 0:
         return math.inf, -1
-    q = (q0, q1, q2)
-    qc = np.empty(3, dtype=np.int64)
-    r0 = 0
-    rlast = 0
+    # far queries: clamp before the cast (the ring bounds below only need the side)
+    qx = np.int64(max(min(math.floor((q0 - lo[0]) / h), 1e15), -1e15))
+    qy = np.int64(max(min(math.floor((q1 - lo[1]) / h), 1e15), -1e15))
+    qz = np.int64(max(min(math.floor((q2 - lo[2]) / h), 1e15), -1e15))
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    # rings before r0 hold no cell; after rlast every cell has been visited
+    r0 = max(max(-qx, qx - (nx - 1)), max(max(-qy, qy - (ny - 1)), max(-qz, qz - (nz - 1))))
+    r0 = max(r0, 0)
+    rlast = max(max(qx, nx - 1 - qx), max(max(qy, ny - 1 - qy), max(qz, nz - 1 - qz)))
+    # Distance from q to the nearest face of its own cell that has a neighbour cell
+    # beyond it: after ring r every unvisited point is at least r·h + m0 away.
+    m0 = math.inf
     for j in range(3):
-        # far queries: clamp before the cast (the ring bounds below only need the side)
-        f = max(min(math.floor((q[j] - lo[j]) / h), 1e15), -1e15)
-        qc[j] = np.int64(f)
-        r0 = max(r0, max(-qc[j], qc[j] - (dims[j] - 1)))
-        rlast = max(rlast, max(qc[j], dims[j] - 1 - qc[j]))
+        qj = q0 if j == 0 else (q1 if j == 1 else q2)
+        cj = qx if j == 0 else (qy if j == 1 else qz)
+        f = qj - (lo[j] + cj * h)  # from the cell's low face
+        if cj - 1 >= 0 and cj - 1 < dims[j]:
+            m0 = min(m0, max(f, 0.0))
+        if cj + 1 >= 0 and cj + 1 < dims[j]:
+            m0 = min(m0, max(h - f, 0.0))
+    if m0 == math.inf or r0 > 0:
+        m0 = 0.0
     best = math.inf if rmax == math.inf else rmax * rmax
     besti = -1
     r = r0
     while r <= rlast:
-        x0, x1 = max(qc[0] - r, 0), min(qc[0] + r, dims[0] - 1)
-        y0, y1 = max(qc[1] - r, 0), min(qc[1] + r, dims[1] - 1)
-        z0, z1 = max(qc[2] - r, 0), min(qc[2] + r, dims[2] - 1)
+        x0, x1 = max(qx - r, 0), min(qx + r, nx - 1)
+        y0, y1 = max(qy - r, 0), min(qy + r, ny - 1)
         for cx in range(x0, x1 + 1):
-            ax = abs(cx - qc[0]) == r
+            ax = abs(cx - qx) == r
             for cy in range(y0, y1 + 1):
-                if ax or abs(cy - qc[1]) == r:
-                    for cz in range(z0, z1 + 1):
-                        best, besti = _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti)
-                else:  # inside the ring's x-y square: only its two z faces
-                    cz = qc[2] - r
-                    if cz >= 0:
-                        best, besti = _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti)
-                    cz = qc[2] + r
-                    if cz <= dims[2] - 1 and r > 0:
-                        best, besti = _scan_cell(grid, cx, cy, cz, q0, q1, q2, best, besti)
-        bound = r * h  # every unvisited point is at least this far
+                # on the ring's x-y border every z, inside it only the two z faces
+                if ax or abs(cy - qy) == r:
+                    cz, zb, zs = max(qz - r, 0), min(qz + r, nz - 1), 1
+                else:
+                    cz, zb, zs = qz - r, qz + r, max(2 * r, 1)
+                while cz <= zb:
+                    if 0 <= cz < nz:
+                        c = cx + nx * (cy + ny * cz)
+                        for k in range(start[c], start[c + 1]):
+                            e0 = Xs[k, 0] - q0
+                            e1 = Xs[k, 1] - q1
+                            e2 = Xs[k, 2] - q2
+                            d = e0 * e0 + e1 * e1 + e2 * e2
+                            if d < best:
+                                best = d
+                                besti = k
+                    cz += zs
+        bound = r * h + m0  # every unvisited point is at least this far
         if besti >= 0 and best <= bound * bound:
             break
         if bound >= rmax:
