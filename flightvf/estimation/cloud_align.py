@@ -69,11 +69,10 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     owner = np.empty(Ns, dtype=np.int64)
     sel = np.empty(Nd)
     zero = np.zeros(n)
+    hints = np.full(Nd, -1, dtype=np.int64)  # last iteration's partners: first guesses
     for _ in range(iterations):
         back = rotate_points(dst, c + dt_, -dpsi, -dt_)  # R(−δψ)(dst − c − δt) + c
-        d, k = cloud_nn.nearest_all(grid, back, math.inf)
-        dist[:] = d
-        idx[:] = k
+        cloud_nn.nearest_all_hinted(grid, back, dist, idx, hints)
         owner[:] = -1
         for i in range(Nd):  # nearest measurement per model point, the first on ties
             o = owner[idx[i]]
@@ -222,14 +221,20 @@ def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
         allp[i, 1] = -sn * u0 + cs * u1
         for j in range(2, n):
             allp[i, j] = V[i, j] - p[j]
-    allp[Nn:] = rel
+    for i in range(No):
+        for j in range(n):
+            allp[Nn + i, j] = rel[i, j]
     cent = np.zeros(n)
     for i in range(Nn):
-        cent += allp[i]
+        for j in range(n):
+            cent[j] += allp[i, j]
     cent /= max(Nn, 1)
-    ext = 0.0
+    ext = 0.0  # (scalar loops: a row expression would allocate per point)
     for i in range(Nn):
-        ext = max(ext, np.sum((allp[i] - cent) ** 2))
+        e = 0.0
+        for j in range(n):
+            e += (allp[i, j] - cent[j]) ** 2
+        ext = max(ext, e)
     keep = np.ones(Nn + No, dtype=np.bool_)
     if No:
         key, _ = _cells(allp, voxel, 0)
@@ -242,7 +247,8 @@ def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
     cnt = 0
     for i in range(Nn + No):
         if keep[i]:
-            m += allp[i]
+            for j in range(n):
+                m[j] += allp[i, j]
             cnt += 1
     m /= max(cnt, 1)
     cut = t - horizon - 1e-9
@@ -257,7 +263,8 @@ def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
     for i in range(Nn + No):
         ti = t if i < Nn else rel_t[i - Nn]
         if keep[i] and ti >= cut:
-            new_rel[k] = allp[i] - m
+            for j in range(n):
+                new_rel[k, j] = allp[i, j] - m[j]
             new_t[k] = ti
             k += 1
     return new_rel, new_t, m, cent - m, math.sqrt(ext)

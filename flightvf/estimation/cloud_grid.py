@@ -230,7 +230,8 @@ def segment(P, voxel, cluster_distance, offsets):
     for v in range(nv):  # counting sort: stable
         k = fill[lab[v]]
         fill[lab[v]] += 1
-        Vs[k] = V[v]
+        for j in range(n):
+            Vs[k, j] = V[v, j]
     cent = np.zeros((m, n))
     ext = np.zeros(m)
     for k in range(m):

@@ -91,7 +91,8 @@ def measure(
             k = 0
             for i in range(rel.shape[0]):
                 if rel_t[i] == last_seen:
-                    last_rel[k] = rel[i]
+                    for j in range(n):
+                        last_rel[k, j] = rel[i, j]
                     k += 1
             last = cloud_align.rotate_points(last_rel, zero, psi_pred, p_pred)
             f1, f2 = cloud_align.fit_costs(last, V, p_pred, dt_, dpsi, dt2, dpsi2, 2.0 * voxel)

@@ -30,7 +30,14 @@ import numpy as np
 
 from ._numba import jit
 
-__all__ = ["build", "nearest", "nearest_all", "min_distance", "min_distance_grid"]
+__all__ = [
+    "build",
+    "nearest",
+    "nearest_all",
+    "nearest_all_hinted",
+    "min_distance",
+    "min_distance_grid",
+]
 
 
 @jit
@@ -97,12 +104,14 @@ def build(X, h):
 
 
 @jit
-def nearest(grid, q0, q1, q2, rmax):
-    """(squared distance, row in X) of the point nearest to q; (inf, −1) if none is
-    closer than ``rmax`` (inf: exact nearest of a non-empty set)."""
+def nearest(grid, q0, q1, q2, rmax, hint):
+    """(squared distance, row in X, position in the grid) of the point nearest to q;
+    (inf, −1, −1) if none is closer than ``rmax`` (inf: the exact nearest of a
+    non-empty set). ``hint`` (a position in the grid, or −1) is a likely answer, such
+    as the previous ICP iteration's: it only tightens the search's first bound."""
     lo, h, dims, start, Xs, perm = grid
     if Xs.shape[0] == 0:
-        return math.inf, -1
+        return math.inf, -1, -1
     # far queries: clamp before the cast (the ring bounds below only need the side)
     qx = np.int64(max(min(math.floor((q0 - lo[0]) / h), 1e15), -1e15))
     qy = np.int64(max(min(math.floor((q1 - lo[1]) / h), 1e15), -1e15))
@@ -112,44 +121,101 @@ def nearest(grid, q0, q1, q2, rmax):
     r0 = max(max(-qx, qx - (nx - 1)), max(max(-qy, qy - (ny - 1)), max(-qz, qz - (nz - 1))))
     r0 = max(r0, 0)
     rlast = max(max(qx, nx - 1 - qx), max(max(qy, ny - 1 - qy), max(qz, nz - 1 - qz)))
+    # q's offsets from the low faces of its own cell: the distance from q to a cell
+    # k cells below is f + (k − 1) h, k cells above (h − f) + (k − 1) h
+    fx = q0 - (lo[0] + qx * h)
+    fy = q1 - (lo[1] + qy * h)
+    fz = q2 - (lo[2] + qz * h)
     # Distance from q to the nearest face of its own cell that has a neighbour cell
     # beyond it: after ring r every unvisited point is at least r·h + m0 away.
     m0 = math.inf
-    for j in range(3):
-        qj = q0 if j == 0 else (q1 if j == 1 else q2)
-        cj = qx if j == 0 else (qy if j == 1 else qz)
-        f = qj - (lo[j] + cj * h)  # from the cell's low face
-        if cj - 1 >= 0 and cj - 1 < dims[j]:
-            m0 = min(m0, max(f, 0.0))
-        if cj + 1 >= 0 and cj + 1 < dims[j]:
-            m0 = min(m0, max(h - f, 0.0))
+    if 0 < qx < nx:
+        m0 = min(m0, max(fx, 0.0))
+    if -1 <= qx < nx - 1:
+        m0 = min(m0, max(h - fx, 0.0))
+    if 0 < qy < ny:
+        m0 = min(m0, max(fy, 0.0))
+    if -1 <= qy < ny - 1:
+        m0 = min(m0, max(h - fy, 0.0))
+    if 0 < qz < nz:
+        m0 = min(m0, max(fz, 0.0))
+    if -1 <= qz < nz - 1:
+        m0 = min(m0, max(h - fz, 0.0))
     if m0 == math.inf or r0 > 0:
         m0 = 0.0
     best = math.inf if rmax == math.inf else rmax * rmax
     besti = -1
+    if hint >= 0 and rmax == math.inf:
+        # The hint's distance b bounds the answer: it lies in the cube q ± b, whose
+        # cells are few when the hint is good. Scanning them is exact, without rings.
+        e0, e1, e2 = Xs[hint, 0] - q0, Xs[hint, 1] - q1, Xs[hint, 2] - q2
+        best = e0 * e0 + e1 * e1 + e2 * e2
+        besti = hint
+        b = math.sqrt(best)
+        xa = max(np.int64(max(math.floor((q0 - b - lo[0]) / h), -1.0)), 0)
+        xb = min(np.int64(min(math.floor((q0 + b - lo[0]) / h), nx + 0.0)), nx - 1)
+        ya = max(np.int64(max(math.floor((q1 - b - lo[1]) / h), -1.0)), 0)
+        yb = min(np.int64(min(math.floor((q1 + b - lo[1]) / h), ny + 0.0)), ny - 1)
+        za = max(np.int64(max(math.floor((q2 - b - lo[2]) / h), -1.0)), 0)
+        zb = min(np.int64(min(math.floor((q2 + b - lo[2]) / h), nz + 0.0)), nz - 1)
+        for cz in range(za, zb + 1):
+            for cy in range(ya, yb + 1):
+                base = nx * (cy + ny * cz)
+                for k in range(start[base + xa], start[base + xb + 1]):
+                    e0 = Xs[k, 0] - q0
+                    e1 = Xs[k, 1] - q1
+                    e2 = Xs[k, 2] - q2
+                    d = e0 * e0 + e1 * e1 + e2 * e2
+                    if d < best:
+                        best = d
+                        besti = k
+        return best, perm[besti], besti
     r = r0
     while r <= rlast:
         x0, x1 = max(qx - r, 0), min(qx + r, nx - 1)
         y0, y1 = max(qy - r, 0), min(qy + r, ny - 1)
         for cx in range(x0, x1 + 1):
             ax = abs(cx - qx) == r
+            gx = (
+                0.0
+                if cx == qx
+                else (fx + (qx - cx - 1) * h if cx < qx else (h - fx) + (cx - qx - 1) * h)
+            )
+            gx = max(gx, 0.0)
             for cy in range(y0, y1 + 1):
-                # on the ring's x-y border every z, inside it only the two z faces
-                if ax or abs(cy - qy) == r:
+                gy = (
+                    0.0
+                    if cy == qy
+                    else (fy + (qy - cy - 1) * h if cy < qy else (h - fy) + (cy - qy - 1) * h)
+                )
+                gy = max(gy, 0.0)
+                gxy = gx * gx + gy * gy
+                if gxy >= best:
+                    continue  # the whole column of cells is farther than the best
+                if ax or abs(cy - qy) == r:  # on the ring's x-y border: every z
                     cz, zb, zs = max(qz - r, 0), min(qz + r, nz - 1), 1
-                else:
+                else:  # inside it: only the ring's two z faces
                     cz, zb, zs = qz - r, qz + r, max(2 * r, 1)
                 while cz <= zb:
                     if 0 <= cz < nz:
-                        c = cx + nx * (cy + ny * cz)
-                        for k in range(start[c], start[c + 1]):
-                            e0 = Xs[k, 0] - q0
-                            e1 = Xs[k, 1] - q1
-                            e2 = Xs[k, 2] - q2
-                            d = e0 * e0 + e1 * e1 + e2 * e2
-                            if d < best:
-                                best = d
-                                besti = k
+                        gz = (
+                            0.0
+                            if cz == qz
+                            else (
+                                fz + (qz - cz - 1) * h if cz < qz else (h - fz) + (cz - qz - 1) * h
+                            )
+                        )
+                        gz = max(gz, 0.0)
+                        if gxy + gz * gz < best:  # else: no point of the cell can be closer
+                            c = cx + nx * (cy + ny * cz)
+                            for k in range(start[c], start[c + 1]):
+                                e0 = Xs[k, 0] - q0
+                                e1 = Xs[k, 1] - q1
+                                e2 = Xs[k, 2] - q2
+                                d = e0 * e0 + e1 * e1 + e2 * e2
+                                if d < best:
+                                    best = d
+                                    besti = k
                     cz += zs
         bound = r * h + m0  # every unvisited point is at least this far
         if besti >= 0 and best <= bound * bound:
@@ -158,8 +224,8 @@ def nearest(grid, q0, q1, q2, rmax):
             break
         r += 1
     if besti < 0:
-        return math.inf, -1
-    return best, perm[besti]
+        return math.inf, -1, -1
+    return best, perm[besti], besti
 
 
 @jit
@@ -170,10 +236,24 @@ def nearest_all(grid, Q, rmax):
     dist = np.empty(M)
     idx = np.empty(M, dtype=np.int64)
     for i in range(M):
-        d2, k = nearest(grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), rmax)
+        d2, k, _ = nearest(grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), rmax, -1)
         dist[i] = math.sqrt(d2)
         idx[i] = k
     return dist, idx
+
+
+@jit
+def nearest_all_hinted(grid, Q, dist, idx, hints):
+    """:func:`nearest_all` (exact, no rmax) into ``dist``, ``idx``, with ``hints`` (grid
+    positions, −1 for none) as first guesses, updated to the answers: for a query set
+    that moves a little between calls (ICP's iterations)."""
+    for i in range(Q.shape[0]):
+        d2, k, pos = nearest(
+            grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), math.inf, hints[i]
+        )
+        dist[i] = math.sqrt(d2)
+        idx[i] = k
+        hints[i] = pos
 
 
 @jit
@@ -190,7 +270,7 @@ def min_distance_grid(A, grid, rmax):
     best = rmax
     found = False
     for i in range(A.shape[0]):
-        d2, k = nearest(grid, _coord(A, i, 0), _coord(A, i, 1), _coord(A, i, 2), best)
+        d2, k, _ = nearest(grid, _coord(A, i, 0), _coord(A, i, 1), _coord(A, i, 2), best, -1)
         if k >= 0:
             d = math.sqrt(d2)
             if d < best:
