@@ -11,11 +11,13 @@ the set, a look at the 3ⁿ cells around the query.
 
 The grid (``build``) sorts the points by cell (CSR: ``start[c]:start[c + 1]`` are
 the rows of cell c). A query (``nearest``) visits the cells in rings of growing
-Chebyshev radius r around its own cell and stops after ring r once the best
-distance is ≤ r·h: every point in a cell of ring r + 1 or further is at least r·h
-away (the query lies inside its cell). So the answer is the exact nearest point,
-as a k-d tree's (ties aside), not an approximation. With ``rmax`` the search stops
-at radius rmax (the truncated questions need nothing beyond it).
+Chebyshev radius r around its own cell until it has a first candidate at distance
+b (usually in its own cell), then scans every cell that meets the cube q ± b: the
+nearest point is no farther than the candidate, so it lies in that cube. The
+answer is the exact nearest point, as a k-d tree's (ties aside), not an
+approximation. A good guess (ICP's partner of the last iteration) replaces the
+rings. With ``rmax`` the rings stop once every unvisited cell is farther than rmax
+(after ring r, at least r·h plus q's distance to its cell's faces).
 
 The cell edge h is the caller's, doubled until the dense cell array has at most
 max(4 N, 64) cells, so memory stays O(N) for any extent (a 100 m wall). Points are
@@ -108,7 +110,7 @@ def nearest(grid, q0, q1, q2, rmax, hint):
     """(squared distance, row in X, position in the grid) of the point nearest to q;
     (inf, −1, −1) if none is closer than ``rmax`` (inf: the exact nearest of a
     non-empty set). ``hint`` (a position in the grid, or −1) is a likely answer, such
-    as the previous ICP iteration's: it only tightens the search's first bound."""
+    as the previous ICP iteration's: it stands in for the ring search's candidate."""
     lo, h, dims, start, Xs, perm = grid
     if Xs.shape[0] == 0:
         return math.inf, -1, -1
@@ -146,67 +148,24 @@ def nearest(grid, q0, q1, q2, rmax, hint):
     best = math.inf if rmax == math.inf else rmax * rmax
     besti = -1
     if hint >= 0 and rmax == math.inf:
-        # The hint's distance b bounds the answer: it lies in the cube q ± b, whose
-        # cells are few when the hint is good. Scanning them is exact, without rings.
         e0, e1, e2 = Xs[hint, 0] - q0, Xs[hint, 1] - q1, Xs[hint, 2] - q2
         best = e0 * e0 + e1 * e1 + e2 * e2
         besti = hint
-        b = math.sqrt(best)
-        xa = max(np.int64(max(math.floor((q0 - b - lo[0]) / h), -1.0)), 0)
-        xb = min(np.int64(min(math.floor((q0 + b - lo[0]) / h), nx + 0.0)), nx - 1)
-        ya = max(np.int64(max(math.floor((q1 - b - lo[1]) / h), -1.0)), 0)
-        yb = min(np.int64(min(math.floor((q1 + b - lo[1]) / h), ny + 0.0)), ny - 1)
-        za = max(np.int64(max(math.floor((q2 - b - lo[2]) / h), -1.0)), 0)
-        zb = min(np.int64(min(math.floor((q2 + b - lo[2]) / h), nz + 0.0)), nz - 1)
-        for cz in range(za, zb + 1):
-            for cy in range(ya, yb + 1):
-                base = nx * (cy + ny * cz)
-                for k in range(start[base + xa], start[base + xb + 1]):
-                    e0 = Xs[k, 0] - q0
-                    e1 = Xs[k, 1] - q1
-                    e2 = Xs[k, 2] - q2
-                    d = e0 * e0 + e1 * e1 + e2 * e2
-                    if d < best:
-                        best = d
-                        besti = k
-        return best, perm[besti], besti
-    r = r0
-    while r <= rlast:
-        x0, x1 = max(qx - r, 0), min(qx + r, nx - 1)
-        y0, y1 = max(qy - r, 0), min(qy + r, ny - 1)
-        for cx in range(x0, x1 + 1):
-            ax = abs(cx - qx) == r
-            gx = (
-                0.0
-                if cx == qx
-                else (fx + (qx - cx - 1) * h if cx < qx else (h - fx) + (cx - qx - 1) * h)
-            )
-            gx = max(gx, 0.0)
-            for cy in range(y0, y1 + 1):
-                gy = (
-                    0.0
-                    if cy == qy
-                    else (fy + (qy - cy - 1) * h if cy < qy else (h - fy) + (cy - qy - 1) * h)
-                )
-                gy = max(gy, 0.0)
-                gxy = gx * gx + gy * gy
-                if gxy >= best:
-                    continue  # the whole column of cells is farther than the best
-                if ax or abs(cy - qy) == r:  # on the ring's x-y border: every z
-                    cz, zb, zs = max(qz - r, 0), min(qz + r, nz - 1), 1
-                else:  # inside it: only the ring's two z faces
-                    cz, zb, zs = qz - r, qz + r, max(2 * r, 1)
-                while cz <= zb:
-                    if 0 <= cz < nz:
-                        gz = (
-                            0.0
-                            if cz == qz
-                            else (
-                                fz + (qz - cz - 1) * h if cz < qz else (h - fz) + (cz - qz - 1) * h
-                            )
-                        )
-                        gz = max(gz, 0.0)
-                        if gxy + gz * gz < best:  # else: no point of the cell can be closer
+    else:
+        # Rings of growing radius until a first candidate (usually in q's own cell).
+        r = r0
+        while r <= rlast:
+            x0, x1 = max(qx - r, 0), min(qx + r, nx - 1)
+            y0, y1 = max(qy - r, 0), min(qy + r, ny - 1)
+            for cx in range(x0, x1 + 1):
+                ax = abs(cx - qx) == r
+                for cy in range(y0, y1 + 1):
+                    if ax or abs(cy - qy) == r:  # on the ring's x-y border: every z
+                        cz, zb, zs = max(qz - r, 0), min(qz + r, nz - 1), 1
+                    else:  # inside it: only the ring's two z faces
+                        cz, zb, zs = qz - r, qz + r, max(2 * r, 1)
+                    while cz <= zb:
+                        if 0 <= cz < nz:
                             c = cx + nx * (cy + ny * cz)
                             for k in range(start[c], start[c + 1]):
                                 e0 = Xs[k, 0] - q0
@@ -216,15 +175,34 @@ def nearest(grid, q0, q1, q2, rmax, hint):
                                 if d < best:
                                     best = d
                                     besti = k
-                    cz += zs
-        bound = r * h + m0  # every unvisited point is at least this far
-        if besti >= 0 and best <= bound * bound:
-            break
-        if bound >= rmax:
-            break
-        r += 1
-    if besti < 0:
-        return math.inf, -1, -1
+                        cz += zs
+            if besti >= 0:
+                break
+            if r * h + m0 >= rmax:  # every unvisited point is at least this far
+                break
+            r += 1
+        if besti < 0:
+            return math.inf, -1, -1
+    # The candidate's distance b bounds the answer: it lies in the cube q ± b, whose
+    # cells are few when the candidate is close. Scanning them all is exact.
+    b = math.sqrt(best)
+    xa = max(np.int64(max(math.floor((q0 - b - lo[0]) / h), -1.0)), 0)
+    xb = min(np.int64(min(math.floor((q0 + b - lo[0]) / h), nx + 0.0)), nx - 1)
+    ya = max(np.int64(max(math.floor((q1 - b - lo[1]) / h), -1.0)), 0)
+    yb = min(np.int64(min(math.floor((q1 + b - lo[1]) / h), ny + 0.0)), ny - 1)
+    za = max(np.int64(max(math.floor((q2 - b - lo[2]) / h), -1.0)), 0)
+    zb = min(np.int64(min(math.floor((q2 + b - lo[2]) / h), nz + 0.0)), nz - 1)
+    for cz in range(za, zb + 1):
+        for cy in range(ya, yb + 1):
+            base = nx * (cy + ny * cz)  # the cells xa..xb of a row are contiguous
+            for k in range(start[base + xa], start[base + xb + 1]):
+                e0 = Xs[k, 0] - q0
+                e1 = Xs[k, 1] - q1
+                e2 = Xs[k, 2] - q2
+                d = e0 * e0 + e1 * e1 + e2 * e2
+                if d < best:
+                    best = d
+                    besti = k
     return best, perm[besti], besti
 
 
