@@ -9,17 +9,23 @@ exist before the timing starts (the steady state of a flight).
 
 Wall and process-CPU medians are both printed: on a shared machine the CPU time
 is the steadier figure (numpy may use more than one thread, so CPU can exceed wall).
+Each size is measured for the compiled tracker and for the previous implementation
+(``flightvf.estimation.cloud_reference.ReferenceCloudTracker``) on the same scans in
+the same run, interleaved scan by scan so that both see the same load; the ratio is
+reference / compiled. The two must report the same points (checked here too).
 
 Run: .venv/bin/python bench/bench_cloud.py
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
 from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
+from flightvf.estimation.cloud_reference import ReferenceCloudTracker
 
 
 def scene(rng, n_returns: int, t: float, k: int = 6) -> np.ndarray:
@@ -44,41 +50,66 @@ def scene(rng, n_returns: int, t: float, k: int = 6) -> np.ndarray:
     return P[keep] + 0.01 * rng.standard_normal((int(keep.sum()), 3))
 
 
-def bench(n_returns: int, frames: int) -> tuple[float, float, float, int, int]:
+def bench(n_returns: int, frames: int) -> dict[str, tuple[float, float, float, int]]:
+    """Medians (update wall ms, update CPU ms, estimate ms, points out) per tracker."""
     rng = np.random.default_rng(0)
-    tr = CloudTracker(CloudTrackerConfig(dimension=3, sigma=0.01))
+    cfg = CloudTrackerConfig(dimension=3, sigma=0.01)
+    trackers = {"compiled": CloudTracker(cfg), "reference": ReferenceCloudTracker(cfg)}
     dt = 0.1
     scans = [scene(rng, int(n_returns / 0.8), k * dt) for k in range(frames + 5)]
     for k in range(5):
-        tr.update(k * dt, scans[k])
-    times, cpu, est = [], [], []
+        for tr in trackers.values():
+            tr.update(k * dt, scans[k])
+    times = {name: ([], [], []) for name in trackers}
+    out = {}
     for k in range(5, frames + 5):
-        t0, c0 = time.perf_counter(), time.process_time()
-        tr.update(k * dt, scans[k])
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-        t1 = time.perf_counter()
-        e = tr.estimate(k * dt + 0.02)
-        est.append(time.perf_counter() - t1)
-    n_scan = int(np.median([len(s) for s in scans]))
-    return (
-        1e3 * float(np.median(times)),
-        1e3 * float(np.median(cpu)),
-        1e3 * float(np.median(est)),
-        n_scan,
-        len(e.points),
-    )
+        for name, tr in trackers.items():
+            wall, cpu, est = times[name]
+            t0, c0 = time.perf_counter(), time.process_time()
+            tr.update(k * dt, scans[k])
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            t1 = time.perf_counter()
+            e = tr.estimate(k * dt + 0.02)
+            est.append(time.perf_counter() - t1)
+            out[name] = e
+    a, b = out["compiled"], out["reference"]
+    if a.ids != b.ids or not np.allclose(a.points, b.points, atol=1e-9):
+        raise SystemExit("compiled and reference trackers disagree")
+    res = {}
+    for name, (wall, cpu, est) in times.items():
+        res[name] = (
+            1e3 * float(np.median(wall)),
+            1e3 * float(np.median(cpu)),
+            1e3 * float(np.median(est)),
+            len(out[name].points),
+        )
+    res["n_scan"] = int(np.median([len(s) for s in scans]))
+    return res
 
 
 def main() -> None:
+    load0 = os.getloadavg()
     print(
-        "| returns per scan | tracks | update median wall (ms) | update median CPU (ms) "
+        "| returns per scan | tracks | tracker | update median wall (ms) | update median CPU (ms) "
         "| estimate median (ms) | points out |"
     )
-    print("|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---|---:|---:|---:|---:|")
+    ratios = []
     for n, frames in ((2000, 60), (20000, 30)):
-        u, c, e, ns, npts = bench(n, frames)
-        print(f"| {ns} | 7 | {u:.2f} | {c:.2f} | {e:.2f} | {npts} |")
+        r = bench(n, frames)
+        for name in ("compiled", "reference"):
+            u, c, e, npts = r[name]
+            print(f"| {r['n_scan']} | 7 | {name} | {u:.2f} | {c:.2f} | {e:.2f} | {npts} |")
+        ratios.append((r["n_scan"], r["reference"][0] / r["compiled"][0],
+                       r["reference"][1] / r["compiled"][1]))  # fmt: skip
+    for ns, rw, rc in ratios:
+        print(f"{ns} returns: compiled {rw:.1f}x faster than the reference (wall), {rc:.1f}x (CPU)")
+    load1 = os.getloadavg()
+    print(
+        f"load average (1 min) {load0[0]:.1f} at start, {load1[0]:.1f} at end; "
+        f"{os.cpu_count()} cores"
+    )
 
 
 if __name__ == "__main__":

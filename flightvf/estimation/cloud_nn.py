@@ -68,7 +68,7 @@ def build(X, h):
     if N == 0:
         lo[:] = 0.0
         hi[:] = 0.0
-    limit = max(4 * N, 64)
+    limit = max(N, 64)
     dims = np.ones(3, dtype=np.int64)
     while True:
         total = 1.0
