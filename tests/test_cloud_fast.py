@@ -1,0 +1,260 @@
+"""The compiled cloud tracker against its reference (the previous numpy implementation).
+
+``CloudTracker`` computes with numba kernels what ``ReferenceCloudTracker`` computes
+with numpy/scipy/filterpy, and draws ICP's random subsets from numpy's own stream:
+on the same scans the two must agree on every cluster, track, id, refusal and
+count, and on the reported points and velocities to rounding. Then the kernels one
+by one against what they replace (cKDTree, np.unique + connected_components,
+filterpy's predict/update, Generator.integers, lstsq), and no compilation inside
+``update``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+from scipy.spatial import cKDTree
+
+from flightvf.estimation import (
+    cloud,
+    cloud_align,
+    cloud_assign,
+    cloud_grid,
+    cloud_kalman,
+    cloud_measure,
+    cloud_nn,
+    cloud_random,
+)
+from flightvf.estimation import cloud_reference as ref
+from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
+
+TOL = 1e-9  # m, m/s: rounding, not behaviour
+
+
+def _boxes(rng, t, n_returns=2000, k=4):
+    """Near faces of k moving, turning 0.5 m boxes and a static wall (3-D), 1 cm noise,
+    20 % dropouts, re-sampled every scan (as bench/bench_cloud.py)."""
+    per = n_returns // (k + 1)
+    out = []
+    for j in range(k):
+        ang = 2 * np.pi * j / k
+        c = np.array([4 * np.cos(ang), 4 * np.sin(ang), 1.0]) + t * np.array(
+            [np.cos(ang + 1), np.sin(ang + 1), 0.0]
+        )
+        u = rng.uniform(-0.25, 0.25, (per, 3))
+        face = rng.integers(0, 2, per)
+        u[face == 0, 0] = -0.25 * np.sign(c[0])
+        u[face == 1, 1] = -0.25 * np.sign(c[1])
+        psi = 0.3 * t * (1 if j % 2 else -1)
+        R = np.array([[np.cos(psi), -np.sin(psi), 0], [np.sin(psi), np.cos(psi), 0], [0, 0, 1]])
+        out.append(c + u @ R.T)
+    wall = np.column_stack([np.full(per, 7.0), rng.uniform(-5, 5, per), rng.uniform(0.2, 2.5, per)])
+    P = np.concatenate(out + [wall])
+    keep = rng.random(len(P)) >= 0.2
+    return P[keep] + 0.01 * rng.standard_normal((int(keep.sum()), 3))
+
+
+def _same(a, b, t):
+    """Estimates of the two trackers at t agree (ids, points, velocities, ages, cov)."""
+    ea, eb = a.estimate(t, with_cov=True), b.estimate(t, with_cov=True)
+    assert ea.ids == eb.ids
+    assert ea.points.shape == eb.points.shape
+    np.testing.assert_allclose(ea.points, eb.points, rtol=0, atol=TOL)
+    np.testing.assert_allclose(ea.velocities, eb.velocities, rtol=0, atol=TOL)
+    np.testing.assert_allclose(ea.ages, eb.ages, rtol=0, atol=TOL)
+    np.testing.assert_allclose(ea.cov, eb.cov, rtol=1e-9, atol=1e-12)
+    for ta, tb in zip(a.tracks, b.tracks):
+        assert (ta.id, ta.hits, ta.yaw_observable, ta.out_of_view) == (
+            tb.id, tb.hits, tb.yaw_observable, tb.out_of_view,
+        )  # fmt: skip
+        np.testing.assert_array_equal(ta.rel_t, tb.rel_t)
+        assert abs(ta.omega - tb.omega) < TOL
+
+
+def _report(r):
+    return (r.accepted, r.clusters, r.matched, r.created, r.rejected)
+
+
+@pytest.mark.parametrize("n_returns", [600, 3000])
+def test_same_as_reference_on_moving_boxes_3d(n_returns):
+    rng = np.random.default_rng(3)
+    cfg = CloudTrackerConfig(dimension=3, sigma=0.01)
+    a, b = CloudTracker(cfg), ref.ReferenceCloudTracker(cfg)
+    for k in range(30):
+        P = _boxes(rng, 0.1 * k, n_returns)
+        assert _report(a.update(0.1 * k, P)) == _report(b.update(0.1 * k, P)), k
+        _same(a, b, 0.1 * k + 0.03)
+    assert a.stats == b.stats
+    # the scene exercised what it should: tracks, yaw, both ICP paths
+    assert len(a.tracks) >= 5 and a.stats["matched"] > 100
+    assert any(tr.yaw_observable for tr in a.tracks)
+    assert a.stats["icp_realigned"] > 0 and a.stats["fragments"] > 0
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state  # the same draws
+
+
+def _square_scan(rng, t, c0, v, w, side=0.8, k=16, sensor=(0.0, 0.0), dropout=0.2):
+    s = np.linspace(-side / 2, side / 2, k + 1)[:-1] + side / (2 * k)
+    P, N = [], []
+    for a_, nrm in (((1, 0), (0, -1)), ((0, 1), (1, 0)), ((-1, 0), (0, 1)), ((0, -1), (-1, 0))):
+        a_, nrm = np.array(a_, float), np.array(nrm, float)
+        P.append(nrm * side / 2 + s[:, None] * a_)
+        N.append(np.tile(nrm, (k, 1)))
+    P, N = np.concatenate(P), np.concatenate(N)
+    psi = w * t
+    R = np.array([[math.cos(psi), -math.sin(psi)], [math.sin(psi), math.cos(psi)]])
+    Pw, Nw = np.asarray(c0) + np.asarray(v) * t + P @ R.T, N @ R.T
+    vis = np.sum(Nw * (np.asarray(sensor) - Pw), axis=1) > 0
+    keep = vis & (rng.random(len(Pw)) >= dropout)
+    return Pw[keep] + 0.005 * rng.standard_normal((int(keep.sum()), 2))
+
+
+def test_same_as_reference_in_2d_with_refusals_gaps_and_field_of_view():
+    """Two squares (one turning), NaN/inf and far returns, an out-of-order and a
+    duplicate scan, clutter, a scan that misses one object, and a field of view that
+    turns away: every branch the tracker has, on both."""
+    rng = np.random.default_rng(7)
+    cfg = CloudTrackerConfig(dimension=2, sigma=0.01, max_silence=0.3, keep_points=0.3)
+    a, b = CloudTracker(cfg), ref.ReferenceCloudTracker(cfg)
+    t = 0.0
+    for k in range(40):
+        t = 0.1 * k
+        P1 = _square_scan(rng, t, (2.0, 0.0), (0.5, 0.2), 1.0)
+        P2 = _square_scan(rng, t, (-1.5, 2.0), (0.0, -0.3), 0.0, side=0.5)
+        parts = [P1] if 15 <= k < 22 else [P1, P2]  # the second square unseen for 0.7 s
+        if k % 5 == 0:
+            parts.append(np.array([[np.nan, 1.0], [np.inf, 0.0], [3e6, 0.0], [6.0, 6.0]]))
+        P = np.concatenate(parts)
+
+        def sees(pts, t=t):  # a sensor that looks only at x > 0 after 2.5 s
+            return pts[:, 0] > 0 if t > 2.5 else np.ones(len(pts), dtype=bool)
+
+        assert _report(a.update(t, P, sees=sees)) == _report(b.update(t, P, sees=sees)), k
+        if k == 10:  # out of order and duplicate: refused whole, counted
+            assert _report(a.update(t - 0.05, P)) == _report(b.update(t - 0.05, P))
+            assert _report(a.update(t, P)) == _report(b.update(t, P))
+        _same(a, b, t + 0.05)
+    assert a.stats == b.stats
+    for key in ("non_finite", "out_of_range", "out_of_order", "duplicate_timestamp",
+                "clutter", "dropped", "created"):  # fmt: skip
+        assert a.stats[key] > 0, key
+
+
+def test_kalman_kernels_are_filterpy():
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3):
+        for _ in range(20):
+            kf = KalmanFilter(dim_x=2 * n, dim_z=n)
+            kf.H = np.hstack([np.eye(n), np.zeros((n, n))])
+            A = rng.standard_normal((2 * n, 2 * n))
+            kf.P = A @ A.T + 0.1 * np.eye(2 * n)
+            kf.x = rng.standard_normal((2 * n, 1))
+            x, P = kf.x[:, 0].copy(), kf.P.copy()
+            dt, q, r = rng.uniform(0.01, 0.5), rng.uniform(0.1, 2), rng.uniform(1e-4, 1)
+            F, Q = ref._cv_FQ(n, dt, q)
+            kf.predict(F=F, Q=Q)
+            cloud_kalman.cv_predict(x, P, dt, q)
+            np.testing.assert_allclose(x, kf.x[:, 0], rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(P, kf.P, rtol=1e-11, atol=1e-12)
+            z = rng.standard_normal(n)
+            kf.update(z.reshape(-1, 1), R=r * np.eye(n))
+            cloud_kalman.position_update(x, P, z, r)
+            np.testing.assert_allclose(x, kf.x[:, 0], rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(P, kf.P, rtol=1e-10, atol=1e-12)
+
+
+def test_random_draws_are_numpys():
+    for seed in (0, 1, 12345):
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        st = cloud_random.load_state(a)
+        for n, m in [(160, 150), (400, 300), (7, 5), (1, 3), (2**32, 4), (12000, 300), (2, 9)]:
+            np.testing.assert_array_equal(cloud_random.integers(st, n, m), b.integers(0, n, m))
+        cloud_random.store_state(a, st)
+        assert a.bit_generator.state == b.bit_generator.state
+        assert a.random() == b.random()  # and numpy continues the same stream
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_grid_nearest_is_exact(n):
+    rng = np.random.default_rng(n)
+    for trial in range(20):
+        X = rng.uniform(-1, 1, (int(rng.integers(1, 400)), n)) * rng.uniform(0.05, 5, n)
+        if trial % 3 == 0:
+            X[:, -1] = 0.3  # a flat set (a wall): one layer of cells
+        Q = rng.uniform(-3, 3, (300, n)) * rng.uniform(0.05, 5)  # near and far queries
+        grid = cloud_nn.build(np.ascontiguousarray(X), float(rng.uniform(0.01, 0.3)))
+        d, i = cloud_nn.nearest_all(grid, Q, math.inf)
+        d0, i0 = cKDTree(X).query(Q)
+        np.testing.assert_allclose(d, d0, rtol=1e-12, atol=1e-12)
+        assert np.mean(i == i0) > 0.99  # (ties only)
+        # hinted (any hint) is still exact
+        dist, idx = np.empty(len(Q)), np.empty(len(Q), dtype=np.int64)
+        hints = rng.integers(-1, len(X), len(Q))
+        cloud_nn.nearest_all_hinted(grid, Q, dist, idx, hints)
+        np.testing.assert_allclose(dist, d0, rtol=1e-12, atol=1e-12)
+        # truncated: inf beyond rmax, exact below
+        rmax = float(np.median(d0))
+        dt, _ = cloud_nn.nearest_all(grid, Q, rmax)
+        assert np.array_equal(np.isinf(dt), d0 >= rmax)
+        np.testing.assert_allclose(dt[d0 < rmax], d0[d0 < rmax], rtol=1e-12)
+        A = Q[:20]
+        md = cloud_nn.min_distance(A, np.ascontiguousarray(X), 0.5)
+        m0 = float(cKDTree(X).query(A)[0].min())
+        assert (md == math.inf) if m0 >= 0.5 else md == pytest.approx(m0, rel=1e-12)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_voxels_cells_and_shape_are_the_references(n):
+    rng = np.random.default_rng(10 + n)
+    off = cloud_grid.neighbour_offsets(n)
+    for _ in range(20):
+        P = rng.uniform(-3, 3, (int(rng.integers(1, 3000)), n)) * rng.uniform(0.1, 2)
+        V0, i0 = ref.voxel_downsample(P, 0.05)
+        V1, i1 = cloud.voxel_downsample(P, 0.05)
+        np.testing.assert_array_equal(i0, i1)
+        np.testing.assert_array_equal(V0, V1)
+        l0, m0 = ref.cluster_cells(V0, 0.25)
+        l1, m1 = cloud_grid.cell_labels(V0, 0.25, off)
+        assert m0 == m1
+        np.testing.assert_array_equal(l0, l1)
+    for kind in ("circle", "square", "line", "few"):
+        k = 4 if kind == "few" else 60
+        a = rng.uniform(0, 2 * np.pi, k)
+        if kind == "circle":
+            X = np.column_stack([np.cos(a), np.sin(a)]) * 0.3
+        elif kind == "square":
+            X = np.column_stack([np.clip(1.5 * np.cos(a), -1, 1), np.clip(1.5 * np.sin(a), -1, 1)])
+        else:
+            X = np.column_stack([np.linspace(-2, 2, k), np.zeros(k)])
+        X = X + 0.002 * rng.standard_normal(X.shape)
+        Xn = np.column_stack([X, np.zeros((k, n - 2))]) if n == 3 else X
+        half = k // 2
+        p, psi = np.zeros(n), 0.0
+        fast = cloud_align.is_round(
+            np.ascontiguousarray(Xn[:half]), np.ascontiguousarray(Xn[half:]), p, psi, 0.08
+        )
+        assert fast == ref._is_round(X, 0.08), kind
+
+
+def test_no_compilation_inside_update():
+    """warm_up (at construction) compiles every kernel for the types update passes;
+    a scan sequence must then add no signature (a first call costs seconds)."""
+    CloudTracker()
+    mods = (cloud_align, cloud_assign, cloud_grid, cloud_kalman, cloud_measure, cloud_nn,
+            cloud_random)  # fmt: skip
+    disp = {
+        f"{m.__name__}.{k}": v for m in mods for k, v in vars(m).items() if hasattr(v, "signatures")
+    }
+    assert len(disp) > 15
+    before = {k: len(v.signatures) for k, v in disp.items()}
+    rng = np.random.default_rng(0)
+    for n in (2, 3):
+        tr = CloudTracker(dimension=n, voxel=0.05, icp_max_points=20, keep_points=1)
+        for k in range(8):
+            P = _boxes(rng, 0.1 * k, 800)[:, :n]
+            tr.update(0.1 * k, P[::2] if k % 2 else P, sees=lambda p: p[:, 0] > -100)
+            tr.estimate(0.1 * k)
+    after = {k: len(v.signatures) for k, v in disp.items()}
+    assert after == before
