@@ -264,6 +264,7 @@ def warm_up() -> None:
         cloud_kalman.position_update(np.zeros(2 * n), np.eye(2 * n), np.zeros(n), 1.0)
         voxel_downsample(V, 0.05)
         cluster_cells(V, 0.25)
+        cloud_grid.valid_rows(V, 1e6)
     _WARM = True
 
 
@@ -409,7 +410,13 @@ class CloudTracker:
         # floats once: an int in the config (voxel = 1) must not compile another kernel
         self._voxel = float(config.voxel)
         self._cd = float(config.cluster_distance)
-        self._zero = np.zeros(config.dimension)
+        self._horizon = float(max(config.keep_points, 0.0))
+        c = config  # the measurement's settings, typed once (a bool, floats, ints)
+        self._measure_cfg = (
+            bool(c.yaw_rate), float(c.round_tolerance), float(c.sigma), float(c.sigma_yaw),
+            float(c.gate_floor), self._voxel, int(c.icp_iterations), int(c.icp_max_points),
+            self._gate1,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ update
     def update(self, t: float, points: np.ndarray, sees=None) -> CloudUpdateReport:
@@ -431,15 +438,15 @@ class CloudTracker:
         if self.t_last is not None and t <= self.t_last:
             self._refuse(rep, "duplicate_timestamp" if t == self.t_last else "out_of_order", len(P))
             return rep
-        finite = np.isfinite(P).all(axis=1)
-        if not finite.all():
-            self._refuse(rep, "non_finite", int((~finite).sum()))
-            P = P[finite]
-        inside = (np.abs(P) <= cfg.max_abs_position).all(axis=1)
-        if not inside.all():
-            self._refuse(rep, "out_of_range", int((~inside).sum()))
-            P = P[inside]
         P = np.ascontiguousarray(P)
+        finite, inside = cloud_grid.valid_rows(P, float(cfg.max_abs_position))
+        nf, ni = len(P) - int(np.count_nonzero(finite)), len(P) - int(np.count_nonzero(inside))
+        if nf:
+            self._refuse(rep, "non_finite", nf)
+        if ni:
+            self._refuse(rep, "out_of_range", ni)
+        if nf or ni:
+            P = np.ascontiguousarray(P[finite & inside])
         t = float(t)
         self.t_last = t
         self.stats["scans"] += 1
@@ -504,7 +511,12 @@ class CloudTracker:
         Ppp = np.empty((T, n, n))
         ext_t = np.empty(T)
         for i, tr in enumerate(self.tracks):
-            pc[i] = tr.p + _rot(tr.psi, n) @ tr.centroid_offset
+            c, sn = math.cos(tr.psi), math.sin(tr.psi)
+            o = tr.centroid_offset
+            pc[i] = tr.p
+            pc[i, 0] += c * o[0] - sn * o[1]  # + R(ψ) o
+            pc[i, 1] += sn * o[0] + c * o[1]
+            pc[i, 2:] += o[2:]
             Ppp[i] = tr.kf.P[:n, :n]
             ext_t[i] = tr.extent
         cost, near = cloud_assign.gate_costs(
@@ -574,11 +586,7 @@ class CloudTracker:
         rel, rel_t, co, extent, flags = cloud_measure.measure(
             tr.kf.x.reshape(-1), tr.kf.P, tr.yaw.x.reshape(-1), tr.yaw.P,
             tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
-            V, cV, self._st,
-            bool(cfg.yaw_rate), float(cfg.round_tolerance), float(cfg.sigma),
-            float(cfg.sigma_yaw), float(cfg.gate_floor), self._voxel,
-            int(cfg.icp_iterations), int(cfg.icp_max_points), self._gate1,
-            t, float(max(cfg.keep_points, 0.0)),
+            V, cV, self._st, *self._measure_cfg, t, self._horizon,
         )  # fmt: skip
         tr.yaw_observable = bool(flags & cloud_measure.YAW_OBSERVABLE)
         for bit, name in _FLAG_STATS:

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import cloud_nn
 from ._numba import jit
-from .cloud_grid import _cells, _find_or_add, _lookup, _table
+from .cloud_grid import _cells, _find_or_add, _lookup, _table, cells_total
 
 __all__ = ["icp", "fit_costs", "is_round", "update_model", "rotate_points"]
 
@@ -238,11 +238,20 @@ def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
     keep = np.ones(Nn + No, dtype=np.bool_)
     if No:
         key, _ = _cells(allp, voxel, 0)
-        tk, tv = _table(Nn)
-        for i in range(Nn):
-            _find_or_add(tk, tv, key[i], i)
-        for i in range(Nn, Nn + No):
-            keep[i] = _lookup(tk, tv, key[i]) < 0
+        total = cells_total(allp, voxel)
+        if total <= 8.0 * (Nn + No) + 64.0:
+            # a compact track (the usual case): a dense occupancy array of its box
+            occ = np.zeros(np.int64(total), dtype=np.bool_)
+            for i in range(Nn):
+                occ[key[i]] = True
+            for i in range(Nn, Nn + No):
+                keep[i] = not occ[key[i]]
+        else:  # a long wall: a hash set of the new points' cells
+            tk, tv = _table(Nn)
+            for i in range(Nn):
+                _find_or_add(tk, tv, key[i], i)
+            for i in range(Nn, Nn + No):
+                keep[i] = _lookup(tk, tv, key[i]) < 0
     m = np.zeros(n)
     cnt = 0
     for i in range(Nn + No):

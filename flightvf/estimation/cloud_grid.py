@@ -27,7 +27,7 @@ import numpy as np
 
 from ._numba import jit
 
-__all__ = ["voxel_means", "cell_labels", "segment", "neighbour_offsets"]
+__all__ = ["valid_rows", "voxel_means", "cell_labels", "segment", "neighbour_offsets"]
 
 _EMPTY = -1
 
@@ -37,6 +37,25 @@ def neighbour_offsets(n: int) -> np.ndarray:
     g = np.array(np.meshgrid(*([(-1, 0, 1)] * n), indexing="ij")).reshape(n, -1).T
     keep = [tuple(o) > (0,) * n for o in g]
     return np.ascontiguousarray(g[np.array(keep)], dtype=np.int64)
+
+
+@jit
+def valid_rows(P, max_abs):
+    """(finite (K,), inside (K,)): rows with every coordinate finite, and finite rows
+    with every |coordinate| ≤ max_abs: step 1's two refusals in one pass."""
+    K, n = P.shape
+    finite = np.ones(K, dtype=np.bool_)
+    inside = np.ones(K, dtype=np.bool_)
+    for i in range(K):
+        for j in range(n):
+            x = P[i, j]
+            if not math.isfinite(x):
+                finite[i] = False
+            elif abs(x) > max_abs:
+                inside[i] = False
+        if not finite[i]:
+            inside[i] = True  # refused as non-finite, not counted again
+    return finite, inside
 
 
 @jit
@@ -111,6 +130,20 @@ def _cells(P, size, pad):
             s += c[i, j] * mult[j]
         key[i] = s
     return key, mult
+
+
+@jit
+def cells_total(P, size):
+    """The number of cells (edge ``size``) of P's bounding box, as a float (no overflow)."""
+    K, n = P.shape
+    total = 1.0
+    for j in range(n):
+        lo, hi = math.inf, -math.inf
+        for i in range(K):
+            lo = min(lo, P[i, j])
+            hi = max(hi, P[i, j])
+        total *= (math.floor(hi / size) - math.floor(lo / size) + 1.0) if K else 1.0
+    return total
 
 
 @jit
