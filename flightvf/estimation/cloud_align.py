@@ -68,10 +68,18 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     idx = np.empty(Nd, dtype=np.int64)
     owner = np.empty(Ns, dtype=np.int64)
     sel = np.empty(Nd)
-    zero = np.zeros(n)
     hints = np.full(Nd, -1, dtype=np.int64)  # last iteration's partners: first guesses
+    back = np.empty((Nd, n))
     for _ in range(iterations):
-        back = rotate_points(dst, c + dt_, -dpsi, -dt_)  # R(−δψ)(dst − c − δt) + c
+        # dst moved back by the estimate: R(−δψ)(dst − c − δt) + c, in place
+        cs, sn = math.cos(dpsi), math.sin(dpsi)
+        for i in range(Nd):
+            u0 = dst[i, 0] - c[0] - dt_[0]
+            u1 = dst[i, 1] - c[1] - dt_[1]
+            back[i, 0] = cs * u0 + sn * u1 + c[0]
+            back[i, 1] = -sn * u0 + cs * u1 + c[1]
+            for j in range(2, n):
+                back[i, j] = dst[i, j] - dt_[j]
         cloud_nn.nearest_all_hinted(grid, back, dist, idx, hints)
         owner[:] = -1
         for i in range(Nd):  # nearest measurement per model point, the first on ties
@@ -110,8 +118,16 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
                     num += a0 * b1 - a1 * b0
                     den += a0 * b0 + a1 * b1
             new_psi = math.atan2(num, den)
-        new_t = bm - rotate_points(am.reshape(1, n), zero, new_psi, zero)[0]
-        step = abs(new_psi - dpsi) + math.sqrt(np.sum((new_t - dt_) ** 2))
+        cs, sn = math.cos(new_psi), math.sin(new_psi)
+        new_t = bm.copy()  # bm − R(new ψ) am
+        new_t[0] -= cs * am[0] - sn * am[1]
+        new_t[1] -= sn * am[0] + cs * am[1]
+        for j in range(2, n):
+            new_t[j] -= am[j]
+        e = 0.0
+        for j in range(n):
+            e += (new_t[j] - dt_[j]) ** 2
+        step = abs(new_psi - dpsi) + math.sqrt(e)
         dpsi = new_psi
         dt_ = new_t
         ok = True
@@ -121,17 +137,11 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
 
 
 @jit
-def _chamfer(moved, dst, grid_dst, tau):
-    g = cloud_nn.build(moved, tau)
-    d1, _ = cloud_nn.nearest_all(grid_dst, moved, tau)
-    d2, _ = cloud_nn.nearest_all(g, dst, tau)
-    s1 = 0.0
-    for d in d1:
-        s1 += min(d, tau) ** 2
-    s2 = 0.0
-    for d in d2:
-        s2 += min(d, tau) ** 2
-    return s1 / d1.shape[0] + s2 / d2.shape[0]
+def _truncated_mean_sq(d, tau):
+    s = 0.0
+    for x in d:
+        s += min(x, tau) ** 2
+    return s / d.shape[0]
 
 
 @jit
@@ -139,13 +149,22 @@ def fit_costs(src, dst, c, dt1, psi1, dt2, psi2, tau):
     """Two-sided truncated chamfer cost of src moved by (δt₁, δψ₁) and by (δt₂, δψ₂)
     about c against dst: mean min(d, τ)² from each set to the other, summed. Points
     left without a partner on either side count (unlike ICP's trimmed pairing), which
-    is what tells a beam-lattice alias from the true shift. inf for an empty set."""
+    is what tells a beam-lattice alias from the true shift. inf for an empty set.
+
+    A rigid motion T keeps distances, |T s − d| = |s − T⁻¹ d|: the dst → moved side is
+    computed as T⁻¹ dst → src, so two grids (src's and dst's) serve both candidates."""
     if src.shape[0] == 0 or dst.shape[0] == 0:
         return math.inf, math.inf
-    grid = cloud_nn.build(dst, tau)
-    f1 = _chamfer(rotate_points(src, c, psi1, dt1), dst, grid, tau)
-    f2 = _chamfer(rotate_points(src, c, psi2, dt2), dst, grid, tau)
-    return f1, f2
+    g_dst = cloud_nn.build(dst, tau)
+    g_src = cloud_nn.build(src, tau)
+    out = np.empty(2)
+    for k in range(2):
+        dt_, psi = (dt1, psi1) if k == 0 else (dt2, psi2)
+        d1, _ = cloud_nn.nearest_all(g_dst, rotate_points(src, c, psi, dt_), tau)
+        back = rotate_points(dst, c + dt_, -psi, -dt_)  # T⁻¹ dst = R(−ψ)(dst − c − δt) + c
+        d2, _ = cloud_nn.nearest_all(g_src, back, tau)
+        out[k] = _truncated_mean_sq(d1, tau) + _truncated_mean_sq(d2, tau)
+    return out[0], out[1]
 
 
 @jit
