@@ -258,6 +258,7 @@ def warm_up() -> None:
                 0.1, 0.5,
             )  # fmt: skip
         cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
+        cloud_assign.fragment_distance(V, V, c, 0.0, 0.3, 0.3)
         cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
         cloud_kalman.position_update(np.zeros(2), np.eye(2), np.zeros(1), 1.0)
         cloud_kalman.cv_predict(np.zeros(2 * n), np.eye(2 * n), 0.1, 1.0)
@@ -325,6 +326,19 @@ class CloudTrack:
         self.rel_t = np.full(len(pts), float(t))
         self.extent = float(np.max(np.linalg.norm(pts - c, axis=1))) if len(pts) else 0.0
         self.out_of_view = False
+        self._views = (self.kf.x, self.yaw.x, self.kf.x.reshape(-1), self.yaw.x.reshape(-1))
+
+    def flat_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Flat views (2n,), (2,) of ``kf.x`` and ``yaw.x`` for the in-place kernels
+        (re-made if someone assigned a new array to either)."""
+        kx, yx, fx, fy = self._views
+        if kx is not self.kf.x or yx is not self.yaw.x:
+            self.kf.x = np.ascontiguousarray(self.kf.x, dtype=float).reshape(-1, 1)
+            self.yaw.x = np.ascontiguousarray(self.yaw.x, dtype=float).reshape(-1, 1)
+            kx, yx = self.kf.x, self.yaw.x
+            self._views = (kx, yx, kx.reshape(-1), yx.reshape(-1))
+            fx, fy = self._views[2], self._views[3]
+        return fx, fy
 
     # -- state
     @property
@@ -348,9 +362,10 @@ class CloudTrack:
         dt = t - self.t
         if dt <= 0.0:
             return
-        cloud_kalman.cv_predict(self.kf.x.reshape(-1), self.kf.P, dt, float(cfg.q))
+        fx, fy = self.flat_states()
+        cloud_kalman.cv_predict(fx, self.kf.P, dt, float(cfg.q))
         qy = float(cfg.q_yaw) if self.yaw_observable else 1e-12
-        cloud_kalman.cv_predict(self.yaw.x.reshape(-1), self.yaw.P, dt, qy)
+        cloud_kalman.cv_predict(fy, self.yaw.P, dt, qy)
         self.t = t
 
     def state_at(self, t: float, cfg: CloudTrackerConfig):
@@ -550,27 +565,14 @@ class CloudTracker:
     def _fragments(self, clusters, pairs: dict[int, list[int]], matched: set[int]) -> None:
         """Each unmatched cluster closer than 1.5 cluster_distance to a matched track's
         points joins the nearest such track (the first on ties, in track order)."""
-        cfg = self.cfg
-        gap0 = 1.5 * cfg.cluster_distance
-        world, box, grids = {}, {}, {}
-        for i in pairs:
-            tr = self.tracks[i]
-            w = np.ascontiguousarray(tr.world_points(tr.p, tr.psi))
-            world[i], box[i] = w, (w.min(axis=0), w.max(axis=0))
+        gap0 = 1.5 * self.cfg.cluster_distance
         for j, Vj in enumerate(clusters):
             if j in matched:
                 continue
-            lo, hi = Vj.min(axis=0), Vj.max(axis=0)
             best, gap = None, gap0
-            for i, w in world.items():
-                blo, bhi = box[i]
-                # the boxes' gap bounds the points' distance from below
-                sep = np.maximum(np.maximum(blo - hi, lo - bhi), 0.0)
-                if float(np.sqrt(sep @ sep)) >= gap:
-                    continue
-                if i not in grids:  # cells of edge gap0 >= gap: one ring suffices
-                    grids[i] = cloud_nn.build(w, gap0)
-                d = cloud_nn.min_distance_grid(Vj, grids[i], gap)
+            for i in pairs:
+                tr = self.tracks[i]
+                d = cloud_assign.fragment_distance(Vj, tr.rel, tr.p.copy(), tr.psi, gap, gap0)
                 if d < gap:
                     best, gap = i, d
             if best is not None:
@@ -583,8 +585,9 @@ class CloudTracker:
         compiled call (:func:`.cloud_measure.measure`), drawing from ``self._st``."""
         cfg = self.cfg
         tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
+        fx, fy = tr.flat_states()
         rel, rel_t, co, extent, flags = cloud_measure.measure(
-            tr.kf.x.reshape(-1), tr.kf.P, tr.yaw.x.reshape(-1), tr.yaw.P,
+            fx, tr.kf.P, fy, tr.yaw.P,
             tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
             V, cV, self._st, *self._measure_cfg, t, self._horizon,
         )  # fmt: skip

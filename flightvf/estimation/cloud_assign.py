@@ -17,9 +17,10 @@ import math
 
 import numpy as np
 
+from . import cloud_nn
 from ._numba import jit
 
-__all__ = ["gate_costs"]
+__all__ = ["gate_costs", "fragment_distance"]
 
 
 @jit
@@ -72,3 +73,37 @@ def gate_costs(pc, Ppp, ext_t, cent, ext_c, gate_floor, sigma2, gate, cluster_di
             elif math.sqrt(np.sum(e * e)) < 2.0 * (ext_c[j] + ext_t[i] + cluster_distance):
                 near[i, j] = True
     return cost, near
+
+
+@jit
+def fragment_distance(Vj, rel, p, psi, gap, cell):
+    """min |o − v| over a track's points o = p + R(ψ) rel and a cluster's points v, if
+    below ``gap`` (else inf): the fragment test. Computed in the track's frame,
+    R(ψ)ᵀ(v − p) against rel (a rigid motion keeps distances), so the track's points
+    are never moved; a cluster whose box is ``gap`` or more from the model's box is
+    answered without a grid (edge ``cell`` ≥ gap)."""
+    n = rel.shape[1]
+    if Vj.shape[0] == 0 or rel.shape[0] == 0:
+        return math.inf
+    c, s = math.cos(psi), math.sin(psi)
+    U = np.empty((Vj.shape[0], n))
+    for i in range(Vj.shape[0]):
+        u0, u1 = Vj[i, 0] - p[0], Vj[i, 1] - p[1]
+        U[i, 0] = c * u0 + s * u1
+        U[i, 1] = -s * u0 + c * u1
+        for j in range(2, n):
+            U[i, j] = Vj[i, j] - p[j]
+    sep = 0.0  # the boxes' gap bounds the points' distance from below
+    for j in range(n):
+        alo, ahi, blo, bhi = math.inf, -math.inf, math.inf, -math.inf
+        for i in range(rel.shape[0]):
+            alo = min(alo, rel[i, j])
+            ahi = max(ahi, rel[i, j])
+        for i in range(U.shape[0]):
+            blo = min(blo, U[i, j])
+            bhi = max(bhi, U[i, j])
+        g = max(max(alo - bhi, blo - ahi), 0.0)
+        sep += g * g
+    if math.sqrt(sep) >= gap:
+        return math.inf
+    return cloud_nn.min_distance_grid(U, cloud_nn.build(rel, cell), gap)
