@@ -189,11 +189,18 @@ def test_grid_nearest_is_exact(n):
         d0, i0 = cKDTree(X).query(Q)
         np.testing.assert_allclose(d, d0, rtol=1e-12, atol=1e-12)
         assert np.mean(i == i0) > 0.99  # (ties only)
-        # hinted (any hint) is still exact
+        # hinted (any hint), then moving a little call after call as in ICP (the
+        # partner kept without a search while the bounds allow): still exact
         dist, idx = np.empty(len(Q)), np.empty(len(Q), dtype=np.int64)
         hints = rng.integers(-1, len(X), len(Q))
-        cloud_nn.nearest_all_hinted(grid, Q, dist, idx, hints)
-        np.testing.assert_allclose(dist, d0, rtol=1e-12, atol=1e-12)
+        lb, prev = np.zeros(len(Q)), Q.copy()
+        Qk = Q.copy()
+        for step in range(6):
+            cloud_nn.nearest_all_hinted(grid, Qk, dist, idx, hints, lb, prev)
+            dk, ik = cKDTree(X).query(Qk)
+            np.testing.assert_allclose(dist, dk, rtol=1e-12, atol=1e-12)
+            assert np.mean(idx == ik) > 0.99
+            Qk = Qk + rng.normal(0, [0.05, 0.01, 0.002, 1e-4, 0.0, 0.02][step], Qk.shape)
         # truncated: inf beyond rmax, exact below
         rmax = float(np.median(d0))
         dt, _ = cloud_nn.nearest_all(grid, Q, rmax)

@@ -69,6 +69,8 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     owner = np.empty(Ns, dtype=np.int64)
     sel = np.empty(Nd)
     hints = np.full(Nd, -1, dtype=np.int64)  # last iteration's partners: first guesses
+    lb = np.zeros(Nd)  # and bounds on the distance to any other model point
+    prev = np.zeros((Nd, n))
     back = np.empty((Nd, n))
     for _ in range(iterations):
         # dst moved back by the estimate: R(−δψ)(dst − c − δt) + c, in place
@@ -80,7 +82,7 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
             back[i, 1] = -sn * u0 + cs * u1 + c[1]
             for j in range(2, n):
                 back[i, j] = dst[i, j] - dt_[j]
-        cloud_nn.nearest_all_hinted(grid, back, dist, idx, hints)
+        cloud_nn.nearest_all_hinted(grid, back, dist, idx, hints, lb, prev)
         owner[:] = -1
         for i in range(Nd):  # nearest measurement per model point, the first on ties
             o = owner[idx[i]]

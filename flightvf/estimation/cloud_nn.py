@@ -107,13 +107,15 @@ def build(X, h):
 
 @jit
 def nearest(grid, q0, q1, q2, rmax, hint):
-    """(squared distance, row in X, position in the grid) of the point nearest to q;
-    (inf, −1, −1) if none is closer than ``rmax`` (inf: the exact nearest of a
-    non-empty set). ``hint`` (a position in the grid, or −1) is a likely answer, such
-    as the previous ICP iteration's: it stands in for the ring search's candidate."""
+    """(squared distance, row in X, position in the grid, lower bound) of the point
+    nearest to q; (inf, −1, −1, 0) if none is closer than ``rmax`` (inf: the exact
+    nearest of a non-empty set). ``hint`` (a position in the grid, or −1) is a likely
+    answer, such as the previous ICP iteration's: it stands in for the ring search's
+    candidate. The lower bound is on the distance from q to every *other* point: the
+    second nearest of the points looked at, or the distance to the cells not looked at."""
     lo, h, dims, start, Xs, perm = grid
     if Xs.shape[0] == 0:
-        return math.inf, -1, -1
+        return math.inf, -1, -1, 0.0
     # far queries: clamp before the cast (the ring bounds below only need the side)
     qx = np.int64(max(min(math.floor((q0 - lo[0]) / h), 1e15), -1e15))
     qy = np.int64(max(min(math.floor((q1 - lo[1]) / h), 1e15), -1e15))
@@ -147,6 +149,7 @@ def nearest(grid, q0, q1, q2, rmax, hint):
         m0 = 0.0
     best = math.inf if rmax == math.inf else rmax * rmax
     besti = -1
+    second = math.inf  # squared distance of the second nearest point looked at
     if hint >= 0 and rmax == math.inf:
         e0, e1, e2 = Xs[hint, 0] - q0, Xs[hint, 1] - q1, Xs[hint, 2] - q2
         best = e0 * e0 + e1 * e1 + e2 * e2
@@ -173,8 +176,11 @@ def nearest(grid, q0, q1, q2, rmax, hint):
                                 e2 = Xs[k, 2] - q2
                                 d = e0 * e0 + e1 * e1 + e2 * e2
                                 if d < best:
+                                    second = best
                                     best = d
                                     besti = k
+                                elif best < d < second:  # (duplicates of best: no bound)
+                                    second = d
                         cz += zs
             if besti >= 0:
                 break
@@ -182,10 +188,15 @@ def nearest(grid, q0, q1, q2, rmax, hint):
                 break
             r += 1
         if besti < 0:
-            return math.inf, -1, -1
+            return math.inf, -1, -1, 0.0
     # The candidate's distance b bounds the answer: it lies in the cube q ± b, whose
     # cells are few when the candidate is close. Scanning them all is exact.
     b = math.sqrt(best)
+    if rmax == math.inf:
+        # exact queries look a little wider than needed: a real second-nearest and a
+        # margin of at least h/2 make the bound that lets the next ICP iteration keep
+        # the partner without a search
+        b = max(b, 0.5 * h)
     xa = max(np.int64(max(math.floor((q0 - b - lo[0]) / h), -1.0)), 0)
     xb = min(np.int64(min(math.floor((q0 + b - lo[0]) / h), nx + 0.0)), nx - 1)
     ya = max(np.int64(max(math.floor((q1 - b - lo[1]) / h), -1.0)), 0)
@@ -201,9 +212,28 @@ def nearest(grid, q0, q1, q2, rmax, hint):
                 e2 = Xs[k, 2] - q2
                 d = e0 * e0 + e1 * e1 + e2 * e2
                 if d < best:
+                    second = best
                     best = d
                     besti = k
-    return best, perm[besti], besti
+                elif best < d < second:  # the best itself and its duplicates: no bound
+                    second = d
+    # every point not looked at lies outside the block of cells scanned: at least the
+    # distance from q to the block's faces that have cells beyond them
+    margin = math.inf
+    if xa > 0:
+        margin = min(margin, q0 - (lo[0] + xa * h))
+    if xb < nx - 1:
+        margin = min(margin, lo[0] + (xb + 1) * h - q0)
+    if ya > 0:
+        margin = min(margin, q1 - (lo[1] + ya * h))
+    if yb < ny - 1:
+        margin = min(margin, lo[1] + (yb + 1) * h - q1)
+    if za > 0:
+        margin = min(margin, q2 - (lo[2] + za * h))
+    if zb < nz - 1:
+        margin = min(margin, lo[2] + (zb + 1) * h - q2)
+    lb = max(min(math.sqrt(second), margin), 0.0)
+    return best, perm[besti], besti, lb
 
 
 @jit
@@ -214,24 +244,55 @@ def nearest_all(grid, Q, rmax):
     dist = np.empty(M)
     idx = np.empty(M, dtype=np.int64)
     for i in range(M):
-        d2, k, _ = nearest(grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), rmax, -1)
+        d2, k, _, _ = nearest(grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), rmax, -1)
         dist[i] = math.sqrt(d2)
         idx[i] = k
     return dist, idx
 
 
 @jit
-def nearest_all_hinted(grid, Q, dist, idx, hints):
-    """:func:`nearest_all` (exact, no rmax) into ``dist``, ``idx``, with ``hints`` (grid
-    positions, −1 for none) as first guesses, updated to the answers: for a query set
-    that moves a little between calls (ICP's iterations)."""
+def nearest_all_hinted(grid, Q, dist, idx, hints, lb, Qprev):
+    """:func:`nearest_all` (exact, no rmax) into ``dist``, ``idx`` for a query set that
+    moves a little between calls (ICP's iterations). ``hints`` (grid positions, −1 for
+    none), ``lb`` (lower bounds on the distance to every other point) and ``Qprev``
+    (the queries of the last call) carry over, updated in place.
+
+    A query that moved by δ keeps its partner without a search when its distance to
+    it is below lb − δ: every other point was at least lb from the old query, so at
+    least lb − δ from the new one (triangle inequality; 1e-12 m kept for rounding).
+    Otherwise the search starts from the hint."""
+    n = Q.shape[1]
+    lo, h, dims, start, Xs, perm = grid
     for i in range(Q.shape[0]):
-        d2, k, pos = nearest(
-            grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), math.inf, hints[i]
+        k = hints[i]
+        if k >= 0:
+            mv = 0.0
+            d2 = 0.0
+            for j in range(n):
+                e = Q[i, j] - Qprev[i, j]
+                mv += e * e
+                f = Xs[k, j] - Q[i, j]
+                d2 += f * f
+            for j in range(n, 3):  # a 2-D set: the grid's z is 0
+                d2 += Xs[k, j] * Xs[k, j]
+            mv = math.sqrt(mv)
+            d = math.sqrt(d2)
+            if d < lb[i] - mv - 1e-12:
+                dist[i] = d
+                idx[i] = perm[k]
+                lb[i] -= mv
+                for j in range(n):
+                    Qprev[i, j] = Q[i, j]
+                continue
+        d2, r, pos, low = nearest(
+            grid, _coord(Q, i, 0), _coord(Q, i, 1), _coord(Q, i, 2), math.inf, k
         )
         dist[i] = math.sqrt(d2)
-        idx[i] = k
+        idx[i] = r
         hints[i] = pos
+        lb[i] = low
+        for j in range(n):
+            Qprev[i, j] = Q[i, j]
 
 
 @jit
@@ -248,7 +309,7 @@ def min_distance_grid(A, grid, rmax):
     best = rmax
     found = False
     for i in range(A.shape[0]):
-        d2, k, _ = nearest(grid, _coord(A, i, 0), _coord(A, i, 1), _coord(A, i, 2), best, -1)
+        d2, k, _, _ = nearest(grid, _coord(A, i, 0), _coord(A, i, 1), _coord(A, i, 2), best, -1)
         if k >= 0:
             d = math.sqrt(d2)
             if d < best:
