@@ -5,7 +5,9 @@
 ``point_tracks`` (one filterpy KalmanFilter per point), ``batch`` (vectorised
 clouds of point tracks), ``rigid_body`` and ``rotations`` (pose tracks with
 angular velocity), ``cloud`` (anonymous range-sensor clouds: clusters, assignment,
-ICP, velocities per cluster). Pure numpy/scipy/filterpy: no I/O.
+ICP, velocities per cluster; its per-point work compiled with numba in the
+``cloud_*`` modules, the previous numpy version kept as ``cloud_reference``).
+numpy/scipy/filterpy/numba: no I/O.
 """
 
 from .batch import BatchedPointTracks

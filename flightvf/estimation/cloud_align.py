@@ -63,7 +63,7 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     ok = False
     if Ns < 3 or Nd < 3 or iterations == 0:
         return np.zeros(n), 0.0, False
-    grid = cloud_nn.build(src, voxel)  # ~1 model point per cell: rings 0-1 suffice
+    grid = cloud_nn.build(src, voxel)  # (coarser if the model is sparse: cells <= points)
     dist = np.empty(Nd)
     idx = np.empty(Nd, dtype=np.int64)
     owner = np.empty(Ns, dtype=np.int64)

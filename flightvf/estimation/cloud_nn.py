@@ -16,11 +16,13 @@ b (usually in its own cell), then scans every cell that meets the cube q ± b: t
 nearest point is no farther than the candidate, so it lies in that cube. The
 answer is the exact nearest point, as a k-d tree's (ties aside), not an
 approximation. A good guess (ICP's partner of the last iteration) replaces the
-rings. With ``rmax`` the rings stop once every unvisited cell is farther than rmax
-(after ring r, at least r·h plus q's distance to its cell's faces).
+rings, and is kept without any search while the query has moved less than the gap
+between it and the bound on every other point (``nearest_all_hinted``). With
+``rmax`` the rings stop once every unvisited cell is farther than rmax (after ring
+r, at least r·h plus q's distance to its cell's faces).
 
 The cell edge h is the caller's, doubled until the dense cell array has at most
-max(4 N, 64) cells, so memory stays O(N) for any extent (a 100 m wall). Points are
+max(N, 64) cells, so memory stays O(N) for any extent (a 100 m wall). Points are
 (N, 2) or (N, 3); a 2-D set is a 3-D one with a single layer of cells.
 """
 
