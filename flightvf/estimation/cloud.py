@@ -262,6 +262,9 @@ def warm_up() -> None:
         cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
         cloud_kalman.position_update(np.zeros(2), np.eye(2), np.zeros(1), 1.0)
         cloud_kalman.cv_predict(np.zeros(2 * n), np.eye(2 * n), 0.1, 1.0)
+        cloud_kalman.track_predict(
+            np.zeros(2 * n), np.eye(2 * n), np.zeros(2), np.eye(2), 0.1, 1.0, 1.0
+        )
         cloud_kalman.position_update(np.zeros(2 * n), np.eye(2 * n), np.zeros(n), 1.0)
         voxel_downsample(V, 0.05)
         cluster_cells(V, 0.25)
@@ -363,9 +366,8 @@ class CloudTrack:
         if dt <= 0.0:
             return
         fx, fy = self.flat_states()
-        cloud_kalman.cv_predict(fx, self.kf.P, dt, float(cfg.q))
         qy = float(cfg.q_yaw) if self.yaw_observable else 1e-12
-        cloud_kalman.cv_predict(fy, self.yaw.P, dt, qy)
+        cloud_kalman.track_predict(fx, self.kf.P, fy, self.yaw.P, dt, float(cfg.q), qy)
         self.t = t
 
     def state_at(self, t: float, cfg: CloudTrackerConfig):

@@ -22,7 +22,7 @@ import numpy as np
 
 from ._numba import jit
 
-__all__ = ["cv_predict", "position_update"]
+__all__ = ["cv_predict", "track_predict", "position_update"]
 
 
 @jit
@@ -46,6 +46,14 @@ def cv_predict(x, P, dt, q):
         P[j, n + j] += q2
         P[n + j, j] += q2
         P[n + j, n + j] += q1
+
+
+@jit
+def track_predict(x, P, yx, yP, dt, q, q_yaw):
+    """A cloud track's two filters forward by dt: position [p, v] with q, yaw [ψ, ω]
+    with q_yaw (one call instead of two)."""
+    cv_predict(x, P, dt, q)
+    cv_predict(yx, yP, dt, q_yaw)
 
 
 @jit
