@@ -50,7 +50,12 @@ from pathlib import Path
 
 import numpy as np
 
-from flightlab.flights import path_error, read_truth
+from flightlab.flights import (
+    LOCKSTEP_OFFBOARD_TIMEOUT,
+    LOCKSTEP_TIMEOUT,
+    path_error,
+    read_truth,
+)
 from flightlab.processes import CommanderProcess, SitlError, SitlProcess, absolute, free_udp_ports
 from flightvf.scenario import Scenario
 
@@ -185,7 +190,7 @@ def clock_phrase(args: argparse.Namespace) -> str:
     if args.free:
         return (
             f"free-running at {args.speed}x real time (--free): if the commander cannot "
-            "follow, the figures measure a commander that falls behind"
+            f"keep {args.rate:g} Hz, the simulator switches to lockstep and says so"
         )
     return (
         f"lockstep: the simulator advances {1.0 / args.rate:g} s per setpoint, so the "
@@ -286,13 +291,19 @@ def fly(
     speed = args.speed
     if not args.free:
         # One setpoint period per setpoint: reproducible, and as fast as both processes go.
-        # After 50 ms wall without a setpoint the world runs free, so that a pause of the
-        # commander never stalls the clock both processes pace on -- at real time, never
-        # faster: a stall of a loaded commander then costs as much vehicle time as wall
-        # time, as on a real vehicle (at 4x it cost a setpoint period per 10 ms of wall).
+        # In OFFBOARD strictly (the world waits for the commander, up to 3 s wall, then
+        # PX4's failsafe); before it, after 50 ms wall without a setpoint the world runs
+        # free at real time, so that the take-off and the proof-of-life stream, which the
+        # commander paces partly on the vehicle clock, never stall.
         sim_args += ["--lockstep", "--lockstep-dt", f"{1.0 / args.rate:g}"]
-        sim_args += ["--lockstep-timeout", "0.05"]
+        sim_args += ["--lockstep-timeout", f"{LOCKSTEP_TIMEOUT:g}"]
+        sim_args += ["--lockstep-offboard-timeout", f"{LOCKSTEP_OFFBOARD_TIMEOUT:g}"]
         speed = "1"
+    else:
+        # Free-running: the simulator is told the rate and switches to lockstep when the
+        # commander cannot keep it (the summary says so): a simulator faster than its
+        # commander must not quietly change what the safety figures measure.
+        sim_args += ["--setpoint-rate", f"{args.rate:g}"]
     sim = SitlProcess(
         scenario_ref,
         speed=speed,
@@ -538,6 +549,10 @@ def report(
         else math.nan,
         "commander_min_smooth_distance_m": cs.get("min_smooth_distance"),
         "landed_and_disarmed": bool(v0) and not v0.get("armed", True),
+        # How the simulator's clock ran: lockstep stalls (the world waited for the
+        # commander) and, free-running, whether the guard switched to lockstep.
+        "simulator_lockstep": sim_exit.get("lockstep"),
+        "simulator_guard": (sim_exit.get("pacing") or {}).get("guard"),
         "files": written,
     }
     (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
@@ -566,10 +581,23 @@ def _print_summary(s: dict, out: Path) -> None:
         f"real time, {s['holds']} holds",
         f"  simulator clock    {s['clock']}",
     ]
+    lock, guard = s.get("simulator_lockstep") or {}, s.get("simulator_guard")
+    if guard:
+        lines.append(
+            f"  note               the commander reached {guard['achieved_hz']:g} Hz of "
+            f"{guard['asked_hz']:g} asked at {guard['speed']} real time: the simulator "
+            f"switched to lockstep at t = {guard['switched_to_lockstep_t']:g} s"
+        )
+    if lock.get("strict_steps"):
+        lines.append(
+            f"  lockstep stalls    {lock['stalls']} waits for the commander over "
+            f"{LOCKSTEP_TIMEOUT * 1e3:g} ms ({lock['stall_wall_s']:.2f} s wall in all, "
+            f"longest {lock['max_wait_s']:.2f} s), {lock['fallbacks']} fallbacks to free running"
+        )
     if s.get("missed_ticks"):
         why = (
-            "it paused over 50 ms of wall time and the simulator ran on at real time"
-            if s["clock"] == "lockstep"
+            "they are ticks its clock estimate skipped; the world waited for every setpoint"
+            if s["clock"] == "lockstep" or guard
             else "the free-running simulator ran faster than it could follow (lockstep, "
             "the default, waits for it)"
         )

@@ -19,7 +19,12 @@ What :func:`fly` does, every time the same way:
   ports as ``{port0}``, ``{port1}``, ... (multi-vehicle missions give each its connect
   string);
 - ``lockstep=True``: the simulator advances one setpoint period per setpoint
-  (reproducible, as fast as both processes go); otherwise it runs at ``speed``;
+  (reproducible, as fast as both processes go), strictly while the vehicle is in
+  OFFBOARD: a commander that pauses finds the world where it left it (up to
+  ``LOCKSTEP_OFFBOARD_TIMEOUT`` wall seconds, then PX4's offboard-loss failsafe); the
+  simulator's stalls are in ``FlightResult.lockstep``. Otherwise it runs at ``speed``,
+  and ``guard=True`` has it switch to lockstep when the commander cannot keep ``rate``
+  (``FlightResult.guard``);
 - ``proxy=dict(...)`` with ``proxy_factory``: a UDP relay between each vehicle and the
   commander (the tests pass their fault-injecting ``UdpProxy``);
 - ``during(flight)`` runs while both processes are up (inject faults there);
@@ -47,6 +52,14 @@ from flightlab.processes import CommanderProcess, SitlProcess, free_udp_ports
 
 DEFAULT_SPEED = 4.0
 DEFAULT_RATE = 25.0  # setpoints per vehicle second
+# Outside OFFBOARD (pre-arm, take-off, the proof-of-life stream) a lockstep world runs
+# free after this much wall time without a setpoint: the commander paces those streams
+# partly on the vehicle clock, which a lockstep world only moves on setpoints.
+LOCKSTEP_TIMEOUT = 0.05
+# In OFFBOARD it waits this long (wall) for the next setpoint: a stalled commander
+# (GC, the shared machine) must not let the world fly on with its setpoint held; a
+# dead one still gets PX4's failsafe, this much later in wall time.
+LOCKSTEP_OFFBOARD_TIMEOUT = 3.0
 
 # A flight of a shipped scenario, its obstacles observed over MAVLink (the table of
 # docs/results/flight.md; tests/test_flight_scenarios.py and bench/bench_flight.py).
@@ -132,6 +145,16 @@ class FlightResult:
     def text(self) -> str:
         return "\n".join(self.lines)
 
+    @property
+    def lockstep(self) -> dict:
+        """The simulator's lockstep counters (ticks, stalls, their wall time, fallbacks)."""
+        return (self.sim_stats or {}).get("lockstep", {})
+
+    @property
+    def guard(self) -> dict | None:
+        """Set when the free-running guard switched the simulator to lockstep."""
+        return ((self.sim_stats or {}).get("pacing") or {}).get("guard")
+
     def follow_rows(self, vehicle: int | None = None) -> list[dict]:
         return [
             r
@@ -201,6 +224,7 @@ def fly(
     proxy: dict | None = None,
     proxy_factory: Callable[..., Any] | None = None,
     lockstep: bool = False,
+    guard: bool = False,
     during=None,
     timeout: float = 90.0,
     name: str = "flight",
@@ -210,6 +234,11 @@ def fly(
     ``proxy``: keyword arguments of ``proxy_factory(sim_port, commander_port, **proxy)``,
     a context manager relaying UDP between each vehicle and the commander (the tests'
     fault-injecting ``tests.udp_proxy.UdpProxy``) with a ``stats`` attribute.
+
+    ``guard`` (free-running only): the simulator is told ``rate`` and switches to
+    lockstep when the setpoints come slower than 80 % of it. Off by default because the
+    fault flights lose setpoints on purpose (link outage, packet loss), which the guard
+    cannot tell from a commander that falls behind.
     """
     from flightvf.scenario import builtin, load_scenario
 
@@ -230,11 +259,15 @@ def fly(
         speed = 1.0 if lockstep else DEFAULT_SPEED
     args = list(sim_args) + ["--truth-dir", str(truth_dir), "--truth-period", "0.02"]
     if lockstep:
-        # Run free (at ``speed``) after 50 ms wall without a setpoint: the commander's
-        # proof-of-life stream before OFFBOARD is paced on the vehicle clock, which a
-        # lockstep world only moves on setpoints (a stall of > 0.5 s vehicle time makes
-        # PX4 refuse OFFBOARD; see docs/results/flight.md).
-        args += ["--lockstep", "--lockstep-dt", f"{1.0 / rate:g}", "--lockstep-timeout", "0.05"]
+        # Before OFFBOARD run free (at ``speed``) after 50 ms wall without a setpoint: the
+        # commander's proof-of-life stream is paced on the vehicle clock, which a lockstep
+        # world only moves on setpoints (a stall of > 0.5 s vehicle time makes PX4 refuse
+        # OFFBOARD; see docs/results/flight.md). In OFFBOARD: strict (see the constants).
+        args += ["--lockstep", "--lockstep-dt", f"{1.0 / rate:g}"]
+        args += ["--lockstep-timeout", f"{LOCKSTEP_TIMEOUT:g}"]
+        args += ["--lockstep-offboard-timeout", f"{LOCKSTEP_OFFBOARD_TIMEOUT:g}"]
+    elif guard:
+        args += ["--setpoint-rate", f"{rate:g}"]
     rc = None
     cmd = None
     with ExitStack() as stack:

@@ -118,7 +118,8 @@ def test_demo_clock_is_lockstep_by_default_and_said():
     args = build_parser().parse_args([])
     assert not args.free and clock_phrase(args).startswith("lockstep")
     free = build_parser().parse_args(["--free", "--speed", "max"])
-    assert "free-running at max" in clock_phrase(free) and "falls behind" in clock_phrase(free)
+    phrase = clock_phrase(free)
+    assert "free-running at max" in phrase and "switches to lockstep" in phrase
 
 
 def test_demo_terminal_has_no_status_line_off_a_tty(capsys):

@@ -170,7 +170,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--lockstep-timeout",
         type=_number(0.0),
         default=1.0,
-        help="wall seconds without setpoints before running free at --speed",
+        help="wall seconds without setpoints before running free at --speed (outside "
+        "offboard control: pre-arm, take-off, the proof-of-life stream)",
+    )
+    g.add_argument(
+        "--lockstep-offboard-timeout",
+        type=_number(0.0),
+        default=3.0,
+        help="wall seconds the world waits for the setpoint of a vehicle in offboard control "
+        "before running free (its failsafe then acts): strict lockstep while the commander "
+        "flies (3)",
+    )
+    g.add_argument(
+        "--setpoint-rate",
+        type=_number(0.0),
+        default=None,
+        metavar="HZ",
+        help="the commander's setpoint rate (Hz of vehicle time): free-running above real time, "
+        "the simulator switches to lockstep at 1/HZ per setpoint when the setpoints of a "
+        "vehicle in offboard control arrive at < 80 %% of it (the commander cannot follow)",
     )
     g.add_argument(
         "--duration",
@@ -475,7 +493,14 @@ def build_runtime(args) -> SitlRuntime:
     except OSError as exc:
         world.close()
         raise SystemExit(f"cannot bind a link socket: {exc}") from None
-    pacing = Pacing(args.speed, args.lockstep, args.lockstep_dt, args.lockstep_timeout)
+    pacing = Pacing(
+        args.speed,
+        args.lockstep,
+        args.lockstep_dt,
+        args.lockstep_timeout,
+        offboard_timeout=args.lockstep_offboard_timeout,
+        setpoint_rate=args.setpoint_rate,
+    )
     return SitlRuntime(world, endpoints, publishers, pacing)
 
 
@@ -557,6 +582,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rt.run(duration=args.duration, wall_timeout=args.wall_timeout, should_stop=should_stop)
     finally:
+        # Always said (the default log level is WARNING): how the clock ran is part of
+        # what a flight measured.
+        print(f"flightvf-sim: {rt.pacing_summary()}", file=sys.stderr, flush=True)
         if rt.truth is not None:
             rt.truth.write(args.truth_dir)
         try:

@@ -7,10 +7,30 @@ Pacing (simulated time vs wall time):
 - lockstep: the world advances ``lockstep_dt`` simulated seconds each time every
   vehicle that is streaming setpoints has sent a new one, then sends telemetry
   (LOCAL_POSITION_NED and ATTITUDE_QUATERNION after every tick, so a commander that
-  waits for fresh state never stalls). When no setpoint has arrived for
-  ``lockstep_timeout`` wall seconds (before the commander starts streaming, or after
-  it stops), the world runs at ``speed`` so takeoffs, timeouts and failsafes still
-  happen.
+  waits for fresh state never stalls). How long the world waits for a vehicle's next
+  setpoint depends on what the vehicle is doing:
+
+  - in offboard control (armed, OFFBOARD / GUIDED) it is strict: the world waits up
+    to ``offboard_timeout`` wall seconds (seconds, not milliseconds), so a commander
+    that pauses (GC, a loaded machine) finds the world where it left it and the
+    encounter it flies does not depend on the machine's load. Each wait longer than
+    ``lockstep_timeout`` is counted as a stall (:attr:`SitlRuntime.lock`);
+  - otherwise (before OFFBOARD: pre-arm, take-off, PX4's proof-of-life stream, which
+    the commander paces partly on a clock that moves only with its setpoints; after
+    the stream stops) ``lockstep_timeout`` wall seconds, then the world runs at
+    ``speed`` so takeoffs, timeouts and failsafes still happen.
+
+  When a vehicle in offboard control sends nothing for ``offboard_timeout`` (the
+  commander died or hangs), the world runs free at ``speed`` and PX4's offboard-loss
+  failsafe acts as on a real vehicle (said in the log and counted as a fallback).
+- free-running guard: with ``speed`` above real time and ``setpoint_rate`` given (the
+  rate the commander was asked to stream at, Hz of vehicle time), a vehicle in offboard
+  control whose setpoints arrive at less than ``GUARD_FRACTION`` of that rate over
+  ``GUARD_WINDOW_S`` of vehicle time means the commander cannot follow the simulator:
+  the world switches to (strict) lockstep at ``1 / setpoint_rate`` per setpoint for
+  the rest of the run, says so in the log and in :meth:`SitlRuntime.stats`. A
+  simulator that runs faster than its commander silently degrades what the flight
+  measures (missed ticks, held setpoints flown longer).
 
 The loop never blocks on the network: sockets are non-blocking and select() only
 waits until the next physics step is due. Heartbeats also go out once per wall second
@@ -19,11 +39,13 @@ when simulated time stands still.
 
 from __future__ import annotations
 
+import collections
 import logging
 import select
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from sim.sitl import px4_modes as px4
 from sim.sitl.link import UdpLink
 from sim.sitl.obstacle_publisher import ObstaclePublisher
 from sim.sitl.vehicle_endpoint import VehicleEndpoint
@@ -31,6 +53,10 @@ from sim.sitl.vehicle_endpoint import VehicleEndpoint
 log = logging.getLogger(__name__)
 
 MAX_STEPS_PER_ROUND = 24  # physics steps between two looks at the network
+STALL_LOG_S = 0.5  # a lockstep wait this long (wall) gets its own log line
+GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the rate on
+GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
+GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
 
 
 @dataclass
@@ -39,6 +65,10 @@ class Pacing:
     lockstep: bool = False
     lockstep_dt: float = 0.02
     lockstep_timeout: float = 1.0
+    # Wall seconds a vehicle in offboard control is waited for; None: lockstep_timeout
+    # (the lockstep of before, which ran free after the same short wait in any mode).
+    offboard_timeout: float | None = None
+    setpoint_rate: float | None = None  # Hz of vehicle time asked of the commander (guard)
 
     def __post_init__(self) -> None:
         if self.speed is not None and not self.speed > 0.0:
@@ -47,6 +77,52 @@ class Pacing:
             )
         if not self.lockstep_dt > 0.0:
             raise ValueError("lockstep_dt must be > 0")
+        if self.offboard_timeout is not None and not self.offboard_timeout > 0.0:
+            raise ValueError("offboard_timeout must be > 0")
+        if self.setpoint_rate is not None and not self.setpoint_rate > 0.0:
+            raise ValueError("setpoint_rate must be > 0")
+
+    @property
+    def strict_timeout(self) -> float:
+        """Wall seconds to wait for a vehicle in offboard control (never less than the
+        short timeout: strict must not be looser than the lockstep of the other modes)."""
+        if self.offboard_timeout is None:
+            return self.lockstep_timeout
+        return max(self.offboard_timeout, self.lockstep_timeout)
+
+    @property
+    def guarded(self) -> bool:
+        """The free-running guard is on: faster than real time and a rate to hold it to."""
+        fast = self.speed is None or self.speed > 1.0
+        return not self.lockstep and fast and self.setpoint_rate is not None
+
+
+@dataclass
+class LockstepStats:
+    """What the lockstep waited for: the sim's summary (EXIT line) and log report it."""
+
+    steps: int = 0  # lockstep ticks (setpoints of every live vehicle)
+    strict_steps: int = 0  # of them, with a vehicle in offboard control
+    sim_s: float = 0.0  # vehicle seconds advanced by lockstep ticks
+    wall_s: float = 0.0  # wall seconds between consecutive strict ticks, summed
+    stalls: int = 0  # strict waits longer than lockstep_timeout (ran free before)
+    stall_wall_s: float = 0.0  # their wall time, summed
+    max_wait_s: float = 0.0  # the longest strict wait
+    fallbacks: int = 0  # strict waits that reached offboard_timeout: ran free
+    fallback_t: list[float] = field(default_factory=list)  # vehicle time of each
+
+    def as_dict(self) -> dict:
+        return {
+            "steps": self.steps,
+            "strict_steps": self.strict_steps,
+            "sim_s": round(self.sim_s, 4),
+            "strict_wall_s": round(self.wall_s, 4),
+            "stalls": self.stalls,
+            "stall_wall_s": round(self.stall_wall_s, 4),
+            "max_wait_s": round(self.max_wait_s, 4),
+            "fallbacks": self.fallbacks,
+            "fallback_t": [round(t, 3) for t in self.fallback_t],
+        }
 
 
 class SitlRuntime:
@@ -72,6 +148,13 @@ class SitlRuntime:
         self._sim0 = world.t
         self._lock_pending: set[int] = set()
         self._lock_last: dict[int, float] = {}
+        self._wait_since: float | None = None  # wall time the world began to wait (strict)
+        self._fallen: set[int] = set()  # vehicles whose strict wait ran out (said once)
+        self.lock = LockstepStats()
+        # The free-running guard: vehicle times of recent setpoints in offboard control.
+        self._sp_times: dict[int, collections.deque[float]] = {}
+        self._offboard_since: dict[int, float] = {}
+        self.guard: dict | None = None  # set when the guard switched to lockstep
         self.stopped = False
         self.rounds = 0
         self.handler_errors = 0
@@ -98,6 +181,60 @@ class SitlRuntime:
                 if tick:
                     self._lock_pending.add(ep.index)
                     self._lock_last[ep.index] = time.perf_counter()
+                    self._fallen.discard(ep.index)
+                    if self.pacing.guarded:
+                        self._guard(ep, t)
+
+    @staticmethod
+    def _in_offboard(ep: VehicleEndpoint) -> bool:
+        """Armed in offboard control (PX4 OFFBOARD; ArduPilot GUIDED maps to it)."""
+        return ep.armed and ep.mode == px4.OFFBOARD
+
+    # ------------------------------------------------------------ the guard
+    def _guard(self, ep: VehicleEndpoint, t: float) -> None:
+        """One setpoint at vehicle time ``t`` while free-running faster than real time."""
+        i = ep.index
+        if not self._in_offboard(ep):
+            self._offboard_since.pop(i, None)
+            self._sp_times.pop(i, None)
+            return
+        since = self._offboard_since.setdefault(i, t)
+        times = self._sp_times.setdefault(i, collections.deque())
+        times.append(t)
+        while times and times[0] < t - GUARD_WINDOW_S:
+            times.popleft()
+        if t - since < GUARD_WINDOW_S:
+            return  # judge a full window of offboard control only (mode switches)
+        rate = float(self.pacing.setpoint_rate)
+        achieved = len(times) / GUARD_WINDOW_S
+        if achieved < GUARD_FRACTION * rate:
+            self._switch_to_lockstep(ep, t, achieved)
+
+    def _switch_to_lockstep(self, ep: VehicleEndpoint, t: float, achieved: float) -> None:
+        p = self.pacing
+        rate = float(p.setpoint_rate)
+        speed = "max" if p.speed is None else f"{p.speed:g}x"
+        self.guard = {
+            "switched_to_lockstep_t": round(t, 3),
+            "vehicle": ep.index,
+            "achieved_hz": round(achieved, 2),
+            "asked_hz": rate,
+            "speed": speed,
+        }
+        log.warning(
+            "free-running guard: vehicle %d got %.1f Hz of setpoints over the last %g s of "
+            "vehicle time, %g Hz asked, at %s real time: the commander cannot follow; "
+            "switching to lockstep (%g s per setpoint) at t = %.2f s",
+            ep.index + 1, achieved, GUARD_WINDOW_S, rate, speed, 1.0 / rate, t,
+        )  # fmt: skip
+        p.lockstep = True
+        p.lockstep_dt = 1.0 / rate
+        p.lockstep_timeout = GUARD_LOCKSTEP_TIMEOUT
+        if p.offboard_timeout is None:
+            p.offboard_timeout = 3.0
+        # Every vehicle streaming now joins the lockstep from its next setpoint on.
+        self._lock_pending.clear()
+        self._wait_since = None
 
     # ------------------------------------------------------------ physics
     def _step(self, n: int) -> None:
@@ -142,6 +279,52 @@ class SitlRuntime:
             n = MAX_STEPS_PER_ROUND
         return min(n, MAX_STEPS_PER_ROUND), 0.0
 
+    def _lock_tick(self, now: float, strict: bool) -> None:
+        """Every live vehicle has sent its setpoint: one lockstep tick."""
+        p, st = self.pacing, self.lock
+        waited = 0.0 if self._wait_since is None else now - self._wait_since
+        if strict and self._wait_since is not None:
+            st.wall_s += waited
+            st.max_wait_s = max(st.max_wait_s, waited)
+            if waited > p.lockstep_timeout:
+                # The lockstep of before would have run free here (at ``speed``, with the
+                # commander's last setpoint held): the run would have changed with load.
+                st.stalls += 1
+                st.stall_wall_s += waited
+                if waited >= STALL_LOG_S:
+                    log.warning(
+                        "lockstep: waited %.2f s wall for setpoints at t = %.3f s "
+                        "(world held still)", waited, self.world.t,
+                    )  # fmt: skip
+        self._lock_pending.clear()
+        n = max(1, round(p.lockstep_dt / self.world.dt))
+        self._step(n)
+        st.steps += 1
+        st.strict_steps += int(strict)
+        st.sim_s += n * self.world.dt
+        self._telemetry(tick=True)
+        self._resync()
+        # The world now waits for the next setpoints (measured from here: the commander's
+        # processing of this tick is part of each wait).
+        self._wait_since = time.perf_counter()
+        self.poll(0.0)
+
+    def _fall_back(self, i: int, silent: float) -> None:
+        """A vehicle in offboard control sent nothing for ``offboard_timeout``: run free."""
+        self._fallen.add(i)
+        st = self.lock
+        st.fallbacks += 1
+        st.fallback_t.append(self.world.t)
+        if self._wait_since is not None:
+            st.max_wait_s = max(st.max_wait_s, time.perf_counter() - self._wait_since)
+        log.warning(
+            "lockstep: no setpoint from vehicle %d in offboard control for %.1f s wall "
+            "(t = %.3f s): running free at %s so that its offboard-loss failsafe acts",
+            i + 1, silent, self.world.t,
+            "max speed" if self.pacing.speed is None else f"{self.pacing.speed:g}x",
+        )  # fmt: skip
+        self._wait_since = None
+
     def _resync(self) -> None:
         self._wall0 = time.perf_counter()
         self._sim0 = self.world.t
@@ -152,18 +335,24 @@ class SitlRuntime:
         p = self.pacing
         if p.lockstep:
             now = time.perf_counter()
-            live = {i for i, w in self._lock_last.items() if now - w < p.lockstep_timeout}
+            strict = {ep.index for ep in self.endpoints if self._in_offboard(ep)}
+            live = set()
+            for i, w in self._lock_last.items():
+                limit = p.strict_timeout if i in strict else p.lockstep_timeout
+                if now - w < limit:
+                    live.add(i)
+                elif i in strict and i not in self._fallen:
+                    self._fall_back(i, now - w)
             if live:
                 if live <= self._lock_pending:
-                    self._lock_pending.clear()
-                    self._step(max(1, round(p.lockstep_dt / self.world.dt)))
-                    self._telemetry(tick=True)
-                    self._resync()
-                    self.poll(0.0)
+                    self._lock_tick(now, bool(live & strict))
                 else:
+                    if self._wait_since is None:
+                        self._wait_since = now
                     self._telemetry()
                     self.poll(0.002)
                 return
+            self._wait_since = None
         n, wait = self._free_steps()
         if n:
             self._step(n)
@@ -190,10 +379,21 @@ class SitlRuntime:
             self.round()
 
     def stats(self) -> dict:
+        p = self.pacing
         out = {
             "t": round(self.world.t, 4),
             "rounds": self.rounds,
             "handler_errors": self.handler_errors,
+            "pacing": {
+                "lockstep": p.lockstep,
+                "speed": p.speed,
+                "lockstep_dt": p.lockstep_dt,
+                "lockstep_timeout": p.lockstep_timeout,
+                "offboard_timeout": p.strict_timeout if p.lockstep else p.offboard_timeout,
+                "setpoint_rate": p.setpoint_rate,
+                "guard": self.guard,
+            },
+            "lockstep": self.lock.as_dict(),
             "vehicles": [],
         }
         for ep in self.endpoints:
@@ -215,6 +415,30 @@ class SitlRuntime:
             d["command_errors"] = ep.stats.command_errors
             out["vehicles"].append(d)
         return out
+
+    def pacing_summary(self) -> str:
+        """One line on how the clock ran (the sim's log says it at exit)."""
+        p, st = self.pacing, self.lock
+        parts = []
+        if self.guard is not None:
+            g = self.guard
+            parts.append(
+                f"free-running guard switched to lockstep at t = {g['switched_to_lockstep_t']} s "
+                f"(vehicle {g['vehicle'] + 1}: {g['achieved_hz']} Hz of {g['asked_hz']:g} "
+                f"asked at {g['speed']})"
+            )
+        if p.lockstep:
+            rtf = st.sim_s / st.wall_s if st.wall_s > 0 else float("nan")
+            parts.append(
+                f"lockstep: {st.steps} ticks ({st.strict_steps} in offboard control, "
+                f"{rtf:.1f}x real time there), {st.stalls} stalls > {p.lockstep_timeout:g} s "
+                f"totalling {st.stall_wall_s:.2f} s wall (longest wait {st.max_wait_s:.2f} s), "
+                f"{st.fallbacks} fallbacks to free running after {p.strict_timeout:g} s"
+            )
+        else:
+            speed = "max" if p.speed is None else f"{p.speed:g}x"
+            parts.append(f"free-running at {speed}")
+        return "; ".join(parts)
 
     def close(self) -> None:
         for ep in self.endpoints:
