@@ -9,6 +9,11 @@ import time
 from bridge.wire import LinkError
 
 RESTART_JUMP_S = 1.0  # a jump back larger than this is a restart of the vehicle clock
+# Our extrapolation ran this far ahead of a fresh timestamp: the vehicle clock stood
+# still (a lockstep simulator waiting for our setpoint while we paused), so the clock
+# steps back to the vehicle's time rather than holding a time that never came. Below it
+# (about one lockstep period of overshoot, every tick) the clock only holds (monotonic).
+OVERSHOOT_RESET_S = 0.25
 
 
 class VehicleClock:
@@ -20,10 +25,15 @@ class VehicleClock:
     (with :attr:`restart_wall`, the wall time of the newest), so that the
     commander can hold until it has re-synchronised.
 
-    :meth:`now` never runs backwards: a lockstep simulator waits for our setpoints,
-    so the extrapolation overshoots the next timestamp it sends; the clock then stays
-    at the value it already gave out until the vehicle's time catches up (only a
-    restart of the vehicle clock, > 1 s back, moves it back).
+    :meth:`now` never runs backwards for the small overshoot of every lockstep tick: a
+    lockstep simulator waits for our setpoints, so the extrapolation overshoots the next
+    timestamp it sends; the clock then stays at the value it already gave out until the
+    vehicle's time catches up. Two things move it back: a restart of the vehicle clock
+    (> 1 s back), and a fresh timestamp more than ``OVERSHOOT_RESET_S`` behind the time
+    we gave out (counted in :attr:`overshoots`): then the vehicle's clock stood still
+    while we did not look (a strict lockstep simulator waits for a paused commander), and
+    holding the extrapolated time would fly the field on obstacles predicted seconds
+    ahead and a state that looks seconds old until the vehicle catches up.
     """
 
     def __init__(self, window_s: float = 2.0) -> None:
@@ -36,6 +46,8 @@ class VehicleClock:
         self.restarts = 0
         self.restart_wall: float | None = None
         self.restart_from: float | None = None  # vehicle time before the newest restart
+        self.overshoots = 0  # times the clock stepped back to a vehicle that stood still
+        self.overshoot_max = 0.0  # the largest such step [vehicle s]
 
     def observe(self, t_vehicle: float, wall: float | None = None) -> bool:
         """Take one timestamp; True when it restarted the clock (a jump back > 1 s)."""
@@ -59,6 +71,11 @@ class VehicleClock:
         if wall - w0 > 0.1 and t_vehicle > t0:
             self.rate = min(max((t_vehicle - t0) / (wall - w0), 1e-3), 1e4)
         self.t_last, self.wall_last = t_vehicle, wall
+        ahead = self._given - t_vehicle
+        if ahead > OVERSHOOT_RESET_S:
+            self.overshoots += 1
+            self.overshoot_max = max(self.overshoot_max, ahead)
+            self._given = t_vehicle
         return restarted
 
     @property

@@ -31,6 +31,10 @@ class VehicleSummary:
     statustext: list[str]
     clock_restarts: int
     position_jumps: int
+    # The clock stepped back to a vehicle clock that stood still (a lockstep simulator
+    # waiting while we paused): how often, and the largest step [vehicle s].
+    clock_overshoots: int = 0
+    clock_overshoot_max_s: float = 0.0
 
 
 @dataclass
@@ -97,6 +101,8 @@ def vehicle_summary(s: VehicleSession) -> VehicleSummary:
         statustext=[t for _, t in s.tel.statustext] if s.tel else [],
         clock_restarts=s.tel.clock.restarts if s.tel else 0,
         position_jumps=s.tel.position_jumps if s.tel else 0,
+        clock_overshoots=s.tel.clock.overshoots if s.tel else 0,
+        clock_overshoot_max_s=round(s.tel.clock.overshoot_max, 4) if s.tel else 0.0,
     )
 
 

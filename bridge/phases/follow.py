@@ -177,6 +177,10 @@ class Follow:
                 self._progress()
                 next_report += PROGRESS_EVERY
             next_t += period
+            if next_t - clock.now() > 2.0 * period:
+                # The clock stepped back to a vehicle that stood still while we paused
+                # (bridge.clock.OVERSHOOT_RESET_S): pace on the vehicle's time again.
+                next_t = clock.now()
             behind = clock.now() - next_t
             if behind > period:
                 # Late: count the ticks that never went out and send the next one now.

@@ -54,6 +54,7 @@ log = logging.getLogger(__name__)
 
 MAX_STEPS_PER_ROUND = 24  # physics steps between two looks at the network
 STALL_LOG_S = 0.5  # a lockstep wait this long (wall) gets its own log line
+STANDSTILL_TIME_S = 0.02  # wall s between SYSTEM_TIMEs while the world waits (strict)
 GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the rate on
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
@@ -149,6 +150,7 @@ class SitlRuntime:
         self._lock_pending: set[int] = set()
         self._lock_last: dict[int, float] = {}
         self._wait_since: float | None = None  # wall time the world began to wait (strict)
+        self._standstill_sent = 0.0  # wall time of the last standstill SYSTEM_TIME
         self._fallen: set[int] = set()  # vehicles whose strict wait ran out (said once)
         self.lock = LockstepStats()
         # The free-running guard: vehicle times of recent setpoints in offboard control.
@@ -309,6 +311,19 @@ class SitlRuntime:
         self._wait_since = time.perf_counter()
         self.poll(0.0)
 
+    def _standstill_time(self, now: float) -> None:
+        """While the world waits, SYSTEM_TIME with the unchanged vehicle time every
+        ``STANDSTILL_TIME_S`` wall: a commander that paused reads, when it resumes, that
+        the vehicle's clock stood still, rather than extrapolating its clock over the
+        pause (bridge.clock steps back to it)."""
+        waited = now - (self._wait_since or now)
+        if waited < STANDSTILL_TIME_S or now - self._standstill_sent < STANDSTILL_TIME_S:
+            return  # the commander's usual turn-around (a few ms) needs no word
+        self._standstill_sent = now
+        for ep in self.endpoints:
+            for link in ep.links[:1]:
+                ep.send(link, ep.build("SYSTEM_TIME", link))
+
     def _fall_back(self, i: int, silent: float) -> None:
         """A vehicle in offboard control sent nothing for ``offboard_timeout``: run free."""
         self._fallen.add(i)
@@ -349,6 +364,8 @@ class SitlRuntime:
                 else:
                     if self._wait_since is None:
                         self._wait_since = now
+                    if live & strict:
+                        self._standstill_time(now)
                     self._telemetry()
                     self.poll(0.002)
                 return

@@ -1,0 +1,199 @@
+"""The simulator's clock against real processes over 127.0.0.1 (sim/sitl/runtime.py):
+
+- strict lockstep in OFFBOARD: a paused commander (SIGSTOP) finds the world where it
+  left it, the stall is counted, and its clock does not fly on obstacles predicted
+  over the pause (bridge/clock.py steps back to the vehicle's time);
+- a dead commander (SIGKILL) in strict lockstep: the world waits, then runs free after
+  the offboard timeout and PX4's offboard-loss failsafe holds and lands the vehicle;
+- the free-running guard: a client that cannot keep the setpoint rate at 8x makes the
+  simulator switch to lockstep and say so; at real time it does not.
+
+Nothing here asserts a wall duration: the waits are bounded, the checks are on the
+vehicle clock, the simulator's counters and its ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from flightlab.flights import LOCKSTEP_OFFBOARD_TIMEOUT
+from tests.flight_harness import fly
+from tests.sitl_process import SitlProcess
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
+
+RATE = 25.0
+PERIOD = 1.0 / RATE
+PAUSE_S = 0.8  # wall seconds the commander is stopped (16 x the old 50 ms fallback)
+
+MISSION = """
+scenario = "{scenario}"
+takeoff_altitude = 1.0
+duration = {duration}
+[obstacles]
+source = "none"
+[link]
+state_timeout = 0.5
+"""
+
+
+def _open_circle(tmp_path):
+    """A unit circle at 1 m and nothing in the way (a scenario file)."""
+    path = tmp_path / "open-circle.toml"
+    path.write_text(
+        'name = "open-circle"\ndimension = 2\naltitude = 1.0\nduration = 30.0\n'
+        'start = [0.2, -0.3]\n[curve]\nkind = "circle"\nradius = 1.0\n[params]\nv_r = 1.0\n'
+    )
+    return str(path)
+
+
+def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
+    """SIGSTOP of the commander for 0.8 s wall while it follows. The lockstep of before
+    ran the world on after 50 ms (the vehicle flew its held setpoint for up to 0.75 s);
+    now the world waits, the wait is counted as a stall, and the commander's next tick
+    sees fresh state: no hold, state never older than a few ticks."""
+    seen = {}
+
+    def pause(f):
+        assert f.commander.wait_for("following the field", 60), f.commander.text
+        time.sleep(0.5)
+        f.commander.proc.send_signal(signal.SIGSTOP)
+        time.sleep(PAUSE_S)
+        f.commander.proc.send_signal(signal.SIGCONT)
+        seen["paused"] = True
+
+    sc = _open_circle(tmp_path)
+    res = fly(tmp_path, sc, MISSION.format(scenario=sc, duration=6.0), lockstep=True,
+              during=pause, timeout=90)  # fmt: skip
+    assert seen.get("paused") and res.rc == 0, res.text
+    lock = res.lockstep
+    print("lockstep", lock, "clock", res.summary["vehicles"][0])
+    assert lock["stalls"] >= 1 and lock["max_wait_s"] >= 0.9 * PAUSE_S, lock
+    assert lock["fallbacks"] == 0, lock
+    assert res.summary["holds"] == 0, res.text  # state_timeout 0.5 s: a stale state holds
+    rows = res.follow_rows()
+    ages = np.array([float(r["state_age"]) for r in rows])
+    # At 25 Hz a tick's state is at most about two periods old; the old clock, held at
+    # its extrapolation over the pause, gave ages of seconds (rate x pause).
+    assert ages.max() < 0.25, ages.max()
+    t = np.array([float(r["t"]) for r in rows])
+    gaps = np.diff(t)
+    # The world stood still: no tick-to-tick jump in vehicle time over the pause.
+    assert np.abs(gaps).max() < 0.25, gaps.max()
+    assert res.truth["collisions"] == 0
+
+
+def test_dead_commander_in_strict_lockstep_gets_the_offboard_failsafe(tmp_path):
+    """SIGKILL while following: the world waits LOCKSTEP_OFFBOARD_TIMEOUT wall seconds
+    for a setpoint (standing still), then runs free at real time; after COM_OF_LOSS_T
+    (1 s vehicle) PX4 holds, after COM_FAIL_ACT_T (2 s) it lands and disarms."""
+    state = {}
+
+    def kill(f):
+        assert f.commander.wait_for("following the field", 60), f.commander.text
+        time.sleep(0.5)
+        f.commander.proc.send_signal(signal.SIGKILL)
+        f.commander.proc.wait(5)
+        mon = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{f.cmd_ports[0]}", source_system=250, dialect="ardupilotmega"
+        )
+        try:
+            deadline = time.monotonic() + LOCKSTEP_OFFBOARD_TIMEOUT + 30.0
+            while time.monotonic() < deadline:
+                hb = mon.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+                if hb is not None and hb.get_srcSystem() == 1:
+                    if not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                        state["disarmed"] = True
+                        break
+        finally:
+            mon.close()
+        time.sleep(0.3)
+
+    sc = _open_circle(tmp_path)
+    res = fly(tmp_path, sc, MISSION.format(scenario=sc, duration=300.0), lockstep=True,
+              sim_args=["--param", "COM_FAIL_ACT_T=2"], during=kill, timeout=10)  # fmt: skip
+    assert res.rc == -signal.SIGKILL
+    assert state.get("disarmed"), "the vehicle never disarmed after the commander died"
+    lock = res.lockstep
+    print("lockstep", lock)
+    assert lock["fallbacks"] == 1, lock
+    t_last = max(float(r["t"]) for r in res.ticks)  # the last setpoint the commander sent
+    # The world stood still until the fallback: it ran free from the last tick on.
+    assert abs(lock["fallback_t"][0] - t_last) < 3 * PERIOD, (lock, t_last)
+    c = res.truth_cols
+    mode = c["v0_mode"]
+    after = c["t"] > t_last
+    hold = np.flatnonzero(after & (mode == "hold"))
+    land = np.flatnonzero(after & (mode == "land"))
+    assert hold.size and land.size, list(zip(c["t"][after][::10], mode[after][::10]))
+    t_hold, t_land = c["t"][hold[0]], c["t"][land[0]]
+    assert 0.5 <= t_hold - t_last <= 1.6, (t_last, t_hold)  # COM_OF_LOSS_T = 1 s
+    assert 1.5 <= t_land - t_hold <= 2.6, (t_hold, t_land)  # COM_FAIL_ACT_T = 2 s
+    v = res.sim_stats["vehicles"][0]
+    assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
+    assert res.truth["collisions"] == 0
+
+
+def _offboard(sitl: SitlProcess, wall_period: float, seconds: float) -> None:
+    """Arm, take off (AUTO.TAKEOFF to 1.5 m), switch to OFFBOARD, then stream a hover
+    for ``seconds`` of wall time at ``wall_period`` (a commander of that speed)."""
+    arm, takeoff = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF
+    assert sitl.recv(0, "HEARTBEAT", timeout=10) is not None
+    assert sitl.command_long(0, arm, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    nan = math.nan
+    assert sitl.command_long(0, takeoff, 0, 0, 0, nan, nan, nan, nan).result == 0
+    up = sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.3)
+    assert up is not None, "takeoff altitude not reached"
+    ack = sitl.enter_offboard(0)
+    assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        sitl.send_velocity(0, 0.0, 0.0, 0.0)
+        time.sleep(wall_period)
+
+
+def test_free_running_guard_switches_to_lockstep_when_the_commander_falls_behind():
+    """At 8x real time a client streaming every 20 ms wall gives 6 Hz of vehicle time
+    against 25 Hz asked: the simulator switches to lockstep at 1/25 s per setpoint, says
+    so on stderr and in its EXIT counters, and from then on advances one period per
+    setpoint."""
+    args = ["--setpoint-rate", f"{RATE:g}", "--param", "MIS_TAKEOFF_ALT=1.5"]
+    with SitlProcess(speed=8.0, args=args) as sitl:
+        _offboard(sitl, 0.02, 2.0)
+        sitl.drain(0)
+        times = []
+        for _ in range(10):
+            sitl.send_velocity(0, 0.0, 0.0, 0.0)
+            m = sitl.recv(0, "LOCAL_POSITION_NED", timeout=2.0,
+                          condition=lambda m: not times or m.time_boot_ms > times[-1])  # fmt: skip
+            assert m is not None
+            times.append(m.time_boot_ms)
+        sitl.stop()
+        stats, err = sitl.exit_stats, sitl.log_text()
+    guard = stats["pacing"]["guard"]
+    print(guard, stats["lockstep"])
+    assert guard is not None and guard["asked_hz"] == RATE, stats["pacing"]
+    assert guard["achieved_hz"] < 0.8 * RATE, guard
+    assert stats["pacing"]["lockstep"] and stats["lockstep"]["strict_steps"] >= 10
+    assert "free-running guard" in err and "switching to lockstep" in err, err[-2000:]
+    steps = np.diff(times)
+    tick_ms = 1000 * round(PERIOD * 240) / 240  # whole physics steps (1/240 s) per tick
+    assert np.all(np.abs(steps - tick_ms) <= 1), steps  # one tick per setpoint
+
+
+def test_free_running_guard_leaves_a_commander_that_keeps_up_alone():
+    """At real time the guard is off (the commander is the speed of a real vehicle); at 2x
+    a client that streams at 25 Hz of vehicle time keeps up: no switch."""
+    args = ["--setpoint-rate", f"{RATE:g}", "--param", "MIS_TAKEOFF_ALT=1.5"]
+    with SitlProcess(speed=2.0, args=args) as sitl:
+        _offboard(sitl, 0.5 * PERIOD / 2.0, 2.5)  # 50 Hz of vehicle time, twice the rate
+        sitl.stop()
+        stats = sitl.exit_stats
+    assert stats["pacing"]["guard"] is None and not stats["pacing"]["lockstep"], stats["pacing"]
