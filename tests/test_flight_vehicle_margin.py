@@ -41,11 +41,12 @@ def _fly(tmp_path, name: str, margin: str, accel: float):
     return fly(tmp_path, str(sc), mission, lockstep=True, timeout=200, name=f"{name}-{margin}")
 
 
-def _judge(res, name: str) -> float:
+def _judge(res, name: str, whole_flight: bool = True) -> float:
     assert res.rc == 0, res.text
     d = truth_min(res.truth, "min_center_distance")
     print(name, "min centre distance", d, "contacts", res.truth["collisions"])
-    assert res.truth["collisions"] == 0, res.truth["collision_events"]
+    if whole_flight:
+        assert res.truth["collisions"] == 0, res.truth["collision_events"]
     margins = [float(r["margin"]) for r in res.follow_rows() if r["margin"] not in ("", None)]
     assert max(margins) > 0.3  # the margin was at work, and logged every tick
     return d
@@ -56,15 +57,89 @@ def test_hard_in_envelope_draw_keeps_lambda_over_mavlink(tmp_path):
     assert d >= 0.1  # λ of the draw (0.82-0.89 m measured)
 
 
-def test_hard_3d_draw_over_mavlink_has_no_contact(tmp_path):
-    """The 3-D draw (v_r 1.98 m/s, two obstacles at 1.61 m/s) keeps λ in process, but
-    over MAVLink it came 0.068-0.191 m from the obstacles across runs (λ = 0.1 m): the
-    lockstep lets the simulator run on while the commander stalls, and the encounter
-    changes with it. Asserted here: no contact and the centre beyond the body radius;
-    the λ shortfall is reported in docs/safety-on-the-vehicle.md (issue 13 stays open)."""
+def _from_follow_start(sc, res):
+    """The draw as the MAVLink flight met it: obstacles at their phase at the follow start
+    t0 (the scenario shifted by t0), the vehicle where the truth has it then. The take-off
+    (PX4's AUTO.TAKEOFF to 1 m, ~6-7 s of vehicle time) puts it elsewhere than the
+    draw's start, at another obstacle phase."""
+    import dataclasses
+
+    import numpy as np
+
+    t0, _ = res.follow_window()
+    c = res.truth_cols
+    i = int(np.searchsorted(c["t"], t0))
+    p0 = np.array([c[f"v0_{a}"][i] for a in "xyz"])
+    obstacles = []
+    for ob in sc.obstacles:
+        m = ob.motion
+        shifted = dataclasses.replace(
+            m,
+            offset=tuple(np.asarray(m.offset) + np.asarray(m.velocity) * c["t"][i]),
+            phase=tuple(np.asarray(m.phase) + np.asarray(m.omega) * c["t"][i]),
+            yaw0=m.yaw0 + m.yaw_rate * c["t"][i],
+        )
+        obstacles.append(dataclasses.replace(ob, motion=shifted))
+    return dataclasses.replace(sc, obstacles=obstacles, start=p0), float(c["t"][i])
+
+
+def _in_process(sc, rate: float, duration: float = 4.0) -> float:
+    """min centre distance of the same law flown in process (flightlab.fly.fly_world) from
+    the scenario's start at rest, the campaign's margin policy at the commander's rate."""
+    import numpy as np
+
+    from flightlab.campaign.sitl import margin_policy
+    from flightlab.fly import fly_world, scenario_loop_config
+    from flightvf.outer_loop import OuterLoop
+    from sim.airframes import load_airframe
+    from sim.world import World
+
+    policy = margin_policy(load_airframe("cf2x"), sc.dimension, rate, "approach")
+    loop = OuterLoop(sc.curve, sc.params, scenario_loop_config(sc, margin=policy))
+    start = tuple(float(x) for x in sc.start)
+    with World(sc, n_vehicles=1, airframe="cf2x", positions=[start], airborne=True) as w:
+        res = fly_world(w, loop, duration, rate=rate)
+    return float(np.min(res.center_distance))
+
+
+def test_hard_3d_draw_over_mavlink_flies_what_the_loop_flies_in_process(tmp_path):
+    """The 3-D draw (v_r 1.98 m/s, two obstacles at 1.61 m/s) over MAVLink, strict
+    lockstep. It is labelled outside the envelope by the campaign ("no room to react at
+    the start": 0.70 m of room against δ = 0.84 m) and over MAVLink it is further out: the
+    take-off ends next to obstacle 1 as it passes (0.14-0.33 m of room against δ ≈ 0.72 m
+    at the follow start), so λ is not promised and was not kept in every run (0.064-0.162 m
+    while following, across runs; the follow start moves by ±70 ms with the take-off's
+    timing, and obstacle 1 closes at ~1.3 m/s). What is asserted: no contact while the
+    commander flies; the centre beyond the body radius; λ kept whenever the follow start is inside
+    the envelope; and, while following, at most 2 cm closer than the same law flown in
+    process from the same state and obstacle phase (measured: -1.2 to +1.8 cm), i.e.
+    the MAVLink path (state age, tick timing, the held setpoints of stalls) costs nothing
+    the in-process loop would not pay."""
+    from flightlab.campaign.sitl import envelope_label, margin_policy
+    from flightvf.scenario import load_scenario
+    from sim.airframes import load_airframe
+
     res = _fly(tmp_path, "vehicle-cf2x-5", "approach", 2.9)
-    d = _judge(res, "vehicle-cf2x-5")
+    _judge(res, "vehicle-cf2x-5", whole_flight=False)
+    follow = res.follow_safety()
+    # While the commander flies (following, then its safe landing): no contact. Before
+    # it (PX4's AUTO.TAKEOFF climbs blind at the draw's x, y, which lies on obstacle 1's
+    # orbit: 0.00 m from it at z = 0.93 m) contacts are counted apart and reported; one
+    # run of eight touched there (t 7.26 s, following began at 9.04 s).
+    before = [e for e in res.truth["collision_events"] if e["t"] < res.follow_window()[0]]
+    print("contacts before following (take-off):", before)
+    assert follow["collisions"] == 0 and follow["landing_collisions"] == 0, follow
+    d = follow["min_center"]
     assert d > float(res.truth["vehicle_radius"])
+    sc, t0 = _from_follow_start(load_scenario(DATA / "vehicle-cf2x-5.toml"), res)
+    rate = float(res.summary["rate_hz"])
+    label = envelope_label(sc, margin_policy(load_airframe("cf2x"), 3, rate, "approach"))
+    d_in = _in_process(sc, rate)
+    print(f"follow start t0 {t0:.3f} s ({label}); min centre while following {d:.4f} m, "
+          f"in process from the same state {d_in:.4f} m; lockstep {res.lockstep}")  # fmt: skip
+    assert d >= d_in - 0.02, (d, d_in, t0)
+    if label == "in":
+        assert d >= sc.params.lam, (d, t0, label)
 
 
 @pytest.mark.slow
