@@ -60,6 +60,7 @@ LOCKSTEP_TIMEOUT = 0.05
 # (GC, the shared machine) must not let the world fly on with its setpoint held; a
 # dead one still gets PX4's failsafe, this much later in wall time.
 LOCKSTEP_OFFBOARD_TIMEOUT = 3.0
+LOCKSTEP_STRICT = "offboard"  # or "armed": strict from arming (sim --lockstep-strict)
 
 # A flight of a shipped scenario, its obstacles observed over MAVLink (the table of
 # docs/results/flight.md; tests/test_flight_scenarios.py and bench/bench_flight.py).
@@ -266,6 +267,7 @@ def fly(
         args += ["--lockstep", "--lockstep-dt", f"{1.0 / rate:g}"]
         args += ["--lockstep-timeout", f"{LOCKSTEP_TIMEOUT:g}"]
         args += ["--lockstep-offboard-timeout", f"{LOCKSTEP_OFFBOARD_TIMEOUT:g}"]
+        args += ["--lockstep-strict", LOCKSTEP_STRICT]
     elif guard:
         args += ["--setpoint-rate", f"{rate:g}"]
     rc = None

@@ -33,6 +33,11 @@ def test_demo_writes_the_run_directory_and_a_truthful_summary(tmp_path, capsys):
     assert s["landed_and_disarmed"] and s["setpoint_rate_hz"] > 20.0
     assert s["real_time_factor"] > 1.0  # faster than real time
     assert "min TRUE distance" in text and "collisions         0" in text
+    # Strict lockstep while following: the simulator's counters reach the summary and
+    # the report (how often and how long the world waited for the commander).
+    lock = s["simulator_lockstep"]
+    assert lock["strict_steps"] > 100 and lock["fallbacks"] == 0, lock
+    assert s["simulator_guard"] is None and "lockstep stalls" in text
     # The tlog reads back with both directions in it.
     from pymavlink import mavutil
 
@@ -131,3 +136,20 @@ def test_demo_terminal_has_no_status_line_off_a_tty(capsys):
     term.line("  commander: hello")
     term.close()
     assert capsys.readouterr().out == "  commander: hello\n"
+
+
+def test_demo_free_at_max_speed_switches_to_lockstep_and_says_so(tmp_path, capsys):
+    """--free --speed max: a simulator as fast as the CPU allows, faster than the commander
+    can keep 25 Hz of vehicle time (issue 17 measured 337 missed ticks and a drop to
+    AUTO.LOITER). The simulator's guard switches to lockstep and the report says so."""
+    out = tmp_path / "demo-free"
+    argv = ["--out", str(out), "--laps", "0.5", "--no-gif", "--quiet", "--free", "--speed", "max"]
+    rc = main(argv)
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    s = json.loads((out / "summary.json").read_text())
+    guard = s["simulator_guard"]
+    assert guard is not None and guard["achieved_hz"] < 0.8 * guard["asked_hz"], s
+    assert "switched to lockstep" in text, text
+    assert s["simulator_lockstep"]["strict_steps"] > 100, s["simulator_lockstep"]
+    assert s["collisions"] == 0 and s["landed_and_disarmed"], s

@@ -182,6 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
         "flies (3)",
     )
     g.add_argument(
+        "--lockstep-strict",
+        choices=("offboard", "armed"),
+        default="offboard",
+        help="when the strict wait begins: in offboard control (default), or from arming to "
+        "disarm (the take-off too, paced by the commander's hold stream)",
+    )
+    g.add_argument(
         "--setpoint-rate",
         type=_number(0.0),
         default=None,
@@ -500,6 +507,7 @@ def build_runtime(args) -> SitlRuntime:
         args.lockstep_timeout,
         offboard_timeout=args.lockstep_offboard_timeout,
         setpoint_rate=args.setpoint_rate,
+        strict_from=args.lockstep_strict,
     )
     return SitlRuntime(world, endpoints, publishers, pacing)
 

@@ -25,12 +25,12 @@ Pacing (simulated time vs wall time):
   failsafe acts as on a real vehicle (said in the log and counted as a fallback).
 - free-running guard: with ``speed`` above real time and ``setpoint_rate`` given (the
   rate the commander was asked to stream at, Hz of vehicle time), a vehicle in offboard
-  control whose setpoints arrive at less than ``GUARD_FRACTION`` of that rate over
-  ``GUARD_WINDOW_S`` of vehicle time means the commander cannot follow the simulator:
-  the world switches to (strict) lockstep at ``1 / setpoint_rate`` per setpoint for
-  the rest of the run, says so in the log and in :meth:`SitlRuntime.stats`. A
-  simulator that runs faster than its commander silently degrades what the flight
-  measures (missed ticks, held setpoints flown longer).
+  control whose setpoints arrive at less than ``GUARD_FRACTION`` of that rate over the
+  last ``GUARD_WINDOW_S`` of vehicle time (judged after ``GUARD_MIN_SPAN_S``) means the
+  commander cannot follow the simulator: the world switches to (strict) lockstep at
+  ``1 / setpoint_rate`` per setpoint for the rest of the run, says so in the log and in
+  :meth:`SitlRuntime.stats`. A simulator that runs faster than its commander silently
+  degrades what the flight measures (missed ticks, held setpoints flown longer).
 
 The loop never blocks on the network: sockets are non-blocking and select() only
 waits until the next physics step is due. Heartbeats also go out once per wall second
@@ -57,6 +57,7 @@ STALL_LOG_S = 0.5  # a lockstep wait this long (wall) gets its own log line
 STANDSTILL_TIME_S = 0.02  # wall s between SYSTEM_TIMEs while the world waits (strict)
 GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the rate on
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
+GUARD_MIN_SPAN_S = 0.25  # vehicle s of offboard control before the guard judges
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
 
 
@@ -70,6 +71,7 @@ class Pacing:
     # (the lockstep of before, which ran free after the same short wait in any mode).
     offboard_timeout: float | None = None
     setpoint_rate: float | None = None  # Hz of vehicle time asked of the commander (guard)
+    strict_from: str = "offboard"  # "offboard" | "armed": when the strict wait begins
 
     def __post_init__(self) -> None:
         if self.speed is not None and not self.speed > 0.0:
@@ -82,6 +84,8 @@ class Pacing:
             raise ValueError("offboard_timeout must be > 0")
         if self.setpoint_rate is not None and not self.setpoint_rate > 0.0:
             raise ValueError("setpoint_rate must be > 0")
+        if self.strict_from not in ("offboard", "armed"):
+            raise ValueError(f"strict_from must be 'offboard' or 'armed', got {self.strict_from!r}")
 
     @property
     def strict_timeout(self) -> float:
@@ -192,6 +196,14 @@ class SitlRuntime:
         """Armed in offboard control (PX4 OFFBOARD; ArduPilot GUIDED maps to it)."""
         return ep.armed and ep.mode == px4.OFFBOARD
 
+    def _strict(self, ep: VehicleEndpoint) -> bool:
+        """Is the world waiting strictly for this vehicle's setpoints? In offboard control
+        (``strict_from = "offboard"``), or from arming to disarm (``"armed"``: the
+        take-off too, which PX4 flies blind while the commander streams its hold)."""
+        if self.pacing.strict_from == "armed":
+            return ep.armed
+        return self._in_offboard(ep)
+
     # ------------------------------------------------------------ the guard
     def _guard(self, ep: VehicleEndpoint, t: float) -> None:
         """One setpoint at vehicle time ``t`` while free-running faster than real time."""
@@ -205,10 +217,14 @@ class SitlRuntime:
         times.append(t)
         while times and times[0] < t - GUARD_WINDOW_S:
             times.popleft()
-        if t - since < GUARD_WINDOW_S:
-            return  # judge a full window of offboard control only (mode switches)
+        span = times[-1] - times[0]
+        if t - since < GUARD_MIN_SPAN_S or span <= 0.0:
+            # Judge a few periods of offboard control at least (not the switch itself),
+            # but not a full window only: far behind, the offboard-loss failsafe can end
+            # each OFFBOARD stint before a window is full.
+            return
         rate = float(self.pacing.setpoint_rate)
-        achieved = len(times) / GUARD_WINDOW_S
+        achieved = (len(times) - 1) / span  # setpoint intervals per vehicle second
         if achieved < GUARD_FRACTION * rate:
             self._switch_to_lockstep(ep, t, achieved)
 
@@ -224,10 +240,10 @@ class SitlRuntime:
             "speed": speed,
         }
         log.warning(
-            "free-running guard: vehicle %d got %.1f Hz of setpoints over the last %g s of "
-            "vehicle time, %g Hz asked, at %s real time: the commander cannot follow; "
+            "free-running guard: vehicle %d got %.1f Hz of setpoints (vehicle time) in "
+            "offboard control, %g Hz asked, at %s real time: the commander cannot follow; "
             "switching to lockstep (%g s per setpoint) at t = %.2f s",
-            ep.index + 1, achieved, GUARD_WINDOW_S, rate, speed, 1.0 / rate, t,
+            ep.index + 1, achieved, rate, speed, 1.0 / rate, t,
         )  # fmt: skip
         p.lockstep = True
         p.lockstep_dt = 1.0 / rate
@@ -350,7 +366,7 @@ class SitlRuntime:
         p = self.pacing
         if p.lockstep:
             now = time.perf_counter()
-            strict = {ep.index for ep in self.endpoints if self._in_offboard(ep)}
+            strict = {ep.index for ep in self.endpoints if self._strict(ep)}
             live = set()
             for i, w in self._lock_last.items():
                 limit = p.strict_timeout if i in strict else p.lockstep_timeout
@@ -408,6 +424,7 @@ class SitlRuntime:
                 "lockstep_timeout": p.lockstep_timeout,
                 "offboard_timeout": p.strict_timeout if p.lockstep else p.offboard_timeout,
                 "setpoint_rate": p.setpoint_rate,
+                "strict_from": p.strict_from,
                 "guard": self.guard,
             },
             "lockstep": self.lock.as_dict(),
