@@ -130,8 +130,8 @@ def test_hard_3d_draw_over_mavlink_flies_what_the_loop_flies_in_process(tmp_path
     follow = res.follow_safety()
     # While the commander flies (following, then its safe landing): no contact. Before
     # it (PX4's AUTO.TAKEOFF climbs blind at the draw's x, y, which lies on obstacle 1's
-    # orbit: 0.00 m from it at z = 0.93 m) contacts are counted apart and reported; one
-    # run of eight touched there (t 7.26 s, following began at 9.04 s).
+    # orbit: 0.00 m from it at z = 0.93 m) contacts are counted apart and reported; 2 of
+    # 19 runs touched there (t 7.26 s, following began at 9.04-9.09 s).
     before = [e for e in res.truth["collision_events"] if e["t"] < res.follow_window()[0]]
     print("contacts before following (take-off):", before)
     assert follow["collisions"] == 0 and follow["landing_collisions"] == 0, follow
