@@ -251,6 +251,35 @@ def test_vehicle_clock_never_runs_backwards_in_lockstep():
     assert c.now(wall=wall + 1.0) == pytest.approx(0.5)
 
 
+def test_vehicle_clock_steps_back_to_a_vehicle_that_stood_still():
+    """A strict lockstep simulator waits while the commander pauses: the extrapolation
+    over the pause (rate x pause) is a time that never came. The first fresh timestamp
+    more than OVERSHOOT_RESET_S behind it brings the clock back, and is counted; a
+    vehicle that did run on (free-running at the same rate) moves nothing back."""
+    from bridge.clock import OVERSHOOT_RESET_S
+
+    c = VehicleClock()
+    t, wall = 10.0, 100.0
+    for _ in range(100):  # lockstep at 10 x real time: 40 ms per 4 ms of wall
+        c.observe(t, wall=wall)
+        t, wall = t + 0.04, wall + 0.004
+    t -= 0.04
+    paused = c.now(wall=wall + 0.5)  # we paused 0.5 s wall; the vehicle stood still
+    assert paused - t > 10 * OVERSHOOT_RESET_S  # what the extrapolation believed
+    c.observe(t, wall=wall + 0.5)  # the simulator's SYSTEM_TIME: the same time
+    assert c.now(wall=wall + 0.5) == pytest.approx(t, abs=1e-9)
+    assert c.overshoots == 1 and c.overshoot_max == pytest.approx(paused - t)
+    # Free-running at the same rate, the vehicle's time moved on: no step back.
+    f = VehicleClock()
+    t, wall = 10.0, 100.0
+    for _ in range(100):
+        f.observe(t, wall=wall)
+        t, wall = t + 0.04, wall + 0.004
+    ahead = f.now(wall=wall + 0.5)
+    f.observe(t - 0.04 + 5.0, wall=wall + 0.5)
+    assert f.now(wall=wall + 0.5) >= ahead and f.overshoots == 0
+
+
 def test_landing_field_keeps_a_hovering_vehicle_safe_from_an_approaching_obstacle():
     """The landing field (nominal "stay here") flown exactly: a disc of points driven
     straight at the vehicle at 0.6 m/s; B never goes below 0 and the vehicle steps aside."""
