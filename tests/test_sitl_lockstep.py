@@ -32,6 +32,7 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(180)]
 RATE = 25.0
 PERIOD = 1.0 / RATE
 PAUSE_S = 0.8  # wall seconds the commander is stopped (16 x the old 50 ms fallback)
+STATE_TIMEOUT = 0.5  # the mission's: the commander holds on a state older than this
 
 MISSION = """
 scenario = "{scenario}"
@@ -40,7 +41,7 @@ duration = {duration}
 [obstacles]
 source = "none"
 [link]
-state_timeout = 0.5
+state_timeout = {state_timeout}
 """
 
 
@@ -70,8 +71,8 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
         seen["paused"] = True
 
     sc = _open_circle(tmp_path)
-    res = fly(tmp_path, sc, MISSION.format(scenario=sc, duration=6.0), lockstep=True,
-              during=pause, timeout=90)  # fmt: skip
+    mission = MISSION.format(scenario=sc, duration=6.0, state_timeout=STATE_TIMEOUT)
+    res = fly(tmp_path, sc, mission, lockstep=True, during=pause, timeout=90)
     assert seen.get("paused") and res.rc == 0, res.text
     lock = res.lockstep
     print("lockstep", lock, "clock", res.summary["vehicles"][0])
@@ -80,9 +81,10 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
     assert res.summary["holds"] == 0, res.text  # state_timeout 0.5 s: a stale state holds
     rows = res.follow_rows()
     ages = np.array([float(r["state_age"]) for r in rows])
-    # At 25 Hz a tick's state is at most about two periods old; the old clock, held at
-    # its extrapolation over the pause, gave ages of seconds (rate x pause).
-    assert ages.max() < 0.25, ages.max()
+    # The old clock, held at its extrapolation over the pause, gave ages of seconds
+    # (rate x pause: 2.3 s measured); under load a tick's state is up to ~0.3 s old as
+    # the clock's rate estimate settles after OFFBOARD (measured 0.31 s at load 7).
+    assert ages.max() < STATE_TIMEOUT, ages.max()
     t = np.array([float(r["t"]) for r in rows])
     gaps = np.diff(t)
     # The world stood still: no tick-to-tick jump in vehicle time over the pause.
@@ -117,16 +119,19 @@ def test_dead_commander_in_strict_lockstep_gets_the_offboard_failsafe(tmp_path):
         time.sleep(0.3)
 
     sc = _open_circle(tmp_path)
-    res = fly(tmp_path, sc, MISSION.format(scenario=sc, duration=300.0), lockstep=True,
-              sim_args=["--param", "COM_FAIL_ACT_T=2"], during=kill, timeout=10)  # fmt: skip
+    mission = MISSION.format(scenario=sc, duration=300.0, state_timeout=STATE_TIMEOUT)
+    res = fly(tmp_path, sc, mission, lockstep=True, sim_args=["--param", "COM_FAIL_ACT_T=2"],
+              during=kill, timeout=10)  # fmt: skip
     assert res.rc == -signal.SIGKILL
     assert state.get("disarmed"), "the vehicle never disarmed after the commander died"
     lock = res.lockstep
     print("lockstep", lock)
     assert lock["fallbacks"] == 1, lock
     t_last = max(float(r["t"]) for r in res.ticks)  # the last setpoint the commander sent
-    # The world stood still until the fallback: it ran free from the last tick on.
-    assert abs(lock["fallback_t"][0] - t_last) < 3 * PERIOD, (lock, t_last)
+    # The world stood still until the fallback (running free at real time it would have
+    # flown on 3 s): it ran free from the last tick on. ticks.csv loses its last buffered
+    # rows to the SIGKILL, so the last logged tick is a few ticks early (0.125 s seen).
+    assert abs(lock["fallback_t"][0] - t_last) < 0.5, (lock, t_last)
     c = res.truth_cols
     mode = c["v0_mode"]
     after = c["t"] > t_last
