@@ -109,7 +109,8 @@ class LockstepStats:
     steps: int = 0  # lockstep ticks (setpoints of every live vehicle)
     strict_steps: int = 0  # of them, with a vehicle in offboard control
     sim_s: float = 0.0  # vehicle seconds advanced by lockstep ticks
-    wall_s: float = 0.0  # wall seconds between consecutive strict ticks, summed
+    strict_sim_s: float = 0.0  # of them, by strict ticks following a strict tick
+    wall_s: float = 0.0  # wall seconds between those consecutive strict ticks, summed
     stalls: int = 0  # strict waits longer than lockstep_timeout (ran free before)
     stall_wall_s: float = 0.0  # their wall time, summed
     max_wait_s: float = 0.0  # the longest strict wait
@@ -121,6 +122,7 @@ class LockstepStats:
             "steps": self.steps,
             "strict_steps": self.strict_steps,
             "sim_s": round(self.sim_s, 4),
+            "strict_sim_s": round(self.strict_sim_s, 4),
             "strict_wall_s": round(self.wall_s, 4),
             "stalls": self.stalls,
             "stall_wall_s": round(self.stall_wall_s, 4),
@@ -155,6 +157,7 @@ class SitlRuntime:
         self._lock_last: dict[int, float] = {}
         self._wait_since: float | None = None  # wall time the world began to wait (strict)
         self._standstill_sent = 0.0  # wall time of the last standstill SYSTEM_TIME
+        self._last_strict_wall: float | None = None  # wall time of the last strict tick
         self._fallen: set[int] = set()  # vehicles whose strict wait ran out (said once)
         self.lock = LockstepStats()
         # The free-running guard: vehicle times of recent setpoints in offboard control.
@@ -301,8 +304,13 @@ class SitlRuntime:
         """Every live vehicle has sent its setpoint: one lockstep tick."""
         p, st = self.pacing, self.lock
         waited = 0.0 if self._wait_since is None else now - self._wait_since
+        n = max(1, round(p.lockstep_dt / self.world.dt))
+        if strict and self._last_strict_wall is not None:
+            # The real-time factor while the commander flies: tick to tick, stepping
+            # included (the wait alone would overstate it).
+            st.wall_s += now - self._last_strict_wall
+            st.strict_sim_s += n * self.world.dt
         if strict and self._wait_since is not None:
-            st.wall_s += waited
             st.max_wait_s = max(st.max_wait_s, waited)
             if waited > p.lockstep_timeout:
                 # The lockstep of before would have run free here (at ``speed``, with the
@@ -315,7 +323,7 @@ class SitlRuntime:
                         "(world held still)", waited, self.world.t,
                     )  # fmt: skip
         self._lock_pending.clear()
-        n = max(1, round(p.lockstep_dt / self.world.dt))
+        self._last_strict_wall = now if strict else None
         self._step(n)
         st.steps += 1
         st.strict_steps += int(strict)
@@ -355,6 +363,7 @@ class SitlRuntime:
             "max speed" if self.pacing.speed is None else f"{self.pacing.speed:g}x",
         )  # fmt: skip
         self._wait_since = None
+        self._last_strict_wall = None
 
     def _resync(self) -> None:
         self._wall0 = time.perf_counter()
@@ -386,6 +395,7 @@ class SitlRuntime:
                     self.poll(0.002)
                 return
             self._wait_since = None
+            self._last_strict_wall = None
         n, wait = self._free_steps()
         if n:
             self._step(n)
@@ -462,7 +472,7 @@ class SitlRuntime:
                 f"asked at {g['speed']})"
             )
         if p.lockstep:
-            rtf = st.sim_s / st.wall_s if st.wall_s > 0 else float("nan")
+            rtf = st.strict_sim_s / st.wall_s if st.wall_s > 0 else float("nan")
             parts.append(
                 f"lockstep: {st.steps} ticks ({st.strict_steps} in offboard control, "
                 f"{rtf:.1f}x real time there), {st.stalls} stalls > {p.lockstep_timeout:g} s "
