@@ -64,15 +64,15 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
 
     def pause(f):
         assert f.commander.wait_for("following the field", 60), f.commander.text
-        time.sleep(0.5)
+        time.sleep(0.2)  # 30 s of following take > 2 s wall even at 15x: still following
         f.commander.proc.send_signal(signal.SIGSTOP)
         time.sleep(PAUSE_S)
         f.commander.proc.send_signal(signal.SIGCONT)
         seen["paused"] = True
 
     sc = _open_circle(tmp_path)
-    mission = MISSION.format(scenario=sc, duration=6.0, state_timeout=STATE_TIMEOUT)
-    res = fly(tmp_path, sc, mission, lockstep=True, during=pause, timeout=90)
+    mission = MISSION.format(scenario=sc, duration=30.0, state_timeout=STATE_TIMEOUT)
+    res = fly(tmp_path, sc, mission, lockstep=True, during=pause, timeout=120)
     assert seen.get("paused") and res.rc == 0, res.text
     lock = res.lockstep
     print("lockstep", lock, "clock", res.summary["vehicles"][0])
@@ -86,6 +86,10 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
     # the clock's rate estimate settles after OFFBOARD (measured 0.31 s at load 7).
     assert ages.max() < STATE_TIMEOUT, ages.max()
     t = np.array([float(r["t"]) for r in rows])
+    # The mission's 30 s were flown in vehicle time: the extrapolated pause (rate x
+    # pause, 16.7 s seen) must not count as following.
+    t0, t1 = res.follow_window()
+    assert t1 - t0 >= 0.95 * 30.0, (t0, t1)
     gaps = np.diff(t)
     # The world stood still: no tick-to-tick jump in vehicle time over the pause.
     assert np.abs(gaps).max() < 0.25, gaps.max()

@@ -101,6 +101,7 @@ class Follow:
         self.outcome = "not started"
         self._last_now: float | None = None
         self._restarts = 0
+        self._overshoots = 0
 
     def advance(self) -> float:
         """Vehicle time now, after adding what passed since the last call to ``elapsed``.
@@ -111,8 +112,15 @@ class Follow:
         clock = self.rt.clock
         now = clock.now()
         if self._last_now is not None and clock.restarts == self._restarts:
-            self.stats.elapsed += max(now - self._last_now, 0.0)
+            step = now - self._last_now
+            if step < 0.0 and clock.overshoots != self._overshoots:
+                # The clock stepped back to a vehicle that stood still while we paused
+                # (bridge.clock.OVERSHOOT_RESET_S): what we counted since never passed.
+                self.stats.elapsed = max(self.stats.elapsed + step, 0.0)
+            else:
+                self.stats.elapsed += max(step, 0.0)
         self._last_now, self._restarts = now, clock.restarts
+        self._overshoots = clock.overshoots
         return now
 
     # ---- the loop ---------------------------------------------------------------------
