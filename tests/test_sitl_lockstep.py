@@ -91,8 +91,10 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
     t0, t1 = res.follow_window()
     assert t1 - t0 >= 0.95 * 30.0, (t0, t1)
     gaps = np.diff(t)
-    # The world stood still: no tick-to-tick jump in vehicle time over the pause.
-    assert np.abs(gaps).max() < 0.25, gaps.max()
+    # The world stood still: no tick-to-tick jump in vehicle time over the pause like
+    # the old clock's (rate x pause, 13 s seen); at most the 0.25 s the clock may run
+    # ahead before it steps back (bridge.clock.OVERSHOOT_RESET_S) and a tick.
+    assert np.abs(gaps).max() < 0.5, np.abs(gaps).max()
     assert res.truth["collisions"] == 0
 
 
@@ -111,7 +113,21 @@ def test_dead_commander_in_strict_lockstep_gets_the_offboard_failsafe(tmp_path):
             f"udpin:127.0.0.1:{f.cmd_ports[0]}", source_system=250, dialect="ardupilotmega"
         )
         try:
-            deadline = time.monotonic() + LOCKSTEP_OFFBOARD_TIMEOUT + 30.0
+            # The vehicle clock while the world waits (SYSTEM_TIME every 20 ms wall):
+            # how long it stood still, until it moves by more than 0.2 s.
+            first = None
+            end = time.monotonic() + LOCKSTEP_OFFBOARD_TIMEOUT + 20.0
+            while time.monotonic() < end:
+                m = mon.recv_match(type=["SYSTEM_TIME", "LOCAL_POSITION_NED"], blocking=True,
+                                   timeout=1.0)  # fmt: skip
+                if m is None or m.get_srcSystem() != 1:
+                    continue
+                if first is None:
+                    first = (time.monotonic(), m.time_boot_ms / 1000.0)
+                elif m.time_boot_ms / 1000.0 > first[1] + 0.2:
+                    state["standstill"] = (time.monotonic() - first[0], first[1])
+                    break
+            deadline = time.monotonic() + 30.0
             while time.monotonic() < deadline:
                 hb = mon.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
                 if hb is not None and hb.get_srcSystem() == 1:
@@ -131,11 +147,15 @@ def test_dead_commander_in_strict_lockstep_gets_the_offboard_failsafe(tmp_path):
     lock = res.lockstep
     print("lockstep", lock)
     assert lock["fallbacks"] == 1, lock
-    t_last = max(float(r["t"]) for r in res.ticks)  # the last setpoint the commander sent
-    # The world stood still until the fallback (running free at real time it would have
-    # flown on 3 s): it ran free from the last tick on. ticks.csv loses its last buffered
-    # rows to the SIGKILL, so the last logged tick is a few ticks early (0.125 s seen).
-    assert abs(lock["fallback_t"][0] - t_last) < 0.5, (lock, t_last)
+    # The world stood still after the kill (running free at real time it would have
+    # flown on as many seconds as it waited) and ran free from there at the fallback.
+    wall, t_still = state["standstill"]
+    print("vehicle clock stood still for", wall, "s wall at t =", t_still)
+    assert wall >= 1.0, state  # LOCKSTEP_OFFBOARD_TIMEOUT (3 s) less the monitor's start
+    assert abs(lock["fallback_t"][0] - t_still) < 0.1, (lock, t_still)
+    # ticks.csv loses its last buffered rows to the SIGKILL: the failsafe is timed from
+    # the vehicle time the world stood at, which is where the setpoints stopped.
+    t_last = t_still
     c = res.truth_cols
     mode = c["v0_mode"]
     after = c["t"] > t_last
