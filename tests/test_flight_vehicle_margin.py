@@ -120,7 +120,7 @@ def test_hard_3d_draw_over_mavlink_flies_what_the_loop_flies_in_process(tmp_path
     not share. That input is the obstacle velocity: the commander's Kalman tracker
     estimates it from poses, and on these orbits (3 m/s² of centripetal acceleration) it
     lags, so the approach speed w it feeds the margin ran up to 0.15 m/s low in the
-    encounter and δ up to 0.1 m small (measured over 10 runs: -2.7 to +2.2 cm)."""
+    encounter and δ up to 0.1 m small (measured over 15 runs: -3.0 to +2.2 cm)."""
     from flightlab.campaign.sitl import envelope_label, margin_policy
     from flightvf.scenario import load_scenario
     from sim.airframes import load_airframe
@@ -130,8 +130,8 @@ def test_hard_3d_draw_over_mavlink_flies_what_the_loop_flies_in_process(tmp_path
     follow = res.follow_safety()
     # While the commander flies (following, then its safe landing): no contact. Before
     # it (PX4's AUTO.TAKEOFF climbs blind at the draw's x, y, which lies on obstacle 1's
-    # orbit: 0.00 m from it at z = 0.93 m) contacts are counted apart and reported; 2 of
-    # 19 runs touched there (t 7.26 s, following began at 9.04-9.09 s).
+    # orbit: 0.00 m from it at z = 0.93 m) contacts are counted apart and reported; 3 of
+    # 24 runs touched there (t 7.26 s, following began at 8.98-9.09 s).
     before = [e for e in res.truth["collision_events"] if e["t"] < res.follow_window()[0]]
     print("contacts before following (take-off):", before)
     assert follow["collisions"] == 0 and follow["landing_collisions"] == 0, follow
