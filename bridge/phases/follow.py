@@ -101,6 +101,7 @@ class Follow:
         self.outcome = "not started"
         self._last_now: float | None = None
         self._restarts = 0
+        self._overshoots = 0
 
     def advance(self) -> float:
         """Vehicle time now, after adding what passed since the last call to ``elapsed``.
@@ -111,8 +112,15 @@ class Follow:
         clock = self.rt.clock
         now = clock.now()
         if self._last_now is not None and clock.restarts == self._restarts:
-            self.stats.elapsed += max(now - self._last_now, 0.0)
+            step = now - self._last_now
+            if step < 0.0 and clock.overshoots != self._overshoots:
+                # The clock stepped back to a vehicle that stood still while we paused
+                # (bridge.clock.OVERSHOOT_RESET_S): what we counted since never passed.
+                self.stats.elapsed = max(self.stats.elapsed + step, 0.0)
+            else:
+                self.stats.elapsed += max(step, 0.0)
         self._last_now, self._restarts = now, clock.restarts
+        self._overshoots = clock.overshoots
         return now
 
     # ---- the loop ---------------------------------------------------------------------
@@ -177,6 +185,10 @@ class Follow:
                 self._progress()
                 next_report += PROGRESS_EVERY
             next_t += period
+            if next_t - clock.now() > 2.0 * period:
+                # The clock stepped back to a vehicle that stood still while we paused
+                # (bridge.clock.OVERSHOOT_RESET_S): pace on the vehicle's time again.
+                next_t = clock.now()
             behind = clock.now() - next_t
             if behind > period:
                 # Late: count the ticks that never went out and send the next one now.
