@@ -50,6 +50,13 @@ def _base_record(spec: CampaignSpec, index: int) -> dict:
         "vehicle_margin_max": math.nan,
         "laps": math.nan,
         "envelope": "",
+        # lidar sensor model only (flightlab.campaign.sensor.LidarSensor)
+        "lidar_scans": math.nan,
+        "lidar_returns_median": math.nan,
+        "cloud_tracks_max": math.nan,
+        "cloud_created": math.nan,
+        "cloud_gated": math.nan,
+        "point_velocity_rmse": math.nan,
     }
 
 
@@ -67,6 +74,7 @@ def _describe(sample: RunSample) -> dict:
         "h": p["h"],
         "k_B": p["k_B"],
         "k_G": p["k_G"],
+        "sensor_model": sample.sensor.get("model", "points"),
         "noise": sample.sensor["noise"],
         "velocity_noise": sample.sensor["velocity_noise"],
         "dropout": sample.sensor["dropout"],

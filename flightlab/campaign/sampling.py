@@ -55,8 +55,16 @@ class RunSample:
     team: dict | None = None
 
     @property
+    def lidar(self) -> bool:
+        """The field sees the obstacles only through the simulated lidar."""
+        return self.sensor.get("model", "points") == "lidar"
+
+    @property
     def noisy(self) -> bool:
+        """Surface points with ids, but noisy or lossy (``NoisySensor``)."""
         s = self.sensor
+        if self.lidar:
+            return False
         return s["noise"] > 0.0 or s["velocity_noise"] > 0.0 or s["dropout"] > 0.0
 
 
@@ -228,6 +236,13 @@ def sample_run(spec: CampaignSpec, index: int) -> RunSample:
     # Drawn last, so that single-agent runs draw exactly what they drew before teams existed.
     agents = int(spec.agents.sample(rng))
     team = _draw_team(spec, rng, probe, agents) if agents > 1 else None
+    # The sensor model and the lidar's pattern come after that, for the same reason: a
+    # family differing only in its sensor draws the same scenarios, starts and rates.
+    ds = d["sensor"]
+    sensor["model"] = ds["model"].sample(rng)
+    sensor["beams"] = int(ds["beams"].sample(rng))
+    sensor["fov"] = float(ds["fov"].sample(rng))
+    sensor["range"] = float(ds["range"].sample(rng))
     if team is not None:
         scenario["start"] = team["starts"][0]
         scenario["params"]["lam"] = _round(team["rho"] / math.sqrt(2.0))
@@ -338,7 +353,8 @@ def scenario_text(sample: RunSample, replay: str | None = None) -> str:
     head = [
         f"# Run {sample.index} of campaign {sample.campaign!r} (seed {sample.seed}, "
         f"fingerprint {sample.fingerprint}).",
-        f"# Mode {sample.mode}, dt {sample.dt}; sensor noise {sample.sensor['noise']} m, "
+        f"# Mode {sample.mode}, dt {sample.dt}; sensor {sample.sensor.get('model', 'points')}, "
+        f"noise {sample.sensor['noise']} m, "
         f"velocity noise {sample.sensor['velocity_noise']} m/s, dropout "
         f"{sample.sensor['dropout']}, rate {sample.sensor['rate']} Hz; speed limit "
         f"{sample.labels['speed_limit']} m/s.",

@@ -3,8 +3,10 @@
 The simulator (``sim.world.World``: PyBullet rigid body, motors with lag and the
 PX4-like cascaded inner loop) flies the run; the outer loop here is the
 commander's job in miniature: at ``sitl.control_rate`` Hz read the vehicle's
-*estimated* state, evaluate the safe field F(p, t) on the obstacle points (exact
-or through the campaign's noisy sensor), and send F as a velocity setpoint. The
+*estimated* state, evaluate the safe field F(p, t) on the obstacle points (exact,
+through the campaign's noisy sensor, or only what the vehicle's simulated lidar
+returns, tracked anonymously: ``[sensor] model = "lidar"``), and send F as a
+velocity setpoint. The
 MAVLink path (bridge + SITL endpoint) stays in the flight tests; without it
 thousands of runs are affordable.
 
@@ -22,7 +24,7 @@ import numpy as np
 
 from flightlab.campaign.rows import build_scenario, metric_columns, psi_T_max
 from flightlab.campaign.sampling import RunSample, run_seed_sequence
-from flightlab.campaign.sensor import NoisySensor
+from flightlab.campaign.sensor import LidarSensor, NoisySensor, lidar_config
 
 
 def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
@@ -84,14 +86,25 @@ def fly_sitl(sample: RunSample) -> dict:
     n = scenario.dimension
     sensor_rng, sim_seed = _streams(sample)
     source = None
-    if sample.noisy:
+    world_kw: dict = {}
+    if sample.lidar:
+        from sim.sensors import ObstacleSensing
+
+        # Only the lidar: the id-carrying point and pose streams are not computed at all.
+        world_kw = dict(
+            lidar=lidar_config(sample.sensor),
+            obstacle_sensing=ObstacleSensing(poses=False, points=False),
+        )
+    elif sample.noisy:
         source = NoisySensor(scenario.obstacles, n, sensor_rng, sample.sensor)
     start = np.asarray(scenario.start, dtype=float)
     alt = float(scenario.altitude)
     pos0 = (start[0], start[1], alt if n == 2 else start[2])
     v_max = sample.labels["speed_limit"]
     airframe = load_airframe(sitl["airframe"])
-    sigma = float(sample.sensor["noise"]) if sample.noisy else 0.0
+    # 3σ of the position error of the points the field gets: the sensor's noise (the
+    # lidar's per range; the tracker's fit is what the measurements below show).
+    sigma = float(sample.sensor["noise"]) if (sample.noisy or sample.lidar) else 0.0
     policy = margin_policy(airframe, n, float(sitl["control_rate"]), sitl["margin"], sigma)
     config = scenario_loop_config(
         scenario, max_speed=v_max if math.isfinite(v_max) else None, margin=policy
@@ -107,7 +120,10 @@ def fly_sitl(sample: RunSample) -> dict:
         positions=[pos0],
         airborne=True,
         ground=(n == 2 or min(pos0[2], 0.0) >= 0.0),
+        **world_kw,
     ) as world:
+        if sample.lidar:
+            source = LidarSensor(world, sample.sensor)
         res = fly_world(world, loop, scenario.duration, rate=sitl["control_rate"], source=source)
         safety = world.safety.summary()
     P = res.p[:, :n]
@@ -128,4 +144,6 @@ def fly_sitl(sample: RunSample) -> dict:
     row["envelope"] = envelope_label(scenario, policy, config.max_speed)
     row["body_min_distance"] = float(safety["min_distance"])
     row["body_contact"] = int(safety["collisions"]) > 0
+    if isinstance(source, LidarSensor):
+        row.update(source.summary())
     return row

@@ -40,6 +40,12 @@ CURVE_KINDS = (
     "paper-3d-dynamic",
 )
 SHAPES = ("box", "sphere", "cylinder")
+# What the field is given of the obstacles: "points" = the surface samples with their
+# ids (exact, or noisy and lossy through [sensor] noise/dropout: NoisySensor); "lidar" =
+# only what a simulated lidar on the vehicle returns (anonymous, body frame), tracked by
+# flightvf.estimation.cloud.CloudTracker (flightlab.campaign.sensor.LidarSensor).
+SENSOR_MODELS = ("points", "lidar")
+MAX_LIDAR_BEAMS = 16383  # one rayTestBatch call (sim.sensors.MAX_RAYS_PER_BATCH)
 MAX_AGENTS = 6
 # Every size a campaign file sets is bounded, so that a typo (count = 1000000) is an
 # error at once rather than a MemoryError after minutes of drawing.
@@ -195,10 +201,17 @@ _SECTIONS: dict[str, dict[str, tuple[Any, dict]]] = {
         "spacing": (0.05, {"minimum": 0.0, "strict_minimum": True}),
     },
     "sensor": {
+        "model": ("points", {"allowed": SENSOR_MODELS}),
+        # points: σ of each point (m); lidar: σ of each range (m)
         "noise": (0.0, {"minimum": 0.0}),
         "velocity_noise": (0.0, {"minimum": 0.0}),
         "dropout": (0.0, {"minimum": 0.0, "maximum": 1.0}),
         "rate": (50.0, {"minimum": 0.0, "strict_minimum": True, "maximum": MAX_SENSOR_RATE}),
+        # lidar only: one horizontal row of `beams` rays over `fov` degrees centred on the
+        # nose (360 = all round), `range` m; `dropout` is per return, `rate` the scan rate
+        "beams": (720, {"integer": True, "minimum": 1, "maximum": MAX_LIDAR_BEAMS}),
+        "fov": (360.0, {"minimum": 0.0, "strict_minimum": True, "maximum": 360.0}),
+        "range": (8.0, {"minimum": 0.0, "strict_minimum": True}),
     },
     "params": {
         "v_r": (1.0, {"minimum": 0.0, "strict_minimum": True}),
@@ -362,6 +375,7 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
     if mode == "sitl" and dimension.low < 2:
         raise CampaignError("dimension", "must be 2 or 3")
     _check_obstacle_sampling(dists["obstacles"])
+    _check_sensor_model(dists["sensor"], mode, dimension)
     return CampaignSpec(
         name=name,
         seed=seed,
@@ -377,6 +391,25 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
         description=description,
         source=source,
     )
+
+
+def _check_sensor_model(sensor: dict, mode: str, dimension: Dist) -> None:
+    """The lidar model needs the simulator's PyBullet world (quadrotor mode: kinematic
+    runs have none) and, with one horizontal beam row, a 2-D family."""
+    if "lidar" not in sensor["model"].values:
+        return
+    if mode != "sitl":
+        raise CampaignError(
+            "sensor.model", "the lidar model is cast in the quadrotor world: needs mode = 'sitl'"
+        )
+    if dimension.high != 2:
+        raise CampaignError(
+            "dimension", "the lidar model is one horizontal beam row: 2-D families only"
+        )
+    if sensor["velocity_noise"].high > 0.0:
+        raise CampaignError(
+            "sensor.velocity_noise", "the lidar measures no velocities (the tracker does): 0"
+        )
 
 
 def _check_obstacle_sampling(obstacles: dict) -> None:

@@ -72,6 +72,14 @@ COLUMNS = [
     "laps",
     "envelope",
     "wall_time",
+    # the sensor model ([sensor] model) and, for the lidar, what its tracker did
+    "sensor_model",
+    "lidar_scans",
+    "lidar_returns_median",
+    "cloud_tracks_max",
+    "cloud_created",
+    "cloud_gated",
+    "point_velocity_rmse",
 ]
 BOOL_COLUMNS = (
     "lambda_violation",
@@ -81,6 +89,7 @@ BOOL_COLUMNS = (
     "assumption_broken",
 )
 TEXT_COLUMNS = (
+    "sensor_model",
     "airframe",
     "margin_mode",
     "envelope",
@@ -118,6 +127,9 @@ def _run_sources(mode: str) -> list[pathlib.Path]:
     files += [campaign / name for name in _CAMPAIGN_CODE]
     if mode == "sitl":
         files.append(campaign.parent / "fly.py")  # the in-process quadrotor flight
+        # the lidar model's anonymous tracker and its velocity truth
+        files += sorted((pkg / "estimation").glob("*.py"))
+        files.append(campaign.parent / "reproduce_sensing.py")
         import sim
 
         root = pathlib.Path(sim.__file__).parent
