@@ -22,7 +22,13 @@ from bridge.controller import FieldController, JointFieldController
 from bridge.holds import HoldTracker
 from bridge.logs import RunLog
 from bridge.mission import Mission
-from bridge.obstacles import CloudObstacles, MavlinkObstacles, NoObstacles, StaticObstacles
+from bridge.obstacles import (
+    RANGEFINDER_TRACKER,
+    CloudObstacles,
+    MavlinkObstacles,
+    NoObstacles,
+    StaticObstacles,
+)
 from bridge.phases.connect import connect
 from bridge.phases.follow import Follow
 from bridge.phases.landing import SafeLanding, land_all
@@ -199,12 +205,17 @@ def make_obstacles(m: Mission) -> ObstacleSource:
         return NoObstacles(m.dimension)
     if m.obstacle_source == "static":
         return StaticObstacles(m.static_obstacles, m.dimension)
-    if m.obstacle_source in ("lidar", "depth"):
+    if m.obstacle_source in ("lidar", "depth", "rangefinders"):
         # anonymous range returns: no scenario obstacle is known in advance
+        tracker = dict(m.tracker)
+        if m.obstacle_source == "rangefinders":
+            # a ring of single beams hits an object once or twice a reading: every
+            # return may be an object (the mission's own keys still win)
+            tracker = {**RANGEFINDER_TRACKER, **tracker}
         return CloudObstacles(
             m.dimension,
             system_id=m.obstacle_system_id,
-            tracker=m.tracker,
+            tracker=tracker,
             keep_tracks=3.0 * m.hold_after,
         )
     if not m.scenario.obstacles:

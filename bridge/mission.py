@@ -33,6 +33,8 @@ overridden here. Format (every key but ``scenario`` is optional)::
     source = "mavlink"   # "mavlink" (observations from system_id) | "static" | "none"
                          # | "lidar" | "depth": anonymous returns (obstacles.CloudObstacles;
                          #   tracker = keys of estimation.cloud.CloudTrackerConfig)
+                         # | "rangefinders": the same, tuned for a few DISTANCE_SENSOR
+                         #   beams (one return per object: min_points = 1)
     system_id = 200
     coast_after = 0.3    # s without obstacle data: the tracks coast (predict only)
     hold_after = 1.0     # s without obstacle data: hold rather than fly blind
@@ -485,7 +487,7 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
         "source",
         "obstacles",
         D["obstacle_source"],
-        ("mavlink", "static", "none", "lidar", "depth"),
+        ("mavlink", "static", "none", "lidar", "depth", "rangefinders"),
     )
     m.obstacle_system_id = rd.integer(
         obst, "system_id", "obstacles", D["obstacle_system_id"], 1, 255

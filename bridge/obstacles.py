@@ -16,8 +16,9 @@ handed to the tracker as one batch. The same observation arriving on several
 vehicles' links is taken once.
 
 Anonymous range-sensor returns (``OBSTACLE_DISTANCE`` sectors, ``OBSTACLE_DISTANCE_3D``
-with ``obstacle_id`` = UINT16_MAX in body FRD) go to :class:`CloudObstacles` (the
-anonymous-cloud tracker, ``flightvf.estimation.cloud``).
+with ``obstacle_id`` = UINT16_MAX in body FRD, single-beam ``DISTANCE_SENSOR``
+rangefinders) go to :class:`CloudObstacles` (the anonymous-cloud tracker,
+``flightvf.estimation.cloud``).
 
 Four sources share one interface, ``estimate(t) -> (points, velocities, age)``:
 :class:`MavlinkObstacles`, :class:`CloudObstacles`, :class:`StaticObstacles` (a known
@@ -252,6 +253,40 @@ class MavlinkObstacles:
 
 
 BODY_COMPONENT_BASE = mavlink.MAV_COMP_ID_USER1  # 25: rigid body b sends ODOMETRY from 25 + b
+_ORIENTATIONS = mavlink.enums["MAV_SENSOR_ORIENTATION"]
+# CloudTracker defaults under [obstacles] source = "rangefinders": single returns are
+# objects (not clutter) and a ring's beams 45° apart join within 0.35 m
+RANGEFINDER_TRACKER = {"min_points": 1, "cluster_distance": 0.35, "yaw_rate": False}
+_SIGNAL_INVALID = 1  # DISTANCE_SENSOR.signal_quality: 0 unknown, 1 invalid, 100 perfect
+RANGEFINDER_REASONS = (
+    "bad_limits",  # max_distance 0, or min_distance >= max_distance
+    "below_min",  # current_distance < min_distance: not a measurement
+    "unknown_orientation",  # not a MAV_SENSOR_ORIENTATION rotation
+    "bad_quaternion",  # CUSTOM orientation with a quaternion that is not a unit one
+    "non_finite",  # NaN/inf field of view or quaternion
+    "bad_fov",  # field of view negative or wider than a half turn
+    "invalid_signal",  # signal_quality = 1
+)
+
+
+def rangefinder_direction(orientation: int, quaternion=None) -> np.ndarray | None:
+    """Beam direction in body FRD of a DISTANCE_SENSOR ``orientation`` (for CUSTOM, the
+    message's ``quaternion`` w, x, y, z rotating body FRD to the sensor, beam along its
+    x); None when it is not a rotation (unknown value, bad quaternion)."""
+    from flightvf.frames import quat_rotate, sensor_direction_frd, sensor_rotation_angles
+
+    if orientation == mavlink.MAV_SENSOR_ROTATION_CUSTOM:
+        q = np.asarray(quaternion if quaternion is not None else (0, 0, 0, 0), dtype=float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            return None
+        return quat_rotate(q / np.linalg.norm(q), np.array([1.0, 0.0, 0.0]))
+    entry = _ORIENTATIONS.get(int(orientation))
+    angles = sensor_rotation_angles(entry.name) if entry is not None else None
+    if angles is None:
+        return None
+    return sensor_direction_frd(angles[1], angles[2])
+
+
 UNKNOWN_OBSTACLE_ID = 0xFFFF
 _FRD = np.array([1.0, -1.0, -1.0])  # FRD <-> FLU
 
@@ -326,6 +361,16 @@ class CloudObstacles:
     ``CloudTracker.update``. A 3-D scan is complete when a newer one starts or
     ``settle`` s of vehicle time have passed.
     Scans of several vehicles at the same time are one update.
+
+    ``DISTANCE_SENSOR`` (single-beam rangefinders: a ring with yaw orientations, a
+    downward PITCH_270, CUSTOM with its quaternion) from the obstacle system or from the
+    vehicle's autopilot: ``current_distance`` cm along the beam of its ``orientation``,
+    body FRD, at ``time_boot_ms`` -> one return; readings at or beyond ``max_distance``
+    say "nothing within range" (they only widen the view, ``sees``). Bad readings
+    (limits, below ``min_distance``, unknown orientation, NaN field of view or
+    quaternion, invalid signal) are refused and counted by reason
+    (``stats()["rangefinder_rejected"]``). The beam's cone (``horizontal_fov``, up to
+    the return) is the view of that reading.
     """
 
     expected = True
@@ -364,6 +409,13 @@ class CloudObstacles:
         self.late_returns = 0
         self._flushed: float | None = None
         self._views: dict[float, object] = {}  # scan time -> sees(points) of that scan
+        # scan time -> rangefinder beams (vehicle k, FLU direction, half fov, reach m)
+        self._beams: dict[float, list[tuple[int, np.ndarray, float, float]]] = defaultdict(list)
+        self._clouds: set[float] = set()  # scan times with 3-D returns (no view known)
+        self.rangefinder_messages = 0
+        self.rangefinder_returns = 0
+        self.rangefinder_no_return = 0
+        self.rangefinder_rejected: dict[str, int] = {r: 0 for r in RANGEFINDER_REASONS}
 
     # ------------------------------------------------------------- receiving
     def attach(self, link: Link, origin: np.ndarray) -> None:
@@ -373,6 +425,7 @@ class CloudObstacles:
         link.on("LOCAL_POSITION_NED", lambda m: self._telemetry_pos(m, hist))
         link.on("ATTITUDE_QUATERNION", lambda m: self._telemetry_att(m, hist))
         link.on("OBSTACLE_DISTANCE", lambda m: self._sectors(m, k))
+        link.on("DISTANCE_SENSOR", lambda m: self._rangefinder(m, k))
         link.on("OBSTACLE_DISTANCE_3D", lambda m: self._point(
             (m.get_srcSystem(), m.get_srcComponent(), m.time_boot_ms, m.obstacle_id,
              m.frame, m.x, m.y, m.z), k))  # fmt: skip
@@ -463,6 +516,42 @@ class CloudObstacles:
         t = time_boot_ms * 1e-3
         self.point_messages += 1
         self._pending[t].append((k, x, -y, -z))  # FRD -> FLU
+        self._clouds.add(t)
+        self._newest_scan = max(self._newest_scan, t)
+
+    def _rangefinder(self, m: object, k: int) -> None:
+        """One DISTANCE_SENSOR reading (class doc): a return, "nothing in range", or a
+        refusal counted by reason."""
+        if m.get_srcSystem() != self.system_id and not self._vehicle(m):
+            return
+        self.rangefinder_messages += 1
+        reason = rangefinder_problem(m)
+        if reason is not None:
+            self.rangefinder_rejected[reason] += 1
+            return
+        d_frd = rangefinder_direction(m.orientation, getattr(m, "quaternion", None))
+        if d_frd is None:
+            self.rangefinder_rejected[
+                "bad_quaternion"
+                if m.orientation == mavlink.MAV_SENSOR_ROTATION_CUSTOM
+                else "unknown_orientation"
+            ] += 1
+            return
+        d_flu = d_frd * _FRD
+        t = m.time_boot_ms * 1e-3
+        fov = float(getattr(m, "horizontal_fov", 0.0) or 0.0)
+        # An unknown field of view (0) is taken as a narrow beam (1°) for the view.
+        half = 0.5 * (fov if fov > 0.0 else math.radians(1.0))
+        if m.current_distance >= m.max_distance:
+            self.rangefinder_no_return += 1
+            reach = m.max_distance * 0.01
+        else:
+            r = m.current_distance * 0.01
+            self.rangefinder_returns += 1
+            self._pending[t].append((k, *(r * d_flu)))
+            reach = r
+        self._beams[t].append((k, d_flu, half, reach))
+        self._pending.setdefault(t, [])  # a reading with no return is a scan too: its view
         self._newest_scan = max(self._newest_scan, t)
 
     # ------------------------------------------------------------- tracking
@@ -478,6 +567,8 @@ class CloudObstacles:
                 # time): dropped and counted, the tracker has moved on
                 self.late_returns += len(self._pending.pop(ts))
                 self._views.pop(ts, None)
+                self._beams.pop(ts, None)
+                self._clouds.discard(ts)
                 continue
             if ts >= self._newest_scan and now - ts < self.settle:
                 break  # the newest scan may still be arriving
@@ -490,15 +581,53 @@ class CloudObstacles:
                     W = self._to_world(k, ts, R[R[:, 0] == k, 1:])
                     if W is not None:
                         clouds.append(W)
-            if not clouds:
+            sees = self._scan_view(ts)
+            if not clouds and sees is None:
                 continue
-            P = np.concatenate(clouds)[:, : self.n]
+            P = np.concatenate(clouds)[:, : self.n] if clouds else np.zeros((0, self.n))
             self._flushed = ts
-            rep = self.tracker.update(ts, P, sees=self._views.pop(ts, None))
+            rep = self.tracker.update(ts, P, sees=sees)
             self.scans += 1
             if rep.accepted or not rep.rejected:
                 if self.last_data_t is None or ts > self.last_data_t:
                     self.last_data_t = ts
+
+    def _scan_view(self, ts: float):
+        """``sees`` of the scan at ts: the sectors' and the rangefinder beams' views
+        (either); None (every track looked at) when 3-D returns came with no view."""
+        sector = self._views.pop(ts, None)
+        beams = self._beams.pop(ts, None)
+        if ts in self._clouds:
+            self._clouds.discard(ts)
+            return None
+        if not beams:
+            return sector
+        from flightvf.estimation.cloud import scan_to_world
+
+        cones = []
+        for k, d_flu, half, reach in beams:
+            pose = self.poses[k].at(ts)
+            if pose is None:
+                continue
+            pos = np.asarray(pose[0], dtype=float)
+            d = scan_to_world(d_flu[None, :], np.zeros(3), pose[1])[0]
+            cones.append((pos, d, math.cos(half), reach))
+        if not cones:
+            return sector
+        n = self.n
+
+        def sees(P: np.ndarray) -> np.ndarray:
+            ok = np.zeros(len(P), dtype=bool) if sector is None else sector(P)
+            for pos, d, cos_half, reach in cones:
+                rel = P[:, :n] - pos[:n]
+                dn = d[:n] / max(float(np.linalg.norm(d[:n])), 1e-9)
+                r = np.linalg.norm(rel, axis=1)
+                along = rel @ dn
+                # within the cone and not beyond what the beam reached (+ a voxel or two)
+                ok |= (along >= cos_half * r) & (r <= reach + 0.1)
+            return ok
+
+        return sees
 
     def age(self, t: float) -> float:
         return math.inf if self.last_data_t is None else max(t - self.last_data_t, 0.0)
@@ -520,5 +649,32 @@ class CloudObstacles:
             ignored=self.ignored,
             no_pose=self.no_pose,
             late_returns=self.late_returns,
+            rangefinder_messages=self.rangefinder_messages,
+            rangefinder_returns=self.rangefinder_returns,
+            rangefinder_no_return=self.rangefinder_no_return,
+            rangefinder_rejected={k: v for k, v in self.rangefinder_rejected.items() if v},
         )
         return s
+
+
+def rangefinder_problem(m: object) -> str | None:
+    """Why a DISTANCE_SENSOR reading is not usable (a ``RANGEFINDER_REASONS`` entry), or
+    None. A reading at or beyond ``max_distance`` is usable: nothing within range."""
+    if m.max_distance == 0 or m.min_distance >= m.max_distance:
+        return "bad_limits"
+    fov = [float(getattr(m, "horizontal_fov", 0.0)), float(getattr(m, "vertical_fov", 0.0))]
+    if not all(math.isfinite(f) for f in fov):
+        return "non_finite"
+    if any(f < 0.0 or f >= math.pi for f in fov):
+        return "bad_fov"
+    if m.orientation == mavlink.MAV_SENSOR_ROTATION_CUSTOM:
+        q = list(getattr(m, "quaternion", (0.0, 0.0, 0.0, 0.0)))
+        if not all(math.isfinite(float(c)) for c in q):
+            return "non_finite"
+    elif int(m.orientation) not in _ORIENTATIONS or rangefinder_direction(m.orientation) is None:
+        return "unknown_orientation"
+    if getattr(m, "signal_quality", 0) == _SIGNAL_INVALID:
+        return "invalid_signal"
+    if m.current_distance < m.min_distance:
+        return "below_min"
+    return None

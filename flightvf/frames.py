@@ -76,3 +76,50 @@ def quat_ned_frd_to_enu_flu(q_wxyz: np.ndarray) -> np.ndarray:
     """Inverse of :func:`quat_enu_flu_to_ned_frd`: both factors are involutions."""
     q = _quat_mul(_quat_mul(_Q_SWAP, np.asarray(q_wxyz, dtype=float)), _Q_FLIP_X)
     return q if q[0] >= 0.0 else -q
+
+
+# MAV_SENSOR_ORIENTATION 38 is named ROLL_90_PITCH_68_YAW_293 but stands for the exact
+# angles of PX4's and ArduPilot's rotation tables.
+_ODD_ROTATIONS = {"ROLL_90_PITCH_68_YAW_293": (90.0, 68.8, 293.3)}
+
+
+def sensor_rotation_angles(name: str) -> tuple[float, float, float] | None:
+    """(roll, pitch, yaw) in degrees of a MAV_SENSOR_ORIENTATION name, e.g.
+    ``MAV_SENSOR_ROTATION_ROLL_180_YAW_45`` -> (180, 0, 45); ``NONE`` -> (0, 0, 0);
+    None for ``CUSTOM`` (the message's quaternion says it) and names that are not a
+    rotation. The rotation is R = Rz(yaw) Ry(pitch) Rx(roll) from body FRD to the
+    sensor frame (PX4's and ArduPilot's tables), the sensor looking along its x axis."""
+    rest = name.removeprefix("MAV_SENSOR_ROTATION_")
+    if rest == name:
+        return None
+    if rest == "NONE":
+        return (0.0, 0.0, 0.0)
+    if rest in _ODD_ROTATIONS:
+        return _ODD_ROTATIONS[rest]
+    parts = rest.split("_")
+    if len(parts) % 2:
+        return None
+    angles = {"ROLL": 0.0, "PITCH": 0.0, "YAW": 0.0}
+    for axis, value in zip(parts[::2], parts[1::2]):
+        if axis not in angles or not value.isdigit():
+            return None
+        angles[axis] = float(value)
+    return angles["ROLL"], angles["PITCH"], angles["YAW"]
+
+
+def sensor_direction_frd(pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    """Unit beam direction in body FRD of a sensor rotated by (roll, pitch, yaw): R e_x =
+    (cos θ cos ψ, cos θ sin ψ, −sin θ); roll turns the sensor about its own beam. So
+    YAW_90 looks right, YAW_270 left, PITCH_270 down, PITCH_90 up (PX4's facing names)."""
+    th, ps = math.radians(pitch_deg), math.radians(yaw_deg)
+    d = np.array([math.cos(th) * math.cos(ps), math.cos(th) * math.sin(ps), -math.sin(th)])
+    d[np.abs(d) < 1e-12] = 0.0
+    return d
+
+
+def quat_rotate(q_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v rotated by the unit quaternion q (w, x, y, z): q v q*."""
+    q = np.asarray(q_wxyz, dtype=float)
+    w, u = q[0], q[1:]
+    v = np.asarray(v, dtype=float)
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)

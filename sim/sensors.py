@@ -27,6 +27,10 @@ __all__ = [
     "StateNoise",
     "ObstacleSensing",
     "LidarConfig",
+    "RangefinderConfig",
+    "RangeReading",
+    "rangefinder_directions",
+    "cast_rangefinders",
     "PointObservation",
     "PoseObservation",
     "Observations",
@@ -158,6 +162,155 @@ class LidarConfig:
             raise ValueError(f"mount: need finite (x, y, z), got {self.mount!r}")
 
 
+# A ring of eight single-beam rangefinders every 45° from the nose, clockwise (YAW_0 ..
+# YAW_315), and one looking down (PITCH_270): MAV_SENSOR_ORIENTATION values.
+RANGEFINDER_RING = (0, 1, 2, 3, 4, 5, 6, 7, 25)
+
+
+@dataclass(frozen=True)
+class RangefinderConfig:
+    """Single-beam rangefinders on the vehicle (one DISTANCE_SENSOR each), at the
+    vehicle's centre.
+
+    ``orientations``: a MAV_SENSOR_ORIENTATION per sensor (0 forward, k = YAW_45·k
+    clockwise, 25 PITCH_270 down, 24 PITCH_90 up, ...; CUSTOM is not simulated).
+    Each reads the nearest surface in its cone of full angle ``fov_deg`` (the centre
+    ray and ``cone_rays`` rays on the cone's edge), between ``min_range`` and ``range``
+    (m); white range noise ``std`` (m); a reading is lost (no message) with
+    probability ``dropout``; ``rate`` readings a second, all sensors at once.
+    """
+
+    orientations: tuple = RANGEFINDER_RING
+    range: float = 8.0
+    min_range: float = 0.1
+    fov_deg: float = 3.0
+    cone_rays: int = 6
+    rate: float = 20.0
+    std: float = 0.0
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        orients = (self.orientations,) if isinstance(self.orientations, int) else self.orientations
+        object.__setattr__(self, "orientations", tuple(int(o) for o in orients))
+        if not 1 <= len(self.orientations) <= 255:
+            raise ValueError("orientations: 1 to 255 sensors (DISTANCE_SENSOR id is a uint8)")
+        _check("range", self.range, strict=True)
+        _check("min_range", self.min_range)
+        _check("rate", self.rate, strict=True)
+        _check("std", self.std)
+        if self.min_range >= self.range:
+            raise ValueError(f"min_range: must be < range ({self.range}), got {self.min_range}")
+        if self.range * 100.0 >= 0xFFFE:
+            raise ValueError(f"range: DISTANCE_SENSOR carries cm in a uint16, got {self.range}")
+        if not 0.0 <= self.fov_deg < 180.0:
+            raise ValueError(f"fov_deg: must be in [0, 180), got {self.fov_deg!r}")
+        if not 0 <= self.cone_rays <= 64:
+            raise ValueError(f"cone_rays: must be in [0, 64], got {self.cone_rays!r}")
+        if not 0.0 <= self.dropout <= 1.0:
+            raise ValueError(f"dropout: must be in [0, 1], got {self.dropout!r}")
+        rangefinder_directions(self.orientations)  # every orientation must be a rotation
+
+
+def rangefinder_directions(orientations) -> np.ndarray:
+    """Unit beam directions in body FLU, one row per MAV_SENSOR_ORIENTATION (ValueError
+    for CUSTOM and values that are not rotations)."""
+    from pymavlink.dialects.v20 import common  # noqa: PLC0415
+
+    from flightvf.frames import sensor_direction_frd, sensor_rotation_angles  # noqa: PLC0415
+
+    names = common.enums["MAV_SENSOR_ORIENTATION"]
+    out = []
+    for o in orientations:
+        ang = sensor_rotation_angles(names[o].name) if o in names else None
+        if ang is None:
+            raise ValueError(f"orientations: {o} is not a simulated MAV_SENSOR_ORIENTATION")
+        out.append(sensor_direction_frd(ang[1], ang[2]) * np.array([1.0, -1.0, -1.0]))
+    return np.array(out).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class RangeReading:
+    """All rangefinders at time t: ``distances`` (K,) m, the nearest surface in each
+    cone (``inf``: nothing within ``max_range``), ``valid`` (K,) False where the reading
+    was lost (not reported), ``orientations`` (K,), ``directions`` (K, 3) body FLU, the
+    vehicle's true pose at t and the config's limits."""
+
+    t: float
+    orientations: tuple
+    directions: np.ndarray
+    distances: np.ndarray
+    valid: np.ndarray
+    vehicle_pos: np.ndarray
+    vehicle_quat: np.ndarray
+    min_range: float
+    max_range: float
+    fov_deg: float
+    std: float
+
+
+def _cone(d: np.ndarray, half: float, k: int) -> np.ndarray:
+    """The centre ray d (3,) and k rays at angle ``half`` around it."""
+    if k == 0 or half <= 0.0:
+        return d[None, :]
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(d, a)
+    u /= np.linalg.norm(u)
+    w = np.cross(d, u)
+    phi = 2.0 * np.pi * np.arange(k) / k
+    edge = math.cos(half) * d + math.sin(half) * (
+        np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * w
+    )
+    return np.vstack([d[None, :], edge])
+
+
+def cast_rangefinders(
+    client: int,
+    t: float,
+    pos: np.ndarray,
+    quat_xyzw: np.ndarray,
+    cfg: RangefinderConfig,
+    rng,
+    r0: float = 0.0,
+    dirs_body: np.ndarray | None = None,
+) -> RangeReading:
+    """One reading of every rangefinder from a vehicle at pose (pos, quat) at time t:
+    per sensor the nearest hit over its cone's rays (``rayTestBatch``, from
+    ``max(r0, min_range)`` out), plus noise; lost readings drawn per sensor."""
+    import pybullet as p  # noqa: PLC0415
+
+    from sim.state import quat_to_matrix  # noqa: PLC0415
+
+    dirs = rangefinder_directions(cfg.orientations) if dirs_body is None else dirs_body
+    R = np.array(quat_to_matrix(*quat_xyzw)).reshape(3, 3)
+    half = 0.5 * math.radians(cfg.fov_deg)
+    rays = [_cone(d, half, cfg.cone_rays) for d in dirs]
+    m = len(rays[0])
+    D = np.vstack(rays) @ R.T
+    o = np.asarray(pos, dtype=float)
+    r_start = max(r0, cfg.min_range)
+    res = p.rayTestBatch(
+        (o + r_start * D).tolist(), (o + cfg.range * D).tolist(), physicsClientId=client
+    )
+    frac = np.array([r[2] if r[0] >= 0 else np.inf for r in res]).reshape(len(dirs), m)
+    nearest = r_start + frac.min(axis=1) * (cfg.range - r_start)
+    noise = rng.standard_normal(len(dirs))
+    lost = rng.random(len(dirs)) < cfg.dropout
+    dist = np.where(np.isfinite(nearest), nearest + cfg.std * noise, np.inf)
+    return RangeReading(
+        t=t,
+        orientations=cfg.orientations,
+        directions=dirs,
+        distances=dist,
+        valid=~lost,
+        vehicle_pos=o.copy(),
+        vehicle_quat=np.asarray(quat_xyzw, dtype=float).copy(),
+        min_range=cfg.min_range,
+        max_range=cfg.range,
+        fov_deg=cfg.fov_deg,
+        std=cfg.std,
+    )
+
+
 def lidar_directions(cfg: LidarConfig) -> np.ndarray:
     """Unit ray directions in the body frame, (n_azimuth·n_elevation, 3)."""
     a_lo, a_hi = np.radians(cfg.azimuth_deg)
@@ -206,16 +359,23 @@ class Observations:
     poses: list = field(default_factory=list)
     lidar: list = field(default_factory=list)  # LidarScan
     depth: list = field(default_factory=list)  # LidarScan (kind "depth")
+    ranges: list = field(default_factory=list)  # RangeReading (single-beam rangefinders)
 
     def __bool__(self) -> bool:
-        return bool(self.points or self.poses or self.lidar or self.depth)
+        return bool(self.points or self.poses or self.lidar or self.depth or self.ranges)
 
 
 class VehicleSensors:
     """One vehicle's obstacle sensors; the world calls :meth:`update` every step."""
 
     def __init__(
-        self, world, vehicle, cfg: ObstacleSensing, lidar: LidarConfig | None, depth=None
+        self,
+        world,
+        vehicle,
+        cfg: ObstacleSensing,
+        lidar: LidarConfig | None,
+        depth=None,
+        rangefinders: RangefinderConfig | None = None,
     ) -> None:
         self.world = world
         self.vehicle = vehicle
@@ -229,11 +389,18 @@ class VehicleSensors:
         self._point_period = max(1, round(1.0 / (cfg.point_rate * dt)))
         self._lidar_period = max(1, round(1.0 / (lidar.rate * dt))) if lidar else 0
         self._dirs = lidar_directions(lidar) if lidar else None
+        self.rangefinders = rangefinders
+        self._range_period = max(1, round(1.0 / (rangefinders.rate * dt))) if rangefinders else 0
+        self._range_dirs = (
+            rangefinder_directions(rangefinders.orientations) if rangefinders else None
+        )
         self._k = 0
         self._buf = Observations()
         n_obs = max(1, len(world.obstacles))
-        self.max_buffered = {"points": 64, "poses": 256 * n_obs, "lidar": 16, "depth": 16}
-        self.dropped = {"points": 0, "poses": 0, "lidar": 0, "depth": 0}
+        self.max_buffered = {
+            "points": 64, "poses": 256 * n_obs, "lidar": 16, "depth": 16, "ranges": 64,
+        }  # fmt: skip
+        self.dropped = {"points": 0, "poses": 0, "lidar": 0, "depth": 0, "ranges": 0}
         # Stable point ids: point k of obstacle j is id base_j + k, in scenario order.
         self.id_base = []
         n = 0
@@ -245,7 +412,10 @@ class VehicleSensors:
         self._ids.setflags(write=False)
         has_obs = len(world.obstacles) > 0
         self.active = (
-            (has_obs and (cfg.poses or cfg.points)) or lidar is not None or depth is not None
+            (has_obs and (cfg.poses or cfg.points))
+            or lidar is not None
+            or depth is not None
+            or rangefinders is not None
         )
 
     def take(self) -> Observations:
@@ -276,6 +446,13 @@ class VehicleSensors:
             self._scan(t)
         if self.depth is not None and k % self._depth_period == 0:
             self._depth(t)
+        if self.rangefinders is not None and k % self._range_period == 0:
+            pos, quat = self._pose_now()
+            r0 = self.vehicle.airframe.collision_radius * 1.5
+            reading = cast_rangefinders(
+                self.world.client, t, pos, quat, self.rangefinders, self.rng, r0, self._range_dirs
+            )
+            self._push("ranges", reading)
 
     def _poses(self, t: float, obstacles) -> None:
         cfg = self.cfg

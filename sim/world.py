@@ -23,7 +23,14 @@ from sim.airframes import Airframe, load_airframe
 from sim.drone import Vehicle
 from sim.obstacles import ObstacleSet
 from sim.safety import SafetyMonitor
-from sim.sensors import LidarConfig, Observations, ObstacleSensing, StateNoise, VehicleSensors
+from sim.sensors import (
+    LidarConfig,
+    Observations,
+    ObstacleSensing,
+    RangefinderConfig,
+    StateNoise,
+    VehicleSensors,
+)
 from sim.state import rpy_to_quat
 from sim.wind import Wind, WindField
 
@@ -60,6 +67,7 @@ class World:
         obstacle_sensing: ObstacleSensing | None = None,
         lidar: LidarConfig | None = None,
         depth_camera=None,  # sim.depth_camera.DepthCameraConfig | None
+        rangefinders: RangefinderConfig | None = None,
         drag: bool = True,
         ground_effect: bool = False,
         ground: bool = True,
@@ -134,7 +142,7 @@ class World:
             self.obstacles.update(0.0)
             self.safety = SafetyMonitor(self, margin=safety_margin)
             self._sensors = [
-                VehicleSensors(self, v, self.obstacle_sensing, lidar, depth_camera)
+                VehicleSensors(self, v, self.obstacle_sensing, lidar, depth_camera, rangefinders)
                 for v in self.vehicles
             ]
             self.safety.update(0.0)

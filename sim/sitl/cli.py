@@ -277,6 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
         "anonymous OBSTACLE_DISTANCE_3D (several beams)",
     )
     g.add_argument(
+        "--rangefinders",
+        default=None,
+        help="mount single-beam rangefinders, KEY=VALUE,... of sim.sensors.RangefinderConfig "
+        "(e.g. orientations=0:2:4:6:25,std=0.01; 'default': a ring of 8 and one down): "
+        "DISTANCE_SENSOR",
+    )
+    g.add_argument(
         "--depth-camera",
         default=None,
         help="mount a depth camera, KEY=VALUE,... of sim.depth_camera.DepthCameraConfig: "
@@ -348,11 +355,12 @@ def _sensor_config(cls, text: str | None, flag: str):
 
 def _range_sensors(args):
     from sim.depth_camera import DepthCameraConfig  # noqa: PLC0415
-    from sim.sensors import LidarConfig  # noqa: PLC0415
+    from sim.sensors import LidarConfig, RangefinderConfig  # noqa: PLC0415
 
     return (
         _sensor_config(LidarConfig, getattr(args, "lidar", None), "lidar"),
         _sensor_config(DepthCameraConfig, getattr(args, "depth_camera", None), "depth-camera"),
+        _sensor_config(RangefinderConfig, getattr(args, "rangefinders", None), "rangefinders"),
     )
 
 
@@ -405,7 +413,7 @@ def build_runtime(args) -> SitlRuntime:
         )
     except ValueError as exc:
         raise SystemExit(f"obstacle sensing: {exc}") from None
-    lidar, depth = _range_sensors(args)
+    lidar, depth, ranges = _range_sensors(args)
     try:
         world = World(
             args.scenario,
@@ -419,6 +427,7 @@ def build_runtime(args) -> SitlRuntime:
             obstacle_sensing=sensing,
             lidar=lidar,
             depth_camera=depth,
+            rangefinders=ranges,
         )
     except (ValueError, OSError) as exc:  # a bad scenario names its field
         raise SystemExit(str(exc).removeprefix("flightvf-sim: ")) from None
@@ -460,7 +469,7 @@ def build_runtime(args) -> SitlRuntime:
             except ValueError as exc:
                 raise SystemExit(f"--param: {exc}") from None
             endpoints.append(ep)
-            if not args.no_obstacles and (len(world.obstacles) or lidar or depth):
+            if not args.no_obstacles and (len(world.obstacles) or lidar or depth or ranges):
                 publishers.append(
                     ObstaclePublisher(
                         world,

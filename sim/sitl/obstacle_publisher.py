@@ -31,6 +31,16 @@ and each goes out on vehicle i's API link from system id 200 (configurable):
     a receiver puts them in the world frame with the vehicle pose at that time).
     Sensor type LASER (lidar) or INFRARED (depth camera).
 
+- single-beam rangefinders (``--rangefinders``: a ring with MAV_SENSOR_ORIENTATION yaw
+  values, a downward PITCH_270): one ``DISTANCE_SENSOR`` per sensor and reading, from
+  component 196, as PX4 and ArduPilot take them from a companion: ``time_boot_ms`` the
+  reading's time, ``min_distance``/``max_distance``/``current_distance`` in cm (uint16),
+  ``current_distance = max_distance + 1`` where nothing is within range, ``type`` LASER,
+  ``id`` the sensor's index, ``orientation``, ``covariance`` the range variance in cm²
+  (UINT8_MAX when above 254), ``horizontal_fov``/``vertical_fov`` the beam's full angle
+  in rad, ``quaternion`` zeros (only CUSTOM needs it), ``signal_quality`` 100 with a
+  return, 0 (unknown) without; a lost reading is not sent.
+
 Every component that sends announces itself with a 1 Hz ``HEARTBEAT``
 (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID): SDKs and ground stations see
 an onboard sensor computer, not a second vehicle.
@@ -152,6 +162,7 @@ class ObstaclePublisher:
         self.cloud = cloud
         self.sent_sectors = 0
         self.sent_cloud = 0
+        self.sent_ranges = 0
         self.heartbeat_period = heartbeat_period
         self._next_hb = 0.0
         self._components: set[int] = set()
@@ -159,7 +170,7 @@ class ObstaclePublisher:
     def components(self) -> list[int]:
         """The component ids this publisher sends from (each with its heartbeat)."""
         comps = set()
-        if self.points or self.cloud:
+        if self.points or self.cloud or self.world.sensors[self.index].rangefinders:
             comps.add(POINTS_COMPID)
         if self.poses:
             n = min(len(self.world.obstacles), MAX_BODIES)
@@ -190,6 +201,8 @@ class ObstaclePublisher:
             self._send_scan(scan)
         for scan in obs.depth:
             self._send_scan(scan)
+        for reading in obs.ranges:
+            self._send_ranges(reading)
         if self.poses:
             for pose in obs.poses:
                 self._send_pose(pose)
@@ -302,6 +315,12 @@ class ObstaclePublisher:
             self.sent_cloud += 1
         self._flush(batch, dests)
 
+    def _send_ranges(self, reading) -> None:
+        """Every rangefinder's reading as DISTANCE_SENSOR (module doc for the fields)."""
+        for m in distance_sensor_messages(reading):
+            self.link.send(m, self.sysid, POINTS_COMPID)
+            self.sent_ranges += 1
+
     def _flush(self, batch: bytearray, dests) -> None:
         if batch:
             for addr in dests:
@@ -339,3 +358,43 @@ class ObstaclePublisher:
         compid = BODY_COMPID_BASE + int(pose.body_index)
         self.link.send(m, self.sysid, compid)
         self.sent_poses += 1
+
+
+def distance_sensor_messages(reading) -> list:
+    """One ``DISTANCE_SENSOR`` per reported rangefinder of a ``sim.sensors.RangeReading``
+    (lost readings are not sent): the fields as PX4 and ArduPilot read them (module doc)."""
+    min_cm = int(round(reading.min_range * 100.0))
+    max_cm = int(round(reading.max_range * 100.0))
+    var = (reading.std * 100.0) ** 2
+    covariance = int(round(var)) if var <= 254.0 else 0xFF
+    fov = math.radians(reading.fov_deg)
+    ms = int(round(reading.t * 1000.0)) & 0xFFFFFFFF
+    out = []
+    for i, (orient, d, ok) in enumerate(
+        zip(reading.orientations, reading.distances, reading.valid)
+    ):
+        if not ok:
+            continue
+        if math.isfinite(d) and d <= reading.max_range:
+            # noise may carry a reading past either limit: report what the sensor can
+            cm = min(max(int(round(d * 100.0)), min_cm), max_cm - 1)
+            quality = 100
+        else:
+            cm, quality = max_cm + 1, 0
+        out.append(
+            mavlink.MAVLink_distance_sensor_message(
+                ms,
+                min_cm,
+                max_cm,
+                cm,
+                mavlink.MAV_DISTANCE_SENSOR_LASER,
+                i,
+                int(orient),
+                covariance,
+                fov,
+                fov,
+                [0.0, 0.0, 0.0, 0.0],
+                quality,
+            )  # fmt: skip
+        )
+    return out
