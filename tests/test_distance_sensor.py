@@ -229,3 +229,21 @@ def test_readings_from_other_systems_are_not_taken() -> None:
     (d,) = mavlink.MAVLink(None).parse_buffer(bytes(m.pack(tx)))
     c._rangefinder(d, 0)
     assert c.stats()["rangefinder_messages"] == 0
+
+
+def test_mission_source_rangefinders_tracks_single_returns(tmp_path) -> None:
+    from bridge.commander import make_obstacles
+    from bridge.mission import MissionError, load_mission
+
+    path = tmp_path / "m.toml"
+    path.write_text(
+        'scenario = "paper-2d-dynamic"\n[obstacles]\nsource = "rangefinders"\n'
+        "[obstacles.tracker]\nsigma = 0.03\n"
+    )
+    src = make_obstacles(load_mission(path))
+    assert isinstance(src, CloudObstacles)
+    cfg = src.tracker.cfg
+    assert cfg.min_points == 1 and cfg.sigma == 0.03 and cfg.dimension == 2
+    path.write_text('scenario = "paper-2d-dynamic"\n[obstacles]\nsource = "sonar"\n')
+    with pytest.raises(MissionError, match="rangefinders"):
+        load_mission(path)

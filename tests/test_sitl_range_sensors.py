@@ -125,3 +125,65 @@ def test_anonymous_3d_returns_in_body_frd_give_the_cube_and_its_velocity():
     # 0.2 m/s: fixed beams on the cube's vertical faces under-read its vertical speed by
     # ~0.1 m/s (docs/results/sensing.md, open in issue 16); 0.152 m/s was measured once
     assert np.linalg.norm(np.mean(vel[on], axis=0) - vt) < 0.2
+
+
+def test_rangefinders_as_distance_sensor_and_tracked_by_the_commander():
+    """A ring of eight single-beam rangefinders (YAW_0..YAW_315) and one looking down
+    (PITCH_270) on the real simulator: DISTANCE_SENSOR as PX4 and ArduPilot read it,
+    and CloudObstacles putting the readings on the obstacle in the world frame."""
+    from sim.sensors import RANGEFINDER_RING
+
+    sc = builtin("paper-2d-dynamic")
+    (port,) = free_udp_ports(1)
+    # Pencil beams (fov 0): the vehicle stands on the ground (no commander here) with its
+    # centre 1.3 cm up, where a 3° cone would reach the ground 0.5 m out.
+    args = ["--rangefinders", "rate=20.0,std=0.01,fov_deg=0.0", "--no-points", "--no-poses"]
+    with SitlProcess("paper-2d-dynamic", speed=2.0, connect=False, api_ports=[port], args=args):
+        link = Link(f"udpin:127.0.0.1:{port}")
+        try:
+            got = _collect(link, {"HEARTBEAT", "DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
+            # Its horizontal beams run 1.3 cm above the ground, so the ground cut is
+            # lowered to 1 cm (flying, the commander's 15 cm keeps the ground out).
+            cloud = CloudObstacles(2, tracker={"sigma": 0.03, "min_points": 1,
+                                               "cluster_distance": 0.35, "yaw_rate": False},
+                                   ground_clearance=0.01)  # fmt: skip
+            cloud.attach(link, np.zeros(3))
+            near: list[float] = []
+            ob = sc.obstacles[0]
+
+            def check() -> None:
+                t = cloud._clock
+                pts, _, age = cloud.estimate(t)
+                if len(pts) and age < 0.2:
+                    near.append(float(np.max(np.abs(ob.true_distance(pts, t)))))
+
+            _pump_until(link, 10.0, check)
+        finally:
+            link.close()
+    hb = {m.get_srcComponent() for m in got["HEARTBEAT"] if m.get_srcSystem() == 200}
+    assert hb == {mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE}
+    assert not got["OBSTACLE_DISTANCE"]  # no lidar: only the rangefinders
+    ds = [m for m in got["DISTANCE_SENSOR"] if m.get_srcSystem() == 200]
+    assert len(ds) > 9 * 20  # 9 sensors at 20 Hz for seconds of vehicle time
+    assert {m.get_srcComponent() for m in ds} == {mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE}
+    assert {(m.id, m.orientation) for m in ds} == set(enumerate(RANGEFINDER_RING))
+    for m in ds:
+        assert (m.min_distance, m.max_distance) == (10, 800)  # cm (0.1-8 m)
+        assert m.type == mavlink.MAV_DISTANCE_SENSOR_LASER and m.covariance == 1  # cm²
+        assert m.horizontal_fov == 0.0 and m.vertical_fov == 0.0  # 0: unknown (pencil)
+        assert 10 <= m.current_distance <= 801
+        assert (m.signal_quality == 100) == (m.current_distance <= 800)
+    # one reading of all sensors shares its time
+    by_t: dict[int, set[int]] = {}
+    for m in ds:
+        by_t.setdefault(m.time_boot_ms, set()).add(m.id)
+    assert max(len(v) for v in by_t.values()) == len(RANGEFINDER_RING)
+    hits = [m for m in ds if m.current_distance <= 800]
+    assert 0 < len(hits) < len(ds)  # the square is hit by some beams, most see nothing
+    s = cloud.stats()
+    assert s["rangefinder_messages"] == len(ds) and s["rangefinder_rejected"] == {}
+    assert s["rangefinder_returns"] > 10 and s["scans"] > 20 and s["no_pose"] <= 9
+    # the tracked points are on the rotating square (its surface within a few cm plus
+    # what the tracker's motion model adds between sparse hits)
+    assert len(near) > 20
+    assert float(np.median(near)) < 0.1, np.percentile(near, [50, 90, 100])
