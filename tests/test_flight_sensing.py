@@ -52,3 +52,42 @@ def test_anonymous_lidar_flight_is_safe(tmp_path):
     assert f["min_center"] >= float(res.truth["vehicle_radius"]) + MARGIN, f
     v = res.sim_stats["vehicles"][0]
     assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
+
+
+RANGEFINDER_MISSION = """
+scenario = "paper-2d-dynamic"
+takeoff_altitude = 1.0
+duration = {duration}
+[obstacles]
+source = "rangefinders"
+[obstacles.tracker]
+sigma = 0.03
+q = 0.5
+"""
+
+
+def test_rangefinder_ring_flight_over_distance_sensor(tmp_path):
+    """The commander with only DISTANCE_SENSOR readings: the simulator's ring of eight
+    rangefinders (45° apart, 3° cones, 8 m, σ 1 cm, 10 % of the readings lost) and one
+    looking down. The wire and the tracker are what is asserted; the distance kept is
+    reported (eight beams are a sparse view: docs/results/sensing.md)."""
+    res = fly(
+        tmp_path,
+        "paper-2d-dynamic",
+        RANGEFINDER_MISSION.format(duration=20.0),
+        speed=2.0,
+        sim_args=["--rangefinders", "std=0.01,dropout=0.1", "--no-points", "--no-poses"],
+    )
+    assert res.rc == 0, res.text
+    obs = res.summary["obstacles"]
+    print(res.summary.get("mission"), obs)
+    # nine sensors at 20 Hz for the whole flight, 10 % lost, none refused
+    assert obs["rangefinder_messages"] > 9 * 20 * 20 * 0.8, obs
+    assert obs.get("rangefinder_rejected", {}) == {}, obs
+    assert obs["rangefinder_returns"] > 50 and obs["scans"] > 300, obs
+    assert obs["no_pose"] <= 9 and obs["late_returns"] == 0, obs
+    # the downward sensor reads the ground, which the ground cut keeps out of the field
+    f = res.follow_safety()
+    print(f)
+    v = res.sim_stats["vehicles"][0]
+    assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
