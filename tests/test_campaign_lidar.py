@@ -59,7 +59,11 @@ def test_the_field_flies_on_tracked_lidar_returns(lidar_rows):
         assert abs(r["min_point_distance"] - r["min_true_distance"]) < 0.1
         # velocities came from the tracker, and are not the truth
         assert 0.0 < r["point_velocity_rmse"] < 1.5
-        assert r["envelope"] == "in" and not r["collision"]
+        assert not r["collision"] and r["margin"] > 0.0
+    # labelled before the flight, with the lidar's time to first see an obstacle
+    assert [r["envelope"] for r in lidar_rows] == [
+        "in", "out:no room to see and react at the start", "in",
+    ]  # fmt: skip
 
 
 def test_lidar_family_draws_what_its_ids_known_comparison_draws():
@@ -118,3 +122,21 @@ def test_pose_at_scan_time_interpolates_the_estimates():
     assert np.allclose(pos, [0.5, 0, 0])
     assert math.isclose(2 * math.atan2(q[2], q[3]), math.pi / 4, abs_tol=1e-9)
     assert np.allclose(s.pose_at(0.3)[0], [1.0, 0, 0])  # newest when the scan is newer
+
+
+def test_the_envelope_leaves_the_sensor_time_to_see_an_obstacle():
+    """A run that starts with an obstacle closing in has room for the vehicle's lag with
+    known obstacles; with a lidar the vehicle reacts only after two scans (first sight,
+    then a velocity), and the same start may not leave room for that: labelled apart."""
+    from flightlab.campaign.rows import build_scenario
+    from flightlab.campaign.sitl import envelope_label, margin_policy
+    from sim.airframes import load_airframe
+
+    # run 877 of lidar-cf2x: 0.62 m from an obstacle closing at ~1.2 m/s
+    sample = sample_run(load_campaign("lidar-cf2x"), 877)
+    sc = build_scenario(sample)
+    pol = margin_policy(load_airframe("cf2x"), 2, 50.0, "approach", 0.01)
+    assert envelope_label(sc, pol, 2.0 * sc.params.v_r) == "in"
+    assert envelope_label(sc, pol, 2.0 * sc.params.v_r, acquisition=0.2) == (
+        "out:no room to see and react at the start"
+    )

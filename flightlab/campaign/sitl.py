@@ -33,12 +33,19 @@ def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
     return np.random.default_rng(sensor), int(sim.generate_state(1)[0])
 
 
-def envelope_label(scenario, policy, max_speed: float | None = None) -> str:
+def envelope_label(
+    scenario, policy, max_speed: float | None = None, acquisition: float = 0.0
+) -> str:
     """ "in" or "out:<reason>", decided from the draw before the flight (never from its
     outcome): the rules of ``flightvf.vehicle_model.check_envelope`` (v_r and every
     obstacle slower than the vehicle, Assumption 3, the clamp), and at the start, at rest,
     the vehicle must already have the room its lag needs against each obstacle's approach,
-    clearance − λ >= δ(w0) (L3). Whatever is in the envelope and fails is a violation."""
+    clearance − λ >= δ(w0) (L3). Whatever is in the envelope and fails is a violation.
+
+    ``acquisition`` (s): how long the sensor needs to know an obstacle it has not seen
+    yet (a lidar: its first scan, and a second one for a velocity, 2 / rate); the
+    obstacle closes in by w0 · acquisition before the vehicle can react to it, so the
+    room at the start must cover that too (reason "no room to see and react")."""
     from flightvf.geometry import peak_surface_speed
     from flightvf.vehicle_model import check_envelope, safety_margin
 
@@ -52,8 +59,11 @@ def envelope_label(scenario, policy, max_speed: float | None = None) -> str:
         vel = ob.sample(0.0)[1]
         speed = np.sqrt((vel * vel).sum(axis=1))
         room = float(ob.true_distance(start, 0.0)) - scenario.params.lam
-        if room < safety_margin(float(speed.max()), policy):
+        w0 = float(speed.max())
+        if room < safety_margin(w0, policy):
             return "out:no room to react at the start"
+        if room < safety_margin(w0, policy) + w0 * acquisition:
+            return "out:no room to see and react at the start"
     return "in"
 
 
@@ -141,7 +151,9 @@ def fly_sitl(sample: RunSample) -> dict:
     row["margin_mode"] = policy.mode
     row["vehicle_margin_max"] = float(np.max(res.series["margin"])) if K else 0.0
     row["laps"] = float(loop.laps.count)
-    row["envelope"] = envelope_label(scenario, policy, config.max_speed)
+    # The lidar knows an obstacle after its first scan and its velocity after the second.
+    acquisition = 2.0 / float(sample.sensor["rate"]) if sample.lidar else 0.0
+    row["envelope"] = envelope_label(scenario, policy, config.max_speed, acquisition)
     row["body_min_distance"] = float(safety["min_distance"])
     row["body_contact"] = int(safety["collisions"]) > 0
     if isinstance(source, LidarSensor):
