@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Callable
 
 import numpy as np
 
@@ -592,7 +593,7 @@ class CloudObstacles:
                 if self.last_data_t is None or ts > self.last_data_t:
                     self.last_data_t = ts
 
-    def _scan_view(self, ts: float):
+    def _scan_view(self, ts: float) -> Callable[[np.ndarray], np.ndarray] | None:
         """``sees`` of the scan at ts: the sectors' and the rangefinder beams' views
         (either); None (every track looked at) when 3-D returns came with no view."""
         sector = self._views.pop(ts, None)

@@ -15,8 +15,16 @@ on the tick number, not on how often the integrator queries the sensor.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from sim.scan import LidarScan
+    from sim.sensors import LidarConfig
+    from sim.world import World
 
 
 class NoisySensor:
@@ -78,7 +86,7 @@ LIDAR_TRACKER = {"sigma": 0.03, "q": 0.5, "q_yaw": 0.1, "sigma_yaw": 0.01}
 GROUND_CLEARANCE = 0.15  # m: returns lower than this are the ground, not an obstacle
 
 
-def lidar_config(sensor: dict):
+def lidar_config(sensor: dict) -> LidarConfig:
     """The ``sim.sensors.LidarConfig`` of a run's lidar model: one horizontal row of
     ``beams`` rays over ``fov`` degrees centred on the nose, ``range`` m, range noise σ =
     ``noise``, each return lost with probability ``dropout``, ``rate`` scans a second."""
@@ -107,7 +115,7 @@ class LidarSensor:
     read only to score the estimate (``summary``: RMS error of the point velocities).
     """
 
-    def __init__(self, world, sensor: dict, tracker: dict | None = None) -> None:
+    def __init__(self, world: World, sensor: dict, tracker: dict | None = None) -> None:
         from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
 
         if world.lidar_config is None:
@@ -158,7 +166,7 @@ class LidarSensor:
         return (1.0 - a) * p0 + a * p1, q / np.linalg.norm(q)
 
     # ------------------------------------------------------------------ scans
-    def _sees(self, pos: np.ndarray, quat: np.ndarray):
+    def _sees(self, pos: np.ndarray, quat: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
         """The lidar's view at this scan, ``sees(world points) -> in view`` (range and
         azimuth; no occlusion): a track out of view is kept, one in view without
         returns is dropped after ``max_silence`` (CloudTracker)."""
@@ -178,7 +186,7 @@ class LidarSensor:
 
         return sees
 
-    def _update(self, scan) -> None:
+    def _update(self, scan: LidarScan) -> None:
         from flightvf.estimation.cloud import scan_to_world
 
         pos, quat = self.pose_at(scan.t)
