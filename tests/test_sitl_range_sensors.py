@@ -1,7 +1,8 @@
 """Range sensors on the wire (real simulator process, 127.0.0.1): the obstacle
-component's heartbeat and component ids, OBSTACLE_DISTANCE sectors and anonymous
-OBSTACLE_DISTANCE_3D returns in body FRD, and the commander's CloudObstacles turning
-them into tracked obstacle velocities with the vehicle pose at the scan time."""
+component's heartbeat and component ids, OBSTACLE_DISTANCE sectors, anonymous
+OBSTACLE_DISTANCE_3D returns in body FRD and single-beam DISTANCE_SENSOR readings, and
+the commander's CloudObstacles turning them into tracked obstacles with the vehicle pose
+at the scan time."""
 
 from __future__ import annotations
 
