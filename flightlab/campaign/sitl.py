@@ -3,8 +3,10 @@
 The simulator (``sim.world.World``: PyBullet rigid body, motors with lag and the
 PX4-like cascaded inner loop) flies the run; the outer loop here is the
 commander's job in miniature: at ``sitl.control_rate`` Hz read the vehicle's
-*estimated* state, evaluate the safe field F(p, t) on the obstacle points (exact
-or through the campaign's noisy sensor), and send F as a velocity setpoint. The
+*estimated* state, evaluate the safe field F(p, t) on the obstacle points (exact,
+through the campaign's noisy sensor, or only what the vehicle's simulated lidar
+returns, tracked anonymously: ``[sensor] model = "lidar"``), and send F as a
+velocity setpoint. The
 MAVLink path (bridge + SITL endpoint) stays in the flight tests; without it
 thousands of runs are affordable.
 
@@ -22,7 +24,7 @@ import numpy as np
 
 from flightlab.campaign.rows import build_scenario, metric_columns, psi_T_max
 from flightlab.campaign.sampling import RunSample, run_seed_sequence
-from flightlab.campaign.sensor import NoisySensor
+from flightlab.campaign.sensor import LidarSensor, NoisySensor, lidar_config
 
 
 def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
@@ -31,12 +33,19 @@ def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
     return np.random.default_rng(sensor), int(sim.generate_state(1)[0])
 
 
-def envelope_label(scenario, policy, max_speed: float | None = None) -> str:
+def envelope_label(
+    scenario, policy, max_speed: float | None = None, acquisition: float = 0.0
+) -> str:
     """ "in" or "out:<reason>", decided from the draw before the flight (never from its
     outcome): the rules of ``flightvf.vehicle_model.check_envelope`` (v_r and every
     obstacle slower than the vehicle, Assumption 3, the clamp), and at the start, at rest,
     the vehicle must already have the room its lag needs against each obstacle's approach,
-    clearance − λ >= δ(w0) (L3). Whatever is in the envelope and fails is a violation."""
+    clearance − λ >= δ(w0) (L3). Whatever is in the envelope and fails is a violation.
+
+    ``acquisition`` (s): how long the sensor needs to know an obstacle it has not seen
+    yet (a lidar: its first scan, and a second one for a velocity, 2 / rate); the
+    obstacle closes in by w0 · acquisition before the vehicle can react to it, so the
+    room at the start must cover that too (reason "no room to see and react")."""
     from flightvf.geometry import peak_surface_speed
     from flightvf.vehicle_model import check_envelope, safety_margin
 
@@ -50,8 +59,11 @@ def envelope_label(scenario, policy, max_speed: float | None = None) -> str:
         vel = ob.sample(0.0)[1]
         speed = np.sqrt((vel * vel).sum(axis=1))
         room = float(ob.true_distance(start, 0.0)) - scenario.params.lam
-        if room < safety_margin(float(speed.max()), policy):
+        w0 = float(speed.max())
+        if room < safety_margin(w0, policy):
             return "out:no room to react at the start"
+        if room < safety_margin(w0, policy) + w0 * acquisition:
+            return "out:no room to see and react at the start"
     return "in"
 
 
@@ -84,14 +96,25 @@ def fly_sitl(sample: RunSample) -> dict:
     n = scenario.dimension
     sensor_rng, sim_seed = _streams(sample)
     source = None
-    if sample.noisy:
+    world_kw: dict = {}
+    if sample.lidar:
+        from sim.sensors import ObstacleSensing
+
+        # Only the lidar: the id-carrying point and pose streams are not computed at all.
+        world_kw = dict(
+            lidar=lidar_config(sample.sensor),
+            obstacle_sensing=ObstacleSensing(poses=False, points=False),
+        )
+    elif sample.noisy:
         source = NoisySensor(scenario.obstacles, n, sensor_rng, sample.sensor)
     start = np.asarray(scenario.start, dtype=float)
     alt = float(scenario.altitude)
     pos0 = (start[0], start[1], alt if n == 2 else start[2])
     v_max = sample.labels["speed_limit"]
     airframe = load_airframe(sitl["airframe"])
-    sigma = float(sample.sensor["noise"]) if sample.noisy else 0.0
+    # 3σ of the position error of the points the field gets: the sensor's noise (the
+    # lidar's per range; the tracker's fit is what the measurements below show).
+    sigma = float(sample.sensor["noise"]) if (sample.noisy or sample.lidar) else 0.0
     policy = margin_policy(airframe, n, float(sitl["control_rate"]), sitl["margin"], sigma)
     config = scenario_loop_config(
         scenario, max_speed=v_max if math.isfinite(v_max) else None, margin=policy
@@ -107,7 +130,10 @@ def fly_sitl(sample: RunSample) -> dict:
         positions=[pos0],
         airborne=True,
         ground=(n == 2 or min(pos0[2], 0.0) >= 0.0),
+        **world_kw,
     ) as world:
+        if sample.lidar:
+            source = LidarSensor(world, sample.sensor)
         res = fly_world(world, loop, scenario.duration, rate=sitl["control_rate"], source=source)
         safety = world.safety.summary()
     P = res.p[:, :n]
@@ -125,7 +151,11 @@ def fly_sitl(sample: RunSample) -> dict:
     row["margin_mode"] = policy.mode
     row["vehicle_margin_max"] = float(np.max(res.series["margin"])) if K else 0.0
     row["laps"] = float(loop.laps.count)
-    row["envelope"] = envelope_label(scenario, policy, config.max_speed)
+    # The lidar knows an obstacle after its first scan and its velocity after the second.
+    acquisition = 2.0 / float(sample.sensor["rate"]) if sample.lidar else 0.0
+    row["envelope"] = envelope_label(scenario, policy, config.max_speed, acquisition)
     row["body_min_distance"] = float(safety["min_distance"])
     row["body_contact"] = int(safety["collisions"]) > 0
+    if isinstance(source, LidarSensor):
+        row.update(source.summary())
     return row
