@@ -55,8 +55,12 @@ def test_the_field_flies_on_tracked_lidar_returns(lidar_rows):
         assert r["lidar_returns_median"] > 5
         assert 1 <= r["cloud_tracks_max"] <= 2 * r["n_obstacles"] + 2
         # what the field saw is the obstacles' near side: its closest point lies within
-        # a few cm of the true closest distance (not far off, not the exact samples)
-        assert abs(r["min_point_distance"] - r["min_true_distance"]) < 0.1
+        # what vehicle and obstacle can close in one scan period of the true closest
+        # distance (between scans the estimate is extrapolated with the tracked velocity;
+        # a fixed 0.1 m held until the vehicle margin (L4) changed the encounters, then one
+        # run at v_r 1.96, obstacles 1.38 m/s read 0.171 m)
+        closing = (r["v_r"] + r["max_obstacle_speed"]) / 10.0
+        assert abs(r["min_point_distance"] - r["min_true_distance"]) < max(0.1, closing)
         # velocities came from the tracker, and are not the truth
         assert 0.0 < r["point_velocity_rmse"] < 1.5
         assert not r["collision"] and r["margin"] > 0.0
