@@ -17,8 +17,11 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 
 DATA = Path(__file__).resolve().parent / "data"
 # How much closer than the in-process law (exact obstacle velocities) the commander may
-# come (its velocities are a Kalman tracker's, which lag an accelerating obstacle).
-TRACKER_SLACK = 0.04
+# come: its velocities are a Kalman tracker's, which lag these orbiting obstacles, and
+# the approach speed it fed the margin ran up to 0.15 m/s low, δ up to 0.10 m small
+# (0.61 vs 0.71 m). Measured: -3.0 to +2.2 cm over 15 runs with one margin for every
+# point, -4.5 cm once with each point its own (L4).
+TRACKER_SLACK = 0.10
 
 MISSION = """
 scenario = "{scenario}"
