@@ -162,8 +162,11 @@ def main() -> None:
         sink.dispatch(rx.parse_char(buf))
         st = tel.state
         pts, vel, _age = obs.estimate(t)
-        out = ctl.compute(t, st.pos, pts, vel)
-        v = out.velocity if out.velocity is not None else np.zeros(3)
+        # The commander's call (bridge.phases.follow): the measured velocity for the
+        # vehicle margin, the state's age, the tracker's covariance.
+        out = ctl.compute(t, st.pos, pts, vel, st.vel, 0.0, obs.position_cov)
+        assert out.error is None, out.error  # a tick that failed would time the error path
+        v = out.velocity
         encode_setpoint(sink, 1, 1, int(t * 1e3), Setpoint(v, 0.0)).pack(sink.mav)
         ticks.append(time.perf_counter() - w0)
         cpu.append(time.thread_time() - c0)
@@ -180,8 +183,9 @@ def main() -> None:
             ang = 2 * np.pi * k / args.ticks
             p = np.array([np.cos(ang), np.sin(ang), 1.0])
             w0 = time.perf_counter()
-            c.compute(k * dt, p, pts_exact, np.zeros_like(pts_exact))
+            out = c.compute(k * dt, p, pts_exact, np.zeros_like(pts_exact), np.zeros(3))
             out_t.append(time.perf_counter() - w0)
+            assert out.error is None, out.error
         return out_t
 
     from flightvf.safe_field import safe_field_reference

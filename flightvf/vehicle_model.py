@@ -82,6 +82,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flightvf.margin_kernel import point_margins, radial_variances
 from flightvf.params import FieldParams
 
 __all__ = [
@@ -221,6 +222,8 @@ def required_margin(
     params: FieldParams,
     policy: MarginPolicy,
     uncertainty: np.ndarray | None = None,
+    *,
+    compiled: bool = True,
 ) -> Margin:
     """The margin for this instant (L3): the largest δ_i any obstacle point asks for, the
     approach speed it was sized for, the blend width for that speed, and every δ_i.
@@ -234,14 +237,36 @@ def required_margin(
 
     ``uncertainty`` (N,), metres, bounds each point's position error (e.g. 3σ of its
     track's covariance): it adds to that point's δ_i as σ does in (L3).
+
+    ``compiled``: one compiled pass over the points (flightvf.margin_kernel); False runs
+    the numpy expressions below, the reference it is tested against.
     """
     if len(points) == 0:
         return NO_MARGIN
+    lam = params.lam
+    if compiled:
+        resp = policy.response
+        r_in = math.sqrt(2.0 * params.B_in + lam * lam)
+        r_in0 = math.sqrt(2.0 * params.B_in0 + lam * lam)
+        coefficients = (
+            resp.lag + policy.period + policy.state_age,
+            1.0 / (2.0 * resp.accel),
+            policy.position_sigma,
+            r_in - lam,
+            r_in0 - r_in,
+            2.0 * params.v_r / resp.accel,
+            lam,
+        )
+        rows = point_margins(p, points, velocities, velocity, uncertainty, coefficients)
+        asked = rows[:, 3]
+        k = int(np.argmax(asked))
+        if not asked[k] > 0.0:
+            return NO_MARGIN
+        return Margin(float(asked[k]), float(rows[k, 1]), float(rows[k, 2]), asked.copy())
     r, w = approach_speeds(p, points, velocities, velocity)
     delta = safety_margin_array(w, policy)
     if uncertainty is not None:
         delta = delta + np.maximum(np.asarray(uncertainty, dtype=float), 0.0)
-    lam = params.lam
     width = blend_width(w, params, policy.response)
     reach = math.sqrt(2.0 * params.B_in + lam * lam) - lam + width
     ramp = np.clip((delta + reach + width - (r - lam)) / width, 0.0, 1.0)
@@ -253,7 +278,12 @@ def required_margin(
 
 
 def radial_bound(
-    p: np.ndarray, points: np.ndarray, position_cov: np.ndarray, k: float = 3.0
+    p: np.ndarray,
+    points: np.ndarray,
+    position_cov: np.ndarray,
+    k: float = 3.0,
+    *,
+    compiled: bool = True,
 ) -> np.ndarray:
     """k·σ_r,i per point (m): k standard deviations of the error of the distance r_i.
 
@@ -263,6 +293,8 @@ def radial_bound(
     (measured: a static L tracked from poses got 6.4 cm from the trace, where the
     distance's own 3σ is smaller by up to √n).
     """
+    if compiled:
+        return k * np.sqrt(radial_variances(p, points, position_cov))
     P = np.asarray(position_cov, dtype=float)
     d = np.asarray(p, dtype=float)[None, :] - points
     r = np.sqrt(np.einsum("ij,ij->i", d, d))

@@ -211,3 +211,38 @@ def test_radial_bound_is_three_sigma_of_the_distance_error():
     rng = np.random.default_rng(1)
     o = pts[0] + rng.multivariate_normal(np.zeros(2), P[0], 200_000)
     assert np.std(np.linalg.norm(o - p, axis=1)) == pytest.approx(0.01, rel=0.02)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(2, 3),
+    st.integers(1, 40),
+    st.integers(0, 2**31 - 1),
+    st.floats(0.0, 0.3),
+    st.booleans(),
+)
+def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov):
+    """flightvf.margin_kernel gives required_margin's and radial_bound's numbers."""
+    rng = np.random.default_rng(seed)
+    params = FieldParams(v_r=float(rng.uniform(0.5, 2.0)), lam=0.1, B_in=0.05, B_in0=0.1)
+    pol = MarginPolicy(RESP, period=0.02, state_age=0.01, position_sigma=sigma)
+    p = rng.normal(size=n)
+    pts = p + rng.normal(scale=0.8, size=(N, n))
+    pts[0] = p if N > 3 else pts[0]  # a point at the vehicle: r = 0
+    vel = rng.normal(size=(N, n))
+    v = rng.normal(size=n)
+    unc = None
+    if with_cov:
+        A = rng.normal(scale=0.02, size=(N, n, n))
+        cov = A @ np.swapaxes(A, 1, 2)
+        fast, ref = radial_bound(p, pts, cov), radial_bound(p, pts, cov, compiled=False)
+        np.testing.assert_allclose(fast, ref, rtol=1e-10, atol=1e-15)
+        unc = ref
+    a = required_margin(p, pts, vel, v, params, pol, unc)
+    b = required_margin(p, pts, vel, v, params, pol, unc, compiled=False)
+    assert (a.per_point is None) == (b.per_point is None)
+    assert a.delta == pytest.approx(b.delta, rel=1e-12, abs=1e-15)
+    assert a.approach_speed == pytest.approx(b.approach_speed, rel=1e-12, abs=1e-15)
+    assert a.width == pytest.approx(b.width, rel=1e-12, abs=1e-15)
+    if a.per_point is not None:
+        np.testing.assert_allclose(a.per_point, b.per_point, rtol=1e-12, atol=1e-15)

@@ -1,0 +1,118 @@
+"""Compiled per-point loops of the vehicle margin (flightvf.vehicle_model (L2)–(L4)).
+
+The commander evaluates the margin every tick for every obstacle point (1 000 and
+more): the numpy expressions of :mod:`flightvf.vehicle_model` cost 0.1–0.2 ms there in
+a dozen array passes, these loops about a tenth of it in one. The numpy functions stay
+the readable reference; ``tests/test_vehicle_model.py`` checks both give the same
+numbers. Compiled lazily on first use and cached on disk (numba ``cache=True``);
+without numba the loops run as plain Python.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # numba is a dependency; the plain-Python loops remain if it cannot be imported
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+__all__ = ["point_margins", "radial_variances"]
+
+
+def _jit(fn):
+    if numba is None:  # pragma: no cover
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+@_jit
+def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, lam, out):
+    """Rows of ``out`` (N, 4): r_i, w_i (L2), width_i, ramped δ_i (L3) with unc_i added."""
+    N, n = O.shape
+    has_unc = unc.shape[0] == N
+    for i in range(N):
+        r2 = 0.0
+        dv = 0.0
+        s2 = 0.0
+        for j in range(n):
+            d = p[j] - O[i, j]
+            r2 += d * d
+            dv += d * v[j]
+            s2 += V[i, j] * V[i, j]
+        r = math.sqrt(r2)
+        # as the numpy reference: at r = 0 the radial term is undefined and w is 0
+        w = -dv / r + math.sqrt(s2) if r > 0.0 else 0.0
+        if not (w > 0.0) or not math.isfinite(w):
+            w = 0.0
+        delta = w * c_lin + w * w * c_quad + sigma
+        if has_unc and unc[i] > 0.0:
+            delta += unc[i]
+        width = max(base_w, k_w * w)
+        ramp = (delta + reach0 + 2.0 * width - (r - lam)) / width
+        ramp = min(max(ramp, 0.0), 1.0)
+        out[i, 0] = r
+        out[i, 1] = w
+        out[i, 2] = width
+        out[i, 3] = delta * ramp
+
+
+@_jit
+def _radial_variances(p, O, P, out):
+    N, n = O.shape
+    for i in range(N):
+        r2 = 0.0
+        for j in range(n):
+            d = p[j] - O[i, j]
+            r2 += d * d
+        r = math.sqrt(r2)
+        var = 0.0
+        if r > 0.0:
+            for j in range(n):
+                uj = (p[j] - O[i, j]) / r
+                for k in range(n):
+                    var += uj * P[i, j, k] * (p[k] - O[i, k]) / r
+        else:
+            for j in range(n):
+                var += P[i, j, j]
+        out[i] = max(var, 0.0)
+
+
+def point_margins(
+    p: np.ndarray,
+    points: np.ndarray,
+    velocities: np.ndarray,
+    velocity: np.ndarray,
+    uncertainty: np.ndarray | None,
+    coefficients: tuple[float, float, float, float, float, float, float],
+) -> np.ndarray:
+    """(N, 4): r_i, w_i, width_i and the ramped δ_i of every point, in one pass.
+
+    ``coefficients`` = (τ_e + T + t_s, 1/(2 a_e), σ, r_in − λ, r_in0 − r_in, 2 v_r/a_e, λ).
+    """
+    out = np.empty((len(points), 4))
+    unc = np.zeros(0) if uncertainty is None else np.ascontiguousarray(uncertainty, float)
+    _point_margins(
+        np.ascontiguousarray(p, dtype=float),
+        np.ascontiguousarray(points, dtype=float),
+        np.ascontiguousarray(velocities, dtype=float),
+        np.ascontiguousarray(velocity, dtype=float),
+        unc,
+        *(float(c) for c in coefficients),
+        out,
+    )
+    return out
+
+
+def radial_variances(p: np.ndarray, points: np.ndarray, position_cov: np.ndarray) -> np.ndarray:
+    """u_iᵀ P_i u_i per point (the trace where r_i = 0), in one pass."""
+    out = np.empty(len(points))
+    _radial_variances(
+        np.ascontiguousarray(p, dtype=float),
+        np.ascontiguousarray(points, dtype=float),
+        np.ascontiguousarray(position_cov, dtype=float),
+        out,
+    )
+    return out
