@@ -131,7 +131,10 @@ def test_baseline_field_beside_the_safe_field(tmp_path):
 def test_ardupilot_personality_end_to_end(tmp_path):
     """ArduCopter (GUIDED, takeoff, velocity targets, LAND) on the static scenario (both
     obstacles met in one lap), obstacles over MAVLink: the PX4 flights' bounds."""
-    res = _fly(tmp_path, "paper-2d-static", 9.0, sim_args=["--autopilot", "ardupilot"])
+    # 12 s, not the PX4 flight's 9: with the vehicle margin the detour round the L lasts
+    # into the last third of a 9 s flight, and its closest return to the curve there read
+    # 0.196-0.270 m against PATH_MIN (0.126-0.145 m over 12 s).
+    res = _fly(tmp_path, "paper-2d-static", 12.0, sim_args=["--autopilot", "ardupilot"])
     assert res.rc == 0, res.text
     assert res.summary["vehicles"][0]["flavour"] == "ardupilot"
     assert "switching to GUIDED" in res.text and "OFFBOARD" not in res.text
