@@ -362,6 +362,19 @@ def fly(
 # ---------------------------------------------------------------------------
 
 
+def _followed(log_dir: Path) -> bool:
+    """Did the commander log a tick of following (or its holds)?"""
+    from bridge.plot import read_ticks
+
+    if not (log_dir / "ticks.csv").exists():
+        return False
+    data = read_ticks(log_dir / "ticks.csv")
+    if not data:
+        return False
+    ticks = data[min(data)]
+    return bool(np.any((ticks["mode"] == "follow") | (ticks["mode"] == "hold")))
+
+
 def _ticks(log_dir: Path) -> dict[str, np.ndarray]:
     from bridge.plot import read_ticks
 
@@ -679,6 +692,16 @@ def main(argv: list[str] | None = None) -> int:
         why = _last_line(out / "commander.log") or _last_line(out / "sim.log") or "no output"
         print(
             f"flightvf-demo: the flight left no logs (commander exit {rc}): {why} "
+            f"(logs: {shown_out}/commander.log, {shown_out}/sim.log)",
+            file=sys.stderr,
+        )
+        return 1
+    if not _followed(out / "commander"):
+        # No figures without a flight: say what the commander said (it ended before it
+        # ever followed the field, e.g. OFFBOARD refused after a failsafe).
+        why = _last_line(out / "commander.log") or "no output"
+        print(
+            f"flightvf-demo: the commander never followed the field (exit {rc}): {why} "
             f"(logs: {shown_out}/commander.log, {shown_out}/sim.log)",
             file=sys.stderr,
         )

@@ -153,3 +153,27 @@ def test_demo_free_at_max_speed_switches_to_lockstep_and_says_so(tmp_path, capsy
     assert "switched to lockstep" in text, text
     assert s["simulator_lockstep"]["strict_steps"] > 100, s["simulator_lockstep"]
     assert s["collisions"] == 0 and s["landed_and_disarmed"], s
+
+
+def test_a_commander_that_never_followed_gets_no_report(tmp_path):
+    """The CI run where the commander lost OFFBOARD to a failsafe before its first tick
+    crashed the report (min() of no ticks); now the demo says the commander never
+    followed the field."""
+    from bridge.logs import TICK_COLUMNS
+    from flightlab.demo import _followed
+
+    log = tmp_path / "commander"
+    log.mkdir()
+    assert not _followed(log)  # no ticks.csv at all
+    (log / "ticks.csv").write_text(",".join(TICK_COLUMNS) + "\n")
+    assert not _followed(log)  # the header only
+    row = dict.fromkeys(TICK_COLUMNS, "0")
+    row.update(mode="land", reason="")
+    (log / "ticks.csv").write_text(
+        ",".join(TICK_COLUMNS) + "\n" + ",".join(row[c] for c in TICK_COLUMNS) + "\n"
+    )
+    assert not _followed(log)  # landing rows only
+    row["mode"] = "follow"
+    with open(log / "ticks.csv", "a") as f:
+        f.write(",".join(row[c] for c in TICK_COLUMNS) + "\n")
+    assert _followed(log)

@@ -180,7 +180,8 @@ def _offboard(sitl: SitlProcess, wall_period: float, seconds: float) -> None:
     assert sitl.command_long(0, takeoff, 0, 0, 0, nan, nan, nan, nan).result == 0
     up = sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.3)
     assert up is not None, "takeoff altitude not reached"
-    ack = sitl.enter_offboard(0)
+    # The proof-of-life stream at the client's own speed too: the guard judges from arming.
+    ack = sitl.enter_offboard(0, rate=1.0 / wall_period)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
     end = time.monotonic() + seconds
     while time.monotonic() < end:

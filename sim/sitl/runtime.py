@@ -24,8 +24,9 @@ Pacing (simulated time vs wall time):
   commander died or hangs), the world runs free at ``speed`` and PX4's offboard-loss
   failsafe acts as on a real vehicle (said in the log and counted as a fallback).
 - free-running guard: with ``speed`` above real time and ``setpoint_rate`` given (the
-  rate the commander was asked to stream at, Hz of vehicle time), a vehicle in offboard
-  control whose setpoints arrive at less than ``GUARD_FRACTION`` of that rate over the
+  rate the commander was asked to stream at, Hz of vehicle time), an armed vehicle (its
+  take-off and offboard control) whose setpoints arrive at less than ``GUARD_FRACTION``
+  of that rate over the
   last ``GUARD_WINDOW_S`` of vehicle time (judged after ``GUARD_MIN_SPAN_S``) means the
   commander cannot follow the simulator: the world switches to (strict) lockstep at
   ``1 / setpoint_rate`` per setpoint for the rest of the run, says so in the log and in
@@ -57,7 +58,7 @@ STALL_LOG_S = 0.5  # a lockstep wait this long (wall) gets its own log line
 STANDSTILL_TIME_S = 0.02  # wall s between SYSTEM_TIMEs while the world waits (strict)
 GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the rate on
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
-GUARD_MIN_SPAN_S = 0.25  # vehicle s of offboard control before the guard judges
+GUARD_MIN_SPAN_S = 0.25  # vehicle s armed before the guard judges
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
 
 
@@ -211,7 +212,11 @@ class SitlRuntime:
     def _guard(self, ep: VehicleEndpoint, t: float) -> None:
         """One setpoint at vehicle time ``t`` while free-running faster than real time."""
         i = ep.index
-        if not self._in_offboard(ep):
+        # Judged from arming on, not from OFFBOARD only: the commander streams its hold at
+        # the setpoint rate through the take-off, and at --speed max one that cannot keep
+        # up lost OFFBOARD to the offboard-loss failsafe within 1.4 vehicle s of switching,
+        # before a first judgement (the demo's flight then had no tick at all).
+        if not ep.armed:
             self._offboard_since.pop(i, None)
             self._sp_times.pop(i, None)
             return
@@ -243,8 +248,8 @@ class SitlRuntime:
             "speed": speed,
         }
         log.warning(
-            "free-running guard: vehicle %d got %.1f Hz of setpoints (vehicle time) in "
-            "offboard control, %g Hz asked, at %s real time: the commander cannot follow; "
+            "free-running guard: vehicle %d got %.1f Hz of setpoints (vehicle time) while "
+            "armed, %g Hz asked, at %s real time: the commander cannot follow; "
             "switching to lockstep (%g s per setpoint) at t = %.2f s",
             ep.index + 1, achieved, rate, speed, 1.0 / rate, t,
         )  # fmt: skip
