@@ -90,10 +90,6 @@ def landing_field(
     return Clearance(np.asarray(F, dtype=float), B, dD, theta, D_h)
 
 
-def _finite(*arrays: np.ndarray | float | None) -> bool:
-    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
-
-
 def loop_config(mission: Mission, rate: float = 50.0) -> OuterLoopConfig:
     """The mission's outer-loop settings (flightvf.outer_loop), the one translation.
 

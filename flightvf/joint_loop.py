@@ -32,6 +32,7 @@ from flightvf.outer_loop import (
     MarginGovernor,
     OuterLoopConfig,
     accel_along_flow,
+    all_finite,
     shape_setpoint,
 )
 from flightvf.params import FieldParams
@@ -50,10 +51,6 @@ class _Samples:
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         return self.points, self.velocities
-
-
-def _finite(*arrays) -> bool:
-    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
 
 
 class JointOuterLoop:
@@ -125,7 +122,7 @@ class JointOuterLoop:
             s_prev = self.laps.s_prev
             ft = safe_field(x, t, self.curve, O_e, V, params, s_prev=s_prev, terms=True)
             F = np.asarray(ft.F, dtype=float)
-            if not _finite(F):
+            if not all_finite(F):
                 raise FloatingPointError(f"joint F is not finite: {F!r}")
             accel = None
             if self.config.accel_feedforward and self.governor.feedforward_allowed(
@@ -140,7 +137,7 @@ class JointOuterLoop:
                 accel = space.unstack(
                     accel_along_flow(joint, x, t, F, points, velocities, self.config.dfdt_step)
                 )
-                if not _finite(accel):
+                if not all_finite(accel):
                     raise FloatingPointError(f"joint dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
             return [LoopOutput(None, error=f"{type(exc).__name__}: {exc}") for _ in range(k)]

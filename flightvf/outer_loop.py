@@ -220,7 +220,8 @@ def _largest(values: np.ndarray | None) -> float:
     return 0.0 if values is None or not len(values) else float(np.max(values))
 
 
-def _finite(*arrays) -> bool:
+def all_finite(*arrays) -> bool:
+    """No NaN or inf in any of ``arrays`` (None counts as finite)."""
     return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
 
 
@@ -427,7 +428,7 @@ class OuterLoop:
             delta, w = mg.delta, mg.approach_speed
             ft = self.field(p, t, pts, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)
-            if not _finite(F):
+            if not all_finite(F):
                 raise FloatingPointError(f"F is not finite: {F!r}")
             accel = None
             if cfg.accel_feedforward and self.governor.feedforward_allowed(delta, ft.Theta):
@@ -435,7 +436,7 @@ class OuterLoop:
                     lambda q, tq, o: self.field(q, tq, o, velocities, params=params),
                     p, t, F, pts, velocities, cfg.dfdt_step,
                 )  # fmt: skip
-                if not _finite(accel):
+                if not all_finite(accel):
                     raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
             return LoopOutput(None, error=f"{type(exc).__name__}: {exc}")

@@ -183,6 +183,12 @@ def approach_speeds(
     return r, w
 
 
+def _blend_radii(params: FieldParams) -> tuple[float, float]:
+    """(r_in, r_in0): the distances where the blend (29) starts and ends, √(2 B + λ²)."""
+    lam2 = params.lam * params.lam
+    return math.sqrt(2.0 * params.B_in + lam2), math.sqrt(2.0 * params.B_in0 + lam2)
+
+
 def blend_width(w, params: FieldParams, response: VehicleResponse):
     """The blend's width in metres for approach speed w: max(r_in0 − r_in, 2 v_r w / a_e).
 
@@ -191,8 +197,8 @@ def blend_width(w, params: FieldParams, response: VehicleResponse):
     is about 2 v_r w / width — within a_e when the width is at least 2 v_r w / a_e
     (the paper's B_in, B_in0 give 0.13 m at λ = 0.1: 15 m/s² at 1 m/s).
     """
-    lam = params.lam
-    base = math.sqrt(2.0 * params.B_in0 + lam * lam) - math.sqrt(2.0 * params.B_in + lam * lam)
+    r_in, r_in0 = _blend_radii(params)
+    base = r_in0 - r_in
     return np.maximum(base, 2.0 * params.v_r * np.asarray(w, dtype=float) / response.accel)
 
 
@@ -246,8 +252,7 @@ def required_margin(
     lam = params.lam
     if compiled:
         resp = policy.response
-        r_in = math.sqrt(2.0 * params.B_in + lam * lam)
-        r_in0 = math.sqrt(2.0 * params.B_in0 + lam * lam)
+        r_in, r_in0 = _blend_radii(params)
         coefficients = (
             resp.lag + policy.period + policy.state_age,
             1.0 / (2.0 * resp.accel),
@@ -268,7 +273,7 @@ def required_margin(
     if uncertainty is not None:
         delta = delta + np.maximum(np.asarray(uncertainty, dtype=float), 0.0)
     width = blend_width(w, params, policy.response)
-    reach = math.sqrt(2.0 * params.B_in + lam * lam) - lam + width
+    reach = _blend_radii(params)[0] - lam + width
     ramp = np.clip((delta + reach + width - (r - lam)) / width, 0.0, 1.0)
     asked = delta * ramp
     k = int(np.argmax(asked))
@@ -357,8 +362,7 @@ def inflated_params(params: FieldParams, delta: float, width: float | None = Non
     if not delta > 0.0:
         return params
     lam = params.lam
-    r_in = math.sqrt(2.0 * params.B_in + lam * lam)
-    r_in0 = math.sqrt(2.0 * params.B_in0 + lam * lam)
+    r_in, r_in0 = _blend_radii(params)
     width = r_in0 - r_in if width is None else max(float(width), r_in0 - r_in)
     lam_e = lam + delta
     r_in_e = r_in + delta

@@ -163,7 +163,7 @@ class SitlRuntime:
         self.lock = LockstepStats()
         # The free-running guard: vehicle times of recent setpoints in offboard control.
         self._sp_times: dict[int, collections.deque[float]] = {}
-        self._offboard_since: dict[int, float] = {}
+        self._armed_since: dict[int, float] = {}
         self.guard: dict | None = None  # set when the guard switched to lockstep
         self.stopped = False
         self.rounds = 0
@@ -217,10 +217,10 @@ class SitlRuntime:
         # up lost OFFBOARD to the offboard-loss failsafe within 1.4 vehicle s of switching,
         # before a first judgement (the demo's flight then had no tick at all).
         if not ep.armed:
-            self._offboard_since.pop(i, None)
+            self._armed_since.pop(i, None)
             self._sp_times.pop(i, None)
             return
-        since = self._offboard_since.setdefault(i, t)
+        since = self._armed_since.setdefault(i, t)
         times = self._sp_times.setdefault(i, collections.deque())
         times.append(t)
         while times and times[0] < t - GUARD_WINDOW_S:
