@@ -23,7 +23,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from .cloud import CLOUD_REASONS, CloudTrackerConfig, CloudUpdateReport
+from .cloud import CLOUD_REASONS, CloudTrackerConfig, CloudUpdateReport, estimate_tracks
 from .tracker import ObstacleEstimate
 
 __all__ = ["ReferenceCloudTracker", "ReferenceCloudTrack", "voxel_downsample", "cluster_cells"]
@@ -531,41 +531,8 @@ class ReferenceCloudTracker:
 
     # ---------------------------------------------------------------- estimate
     def estimate(self, t: float, with_cov: bool = False) -> ObstacleEstimate:
-        """Every track's points at t with their velocities (ȯ = v + ω e_z × (o − p);
-        0 for static tracks), ages and (optionally) the [o, ȯ] covariance of the track."""
-        cfg = self.cfg
-        n = cfg.dimension
-        pts, vel, ages, ids, covs = [], [], [], [], []
-        for tr in self.tracks:
-            # extrapolate at most max_silence past the last measurement, then hold
-            p, v, psi, w, P = tr.state_at(min(t, tr.last_seen + cfg.max_silence), cfg)
-            o = tr.world_points(p, psi)
-            if tr.is_static(cfg):
-                ov = np.zeros_like(o)
-            else:
-                r = o - p
-                ov = np.tile(v, (len(o), 1))
-                if tr.yaw_observable:
-                    ov[:, 0] -= w * r[:, 1]
-                    ov[:, 1] += w * r[:, 0]
-            pts.append(o)
-            vel.append(ov)
-            ages.append(np.full(len(o), max(t - tr.last_seen, 0.0)))
-            ids += [tr.id] * len(o)
-            if with_cov:
-                covs.append(np.broadcast_to(P, (len(o), 2 * n, 2 * n)))
-        if not pts:
-            z = np.zeros((0, n))
-            return ObstacleEstimate(z, z.copy(), np.zeros((0, 2 * n, 2 * n)) if with_cov else None,
-                                    np.zeros(0), [], t)  # fmt: skip
-        return ObstacleEstimate(
-            np.concatenate(pts),
-            np.concatenate(vel),
-            np.concatenate(covs) if with_cov else None,
-            np.concatenate(ages),
-            ids,
-            t,
-        )
+        """As :meth:`flightvf.estimation.cloud.CloudTracker.estimate` (the same code)."""
+        return estimate_tracks(self.tracks, self.cfg, t, with_cov)
 
     def track_ages(self, t: float) -> dict[int, float]:
         return {tr.id: max(t - tr.last_seen, 0.0) for tr in self.tracks}
