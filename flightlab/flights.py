@@ -365,7 +365,6 @@ def flight_figures(res: FlightResult, settle: float = SETTLE, free_for: float = 
     t, err = res.path_error()
     settled = res.in_window(t0 + settle, t1)
     free = settled & free_mask(res, t, free_for)
-    last = res.in_window(t1 - (t1 - t0 - settle) / 3.0, t1)
     tail = res.in_window(t1 - 10.0, t1)
     rows = res.follow_rows()
     F = np.array([[float(r[k]) for k in ("Fx", "Fy", "Fz")] for r in rows])
@@ -381,7 +380,6 @@ def flight_figures(res: FlightResult, settle: float = SETTLE, free_for: float = 
         "path_last10s": float(np.mean(err[tail])),
         "path_free_max": float(np.max(err[free])) if free.any() else float("nan"),
         "path_free_n": int(free.sum()),
-        "path_min_last": float(np.min(err[last])),
         "max_dFdt": float(np.max(dFdt)),
         "rate_hz": res.summary.get("achieved_rate_hz"),
         "follow_s": t1 - t0,

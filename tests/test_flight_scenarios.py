@@ -12,8 +12,8 @@ Stated bounds (docs/results/flight.md):
 - minimum true distance from the vehicle's centre to the obstacle's true geometry
   >= the vehicle's collision radius + MARGIN;
 - once converged -- >= SETTLE s into following, and the obstacle field off (Θ = 1)
-  for >= FREE_FOR s -- the true path error ‖p − c(s*, t)‖ <= PATH_FREE_MAX, and it comes
-  back below PATH_MIN after the swerves (minimum over the last third of the flight).
+  for >= FREE_FOR s -- the true path error ‖p − c(s*, t)‖ <= PATH_FREE_MAX: it comes back
+  to the curve after every swerve. Every flight is long enough to hold such a stretch.
 """
 
 from __future__ import annotations
@@ -29,12 +29,15 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(240)]
 MARGIN = 0.05  # m beyond the vehicle radius (half the paper's lambda = 0.1)
 SETTLE = 5.0  # s of following before the path error counts
 FREE_FOR = 2.5  # s with Θ = 1 before the path error counts (a swerve takes ~2 s back)
+# The static scenario's lap is crowded: between the L and the disc it is free for 2.8-3.5 s
+# (three flights), which leaves too few samples after 2.5 s; 2 s after the swerve the error
+# read 0.15-0.19 m.
+FREE_FOR_STATIC = 2.0
 PATH_FREE_MAX = 0.25  # m
-# m: the paper's field gave 0.002-0.10 m; with the vehicle margin the detours around the
-# obstacles that sit on these curves are wider and the last third of a 9-18 s flight is
-# still on its way back (0.17-0.20 m measured): the price of the margin
-# (docs/safety-on-the-vehicle.md).
-PATH_MIN = 0.25
+# The return to the curve is judged after each encounter (Θ back to 1), not over a fixed
+# last part of the flight: with the vehicle margin the detours are wider, and the closest
+# return in the last third of a flight read 0.178-0.270 m depending on how late the last
+# encounter ended (docs/results/flight.md).
 
 MISSION = """
 scenario = "{scenario}"
@@ -55,13 +58,16 @@ radius = 0.06
 """
 
 # (scenario, follow duration in vehicle s): long enough to meet every obstacle once (the
-# square of paper-2d-dynamic comes round 9-15 s after the start: kinematic check).
-SCENARIOS = [("paper-2d-static", 9.0), ("paper-2d-dynamic", 18.0), ("paper-3d-dynamic", 10.0)]
+# square of paper-2d-dynamic comes round 9-15 s after the start: kinematic check) and to
+# be free of them for FREE_FOR s afterwards (paper-2d-static: the L and the disc are met
+# by 7.5 s, so 9 s held no such stretch; the next one starts about 10.5 s).
+SCENARIOS = [("paper-2d-static", 12.0), ("paper-2d-dynamic", 18.0), ("paper-3d-dynamic", 10.0)]
 
 
 def figures(res) -> dict:
     """Ground-truth figures of one flight (what the table in flight.md reports)."""
-    return flight_figures(res, SETTLE, FREE_FOR)
+    static = res.scenario.name == "paper-2d-static"
+    return flight_figures(res, SETTLE, FREE_FOR_STATIC if static else FREE_FOR)
 
 
 def _fly(tmp_path, scenario, duration, method="safe", margin="approach", **kw):
@@ -79,7 +85,7 @@ def _landed(res) -> None:
 
 @pytest.fixture(scope="module")
 def static_safe(tmp_path_factory):
-    """The static scenario flown with the safe field once, shared with the baseline test."""
+    """The static scenario flown with the safe field once."""
     return _fly(tmp_path_factory.mktemp("static-safe"), "paper-2d-static", SCENARIOS[0][1])
 
 
@@ -97,11 +103,8 @@ def test_paper_scenario_safe_field(tmp_path, scenario, duration, request):
     assert f["collisions"] == 0, res.truth["collision_events"]  # while following
     assert f["min_center"] >= f["radius"] + MARGIN, f
     assert f["min_body"] > 0.0
-    # (The static scenario's lap is crowded: it may have no such stretch in 9 s.)
-    if scenario != "paper-2d-static":
-        assert f["path_free_n"] > 5, f
-    assert not f["path_free_n"] or f["path_free_max"] <= PATH_FREE_MAX, f
-    assert f["path_min_last"] <= PATH_MIN, f
+    assert f["path_free_n"] > 5, f
+    assert f["path_free_max"] <= PATH_FREE_MAX, f
     # It did meet the obstacle: the obstacle field took over somewhere.
     assert min(float(r["Theta"]) for r in res.follow_rows()) < 1.0
     if scenario.startswith("paper-2d"):  # flown at the scenario's altitude
@@ -131,16 +134,13 @@ def test_baseline_field_beside_the_safe_field(tmp_path):
 def test_ardupilot_personality_end_to_end(tmp_path):
     """ArduCopter (GUIDED, takeoff, velocity targets, LAND) on the static scenario (both
     obstacles met in one lap), obstacles over MAVLink: the PX4 flights' bounds."""
-    # 12 s, not the PX4 flight's 9: with the vehicle margin the detour round the L lasts
-    # into the last third of a 9 s flight, and its closest return to the curve there read
-    # 0.196-0.270 m against PATH_MIN (0.126-0.145 m over 12 s).
-    res = _fly(tmp_path, "paper-2d-static", 12.0, sim_args=["--autopilot", "ardupilot"])
+    res = _fly(tmp_path, "paper-2d-static", SCENARIOS[0][1], sim_args=["--autopilot", "ardupilot"])
     assert res.rc == 0, res.text
     assert res.summary["vehicles"][0]["flavour"] == "ardupilot"
     assert "switching to GUIDED" in res.text and "OFFBOARD" not in res.text
     f = figures(res)
     print("ardupilot", f)
     assert f["collisions"] == 0 and f["min_center"] >= f["radius"] + MARGIN, f
-    assert f["path_min_last"] <= PATH_MIN, f
+    assert f["path_free_n"] > 5 and f["path_free_max"] <= PATH_FREE_MAX, f
     assert min(float(r["Theta"]) for r in res.follow_rows()) < 1.0
     _landed(res)
