@@ -35,6 +35,7 @@ __all__ = [
     "Wall",
     "Obstacle",
     "sample_obstacles",
+    "sample_obstacles_many",
     "true_distance",
 ]
 
@@ -540,6 +541,56 @@ class Obstacle:
             vel[:, 1] += m.yaw_rate * r[:, 0]
         return pts, vel
 
+    def sample_many(
+        self,
+        ts: np.ndarray,
+        compiled: bool = True,
+        out: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``sample`` at several times at once: points and velocities (T, N, n).
+
+        The same arithmetic as :meth:`sample`, broadcast over time, so that a
+        fixed-step integrator takes a block of its stage times in one call. With
+        ``compiled`` the per-point pass runs in :mod:`flightvf.motion_kernel` (one pass
+        instead of a dozen numpy temporaries; equal bit for bit); without it, numpy.
+        ``out``: (T, N, n) arrays to fill (then returned), else new arrays (a static
+        obstacle returns read-only broadcast views).
+        """
+        ts = np.asarray(ts, dtype=float).reshape(-1)
+        if self._static is not None:
+            pts, vel = self._static
+            shape = (len(ts), *pts.shape)
+            if out is not None:
+                out[0][:], out[1][:] = pts, vel
+                return out
+            return np.broadcast_to(pts, shape), np.broadcast_to(vel, shape)
+        m, b = self.motion, self.body_points
+        tc = ts[:, None]
+        center = m.offset + m.velocity * tc + m.amplitude * np.sin(m.omega * tc + m.phase)
+        center_velocity = m.velocity + m.amplitude * m.omega * np.cos(m.omega * tc + m.phase)
+        yaw = m.yaw0 + m.yaw_rate * ts
+        if compiled:
+            from flightvf.motion_kernel import rigid_samples
+
+            return rigid_samples(b, yaw, center, center_velocity, m.yaw_rate, out)
+        r = np.broadcast_to(b, (len(ts), *b.shape)).copy()
+        turned = yaw != 0.0
+        if np.any(turned):
+            c = np.cos(yaw[turned])[:, None]
+            s = np.sin(yaw[turned])[:, None]
+            r[turned, :, 0] = c * b[:, 0] - s * b[:, 1]
+            r[turned, :, 1] = s * b[:, 0] + c * b[:, 1]
+        pts = r + center[:, None, :]
+        vel = np.empty_like(r)
+        vel[:] = center_velocity[:, None, :]
+        if m.yaw_rate != 0.0:
+            vel[:, :, 0] -= m.yaw_rate * r[:, :, 1]
+            vel[:, :, 1] += m.yaw_rate * r[:, :, 0]
+        if out is not None:
+            out[0][:], out[1][:] = pts, vel
+            return out
+        return pts, vel
+
     def to_body(self, p: np.ndarray, t: float) -> np.ndarray:
         p = np.asarray(p, dtype=float)
         return (p - self.motion.center(t)) @ self.motion.rotation(t)
@@ -570,6 +621,24 @@ def sample_obstacles(obstacles, t: float) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([a for a, _ in pv]), np.concatenate([b for _, b in pv])
 
 
+def sample_obstacles_many(obstacles, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sample_obstacles`` at several times: (T, N, n) points and velocities."""
+    ts = np.asarray(ts, dtype=float).reshape(-1)
+    if not obstacles:
+        return np.zeros((len(ts), 0, 3)), np.zeros((len(ts), 0, 3))
+    if len(obstacles) == 1:
+        return obstacles[0].sample_many(ts)
+    # Each obstacle fills its own slice: no per-obstacle arrays to concatenate.
+    sizes = [len(o.body_points) for o in obstacles]
+    n = obstacles[0].n
+    pts, vel = np.empty((len(ts), sum(sizes), n)), np.empty((len(ts), sum(sizes), n))
+    a = 0
+    for o, size in zip(obstacles, sizes):
+        o.sample_many(ts, out=(pts[:, a : a + size], vel[:, a : a + size]))
+        a += size
+    return pts, vel
+
+
 def true_distance(obstacles, p: np.ndarray, t: float) -> float | np.ndarray:
     """Minimum signed true distance over obstacles (inf without obstacles)."""
     if not obstacles:
@@ -584,8 +653,7 @@ def peak_surface_speed(obstacles, duration: float, samples: int = 81) -> float:
     ts = np.linspace(0.0, max(float(duration), 0.0), max(int(samples), 2))
     peak = 0.0
     for ob in obstacles:
-        for t in ts:
-            vel = ob.sample(float(t))[1]
-            if len(vel):
-                peak = max(peak, float(np.sqrt((vel * vel).sum(axis=1)).max()))
+        vel = ob.sample_many(ts)[1]
+        if vel.size:
+            peak = max(peak, float(np.sqrt((vel * vel).sum(axis=2)).max()))
     return peak

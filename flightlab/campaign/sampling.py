@@ -340,11 +340,11 @@ def _draw_team(spec: CampaignSpec, rng: np.random.Generator, probe, k: int) -> d
 def peak_obstacle_speed(obstacles, duration: float, samples: int = 64) -> float:
     """Largest surface-point speed ‖ȯ_i(t)‖ over the run (the Assumption 3 label)."""
     best = 0.0
-    for t in np.linspace(0.0, max(duration, 0.0), samples):
-        for ob in obstacles:
-            _, v = ob.sample(float(t))
-            if len(v):
-                best = max(best, float(np.sqrt((v * v).sum(axis=1)).max()))
+    ts = np.linspace(0.0, max(duration, 0.0), samples)
+    for ob in obstacles:
+        _, v = ob.sample_many(ts)
+        if v.size:
+            best = max(best, float(np.sqrt((v * v).sum(axis=2)).max()))
     return best
 
 
