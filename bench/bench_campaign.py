@@ -7,8 +7,9 @@
 Each pool figure is measured twice in the same run, alternating, in fresh
 processes (the fork server is per process): with the current pool and with the
 previous one (fork server preloading only ``flightlab.campaign.execute``, thread
-variables set by the worker initializer). Besides runs/s over the whole trial
-(start-up included) it prints when the first row arrived and the steady rate
+variables set by the worker initializer); kinematic campaigns also with the runner's
+previous obstacle sampling (one call per RK4 stage, ``per-stage``). Besides runs/s
+over the whole trial (start-up included) it prints when the first row arrived and the steady rate
 (runs after the first quarter). Prints medians, the CPU time of a run
 in one process, and the load average with every figure. The big campaign is
 stored in runs/bench-paper-family and resumes if interrupted.
@@ -39,12 +40,32 @@ def _previous_pool_context(mode: str):
     return ctx
 
 
+def _per_stage_source(scenario, dt):
+    """The kinematic runner's obstacle source before the block sampling (issue 17): one
+    sampling call per RK4 stage time, with a two-entry cache."""
+    cache: dict = {}
+
+    def source(t, p):
+        hit = cache.get(t)
+        if hit is None:
+            if len(cache) >= 2:
+                cache.pop(next(iter(cache)))
+            hit = cache[t] = scenario.sample_obstacles(t)
+        return hit
+
+    return source
+
+
 def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
     """One throughput trial in this process (called in a fresh subprocess)."""
     from flightlab.campaign import backends
     from flightlab.campaign.spec import load_campaign
 
-    if impl == "previous":
+    if impl == "per-stage":
+        import flightvf.runner
+
+        flightvf.runner._exact_source = _per_stage_source
+    elif impl == "previous":
         backends._pool_context = _previous_pool_context
     elif impl == "forkserver":  # the current pool's fallback when this process has threads
         import threading
@@ -105,6 +126,8 @@ def main() -> None:
         print(f"campaign {spec.name} ({spec.mode}, duration {spec.duration.values}), {runs} runs")
         cases = [(1, "current"), (workers, "current"), (workers, "forkserver")]
         cases.append((workers, "previous"))
+        if spec.mode != "sitl":  # the sampling change is the kinematic runner's
+            cases += [(1, "per-stage"), (workers, "per-stage")]
         results: dict = {c: [] for c in cases}
         for _ in range(args.repeats):
             for c in cases:
@@ -113,7 +136,7 @@ def main() -> None:
         for (w, impl), rs in results.items():
             rates = [r["rate"] for r in rs]
             med[(w, impl)] = statistics.median(rates)
-            label = "one process" if w == 1 else f"pool of {w}, {impl}"
+            label = f"one process, {impl}" if w == 1 else f"pool of {w}, {impl}"
             extra = ""
             if w == 1:
                 extra = f", CPU {statistics.median(r['cpu_per_run'] for r in rs) * 1e3:.0f} ms/run"
@@ -132,6 +155,12 @@ def main() -> None:
                 f"fork server {med[(workers, 'forkserver')] / one:.2f}x, "
                 f"previous {med[(workers, 'previous')] / one:.2f}x; {load()}"
             )
+            if (1, "per-stage") in med:
+                print(
+                    "  block sampling / per-stage sampling: one process "
+                    f"{one / med[(1, 'per-stage')]:.2f}x, pool "
+                    f"{med[(workers, 'current')] / med[(workers, 'per-stage')]:.2f}x"
+                )
     if args.big:
         from flightlab.campaign.cli import _print_summary, run_campaign
 
