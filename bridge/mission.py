@@ -40,6 +40,8 @@ overridden here. Format (every key but ``scenario`` is optional)::
     hold_after = 1.0     # s without obstacle data: hold rather than fly blind
     use = "poses"        # "poses" (ODOMETRY of the scenario's bodies) | "points" | "both"
     max_rate = 30.0      # Hz of vehicle time: scans and poses beyond this are skipped
+    feedforward = true   # false: the field gets ȯ = 0 (no ∂D^h/∂t feed-forward) -- the
+                         #   paper's ablation, for experiments only: it is not safe
     tracker = {}         # passed to flightvf.estimation's tracker configuration
     [[obstacles.list]]   # static list, scenario [[obstacles]] format (default: the scenario's)
 
@@ -204,6 +206,7 @@ class Mission:
     tracker: dict = field(default_factory=dict)
     obstacle_use: str = "poses"
     obstacle_max_rate: float = 30.0
+    obstacle_feedforward: bool = True
     static_obstacles: list[Obstacle] = field(default_factory=list)
     state_timeout: float = 0.3
     heartbeat_timeout: float = 15.0
@@ -278,6 +281,7 @@ _OBSTACLE_KEYS = {
     "list",
     "use",
     "max_rate",
+    "feedforward",
 }
 _LINK_KEYS = {"state_timeout", "heartbeat_timeout", "ready_timeout", "lost_after"}
 _LANDING_KEYS = {"method", "clear_timeout", "descent_speed", "handover_height", "horizon"}
@@ -505,6 +509,9 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
     )
     m.obstacle_max_rate = rd.number(
         obst, "max_rate", "obstacles", D["obstacle_max_rate"], positive=True
+    )
+    m.obstacle_feedforward = rd.boolean(
+        obst, "feedforward", "obstacles", D["obstacle_feedforward"]
     )
     m.static_obstacles = list(scenario.obstacles)
 

@@ -53,14 +53,13 @@ from flightvf.scenario import Scenario, builtin
 SCENARIOS = ("paper-2d-dynamic", "paper-3d-dynamic", "crossing-fast", "two-crossing")
 
 
-def two_crossing() -> Scenario:
+def two_crossing_data() -> dict:
     """crossing-fast with a second ball crossing along x, out of phase: two anonymous
-    objects that pass close to each other near the circle's centre (association)."""
+    objects that pass close to each other near the circle's centre (association). The
+    scenario file's data (a dict), for a simulator process to load as well."""
     from importlib import resources  # noqa: PLC0415
 
     import tomllib  # noqa: PLC0415
-
-    from flightvf.scenario import scenario_from_dict  # noqa: PLC0415
 
     text = resources.files("flightvf.scenarios").joinpath("crossing-fast.toml").read_text()
     data = tomllib.loads(text)
@@ -75,7 +74,14 @@ def two_crossing() -> Scenario:
                    "omega": [0.25, 0.0, 0.0], "phase": [1.5, 0.0, 0.0]},
     }  # fmt: skip
     data["obstacles"] = list(data["obstacles"]) + [b2]
-    return scenario_from_dict(data)
+    return data
+
+
+def two_crossing() -> Scenario:
+    """The two-crossing scenario (:func:`two_crossing_data`)."""
+    from flightvf.scenario import scenario_from_dict  # noqa: PLC0415
+
+    return scenario_from_dict(two_crossing_data())
 
 
 def scenario(name: str) -> Scenario:

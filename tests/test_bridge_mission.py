@@ -314,3 +314,12 @@ def test_unreadable_scenario_file_is_named(tmp_path):
         load_mission(tmp_path / "m.toml")
     assert info.value.field == "scenario" and info.value.line == 1
     assert "cannot read 'sc.toml'" in info.value.rule
+
+
+def test_obstacle_feedforward_switch():
+    """The ablation switch: on by default, a boolean, named in its error."""
+    assert loads_mission('scenario = "paper-2d-dynamic"\n').obstacle_feedforward is True
+    m = loads_mission('scenario = "paper-2d-dynamic"\n[obstacles]\nfeedforward = false\n')
+    assert m.obstacle_feedforward is False
+    e = _err('scenario = "paper-2d-dynamic"\n[obstacles]\nfeedforward = "no"\n')
+    assert (e.field, e.line) == ("obstacles.feedforward", 3) and "true or false" in e.rule

@@ -303,6 +303,8 @@ class Follow:
         t_field = t_now if m.time_origin == "vehicle" else st.elapsed
         ages = [s.tel.state_age() for s in rt.sessions]
         pts, vel, obs_age = self.obstacles.estimate(t_now)
+        if not m.obstacle_feedforward:  # the ablation: the field is told nothing moves
+            vel = np.zeros_like(vel)
         kind, reason = self._hold_reason(ages, obs_age)
         self._coast(obs_age)
         outs: list = [None] * len(rt.sessions)

@@ -76,6 +76,8 @@ class SafeLanding:
 
     def obstacles_now(self, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         pts, vel, age = self.obstacles.estimate(t)
+        if not self.rt.m.obstacle_feedforward:  # the ablation, as in following
+            vel = np.zeros_like(vel)
         blind = self.obstacles.expected and age > self.rt.m.hold_after
         return pts, vel, blind
 
