@@ -29,20 +29,19 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from flightlab.flights import fly, flight_figures
+from flightlab.flights import flight_figures, fly
 from flightlab.reproduce_sensing import SCENARIOS, two_crossing_data
 
 SOURCES = ("points-ids", "lidar", "depth-ring", "depth", "no-ff")
 
 LIDAR = (
-    "n_azimuth=360,n_elevation=16,elevation_deg=-30.0:30.0,range=8.0,rate=10.0,"
-    "std=0.01,dropout=0.2"
+    "n_azimuth=360,n_elevation=16,elevation_deg=-30.0:30.0,range=8.0,rate=10.0,std=0.01,dropout=0.2"
 )
 DEPTH = (
     "width=64,height=48,far=5.0,rate=15.0,std=0.005,std_quadratic=0.002,dropout=0.2,"
-    "mount=0.0:0.0:0.0,yaw_offsets_deg={yaws}"
+    "mount=0.0:0.0:0.0"
 )
-RING = "0.0:90.0:180.0:270.0"
+RING = ",yaw_offsets_deg=0.0:90.0:180.0:270.0"  # one forward camera is the default
 
 MISSION = """
 scenario = "{scenario}"
@@ -72,8 +71,8 @@ def flight_setup(source: str) -> tuple[str, str, list[str]]:
     if source == "lidar":
         return "lidar", CLOUD_TRACKER, ["--lidar", LIDAR, *anonymous]
     if source in ("depth", "depth-ring"):
-        yaws = RING if source == "depth-ring" else "0.0"
-        return "depth", CLOUD_TRACKER, ["--depth-camera", DEPTH.format(yaws=yaws), *anonymous]
+        camera = DEPTH + (RING if source == "depth-ring" else "")
+        return "depth", CLOUD_TRACKER, ["--depth-camera", camera, *anonymous]
     raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {source!r}")
 
 
@@ -156,7 +155,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = []
     for name in a.scenarios:
         for source in a.sources:
-            row = fly_one(name, source, out, a.duration)
+            try:
+                row = fly_one(name, source, out, a.duration)
+            except Exception as exc:  # one flight that cannot start must not end the table
+                row = {"scenario": name, "source": source, "error": f"{type(exc).__name__}: {exc}"}
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(markdown(rows))
