@@ -510,9 +510,7 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
     m.obstacle_max_rate = rd.number(
         obst, "max_rate", "obstacles", D["obstacle_max_rate"], positive=True
     )
-    m.obstacle_feedforward = rd.boolean(
-        obst, "feedforward", "obstacles", D["obstacle_feedforward"]
-    )
+    m.obstacle_feedforward = rd.boolean(obst, "feedforward", "obstacles", D["obstacle_feedforward"])
     m.static_obstacles = list(scenario.obstacles)
 
     link = rd.table(data, "link", "")
