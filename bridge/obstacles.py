@@ -306,11 +306,16 @@ class PoseHistory:
     Position is interpolated linearly, the attitude by normalised linear
     interpolation of the quaternions (sign-aligned), both clamped to the newest
     sample (a scan is never newer than its vehicle's telemetry by more than a
-    telemetry period)."""
+    telemetry period). A time more than ``reach`` s before the oldest sample kept or
+    after the newest has no pose (None): the commander hands the scans taken during
+    the take-off over only when it starts following, and the oldest pose of a 2 s
+    history, 0.37 m up, had put the ground of scans taken on the ground 0.35 m high,
+    above the ground cut."""
 
-    def __init__(self, origin: np.ndarray, horizon: float = 2.0) -> None:
+    def __init__(self, origin: np.ndarray, horizon: float = 2.0, reach: float = 0.1) -> None:
         self.origin = np.asarray(origin, dtype=float)
         self.horizon = horizon
+        self.reach = reach
         self.pos_t: list[float] = []
         self.pos: list[np.ndarray] = []
         self.att_t: list[float] = []
@@ -352,6 +357,10 @@ class PoseHistory:
         """(position (3,), quat xyzw) at t, or None before the first of each."""
         if not self.pos or not self.att:
             return None
+        lo = max(self.pos_t[0], self.att_t[0]) - self.reach
+        hi = min(self.pos_t[-1], self.att_t[-1]) + self.reach
+        if not lo <= t <= hi:
+            return None
         return self._interp(self.pos_t, self.pos, t), self._interp(self.att_t, self.att, t)
 
 
@@ -364,11 +373,23 @@ class CloudObstacles:
     MAV_FRAME_BODY_FRD, m; one batch per scan, every return of a scan with the
     scan's ``time_boot_ms``). Each scan goes to the world frame with the vehicle's
     pose *at the scan time* (``PoseHistory`` of its telemetry: latency-compensated),
-    loses the 3-D returns below ``ground_z`` + ``ground_clearance`` (the ground is not
-    an obstacle of the field; horizontal sectors are kept), and becomes one
+    loses the 3-D returns below ``ground_z`` + ``ground_clearance`` + r·tan(``ground_tilt_deg``)
+    at range r (the ground is not an obstacle of the field; horizontal sectors are
+    kept) and, in a 2-D mission, those more than ``slab`` m above or below the vehicle
+    (below), and becomes one
     ``CloudTracker.update``. A 3-D scan is complete when a newer one starts or
     ``settle`` s of vehicle time have passed.
     Scans of several vehicles at the same time are one update.
+
+    Why the cut grows with range, and the slab: the attitude a scan is put in the world
+    with is interpolated from telemetry, and an error of ε rad moves a return at range r
+    by r·ε vertically. Over MAVLink a rolling cf2x's ground returns came out up to 0.3 m
+    high (the estimate is sampled up to 20 ms before it is stamped; 2° at 130°/s): past
+    a fixed 15 cm cut. A 2-D mission projects every return to the plane, so that ground
+    became obstacles in the flight plane, 5-8 m arcs that made ghost tracks, merged
+    with the real obstacle's cluster and gave it 13-27 m/s. A 2-D world is prisms: what
+    the vehicle flying at its height can hit is in a slab about that height, and the
+    ground is far outside it.
 
     ``DISTANCE_SENSOR`` (single-beam rangefinders: a ring with yaw orientations, a
     downward PITCH_270, CUSTOM with its quaternion) from the obstacle system or from the
@@ -393,6 +414,8 @@ class CloudObstacles:
         keep_tracks: float = 3.0,
         ground_z: float = 0.0,
         ground_clearance: float = 0.15,
+        ground_tilt_deg: float = 2.0,
+        slab: float = 0.3,
         settle: float = 0.05,
     ) -> None:
         from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
@@ -404,6 +427,10 @@ class CloudObstacles:
         self.n = n
         self.system_id = system_id
         self.ground = ground_z + ground_clearance
+        self.ground_slope = math.tan(math.radians(ground_tilt_deg))
+        self.slab = slab
+        self.ground_returns = 0  # 3-D returns cut as ground
+        self.off_slab_returns = 0  # 2-D: returns above or below the vehicle's slab
         self.settle = settle
         self.poses: list[PoseHistory] = []
         self._pending: dict[float, list[np.ndarray]] = defaultdict(list)
@@ -469,7 +496,16 @@ class CloudObstacles:
             self.no_pose += 1
             return None
         W = scan_to_world(pb_flu, *pose)
-        return W[W[:, 2] > self.ground] if ground else W
+        if not ground:
+            return W
+        r = np.linalg.norm(pb_flu, axis=1)
+        keep = W[:, 2] > self.ground + self.ground_slope * r
+        self.ground_returns += len(W) - int(np.count_nonzero(keep))
+        if self.n == 2:
+            in_slab = np.abs(W[:, 2] - pose[0][2]) <= self.slab
+            self.off_slab_returns += int(np.count_nonzero(keep & ~in_slab))
+            keep &= in_slab
+        return W[keep]
 
     def _sectors(self, m: object, k: int) -> None:
         from flightvf.estimation.cloud import sectors_to_points
@@ -658,6 +694,8 @@ class CloudObstacles:
             ignored=self.ignored,
             no_pose=self.no_pose,
             late_returns=self.late_returns,
+            ground_returns=self.ground_returns,
+            off_slab_returns=self.off_slab_returns,
             rangefinder_messages=self.rangefinder_messages,
             rangefinder_returns=self.rangefinder_returns,
             rangefinder_no_return=self.rangefinder_no_return,

@@ -106,7 +106,9 @@ def test_sectors_not_looked_into_keep_a_track_sectors_looked_into_drop_it():
     for looked in (True, False):
         c = CloudObstacles(2, tracker={"min_points": 1, "max_silence": 0.3, "max_unseen": 5.0})
         _attach(c)
-        for k in range(40):
+        # poses over the scans' 2 s only: PoseHistory keeps 2 s and has no pose for a
+        # scan older than that (it used to stretch its oldest pose over it)
+        for k in range(21):
             _feed_pose(c, 0.1 * k, (0.0, 0.0, -1.0), 0.0)
         d = [801] * 72
         d[0] = 200  # 2 m straight ahead (north)

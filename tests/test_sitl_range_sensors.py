@@ -144,10 +144,11 @@ def test_rangefinders_as_distance_sensor_and_tracked_by_the_commander():
         try:
             got = _collect(link, {"HEARTBEAT", "DISTANCE_SENSOR", "OBSTACLE_DISTANCE"})
             # Its horizontal beams run 1.3 cm above the ground, so the ground cut is
-            # lowered to 1 cm (flying, the commander's 15 cm keeps the ground out).
+            # lowered to 1 cm and does not rise with range (flying, the commander's
+            # 15 cm + 2° keeps the ground out).
             cloud = CloudObstacles(2, tracker={"sigma": 0.03, "min_points": 1,
                                                "cluster_distance": 0.35, "yaw_rate": False},
-                                   ground_clearance=0.01)  # fmt: skip
+                                   ground_clearance=0.01, ground_tilt_deg=0.0)  # fmt: skip
             cloud.attach(link, np.zeros(3))
             near: list[float] = []
             ob = sc.obstacles[0]

@@ -30,7 +30,11 @@ velocities ȯ_i for the field:
    **only where the shape allows it**: a cluster whose horizontal outline is a
    circle (fit residual below ``round_tolerance`` of its radius) has no observable
    yaw, and its ω stays 0. If ICP fails (too few pairs) the centroid shift is the
-   measurement, with a larger R.
+   measurement, with a larger R. A measurement that would give the track a speed
+   above ``max_speed`` is refused (``speed_gated``): no obstacle moves that fast, the
+   association is wrong (a long cluster's wide gate took in another object, 1.3 m
+   away in 0.1 s: 13 m/s, and a margin of 30 m that switched the obstacle field off).
+   The track keeps its prediction and the cluster starts a track of its own.
 6. **Every point of a cluster gets its velocity** ȯ = v + ω e_z × (o − p).
    A track slower than ``static_speed`` (and turning slower than
    ``static_yaw_rate``) is **static** and reports ȯ = 0 exactly: the static
@@ -104,6 +108,7 @@ CLOUD_REASONS = (
     "duplicate_timestamp",
     "clutter",
     "gated",
+    "speed_gated",
 )
 
 
@@ -133,6 +138,7 @@ class CloudTrackerConfig:
     static_yaw_rate: float = 0.1
     icp_iterations: int = 4
     icp_max_points: int = 150
+    max_speed: float = 10.0
     max_abs_position: float = 1e6
     seed: int = 0
 
@@ -150,6 +156,10 @@ class CloudTrackerConfig:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k}: must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.max_speed, (int, float)) and self.max_speed > 0):
+            raise ValueError(
+                f"max_speed: must be a number > 0 (inf: no limit), got {self.max_speed!r}"
+            )
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"gate_probability: must be in (0, 1), got {self.gate_probability}")
         if self.min_points < 1 or self.icp_iterations < 0 or self.icp_max_points < 3:
@@ -555,7 +565,10 @@ class CloudTracker:
         for i, js in pairs.items():
             V = clusters[js[0]] if len(js) == 1 else np.concatenate([clusters[j] for j in js])
             c = cent[js[0]] if len(js) == 1 else V.mean(axis=0)
-            self._measure(self.tracks[i], t, V, c)
+            if not self._measure(self.tracks[i], t, V, c):
+                matched.difference_update(js)  # each a track of its own (below)
+                self._refuse(rep, "speed_gated", 1)
+                continue
             rep.matched += 1
             self.stats["matched"] += 1
         cloud_random.store_state(self.rng, self._st)
@@ -582,17 +595,24 @@ class CloudTracker:
                 matched.add(j)
                 self.stats["fragments"] += 1
 
-    def _measure(self, tr: CloudTrack, t: float, V: np.ndarray, cV: np.ndarray) -> None:
+    def _measure(self, tr: CloudTrack, t: float, V: np.ndarray, cV: np.ndarray) -> bool:
         """Steps 5 and 6 for one matched track and its cluster V (centroid cV): one
-        compiled call (:func:`.cloud_measure.measure`), drawing from ``self._st``."""
+        compiled call (:func:`.cloud_measure.measure`), drawing from ``self._st``.
+        False (the track left at its prediction) when the measured motion would be
+        faster than ``max_speed``."""
         cfg = self.cfg
         tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
         fx, fy = tr.flat_states()
+        # the kernel updates the filters in place: kept to undo an impossible update
+        before = (fx.copy(), tr.kf.P.copy(), fy.copy(), tr.yaw.P.copy())
         rel, rel_t, co, extent, flags = cloud_measure.measure(
             fx, tr.kf.P, fy, tr.yaw.P,
             tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
             V, cV, self._st, *self._measure_cfg, t, self._horizon,
         )  # fmt: skip
+        if not float(np.linalg.norm(fx[tr.n :])) <= cfg.max_speed:
+            fx[:], tr.kf.P[:], fy[:], tr.yaw.P[:] = before
+            return False
         tr.yaw_observable = bool(flags & cloud_measure.YAW_OBSERVABLE)
         for bit, name in _FLAG_STATS:
             if flags & bit:
@@ -600,6 +620,7 @@ class CloudTracker:
         tr.rel, tr.rel_t, tr.centroid_offset, tr.extent = rel, rel_t, co, float(extent)
         tr.last_seen = t
         tr.hits += 1
+        return True
 
     # ---------------------------------------------------------------- estimate
     def estimate(self, t: float, with_cov: bool = False) -> ObstacleEstimate:
