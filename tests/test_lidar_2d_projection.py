@@ -111,3 +111,18 @@ def test_cloud_tracker_refuses_a_track_speed_beyond_the_maximum():
     assert float(np.linalg.norm(est.velocities, axis=1).max()) <= 5.0
     assert tr.stats["speed_gated"] == 1
     assert tr.stats["created"] == 2
+
+
+def test_the_commander_bounds_cloud_track_speeds_by_the_vehicle_speed():
+    # A track faster than the vehicle is outside its envelope whatever the margin; over
+    # MAVLink such speeds were wrong associations, and a 13 m/s track asked a 30 m margin.
+    from bridge.commander import make_obstacles
+    from bridge.mission import loads_mission
+
+    text = (
+        'scenario = "paper-2d-dynamic"\n[obstacles]\nsource = "lidar"\n'
+        "[response]\nlag = 0.204\naccel = 3.55\nspeed_max = 3.0\n"
+    )
+    assert make_obstacles(loads_mission(text)).tracker.cfg.max_speed == 3.0
+    own = text.replace('"lidar"\n', '"lidar"\n[obstacles.tracker]\nmax_speed = 4.5\n')
+    assert make_obstacles(loads_mission(own)).tracker.cfg.max_speed == 4.5
