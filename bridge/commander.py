@@ -21,7 +21,7 @@ from bridge.connection import LinkError
 from bridge.controller import FieldController, JointFieldController
 from bridge.holds import HoldTracker
 from bridge.logs import RunLog
-from bridge.mission import Mission
+from bridge.mission import DEFAULT_RESPONSE, Mission
 from bridge.obstacles import (
     RANGEFINDER_TRACKER,
     CloudObstacles,
@@ -212,6 +212,11 @@ def make_obstacles(m: Mission) -> ObstacleSource:
             # a ring of single beams hits an object once or twice a reading: every
             # return may be an object (the mission's own keys still win)
             tracker = {**RANGEFINDER_TRACKER, **tracker}
+        # No track may be faster than the vehicle: such an obstacle is outside the
+        # envelope whatever the margin, and over MAVLink such speeds were wrong
+        # associations (13-27 m/s) whose margin (30-105 m) switched the avoidance off.
+        resp = m.response if m.response is not None else DEFAULT_RESPONSE
+        tracker.setdefault("max_speed", resp.speed_max)
         return CloudObstacles(
             m.dimension,
             system_id=m.obstacle_system_id,
