@@ -91,3 +91,31 @@ def test_rangefinder_ring_flight_over_distance_sensor(tmp_path):
     print(f)
     v = res.sim_stats["vehicles"][0]
     assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
+
+
+def test_3d_lidar_on_a_2d_mission_in_lockstep_keeps_lam(tmp_path):
+    # The finding: this flight (lockstep, the 16-row lidar of reproduce_sensing_flights)
+    # came 0.025 m from the square, body to body, against lam = 0.1 m: ground returns in
+    # the flight plane, 22 tracks for one obstacle, track speeds of 13 and 27 m/s, a
+    # 30-105 m margin and Theta = 1 while passing the square.
+    from flightlab.reproduce_sensing_flights import CLOUD_TRACKER, LIDAR, MISSION
+
+    mission = MISSION.format(
+        scenario="paper-2d-dynamic", duration=20.0, source="lidar",
+        obstacle_keys=CLOUD_TRACKER, accel=3.55,
+    )  # fmt: skip
+    res = fly(
+        tmp_path, "paper-2d-dynamic", mission, lockstep=True,
+        sim_args=["--lidar", LIDAR, "--no-points", "--no-poses"], timeout=200.0,
+    )  # fmt: skip
+    assert res.rc == 0, res.text
+    obs = res.summary["obstacles"]
+    assert obs["scans"] > 150 and obs["ground_returns"] > 0, obs
+    assert obs["created"] <= 3, obs  # one square: no ghost tracks of the ground
+    rows = res.follow_rows()
+    assert max(float(r["obstacle_speed"] or 0.0) for r in rows) < 3.0  # the cf2x's speed_max
+    assert min(float(r["Theta"]) for r in rows) < 1.0  # it met the square
+    f = res.follow_safety()
+    print(f, obs)
+    assert f["collisions"] == 0, f["events"]
+    assert f["min_center"] - float(res.truth["vehicle_radius"]) >= 0.1, f  # body to body >= lam
