@@ -85,7 +85,11 @@ def test_rangefinder_ring_flight_over_distance_sensor(tmp_path):
     assert obs["rangefinder_messages"] > 9 * 20 * 20 * 0.8, obs
     assert obs.get("rangefinder_rejected", {}) == {}, obs
     assert obs["rangefinder_returns"] > 50 and obs["scans"] > 300, obs
-    assert obs["no_pose"] <= 9 and obs["late_returns"] == 0, obs
+    # Readings are handed to the tracker from the start of following; those taken more
+    # than the pose history's 2 s before have no pose (they used to get its oldest).
+    t_follow = res.follow_window()[0]
+    assert obs["no_pose"] <= 20 * max(t_follow - 2.0, 0.0) + 9, (t_follow, obs)
+    assert obs["late_returns"] == 0, obs
     # the downward sensor reads the ground, which the ground cut keeps out of the field
     f = res.follow_safety()
     print(f)

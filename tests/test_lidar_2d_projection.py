@@ -126,3 +126,39 @@ def test_the_commander_bounds_cloud_track_speeds_by_the_vehicle_speed():
     assert make_obstacles(loads_mission(text)).tracker.cfg.max_speed == 3.0
     own = text.replace('"lidar"\n', '"lidar"\n[obstacles.tracker]\nmax_speed = 4.5\n')
     assert make_obstacles(loads_mission(own)).tracker.cfg.max_speed == 4.5
+
+
+class _Ranging:
+    """A DISTANCE_SENSOR from the obstacle system (200)."""
+
+    def __init__(self, **fields) -> None:
+        base = dict(min_distance=10, max_distance=800, horizontal_fov=0.0, vertical_fov=0.0,
+                    quaternion=[0.0] * 4, signal_quality=100, covariance=1, id=0)  # fmt: skip
+        self.__dict__.update({**base, **fields})
+
+    def get_srcSystem(self) -> int:  # noqa: N802
+        return 200
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return 196
+
+
+def test_a_banked_rangefinder_ring_keeps_its_returns_in_a_2d_mission():
+    # The slab about the vehicle's height is for clouds of many rows, some of which hit a
+    # prism at that height whatever the bank. One horizontal beam of a ring banked 10°
+    # meets the prism 0.52 m above or below at 3 m: the only return there is.
+    c = CloudObstacles(2, tracker={"min_points": 1, "yaw_rate": False})
+    hist = PoseHistory(np.zeros(3))
+    c.poses.append(hist)
+    roll = math.radians(10.0)
+    q = [math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0]  # NED/FRD: right side down
+    for ms in (900, 1000, 1100, 1200):
+        c._telemetry_pos(Msg(time_boot_ms=ms, x=0.0, y=0.0, z=-1.0), hist)
+        c._telemetry_att(Msg(time_boot_ms=ms, q1=q[0], q2=q[1], q3=q[2], q4=q[3]), hist)
+    for orientation in (mavlink.MAV_SENSOR_ROTATION_YAW_90, mavlink.MAV_SENSOR_ROTATION_YAW_270):
+        c._rangefinder(
+            _Ranging(time_boot_ms=1000, orientation=orientation, current_distance=300), 0
+        )
+    pts, _, _ = c.estimate(1.2)
+    assert c.stats()["off_slab_returns"] == 0
+    assert len(pts) == 2 and np.allclose(np.abs(pts[:, 0]), 3.0 * math.cos(roll), atol=1e-6)
