@@ -375,8 +375,9 @@ class CloudObstacles:
     pose *at the scan time* (``PoseHistory`` of its telemetry: latency-compensated),
     loses the 3-D returns below ``ground_z`` + ``ground_clearance`` + r·tan(``ground_tilt_deg``)
     at range r (the ground is not an obstacle of the field; horizontal sectors are
-    kept) and, in a 2-D mission, those more than ``slab`` m above or below the vehicle
-    (below), and becomes one
+    kept) and, in a 2-D mission, the cloud returns (not single-beam rangefinders, whose
+    one beam may be all that sees a prism from a banked vehicle) more than ``slab`` m
+    above or below the vehicle (below), and becomes one
     ``CloudTracker.update``. A 3-D scan is complete when a newer one starts or
     ``settle`` s of vehicle time have passed.
     Scans of several vehicles at the same time are one update.
@@ -487,7 +488,7 @@ class CloudObstacles:
             self._clock = max(self._clock, t)
 
     def _to_world(
-        self, k: int, t: float, pb_flu: np.ndarray, ground: bool = True
+        self, k: int, t: float, pb_flu: np.ndarray, ground: bool = True, slab: bool = True
     ) -> np.ndarray | None:
         from flightvf.estimation.cloud import scan_to_world
 
@@ -501,7 +502,7 @@ class CloudObstacles:
         r = np.linalg.norm(pb_flu, axis=1)
         keep = W[:, 2] > self.ground + self.ground_slope * r
         self.ground_returns += len(W) - int(np.count_nonzero(keep))
-        if self.n == 2:
+        if self.n == 2 and slab:
             in_slab = np.abs(W[:, 2] - pose[0][2]) <= self.slab
             self.off_slab_returns += int(np.count_nonzero(keep & ~in_slab))
             keep &= in_slab
@@ -560,7 +561,7 @@ class CloudObstacles:
             return
         t = time_boot_ms * 1e-3
         self.point_messages += 1
-        self._pending[t].append((k, x, -y, -z))  # FRD -> FLU
+        self._pending[t].append((k, x, -y, -z, 0))  # FRD -> FLU; 0: a 3-D cloud
         self._clouds.add(t)
         self._newest_scan = max(self._newest_scan, t)
 
@@ -593,7 +594,9 @@ class CloudObstacles:
         else:
             r = m.current_distance * 0.01
             self.rangefinder_returns += 1
-            self._pending[t].append((k, *(r * d_flu)))
+            # 1: a single beam, not held to the slab (a ring banked 10° meets a prism
+            # 0.5 m off the vehicle's height at 3 m, and no other beam sees it)
+            self._pending[t].append((k, *(r * d_flu), 1))
             reach = r
         self._beams[t].append((k, d_flu, half, reach))
         self._pending.setdefault(t, [])  # a reading with no return is a scan too: its view
@@ -623,9 +626,13 @@ class CloudObstacles:
             if rows:
                 R = np.array(rows, dtype=float)
                 for k in np.unique(R[:, 0]).astype(int):
-                    W = self._to_world(k, ts, R[R[:, 0] == k, 1:])
-                    if W is not None:
-                        clouds.append(W)
+                    for beam in (0, 1):
+                        sel = (R[:, 0] == k) & (R[:, 4] == beam)
+                        if not sel.any():
+                            continue
+                        W = self._to_world(k, ts, R[sel, 1:4], slab=not beam)
+                        if W is not None:
+                            clouds.append(W)
             sees = self._scan_view(ts)
             if not clouds and sees is None:
                 continue
