@@ -601,17 +601,19 @@ class CloudTracker:
         False (the track left at its prediction) when the measured motion would be
         faster than ``max_speed``."""
         cfg = self.cfg
+        fx, fy = tr.flat_states()
+        # predict and the kernel update the filters in place: kept to undo an impossible
+        # update, from before the prediction (a held track stays held)
+        before = (fx.copy(), tr.kf.P.copy(), fy.copy(), tr.yaw.P.copy(), tr.t)
         tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
         fx, fy = tr.flat_states()
-        # the kernel updates the filters in place: kept to undo an impossible update
-        before = (fx.copy(), tr.kf.P.copy(), fy.copy(), tr.yaw.P.copy())
         rel, rel_t, co, extent, flags = cloud_measure.measure(
             fx, tr.kf.P, fy, tr.yaw.P,
             tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
             V, cV, self._st, *self._measure_cfg, t, self._horizon,
         )  # fmt: skip
         if not float(np.linalg.norm(fx[tr.n :])) <= cfg.max_speed:
-            fx[:], tr.kf.P[:], fy[:], tr.yaw.P[:] = before
+            fx[:], tr.kf.P[:], fy[:], tr.yaw.P[:], tr.t = before
             return False
         tr.yaw_observable = bool(flags & cloud_measure.YAW_OBSERVABLE)
         for bit, name in _FLAG_STATS:
