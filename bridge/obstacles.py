@@ -306,11 +306,16 @@ class PoseHistory:
     Position is interpolated linearly, the attitude by normalised linear
     interpolation of the quaternions (sign-aligned), both clamped to the newest
     sample (a scan is never newer than its vehicle's telemetry by more than a
-    telemetry period)."""
+    telemetry period). A time more than ``reach`` s before the oldest sample kept or
+    after the newest has no pose (None): the commander hands the scans taken during
+    the take-off over only when it starts following, and the oldest pose of a 2 s
+    history, 0.37 m up, had put the ground of scans taken on the ground 0.35 m high,
+    above the ground cut."""
 
-    def __init__(self, origin: np.ndarray, horizon: float = 2.0) -> None:
+    def __init__(self, origin: np.ndarray, horizon: float = 2.0, reach: float = 0.1) -> None:
         self.origin = np.asarray(origin, dtype=float)
         self.horizon = horizon
+        self.reach = reach
         self.pos_t: list[float] = []
         self.pos: list[np.ndarray] = []
         self.att_t: list[float] = []
@@ -352,6 +357,10 @@ class PoseHistory:
         """(position (3,), quat xyzw) at t, or None before the first of each."""
         if not self.pos or not self.att:
             return None
+        lo = max(self.pos_t[0], self.att_t[0]) - self.reach
+        hi = min(self.pos_t[-1], self.att_t[-1]) + self.reach
+        if not lo <= t <= hi:
+            return None
         return self._interp(self.pos_t, self.pos, t), self._interp(self.att_t, self.att, t)
 
 
@@ -364,11 +373,24 @@ class CloudObstacles:
     MAV_FRAME_BODY_FRD, m; one batch per scan, every return of a scan with the
     scan's ``time_boot_ms``). Each scan goes to the world frame with the vehicle's
     pose *at the scan time* (``PoseHistory`` of its telemetry: latency-compensated),
-    loses the 3-D returns below ``ground_z`` + ``ground_clearance`` (the ground is not
-    an obstacle of the field; horizontal sectors are kept), and becomes one
+    loses the 3-D returns below ``ground_z`` + ``ground_clearance`` + r·tan(``ground_tilt_deg``)
+    at range r (the ground is not an obstacle of the field; horizontal sectors are
+    kept) and, in a 2-D mission, the cloud returns (not single-beam rangefinders, whose
+    one beam may be all that sees a prism from a banked vehicle) more than ``slab`` m
+    above or below the vehicle (below), and becomes one
     ``CloudTracker.update``. A 3-D scan is complete when a newer one starts or
     ``settle`` s of vehicle time have passed.
     Scans of several vehicles at the same time are one update.
+
+    Why the cut grows with range, and the slab: the attitude a scan is put in the world
+    with is interpolated from telemetry, and an error of ε rad moves a return at range r
+    by r·ε vertically. Over MAVLink a rolling cf2x's ground returns came out up to 0.3 m
+    high (the estimate is sampled up to 20 ms before it is stamped; 2° at 130°/s): past
+    a fixed 15 cm cut. A 2-D mission projects every return to the plane, so that ground
+    became obstacles in the flight plane, 5-8 m arcs that made ghost tracks, merged
+    with the real obstacle's cluster and gave it 13-27 m/s. A 2-D world is prisms: what
+    the vehicle flying at its height can hit is in a slab about that height, and the
+    ground is far outside it.
 
     ``DISTANCE_SENSOR`` (single-beam rangefinders: a ring with yaw orientations, a
     downward PITCH_270, CUSTOM with its quaternion) from the obstacle system or from the
@@ -393,6 +415,8 @@ class CloudObstacles:
         keep_tracks: float = 3.0,
         ground_z: float = 0.0,
         ground_clearance: float = 0.15,
+        ground_tilt_deg: float = 2.0,
+        slab: float = 0.3,
         settle: float = 0.05,
     ) -> None:
         from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
@@ -404,6 +428,10 @@ class CloudObstacles:
         self.n = n
         self.system_id = system_id
         self.ground = ground_z + ground_clearance
+        self.ground_slope = math.tan(math.radians(ground_tilt_deg))
+        self.slab = slab
+        self.ground_returns = 0  # 3-D returns cut as ground
+        self.off_slab_returns = 0  # 2-D: returns above or below the vehicle's slab
         self.settle = settle
         self.poses: list[PoseHistory] = []
         self._pending: dict[float, list[np.ndarray]] = defaultdict(list)
@@ -460,7 +488,7 @@ class CloudObstacles:
             self._clock = max(self._clock, t)
 
     def _to_world(
-        self, k: int, t: float, pb_flu: np.ndarray, ground: bool = True
+        self, k: int, t: float, pb_flu: np.ndarray, ground: bool = True, slab: bool = True
     ) -> np.ndarray | None:
         from flightvf.estimation.cloud import scan_to_world
 
@@ -469,7 +497,16 @@ class CloudObstacles:
             self.no_pose += 1
             return None
         W = scan_to_world(pb_flu, *pose)
-        return W[W[:, 2] > self.ground] if ground else W
+        if not ground:
+            return W
+        r = np.linalg.norm(pb_flu, axis=1)
+        keep = W[:, 2] > self.ground + self.ground_slope * r
+        self.ground_returns += len(W) - int(np.count_nonzero(keep))
+        if self.n == 2 and slab:
+            in_slab = np.abs(W[:, 2] - pose[0][2]) <= self.slab
+            self.off_slab_returns += int(np.count_nonzero(keep & ~in_slab))
+            keep &= in_slab
+        return W[keep]
 
     def _sectors(self, m: object, k: int) -> None:
         from flightvf.estimation.cloud import sectors_to_points
@@ -524,7 +561,7 @@ class CloudObstacles:
             return
         t = time_boot_ms * 1e-3
         self.point_messages += 1
-        self._pending[t].append((k, x, -y, -z))  # FRD -> FLU
+        self._pending[t].append((k, x, -y, -z, 0))  # FRD -> FLU; 0: a 3-D cloud
         self._clouds.add(t)
         self._newest_scan = max(self._newest_scan, t)
 
@@ -557,7 +594,9 @@ class CloudObstacles:
         else:
             r = m.current_distance * 0.01
             self.rangefinder_returns += 1
-            self._pending[t].append((k, *(r * d_flu)))
+            # 1: a single beam, not held to the slab (a ring banked 10° meets a prism
+            # 0.5 m off the vehicle's height at 3 m, and no other beam sees it)
+            self._pending[t].append((k, *(r * d_flu), 1))
             reach = r
         self._beams[t].append((k, d_flu, half, reach))
         self._pending.setdefault(t, [])  # a reading with no return is a scan too: its view
@@ -587,9 +626,13 @@ class CloudObstacles:
             if rows:
                 R = np.array(rows, dtype=float)
                 for k in np.unique(R[:, 0]).astype(int):
-                    W = self._to_world(k, ts, R[R[:, 0] == k, 1:])
-                    if W is not None:
-                        clouds.append(W)
+                    for beam in (0, 1):
+                        sel = (R[:, 0] == k) & (R[:, 4] == beam)
+                        if not sel.any():
+                            continue
+                        W = self._to_world(k, ts, R[sel, 1:4], slab=not beam)
+                        if W is not None:
+                            clouds.append(W)
             sees = self._scan_view(ts)
             if not clouds and sees is None:
                 continue
@@ -658,6 +701,8 @@ class CloudObstacles:
             ignored=self.ignored,
             no_pose=self.no_pose,
             late_returns=self.late_returns,
+            ground_returns=self.ground_returns,
+            off_slab_returns=self.off_slab_returns,
             rangefinder_messages=self.rangefinder_messages,
             rangefinder_returns=self.rangefinder_returns,
             rangefinder_no_return=self.rangefinder_no_return,
