@@ -4,8 +4,8 @@ The commander evaluates the margin every tick for every obstacle point (1 000 an
 more): the numpy expressions of :mod:`flightvf.vehicle_model` cost 0.1–0.2 ms there in
 a dozen array passes, these loops about a tenth of it in one. The numpy functions stay
 the readable reference; ``tests/test_vehicle_model.py`` checks both give the same
-numbers. Compiled lazily on first use and cached on disk (numba ``cache=True``);
-without numba the loops run as plain Python.
+numbers. Compiled at import for explicit signatures and cached on disk (numba
+``cache=True``); without numba the loops run as plain Python.
 """
 
 from __future__ import annotations
@@ -22,13 +22,38 @@ except ImportError:  # pragma: no cover
 __all__ = ["point_margins", "radial_variances"]
 
 
-def _jit(fn):
-    if numba is None:  # pragma: no cover
-        return fn
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+def _jit(signature: str):
+    """Eager compilation (cached on disk) of ``signature``, written with the names of
+    `_TYPES`: at import, so that the commander's first tick does not compile (seconds)
+    or load the cache (20 ms) inside the control loop."""
+
+    def wrap(fn):
+        if numba is None:  # pragma: no cover
+            return fn
+        sig = eval(signature, {}, _TYPES)  # noqa: S307 - our own constant strings
+        return numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
+
+    return wrap
 
 
-@_jit
+if numba is not None:
+    from numba import types as _t
+
+    # Inputs read-only (frozen arrays are accepted, writable ones convert); the
+    # covariances in any layout: the tracker's position block is a strided view of its
+    # joint covariance, read in place instead of copied every tick.
+    _TYPES = {
+        "f8": _t.float64,
+        "void": _t.void,
+        "R1": _t.Array(_t.float64, 1, "C", readonly=True),
+        "R2": _t.Array(_t.float64, 2, "C", readonly=True),
+        "A3": _t.Array(_t.float64, 3, "A", readonly=True),
+        "W1": _t.float64[::1],
+        "W2": _t.float64[:, ::1],
+    }
+
+
+@_jit("void(R1, R2, R2, R1, R1, f8, f8, f8, f8, f8, f8, f8, W2)")
 def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, lam, out):
     """Rows of ``out`` (N, 4): r_i, w_i (L2), width_i, ramped δ_i (L3) with unc_i added."""
     N, n = O.shape
@@ -59,7 +84,7 @@ def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, l
         out[i, 3] = delta * ramp
 
 
-@_jit
+@_jit("void(R1, R2, A3, W1)")
 def _radial_variances(p, O, P, out):
     N, n = O.shape
     for i in range(N):
@@ -109,10 +134,10 @@ def point_margins(
 def radial_variances(p: np.ndarray, points: np.ndarray, position_cov: np.ndarray) -> np.ndarray:
     """u_iᵀ P_i u_i per point (the trace where r_i = 0), in one pass."""
     out = np.empty(len(points))
+    P = position_cov
+    if not (type(P) is np.ndarray and P.dtype == np.float64):
+        P = np.asarray(P, dtype=float)
     _radial_variances(
-        np.ascontiguousarray(p, dtype=float),
-        np.ascontiguousarray(points, dtype=float),
-        np.ascontiguousarray(position_cov, dtype=float),
-        out,
+        np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(points, dtype=float), P, out
     )
     return out

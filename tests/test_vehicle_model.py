@@ -246,3 +246,27 @@ def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov)
     assert a.width == pytest.approx(b.width, rel=1e-12, abs=1e-15)
     if a.per_point is not None:
         np.testing.assert_allclose(a.per_point, b.per_point, rtol=1e-12, atol=1e-15)
+
+
+def test_margin_kernels_are_compiled_at_import_not_in_the_first_tick():
+    """The commander's first tick must not compile (or load from the cache) the margin
+    kernels: that cost 20 ms with a warm cache and seconds without, inside the loop.
+    A fresh process, so that no earlier test has called them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from flightvf import margin_kernel as mk\n"
+        "from flightvf.vehicle_model import radial_bound\n"
+        "if mk.numba is None: raise SystemExit(0)\n"
+        "ks = (mk._point_margins, mk._radial_variances)\n"
+        "before = [len(k.signatures) for k in ks]\n"
+        "assert all(before), before\n"
+        "cov = np.zeros((5, 6, 6))\n"
+        "radial_bound(np.zeros(3), np.ones((5, 3)), cov[:, :3, :3])  # the tracker's view\n"
+        "radial_bound(np.zeros(3), np.ones((5, 3)), np.zeros((5, 3, 3)))\n"
+        "assert [len(k.signatures) for k in ks] == before, 'compiled on a call'\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
