@@ -245,9 +245,11 @@ class MavlinkObstacles:
             # Constant-velocity prediction is linear: the tracker would return exactly this
             # for point tracks (bodies: to first order over ``refresh``).
             return c[1] + (te - c[0]) * c[2], c[2], self.age(t)
-        est = self.tracker.estimate(te)
+        # The vehicle margin reads the position covariance only: a quarter of the joint
+        # one, and C-contiguous, so the margin kernel reads it in place every tick.
+        est = self.tracker.estimate(te, with_cov="position")
         self._cache = (te, est.points, est.velocities)
-        self.position_cov = None if est.cov is None else est.position_cov
+        self.position_cov = est.pos_cov
         return est.points, est.velocities, self.age(t)
 
     def stats(self) -> dict:

@@ -19,7 +19,7 @@ try:  # numba is a dependency; the plain-Python loops remain if it cannot be imp
 except ImportError:  # pragma: no cover
     numba = None
 
-__all__ = ["point_margins", "radial_variances"]
+__all__ = ["displaced", "peak_speed", "point_margins", "radial_variances"]
 
 
 def _jit(signature: str):
@@ -86,6 +86,33 @@ def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, l
 
 @_jit("void(R1, R2, A3, W1)")
 def _radial_variances(p, O, P, out):
+    """u_iᵀ P_i u_i (the trace at r_i = 0) into ``out``: u_i formed once per point and
+    the quadratic form summed as the reference's einsum does, u_j P_jk u_k."""
+    N, n = O.shape
+    u = np.empty(n)
+    for i in range(N):
+        r2 = 0.0
+        for j in range(n):
+            d = p[j] - O[i, j]
+            u[j] = d
+            r2 += d * d
+        r = math.sqrt(r2)
+        var = 0.0
+        if r > 0.0:
+            for j in range(n):
+                u[j] = u[j] / r
+            for j in range(n):
+                for k in range(n):
+                    var += u[j] * P[i, j, k] * u[k]
+        else:
+            for j in range(n):
+                var += P[i, j, j]
+        out[i] = max(var, 0.0)
+
+
+@_jit("void(R1, R2, f8, R1, W2)")
+def _displaced_points(p, O, delta, per_point, out):
+    """o_i − ((δ − δ_i)⁺ / r_i)·(p − o_i) into ``out`` (L4); a point at r_i = 0 stays."""
     N, n = O.shape
     for i in range(N):
         r2 = 0.0
@@ -93,16 +120,27 @@ def _radial_variances(p, O, P, out):
             d = p[j] - O[i, j]
             r2 += d * d
         r = math.sqrt(r2)
-        var = 0.0
-        if r > 0.0:
-            for j in range(n):
-                uj = (p[j] - O[i, j]) / r
-                for k in range(n):
-                    var += uj * P[i, j, k] * (p[k] - O[i, k]) / r
-        else:
-            for j in range(n):
-                var += P[i, j, j]
-        out[i] = max(var, 0.0)
+        shift = max(delta - per_point[i], 0.0)
+        scale = shift / r if r > 0.0 else 0.0
+        for j in range(n):
+            out[i, j] = O[i, j] - scale * (p[j] - O[i, j])
+
+
+@_jit("f8(R2)")
+def _peak_speed(V):
+    """max_i ‖ȯ_i‖ (0 for no points); NaN if any speed is NaN, as numpy's max."""
+    N, n = V.shape
+    best = 0.0
+    for i in range(N):
+        s2 = 0.0
+        for j in range(n):
+            s2 += V[i, j] * V[i, j]
+        s = math.sqrt(s2)
+        if s > best or s != s:
+            best = s
+            if s != s:
+                return s
+    return best
 
 
 def point_margins(
@@ -141,3 +179,22 @@ def radial_variances(p: np.ndarray, points: np.ndarray, position_cov: np.ndarray
         np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(points, dtype=float), P, out
     )
     return out
+
+
+def displaced(p: np.ndarray, points: np.ndarray, delta: float, per_point: np.ndarray) -> np.ndarray:
+    """(N, n): every point moved away from p by (δ − δ_i)⁺ (L4), in one pass."""
+    pts = np.ascontiguousarray(points, dtype=float)
+    out = np.empty_like(pts)
+    _displaced_points(
+        np.ascontiguousarray(p, dtype=float),
+        pts,
+        float(delta),
+        np.ascontiguousarray(per_point, dtype=float),
+        out,
+    )
+    return out
+
+
+def peak_speed(velocities: np.ndarray) -> float:
+    """The largest ‖ȯ_i‖ of (N, n) velocities, 0 for none, in one pass."""
+    return float(_peak_speed(np.ascontiguousarray(velocities, dtype=float)))

@@ -41,6 +41,7 @@ import numpy as np
 
 from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
+from flightvf.margin_kernel import peak_speed
 from flightvf.params import FieldParams
 from flightvf.vehicle_model import (
     NO_MARGIN,
@@ -210,9 +211,12 @@ def shape_setpoint(
     return v, a3, saturated
 
 
-def _peak_speed(velocities: np.ndarray) -> float:
+def _peak_speed(velocities: np.ndarray, *, compiled: bool = True) -> float:
+    """max_i ‖ȯ_i‖, 0 without points; ``compiled=False``: the numpy reference."""
     if not len(velocities):
         return 0.0
+    if compiled:
+        return peak_speed(velocities)
     return float(np.sqrt(np.einsum("ij,ij->i", velocities, velocities)).max())
 
 

@@ -134,6 +134,20 @@ class FieldParams:
             raise ParameterError("M", f"must be ({n}, {n}) for dimension n={n}", self.M.shape)
         return self.M
 
+    def with_clearance(self, lam: float, B_in: float, B_in0: float) -> FieldParams:
+        """A copy with λ, B_in and B_in0 changed, those three validated as in
+        ``__post_init__``; the other gains and M are this instance's, validated already,
+        and carried over as they are. The vehicle margin inflates λ on every tick, where
+        validating M again cost more than evaluating the field."""
+        new = object.__new__(FieldParams)
+        for name in self.__dataclass_fields__:
+            object.__setattr__(new, name, getattr(self, name))
+        for name, value in (("lam", lam), ("B_in", B_in), ("B_in0", B_in0)):
+            object.__setattr__(new, name, _positive_finite(name, value))
+        if not new.B_in0 > new.B_in:
+            raise ParameterError("B_in0", f"must be > B_in = {new.B_in}", new.B_in0)
+        return new
+
     def replace(self, **changes: object) -> FieldParams:
         """A copy with some fields changed (validated again)."""
         values = {k: getattr(self, k) for k in self.__dataclass_fields__}

@@ -78,11 +78,11 @@ to the inflated field as it stands, at a large price in path error).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightvf.margin_kernel import point_margins, radial_variances
+from flightvf.margin_kernel import displaced, point_margins, radial_variances
 from flightvf.params import FieldParams
 
 __all__ = [
@@ -311,7 +311,9 @@ def radial_bound(
     return k * np.sqrt(np.maximum(var, 0.0))
 
 
-def displaced_points(p: np.ndarray, points: np.ndarray, margin: Margin) -> np.ndarray:
+def displaced_points(
+    p: np.ndarray, points: np.ndarray, margin: Margin, *, compiled: bool = True
+) -> np.ndarray:
     """Each point's own margin (L4): o_i' = o_i − (δ − δ_i)·u_i, u_i = (p − o_i)/r_i.
 
     The field is evaluated for one clearance λ_e = λ + δ, δ = max_i δ_i. Inflating λ
@@ -323,9 +325,14 @@ def displaced_points(p: np.ndarray, points: np.ndarray, margin: Margin) -> np.nd
     displaced points give D^h, ∇D^h and ∂D^h/∂t of the distances r_i + (δ − δ_i)
     exactly: ∇½‖p − o_i'‖² = (r_i + δ − δ_i)·u_i, and ȯ_i' = ȯ_i moves it at the same
     radial rate.
+
+    ``compiled``: one compiled pass (flightvf.margin_kernel); False runs the numpy
+    expressions below, the reference it is tested against.
     """
     if margin.per_point is None or not margin.delta > 0.0 or len(points) == 0:
         return points
+    if compiled:
+        return displaced(p, points, margin.delta, margin.per_point)
     pts = np.asarray(points, dtype=float)
     d = np.asarray(p, dtype=float)[None, :] - pts
     r = np.sqrt(np.einsum("ij,ij->i", d, d))
@@ -367,11 +374,10 @@ def inflated_params(params: FieldParams, delta: float, width: float | None = Non
     lam_e = lam + delta
     r_in_e = r_in + delta
     r_in0_e = r_in_e + width
-    return replace(
-        params,
-        lam=lam_e,
-        B_in=0.5 * (r_in_e * r_in_e - lam_e * lam_e),
-        B_in0=0.5 * (r_in0_e * r_in0_e - lam_e * lam_e),
+    return params.with_clearance(
+        lam_e,
+        0.5 * (r_in_e * r_in_e - lam_e * lam_e),
+        0.5 * (r_in0_e * r_in0_e - lam_e * lam_e),
     )
 
 

@@ -3,6 +3,8 @@ consistency (NEES inside the χ² 95 % interval over Monte Carlo runs)."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import chi2
 
 from flightvf.estimation import (
@@ -181,3 +183,66 @@ def test_batched_and_filterpy_backends_agree_with_dropouts():
     np.testing.assert_allclose(ea.velocities, eb.velocities[order], atol=1e-10)
     np.testing.assert_allclose(ea.cov, eb.cov[order], atol=1e-12)
     assert a.stats == b.stats
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(["cv", "ca"]),
+    st.integers(2, 3),
+    st.integers(1, 30),
+    st.integers(0, 2**31 - 1),
+    st.floats(-0.05, 0.5),
+    st.booleans(),
+)
+def test_compiled_batched_estimate_equals_the_numpy_reference(model, n, M, seed, ahead, mixed):
+    """BatchedPointTracks.estimate's compiled pass gives the numpy path's numbers: tracks
+    updated together (one dt) or at different times (a dt per row), ahead of the newest
+    data or behind it (no process noise backwards), with the joint covariance, its
+    position block only, or none."""
+    from flightvf.estimation import BatchedPointTracks
+
+    rng = np.random.default_rng(seed)
+    km = KinematicModel.named(model, float(rng.uniform(0.1, 5.0)))
+    tr = BatchedPointTracks(n, km, 0.01, 5.0, 10.0, 1e9, 5)
+    ids = list(range(M))
+    tr.initiate(0.0, ids, rng.normal(size=(M, n)))
+    t = 0.0
+    for _ in range(4):
+        t += float(rng.uniform(0.01, 0.05))
+        some = [i for i in ids if not mixed or rng.random() > 0.4] or ids[:1]
+        tr.update(t, some, rng.normal(size=(len(some), n)) * 0.01 + 0.2 * t)
+    for with_cov in (True, False, "position"):
+        fast = tr.estimate(t + ahead, with_cov)
+        ref = tr.estimate(t + ahead, with_cov, compiled=False)
+        assert fast[0] == ref[0]
+        for a, b in zip(fast[1:], ref[1:]):
+            if b is None:
+                assert a is None
+                continue
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+        assert fast[1].flags.c_contiguous and fast[2].flags.c_contiguous
+        if with_cov == "position":
+            assert fast[3].shape == (M, n, n) and fast[3].flags.c_contiguous
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_position_only_estimate_is_the_position_block_of_the_joint_one(batched):
+    """``estimate(t, with_cov="position")``: the same points and velocities, and the
+    position block of the joint covariance as a C-contiguous (N, n, n) array, also with
+    a rigid body's surface points after the point tracks."""
+    rng = np.random.default_rng(3)
+    body = rng.normal(size=(7, 3)) * 0.2
+    tr = ObstacleTracker(dimension=3, q=0.5, sigma=0.02, batched=batched, bodies={"b": body})
+    for k in range(5):
+        t = 0.03 * k
+        tr.update_points(t, list(range(6)), rng.normal(size=(6, 3)) * 0.02 + t)
+        tr.update_pose(t + 0.01, "b", np.array([1.0, 0.0, 0.5]) + t, np.array([0, 0, 0, 1.0]))
+    full, pos = tr.estimate(0.2), tr.estimate(0.2, with_cov="position")
+    assert pos.cov is None and pos.pos_cov.flags.c_contiguous
+    assert pos.ids == full.ids
+    np.testing.assert_array_equal(pos.points, full.points)
+    np.testing.assert_array_equal(pos.velocities, full.velocities)
+    np.testing.assert_allclose(pos.position_cov, full.position_cov, rtol=1e-13, atol=1e-18)
+    assert pos.position_cov.shape == (6 + 7, 3, 3)
+    with pytest.raises(ValueError, match="with_cov"):
+        tr.estimate(0.2, with_cov="velocity")

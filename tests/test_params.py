@@ -89,3 +89,22 @@ def test_pickle_round_trip_keeps_validation():
     p = FieldParams(M=[[0, -1, 0], [1, 0, 0], [0, 0, 0]], k_B=40.0)
     q = pickle.loads(pickle.dumps(p))
     assert q == p and not q.M.flags.writeable
+
+
+@pytest.mark.parametrize(
+    "lam,B_in,B_in0,name",
+    [(math.inf, 0.1, 0.2, "lam"), (0.3, -1.0, 0.2, "B_in"), (0.3, 0.2, math.nan, "B_in0"),
+     (0.3, 0.2, 0.1, "B_in0")],
+)  # fmt: skip
+def test_with_clearance_is_replace_of_three_gains(lam, B_in, B_in0, name):
+    """The vehicle margin's copy: the same params as replace(), the same refusals."""
+    p = FieldParams(M=[[0, -1, 0], [1, 0, 0], [0, 0, 0]], k_B=40.0, v_r=1.5)
+    q = p.with_clearance(0.3, 0.2, 0.4)
+    assert q == p.replace(lam=0.3, B_in=0.2, B_in0=0.4)
+    assert q.M is p.M and not q.M.flags.writeable
+    with pytest.raises(ParameterError) as err:
+        p.with_clearance(lam, B_in, B_in0)
+    assert err.value.name == name
+    with pytest.raises(ParameterError) as err2:
+        p.replace(lam=lam, B_in=B_in, B_in0=B_in0)
+    assert err2.value.name == name

@@ -222,7 +222,8 @@ def test_radial_bound_is_three_sigma_of_the_distance_error():
     st.booleans(),
 )
 def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov):
-    """flightvf.margin_kernel gives required_margin's and radial_bound's numbers."""
+    """flightvf.margin_kernel gives required_margin's, radial_bound's, displaced_points'
+    and the peak obstacle speed's numbers."""
     rng = np.random.default_rng(seed)
     params = FieldParams(v_r=float(rng.uniform(0.5, 2.0)), lam=0.1, B_in=0.05, B_in0=0.1)
     pol = MarginPolicy(RESP, period=0.02, state_age=0.01, position_sigma=sigma)
@@ -246,6 +247,16 @@ def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov)
     assert a.width == pytest.approx(b.width, rel=1e-12, abs=1e-15)
     if a.per_point is not None:
         np.testing.assert_allclose(a.per_point, b.per_point, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            displaced_points(p, pts, a),
+            displaced_points(p, pts, a, compiled=False),
+            rtol=1e-12,
+            atol=1e-15,
+        )
+    from flightvf.outer_loop import _peak_speed
+
+    assert _peak_speed(vel) == pytest.approx(_peak_speed(vel, compiled=False), rel=1e-14)
+    assert _peak_speed(vel[:0]) == 0.0
 
 
 def test_margin_kernels_are_compiled_at_import_not_in_the_first_tick():

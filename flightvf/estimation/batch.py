@@ -33,6 +33,13 @@ import numpy as np
 
 from .models import KinematicModel
 
+try:  # numba is a dependency; the numpy estimate remains if it cannot be imported
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+COMPILED = numba is not None
+
 
 def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
     """(M, k, k) per-axis covariances -> (M, 2n, 2n) of [position, velocity]."""
@@ -41,6 +48,103 @@ def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
     for i in range(n):
         out[:, :, i, :, i] = P1[:, :2, :2]
     return out.reshape(M, 2 * n, 2 * n)
+
+
+def _estimate_rows(x, P, t_last, t, q, pos, vel, cov):
+    """Every track predicted to ``t``: positions and velocities (M, n) into ``pos`` and
+    ``vel`` and, unless ``cov`` is empty, the joint [position, velocity] covariance
+    (M, 2n, 2n) into ``cov`` (zeroed by the caller), or its position block when ``cov``
+    is (M, n, n): one pass
+    for what ``_predict`` and ``_joint_cov`` do in a dozen numpy calls on (M, k, k)
+    stacks (the commander asks for it on every tick after new data).
+
+    The same products in the same order as the numpy path (F x, (F P) Fᵀ + Q with
+    Q of max(dt, 0)), so the numbers agree to rounding; the constant-velocity model
+    (k = 2, the commander's) is written out with the products by F's 0 and 1 dropped
+    (exact), the constant-acceleration one as the loops of the matrix products.
+    """
+    M, n, k = x.shape
+    want_cov = cov.shape[0] == M
+    F = np.zeros((k, k))
+    Q = np.empty((k, k))
+    A = np.empty((k, k))
+    Pp = np.empty((k, k))
+    for m in range(M):
+        dt = t - t_last[m]
+        if k == 2:
+            for i in range(n):
+                pos[m, i] = x[m, i, 0] + dt * x[m, i, 1]
+                vel[m, i] = x[m, i, 1]
+        else:
+            for a in range(k):
+                F[a, a] = 1.0
+            F[0, 1] = dt
+            F[1, 2] = dt
+            F[0, 2] = 0.5 * dt * dt
+            for i in range(n):
+                xp0 = 0.0
+                xp1 = 0.0
+                for b in range(k):
+                    xp0 += F[0, b] * x[m, i, b]
+                    xp1 += F[1, b] * x[m, i, b]
+                pos[m, i] = xp0
+                vel[m, i] = xp1
+        if not want_cov:
+            continue
+        d = max(dt, 0.0)  # no process noise backwards in time
+        if k == 2:
+            # KinematicModel.Q1's closed form; A = F P, Pp = A Fᵀ + Q, in scalars: the
+            # commander's case, where temporaries would cost more than the arithmetic
+            d2 = d * d
+            q01 = q * (d2 / 2.0)
+            a00 = P[m, 0, 0] + dt * P[m, 1, 0]
+            a01 = P[m, 0, 1] + dt * P[m, 1, 1]
+            p00 = (a00 + a01 * dt) + q * (d2 * d / 3.0)
+            p01 = a01 + q01
+            p10 = (P[m, 1, 0] + P[m, 1, 1] * dt) + q01
+            p11 = P[m, 1, 1] + q * d
+        else:
+            for a in range(k):  # KinematicModel.Q1_batch's closed form
+                for b in range(k):
+                    e = 2 * k - 1 - a - b
+                    fa = 2.0 if k - 1 - a == 2 else 1.0
+                    fb = 2.0 if k - 1 - b == 2 else 1.0
+                    Q[a, b] = q * (d**e / (fa * fb * e))
+            for a in range(k):
+                for c in range(k):
+                    s = 0.0
+                    for b in range(k):
+                        s += F[a, b] * P[m, b, c]
+                    A[a, c] = s
+            for a in range(k):
+                for c in range(k):
+                    s = 0.0
+                    for b in range(k):
+                        s += A[a, b] * F[c, b]
+                    Pp[a, c] = s + Q[a, c]
+            p00, p01, p10, p11 = Pp[0, 0], Pp[0, 1], Pp[1, 0], Pp[1, 1]
+        # [position, velocity] blocks, each the per-axis value on its diagonal (the axes
+        # are independent filters); ``cov`` comes zeroed; width n: the position block only
+        for i in range(n):
+            cov[m, i, i] = p00
+        if cov.shape[1] > n:
+            for i in range(n):
+                cov[m, i, n + i] = p01
+                cov[m, n + i, i] = p10
+                cov[m, n + i, n + i] = p11
+
+
+if numba is not None:
+    from numba import types as _t
+
+    _R1 = _t.Array(_t.float64, 1, "C", readonly=True)
+    _R3 = _t.Array(_t.float64, 3, "C", readonly=True)
+    # Eager (at import, cached on disk): never a compilation inside a control loop.
+    _estimate_rows = numba.njit(
+        _t.void(_R1.copy(ndim=3), _R3, _R1, _t.float64, _t.float64, _t.float64[:, ::1],
+                _t.float64[:, ::1], _t.float64[:, :, ::1]),
+        cache=True, nogil=True, error_model="numpy",
+    )(_estimate_rows)  # fmt: skip
 
 
 class BatchedPointTracks:
@@ -190,19 +294,35 @@ class BatchedPointTracks:
         return ok, restart
 
     def estimate(
-        self, t: float, with_cov: bool = True
+        self, t: float, with_cov: bool | str = True, *, compiled: bool = True
     ) -> tuple[list, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
         """All tracks extrapolated to ``t`` (state unchanged).
 
         Returns (ids, positions (M, n), velocities (M, n), cov (M, 2n, 2n) of
-        [position, velocity], time of last accepted measurement (M,)).
+        [position, velocity] (``with_cov="position"``: its position block (M, n, n);
+        False: None), time of last accepted measurement (M,)).
+
+        ``compiled``: one compiled pass (``_estimate_rows``, C-contiguous outputs);
+        False runs the numpy expressions, the reference it is tested against.
         """
+        n = self.n
+        w = n if with_cov == "position" else 2 * n
         if not self.ids:
-            n = self.n
-            return [], np.zeros((0, n)), np.zeros((0, n)), np.zeros((0, 2 * n, 2 * n)), self.t
+            return [], np.zeros((0, n)), np.zeros((0, n)), np.zeros((0, w, w)), self.t
+        if compiled and COMPILED:
+            M = len(self.ids)
+            pos, vel = np.empty((M, n)), np.empty((M, n))
+            cov = np.zeros((M, w, w) if with_cov else (0, 0, 0))
+            x, P = np.ascontiguousarray(self.x), np.ascontiguousarray(self.P)
+            _estimate_rows(
+                x, P, np.ascontiguousarray(self.t), float(t), self.model.q, pos, vel, cov
+            )
+            return list(self.ids), pos, vel, cov if with_cov else None, self.t.copy()
         dt = t - self.t
         xp, Pp = self._predict(slice(None), dt)
         cov = _joint_cov(Pp, self.n) if with_cov else None
+        if with_cov == "position":
+            cov = np.ascontiguousarray(cov[:, :n, :n])
         return list(self.ids), xp[:, :, 0], xp[:, :, 1], cov, self.t.copy()
 
     def remove(self, ids: Sequence[Hashable]) -> None:

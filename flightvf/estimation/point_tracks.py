@@ -141,7 +141,7 @@ class PointTracks:
         return ok, restart
 
     def estimate(
-        self, t: float, with_cov: bool = True
+        self, t: float, with_cov: bool | str = True
     ) -> tuple[list, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
         n = self.n
         ids = list(self.tracks)
@@ -154,6 +154,8 @@ class PointTracks:
             pos[j], vel[j] = x[:n], x[n : 2 * n]
             cov[j] = P[: 2 * n, : 2 * n]
             t_last[j] = tr.t
+        if with_cov == "position":
+            return ids, pos, vel, np.ascontiguousarray(cov[:, :n, :n]), t_last
         return ids, pos, vel, cov if with_cov else None, t_last
 
     def remove(self, ids: Sequence[Hashable]) -> None:

@@ -167,7 +167,9 @@ class ObstacleEstimate:
     """Obstacle points and velocities at time ``t``, for the field.
 
     points, velocities: (N, n); cov: (N, 2n, 2n) covariance of [point, velocity]
-    (None when asked for ``with_cov=False``);
+    (None when asked for ``with_cov=False`` or ``"position"``);
+    pos_cov: (N, n, n), the position block alone, C-contiguous, when asked for
+    ``with_cov="position"`` (``position_cov`` reads either);
     ages: (N,) seconds since the producing track's last accepted measurement;
     ids: the point id (or (body_id, index)) of each row; t: the time asked for.
     """
@@ -178,9 +180,12 @@ class ObstacleEstimate:
     ages: np.ndarray
     ids: list = field(default_factory=list)
     t: float = float("nan")
+    pos_cov: np.ndarray | None = None
 
     @property
     def position_cov(self) -> np.ndarray:
+        if self.pos_cov is not None:
+            return self.pos_cov
         n = self.points.shape[1]
         return self.cov[:, :n, :n]
 
@@ -437,19 +442,26 @@ class ObstacleTracker:
         return report
 
     # --- output -------------------------------------------------------------------------
-    def estimate(self, t: float, with_cov: bool = True) -> ObstacleEstimate:
+    def estimate(self, t: float, with_cov: bool | str = True) -> ObstacleEstimate:
         """Every live track's points and velocities extrapolated to ``t`` (silent tracks
         beyond ``max_silence`` are dropped first). ``with_cov=False`` skips the
-        covariances (``cov`` is then None) for callers that only fly on the means."""
+        covariances (``cov`` is then None) for callers that only fly on the means;
+        ``"position"`` gives only the position block (``pos_cov``, ``cov`` None), a
+        quarter of the joint covariance, which is all the vehicle margin reads."""
         t = float(t)
         if not np.isfinite(t):
             raise ValueError(f"estimate time must be finite, got {t}")
+        if with_cov not in (True, False, "position"):
+            raise ValueError(f"with_cov: True, False or 'position', got {with_cov!r}")
         self.prune(t)
         n = self.n
+        only_pos = with_cov == "position"
         ids, pos, vel, cov, t_last = self.points.estimate(t, with_cov)
         parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [t - t_last]
         for b, tr in self.bodies.items():
-            p, v, cv = tr.estimate(t, with_cov)
+            p, v, cv = tr.estimate(t, bool(with_cov))
+            if only_pos:
+                cv = cv[:, :n, :n]
             parts_p.append(p)
             parts_v.append(v)
             parts_c.append(cv)
@@ -459,12 +471,17 @@ class ObstacleTracker:
                 self._body_row_ids[key] = [(b, j) for j in range(len(p))]
             ids.extend(self._body_row_ids[key])
         if len(parts_p) == 1:
+            if only_pos:
+                return ObstacleEstimate(pos, vel, None, parts_a[0], ids, t, pos_cov=cov)
             return ObstacleEstimate(pos, vel, cov, parts_a[0], ids, t)
+        w = n if only_pos else 2 * n
+        cov = np.concatenate(parts_c).reshape(-1, w, w) if with_cov else None
         return ObstacleEstimate(
             np.concatenate(parts_p).reshape(-1, n),
             np.concatenate(parts_v).reshape(-1, n),
-            np.concatenate(parts_c).reshape(-1, 2 * n, 2 * n) if with_cov else None,
+            None if only_pos else cov,
             np.concatenate(parts_a),
             ids,
             t,
+            pos_cov=cov if only_pos else None,
         )
