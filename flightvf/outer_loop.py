@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -226,7 +226,16 @@ def _largest(values: np.ndarray | None) -> float:
 
 def all_finite(*arrays) -> bool:
     """No NaN or inf in any of ``arrays`` (None counts as finite)."""
-    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+    for a in arrays:
+        if a is None:
+            continue
+        if type(a) is np.ndarray and a.dtype == np.float64 and a.size <= 16:
+            # a setpoint-sized vector: plain floats, without two numpy calls per check
+            if not all(map(math.isfinite, a.ravel().tolist())):
+                return False
+        elif not np.all(np.isfinite(a)):
+            return False
+    return True
 
 
 class MarginGovernor:
@@ -299,7 +308,7 @@ class MarginGovernor:
         self._t_last = t
         if period == policy.period and age == policy.state_age:
             return policy
-        return replace(policy, period=period, state_age=age)
+        return policy.with_delays(period, age)
 
     def held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
         """δ and the blend width may rise at once but fall no faster than the vehicle can

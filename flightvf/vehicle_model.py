@@ -159,6 +159,17 @@ class MarginPolicy:
         _positive("state_age", self.state_age, zero_ok=True)
         _positive("position_sigma", self.position_sigma, zero_ok=True)
 
+    def with_delays(self, period: float, state_age: float) -> MarginPolicy:
+        """A copy with the measured T and t_s, those two validated as in
+        ``__post_init__`` (the rest is this policy's, valid already). The outer loop
+        builds one on most ticks (a tick interval is rarely exactly the period)."""
+        new = object.__new__(MarginPolicy)
+        for name in self.__dataclass_fields__:
+            object.__setattr__(new, name, getattr(self, name))
+        object.__setattr__(new, "period", _positive("period", period, zero_ok=True))
+        object.__setattr__(new, "state_age", _positive("state_age", state_age, zero_ok=True))
+        return new
+
 
 def lag_distance(w: float, response: VehicleResponse) -> float:
     """d(w) = w·τ_e + w²/(2 a_e) (L1): the position deficit a setpoint change w leaves."""

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from bridge.controller import FieldController
 from bridge.mission import builtin_mission_path, load_mission
@@ -139,3 +141,21 @@ def test_a_late_tick_and_a_stale_state_raise_the_margin():
     assert margins(0.5, 0.02) > on_time + 0.3  # ~0.48 s more hold at w >= 1 m/s
     assert margins(0.02, 0.4) > on_time + 0.3  # a state 0.4 s old
     assert margins(0.02, None) == pytest.approx(on_time)
+
+
+@given(
+    st.lists(
+        st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e300, 1e300)),
+        min_size=0,
+        max_size=20,
+    )
+)
+def test_all_finite_is_numpy_isfinite_for_small_and_large_arrays(values):
+    from flightvf.outer_loop import all_finite
+
+    a = np.array(values, dtype=float)
+    want = bool(np.all(np.isfinite(a)))
+    assert all_finite(a) == want
+    assert all_finite(a.reshape(-1, 1)) == want
+    assert all_finite(None, a) == want
+    assert all_finite(a.astype(np.float32)) == bool(np.all(np.isfinite(a.astype(np.float32))))

@@ -281,3 +281,17 @@ def test_margin_kernels_are_compiled_at_import_not_in_the_first_tick():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_policy_with_delays_is_replace_and_refuses_what_replace_refuses():
+    from dataclasses import replace
+
+    pol = MarginPolicy(RESP, mode="approach", period=0.02, state_age=0.01, position_sigma=0.03)
+    got = pol.with_delays(0.025, 0.04)
+    assert got == replace(pol, period=0.025, state_age=0.04)
+    assert got.response is pol.response
+    for bad in (math.inf, math.nan, -1.0):
+        with pytest.raises(ValueError, match="period"):
+            pol.with_delays(bad, 0.0)
+        with pytest.raises(ValueError, match="state_age"):
+            pol.with_delays(0.02, bad)
