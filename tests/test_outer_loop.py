@@ -158,4 +158,6 @@ def test_all_finite_is_numpy_isfinite_for_small_and_large_arrays(values):
     assert all_finite(a) == want
     assert all_finite(a.reshape(-1, 1)) == want
     assert all_finite(None, a) == want
-    assert all_finite(a.astype(np.float32)) == bool(np.all(np.isfinite(a.astype(np.float32))))
+    with np.errstate(over="ignore"):  # large doubles become inf as float32
+        a32 = a.astype(np.float32)
+    assert all_finite(a32) == bool(np.all(np.isfinite(a32)))
