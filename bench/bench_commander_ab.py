@@ -1,0 +1,74 @@
+"""The commander tick of two source trees, interleaved on the same machine: A/B ratio.
+
+On a shared machine the load changes from minute to minute, so a "before" measured
+now and an "after" measured later are not comparable. This runs
+``bench/bench_commander.py`` of tree A (e.g. an export of the commit before a change)
+and of tree B (default: this checkout) alternately, ``--rounds`` times each, and
+prints each run's tick median and p99 (wall and CPU time of the thread), the pooled
+medians of those and the ratios A/B, with the load average before and after.
+
+    git archive <commit> | tar -x -C /tmp/base
+    .venv/bin/python bench/bench_commander_ab.py /tmp/base [--rounds 3] [--ticks 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parents[1]
+_LINE = re.compile(r"median\s+([\d.]+) ms\s+p99\s+([\d.]+) ms")
+
+
+def _load() -> str:
+    return Path("/proc/loadavg").read_text().split(" ", 3)[:3].__str__()
+
+
+def run(tree: Path, ticks: int) -> dict[str, float]:
+    """One bench run of ``tree``: tick wall and CPU median and p99 (ms)."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run(
+        [sys.executable, str(tree / "bench" / "bench_commander.py"), "--ticks", str(ticks)],
+        cwd=tree, env=env, capture_output=True, text=True, check=True,
+    ).stdout  # fmt: skip
+    lines = out.splitlines()
+    wall = _LINE.search(next(x for x in lines if x.startswith("tick:")))
+    cpu = _LINE.search(next(x for x in lines if "CPU time of the thread" in x))
+    return {
+        "median": float(wall[1]), "p99": float(wall[2]),
+        "cpu_median": float(cpu[1]), "cpu_p99": float(cpu[2]),
+    }  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("a", type=Path, help="tree A (before)")
+    ap.add_argument("b", type=Path, nargs="?", default=HERE, help="tree B (after)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--ticks", type=int, default=2000)
+    args = ap.parse_args()
+    print(f"load before {_load()}")
+    res: dict[str, list[dict[str, float]]] = {"A": [], "B": []}
+    for k in range(args.rounds):
+        for name, tree in (("A", args.a), ("B", args.b)):
+            r = run(tree.resolve(), args.ticks)
+            res[name].append(r)
+            print(
+                f"round {k + 1} {name}: tick median {r['median']:.3f} p99 {r['p99']:.3f} ms; "
+                f"CPU median {r['cpu_median']:.3f} p99 {r['cpu_p99']:.3f} ms  load {_load()}",
+                flush=True,
+            )
+    for key in ("median", "p99", "cpu_median", "cpu_p99"):
+        a = statistics.median(r[key] for r in res["A"])
+        b = statistics.median(r[key] for r in res["B"])
+        print(f"{key:<11} A {a:7.3f} ms   B {b:7.3f} ms   A/B {a / b:5.2f}x")
+    print(f"load after {_load()}")
+
+
+if __name__ == "__main__":
+    main()
