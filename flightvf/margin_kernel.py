@@ -110,6 +110,14 @@ def _radial_variances(p, O, P, out):
         out[i] = max(var, 0.0)
 
 
+@_jit("void(R1, R2, A3, f8, W1)")
+def _radial_bounds(p, O, P, k, out):
+    """k·√(u_iᵀ P_i u_i) into ``out``: the variances and their k σ in one call."""
+    _radial_variances(p, O, P, out)
+    for i in range(out.shape[0]):
+        out[i] = k * math.sqrt(out[i])
+
+
 @_jit("void(R1, R2, f8, R1, W2)")
 def _displaced_points(p, O, delta, per_point, out):
     """o_i − ((δ − δ_i)⁺ / r_i)·(p − o_i) into ``out`` (L4); a point at r_i = 0 stays."""
@@ -169,15 +177,21 @@ def point_margins(
     return out
 
 
-def radial_variances(p: np.ndarray, points: np.ndarray, position_cov: np.ndarray) -> np.ndarray:
-    """u_iᵀ P_i u_i per point (the trace where r_i = 0), in one pass."""
+def radial_variances(
+    p: np.ndarray, points: np.ndarray, position_cov: np.ndarray, k: float | None = None
+) -> np.ndarray:
+    """u_iᵀ P_i u_i per point (the trace where r_i = 0), in one pass; with ``k``, the
+    bound k·σ_r,i = k·√(u_iᵀ P_i u_i) instead."""
     out = np.empty(len(points))
     P = position_cov
     if not (type(P) is np.ndarray and P.dtype == np.float64):
         P = np.asarray(P, dtype=float)
-    _radial_variances(
-        np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(points, dtype=float), P, out
-    )
+    p = np.ascontiguousarray(p, dtype=float)
+    points = np.ascontiguousarray(points, dtype=float)
+    if k is None:
+        _radial_variances(p, points, P, out)
+    else:
+        _radial_bounds(p, points, P, float(k), out)
     return out
 
 

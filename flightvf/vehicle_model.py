@@ -310,7 +310,7 @@ def radial_bound(
     distance's own 3σ is smaller by up to √n).
     """
     if compiled:
-        return k * np.sqrt(radial_variances(p, points, position_cov))
+        return radial_variances(p, points, position_cov, k)
     P = np.asarray(position_cov, dtype=float)
     d = np.asarray(p, dtype=float)[None, :] - points
     r = np.sqrt(np.einsum("ij,ij->i", d, d))

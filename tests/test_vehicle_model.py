@@ -261,7 +261,8 @@ def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov)
 
 def test_margin_kernels_are_compiled_at_import_not_in_the_first_tick():
     """The commander's first tick must not compile (or load from the cache) the margin
-    kernels: that cost 20 ms with a warm cache and seconds without, inside the loop.
+    kernels (nor the tracker's estimate kernel): that cost 20 ms with a warm cache and
+    seconds without, inside the loop.
     A fresh process, so that no earlier test has called them."""
     import subprocess
     import sys
@@ -271,7 +272,9 @@ def test_margin_kernels_are_compiled_at_import_not_in_the_first_tick():
         "from flightvf import margin_kernel as mk\n"
         "from flightvf.vehicle_model import radial_bound\n"
         "if mk.numba is None: raise SystemExit(0)\n"
-        "ks = (mk._point_margins, mk._radial_variances)\n"
+        "from flightvf.estimation import batch\n"
+        "ks = (mk._point_margins, mk._radial_variances, mk._radial_bounds,\n"
+        "      mk._displaced_points, mk._peak_speed, batch._estimate_rows)\n"
         "before = [len(k.signatures) for k in ks]\n"
         "assert all(before), before\n"
         "cov = np.zeros((5, 6, 6))\n"
