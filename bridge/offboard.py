@@ -52,14 +52,14 @@ def encode_setpoint(
 ) -> object:
     """The SET_POSITION_TARGET_LOCAL_NED message for ``sp``; raises SetpointError on NaN/inf."""
     v = np.asarray(sp.velocity, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or not math.isfinite(sp.yaw):
+    if v.shape != (3,) or not all(map(math.isfinite, v.tolist())) or not math.isfinite(sp.yaw):
         raise SetpointError(f"non-finite setpoint: velocity={v!r}, yaw={sp.yaw!r}")
     v_ned = enu_to_ned(v)
     mask = TYPE_MASK_VELOCITY_YAW
     a_ned = np.zeros(3)
     if sp.accel is not None:
         a = np.asarray(sp.accel, dtype=float)
-        if a.shape != (3,) or not np.all(np.isfinite(a)):
+        if a.shape != (3,) or not all(map(math.isfinite, a.tolist())):
             raise SetpointError(f"non-finite acceleration feed-forward: {a!r}")
         a_ned = enu_to_ned(a)
         mask = TYPE_MASK_VELOCITY_YAW_ACCEL

@@ -97,10 +97,12 @@ class Telemetry:
         if not self._mine(msg):
             return
         t = msg.time_boot_ms * 1e-3
-        pos = ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=float))
-        vel = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float))
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        ned = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        # the six floats as they came (every tick: no numpy calls for the check)
+        if not all(map(math.isfinite, ned)):
             return  # garbage in telemetry is dropped, the last good state stays
+        pos = ned_to_enu(np.array(ned[:3], dtype=float))
+        vel = ned_to_enu(np.array(ned[3:], dtype=float))
         self._observe(t)
         epoch = self.clock.restarts
         prev = self.state
