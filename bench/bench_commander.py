@@ -145,10 +145,14 @@ def main() -> None:
         frame(t)
         t += 1.0 / 30.0
     ticks, frames, cpu = [], [], []
+    # per tick: state in, estimate, compute, setpoint out (wall s), and whether a frame
+    # came just before (then the estimate is a new one, not the cached extrapolation)
+    stages: list[tuple[float, float, float, float, bool]] = []
     next_frame = t
     p = np.array([-1.0, 0.3, 1.0])
     for k in range(args.ticks):
-        if t >= next_frame:
+        fresh = t >= next_frame
+        if fresh:
             frames.append(frame(t))
             next_frame += 1.0 / 30.0
         # The vehicle approaches the obstacle and goes round it (positions along a circle).
@@ -161,15 +165,20 @@ def main() -> None:
         c0 = time.thread_time()
         sink.dispatch(rx.parse_char(buf))
         st = tel.state
+        w1 = time.perf_counter()
         pts, vel, _age = obs.estimate(t)
+        w2 = time.perf_counter()
         # The commander's call (bridge.phases.follow): the measured velocity for the
         # vehicle margin, the state's age, the tracker's covariance.
         out = ctl.compute(t, st.pos, pts, vel, st.vel, 0.0, obs.position_cov)
+        w3 = time.perf_counter()
         assert out.error is None, out.error  # a tick that failed would time the error path
         v = out.velocity
         encode_setpoint(sink, 1, 1, int(t * 1e3), Setpoint(v, 0.0)).pack(sink.mav)
-        ticks.append(time.perf_counter() - w0)
+        w4 = time.perf_counter()
+        ticks.append(w4 - w0)
         cpu.append(time.thread_time() - c0)
+        stages.append((w1 - w0, w2 - w1, w3 - w2, w4 - w3, fresh))
         assert len(pts) == args.points
         t += dt
 
@@ -205,6 +214,14 @@ def main() -> None:
     print(f"commander tick, {args.points} obstacle points, {args.ticks} ticks")
     fmt("tick: state in -> setpoint out (tracker)", ticks)
     fmt("  same, CPU time of the thread", cpu)
+    sa = np.array([s[:4] for s in stages])
+    after_frame = np.array([s[4] for s in stages])
+    fmt("  stage: state in (parse + telemetry)", sa[:, 0])
+    fmt("  stage: estimate, after a frame", sa[after_frame, 1])
+    fmt("  stage: estimate, no new frame", sa[~after_frame, 1])
+    fmt("  stage: compute (margin + field + dF/dt)", sa[:, 2])
+    fmt("  stage: setpoint out (encode + pack)", sa[:, 3])
+    fmt("  tick after a frame (ticks that follow one)", np.array(ticks)[after_frame])
     fmt("field only (exact points, no tracker)", exact)
     fmt("  same, numpy reference field (previous)", exact_ref)
     print(f"  ratio previous / compiled (medians): {np.median(exact_ref) / np.median(exact):.1f}x")
