@@ -165,15 +165,18 @@ def point_margins(
     """
     out = np.empty((len(points), 4))
     unc = np.zeros(0) if uncertainty is None else np.ascontiguousarray(uncertainty, float)
-    _point_margins(
-        np.ascontiguousarray(p, dtype=float),
-        np.ascontiguousarray(points, dtype=float),
-        np.ascontiguousarray(velocities, dtype=float),
-        np.ascontiguousarray(velocity, dtype=float),
-        unc,
-        *(float(c) for c in coefficients),
-        out,
-    )
+    O = np.ascontiguousarray(points, dtype=float)
+    V = np.ascontiguousarray(velocities, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    v = np.ascontiguousarray(velocity, dtype=float)
+    n = O.shape[1] if O.ndim == 2 else -1
+    # the loop reads V, p, v and the uncertainties by the points' rows and axes unchecked
+    if V.shape != O.shape or p.shape != (n,) or v.shape != (n,) or len(unc) not in (0, len(O)):
+        raise ValueError(
+            f"point_margins: points {O.shape}, velocities {V.shape}, p {p.shape}, "
+            f"velocity {v.shape}, uncertainty {unc.shape} do not match"
+        )
+    _point_margins(p, O, V, v, unc, *(float(c) for c in coefficients), out)
     return out
 
 
@@ -188,6 +191,12 @@ def radial_variances(
         P = np.asarray(P, dtype=float)
     p = np.ascontiguousarray(p, dtype=float)
     points = np.ascontiguousarray(points, dtype=float)
+    n = points.shape[1] if points.ndim == 2 else -1
+    if P.shape != (len(points), n, n) or p.shape != (n,):
+        # the loop reads P[i] by the points' rows unchecked: refuse, do not read past it
+        raise ValueError(
+            f"position_cov: one (n, n) per point, got {P.shape} for points {points.shape}"
+        )
     if k is None:
         _radial_variances(p, points, P, out)
     else:
@@ -198,14 +207,11 @@ def radial_variances(
 def displaced(p: np.ndarray, points: np.ndarray, delta: float, per_point: np.ndarray) -> np.ndarray:
     """(N, n): every point moved away from p by (δ − δ_i)⁺ (L4), in one pass."""
     pts = np.ascontiguousarray(points, dtype=float)
+    share = np.ascontiguousarray(per_point, dtype=float)
+    if share.shape != (len(pts),):
+        raise ValueError(f"per_point: one per point ({len(pts)}), got shape {share.shape}")
     out = np.empty_like(pts)
-    _displaced_points(
-        np.ascontiguousarray(p, dtype=float),
-        pts,
-        float(delta),
-        np.ascontiguousarray(per_point, dtype=float),
-        out,
-    )
+    _displaced_points(np.ascontiguousarray(p, dtype=float), pts, float(delta), share, out)
     return out
 
 

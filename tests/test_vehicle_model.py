@@ -298,3 +298,21 @@ def test_policy_with_delays_is_replace_and_refuses_what_replace_refuses():
             pol.with_delays(bad, 0.0)
         with pytest.raises(ValueError, match="state_age"):
             pol.with_delays(0.02, bad)
+
+
+def test_compiled_margin_passes_refuse_mismatched_shapes():
+    """The compiled loops index the covariances and per-point shares by the points'
+    rows without bounds checks: a mismatched array must be refused, as numpy's
+    broadcasting refuses it in the reference, not read out of bounds."""
+    p, pts = np.zeros(3), np.ones((5, 3))
+    for cov in (np.zeros((4, 3, 3)), np.zeros((5, 2, 2)), np.zeros((5, 3))):
+        with pytest.raises(ValueError):
+            radial_bound(p, pts, cov)
+    short = Margin(0.2, 1.0, 0.1, np.zeros(4))
+    with pytest.raises(ValueError):
+        displaced_points(p, pts, short)
+    pol = MarginPolicy(RESP, period=0.02)
+    params = FieldParams()
+    for vel, v in ((np.zeros((4, 3)), np.zeros(3)), (np.zeros((5, 3)), np.zeros(2))):
+        with pytest.raises(ValueError):
+            required_margin(p, pts, vel, v, params, pol)
