@@ -4,8 +4,8 @@ The commander evaluates the margin every tick for every obstacle point (1 000 an
 more): the numpy expressions of :mod:`flightvf.vehicle_model` cost 0.1–0.2 ms there in
 a dozen array passes, these loops about a tenth of it in one. The numpy functions stay
 the readable reference; ``tests/test_vehicle_model.py`` checks both give the same
-numbers. Compiled lazily on first use and cached on disk (numba ``cache=True``);
-without numba the loops run as plain Python.
+numbers. Compiled at import for explicit signatures and cached on disk (numba
+``cache=True``); without numba the loops run as plain Python.
 """
 
 from __future__ import annotations
@@ -19,16 +19,41 @@ try:  # numba is a dependency; the plain-Python loops remain if it cannot be imp
 except ImportError:  # pragma: no cover
     numba = None
 
-__all__ = ["point_margins", "radial_variances"]
+__all__ = ["displaced", "peak_speed", "point_margins", "radial_variances"]
 
 
-def _jit(fn):
-    if numba is None:  # pragma: no cover
-        return fn
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+def _jit(signature: str):
+    """Eager compilation (cached on disk) of ``signature``, written with the names of
+    `_TYPES`: at import, so that the commander's first tick does not compile (seconds)
+    or load the cache (20 ms) inside the control loop."""
+
+    def wrap(fn):
+        if numba is None:  # pragma: no cover
+            return fn
+        sig = eval(signature, {}, _TYPES)  # noqa: S307 - our own constant strings
+        return numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
+
+    return wrap
 
 
-@_jit
+if numba is not None:
+    from numba import types as _t
+
+    # Inputs read-only (frozen arrays are accepted, writable ones convert); the
+    # covariances in any layout: the tracker's position block is a strided view of its
+    # joint covariance, read in place instead of copied every tick.
+    _TYPES = {
+        "f8": _t.float64,
+        "void": _t.void,
+        "R1": _t.Array(_t.float64, 1, "C", readonly=True),
+        "R2": _t.Array(_t.float64, 2, "C", readonly=True),
+        "A3": _t.Array(_t.float64, 3, "A", readonly=True),
+        "W1": _t.float64[::1],
+        "W2": _t.float64[:, ::1],
+    }
+
+
+@_jit("void(R1, R2, R2, R1, R1, f8, f8, f8, f8, f8, f8, f8, W2)")
 def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, lam, out):
     """Rows of ``out`` (N, 4): r_i, w_i (L2), width_i, ramped δ_i (L3) with unc_i added."""
     N, n = O.shape
@@ -59,8 +84,43 @@ def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, l
         out[i, 3] = delta * ramp
 
 
-@_jit
+@_jit("void(R1, R2, A3, W1)")
 def _radial_variances(p, O, P, out):
+    """u_iᵀ P_i u_i (the trace at r_i = 0) into ``out``: u_i formed once per point and
+    the quadratic form summed as the reference's einsum does, u_j P_jk u_k."""
+    N, n = O.shape
+    u = np.empty(n)
+    for i in range(N):
+        r2 = 0.0
+        for j in range(n):
+            d = p[j] - O[i, j]
+            u[j] = d
+            r2 += d * d
+        r = math.sqrt(r2)
+        var = 0.0
+        if r > 0.0:
+            for j in range(n):
+                u[j] = u[j] / r
+            for j in range(n):
+                for k in range(n):
+                    var += u[j] * P[i, j, k] * u[k]
+        else:
+            for j in range(n):
+                var += P[i, j, j]
+        out[i] = max(var, 0.0)
+
+
+@_jit("void(R1, R2, A3, f8, W1)")
+def _radial_bounds(p, O, P, k, out):
+    """k·√(u_iᵀ P_i u_i) into ``out``: the variances and their k σ in one call."""
+    _radial_variances(p, O, P, out)
+    for i in range(out.shape[0]):
+        out[i] = k * math.sqrt(out[i])
+
+
+@_jit("void(R1, R2, f8, R1, W2)")
+def _displaced_points(p, O, delta, per_point, out):
+    """o_i − ((δ − δ_i)⁺ / r_i)·(p − o_i) into ``out`` (L4); a point at r_i = 0 stays."""
     N, n = O.shape
     for i in range(N):
         r2 = 0.0
@@ -68,16 +128,27 @@ def _radial_variances(p, O, P, out):
             d = p[j] - O[i, j]
             r2 += d * d
         r = math.sqrt(r2)
-        var = 0.0
-        if r > 0.0:
-            for j in range(n):
-                uj = (p[j] - O[i, j]) / r
-                for k in range(n):
-                    var += uj * P[i, j, k] * (p[k] - O[i, k]) / r
-        else:
-            for j in range(n):
-                var += P[i, j, j]
-        out[i] = max(var, 0.0)
+        shift = max(delta - per_point[i], 0.0)
+        scale = shift / r if r > 0.0 else 0.0
+        for j in range(n):
+            out[i, j] = O[i, j] - scale * (p[j] - O[i, j])
+
+
+@_jit("f8(R2)")
+def _peak_speed(V):
+    """max_i ‖ȯ_i‖ (0 for no points); NaN if any speed is NaN, as numpy's max."""
+    N, n = V.shape
+    best = 0.0
+    for i in range(N):
+        s2 = 0.0
+        for j in range(n):
+            s2 += V[i, j] * V[i, j]
+        s = math.sqrt(s2)
+        if s > best or s != s:
+            best = s
+            if s != s:
+                return s
+    return best
 
 
 def point_margins(
@@ -94,25 +165,56 @@ def point_margins(
     """
     out = np.empty((len(points), 4))
     unc = np.zeros(0) if uncertainty is None else np.ascontiguousarray(uncertainty, float)
-    _point_margins(
-        np.ascontiguousarray(p, dtype=float),
-        np.ascontiguousarray(points, dtype=float),
-        np.ascontiguousarray(velocities, dtype=float),
-        np.ascontiguousarray(velocity, dtype=float),
-        unc,
-        *(float(c) for c in coefficients),
-        out,
-    )
+    O = np.ascontiguousarray(points, dtype=float)
+    V = np.ascontiguousarray(velocities, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    v = np.ascontiguousarray(velocity, dtype=float)
+    n = O.shape[1] if O.ndim == 2 else -1
+    # the loop reads V, p, v and the uncertainties by the points' rows and axes unchecked
+    if V.shape != O.shape or p.shape != (n,) or v.shape != (n,) or len(unc) not in (0, len(O)):
+        raise ValueError(
+            f"point_margins: points {O.shape}, velocities {V.shape}, p {p.shape}, "
+            f"velocity {v.shape}, uncertainty {unc.shape} do not match"
+        )
+    _point_margins(p, O, V, v, unc, *(float(c) for c in coefficients), out)
     return out
 
 
-def radial_variances(p: np.ndarray, points: np.ndarray, position_cov: np.ndarray) -> np.ndarray:
-    """u_iᵀ P_i u_i per point (the trace where r_i = 0), in one pass."""
+def radial_variances(
+    p: np.ndarray, points: np.ndarray, position_cov: np.ndarray, k: float | None = None
+) -> np.ndarray:
+    """u_iᵀ P_i u_i per point (the trace where r_i = 0), in one pass; with ``k``, the
+    bound k·σ_r,i = k·√(u_iᵀ P_i u_i) instead."""
     out = np.empty(len(points))
-    _radial_variances(
-        np.ascontiguousarray(p, dtype=float),
-        np.ascontiguousarray(points, dtype=float),
-        np.ascontiguousarray(position_cov, dtype=float),
-        out,
-    )
+    P = position_cov
+    if not (type(P) is np.ndarray and P.dtype == np.float64):
+        P = np.asarray(P, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    points = np.ascontiguousarray(points, dtype=float)
+    n = points.shape[1] if points.ndim == 2 else -1
+    if P.shape != (len(points), n, n) or p.shape != (n,):
+        # the loop reads P[i] by the points' rows unchecked: refuse, do not read past it
+        raise ValueError(
+            f"position_cov: one (n, n) per point, got {P.shape} for points {points.shape}"
+        )
+    if k is None:
+        _radial_variances(p, points, P, out)
+    else:
+        _radial_bounds(p, points, P, float(k), out)
     return out
+
+
+def displaced(p: np.ndarray, points: np.ndarray, delta: float, per_point: np.ndarray) -> np.ndarray:
+    """(N, n): every point moved away from p by (δ − δ_i)⁺ (L4), in one pass."""
+    pts = np.ascontiguousarray(points, dtype=float)
+    share = np.ascontiguousarray(per_point, dtype=float)
+    if share.shape != (len(pts),):
+        raise ValueError(f"per_point: one per point ({len(pts)}), got shape {share.shape}")
+    out = np.empty_like(pts)
+    _displaced_points(np.ascontiguousarray(p, dtype=float), pts, float(delta), share, out)
+    return out
+
+
+def peak_speed(velocities: np.ndarray) -> float:
+    """The largest ‖ȯ_i‖ of (N, n) velocities, 0 for none, in one pass."""
+    return float(_peak_speed(np.ascontiguousarray(velocities, dtype=float)))

@@ -35,12 +35,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
+from flightvf.margin_kernel import peak_speed
 from flightvf.params import FieldParams
 from flightvf.vehicle_model import (
     NO_MARGIN,
@@ -210,9 +211,12 @@ def shape_setpoint(
     return v, a3, saturated
 
 
-def _peak_speed(velocities: np.ndarray) -> float:
+def _peak_speed(velocities: np.ndarray, *, compiled: bool = True) -> float:
+    """max_i ‖ȯ_i‖, 0 without points; ``compiled=False``: the numpy reference."""
     if not len(velocities):
         return 0.0
+    if compiled:
+        return peak_speed(velocities)
     return float(np.sqrt(np.einsum("ij,ij->i", velocities, velocities)).max())
 
 
@@ -222,7 +226,16 @@ def _largest(values: np.ndarray | None) -> float:
 
 def all_finite(*arrays) -> bool:
     """No NaN or inf in any of ``arrays`` (None counts as finite)."""
-    return all(a is None or bool(np.all(np.isfinite(a))) for a in arrays)
+    for a in arrays:
+        if a is None:
+            continue
+        if type(a) is np.ndarray and a.dtype == np.float64 and a.size <= 16:
+            # a setpoint-sized vector: plain floats, without two numpy calls per check
+            if not all(map(math.isfinite, a.ravel().tolist())):
+                return False
+        elif not np.all(np.isfinite(a)):
+            return False
+    return True
 
 
 class MarginGovernor:
@@ -295,7 +308,7 @@ class MarginGovernor:
         self._t_last = t
         if period == policy.period and age == policy.state_age:
             return policy
-        return replace(policy, period=period, state_age=age)
+        return policy.with_delays(period, age)
 
     def held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
         """δ and the blend width may rise at once but fall no faster than the vehicle can

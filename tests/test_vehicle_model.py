@@ -222,7 +222,8 @@ def test_radial_bound_is_three_sigma_of_the_distance_error():
     st.booleans(),
 )
 def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov):
-    """flightvf.margin_kernel gives required_margin's and radial_bound's numbers."""
+    """flightvf.margin_kernel gives required_margin's, radial_bound's, displaced_points'
+    and the peak obstacle speed's numbers."""
     rng = np.random.default_rng(seed)
     params = FieldParams(v_r=float(rng.uniform(0.5, 2.0)), lam=0.1, B_in=0.05, B_in0=0.1)
     pol = MarginPolicy(RESP, period=0.02, state_age=0.01, position_sigma=sigma)
@@ -246,3 +247,72 @@ def test_compiled_margin_equals_the_numpy_reference(n, N, seed, sigma, with_cov)
     assert a.width == pytest.approx(b.width, rel=1e-12, abs=1e-15)
     if a.per_point is not None:
         np.testing.assert_allclose(a.per_point, b.per_point, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            displaced_points(p, pts, a),
+            displaced_points(p, pts, a, compiled=False),
+            rtol=1e-12,
+            atol=1e-15,
+        )
+    from flightvf.outer_loop import _peak_speed
+
+    assert _peak_speed(vel) == pytest.approx(_peak_speed(vel, compiled=False), rel=1e-14)
+    assert _peak_speed(vel[:0]) == 0.0
+
+
+def test_margin_kernels_are_compiled_at_import_not_in_the_first_tick():
+    """The commander's first tick must not compile (or load from the cache) the margin
+    kernels (nor the tracker's estimate kernel): that cost 20 ms with a warm cache and
+    seconds without, inside the loop.
+    A fresh process, so that no earlier test has called them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from flightvf import margin_kernel as mk\n"
+        "from flightvf.vehicle_model import radial_bound\n"
+        "if mk.numba is None: raise SystemExit(0)\n"
+        "from flightvf.estimation import batch\n"
+        "ks = (mk._point_margins, mk._radial_variances, mk._radial_bounds,\n"
+        "      mk._displaced_points, mk._peak_speed, batch._estimate_rows)\n"
+        "before = [len(k.signatures) for k in ks]\n"
+        "assert all(before), before\n"
+        "cov = np.zeros((5, 6, 6))\n"
+        "radial_bound(np.zeros(3), np.ones((5, 3)), cov[:, :3, :3])  # the tracker's view\n"
+        "radial_bound(np.zeros(3), np.ones((5, 3)), np.zeros((5, 3, 3)))\n"
+        "assert [len(k.signatures) for k in ks] == before, 'compiled on a call'\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_policy_with_delays_is_replace_and_refuses_what_replace_refuses():
+    from dataclasses import replace
+
+    pol = MarginPolicy(RESP, mode="approach", period=0.02, state_age=0.01, position_sigma=0.03)
+    got = pol.with_delays(0.025, 0.04)
+    assert got == replace(pol, period=0.025, state_age=0.04)
+    assert got.response is pol.response
+    for bad in (math.inf, math.nan, -1.0):
+        with pytest.raises(ValueError, match="period"):
+            pol.with_delays(bad, 0.0)
+        with pytest.raises(ValueError, match="state_age"):
+            pol.with_delays(0.02, bad)
+
+
+def test_compiled_margin_passes_refuse_mismatched_shapes():
+    """The compiled loops index the covariances and per-point shares by the points'
+    rows without bounds checks: a mismatched array must be refused, as numpy's
+    broadcasting refuses it in the reference, not read out of bounds."""
+    p, pts = np.zeros(3), np.ones((5, 3))
+    for cov in (np.zeros((4, 3, 3)), np.zeros((5, 2, 2)), np.zeros((5, 3))):
+        with pytest.raises(ValueError):
+            radial_bound(p, pts, cov)
+    short = Margin(0.2, 1.0, 0.1, np.zeros(4))
+    with pytest.raises(ValueError):
+        displaced_points(p, pts, short)
+    pol = MarginPolicy(RESP, period=0.02)
+    params = FieldParams()
+    for vel, v in ((np.zeros((4, 3)), np.zeros(3)), (np.zeros((5, 3)), np.zeros(2))):
+        with pytest.raises(ValueError):
+            required_margin(p, pts, vel, v, params, pol)
