@@ -213,6 +213,60 @@ def test_grid_nearest_is_exact(n):
 
 
 @pytest.mark.parametrize("n", [2, 3])
+def test_truncated_nearest_is_exact(n):
+    """nearest_within (the chamfer cost's query: only the cube q ± rmax is scanned) is
+    cKDTree's distance below rmax and inf at or beyond it, on any cell edge."""
+    rng = np.random.default_rng(20 + n)
+    for trial in range(20):
+        X = rng.uniform(-1, 1, (int(rng.integers(1, 400)), n)) * rng.uniform(0.05, 5, n)
+        if trial % 3 == 0:
+            X[:, -1] = 0.3
+        Q = rng.uniform(-3, 3, (300, n)) * rng.uniform(0.05, 5)
+        rmax = float(rng.uniform(0.02, 0.5))
+        grid = cloud_nn.build(np.ascontiguousarray(X), float(rng.uniform(0.5, 2.0)) * rmax)
+        d0 = cKDTree(X).query(Q)[0]
+        Q3 = np.column_stack([Q, np.zeros((len(Q), 3 - n))])
+        d2 = np.array([cloud_nn.nearest_within(grid, *q, rmax) for q in Q3])
+        assert np.array_equal(np.isinf(d2), d0 >= rmax)
+        np.testing.assert_allclose(np.sqrt(d2[d0 < rmax]), d0[d0 < rmax], rtol=1e-12)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_alias_decision_is_the_references_costs(n):
+    """The second ICP start wins iff its chamfer cost is under half the first's: the
+    compiled decision (which stops summing once the second cost cannot get under that)
+    is the reference's comparison of the two full costs, and fit_costs its values."""
+    rng = np.random.default_rng(30 + n)
+    tr = ref.ReferenceCloudTracker(CloudTrackerConfig(dimension=n, voxel=0.05))
+    tau = 0.1
+    wins = 0
+    for trial in range(60):
+        src = rng.uniform(-0.4, 0.4, (int(rng.integers(1, 200)), n))
+        src[: len(src) // 2, 0] = 0.4  # a face and a volume: lattice-like and not
+        c = rng.normal(0, 1, n)
+        src = np.ascontiguousarray(src + c)
+        dt1, dt2 = rng.normal(0, 0.05, n), rng.normal(0, 0.05, n)
+        p1, p2 = rng.normal(0, 0.05), rng.normal(0, 0.05)
+        if trial % 4 == 0:  # dst is src moved by the second motion: it should win
+            dt1 = dt2 + rng.normal(0, 0.08, n)
+        dst = (src - c) @ cloud._rot(p2, n).T + c + dt2
+        dst = dst[rng.random(len(dst)) < 0.8]
+        dst = dst + rng.normal(0, 0.005, dst.shape)
+        dst = np.ascontiguousarray(dst[: int(rng.integers(0, len(dst) + 1))])
+        f1 = tr._fit_cost(src, dst, c, dt1, p1)
+        f2 = tr._fit_cost(src, dst, c, dt2, p2)
+        g1, g2 = cloud_align.fit_costs(src, dst, c, dt1, p1, dt2, p2, tau)
+        if len(dst):
+            np.testing.assert_allclose([g1, g2], [f1, f2], rtol=1e-12)
+        else:
+            assert g1 == g2 == math.inf
+        win = cloud_align.second_start_wins(src, dst, c, dt1, p1, dt2, p2, tau)
+        assert win == (f2 < 0.5 * f1), trial
+        wins += win
+    assert 0 < wins < 60  # both outcomes exercised
+
+
+@pytest.mark.parametrize("n", [2, 3])
 def test_voxels_cells_and_shape_are_the_references(n):
     rng = np.random.default_rng(10 + n)
     off = cloud_grid.neighbour_offsets(n)

@@ -250,6 +250,7 @@ def warm_up() -> None:
         V = np.ascontiguousarray(box)
         c = V[0].copy()
         cloud_align.fit_costs(V, V, c, c, 0.0, c, 0.0, 0.1)
+        cloud_align.second_start_wins(V, V, c, c, 0.0, c, 0.0, 0.1)
         st = cloud_random.load_state(np.random.default_rng(0))
         for yaw in (False, True):
             cloud_measure.measure(

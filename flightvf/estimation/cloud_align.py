@@ -6,8 +6,9 @@ same names) as one compiled loop, with the grid of :mod:`.cloud_nn` in place of
 
 * :func:`icp`: trimmed point-to-point ICP in translation and yaw about the
   vertical (one partner per model point, trimmed at 3 × the median distance);
-* :func:`fit_costs`: the two-sided truncated chamfer cost of two candidate motions
-  (the alias re-start's test), sharing the grid of the new cluster;
+* :func:`fit_costs`: the two-sided truncated chamfer cost of two candidate motions,
+  sharing the grid of the new cluster; :func:`second_start_wins` the alias re-start's
+  test on them (f₂ < f₁ / 2), which stops summing f₂ once it cannot get under;
 * :func:`is_round`: is the horizontal outline a circle (Kasa fit);
 * :func:`update_model`: the new points into the track's frame, merged with the old
   ones in the voxels they do not occupy, re-anchored at the centroid, trimmed to
@@ -28,7 +29,7 @@ from . import cloud_nn
 from ._numba import jit
 from .cloud_grid import _cells, _find_or_add, _lookup, _table, cells_total
 
-__all__ = ["icp", "fit_costs", "is_round", "update_model", "rotate_points"]
+__all__ = ["icp", "fit_costs", "second_start_wins", "is_round", "update_model", "rotate_points"]
 
 
 @jit
@@ -139,11 +140,27 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
 
 
 @jit
-def _truncated_mean_sq(d, tau):
+def _chamfer_side(grid, X, c, psi, t, tau, base, stop):
+    """base + mean over the rows x of X of min(d, τ)², d the distance from
+    R(ψ)(x − c) + c + t (as :func:`rotate_points` computes it) to the nearest point of
+    ``grid``, summed in row order. Returns (value, complete).
+
+    The sum stops as soon as the value reaches ``stop``: its terms are non-negative and
+    rounding is monotone, so adding the rest could only keep it there (the returned
+    value is then a lower bound and ``complete`` False)."""
+    N, n = X.shape
+    cs, sn = math.cos(psi), math.sin(psi)
     s = 0.0
-    for x in d:
-        s += min(x, tau) ** 2
-    return s / d.shape[0]
+    for i in range(N):
+        u0, u1 = X[i, 0] - c[0], X[i, 1] - c[1]
+        q0 = cs * u0 - sn * u1 + c[0] + t[0]
+        q1 = sn * u0 + cs * u1 + c[1] + t[1]
+        q2 = X[i, 2] + t[2] if n > 2 else 0.0
+        d = math.sqrt(cloud_nn.nearest_within(grid, q0, q1, q2, tau))
+        s += min(d, tau) ** 2
+        if base + s / N >= stop:
+            return base + s / N, False
+    return base + s / N, True
 
 
 @jit
@@ -154,7 +171,9 @@ def fit_costs(src, dst, c, dt1, psi1, dt2, psi2, tau):
     is what tells a beam-lattice alias from the true shift. inf for an empty set.
 
     A rigid motion T keeps distances, |T s − d| = |s − T⁻¹ d|: the dst → moved side is
-    computed as T⁻¹ dst → src, so two grids (src's and dst's) serve both candidates."""
+    computed as T⁻¹ dst → src, so two grids (src's and dst's) serve both candidates.
+    Only distances below τ matter (the rest count τ²): each query scans the cells of
+    its cube ± τ (:func:`.cloud_nn.nearest_within`), on grids of edge τ."""
     if src.shape[0] == 0 or dst.shape[0] == 0:
         return math.inf, math.inf
     g_dst = cloud_nn.build(dst, tau)
@@ -162,11 +181,30 @@ def fit_costs(src, dst, c, dt1, psi1, dt2, psi2, tau):
     out = np.empty(2)
     for k in range(2):
         dt_, psi = (dt1, psi1) if k == 0 else (dt2, psi2)
-        d1, _ = cloud_nn.nearest_all(g_dst, rotate_points(src, c, psi, dt_), tau)
-        back = rotate_points(dst, c + dt_, -psi, -dt_)  # T⁻¹ dst = R(−ψ)(dst − c − δt) + c
-        d2, _ = cloud_nn.nearest_all(g_src, back, tau)
-        out[k] = _truncated_mean_sq(d1, tau) + _truncated_mean_sq(d2, tau)
+        a, _ = _chamfer_side(g_dst, src, c, psi, dt_, tau, 0.0, math.inf)
+        # T⁻¹ dst = R(−ψ)(dst − c − δt) + c
+        out[k], _ = _chamfer_side(g_src, dst, c + dt_, -psi, -dt_, tau, a, math.inf)
     return out[0], out[1]
+
+
+@jit
+def second_start_wins(src, dst, c, dt1, psi1, dt2, psi2, tau):
+    """:func:`fit_costs`' f₂ < f₁ / 2 (the alias re-start's test), with f₂ summed only
+    until it reaches f₁ / 2: a second start that converged to the first one's motion
+    (f₂ ≈ f₁, the usual case) is refused after about half of its cost. The decision
+    is the full comparison's, bit for bit (see :func:`_chamfer_side`)."""
+    if src.shape[0] == 0 or dst.shape[0] == 0:
+        return False  # inf < inf / 2 is false
+    g_dst = cloud_nn.build(dst, tau)
+    g_src = cloud_nn.build(src, tau)
+    a, _ = _chamfer_side(g_dst, src, c, psi1, dt1, tau, 0.0, math.inf)
+    f1, _ = _chamfer_side(g_src, dst, c + dt1, -psi1, -dt1, tau, a, math.inf)
+    stop = 0.5 * f1
+    a, complete = _chamfer_side(g_dst, src, c, psi2, dt2, tau, 0.0, stop)
+    if not complete:
+        return False
+    f2, complete = _chamfer_side(g_src, dst, c + dt2, -psi2, -dt2, tau, a, stop)
+    return complete and f2 < stop
 
 
 @jit

@@ -95,8 +95,8 @@ def measure(
                         last_rel[k, j] = rel[i, j]
                     k += 1
             last = cloud_align.rotate_points(last_rel, zero, psi_pred, p_pred)
-            f1, f2 = cloud_align.fit_costs(last, V, p_pred, dt_, dpsi, dt2, dpsi2, 2.0 * voxel)
-            if f2 < 0.5 * f1:  # clearly better only: dropouts move a wall's centroid
+            # clearly better only (f₂ < f₁ / 2): dropouts move a wall's centroid
+            if cloud_align.second_start_wins(last, V, p_pred, dt_, dpsi, dt2, dpsi2, 2.0 * voxel):
                 dt_, dpsi = dt2, dpsi2
                 flags |= REALIGNED
     r = sigma * sigma

@@ -39,6 +39,7 @@ __all__ = [
     "nearest",
     "nearest_all",
     "nearest_all_hinted",
+    "nearest_within",
     "min_distance",
     "min_distance_grid",
 ]
@@ -236,6 +237,43 @@ def nearest(grid, q0, q1, q2, rmax, hint):
         margin = min(margin, lo[2] + (zb + 1) * h - q2)
     lb = max(min(math.sqrt(second), margin), 0.0)
     return best, perm[besti], besti, lb
+
+
+@jit
+def nearest_within(grid, q0, q1, q2, rmax):
+    """Squared distance from q to the nearest grid point closer than ``rmax`` (finite),
+    inf if there is none: a truncated query, as the chamfer cost asks it.
+
+    Every such point lies in the cube q ± rmax, so the cells that meet the cube are
+    scanned once, with no ring search first (:func:`nearest` with rmax finds a first
+    candidate in rings, then scans the cube q ± its distance, which visits the ring's
+    cells again). The cube is widened by a relative 1e-9 so that rounding in the cell
+    bounds cannot leave out a point just inside rmax; the test is d² < rmax², as in
+    :func:`nearest`."""
+    lo, h, dims, start, Xs, perm = grid
+    best = rmax * rmax
+    r = rmax * (1.0 + 1e-9)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    fxa, fxb = math.floor((q0 - r - lo[0]) / h), math.floor((q0 + r - lo[0]) / h)
+    fya, fyb = math.floor((q1 - r - lo[1]) / h), math.floor((q1 + r - lo[1]) / h)
+    fza, fzb = math.floor((q2 - r - lo[2]) / h), math.floor((q2 + r - lo[2]) / h)
+    # a cube that misses the grid's cells (points beyond the last face sit in the last cell)
+    if fxb < 0 or fyb < 0 or fzb < 0 or fxa > nx - 1 or fya > ny - 1 or fza > nz - 1:
+        return math.inf
+    xa, xb = np.int64(max(fxa, 0.0)), np.int64(min(fxb, nx - 1.0))
+    ya, yb = np.int64(max(fya, 0.0)), np.int64(min(fyb, ny - 1.0))
+    za, zb = np.int64(max(fza, 0.0)), np.int64(min(fzb, nz - 1.0))
+    for cz in range(za, zb + 1):
+        for cy in range(ya, yb + 1):
+            base = nx * (cy + ny * cz)  # the cells xa..xb of a row are contiguous
+            for k in range(start[base + xa], start[base + xb + 1]):
+                e0 = Xs[k, 0] - q0
+                e1 = Xs[k, 1] - q1
+                e2 = Xs[k, 2] - q2
+                d = e0 * e0 + e1 * e1 + e2 * e2
+                if d < best:
+                    best = d
+    return best if best < rmax * rmax else math.inf
 
 
 @jit
