@@ -299,6 +299,21 @@ def test_voxels_cells_and_shape_are_the_references(n):
         assert fast == ref._is_round(X, 0.08), kind
 
 
+def test_radix_argsort_is_numpys_stable_argsort():
+    """The voxels' and cells' order (flat keys, as np.unique sorts them) comes from a
+    radix sort: numpy's stable argsort on any int64 keys (ties, one key, wide ranges)."""
+    rng = np.random.default_rng(5)
+    cases = [np.zeros(0, dtype=np.int64), np.array([7], dtype=np.int64)]
+    for _ in range(30):
+        k = int(rng.integers(1, 5000))
+        span = int(2 ** rng.integers(1, 62))
+        cases.append(rng.integers(-span, span, k).astype(np.int64))
+        cases.append(rng.integers(0, 5, k).astype(np.int64))  # many ties
+    cases.append(np.array([np.iinfo(np.int64).min, np.iinfo(np.int64).max, 0, -1], np.int64))
+    for a in cases:
+        np.testing.assert_array_equal(cloud_grid.argsort_int(a), np.argsort(a, kind="stable"))
+
+
 def test_no_compilation_inside_update():
     """warm_up (at construction) compiles every kernel for the types update passes;
     a scan sequence must then add no signature (a first call costs seconds)."""

@@ -4,7 +4,8 @@ The numpy reference (:mod:`.cloud_reference`) finds the occupied cells with
 ``np.unique`` (a sort of every return) and the clusters with a sparse adjacency
 matrix and ``scipy.sparse.csgraph.connected_components``. Here a hash table of the
 cells (open addressing, one pass over the returns) finds the unique cells, only
-those are sorted, and a union-find over the 3ⁿ − 1 neighbours joins them. The
+those are sorted (a radix sort, :func:`argsort_int`), and a union-find over the
+3ⁿ − 1 neighbours joins them. The
 results are the reference's, element for element:
 
 * the voxels come in the order of their flat key (as ``np.unique`` gives them),
@@ -27,7 +28,14 @@ import numpy as np
 
 from ._numba import jit
 
-__all__ = ["valid_rows", "voxel_means", "cell_labels", "segment", "neighbour_offsets"]
+__all__ = [
+    "valid_rows",
+    "voxel_means",
+    "cell_labels",
+    "segment",
+    "neighbour_offsets",
+    "argsort_int",
+]
 
 _EMPTY = -1
 
@@ -147,6 +155,49 @@ def cells_total(P, size):
 
 
 @jit
+def argsort_int(key):
+    """``np.argsort(key, kind="stable")`` for int64 keys, by an LSD radix sort.
+
+    The keys are taken as unsigned offsets u = key − min (exact in wrapping uint64
+    arithmetic, whatever the range) and sorted digit by digit from the lowest, 8 or 11
+    bits a pass; each pass is a counting sort, which keeps the order of equal digits,
+    so after the pass on the highest non-zero digit the order is by u and, among equal
+    keys, by position: the stable argsort. A pass costs O(K + 2^bits); voxel keys
+    span about 2²¹ cells (two or three passes), where numba's comparison sort of
+    random keys took ~40–80 ns per key."""
+    K = key.shape[0]
+    order = np.arange(K)
+    if K < 2:
+        return order
+    lo = key.min()
+    span = np.uint64(key.max()) - np.uint64(lo)
+    bits = np.uint64(8) if K <= 1024 else np.uint64(11)
+    nb = np.int64(1) << np.int64(bits)
+    mask = np.uint64(nb - 1)
+    u = np.empty(K, dtype=np.uint64)
+    for i in range(K):
+        u[i] = np.uint64(key[i]) - np.uint64(lo)
+    tmp = np.empty(K, dtype=np.int64)
+    cnt = np.empty(nb + 1, dtype=np.int64)
+    shift = np.uint64(0)
+    while True:
+        cnt[:] = 0
+        for i in range(K):  # the histogram does not depend on the order
+            cnt[np.int64((u[i] >> shift) & mask) + 1] += 1
+        for b in range(nb):
+            cnt[b + 1] += cnt[b]
+        for i in range(K):
+            o = order[i]
+            b = np.int64((u[o] >> shift) & mask)
+            tmp[cnt[b]] = o
+            cnt[b] += 1
+        order, tmp = tmp, order
+        shift += bits
+        if shift >= np.uint64(64) or (span >> shift) == np.uint64(0):
+            return order
+
+
+@jit
 def _unique(key):
     """Sorted unique keys and the index of each input's key in them (np.unique's pair)."""
     K = key.shape[0]
@@ -161,7 +212,7 @@ def _unique(key):
             m += 1
         first[i] = v
     ukey = ukey[:m]
-    order = np.argsort(ukey)
+    order = argsort_int(ukey)
     rank = np.empty(m, dtype=np.int64)
     for r in range(m):
         rank[order[r]] = r
