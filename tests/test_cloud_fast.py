@@ -299,6 +299,36 @@ def test_voxels_cells_and_shape_are_the_references(n):
         assert fast == ref._is_round(X, 0.08), kind
 
 
+@pytest.mark.parametrize("n", [2, 3])
+def test_icp_on_drawn_subsets_is_icp_on_the_rows(n):
+    """ICP's subsets are drawn with replacement, so rows repeat. icp_drawn searches
+    each distinct drawn point once (queries and grid), given which draw came first;
+    the result is icp's on the repeated rows, bit for bit."""
+    rng = np.random.default_rng(40 + n)
+    for trial in range(30):
+        model = rng.uniform(-0.3, 0.3, (int(rng.integers(3, 500)), n))
+        model[: len(model) // 2, 0] = -0.3  # a face
+        cloud_pts = model[rng.random(len(model)) < 0.7] + rng.normal(0, 0.01, (1, n))
+        if len(cloud_pts) < 3:
+            continue
+        c = rng.normal(0, 1, n)
+        psi = rng.normal(0, 0.05)
+        cloud_pts = (cloud_pts @ cloud._rot(psi, n).T) + c + rng.normal(0, 0.005, cloud_pts.shape)
+        si = rng.integers(0, len(model), int(rng.integers(3, 400)))
+        di = rng.integers(0, len(cloud_pts), int(rng.integers(3, 200)))
+        src = np.ascontiguousarray(model[si] + c)
+        dst = np.ascontiguousarray(cloud_pts[di])
+        init = rng.normal(0, 0.02, n)
+        for yaw in (False, True):
+            a = cloud_align.icp(src, dst, c, yaw, init, 4, 0.05)
+            b = cloud_align.icp_drawn(
+                src, cloud_align.first_draws(si, len(model)),
+                dst, cloud_align.first_draws(di, len(cloud_pts)), c, yaw, init, 4, 0.05,
+            )  # fmt: skip
+            assert a[2] == b[2] and a[1] == b[1], trial
+            np.testing.assert_array_equal(a[0], b[0])
+
+
 def test_radix_argsort_is_numpys_stable_argsort():
     """The voxels' and cells' order (flat keys, as np.unique sorts them) comes from a
     radix sort: numpy's stable argsort on any int64 keys (ties, one key, wide ranges)."""

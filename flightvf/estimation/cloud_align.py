@@ -29,7 +29,16 @@ from . import cloud_nn
 from ._numba import jit
 from .cloud_grid import _cells, _find_or_add, _lookup, _table, cells_total
 
-__all__ = ["icp", "fit_costs", "second_start_wins", "is_round", "update_model", "rotate_points"]
+__all__ = [
+    "icp",
+    "icp_drawn",
+    "first_draws",
+    "fit_costs",
+    "second_start_wins",
+    "is_round",
+    "update_model",
+    "rotate_points",
+]
 
 
 @jit
@@ -48,6 +57,20 @@ def rotate_points(X, c, psi, t):
 
 
 @jit
+def first_draws(ids, n):
+    """For draws ``ids`` (m,) from range(n): per draw, the position of the first draw of
+    the same index (its own position if it is the first)."""
+    first = np.full(n, -1, dtype=np.int64)
+    out = np.empty(ids.shape[0], dtype=np.int64)
+    for k in range(ids.shape[0]):
+        j = ids[k]
+        if first[j] < 0:
+            first[j] = k
+        out[k] = first[j]
+    return out
+
+
+@jit
 def icp(src, dst, c, with_yaw, init, iterations, voxel):
     """Align src (the model at the predicted pose) to dst (the new cluster) about c:
     dst ≈ R(δψ)(src − c) + c + δt, from δt = ``init``. Returns (δt, δψ, ok).
@@ -57,6 +80,24 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     face seen for the first time has no partner in the model and must not drag the
     fit), trims at max(3 × median, 1.5 voxels) and solves the 2-D Procrustes problem
     in closed form; it stops when the step is below 1e-5 or fewer than 3 pairs remain."""
+    return icp_drawn(
+        src, np.arange(src.shape[0]), dst, np.arange(dst.shape[0]), c, with_yaw, init,
+        iterations, voxel,
+    )  # fmt: skip
+
+
+@jit
+def icp_drawn(src, src_first, dst, dst_first, c, with_yaw, init, iterations, voxel):
+    """:func:`icp` on rows drawn with replacement: ``src_first[k]`` is the first row
+    drawn as the same point as row k (:func:`first_draws`), and likewise for dst.
+
+    A repeated query has the same nearest point, and a repeated model point is never
+    the answer before its first copy (the grid keeps rows of a cell in row order and
+    takes a later point only if strictly closer), so each distinct point is searched
+    for once and put in the grid once: with 150 of ~170 voxels and 300 of ~490 model
+    points drawn, a third of the queries and a quarter of the grid were repeats. The
+    grid has the cell edge the grid of all rows would have; the answers, and so the
+    pairs and the motion, are :func:`icp`'s on all rows, bit for bit."""
     n = src.shape[1]
     Ns, Nd = src.shape[0], dst.shape[0]
     dt_ = init.copy()
@@ -64,26 +105,55 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     ok = False
     if Ns < 3 or Nd < 3 or iterations == 0:
         return np.zeros(n), 0.0, False
-    grid = cloud_nn.build(src, voxel)  # (coarser if the model is sparse: cells <= points)
+    nsu = 0
+    for k in range(Ns):
+        nsu += src_first[k] == k
+    su = np.empty(nsu, dtype=np.int64)
+    nsu = 0
+    for k in range(Ns):
+        if src_first[k] == k:
+            su[nsu] = k
+            nsu += 1
+    # (coarser if the model is sparse: cells <= rows)
+    grid = cloud_nn.build_limit(src[su], voxel, max(Ns, 64))
+    gperm = grid[5]
+    for k in range(nsu):  # grid positions -> the first row of each point
+        gperm[k] = su[gperm[k]]
+    slot = np.empty(Nd, dtype=np.int64)  # the distinct query of each row
+    du = np.empty(Nd, dtype=np.int64)
+    ndu = 0
+    for i in range(Nd):
+        if dst_first[i] == i:
+            slot[i] = ndu
+            du[ndu] = i
+            ndu += 1
+        else:
+            slot[i] = slot[dst_first[i]]
+    dist_u = np.empty(ndu)
+    idx_u = np.empty(ndu, dtype=np.int64)
+    hints = np.full(ndu, -1, dtype=np.int64)  # last iteration's partners: first guesses
+    lb = np.zeros(ndu)  # and bounds on the distance to any other model point
+    prev = np.zeros((ndu, n))
+    back = np.empty((ndu, n))
     dist = np.empty(Nd)
     idx = np.empty(Nd, dtype=np.int64)
     owner = np.empty(Ns, dtype=np.int64)
     sel = np.empty(Nd)
-    hints = np.full(Nd, -1, dtype=np.int64)  # last iteration's partners: first guesses
-    lb = np.zeros(Nd)  # and bounds on the distance to any other model point
-    prev = np.zeros((Nd, n))
-    back = np.empty((Nd, n))
     for _ in range(iterations):
-        # dst moved back by the estimate: R(−δψ)(dst − c − δt) + c, in place
+        # dst moved back by the estimate: R(−δψ)(dst − c − δt) + c
         cs, sn = math.cos(dpsi), math.sin(dpsi)
-        for i in range(Nd):
+        for u in range(ndu):
+            i = du[u]
             u0 = dst[i, 0] - c[0] - dt_[0]
             u1 = dst[i, 1] - c[1] - dt_[1]
-            back[i, 0] = cs * u0 + sn * u1 + c[0]
-            back[i, 1] = -sn * u0 + cs * u1 + c[1]
+            back[u, 0] = cs * u0 + sn * u1 + c[0]
+            back[u, 1] = -sn * u0 + cs * u1 + c[1]
             for j in range(2, n):
-                back[i, j] = dst[i, j] - dt_[j]
-        cloud_nn.nearest_all_hinted(grid, back, dist, idx, hints, lb, prev)
+                back[u, j] = dst[i, j] - dt_[j]
+        cloud_nn.nearest_all_hinted(grid, back, dist_u, idx_u, hints, lb, prev)
+        for i in range(Nd):
+            dist[i] = dist_u[slot[i]]
+            idx[i] = idx_u[slot[i]]
         owner[:] = -1
         for i in range(Nd):  # nearest measurement per model point, the first on ties
             o = owner[idx[i]]

@@ -34,15 +34,24 @@ YAW_OBSERVABLE, FALLBACK, REALIGNED, YAW_GATED = 1, 2, 4, 8
 
 @jit
 def _icp_on_subsets(rel, V, p, psi, with_yaw, init, st, iterations, max_points, voxel):
-    """The reference's ``_icp`` draws: the cluster's subset first, then the model's."""
+    """The reference's ``_icp`` draws: the cluster's subset first, then the model's
+    (with replacement: which draws repeat a point goes to ICP, which searches once)."""
     dst = V
+    dst_first = np.arange(V.shape[0])
     if V.shape[0] > max_points:
-        dst = V[cloud_random.integers(st, V.shape[0], max_points)]
+        ids = cloud_random.integers(st, V.shape[0], max_points)
+        dst = V[ids]
+        dst_first = cloud_align.first_draws(ids, V.shape[0])
     src_rel = rel
+    src_first = np.arange(rel.shape[0])
     if rel.shape[0] > 2 * max_points:
-        src_rel = rel[cloud_random.integers(st, rel.shape[0], 2 * max_points)]
+        ids = cloud_random.integers(st, rel.shape[0], 2 * max_points)
+        src_rel = rel[ids]
+        src_first = cloud_align.first_draws(ids, rel.shape[0])
     src = cloud_align.rotate_points(src_rel, np.zeros(rel.shape[1]), psi, p)
-    return cloud_align.icp(src, dst, p, with_yaw, init, iterations, voxel)
+    return cloud_align.icp_drawn(
+        src, src_first, dst, dst_first, p, with_yaw, init, iterations, voxel
+    )
 
 
 @jit

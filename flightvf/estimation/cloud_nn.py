@@ -36,6 +36,7 @@ from ._numba import jit
 
 __all__ = [
     "build",
+    "build_limit",
     "nearest",
     "nearest_all",
     "nearest_all_hinted",
@@ -57,6 +58,13 @@ def build(X, h):
 
     ``Xs`` (N, 3) holds the points sorted by cell (z = 0 in 2-D) and ``perm`` their
     rows in X; ``start`` (cells + 1) the CSR offsets of each cell in ``Xs``."""
+    return build_limit(X, h, max(X.shape[0], 64))
+
+
+@jit
+def build_limit(X, h, limit):
+    """:func:`build` with at most ``limit`` cells (h doubled until the box fits): the
+    grid of a set's distinct rows laid out as the grid of all its rows would be."""
     N = X.shape[0]
     lo = np.zeros(3)
     hi = np.zeros(3)
@@ -71,7 +79,6 @@ def build(X, h):
     if N == 0:
         lo[:] = 0.0
         hi[:] = 0.0
-    limit = max(N, 64)
     dims = np.ones(3, dtype=np.int64)
     while True:
         total = 1.0
