@@ -525,18 +525,20 @@ class CloudTracker:
         T, C = len(self.tracks), len(clusters)
         if T == 0 or C == 0:
             return set()
-        pc = np.empty((T, n))
-        Ppp = np.empty((T, n, n))
-        ext_t = np.empty(T)
-        for i, tr in enumerate(self.tracks):
-            c, sn = math.cos(tr.psi), math.sin(tr.psi)
-            o = tr.centroid_offset
-            pc[i] = tr.p
-            pc[i, 0] += c * o[0] - sn * o[1]  # + R(ψ) o
-            pc[i, 1] += sn * o[0] + c * o[1]
-            pc[i, 2:] += o[2:]
-            Ppp[i] = tr.kf.P[:n, :n]
-            ext_t[i] = tr.extent
+        # the tracks' states gathered in a few array calls: per-element numpy indexing
+        # in a loop over the tracks cost more than the gating itself
+        tracks = self.tracks
+        psi = [float(tr.yaw.x[0, 0]) for tr in tracks]
+        c = np.array([math.cos(a) for a in psi])
+        sn = np.array([math.sin(a) for a in psi])
+        o = np.array([tr.centroid_offset for tr in tracks])
+        pc = np.array([tr.kf.x for tr in tracks])[:, :n, 0]  # a copy: p of each track
+        pc[:, 0] += c * o[:, 0] - sn * o[:, 1]  # + R(ψ) o
+        pc[:, 1] += sn * o[:, 0] + c * o[:, 1]
+        pc[:, 2:] += o[:, 2:]
+        pc = np.ascontiguousarray(pc)
+        Ppp = np.ascontiguousarray(np.array([tr.kf.P for tr in tracks])[:, :n, :n])
+        ext_t = np.array([tr.extent for tr in tracks], dtype=float)
         cost, near = cloud_assign.gate_costs(
             pc, Ppp, ext_t, cent, ext, float(cfg.gate_floor), float(cfg.sigma) ** 2,
             self._gate, self._cd,
@@ -560,8 +562,8 @@ class CloudTracker:
             rep.matched += 1
             self.stats["matched"] += 1
         cloud_random.store_state(self.rng, self._st)
-        for j in range(C):
-            if j not in matched and near[:, j].any():
+        for j, close in enumerate(near.any(axis=0).tolist()):
+            if close and j not in matched:
                 self._refuse(rep, "gated", 1)
         return matched
 
