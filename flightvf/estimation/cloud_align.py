@@ -27,7 +27,7 @@ import numpy as np
 
 from . import cloud_nn
 from ._numba import jit
-from .cloud_grid import _cells, _find_or_add, _lookup, _table, cells_total
+from .cloud_grid import _cells, _find_or_add, _lookup, _table
 
 __all__ = [
     "icp",
@@ -367,10 +367,11 @@ def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
     keep = np.ones(Nn + No, dtype=np.bool_)
     if No:
         key, _ = _cells(allp, voxel, 0)
-        total = cells_total(allp, voxel)
-        if total <= 8.0 * (Nn + No) + 64.0:
+        # keys are offsets from the box's low corner (either path keeps the same points)
+        kmin, kmax = key.min(), key.max()
+        if kmin >= 0 and kmax < 8 * (Nn + No) + 64:
             # a compact track (the usual case): a dense occupancy array of its box
-            occ = np.zeros(np.int64(total), dtype=np.bool_)
+            occ = np.zeros(kmax + 1, dtype=np.bool_)
             for i in range(Nn):
                 occ[key[i]] = True
             for i in range(Nn, Nn + No):

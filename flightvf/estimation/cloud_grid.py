@@ -141,20 +141,6 @@ def _cells(P, size, pad):
 
 
 @jit
-def cells_total(P, size):
-    """The number of cells (edge ``size``) of P's bounding box, as a float (no overflow)."""
-    K, n = P.shape
-    total = 1.0
-    for j in range(n):
-        lo, hi = math.inf, -math.inf
-        for i in range(K):
-            lo = min(lo, P[i, j])
-            hi = max(hi, P[i, j])
-        total *= (math.floor(hi / size) - math.floor(lo / size) + 1.0) if K else 1.0
-    return total
-
-
-@jit
 def argsort_int(key):
     """``np.argsort(key, kind="stable")`` for int64 keys, by an LSD radix sort.
 
