@@ -14,18 +14,53 @@ Each size is measured for the compiled tracker and for the previous implementati
 the same run, interleaved scan by scan so that both see the same load; the ratio is
 reference / compiled. The two must report the same points (checked here too).
 
-Run: .venv/bin/python bench/bench_cloud.py
+``--baseline REV`` adds the compiled tracker of another commit to the same run (its
+``flightvf/estimation``, which imports only itself, extracted with git into a
+directory under the system's temp dir and imported under another package name; its
+numba cache stays there): the pre-change compiled path, interleaved with the other
+two, and the ratio baseline / compiled.
+
+Run: .venv/bin/python bench/bench_cloud.py [--baseline REV]
 """
 
 from __future__ import annotations
 
+import argparse
+import importlib
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from flightvf.estimation.cloud import CloudTracker, CloudTrackerConfig
 from flightvf.estimation.cloud_reference import ReferenceCloudTracker
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def baseline_trackers(rev: str):
+    """(CloudTracker, CloudTrackerConfig, short sha) of the commit ``rev``."""
+    git = ["git", "-C", str(ROOT)]
+    sha = subprocess.check_output(git + ["rev-parse", "--short", rev], text=True).strip()
+    root = Path(tempfile.gettempdir()) / f"flightvf-bench-{sha}"
+    name = f"estimation_{sha}"
+    pkg = root / name
+    if not (pkg / "cloud.py").exists():
+        pkg.mkdir(parents=True, exist_ok=True)
+        files = subprocess.check_output(
+            git + ["ls-tree", "--name-only", rev, "flightvf/estimation/"], text=True
+        ).split()
+        for f in files:
+            if f.endswith(".py"):
+                src = subprocess.check_output(git + ["show", f"{rev}:{f}"])
+                (pkg / Path(f).name).write_bytes(src)
+    sys.path.insert(0, str(root))
+    mod = importlib.import_module(f"{name}.cloud")
+    return mod.CloudTracker, mod.CloudTrackerConfig, sha
 
 
 def scene(rng, n_returns: int, t: float, k: int = 6) -> np.ndarray:
@@ -50,11 +85,15 @@ def scene(rng, n_returns: int, t: float, k: int = 6) -> np.ndarray:
     return P[keep] + 0.01 * rng.standard_normal((int(keep.sum()), 3))
 
 
-def bench(n_returns: int, frames: int) -> dict[str, tuple[float, float, float, int]]:
-    """Medians (update wall ms, update CPU ms, estimate ms, points out) per tracker."""
+def bench(n_returns: int, frames: int, baseline=None) -> dict:
+    """Medians (update wall ms, update CPU ms, estimate ms, points out) per tracker;
+    ``baseline`` (from :func:`baseline_trackers`) adds the tracker of another commit."""
     rng = np.random.default_rng(0)
     cfg = CloudTrackerConfig(dimension=3, sigma=0.01)
     trackers = {"compiled": CloudTracker(cfg), "reference": ReferenceCloudTracker(cfg)}
+    if baseline is not None:
+        tracker, config, sha = baseline
+        trackers[f"compiled {sha}"] = tracker(config(dimension=3, sigma=0.01))
     dt = 0.1
     scans = [scene(rng, int(n_returns / 0.8), k * dt) for k in range(frames + 5)]
     for k in range(5):
@@ -77,6 +116,10 @@ def bench(n_returns: int, frames: int) -> dict[str, tuple[float, float, float, i
     if a.ids != b.ids or not np.allclose(a.points, b.points, atol=1e-9):
         raise SystemExit("compiled and reference trackers disagree")
     res = {}
+    for name, e in out.items():  # a baseline may differ on purpose: said, not fatal
+        if name not in ("compiled", "reference"):
+            same = e.ids == a.ids and np.allclose(e.points, a.points, atol=1e-9)
+            res["baseline_agrees"] = bool(same)
     for name, (wall, cpu, est) in times.items():
         res[name] = (
             1e3 * float(np.median(wall)),
@@ -89,6 +132,11 @@ def bench(n_returns: int, frames: int) -> dict[str, tuple[float, float, float, i
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--baseline", help="also time the compiled tracker of this commit")
+    args = ap.parse_args()
+    baseline = baseline_trackers(args.baseline) if args.baseline else None
+    names = ["compiled", "reference"] + ([f"compiled {baseline[2]}"] if baseline else [])
     load0 = os.getloadavg()
     print(
         "| returns per scan | tracks | tracker | update median wall (ms) | update median CPU (ms) "
@@ -97,14 +145,17 @@ def main() -> None:
     print("|---:|---:|---|---:|---:|---:|---:|")
     ratios = []
     for n, frames in ((2000, 60), (20000, 30)):
-        r = bench(n, frames)
-        for name in ("compiled", "reference"):
+        r = bench(n, frames, baseline)
+        for name in names:
             u, c, e, npts = r[name]
             print(f"| {r['n_scan']} | 7 | {name} | {u:.2f} | {c:.2f} | {e:.2f} | {npts} |")
-        ratios.append((r["n_scan"], r["reference"][0] / r["compiled"][0],
-                       r["reference"][1] / r["compiled"][1]))  # fmt: skip
-    for ns, rw, rc in ratios:
-        print(f"{ns} returns: compiled {rw:.1f}x faster than the reference (wall), {rc:.1f}x (CPU)")
+        ratios.append((r["n_scan"], r, r.get("baseline_agrees")))
+    for ns, r, agrees in ratios:
+        for name in names[1:]:
+            rw, rc = r[name][0] / r["compiled"][0], r[name][1] / r["compiled"][1]
+            print(f"{ns} returns: {name} / compiled: {rw:.2f}x (wall), {rc:.2f}x (CPU)")
+        if agrees is not None:
+            print(f"{ns} returns: {names[2]} reports the same points: {agrees}")
     load1 = os.getloadavg()
     print(
         f"load average (1 min) {load0[0]:.1f} at start, {load1[0]:.1f} at end; "

@@ -19,7 +19,9 @@ approximation. A good guess (ICP's partner of the last iteration) replaces the
 rings, and is kept without any search while the query has moved less than the gap
 between it and the bound on every other point (``nearest_all_hinted``). With
 ``rmax`` the rings stop once every unvisited cell is farther than rmax (after ring
-r, at least r·h plus q's distance to its cell's faces).
+r, at least r·h plus q's distance to its cell's faces). The chamfer cost's truncated
+question (the distance only if below τ) skips the rings: ``nearest_within`` scans
+the cells of the cube q ± τ once.
 
 The cell edge h is the caller's, doubled until the dense cell array has at most
 max(N, 64) cells, so memory stays O(N) for any extent (a 100 m wall). Points are
