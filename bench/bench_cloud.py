@@ -18,7 +18,8 @@ reference / compiled. The two must report the same points (checked here too).
 ``flightvf/estimation``, which imports only itself, extracted with git into a
 directory under the system's temp dir and imported under another package name; its
 numba cache stays there): the pre-change compiled path, interleaved with the other
-two, and the ratio baseline / compiled.
+two, each compiled tracker right after a reference update (a second reference
+instance precedes the baseline), and the ratio baseline / compiled.
 
 Run: .venv/bin/python bench/bench_cloud.py [--baseline REV]
 """
@@ -92,7 +93,12 @@ def bench(n_returns: int, frames: int, baseline=None) -> dict:
     cfg = CloudTrackerConfig(dimension=3, sigma=0.01)
     trackers = {"compiled": CloudTracker(cfg), "reference": ReferenceCloudTracker(cfg)}
     if baseline is not None:
+        # each compiled tracker runs right after a reference update, as the compiled one
+        # does without a baseline (the order moved the ratio by ~15 %: a tracker run
+        # after the other compiled one finds caches it warmed): a second reference
+        # instance, untimed, goes before the baseline
         tracker, config, sha = baseline
+        trackers["reference (again)"] = ReferenceCloudTracker(cfg)
         trackers[f"compiled {sha}"] = tracker(config(dimension=3, sigma=0.01))
     dt = 0.1
     scans = [scene(rng, int(n_returns / 0.8), k * dt) for k in range(frames + 5)]
@@ -117,7 +123,7 @@ def bench(n_returns: int, frames: int, baseline=None) -> dict:
         raise SystemExit("compiled and reference trackers disagree")
     res = {}
     for name, e in out.items():  # a baseline may differ on purpose: said, not fatal
-        if name not in ("compiled", "reference"):
+        if name.startswith("compiled "):
             same = e.ids == a.ids and np.allclose(e.points, a.points, atol=1e-9)
             res["baseline_agrees"] = bool(same)
     for name, (wall, cpu, est) in times.items():
