@@ -213,6 +213,60 @@ def test_grid_nearest_is_exact(n):
 
 
 @pytest.mark.parametrize("n", [2, 3])
+def test_truncated_nearest_is_exact(n):
+    """nearest_within (the chamfer cost's query: only the cube q ± rmax is scanned) is
+    cKDTree's distance below rmax and inf at or beyond it, on any cell edge."""
+    rng = np.random.default_rng(20 + n)
+    for trial in range(20):
+        X = rng.uniform(-1, 1, (int(rng.integers(1, 400)), n)) * rng.uniform(0.05, 5, n)
+        if trial % 3 == 0:
+            X[:, -1] = 0.3
+        Q = rng.uniform(-3, 3, (300, n)) * rng.uniform(0.05, 5)
+        rmax = float(rng.uniform(0.02, 0.5))
+        grid = cloud_nn.build(np.ascontiguousarray(X), float(rng.uniform(0.5, 2.0)) * rmax)
+        d0 = cKDTree(X).query(Q)[0]
+        Q3 = np.column_stack([Q, np.zeros((len(Q), 3 - n))])
+        d2 = np.array([cloud_nn.nearest_within(grid, *q, rmax) for q in Q3])
+        assert np.array_equal(np.isinf(d2), d0 >= rmax)
+        np.testing.assert_allclose(np.sqrt(d2[d0 < rmax]), d0[d0 < rmax], rtol=1e-12)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_alias_decision_is_the_references_costs(n):
+    """The second ICP start wins iff its chamfer cost is under half the first's: the
+    compiled decision (which stops summing once the second cost cannot get under that)
+    is the reference's comparison of the two full costs, and fit_costs its values."""
+    rng = np.random.default_rng(30 + n)
+    tr = ref.ReferenceCloudTracker(CloudTrackerConfig(dimension=n, voxel=0.05))
+    tau = 0.1
+    wins = 0
+    for trial in range(60):
+        src = rng.uniform(-0.4, 0.4, (int(rng.integers(1, 200)), n))
+        src[: len(src) // 2, 0] = 0.4  # a face and a volume: lattice-like and not
+        c = rng.normal(0, 1, n)
+        src = np.ascontiguousarray(src + c)
+        dt1, dt2 = rng.normal(0, 0.05, n), rng.normal(0, 0.05, n)
+        p1, p2 = rng.normal(0, 0.05), rng.normal(0, 0.05)
+        if trial % 4 == 0:  # dst is src moved by the second motion: it should win
+            dt1 = dt2 + rng.normal(0, 0.08, n)
+        dst = (src - c) @ cloud._rot(p2, n).T + c + dt2
+        dst = dst[rng.random(len(dst)) < 0.8]
+        dst = dst + rng.normal(0, 0.005, dst.shape)
+        dst = np.ascontiguousarray(dst[: int(rng.integers(0, len(dst) + 1))])
+        f1 = tr._fit_cost(src, dst, c, dt1, p1)
+        f2 = tr._fit_cost(src, dst, c, dt2, p2)
+        g1, g2 = cloud_align.fit_costs(src, dst, c, dt1, p1, dt2, p2, tau)
+        if len(dst):
+            np.testing.assert_allclose([g1, g2], [f1, f2], rtol=1e-12)
+        else:
+            assert g1 == g2 == math.inf
+        win = cloud_align.second_start_wins(src, dst, c, dt1, p1, dt2, p2, tau)
+        assert win == (f2 < 0.5 * f1), trial
+        wins += win
+    assert 0 < wins < 60  # both outcomes exercised
+
+
+@pytest.mark.parametrize("n", [2, 3])
 def test_voxels_cells_and_shape_are_the_references(n):
     rng = np.random.default_rng(10 + n)
     off = cloud_grid.neighbour_offsets(n)
@@ -243,6 +297,51 @@ def test_voxels_cells_and_shape_are_the_references(n):
             np.ascontiguousarray(Xn[:half]), np.ascontiguousarray(Xn[half:]), p, psi, 0.08
         )
         assert fast == ref._is_round(X, 0.08), kind
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_icp_on_drawn_subsets_is_icp_on_the_rows(n):
+    """ICP's subsets are drawn with replacement, so rows repeat. icp_drawn searches
+    each distinct drawn point once (queries and grid), given which draw came first;
+    the result is icp's on the repeated rows, bit for bit."""
+    rng = np.random.default_rng(40 + n)
+    for trial in range(30):
+        model = rng.uniform(-0.3, 0.3, (int(rng.integers(3, 500)), n))
+        model[: len(model) // 2, 0] = -0.3  # a face
+        cloud_pts = model[rng.random(len(model)) < 0.7] + rng.normal(0, 0.01, (1, n))
+        if len(cloud_pts) < 3:
+            continue
+        c = rng.normal(0, 1, n)
+        psi = rng.normal(0, 0.05)
+        cloud_pts = (cloud_pts @ cloud._rot(psi, n).T) + c + rng.normal(0, 0.005, cloud_pts.shape)
+        si = rng.integers(0, len(model), int(rng.integers(3, 400)))
+        di = rng.integers(0, len(cloud_pts), int(rng.integers(3, 200)))
+        src = np.ascontiguousarray(model[si] + c)
+        dst = np.ascontiguousarray(cloud_pts[di])
+        init = rng.normal(0, 0.02, n)
+        for yaw in (False, True):
+            a = cloud_align.icp(src, dst, c, yaw, init, 4, 0.05)
+            b = cloud_align.icp_drawn(
+                src, cloud_align.first_draws(si, len(model)),
+                dst, cloud_align.first_draws(di, len(cloud_pts)), c, yaw, init, 4, 0.05,
+            )  # fmt: skip
+            assert a[2] == b[2] and a[1] == b[1], trial
+            np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_radix_argsort_is_numpys_stable_argsort():
+    """The voxels' and cells' order (flat keys, as np.unique sorts them) comes from a
+    radix sort: numpy's stable argsort on any int64 keys (ties, one key, wide ranges)."""
+    rng = np.random.default_rng(5)
+    cases = [np.zeros(0, dtype=np.int64), np.array([7], dtype=np.int64)]
+    for _ in range(30):
+        k = int(rng.integers(1, 5000))
+        span = int(2 ** rng.integers(1, 62))
+        cases.append(rng.integers(-span, span, k).astype(np.int64))
+        cases.append(rng.integers(0, 5, k).astype(np.int64))  # many ties
+    cases.append(np.array([np.iinfo(np.int64).min, np.iinfo(np.int64).max, 0, -1], np.int64))
+    for a in cases:
+        np.testing.assert_array_equal(cloud_grid.argsort_int(a), np.argsort(a, kind="stable"))
 
 
 def test_no_compilation_inside_update():

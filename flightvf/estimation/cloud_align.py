@@ -6,8 +6,9 @@ same names) as one compiled loop, with the grid of :mod:`.cloud_nn` in place of
 
 * :func:`icp`: trimmed point-to-point ICP in translation and yaw about the
   vertical (one partner per model point, trimmed at 3 × the median distance);
-* :func:`fit_costs`: the two-sided truncated chamfer cost of two candidate motions
-  (the alias re-start's test), sharing the grid of the new cluster;
+* :func:`fit_costs`: the two-sided truncated chamfer cost of two candidate motions,
+  sharing the grid of the new cluster; :func:`second_start_wins` the alias re-start's
+  test on them (f₂ < f₁ / 2), which stops summing f₂ once it cannot get under;
 * :func:`is_round`: is the horizontal outline a circle (Kasa fit);
 * :func:`update_model`: the new points into the track's frame, merged with the old
   ones in the voxels they do not occupy, re-anchored at the centroid, trimmed to
@@ -26,9 +27,18 @@ import numpy as np
 
 from . import cloud_nn
 from ._numba import jit
-from .cloud_grid import _cells, _find_or_add, _lookup, _table, cells_total
+from .cloud_grid import _cells, _find_or_add, _lookup, _table
 
-__all__ = ["icp", "fit_costs", "is_round", "update_model", "rotate_points"]
+__all__ = [
+    "icp",
+    "icp_drawn",
+    "first_draws",
+    "fit_costs",
+    "second_start_wins",
+    "is_round",
+    "update_model",
+    "rotate_points",
+]
 
 
 @jit
@@ -47,6 +57,20 @@ def rotate_points(X, c, psi, t):
 
 
 @jit
+def first_draws(ids, n):
+    """For draws ``ids`` (m,) from range(n): per draw, the position of the first draw of
+    the same index (its own position if it is the first)."""
+    first = np.full(n, -1, dtype=np.int64)
+    out = np.empty(ids.shape[0], dtype=np.int64)
+    for k in range(ids.shape[0]):
+        j = ids[k]
+        if first[j] < 0:
+            first[j] = k
+        out[k] = first[j]
+    return out
+
+
+@jit
 def icp(src, dst, c, with_yaw, init, iterations, voxel):
     """Align src (the model at the predicted pose) to dst (the new cluster) about c:
     dst ≈ R(δψ)(src − c) + c + δt, from δt = ``init``. Returns (δt, δψ, ok).
@@ -56,6 +80,24 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     face seen for the first time has no partner in the model and must not drag the
     fit), trims at max(3 × median, 1.5 voxels) and solves the 2-D Procrustes problem
     in closed form; it stops when the step is below 1e-5 or fewer than 3 pairs remain."""
+    return icp_drawn(
+        src, np.arange(src.shape[0]), dst, np.arange(dst.shape[0]), c, with_yaw, init,
+        iterations, voxel,
+    )  # fmt: skip
+
+
+@jit
+def icp_drawn(src, src_first, dst, dst_first, c, with_yaw, init, iterations, voxel):
+    """:func:`icp` on rows drawn with replacement: ``src_first[k]`` is the first row
+    drawn as the same point as row k (:func:`first_draws`), and likewise for dst.
+
+    A repeated query has the same nearest point, and a repeated model point is never
+    the answer before its first copy (the grid keeps rows of a cell in row order and
+    takes a later point only if strictly closer), so each distinct point is searched
+    for once and put in the grid once: with 150 of ~170 voxels and 300 of ~490 model
+    points drawn, a third of the queries and a quarter of the grid were repeats. The
+    grid has the cell edge the grid of all rows would have; the answers, and so the
+    pairs and the motion, are :func:`icp`'s on all rows, bit for bit."""
     n = src.shape[1]
     Ns, Nd = src.shape[0], dst.shape[0]
     dt_ = init.copy()
@@ -63,26 +105,55 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
     ok = False
     if Ns < 3 or Nd < 3 or iterations == 0:
         return np.zeros(n), 0.0, False
-    grid = cloud_nn.build(src, voxel)  # (coarser if the model is sparse: cells <= points)
+    nsu = 0
+    for k in range(Ns):
+        nsu += src_first[k] == k
+    su = np.empty(nsu, dtype=np.int64)
+    nsu = 0
+    for k in range(Ns):
+        if src_first[k] == k:
+            su[nsu] = k
+            nsu += 1
+    # (coarser if the model is sparse: cells <= rows)
+    grid = cloud_nn.build_limit(src[su], voxel, max(Ns, 64))
+    gperm = grid[5]
+    for k in range(nsu):  # grid positions -> the first row of each point
+        gperm[k] = su[gperm[k]]
+    slot = np.empty(Nd, dtype=np.int64)  # the distinct query of each row
+    du = np.empty(Nd, dtype=np.int64)
+    ndu = 0
+    for i in range(Nd):
+        if dst_first[i] == i:
+            slot[i] = ndu
+            du[ndu] = i
+            ndu += 1
+        else:
+            slot[i] = slot[dst_first[i]]
+    dist_u = np.empty(ndu)
+    idx_u = np.empty(ndu, dtype=np.int64)
+    hints = np.full(ndu, -1, dtype=np.int64)  # last iteration's partners: first guesses
+    lb = np.zeros(ndu)  # and bounds on the distance to any other model point
+    prev = np.zeros((ndu, n))
+    back = np.empty((ndu, n))
     dist = np.empty(Nd)
     idx = np.empty(Nd, dtype=np.int64)
     owner = np.empty(Ns, dtype=np.int64)
     sel = np.empty(Nd)
-    hints = np.full(Nd, -1, dtype=np.int64)  # last iteration's partners: first guesses
-    lb = np.zeros(Nd)  # and bounds on the distance to any other model point
-    prev = np.zeros((Nd, n))
-    back = np.empty((Nd, n))
     for _ in range(iterations):
-        # dst moved back by the estimate: R(−δψ)(dst − c − δt) + c, in place
+        # dst moved back by the estimate: R(−δψ)(dst − c − δt) + c
         cs, sn = math.cos(dpsi), math.sin(dpsi)
-        for i in range(Nd):
+        for u in range(ndu):
+            i = du[u]
             u0 = dst[i, 0] - c[0] - dt_[0]
             u1 = dst[i, 1] - c[1] - dt_[1]
-            back[i, 0] = cs * u0 + sn * u1 + c[0]
-            back[i, 1] = -sn * u0 + cs * u1 + c[1]
+            back[u, 0] = cs * u0 + sn * u1 + c[0]
+            back[u, 1] = -sn * u0 + cs * u1 + c[1]
             for j in range(2, n):
-                back[i, j] = dst[i, j] - dt_[j]
-        cloud_nn.nearest_all_hinted(grid, back, dist, idx, hints, lb, prev)
+                back[u, j] = dst[i, j] - dt_[j]
+        cloud_nn.nearest_all_hinted(grid, back, dist_u, idx_u, hints, lb, prev)
+        for i in range(Nd):
+            dist[i] = dist_u[slot[i]]
+            idx[i] = idx_u[slot[i]]
         owner[:] = -1
         for i in range(Nd):  # nearest measurement per model point, the first on ties
             o = owner[idx[i]]
@@ -139,11 +210,27 @@ def icp(src, dst, c, with_yaw, init, iterations, voxel):
 
 
 @jit
-def _truncated_mean_sq(d, tau):
+def _chamfer_side(grid, X, c, psi, t, tau, base, stop):
+    """base + mean over the rows x of X of min(d, τ)², d the distance from
+    R(ψ)(x − c) + c + t (as :func:`rotate_points` computes it) to the nearest point of
+    ``grid``, summed in row order. Returns (value, complete).
+
+    The sum stops as soon as the value reaches ``stop``: its terms are non-negative and
+    rounding is monotone, so adding the rest could only keep it there (the returned
+    value is then a lower bound and ``complete`` False)."""
+    N, n = X.shape
+    cs, sn = math.cos(psi), math.sin(psi)
     s = 0.0
-    for x in d:
-        s += min(x, tau) ** 2
-    return s / d.shape[0]
+    for i in range(N):
+        u0, u1 = X[i, 0] - c[0], X[i, 1] - c[1]
+        q0 = cs * u0 - sn * u1 + c[0] + t[0]
+        q1 = sn * u0 + cs * u1 + c[1] + t[1]
+        q2 = X[i, 2] + t[2] if n > 2 else 0.0
+        d = math.sqrt(cloud_nn.nearest_within(grid, q0, q1, q2, tau))
+        s += min(d, tau) ** 2
+        if base + s / N >= stop:
+            return base + s / N, False
+    return base + s / N, True
 
 
 @jit
@@ -154,7 +241,9 @@ def fit_costs(src, dst, c, dt1, psi1, dt2, psi2, tau):
     is what tells a beam-lattice alias from the true shift. inf for an empty set.
 
     A rigid motion T keeps distances, |T s − d| = |s − T⁻¹ d|: the dst → moved side is
-    computed as T⁻¹ dst → src, so two grids (src's and dst's) serve both candidates."""
+    computed as T⁻¹ dst → src, so two grids (src's and dst's) serve both candidates.
+    Only distances below τ matter (the rest count τ²): each query scans the cells of
+    its cube ± τ (:func:`.cloud_nn.nearest_within`), on grids of edge τ."""
     if src.shape[0] == 0 or dst.shape[0] == 0:
         return math.inf, math.inf
     g_dst = cloud_nn.build(dst, tau)
@@ -162,11 +251,30 @@ def fit_costs(src, dst, c, dt1, psi1, dt2, psi2, tau):
     out = np.empty(2)
     for k in range(2):
         dt_, psi = (dt1, psi1) if k == 0 else (dt2, psi2)
-        d1, _ = cloud_nn.nearest_all(g_dst, rotate_points(src, c, psi, dt_), tau)
-        back = rotate_points(dst, c + dt_, -psi, -dt_)  # T⁻¹ dst = R(−ψ)(dst − c − δt) + c
-        d2, _ = cloud_nn.nearest_all(g_src, back, tau)
-        out[k] = _truncated_mean_sq(d1, tau) + _truncated_mean_sq(d2, tau)
+        a, _ = _chamfer_side(g_dst, src, c, psi, dt_, tau, 0.0, math.inf)
+        # T⁻¹ dst = R(−ψ)(dst − c − δt) + c
+        out[k], _ = _chamfer_side(g_src, dst, c + dt_, -psi, -dt_, tau, a, math.inf)
     return out[0], out[1]
+
+
+@jit
+def second_start_wins(src, dst, c, dt1, psi1, dt2, psi2, tau):
+    """:func:`fit_costs`' f₂ < f₁ / 2 (the alias re-start's test), with f₂ summed only
+    until it reaches f₁ / 2: a second start that converged to the first one's motion
+    (f₂ ≈ f₁, the usual case) is refused after about half of its cost. The decision
+    is the full comparison's, bit for bit (see :func:`_chamfer_side`)."""
+    if src.shape[0] == 0 or dst.shape[0] == 0:
+        return False  # inf < inf / 2 is false
+    g_dst = cloud_nn.build(dst, tau)
+    g_src = cloud_nn.build(src, tau)
+    a, _ = _chamfer_side(g_dst, src, c, psi1, dt1, tau, 0.0, math.inf)
+    f1, _ = _chamfer_side(g_src, dst, c + dt1, -psi1, -dt1, tau, a, math.inf)
+    stop = 0.5 * f1
+    a, complete = _chamfer_side(g_dst, src, c, psi2, dt2, tau, 0.0, stop)
+    if not complete:
+        return False
+    f2, complete = _chamfer_side(g_src, dst, c + dt2, -psi2, -dt2, tau, a, stop)
+    return complete and f2 < stop
 
 
 @jit
@@ -259,10 +367,11 @@ def update_model(V, p, psi, rel, rel_t, t, voxel, horizon):
     keep = np.ones(Nn + No, dtype=np.bool_)
     if No:
         key, _ = _cells(allp, voxel, 0)
-        total = cells_total(allp, voxel)
-        if total <= 8.0 * (Nn + No) + 64.0:
+        # keys are offsets from the box's low corner (either path keeps the same points)
+        kmin, kmax = key.min(), key.max()
+        if kmin >= 0 and kmax < 8 * (Nn + No) + 64:
             # a compact track (the usual case): a dense occupancy array of its box
-            occ = np.zeros(np.int64(total), dtype=np.bool_)
+            occ = np.zeros(kmax + 1, dtype=np.bool_)
             for i in range(Nn):
                 occ[key[i]] = True
             for i in range(Nn, Nn + No):

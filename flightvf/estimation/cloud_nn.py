@@ -19,7 +19,9 @@ approximation. A good guess (ICP's partner of the last iteration) replaces the
 rings, and is kept without any search while the query has moved less than the gap
 between it and the bound on every other point (``nearest_all_hinted``). With
 ``rmax`` the rings stop once every unvisited cell is farther than rmax (after ring
-r, at least r·h plus q's distance to its cell's faces).
+r, at least r·h plus q's distance to its cell's faces). The chamfer cost's truncated
+question (the distance only if below τ) skips the rings: ``nearest_within`` scans
+the cells of the cube q ± τ once.
 
 The cell edge h is the caller's, doubled until the dense cell array has at most
 max(N, 64) cells, so memory stays O(N) for any extent (a 100 m wall). Points are
@@ -36,9 +38,11 @@ from ._numba import jit
 
 __all__ = [
     "build",
+    "build_limit",
     "nearest",
     "nearest_all",
     "nearest_all_hinted",
+    "nearest_within",
     "min_distance",
     "min_distance_grid",
 ]
@@ -56,6 +60,13 @@ def build(X, h):
 
     ``Xs`` (N, 3) holds the points sorted by cell (z = 0 in 2-D) and ``perm`` their
     rows in X; ``start`` (cells + 1) the CSR offsets of each cell in ``Xs``."""
+    return build_limit(X, h, max(X.shape[0], 64))
+
+
+@jit
+def build_limit(X, h, limit):
+    """:func:`build` with at most ``limit`` cells (h doubled until the box fits): the
+    grid of a set's distinct rows laid out as the grid of all its rows would be."""
     N = X.shape[0]
     lo = np.zeros(3)
     hi = np.zeros(3)
@@ -70,7 +81,6 @@ def build(X, h):
     if N == 0:
         lo[:] = 0.0
         hi[:] = 0.0
-    limit = max(N, 64)
     dims = np.ones(3, dtype=np.int64)
     while True:
         total = 1.0
@@ -236,6 +246,43 @@ def nearest(grid, q0, q1, q2, rmax, hint):
         margin = min(margin, lo[2] + (zb + 1) * h - q2)
     lb = max(min(math.sqrt(second), margin), 0.0)
     return best, perm[besti], besti, lb
+
+
+@jit
+def nearest_within(grid, q0, q1, q2, rmax):
+    """Squared distance from q to the nearest grid point closer than ``rmax`` (finite),
+    inf if there is none: a truncated query, as the chamfer cost asks it.
+
+    Every such point lies in the cube q ± rmax, so the cells that meet the cube are
+    scanned once, with no ring search first (:func:`nearest` with rmax finds a first
+    candidate in rings, then scans the cube q ± its distance, which visits the ring's
+    cells again). The cube is widened by a relative 1e-9 so that rounding in the cell
+    bounds cannot leave out a point just inside rmax; the test is d² < rmax², as in
+    :func:`nearest`."""
+    lo, h, dims, start, Xs, perm = grid
+    best = rmax * rmax
+    r = rmax * (1.0 + 1e-9)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    fxa, fxb = math.floor((q0 - r - lo[0]) / h), math.floor((q0 + r - lo[0]) / h)
+    fya, fyb = math.floor((q1 - r - lo[1]) / h), math.floor((q1 + r - lo[1]) / h)
+    fza, fzb = math.floor((q2 - r - lo[2]) / h), math.floor((q2 + r - lo[2]) / h)
+    # a cube that misses the grid's cells (points beyond the last face sit in the last cell)
+    if fxb < 0 or fyb < 0 or fzb < 0 or fxa > nx - 1 or fya > ny - 1 or fza > nz - 1:
+        return math.inf
+    xa, xb = np.int64(max(fxa, 0.0)), np.int64(min(fxb, nx - 1.0))
+    ya, yb = np.int64(max(fya, 0.0)), np.int64(min(fyb, ny - 1.0))
+    za, zb = np.int64(max(fza, 0.0)), np.int64(min(fzb, nz - 1.0))
+    for cz in range(za, zb + 1):
+        for cy in range(ya, yb + 1):
+            base = nx * (cy + ny * cz)  # the cells xa..xb of a row are contiguous
+            for k in range(start[base + xa], start[base + xb + 1]):
+                e0 = Xs[k, 0] - q0
+                e1 = Xs[k, 1] - q1
+                e2 = Xs[k, 2] - q2
+                d = e0 * e0 + e1 * e1 + e2 * e2
+                if d < best:
+                    best = d
+    return best if best < rmax * rmax else math.inf
 
 
 @jit
