@@ -115,6 +115,9 @@ class LockstepStats:
     stalls: int = 0  # strict waits longer than lockstep_timeout (ran free before)
     stall_wall_s: float = 0.0  # their wall time, summed
     max_wait_s: float = 0.0  # the longest strict wait
+    # Wall seconds of those strict ticks spent waiting for the setpoints (the commander's
+    # turn-around and the wire): the rest of ``wall_s`` is the simulator's own work.
+    wait_s: float = 0.0
     fallbacks: int = 0  # strict waits that reached offboard_timeout: ran free
     fallback_t: list[float] = field(default_factory=list)  # vehicle time of each
 
@@ -128,6 +131,7 @@ class LockstepStats:
             "stalls": self.stalls,
             "stall_wall_s": round(self.stall_wall_s, 4),
             "max_wait_s": round(self.max_wait_s, 4),
+            "strict_wait_s": round(self.wait_s, 4),
             "fallbacks": self.fallbacks,
             "fallback_t": [round(t, 3) for t in self.fallback_t],
         }
@@ -315,6 +319,7 @@ class SitlRuntime:
             # included (the wait alone would overstate it).
             st.wall_s += now - self._last_strict_wall
             st.strict_sim_s += n * self.world.dt
+            st.wait_s += waited
         if strict and self._wait_since is not None:
             st.max_wait_s = max(st.max_wait_s, waited)
             if waited > p.lockstep_timeout:
