@@ -309,6 +309,45 @@ def test_link_decodes_each_datagram_alone_and_counts_garbage():
         link.close()
 
 
+def test_link_bundle_packs_frames_into_few_datagrams_a_standard_parser_reads():
+    """A bundle (a round's telemetry) goes out as datagrams of whole frames, at most
+    MAX_BUNDLE_BYTES each, per address, in order; pymavlink reads every frame."""
+    from sim.sitl.link import MAX_BUNDLE_BYTES
+
+    tx = UdpLink("tx", ("127.0.0.1", 0), None)
+    rx = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        for r in rx:
+            r.bind(("127.0.0.1", 0))
+        addrs = [r.getsockname() for r in rx]
+        tx.begin_bundle()
+        for k in range(60):
+            msg = mavlink.MAVLink_named_value_int_message(k, b"K", k)
+            tx.send(msg, 1, 1, to=addrs[0])
+            if k % 3 == 0:
+                tx.send(msg, 1, 1, to=addrs[1])
+        assert tx.stats.sent == 0  # nothing leaves before the flush
+        tx.flush_bundle()
+        tx.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 1, 1, to=addrs[0])
+        for r, want in zip(rx, (list(range(60)) + ["HB"], list(range(0, 60, 3)))):
+            parser = mavlink.MAVLink(None)
+            got, grams = [], 0
+            while select.select([r], [], [], 1.0)[0]:
+                data = r.recv(65535)
+                grams += 1
+                assert len(data) <= MAX_BUNDLE_BYTES
+                for m in parser.parse_buffer(data) or []:
+                    got.append("HB" if m.get_type() == "HEARTBEAT" else m.value)
+                if len(got) == len(want):
+                    break
+            assert got == want
+            assert grams < len(want) / 10  # bundled, not one datagram per frame
+    finally:
+        tx.close()
+        for r in rx:
+            r.close()
+
+
 _LINK = UdpLink("fuzz", ("127.0.0.1", 0), None)
 
 
@@ -398,3 +437,46 @@ def test_px4_custom_mode_is_decoded_in_one_place():
         if p.name != "px4_modes.py" and pattern.search(p.read_text())
     ]
     assert offenders == []
+
+
+def test_batch_obstacle_point_packing_is_byte_identical_to_pymavlink():
+    """A whole scan packed at once (the publisher's path): every frame as pymavlink packs
+    it, sequence numbers wrapping, for both frames the publisher sends and any ids."""
+    from sim.sitl.obstacle_publisher import OD3D_FRAME_LEN, pack_obstacle_distance_3d_batch
+
+    class Sink:
+        data = b""
+
+        def write(self, b):
+            self.data = bytes(b)
+
+    rng = np.random.default_rng(1)
+    for trial in range(12):
+        sink = Sink()
+        sysid, compid = int(rng.integers(1, 256)), int(rng.integers(0, 256))
+        mav = mavlink.MAVLink(sink, srcSystem=sysid, srcComponent=compid)
+        mav.seq = int(rng.integers(0, 256))
+        n = int(rng.integers(1, 400))
+        ms = int(rng.integers(0, 2**32))
+        sensor = int(rng.integers(0, 5))
+        frame = [mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD][trial % 2]
+        ids = rng.integers(0, 65536, n)
+        xyz = rng.uniform(-200, 200, (n, 3)) * rng.choice([1e-6, 1.0, 1e3], (n, 3))
+        xyz[0] = (0.0, -0.0, 1e-40)  # zeros and a float32 subnormal
+        rmin, rmax = float(rng.uniform(0, 1)), float(rng.uniform(1, 200))
+        seq0 = mav.seq
+        want = []
+        for pid, (x, y, z) in zip(ids.tolist(), xyz.tolist()):
+            mav.send(
+                mavlink.MAVLink_obstacle_distance_3d_message(
+                    ms, sensor, frame, pid, x, y, z, rmin, rmax
+                )
+            )
+            want.append(sink.data)
+        got = pack_obstacle_distance_3d_batch(
+            seq0, sysid, compid, ms, sensor, frame, ids, xyz, rmin, rmax
+        )
+        assert len(got) == n * OD3D_FRAME_LEN
+        assert got == b"".join(want)
+    with pytest.raises(ValueError):
+        pack_obstacle_distance_3d_batch(0, 1, 1, 0, 0, 0, np.zeros(1), np.zeros((1, 3)), 0, 1)

@@ -25,6 +25,9 @@ MAX_DATAGRAM = 65535
 MAX_ACCEPTED_DATAGRAM = 8192
 RCVBUF_BYTES = 1 << 20
 _MARKERS = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
+# Frames sent inside a bundle share datagrams up to this size (under a typical MTU), as
+# PX4's MAVLink module does on UDP (it fills a network buffer and sends it once per loop).
+MAX_BUNDLE_BYTES = 1400
 PEER_TIMEOUT_S = 10.0  # wall seconds a peer that spoke to us keeps getting our streams
 MAX_PEERS = 4
 
@@ -46,7 +49,7 @@ class LinkStats:
     bad_data: int = 0
     truncated: int = 0
     rejected_signature: int = 0
-    sent: int = 0
+    sent: int = 0  # datagrams
     send_errors: int = 0
     last_bad_reason: str = ""
     by_reason: dict[str, int] = field(default_factory=dict)
@@ -104,6 +107,8 @@ class UdpLink:
         self._last_warn = 0.0
         # Called with every frame sent and every accepted frame received (a .tlog).
         self.recorder = None
+        # addr -> frames waiting for one datagram, while a bundle is open (None: closed).
+        self._bundle: dict[tuple[str, int], bytearray] | None = None
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -148,7 +153,36 @@ class UdpLink:
         for addr in [to] if to is not None else self.destinations():
             self.send_raw(buf, addr)
 
+    def begin_bundle(self) -> None:
+        """Collect what is sent from now on into as few datagrams as fit, per address,
+        until :meth:`flush_bundle`: one datagram a round instead of one per message (each
+        sendto wakes the receiver; a lockstep tick's telemetry costs the commander one
+        read)."""
+        if self._bundle is None:
+            self._bundle = {}
+
+    def flush_bundle(self) -> None:
+        """Send the open bundle's datagrams and close it."""
+        bundle, self._bundle = self._bundle, None
+        for addr, buf in (bundle or {}).items():
+            if buf:
+                self._sendto(bytes(buf), addr)
+
     def send_raw(self, buf: bytes, addr: tuple[str, int]) -> None:
+        bundle = self._bundle
+        if bundle is None:
+            self._sendto(buf, addr)
+            return
+        pending = bundle.get(addr)
+        if pending is None:
+            bundle[addr] = bytearray(buf)
+            return
+        if len(pending) + len(buf) > MAX_BUNDLE_BYTES:
+            self._sendto(bytes(pending), addr)
+            pending.clear()
+        pending += buf
+
+    def _sendto(self, buf: bytes, addr: tuple[str, int]) -> None:
         try:
             self.sock.sendto(buf, addr)
             self.stats.sent += 1

@@ -77,8 +77,9 @@ MAX_DATAGRAM_BYTES = 1400  # stay under a typical MTU
 _NAN21 = [math.nan] + [0.0] * 20
 
 # Points are the bulk of the traffic (hundreds per scan), and pymavlink needs ~17 us to
-# pack one. Unsigned frames of this one message are packed here with struct and the C
-# CRC of binascii instead (checked byte for byte against pymavlink in the tests).
+# pack one. Unsigned frames of this one message are packed here instead, a whole scan at
+# once (checked byte for byte against pymavlink in the tests); the per-frame packer
+# below is the reference the batch is checked against too.
 _OD3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
 _OD3D_CRC_EXTRA = bytes([mavlink.MAVLink_obstacle_distance_3d_message.crc_extra])
 _OD3D_PAYLOAD = struct.Struct("<IfffffHBB")  # wire order
@@ -127,6 +128,84 @@ def pack_obstacle_distance_3d(
     return b"\xfd" + header + payload + bytes((crc & 0xFF, crc >> 8))
 
 
+# A whole scan at once: every point's frame is a row of one (N, 40) byte array and the
+# CRC runs down its columns, two bytes a step through a 64 Ki-entry table (for a
+# reflected 16-bit CRC, feeding the word w from state c is T16[c ^ w]: two zero bytes
+# from that state). ~1 us a point instead of ~3 through struct and binascii per frame.
+_OD3D_DTYPE = np.dtype(
+    [("t", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("mn", "<f4"), ("mx", "<f4"),
+     ("id", "<u2"), ("type", "u1"), ("frame", "u1")]
+)  # fmt: skip
+assert _OD3D_DTYPE.itemsize == _OD3D_PAYLOAD.size
+OD3D_FRAME_LEN = 12 + _OD3D_PAYLOAD.size  # untrimmed: the last payload byte (frame) is not 0
+
+
+def _crc16_word_table() -> np.ndarray:
+    t8 = np.zeros(256, dtype=np.uint32)
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
+        t8[b] = c
+    v = np.arange(1 << 16, dtype=np.uint32)
+    for _ in range(2):
+        v = (v >> 8) ^ t8[v & 0xFF]
+    return v.astype(np.uint16)
+
+
+_CRC16_WORD = _crc16_word_table()
+
+
+def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
+    """X.25 CRC of every row of an (N, 2k) uint8 array (CRC-16/MCRF4XX, init 0xFFFF)."""
+    words = np.ascontiguousarray(rows).view("<u2")
+    crc = np.full(len(rows), 0xFFFF, dtype=np.uint16)
+    for k in range(words.shape[1]):
+        crc = _CRC16_WORD[crc ^ words[:, k]]
+    return crc
+
+
+def pack_obstacle_distance_3d_batch(
+    seq0: int,
+    sysid: int,
+    compid: int,
+    time_boot_ms: int,
+    sensor_type: int,
+    frame: int,
+    obstacle_ids: np.ndarray,
+    xyz: np.ndarray,
+    min_distance: float,
+    max_distance: float,
+) -> bytes:
+    """The unsigned MAVLink 2 OBSTACLE_DISTANCE_3D frames of one scan, concatenated, with
+    sequence numbers from ``seq0`` on: byte for byte what pymavlink packs one at a time.
+    Every frame is :data:`OD3D_FRAME_LEN` bytes; ``frame`` must not be 0 (a zero last
+    byte would be trimmed from the payload, and the frames would differ in length)."""
+    if frame == 0:
+        raise ValueError("frame 0 (MAV_FRAME_GLOBAL) trims the payload; pack it per frame")
+    xyz = np.asarray(xyz, dtype=float).reshape(-1, 3)
+    n = len(xyz)
+    pay = np.empty(n, dtype=_OD3D_DTYPE)
+    pay["t"] = time_boot_ms
+    pay["x"], pay["y"], pay["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    pay["mn"], pay["mx"] = min_distance, max_distance
+    pay["id"] = obstacle_ids
+    pay["type"], pay["frame"] = sensor_type, frame
+    rows = np.empty((n, OD3D_FRAME_LEN), dtype=np.uint8)
+    rows[:, 0] = 0xFD
+    rows[:, 1:10] = (_OD3D_PAYLOAD.size, 0, 0, 0, sysid, compid,
+                     _OD3D_ID & 0xFF, (_OD3D_ID >> 8) & 0xFF, _OD3D_ID >> 16)  # fmt: skip
+    rows[:, 4] = (seq0 + np.arange(n)) & 0xFF
+    rows[:, 10:38] = pay.view(np.uint8).reshape(n, _OD3D_PAYLOAD.size)
+    # The CRC covers header (without the magic), payload and CRC_EXTRA: bytes 1..37 and
+    # the extra byte, 38 bytes, put where the CRC goes to keep the rows word aligned.
+    rows[:, 38] = _OD3D_CRC_EXTRA[0]
+    crc = x25_crc_rows(rows[:, 1:39].copy())
+    rows[:, 38] = crc & 0xFF
+    rows[:, 39] = crc >> 8
+    return rows.tobytes()
+
+
 class ObstaclePublisher:
     """Publishes one vehicle's obstacle observations on one link."""
 
@@ -166,6 +245,8 @@ class ObstaclePublisher:
         self.heartbeat_period = heartbeat_period
         self._next_hb = 0.0
         self._components: set[int] = set()
+        self._held_clouds: list[tuple[object, np.ndarray]] = []  # (scan, body points)
+        self._held_points = None  # the newest surface-point scan, until publish_bulk
 
     def components(self) -> list[int]:
         """The component ids this publisher sends from (each with its heartbeat)."""
@@ -192,23 +273,37 @@ class ObstaclePublisher:
             )
             self.link.send(m, self.sysid, comp)
 
-    def publish(self, t: float) -> None:
+    def publish(self, t: float, bulk: bool = True) -> None:
+        """Send what the sensors observed since the last call. ``bulk=False`` holds the
+        point clouds and surface points (hundreds of frames) for :meth:`publish_bulk`:
+        a lockstep tick sends the few messages a commander acts on first, in one
+        datagram with the vehicle state, and packs the clouds while the commander works."""
         self._heartbeats(t)
         obs = self.world.obstacle_observations(self.index)
-        if not obs:
-            return
-        for scan in obs.lidar:
-            self._send_scan(scan)
-        for scan in obs.depth:
-            self._send_scan(scan)
-        for reading in obs.ranges:
-            self._send_ranges(reading)
-        if self.poses:
-            for pose in obs.poses:
-                self._send_pose(pose)
-        if self.points and obs.points and t >= self._next_points:
-            self._next_points = t + self.point_period
-            self._send_points(obs.points[-1])
+        if obs:
+            for scan in obs.lidar:
+                self._send_scan(scan)
+            for scan in obs.depth:
+                self._send_scan(scan)
+            for reading in obs.ranges:
+                self._send_ranges(reading)
+            if self.poses:
+                for pose in obs.poses:
+                    self._send_pose(pose)
+            if self.points and obs.points and t >= self._next_points:
+                self._next_points = t + self.point_period
+                self._held_points = obs.points[-1]
+        if bulk:
+            self.publish_bulk()
+
+    def publish_bulk(self) -> None:
+        """The clouds and surface points held by ``publish(t, bulk=False)``."""
+        clouds, self._held_clouds = self._held_clouds, []
+        for scan, pb in clouds:
+            self._send_cloud(scan, pb)
+        points, self._held_points = self._held_points, None
+        if points is not None:
+            self._send_points(points)
 
     def _send_points(self, scan) -> None:
         ids = np.asarray(scan.ids, dtype=np.int64)
@@ -222,37 +317,35 @@ class ObstaclePublisher:
         ms = int(scan.t * 1000.0) & 0xFFFFFFFF
         sensor = mavlink.MAV_DISTANCE_SENSOR_UNKNOWN
         frame = mavlink.MAV_FRAME_LOCAL_NED
+        if not self.link.signing.enabled:
+            self._send_batch(ms, sensor, frame, ids[ok], ned, 0.0, self.max_range)
+            self.sent_points += len(ned)
+            return
         batch = bytearray()
         dests = self.link.destinations()
-        fast = not self.link.signing.enabled
         for pid, (x, y, z) in zip(ids[ok].tolist(), ned.tolist()):
-            if fast:
-                buf = pack_obstacle_distance_3d(
-                    self._seq,
-                    self.sysid,
-                    POINTS_COMPID,
-                    ms,
-                    sensor,
-                    frame,
-                    pid,
-                    x,
-                    y,
-                    z,
-                    0.0,
-                    self.max_range,
-                )
-                self._seq += 1
-            else:
-                m = mavlink.MAVLink_obstacle_distance_3d_message(
-                    ms, sensor, frame, pid, x, y, z, 0.0, self.max_range
-                )
-                buf = self.link.pack(m, self.sysid, POINTS_COMPID)
+            m = mavlink.MAVLink_obstacle_distance_3d_message(
+                ms, sensor, frame, pid, x, y, z, 0.0, self.max_range
+            )
+            buf = self.link.pack(m, self.sysid, POINTS_COMPID)
             if len(batch) + len(buf) > MAX_DATAGRAM_BYTES:
                 self._flush(batch, dests)
                 batch = bytearray()
             batch += buf
             self.sent_points += 1
         self._flush(batch, dests)
+
+    def _send_batch(self, ms, sensor, frame, ids, xyz, min_distance, max_distance) -> None:
+        """Unsigned frames of one scan, packed at once, as many to a datagram as fit."""
+        data = pack_obstacle_distance_3d_batch(
+            self._seq, self.sysid, POINTS_COMPID, ms, sensor, frame, ids, xyz,
+            min_distance, max_distance,
+        )  # fmt: skip
+        self._seq += len(xyz)
+        step = (MAX_DATAGRAM_BYTES // OD3D_FRAME_LEN) * OD3D_FRAME_LEN
+        dests = self.link.destinations()
+        for k in range(0, len(data), step):
+            self._flush(data[k : k + step], dests)
 
     def _send_scan(self, scan) -> None:
         """A lidar or depth scan: OBSTACLE_DISTANCE (horizontal lidar) and/or anonymous
@@ -261,8 +354,8 @@ class ObstaclePublisher:
         horizontal = scan.kind == "lidar" and (len(pb) == 0 or np.all(np.abs(pb[:, 2]) < 1e-9))
         if self.sectors and horizontal:
             self._send_sectors(scan, pb)
-        if self.cloud and not horizontal:
-            self._send_cloud(scan, pb)
+        if self.cloud and not horizontal and len(pb):
+            self._held_clouds.append((scan, pb))
 
     def _send_sectors(self, scan, pb: np.ndarray) -> None:
         d = sector_distances(pb, scan.max_range)
@@ -292,22 +385,19 @@ class ObstaclePublisher:
             else mavlink.MAV_DISTANCE_SENSOR_INFRARED
         )
         frame = mavlink.MAV_FRAME_BODY_FRD
+        rmax = float(scan.max_range)
+        if not self.link.signing.enabled:
+            ids = np.full(len(frd), UNKNOWN_ID)
+            self._send_batch(ms, sensor, frame, ids, frd, 0.0, rmax)
+            self.sent_cloud += len(frd)
+            return
         batch = bytearray()
         dests = self.link.destinations()
-        fast = not self.link.signing.enabled
-        rmax = float(scan.max_range)
         for x, y, z in frd.tolist():
-            if fast:
-                buf = pack_obstacle_distance_3d(
-                    self._seq, self.sysid, POINTS_COMPID, ms, sensor, frame, UNKNOWN_ID,
-                    x, y, z, 0.0, rmax,
-                )  # fmt: skip
-                self._seq += 1
-            else:
-                m = mavlink.MAVLink_obstacle_distance_3d_message(
-                    ms, sensor, frame, UNKNOWN_ID, x, y, z, 0.0, rmax
-                )
-                buf = self.link.pack(m, self.sysid, POINTS_COMPID)
+            m = mavlink.MAVLink_obstacle_distance_3d_message(
+                ms, sensor, frame, UNKNOWN_ID, x, y, z, 0.0, rmax
+            )
+            buf = self.link.pack(m, self.sysid, POINTS_COMPID)
             if len(batch) + len(buf) > MAX_DATAGRAM_BYTES:
                 self._flush(batch, dests)
                 batch = bytearray()

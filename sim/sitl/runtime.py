@@ -118,6 +118,9 @@ class LockstepStats:
     # Wall seconds of those strict ticks spent waiting for the setpoints (the commander's
     # turn-around and the wire): the rest of ``wall_s`` is the simulator's own work.
     wait_s: float = 0.0
+    # CPU seconds of this process over those ticks: on a shared machine the wall time
+    # says more about the other load than about the simulator.
+    cpu_s: float = 0.0
     fallbacks: int = 0  # strict waits that reached offboard_timeout: ran free
     fallback_t: list[float] = field(default_factory=list)  # vehicle time of each
 
@@ -132,6 +135,7 @@ class LockstepStats:
             "stall_wall_s": round(self.stall_wall_s, 4),
             "max_wait_s": round(self.max_wait_s, 4),
             "strict_wait_s": round(self.wait_s, 4),
+            "strict_cpu_s": round(self.cpu_s, 4),
             "fallbacks": self.fallbacks,
             "fallback_t": [round(t, 3) for t in self.fallback_t],
         }
@@ -156,6 +160,10 @@ class SitlRuntime:
             for link in ep.links:
                 self._link_owner[link.fileno()] = (link, ep)
         self._fds = list(self._link_owner)
+        self._links = [link for link, _ep in self._link_owner.values()]
+        for pub in publishers:
+            if pub.link.fileno() not in self._link_owner:
+                self._links.append(pub.link)
         self._wall0 = time.perf_counter()
         self._sim0 = world.t
         self._lock_pending: set[int] = set()
@@ -163,6 +171,7 @@ class SitlRuntime:
         self._wait_since: float | None = None  # wall time the world began to wait (strict)
         self._standstill_sent = 0.0  # wall time of the last standstill SYSTEM_TIME
         self._last_strict_wall: float | None = None  # wall time of the last strict tick
+        self._last_strict_cpu = 0.0  # process time then
         self._fallen: set[int] = set()  # vehicles whose strict wait ran out (said once)
         self.lock = LockstepStats()
         # The free-running guard: vehicle times of recent setpoints in offboard control.
@@ -280,6 +289,12 @@ class SitlRuntime:
 
     def _telemetry(self, tick: bool = False) -> None:
         t = self.world.t
+        links = self._links
+        # One datagram per link and round where it fits (PX4 fills its UDP buffer the
+        # same way): after a lockstep tick the commander wakes once, to the state, the
+        # attitude and the obstacle poses together, instead of once per message.
+        for link in links:
+            link.begin_bundle()
         for ep in self.endpoints:
             ep.stream(t)
             if tick:
@@ -289,7 +304,13 @@ class SitlRuntime:
             ep.wall_heartbeat()
             ep.poll_services()
         for pub in self.publishers:
-            pub.publish(t)
+            pub.publish(t, bulk=False)
+        for link in links:
+            link.flush_bundle()
+        # The point floods go after the state: the commander computes its tick while
+        # they are packed (and they are many datagrams of their own anyway).
+        for pub in self.publishers:
+            pub.publish_bulk()
 
     def _free_steps(self) -> tuple[int, float]:
         """(steps to run now, wall seconds until the next one is due) when free running."""
@@ -313,6 +334,7 @@ class SitlRuntime:
         """Every live vehicle has sent its setpoint: one lockstep tick."""
         p, st = self.pacing, self.lock
         waited = 0.0 if self._wait_since is None else now - self._wait_since
+        cpu = time.process_time()
         n = max(1, round(p.lockstep_dt / self.world.dt))
         if strict and self._last_strict_wall is not None:
             # The real-time factor while the commander flies: tick to tick, stepping
@@ -320,6 +342,7 @@ class SitlRuntime:
             st.wall_s += now - self._last_strict_wall
             st.strict_sim_s += n * self.world.dt
             st.wait_s += waited
+            st.cpu_s += cpu - self._last_strict_cpu
         if strict and self._wait_since is not None:
             st.max_wait_s = max(st.max_wait_s, waited)
             if waited > p.lockstep_timeout:
@@ -334,6 +357,7 @@ class SitlRuntime:
                     )  # fmt: skip
         self._lock_pending.clear()
         self._last_strict_wall = now if strict else None
+        self._last_strict_cpu = cpu
         self._step(n)
         st.steps += 1
         st.strict_steps += int(strict)
