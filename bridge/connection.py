@@ -17,7 +17,14 @@ from collections.abc import Callable
 
 from bridge.clock import VehicleClock
 from bridge.flavours import ARDUPILOT, FLAVOURS, PX4
-from bridge.framing import OBSTACLE_DISTANCE_3D_ID, split_obstacle_points, x25_crc
+from bridge.framing import (
+    OBSTACLE_DISTANCE_3D_ID,
+    PointBatch,
+    decode_point_datagram,
+    looks_like_points,
+    split_obstacle_points,
+    x25_crc,
+)
 from bridge.identity import (
     COMMANDER_COMPONENT_ID,
     COMMANDER_SYSTEM_ID,
@@ -39,6 +46,7 @@ __all__ = [
     "PX4",
     "Link",
     "LinkError",
+    "PointBatch",
     "SignatureVerifier",
     "TlogWriter",
     "VehicleClock",
@@ -54,6 +62,11 @@ __all__ = [
 ]
 
 MessageHandler = Callable[[object], None]
+
+
+def _NONE(_time_boot_ms: int) -> bool:
+    """A point gate that refuses every scan (points nobody reads are not decoded)."""
+    return False
 
 
 class Link:
@@ -98,6 +111,7 @@ class Link:
         self._handlers: dict[str, list[MessageHandler]] = collections.defaultdict(list)
         self._any: list[MessageHandler] = []
         self._point_handlers: list[Callable[[tuple], None]] = []
+        self._batch_handlers: list[Callable[[PointBatch], None]] = []
         self.point_gate: Callable[[int], bool] | None = None
         self.drop_points = False  # skip OBSTACLE_DISTANCE_3D without decoding (not used)
         # The fast path needs whole datagrams (UDP, not a TCP/serial byte stream).
@@ -126,6 +140,32 @@ class Link:
         """
         self._point_handlers.append(handler)
 
+    def on_obstacle_points(self, handler: Callable[[PointBatch], None]) -> None:
+        """The same points as :meth:`on_obstacle_point`, a datagram's worth at a time."""
+        self._batch_handlers.append(handler)
+
+    def _points(self, batch: PointBatch | None, points: list[tuple | None]) -> None:
+        """Hand decoded points to the handlers: ``batch`` (fast path) or ``points``."""
+        if batch is not None:
+            self.bad += batch.bad
+            ok = len(batch)
+        else:
+            ok = sum(p is not None for p in points)
+            self.bad += len(points) - ok
+        if not ok:
+            return
+        self.last_rx_wall = time.monotonic()  # only frames that passed their checks
+        self.received += ok
+        if batch is None and self._batch_handlers:
+            batch = PointBatch.from_tuples([p for p in points if p is not None])
+        for h in self._batch_handlers:
+            h(batch)
+        if self._point_handlers:
+            for p in batch.tuples() if batch is not None else points:
+                if p is not None:
+                    for h in self._point_handlers:
+                        h(p)
+
     def _dispatch(self, msg: object) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
@@ -140,41 +180,60 @@ class Link:
         for h in self._any:
             h(msg)
 
+    def _flush_point_datagrams(self, grams: list[bytes], decode: bool) -> None:
+        """Datagrams that looked like nothing but points, decoded together (a scan is
+        ~30 of them in a row); any that is not after all goes frame by frame."""
+        if not grams:
+            return
+        batch = decode_point_datagram(b"".join(grams), self.point_gate if decode else _NONE)
+        if batch is not None:
+            self._points(batch, [])
+        else:
+            for data in grams:
+                self._datagram(data, decode)
+        grams.clear()
+
     def _pump_raw(self, max_datagrams: int) -> int:
         n = 0
+        decode = not self.drop_points and bool(self._point_handlers or self._batch_handlers)
+        grams: list[bytes] = []
         while n < max_datagrams:
             data = self.conn.recv()
             if not data:
                 break
             n += 1
-            points, rest = split_obstacle_points(
-                data,
-                decode=not self.drop_points and bool(self._point_handlers),
-                gate=self.point_gate,
-                verify=self._verify,
-                allow_unsigned=self._allow_unsigned,
-            )
-            if any(p is not None for p in points):
-                self.last_rx_wall = time.monotonic()  # only frames that passed their checks
-            for p in points:
-                if p is None:
-                    self.bad += 1
-                    continue
-                self.received += 1
-                for h in self._point_handlers:
-                    h(p)
-            if rest:
-                try:
-                    msgs = self.mav.parse_buffer(rest) or []
-                except Exception as exc:  # noqa: BLE001 - garbage must not kill the commander
-                    self.bad += 1
-                    if self.bad <= 3:
-                        print(f"[link {self.connect}] dropped malformed input: {exc}", flush=True)
-                    continue
-                for msg in msgs:
-                    self.conn.post_message(msg)
-                    self._dispatch(msg)
+            if self._allow_unsigned and looks_like_points(data):
+                grams.append(data)
+                continue
+            # In arrival order: the points before a pose or a state that came after them.
+            self._flush_point_datagrams(grams, decode)
+            self._datagram(data, decode)
+        self._flush_point_datagrams(grams, decode)
         return n
+
+    def _datagram(self, data: bytes, decode: bool) -> None:
+        """One datagram the frame-by-frame way: points split out, the rest to pymavlink."""
+        points, rest = split_obstacle_points(
+            data,
+            decode=decode,
+            gate=self.point_gate,
+            verify=self._verify,
+            allow_unsigned=self._allow_unsigned,
+        )
+        if points:
+            self._points(None, points)
+        if not rest:
+            return
+        try:
+            msgs = self.mav.parse_buffer(rest) or []
+        except Exception as exc:  # noqa: BLE001 - garbage must not kill the commander
+            self.bad += 1
+            if self.bad <= 3:
+                print(f"[link {self.connect}] dropped malformed input: {exc}", flush=True)
+            return
+        for msg in msgs:
+            self.conn.post_message(msg)
+            self._dispatch(msg)
 
     def pump(self, max_messages: int = 10000) -> int:
         """Read every message waiting, dispatch it; returns how many were read."""

@@ -13,6 +13,9 @@ import binascii
 import math
 import struct
 from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
 
 from bridge.wire import mavlink
 
@@ -88,3 +91,151 @@ def split_obstacle_points(
             points.append(None)
         i = end
     return points, bytes(rest)
+
+
+# ---------------------------------------------------------------------------
+# Whole datagrams of points at once
+# ---------------------------------------------------------------------------
+#
+# A scan's frames come 35 to a datagram, and most datagrams hold nothing else: then the
+# datagram is one (N, 40) byte array (an unsigned, untrimmed OBSTACLE_DISTANCE_3D frame is
+# 40 bytes: its last payload byte, the frame, is never 0 for the frames points use), the
+# CRC runs down its columns two bytes a step through a 64 Ki-entry table (for a reflected
+# 16-bit CRC, feeding the word w from state c is T16[c ^ w]), and the payload is a numpy
+# record view. Anything else (signed frames, other messages, a trimmed payload, garbage)
+# goes the frame-by-frame way above.
+
+OD3D_FRAME_LEN = 12 + _OD3D.size
+_OD3D_DTYPE = np.dtype(
+    [("t", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("mn", "<f4"), ("mx", "<f4"),
+     ("id", "<u2"), ("type", "u1"), ("frame", "u1")]
+)  # fmt: skip
+_OD3D_ID_BYTES = np.array(
+    [OBSTACLE_DISTANCE_3D_ID & 0xFF, (OBSTACLE_DISTANCE_3D_ID >> 8) & 0xFF,
+     OBSTACLE_DISTANCE_3D_ID >> 16], dtype=np.uint8,
+)  # fmt: skip
+
+
+def _crc16_word_table() -> np.ndarray:
+    t8 = np.zeros(256, dtype=np.uint32)
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
+        t8[b] = c
+    v = np.arange(1 << 16, dtype=np.uint32)
+    for _ in range(2):
+        v = (v >> 8) ^ t8[v & 0xFF]
+    return v.astype(np.uint16)
+
+
+_CRC16_WORD = _crc16_word_table()
+
+
+def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
+    """X.25 CRC (CRC-16/MCRF4XX, init 0xFFFF) of every row of an (N, 2k) uint8 array."""
+    words = np.ascontiguousarray(rows).view("<u2")
+    crc = np.full(len(rows), 0xFFFF, dtype=np.uint16)
+    for k in range(words.shape[1]):
+        crc = _CRC16_WORD[crc ^ words[:, k]]
+    return crc
+
+
+@dataclass
+class PointBatch:
+    """Decoded OBSTACLE_DISTANCE_3D points, one row each (frames that failed their CRC or
+    carry a non-finite point are not in it: ``bad`` counts them)."""
+
+    src_system: np.ndarray  # uint8
+    src_component: np.ndarray  # uint8
+    time_boot_ms: np.ndarray  # uint32
+    obstacle_id: np.ndarray  # uint16
+    frame: np.ndarray  # uint8
+    xyz: np.ndarray  # (N, 3) float64, the frame's coordinates
+    bad: int = 0
+
+    def __len__(self) -> int:
+        return len(self.time_boot_ms)
+
+    def tuples(self) -> list[tuple]:
+        """The points as :func:`split_obstacle_points` gives them."""
+        return [
+            (s, c, t, i, f, x, y, z)
+            for s, c, t, i, f, (x, y, z) in zip(
+                self.src_system.tolist(), self.src_component.tolist(),
+                self.time_boot_ms.tolist(), self.obstacle_id.tolist(),
+                self.frame.tolist(), self.xyz.tolist(),
+            )
+        ]  # fmt: skip
+
+    @classmethod
+    def from_tuples(cls, points: list[tuple], bad: int = 0) -> PointBatch:
+        a = np.array([p[:5] for p in points], dtype=np.int64).reshape(-1, 5)
+        xyz = np.array([p[5:] for p in points], dtype=float).reshape(-1, 3)
+        return cls(
+            a[:, 0].astype(np.uint8), a[:, 1].astype(np.uint8), a[:, 2].astype(np.uint32),
+            a[:, 3].astype(np.uint16), a[:, 4].astype(np.uint8), xyz, bad,
+        )  # fmt: skip
+
+
+_OD3D_HEAD = bytes((_OD3D.size, 0, 0))  # length, incompat (unsigned), compat
+
+
+def looks_like_points(data: bytes) -> bool:
+    """Does this datagram start like a run of unsigned OBSTACLE_DISTANCE_3D frames of
+    the batch path's length? (A cheap look; :func:`decode_point_datagram` checks all.)"""
+    return (
+        len(data) % OD3D_FRAME_LEN == 0
+        and len(data) > 0
+        and data[0] == 0xFD
+        and data[1:4] == _OD3D_HEAD
+        and data[7:10] == _OD3D_ID_BYTES.tobytes()
+    )
+
+
+def decode_point_datagram(
+    data: bytes, gate: Callable[[int], bool] | None = None
+) -> PointBatch | None:
+    """A datagram (or several joined: numpy's cost is per call, so a scan's datagrams go
+    at once) of nothing but unsigned OBSTACLE_DISTANCE_3D frames, decoded at once; None
+    when it holds anything else (then :func:`split_obstacle_points` reads it).
+
+    ``gate(time_boot_ms)`` as in :func:`split_obstacle_points`: frames of a scan it
+    refuses are dropped uncounted (it is asked once per run of equal times, in order).
+    """
+    n, rem = divmod(len(data), OD3D_FRAME_LEN)
+    if n == 0 or rem:
+        return None
+    rows = np.frombuffer(data, dtype=np.uint8).reshape(n, OD3D_FRAME_LEN)
+    if not (
+        np.all(rows[:, 0] == 0xFD)
+        and np.all(rows[:, 1] == _OD3D.size)
+        and np.all(rows[:, 2] == 0)  # incompat flags: unsigned
+        and np.all(rows[:, 7:10] == _OD3D_ID_BYTES)
+    ):
+        return None
+    pay = rows[:, 10:38].copy().view(_OD3D_DTYPE).reshape(n)
+    keep = np.ones(n, dtype=bool)
+    if gate is not None:
+        t = pay["t"]
+        starts = np.flatnonzero(np.r_[True, t[1:] != t[:-1]])
+        ends = np.r_[starts[1:], n]
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            if not gate(int(t[a])):
+                keep[a:b] = False
+        if not keep.any():
+            return PointBatch(*(np.zeros(0, dtype=d) for d in "BBIHB"), np.zeros((0, 3)))
+    body = np.empty((n, 38), dtype=np.uint8)
+    body[:, :37] = rows[:, 1:38]
+    body[:, 37] = _OD3D_CRC_EXTRA
+    crc_ok = x25_crc_rows(body) == (
+        rows[:, 38].astype(np.uint16) | (rows[:, 39].astype(np.uint16) << 8)
+    )
+    xyz = np.stack([pay["x"], pay["y"], pay["z"]], axis=1).astype(float)
+    good = keep & crc_ok & np.all(np.isfinite(xyz), axis=1)
+    # The frame-by-frame path counts a CRC failure, not a non-finite point: the same here.
+    bad = int(np.count_nonzero(keep & ~crc_ok))
+    return PointBatch(
+        rows[good, 5], rows[good, 6], pay["t"][good], pay["id"][good], pay["frame"][good],
+        xyz[good], bad,
+    )  # fmt: skip

@@ -122,7 +122,8 @@ class MavlinkObstacles:
         self._pending: dict[float, tuple[list[int], list[tuple], list[int]]] = defaultdict(
             lambda: ([], [], [])
         )
-        self._last_point_t: dict[int, float] = {}
+        # obstacle id (uint16) -> vehicle time of its newest point taken
+        self._last_point_t = np.full(1 << 16, -np.inf)
         self._last_body_t: dict[int, float] = {}
         self.last_data_t: float | None = None
         self.point_messages = 0
@@ -139,7 +140,10 @@ class MavlinkObstacles:
         k = len(self._origins) - 1
         if self.use in ("points", "both"):
             link.on("OBSTACLE_DISTANCE_3D", lambda msg: self._point(msg, k))
-            if hasattr(link, "on_obstacle_point"):
+            if hasattr(link, "on_obstacle_points"):
+                link.on_obstacle_points(lambda b: self._point_batch(b, k))
+                link.point_gate = self._want_scan
+            elif hasattr(link, "on_obstacle_point"):
                 link.on_obstacle_point(lambda p: self._point_tuple(p, k))
                 link.point_gate = self._want_scan
         elif hasattr(link, "drop_points"):
@@ -178,7 +182,7 @@ class MavlinkObstacles:
         t = time_boot_ms * 1e-3
         if not self._want_scan(time_boot_ms):
             return
-        if t <= self._last_point_t.get(pid, -math.inf):
+        if t <= self._last_point_t[pid]:
             return  # the same observation on a second vehicle's link
         self._last_point_t[pid] = t
         ids, ned, org = self._pending[t]
@@ -186,6 +190,40 @@ class MavlinkObstacles:
         ned.append((x, y, z))
         org.append(k)
         self.point_messages += 1
+
+    def _point_batch(self, b, k: int) -> None:
+        """Points in arrays (:class:`bridge.framing.PointBatch`, a scan's datagrams at
+        once): what :meth:`_point_tuple` does with each, in the same order."""
+        mine = (b.src_system == self.system_id) & (b.src_component == POINT_COMPONENT)
+        other_frame = mine & (b.frame != mavlink.MAV_FRAME_LOCAL_NED)
+        self.ignored += int(np.count_nonzero(other_frame))
+        rows = np.flatnonzero(mine & ~other_frame)
+        if len(rows) == 0:
+            return
+        ms = b.time_boot_ms[rows]
+        # One scan a batch as a rule: ask the rate limit once per run of equal times.
+        starts = np.flatnonzero(np.r_[True, ms[1:] != ms[:-1]])
+        last = self._last_point_t
+        for a, e in zip(starts.tolist(), np.r_[starts[1:], len(rows)].tolist()):
+            ms_run = int(ms[a])
+            if not self._want_scan(ms_run):
+                continue
+            t = ms_run * 1e-3
+            run = rows[a:e]
+            pids = b.obstacle_id[run].astype(np.int64)
+            # The same observation on a second vehicle's link (or twice in one scan): the
+            # first one counts.
+            fresh = np.flatnonzero(t > last[pids])
+            _, first = np.unique(pids[fresh], return_index=True)
+            fresh = fresh[np.sort(first)]
+            if len(fresh) == 0:
+                continue
+            last[pids[fresh]] = t
+            ids, ned, org = self._pending[t]
+            ids.extend(pids[fresh].tolist())
+            ned.extend(b.xyz[run[fresh]].tolist())
+            org.extend([k] * len(fresh))
+            self.point_messages += len(fresh)
 
     def _pose(self, msg: object, origin: np.ndarray) -> None:
         if not self._from(msg):

@@ -631,3 +631,120 @@ def test_fast_path_checks_signatures_like_pymavlink():
         None
     ]
     assert split_obstacle_points(plain, verify=rx.check_signature)[0][0][3] == 8
+
+
+def _od3d_frames(tx, n: int, rng, ms: int = 1000, frame: int = 1) -> list[bytes]:
+    out = []
+    for i in range(n):
+        x, y, z = (float(v) for v in rng.normal(size=3) * 10)
+        out.append(bytes(tx.obstacle_distance_3d_encode(ms, 0, frame, i, x, y, z, 0, 9).pack(tx)))
+    return out
+
+
+def test_point_datagram_batch_path_agrees_with_frame_by_frame():
+    """decode_point_datagram (a datagram of unsigned points at once) gives what
+    split_obstacle_points gives, counts a broken CRC as bad, drops non-finite points,
+    asks the gate once per scan, and hands anything else to the frame-by-frame path."""
+    from bridge.framing import decode_point_datagram, split_obstacle_points
+
+    rng = np.random.default_rng(7)
+    tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    frames = _od3d_frames(tx, 35, rng)
+    data = b"".join(frames)
+    batch = decode_point_datagram(data)
+    ref, rest = split_obstacle_points(data)
+    assert rest == b"" and batch is not None and batch.bad == 0
+    assert batch.tuples() == ref  # the same float32 values, the same ids and headers
+    # Broken CRCs and a NaN point: counted (CRC) or dropped (NaN), as frame by frame.
+    bad = bytearray(data)
+    bad[40 * 3 + 15] ^= 0x01  # payload of frame 3
+    bad[40 * 9 + 39] ^= 0x80  # CRC of frame 9
+    nan = bytes(tx.obstacle_distance_3d_encode(1000, 0, 1, 99, math.nan, 0, 0, 0, 9).pack(tx))
+    bad += nan
+    batch = decode_point_datagram(bytes(bad))
+    ref, _ = split_obstacle_points(bytes(bad))
+    assert batch.bad == 2 and ref.count(None) == 2
+    assert batch.tuples() == [p for p in ref if p is not None]
+    # The gate: asked once per run of equal scan times, refused scans dropped uncounted.
+    asked: list[int] = []
+    two = b"".join(frames[:5] + _od3d_frames(tx, 5, rng, ms=1040))
+    batch = decode_point_datagram(two, gate=lambda ms: asked.append(ms) or ms == 1040)
+    assert asked == [1000, 1040] and len(batch) == 5 and batch.bad == 0
+    assert set(batch.time_boot_ms.tolist()) == {1040}
+    # Not a datagram of unsigned points only: left to the general path.
+    hb = bytes(tx.heartbeat_encode(6, 8, 0, 0, 0).pack(tx))
+    signer = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    signer.signing.secret_key, signer.signing.sign_outgoing = signing_key("k"), True
+    signed = _od3d_frames(signer, 1, rng)[0]
+    global_frame = _od3d_frames(tx, 1, rng, frame=0)[0]  # payload trimmed: 39 bytes
+    for other in (data + hb, hb * 4, data[:-1], b"", signed * 3, global_frame, data[1:] + b"x"):
+        assert decode_point_datagram(other) is None
+    # Garbage of the right length never raises.
+    for _ in range(200):
+        g = bytearray(rng.bytes(40 * int(rng.integers(1, 5))))
+        for r in range(0, len(g), 40):
+            g[r : r + 10] = data[:10]  # a header that passes the structural checks
+        got = decode_point_datagram(bytes(g))
+        assert got is not None and len(got) + got.bad <= len(g) // 40
+
+
+def test_link_hands_point_datagrams_to_batch_and_point_handlers():
+    """Over a real socket: the same points reach a batch handler and a per-point handler,
+    a datagram mixing points and telemetry too; a broken frame is counted in Link.bad."""
+    from bridge.framing import PointBatch
+
+    port = free_udp_ports(1)[0]
+    link = Link(f"udpin:127.0.0.1:{port}")
+    batches: list[PointBatch] = []
+    singles: list[tuple] = []
+    beats: list = []
+    link.on_obstacle_points(batches.append)
+    link.on_obstacle_point(singles.append)
+    link.on("HEARTBEAT", beats.append)
+    tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    rng = np.random.default_rng(8)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        pure = _od3d_frames(tx, 35, rng)
+        broken = bytearray(b"".join(pure))
+        broken[-1] ^= 0xFF
+        mixed = _od3d_frames(tx, 3, rng) + [bytes(tx.heartbeat_encode(6, 8, 0, 0, 0).pack(tx))]
+        for gram in (bytes(broken), b"".join(mixed)):
+            raw.sendto(gram, ("127.0.0.1", port))
+        deadline = time.monotonic() + 5
+        while len(singles) < 37 and time.monotonic() < deadline:
+            link.wait(0.05)
+            link.pump()
+        assert len(singles) == 37 and len(beats) == 1
+        assert sum(len(b) for b in batches) == 37 and link.bad == 1
+        assert [p[3] for p in singles] == list(range(34)) + [0, 1, 2]
+        assert sum((b.tuples() for b in batches), []) == singles
+    finally:
+        raw.close()
+        link.close()
+
+
+def test_obstacle_points_batch_handler_matches_the_point_handler():
+    """MavlinkObstacles takes a datagram's points at once exactly as one by one: the
+    source filter, the frame check, the scan rate limit, the second link's duplicates."""
+    from bridge.framing import PointBatch
+
+    rng = np.random.default_rng(9)
+    pts = []
+    for ms in (1000, 1000, 1010, 1040, 1040, 1100):
+        for pid in rng.integers(0, 6, 4).tolist():
+            src = (200, 196) if rng.uniform() > 0.1 else (201, 196)
+            frame = 1 if rng.uniform() > 0.1 else 12
+            pts.append((*src, ms, pid, frame, *(float(v) for v in rng.normal(size=3))))
+    one = MavlinkObstacles(3, [], use="points")
+    many = MavlinkObstacles(3, [], use="points")
+    for k in (0, 1):  # the same datagrams on two vehicles' links
+        for a in range(0, len(pts), 5):
+            for p in pts[a : a + 5]:
+                one._point_tuple(p, k)
+            many._point_batch(PointBatch.from_tuples(pts[a : a + 5]), k)
+    assert (one.point_messages, one.ignored) == (many.point_messages, many.ignored)
+    norm = {t: (i, [tuple(p) for p in n], o) for t, (i, n, o) in many._pending.items()}
+    assert dict(one._pending) == norm
+    np.testing.assert_array_equal(one._last_point_t, many._last_point_t)
+    assert one.point_messages > 0
