@@ -112,8 +112,10 @@ class Runtime:
         period = self.period
         while clock.now() < next_t and time.monotonic() - last_wall < period:
             remaining = clock.wall_for(next_t - clock.now())
-            # Sleep only when it is worth a trip through the scheduler.
-            self.spin(min(remaining, 0.002) if remaining > 0.0005 else 0.0)
+            # Always wait in select, never spin on a zero timeout: select wakes as soon
+            # as the vehicle's state arrives, and a spinning commander takes the CPU a
+            # lockstep simulator on the same (shared, 2-core) machine needs to send it.
+            self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
 
     def lost_link(self) -> VehicleSession | None:

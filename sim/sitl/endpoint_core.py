@@ -124,6 +124,7 @@ class EndpointCore:
         self.home_enu = np.array(s.pos, dtype=float)
         self.ground_z = float(getattr(vehicle, "ground_z", 0.0))
         self._snap = tm.snapshot(0.0, s, self.home_enu)
+        self._snap_key: tuple | None = None  # (t, estimate, home) _snap was built from
         self._airframe_params()
         self.init_services()
 

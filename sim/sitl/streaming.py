@@ -142,7 +142,13 @@ class TelemetryStreams:
     def stream(self, t: float) -> None:
         """Send what is due on each link at simulated time ``t``."""
         self.t = t
-        self._snap = tm.snapshot(t, self.vehicle.estimated_state(), self.home_enu)
+        est, home = self.vehicle.estimated_state(), self.home_enu
+        # A lockstep world waiting for setpoints calls this every round with time and
+        # estimate unchanged (the estimate is a cached sample): the snapshot is too.
+        key = self._snap_key
+        if key is None or key[0] != t or key[1] is not est or key[2] is not home:
+            self._snap = tm.snapshot(t, est, home)
+            self._snap_key = (t, est, home)
         for link in self.links:
             for name in self.streams[id(link)].due(t):
                 if name == "NAMED_VALUE_INT":
