@@ -125,6 +125,7 @@ class EndpointCore:
         self.ground_z = float(getattr(vehicle, "ground_z", 0.0))
         self._snap = tm.snapshot(0.0, s, self.home_enu)
         self._snap_key: tuple | None = None  # (t, estimate, home) _snap was built from
+        self.streamed_now: set[str] = set()  # what the last stream() sent on links[0]
         self._airframe_params()
         self.init_services()
 

@@ -299,8 +299,10 @@ class SitlRuntime:
             ep.stream(t)
             if tick:
                 for link in ep.links[:1]:
-                    ep.send(link, ep.build("LOCAL_POSITION_NED", link))
-                    ep.send(link, ep.build("ATTITUDE_QUATERNION", link))
+                    # Not twice in one datagram when the stream was due anyway.
+                    for name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+                        if name not in ep.streamed_now:
+                            ep.send(link, ep.build(name, link))
             ep.wall_heartbeat()
             ep.poll_services()
         for pub in self.publishers:

@@ -149,8 +149,12 @@ class TelemetryStreams:
         if key is None or key[0] != t or key[1] is not est or key[2] is not home:
             self._snap = tm.snapshot(t, est, home)
             self._snap_key = (t, est, home)
-        for link in self.links:
-            for name in self.streams[id(link)].due(t):
+        self.streamed_now = set()  # names sent on the first link by this call
+        for k, link in enumerate(self.links):
+            due = self.streams[id(link)].due(t)
+            if k == 0:
+                self.streamed_now.update(due)
+            for name in due:
                 if name == "NAMED_VALUE_INT":
                     for m in self.named_values(link):
                         self.send(link, m)

@@ -1,0 +1,82 @@
+"""Real-time factor of a lockstep flight: the simulator and the commander as two
+processes (flightlab.flights.fly, lockstep at 25 Hz), a scenario's following phase.
+
+    python bench/bench_lockstep.py [--scenario paper-3d-dynamic] [--duration 60]
+                                   [--use poses|points|both] [--repeat 1] [--profile DIR]
+
+Prints per flight: the real-time factor while the vehicle is in OFFBOARD (the
+simulator's strict lockstep ticks: vehicle seconds / wall seconds, tick to tick), how
+that wall time splits between the simulator's work and its wait for the commander's
+setpoints, and CPU milliseconds per tick of each process (on a shared machine the CPU
+figures say more than the wall clock). ``--profile DIR`` runs both under cProfile
+(DIR/sim.prof, DIR/bridge.prof).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import flightlab.processes as processes  # noqa: E402
+from flightlab.flights import SCENARIO_MISSION, fly  # noqa: E402
+
+
+def _profiled(directory: Path):
+    def python_module(module: str, *args: str) -> list[str]:
+        out = directory / f"{module.split('.')[0]}.prof"
+        return [sys.executable, "-m", "cProfile", "-o", str(out), "-m", module, *args]
+
+    return python_module
+
+
+def flight(out: Path, scenario: str, duration: float, use: str) -> dict:
+    body = SCENARIO_MISSION.format(scenario=scenario, duration=duration, method="safe")
+    body = body.replace('use = "poses"', f'use = "{use}"')
+    load = os.getloadavg()[0]
+    w0 = time.monotonic()
+    res = fly(out, scenario, body, lockstep=True, timeout=4 * duration + 120, name=scenario)
+    wall = time.monotonic() - w0
+    ls, sm = res.lockstep, res.summary
+    ticks = max(int(ls.get("strict_steps", 0)), 1)
+    cmd_cpu = sm.get("follow_cpu_share", float("nan")) * sm.get("follow_wall_s", float("nan"))
+    return {
+        "rc": res.rc,
+        "load": round(load, 2),
+        "rtf": round(ls["strict_sim_s"] / ls["strict_wall_s"], 2),
+        "ms_per_tick": round(ls["strict_wall_s"] / ticks * 1e3, 3),
+        "sim_wait_ms_per_tick": round(ls.get("strict_wait_s", float("nan")) / ticks * 1e3, 3),
+        "sim_cpu_ms_per_tick": round(ls.get("strict_cpu_s", float("nan")) / ticks * 1e3, 3),
+        "cmd_cpu_ms_per_tick": round(cmd_cpu / max(int(sm.get("ticks", 1)), 1) * 1e3, 3),
+        "ticks": ticks,
+        "stalls": ls.get("stalls"),
+        "collisions": res.truth.get("collisions"),
+        "wall_s": round(wall, 1),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="paper-3d-dynamic")
+    ap.add_argument("--duration", type=float, default=60.0, help="follow s")
+    ap.add_argument("--use", default="poses", choices=("poses", "points", "both"))
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--out", default="runs/bench-lockstep")
+    ap.add_argument("--profile", default=None, help="directory for sim.prof, bridge.prof")
+    args = ap.parse_args(argv)
+    if args.profile:
+        Path(args.profile).mkdir(parents=True, exist_ok=True)
+        processes.python_module = _profiled(Path(args.profile).resolve())
+    for k in range(args.repeat):
+        f = flight(Path(args.out) / f"{k}", args.scenario, args.duration, args.use)
+        print(json.dumps(f), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
