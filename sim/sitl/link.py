@@ -25,8 +25,11 @@ MAX_DATAGRAM = 65535
 MAX_ACCEPTED_DATAGRAM = 8192
 RCVBUF_BYTES = 1 << 20
 _MARKERS = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
-# Frames sent inside a bundle share datagrams up to this size (under a typical MTU), as
-# PX4's MAVLink module does on UDP (it fills a network buffer and sends it once per loop).
+# Frames sent inside a bundle share datagrams up to this size (under a typical MTU).
+# MAVLink over UDP allows several whole frames to a datagram (pymavlink, MAVSDK and
+# QGroundControl parse a datagram frame by frame); ArduPilot packetises its UDP output on
+# frame boundaries like this, PX4 sends one frame per datagram. The messages on the wire
+# are the same either way.
 MAX_BUNDLE_BYTES = 1400
 PEER_TIMEOUT_S = 10.0  # wall seconds a peer that spoke to us keeps getting our streams
 MAX_PEERS = 4

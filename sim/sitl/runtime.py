@@ -290,9 +290,9 @@ class SitlRuntime:
     def _telemetry(self, tick: bool = False) -> None:
         t = self.world.t
         links = self._links
-        # One datagram per link and round where it fits (PX4 fills its UDP buffer the
-        # same way): after a lockstep tick the commander wakes once, to the state, the
-        # attitude and the obstacle poses together, instead of once per message.
+        # One datagram per link and round where it fits (sim.sitl.link.MAX_BUNDLE_BYTES):
+        # after a lockstep tick the commander wakes once, to the state, the attitude and
+        # the obstacle poses together, instead of once per message.
         for link in links:
             link.begin_bundle()
         for ep in self.endpoints:
