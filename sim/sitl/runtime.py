@@ -295,20 +295,23 @@ class SitlRuntime:
         # the obstacle poses together, instead of once per message.
         for link in links:
             link.begin_bundle()
-        for ep in self.endpoints:
-            ep.stream(t)
-            if tick:
-                for link in ep.links[:1]:
-                    # Not twice in one datagram when the stream was due anyway.
-                    for name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
-                        if name not in ep.streamed_now:
-                            ep.send(link, ep.build(name, link))
-            ep.wall_heartbeat()
-            ep.poll_services()
-        for pub in self.publishers:
-            pub.publish(t, bulk=False)
-        for link in links:
-            link.flush_bundle()
+        try:
+            for ep in self.endpoints:
+                ep.stream(t)
+                if tick:
+                    for link in ep.links[:1]:
+                        # Not twice in one datagram when the stream was due anyway.
+                        for name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+                            if name not in ep.streamed_now:
+                                ep.send(link, ep.build(name, link))
+                ep.wall_heartbeat()
+                ep.poll_services()
+            for pub in self.publishers:
+                pub.publish(t, bulk=False)
+        finally:
+            # Never leave a bundle open: command replies sent outside it go at once.
+            for link in links:
+                link.flush_bundle()
         # The point floods go after the state: the commander computes its tick while
         # they are packed (and they are many datagrams of their own anyway).
         for pub in self.publishers:
