@@ -115,6 +115,12 @@ class LockstepStats:
     stalls: int = 0  # strict waits longer than lockstep_timeout (ran free before)
     stall_wall_s: float = 0.0  # their wall time, summed
     max_wait_s: float = 0.0  # the longest strict wait
+    # Wall seconds of those strict ticks spent waiting for the setpoints (the commander's
+    # turn-around and the wire): the rest of ``wall_s`` is the simulator's own work.
+    wait_s: float = 0.0
+    # CPU seconds of this process over those ticks: on a shared machine the wall time
+    # says more about the other load than about the simulator.
+    cpu_s: float = 0.0
     fallbacks: int = 0  # strict waits that reached offboard_timeout: ran free
     fallback_t: list[float] = field(default_factory=list)  # vehicle time of each
 
@@ -128,6 +134,8 @@ class LockstepStats:
             "stalls": self.stalls,
             "stall_wall_s": round(self.stall_wall_s, 4),
             "max_wait_s": round(self.max_wait_s, 4),
+            "strict_wait_s": round(self.wait_s, 4),
+            "strict_cpu_s": round(self.cpu_s, 4),
             "fallbacks": self.fallbacks,
             "fallback_t": [round(t, 3) for t in self.fallback_t],
         }
@@ -152,6 +160,10 @@ class SitlRuntime:
             for link in ep.links:
                 self._link_owner[link.fileno()] = (link, ep)
         self._fds = list(self._link_owner)
+        self._links = [link for link, _ep in self._link_owner.values()]
+        for pub in publishers:
+            if pub.link.fileno() not in self._link_owner:
+                self._links.append(pub.link)
         self._wall0 = time.perf_counter()
         self._sim0 = world.t
         self._lock_pending: set[int] = set()
@@ -159,6 +171,7 @@ class SitlRuntime:
         self._wait_since: float | None = None  # wall time the world began to wait (strict)
         self._standstill_sent = 0.0  # wall time of the last standstill SYSTEM_TIME
         self._last_strict_wall: float | None = None  # wall time of the last strict tick
+        self._last_strict_cpu = 0.0  # process time then
         self._fallen: set[int] = set()  # vehicles whose strict wait ran out (said once)
         self.lock = LockstepStats()
         # The free-running guard: vehicle times of recent setpoints in offboard control.
@@ -276,16 +289,33 @@ class SitlRuntime:
 
     def _telemetry(self, tick: bool = False) -> None:
         t = self.world.t
-        for ep in self.endpoints:
-            ep.stream(t)
-            if tick:
-                for link in ep.links[:1]:
-                    ep.send(link, ep.build("LOCAL_POSITION_NED", link))
-                    ep.send(link, ep.build("ATTITUDE_QUATERNION", link))
-            ep.wall_heartbeat()
-            ep.poll_services()
+        links = self._links
+        # One datagram per link and round where it fits (sim.sitl.link.MAX_BUNDLE_BYTES):
+        # after a lockstep tick the commander wakes once, to the state, the attitude and
+        # the obstacle poses together, instead of once per message.
+        for link in links:
+            link.begin_bundle()
+        try:
+            for ep in self.endpoints:
+                ep.stream(t)
+                if tick:
+                    for link in ep.links[:1]:
+                        # Not twice in one datagram when the stream was due anyway.
+                        for name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+                            if name not in ep.streamed_now:
+                                ep.send(link, ep.build(name, link))
+                ep.wall_heartbeat()
+                ep.poll_services()
+            for pub in self.publishers:
+                pub.publish(t, bulk=False)
+        finally:
+            # Never leave a bundle open: command replies sent outside it go at once.
+            for link in links:
+                link.flush_bundle()
+        # The point floods go after the state: the commander computes its tick while
+        # they are packed (and they are many datagrams of their own anyway).
         for pub in self.publishers:
-            pub.publish(t)
+            pub.publish_bulk()
 
     def _free_steps(self) -> tuple[int, float]:
         """(steps to run now, wall seconds until the next one is due) when free running."""
@@ -309,12 +339,15 @@ class SitlRuntime:
         """Every live vehicle has sent its setpoint: one lockstep tick."""
         p, st = self.pacing, self.lock
         waited = 0.0 if self._wait_since is None else now - self._wait_since
+        cpu = time.process_time()
         n = max(1, round(p.lockstep_dt / self.world.dt))
         if strict and self._last_strict_wall is not None:
             # The real-time factor while the commander flies: tick to tick, stepping
             # included (the wait alone would overstate it).
             st.wall_s += now - self._last_strict_wall
             st.strict_sim_s += n * self.world.dt
+            st.wait_s += waited
+            st.cpu_s += cpu - self._last_strict_cpu
         if strict and self._wait_since is not None:
             st.max_wait_s = max(st.max_wait_s, waited)
             if waited > p.lockstep_timeout:
@@ -329,6 +362,7 @@ class SitlRuntime:
                     )  # fmt: skip
         self._lock_pending.clear()
         self._last_strict_wall = now if strict else None
+        self._last_strict_cpu = cpu
         self._step(n)
         st.steps += 1
         st.strict_steps += int(strict)

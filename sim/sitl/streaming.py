@@ -142,9 +142,19 @@ class TelemetryStreams:
     def stream(self, t: float) -> None:
         """Send what is due on each link at simulated time ``t``."""
         self.t = t
-        self._snap = tm.snapshot(t, self.vehicle.estimated_state(), self.home_enu)
-        for link in self.links:
-            for name in self.streams[id(link)].due(t):
+        est, home = self.vehicle.estimated_state(), self.home_enu
+        # A lockstep world waiting for setpoints calls this every round with time and
+        # estimate unchanged (the estimate is a cached sample): the snapshot is too.
+        key = self._snap_key
+        if key is None or key[0] != t or key[1] is not est or key[2] is not home:
+            self._snap = tm.snapshot(t, est, home)
+            self._snap_key = (t, est, home)
+        self.streamed_now = set()  # names sent on the first link by this call
+        for k, link in enumerate(self.links):
+            due = self.streams[id(link)].due(t)
+            if k == 0:
+                self.streamed_now.update(due)
+            for name in due:
                 if name == "NAMED_VALUE_INT":
                     for m in self.named_values(link):
                         self.send(link, m)
