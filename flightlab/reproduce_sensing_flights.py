@@ -12,6 +12,8 @@ settings, each flown with what the commander is told about the obstacles:
   commander's ``CloudTracker``;
 - ``depth-ring`` / ``depth``: four depth cameras (or one forward), 64 × 48, 87° × 58°,
   15 Hz, 5 m, σ 5 mm + 0.002 z², 20 % of the pixels lost;
+- ``depth-heading``: the one forward camera with the mission's ``yaw = "velocity"``
+  (the vehicle turns the camera where it flies);
 - ``no-ff``: ``points-ids`` with ``[obstacles] feedforward = false`` (ȯ = 0: no
   ∂D^h/∂t feed-forward; the paper's ablation).
 
@@ -32,7 +34,7 @@ from pathlib import Path
 from flightlab.flights import flight_figures, fly
 from flightlab.reproduce_sensing import SCENARIOS, two_crossing_data
 
-SOURCES = ("points-ids", "lidar", "depth-ring", "depth", "no-ff")
+SOURCES = ("points-ids", "lidar", "depth-ring", "depth", "depth-heading", "no-ff")
 
 LIDAR = (
     "n_azimuth=360,n_elevation=16,elevation_deg=-30.0:30.0,range=8.0,rate=10.0,std=0.01,dropout=0.2"
@@ -48,6 +50,7 @@ scenario = "{scenario}"
 takeoff_altitude = 1.0
 duration = {duration}
 accel_feedforward = true
+yaw = "{yaw}"
 [obstacles]
 source = "{source}"
 {obstacle_keys}
@@ -70,7 +73,7 @@ def flight_setup(source: str) -> tuple[str, str, list[str]]:
     anonymous = ["--no-points", "--no-poses"]
     if source == "lidar":
         return "lidar", CLOUD_TRACKER, ["--lidar", LIDAR, *anonymous]
-    if source in ("depth", "depth-ring"):
+    if source in ("depth", "depth-ring", "depth-heading"):
         camera = DEPTH + (RING if source == "depth-ring" else "")
         return "depth", CLOUD_TRACKER, ["--depth-camera", camera, *anonymous]
     raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {source!r}")
@@ -92,9 +95,11 @@ def fly_one(name: str, source: str, out: Path, duration: float) -> dict:
     kind, keys, sim_args = flight_setup(source)
     scenario = scenario_path(name, out)
     accel = 2.9 if name == "paper-3d-dynamic" else 3.55  # the cf2x's worse axis in 3-D
+    yaw = "velocity" if source == "depth-heading" else "fixed"
     mission = MISSION.format(
-        scenario=scenario, duration=duration, source=kind, obstacle_keys=keys, accel=accel
-    )
+        scenario=scenario, duration=duration, source=kind, obstacle_keys=keys, accel=accel,
+        yaw=yaw,
+    )  # fmt: skip
     res = fly(
         out, scenario, mission, lockstep=True, sim_args=sim_args, name=f"{name}-{source}",
         timeout=max(120.0, 6.0 * duration),
