@@ -364,3 +364,29 @@ def test_no_compilation_inside_update():
             tr.estimate(0.1 * k)
     after = {k: len(v.signatures) for k, v in disp.items()}
     assert after == before
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_a_speed_gated_track_keeps_its_state_from_before_the_measurement(held):
+    """A measurement refused by ``max_speed`` leaves the track's filters where the scan's
+    prediction put them (exactly: the same arrays and time), a held track (unseen past
+    max_silence, kept out of view) at its hold, not predicted to the scan time."""
+    kw = dict(dimension=2, min_points=2, max_speed=5.0)
+    if held:
+        kw.update(max_silence=0.15, max_speed=2.0)
+    arc = np.column_stack([np.linspace(0.0, 3.0, 61), np.zeros(61)])
+    tr, want = CloudTracker(**kw), CloudTracker(**kw)  # the same scans: the same state
+    for x in (tr, want):
+        x.update(0.0, arc + [4.0, 0.0])
+        x.update(0.1, arc + [4.02, 0.0])
+        if held:
+            x.update(0.4, np.zeros((0, 2)), sees=lambda p: np.zeros(len(p), bool))
+    t = 0.5 if held else 0.2
+    for w in want.tracks:
+        w.predict(min(t, w.last_seen + want.cfg.max_silence), want.cfg)
+    tr.update(t, arc + [5.3, 0.4])  # 1.3 m in 0.1 s (or 0.4 s)
+    assert tr.stats["speed_gated"] == 1
+    a, b = tr.tracks[0], want.tracks[0]
+    assert a.t == b.t and a.hits == b.hits and a.last_seen == b.last_seen
+    for x, y in ((a.kf.x, b.kf.x), (a.kf.P, b.kf.P), (a.yaw.x, b.yaw.x), (a.yaw.P, b.yaw.P)):
+        np.testing.assert_array_equal(x, y)

@@ -268,6 +268,11 @@ def warm_up() -> None:
                 0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
                 0.1, 0.5,
             )  # fmt: skip
+            cloud_measure.predict_measure(
+                np.zeros(2 * n), np.eye(2 * n), np.zeros(2), np.eye(2), V, np.zeros(len(V)),
+                0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
+                0.1, 0.5, 0.1, 0.5, 1.0, 10.0,
+            )  # fmt: skip
         cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
         cloud_assign.fragment_distance(V, V, c, 0.0, 0.3, 0.3)
         cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
@@ -439,6 +444,7 @@ class CloudTracker:
         self._voxel = float(config.voxel)
         self._cd = float(config.cluster_distance)
         self._horizon = float(max(config.keep_points, 0.0))
+        self._max_speed = float(config.max_speed)
         c = config  # the measurement's settings, typed once (a bool, floats, ints)
         self._measure_cfg = (
             bool(c.yaw_rate), float(c.round_tolerance), float(c.sigma), float(c.sigma_yaw),
@@ -600,24 +606,23 @@ class CloudTracker:
 
     def _measure(self, tr: CloudTrack, t: float, V: np.ndarray, cV: np.ndarray) -> bool:
         """Steps 5 and 6 for one matched track and its cluster V (centroid cV): one
-        compiled call (:func:`.cloud_measure.measure`), drawing from ``self._st``.
+        compiled call (:func:`.cloud_measure.predict_measure`), drawing from ``self._st``.
         False (the track left at its prediction) when the measured motion would be
         faster than ``max_speed``."""
         cfg = self.cfg
         fx, fy = tr.flat_states()
-        # predict and the kernel update the filters in place: kept to undo an impossible
-        # update, from before the prediction (a held track stays held)
-        before = (fx.copy(), tr.kf.P.copy(), fy.copy(), tr.yaw.P.copy(), tr.t)
-        tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
-        fx, fy = tr.flat_states()
-        rel, rel_t, co, extent, flags = cloud_measure.measure(
+        dt = t - tr.t  # a held (long unseen) track resumes from its hold
+        qy = float(cfg.q_yaw) if tr.yaw_observable else 1e-12
+        rel, rel_t, co, extent, flags = cloud_measure.predict_measure(
             fx, tr.kf.P, fy, tr.yaw.P,
             tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
-            V, cV, self._st, *self._measure_cfg, t, self._horizon,
+            V, cV, self._st, *self._measure_cfg, t, self._horizon, dt, float(cfg.q), qy,
+            self._max_speed,
         )  # fmt: skip
-        if not float(np.linalg.norm(fx[tr.n :])) <= cfg.max_speed:
-            fx[:], tr.kf.P[:], fy[:], tr.yaw.P[:], tr.t = before
-            return False
+        if flags & cloud_measure.SPEED_GATED:
+            return False  # the kernel left the filters as they were before the prediction
+        if dt > 0.0:
+            tr.t = t
         tr.yaw_observable = bool(flags & cloud_measure.YAW_OBSERVABLE)
         for bit, name in _FLAG_STATS:
             if flags & bit:

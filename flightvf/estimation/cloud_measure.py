@@ -26,10 +26,18 @@ import numpy as np
 from . import cloud_align, cloud_kalman, cloud_random
 from ._numba import jit
 
-__all__ = ["measure", "YAW_OBSERVABLE", "FALLBACK", "REALIGNED", "YAW_GATED"]
+__all__ = [
+    "measure",
+    "predict_measure",
+    "YAW_OBSERVABLE",
+    "FALLBACK",
+    "REALIGNED",
+    "YAW_GATED",
+    "SPEED_GATED",
+]
 
 # bits of measure's flags
-YAW_OBSERVABLE, FALLBACK, REALIGNED, YAW_GATED = 1, 2, 4, 8
+YAW_OBSERVABLE, FALLBACK, REALIGNED, YAW_GATED, SPEED_GATED = 1, 2, 4, 8, 16
 
 
 @jit
@@ -141,4 +149,36 @@ def measure(
     if yaw_obs:
         x[n] -= yx[1] * d[1]
         x[n + 1] += yx[1] * d[0]
+    return rel2, rel_t2, co2, ext2, flags
+
+
+@jit
+def predict_measure(
+    x, P, yx, yP, rel, rel_t, last_seen, co, extent, V, cV, st,
+    yaw_rate, tol, sigma, sigma_yaw, gate_floor, voxel, iterations, max_points, gate1,
+    t, horizon, dt, q, q_yaw, max_speed,
+):  # fmt: skip
+    """The track's two filters predicted by dt (if dt > 0) and :func:`measure`d, the
+    filters put back as they were (before the prediction: a held track stays held) and
+    SPEED_GATED set if the measured speed is not at most ``max_speed``. In the kernel,
+    not in Python: saving and restoring the four arrays around every measurement, the
+    prediction's call and the norm cost more per track in Python than they compute."""
+    x0, P0, yx0, yP0 = x.copy(), P.copy(), yx.copy(), yP.copy()
+    if dt > 0.0:
+        cloud_kalman.track_predict(x, P, yx, yP, dt, q, q_yaw)
+    rel2, rel_t2, co2, ext2, flags = measure(
+        x, P, yx, yP, rel, rel_t, last_seen, co, extent, V, cV, st,
+        yaw_rate, tol, sigma, sigma_yaw, gate_floor, voxel, iterations, max_points, gate1,
+        t, horizon,
+    )  # fmt: skip
+    n = V.shape[1]
+    v2 = 0.0
+    for j in range(n, 2 * n):
+        v2 += x[j] * x[j]
+    if not math.sqrt(v2) <= max_speed:
+        x[:] = x0
+        P[:] = P0
+        yx[:] = yx0
+        yP[:] = yP0
+        flags |= SPEED_GATED
     return rel2, rel_t2, co2, ext2, flags
