@@ -390,3 +390,26 @@ def test_a_speed_gated_track_keeps_its_state_from_before_the_measurement(held):
     assert a.t == b.t and a.hits == b.hits and a.last_seen == b.last_seen
     for x, y in ((a.kf.x, b.kf.x), (a.kf.P, b.kf.P), (a.yaw.x, b.yaw.x), (a.yaw.P, b.yaw.P)):
         np.testing.assert_array_equal(x, y)
+
+
+def test_draws_from_the_trackers_generator_between_scans_are_seen_by_icp():
+    """``tracker.rng`` is the generator ICP draws from: read after a scan it continues
+    the scan's draws, and draws made from it between scans move ICP's subsets as they
+    move the reference's."""
+    rng = np.random.default_rng(5)
+    cfg = CloudTrackerConfig(dimension=3, sigma=0.01, icp_max_points=20)
+    a, b = CloudTracker(cfg), ref.ReferenceCloudTracker(cfg)
+    for k in range(8):
+        P = _boxes(rng, 0.1 * k, 800)
+        assert _report(a.update(0.1 * k, P)) == _report(b.update(0.1 * k, P)), k
+        _same(a, b, 0.1 * k)
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state
+        if k % 3 == 1:
+            np.testing.assert_array_equal(a.rng.integers(0, 100, 7), b.rng.integers(0, 100, 7))
+    a.rng = np.random.default_rng(11)  # a new generator: the next draws are its own
+    b.rng = np.random.default_rng(11)
+    for k in range(8, 12):
+        P = _boxes(rng, 0.1 * k, 800)
+        assert _report(a.update(0.1 * k, P)) == _report(b.update(0.1 * k, P)), k
+        _same(a, b, 0.1 * k)
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state
