@@ -413,3 +413,21 @@ def test_draws_from_the_trackers_generator_between_scans_are_seen_by_icp():
         assert _report(a.update(0.1 * k, P)) == _report(b.update(0.1 * k, P)), k
         _same(a, b, 0.1 * k)
     assert a.rng.bit_generator.state == b.rng.bit_generator.state
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_kept_segments_are_segment_without_the_small_clusters(n):
+    rng = np.random.default_rng(n)
+    P = np.concatenate([rng.uniform(0, 3, (300, n)), rng.uniform(5, 6, (3, n))])
+    off = cloud_grid.neighbour_offsets(n)
+    V, bounds, raw, cent, ext = cloud_grid.segment(P, 0.05, 0.25, off)
+    for min_points in (1, 2, 4):
+        Vk, lo, hi, ck, ek, clutter = cloud_grid.segment_kept(P, 0.05, 0.25, off, min_points)
+        ks = np.flatnonzero(raw >= min_points)
+        assert 0 < len(ks) and (min_points == 1 or len(ks) < len(raw))
+        np.testing.assert_array_equal(Vk, V)
+        np.testing.assert_array_equal(lo, bounds[ks])
+        np.testing.assert_array_equal(hi, bounds[ks + 1])
+        np.testing.assert_array_equal(ck, cent[ks])
+        np.testing.assert_array_equal(ek, ext[ks])
+        assert clutter == raw[raw < min_points].sum()

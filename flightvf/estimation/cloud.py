@@ -284,6 +284,7 @@ def warm_up() -> None:
         cloud_kalman.position_update(np.zeros(2 * n), np.eye(2 * n), np.zeros(n), 1.0)
         voxel_downsample(V, 0.05)
         cluster_cells(V, 0.25)
+        cloud_grid.segment_kept(V, 0.05, 0.25, _OFFSETS[n], 2)
         cloud_grid.valid_rows(V, 1e6)
     _WARM = True
 
@@ -527,13 +528,12 @@ class CloudTracker:
         n = cfg.dimension
         if len(P) == 0:
             return [], np.zeros((0, n)), np.zeros(0)
-        V, bounds, raw, cent, ext = cloud_grid.segment(P, self._voxel, self._cd, _OFFSETS[n])
-        ok = raw >= cfg.min_points
-        if not ok.all():
-            self._refuse(rep, "clutter", int(raw[~ok].sum()))
-        ks = np.flatnonzero(ok)
-        clusters = [V[bounds[k] : bounds[k + 1]] for k in ks.tolist()]
-        return clusters, cent[ks], ext[ks]
+        V, lo, hi, cent, ext, clutter = cloud_grid.segment_kept(
+            P, self._voxel, self._cd, _OFFSETS[n], int(cfg.min_points)
+        )
+        self._refuse(rep, "clutter", int(clutter))
+        clusters = [V[a:b] for a, b in zip(lo.tolist(), hi.tolist())]
+        return clusters, cent, ext
 
     def _associate(self, t: float, clusters, cent, ext, rep: CloudUpdateReport) -> set[int]:
         cfg = self.cfg
@@ -562,7 +562,8 @@ class CloudTracker:
         big = 1e12
         fin = np.isfinite(cost)
         rows, cols = linear_sum_assignment(np.where(fin, cost, big))
-        pairs = {int(i): [int(j)] for i, j in zip(rows, cols) if fin[i, j]}
+        ok = fin[rows, cols].tolist()
+        pairs = {i: [j] for i, j, k in zip(rows.tolist(), cols.tolist(), ok) if k}
         matched = {j for js in pairs.values() for j in js}
         # A fragment of a matched track's object (the cluster split by dropouts or an
         # occlusion) is measured with it rather than starting a ghost track.
@@ -581,8 +582,8 @@ class CloudTracker:
             rep.matched += 1
             self.stats["matched"] += 1
         cloud_random.store_state(self.rng, self._st)
-        for j, close in enumerate(near.any(axis=0).tolist()):
-            if close and j not in matched:
+        for j in np.flatnonzero(near.any(axis=0)).tolist():
+            if j not in matched:
                 self._refuse(rep, "gated", 1)
         return matched
 

@@ -319,3 +319,32 @@ def segment(P, voxel, cluster_distance, offsets):
             e = max(e, d)
         ext[k] = math.sqrt(e)
     return Vs, bounds, raw, cent, ext
+
+
+@jit
+def segment_kept(P, voxel, cluster_distance, offsets, min_points):
+    """:func:`segment` keeping the clusters of at least ``min_points`` returns: (V, their
+    rows lo:hi in V, centroids, extents, the returns of the others (clutter)). The
+    filter in the kernel: its handful of numpy calls cost ~40 µs a scan in Python."""
+    V, bounds, raw, cent, ext = segment(P, voxel, cluster_distance, offsets)
+    m, n = cent.shape
+    kept = 0
+    clutter = 0
+    for k in range(m):
+        if raw[k] >= min_points:
+            kept += 1
+        else:
+            clutter += raw[k]
+    lo = np.empty(kept, dtype=np.int64)
+    hi = np.empty(kept, dtype=np.int64)
+    cent_k = np.empty((kept, n))
+    ext_k = np.empty(kept)
+    i = 0
+    for k in range(m):
+        if raw[k] >= min_points:
+            lo[i], hi[i] = bounds[k], bounds[k + 1]
+            for j in range(n):
+                cent_k[i, j] = cent[k, j]
+            ext_k[i] = ext[k]
+            i += 1
+    return V, lo, hi, cent_k, ext_k, clutter
