@@ -275,6 +275,13 @@ def warm_up() -> None:
             )  # fmt: skip
         cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
         cloud_assign.fragment_distance(V, V, c, 0.0, 0.3, 0.3)
+        b = np.array([0, len(V)])
+        cloud_assign.fragment_owners(V, b[:1], b[1:], b[:1], V, b[:1], b[1:], V[:1], c[:1], 0.3)
+        X = np.zeros((1, 2 * n, 1))
+        cloud_assign.track_gate_costs(
+            X, np.eye(2 * n)[None], np.zeros(1), V[:1], np.ones(1), V[:1], np.ones(1), 0.1,
+            1e-4, 11.0, 0.25,
+        )  # fmt: skip
         cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
         cloud_kalman.position_update(np.zeros(2), np.eye(2), np.zeros(1), 1.0)
         cloud_kalman.cv_predict(np.zeros(2 * n), np.eye(2 * n), 0.1, 1.0)
@@ -532,31 +539,25 @@ class CloudTracker:
             P, self._voxel, self._cd, _OFFSETS[n], int(cfg.min_points)
         )
         self._refuse(rep, "clutter", int(clutter))
+        self._seg = (V, lo, hi)  # for the fragments' kernel
         clusters = [V[a:b] for a, b in zip(lo.tolist(), hi.tolist())]
         return clusters, cent, ext
 
     def _associate(self, t: float, clusters, cent, ext, rep: CloudUpdateReport) -> set[int]:
         cfg = self.cfg
-        n = cfg.dimension
         T, C = len(self.tracks), len(clusters)
         if T == 0 or C == 0:
             return set()
         # the tracks' states gathered in a few array calls: per-element numpy indexing
         # in a loop over the tracks cost more than the gating itself
         tracks = self.tracks
-        psi = [float(tr.yaw.x[0, 0]) for tr in tracks]
-        c = np.array([math.cos(a) for a in psi])
-        sn = np.array([math.sin(a) for a in psi])
-        o = np.array([tr.centroid_offset for tr in tracks])
-        pc = np.array([tr.kf.x for tr in tracks])[:, :n, 0]  # a copy: p of each track
-        pc[:, 0] += c * o[:, 0] - sn * o[:, 1]  # + R(ψ) o
-        pc[:, 1] += sn * o[:, 0] + c * o[:, 1]
-        pc[:, 2:] += o[:, 2:]
-        pc = np.ascontiguousarray(pc)
-        Ppp = np.ascontiguousarray(np.array([tr.kf.P for tr in tracks])[:, :n, :n])
+        X = np.array([tr.kf.x for tr in tracks], dtype=float)
+        Pf = np.array([tr.kf.P for tr in tracks], dtype=float)
+        psi = np.array([tr.yaw.x[0, 0] for tr in tracks], dtype=float)
+        o = np.array([tr.centroid_offset for tr in tracks], dtype=float)
         ext_t = np.array([tr.extent for tr in tracks], dtype=float)
-        cost, near = cloud_assign.gate_costs(
-            pc, Ppp, ext_t, cent, ext, float(cfg.gate_floor), float(cfg.sigma) ** 2,
+        cost, near = cloud_assign.track_gate_costs(
+            X, Pf, psi, o, ext_t, cent, ext, float(cfg.gate_floor), float(cfg.sigma) ** 2,
             self._gate, self._cd,
         )  # fmt: skip
         big = 1e12
@@ -568,7 +569,7 @@ class CloudTracker:
         # A fragment of a matched track's object (the cluster split by dropouts or an
         # occlusion) is measured with it rather than starting a ghost track.
         if pairs and len(matched) < C:
-            self._fragments(clusters, pairs, matched)
+            self._fragments(len(clusters), pairs, matched, X, psi)
         # the generator's state into the kernels and back: the subsets ICP draws are
         # numpy's own (rng.integers), in the reference's order
         self._st = cloud_random.load_state(self.rng)
@@ -587,21 +588,25 @@ class CloudTracker:
                 self._refuse(rep, "gated", 1)
         return matched
 
-    def _fragments(self, clusters, pairs: dict[int, list[int]], matched: set[int]) -> None:
-        """Each unmatched cluster closer than 1.5 cluster_distance to a matched track's
-        points joins the nearest such track (the first on ties, in track order)."""
+    def _fragments(self, C: int, pairs: dict[int, list[int]], matched: set[int], X, psi) -> None:
+        """Each unmatched cluster (of the C) closer than 1.5 cluster_distance to a matched
+        track's points joins the nearest such track (the first on ties, in track order);
+        X, ψ: the tracks' states, stacked."""
         gap0 = 1.5 * self.cfg.cluster_distance
-        for j, Vj in enumerate(clusters):
-            if j in matched:
-                continue
-            best, gap = None, gap0
-            for i in pairs:
-                tr = self.tracks[i]
-                d = cloud_assign.fragment_distance(Vj, tr.rel, tr.p.copy(), tr.psi, gap, gap0)
-                if d < gap:
-                    best, gap = i, d
-            if best is not None:
-                pairs[best].append(j)
+        todo = np.array([j for j in range(C) if j not in matched], dtype=np.int64)
+        owners = list(pairs)
+        rels = [self.tracks[i].rel for i in owners]
+        lens = np.array([len(r) for r in rels], dtype=np.int64)
+        hi = np.cumsum(lens)
+        idx = np.array(owners)
+        V, lo_c, hi_c = self._seg
+        best = cloud_assign.fragment_owners(
+            V, lo_c, hi_c, todo, np.concatenate(rels), hi - lens,
+            hi, np.ascontiguousarray(X[idx, : self.cfg.dimension, 0]), psi[idx], gap0,
+        )  # fmt: skip
+        for j, b in zip(todo.tolist(), best.tolist()):
+            if b >= 0:
+                pairs[owners[b]].append(j)
                 matched.add(j)
                 self.stats["fragments"] += 1
 

@@ -20,7 +20,7 @@ import numpy as np
 from . import cloud_nn
 from ._numba import jit
 
-__all__ = ["gate_costs", "fragment_distance"]
+__all__ = ["gate_costs", "track_gate_costs", "fragment_distance", "fragment_owners"]
 
 
 @jit
@@ -107,3 +107,45 @@ def fragment_distance(Vj, rel, p, psi, gap, cell):
     if math.sqrt(sep) >= gap:
         return math.inf
     return cloud_nn.min_distance_grid(U, cloud_nn.build(rel, cell), gap)
+
+
+@jit
+def track_gate_costs(X, Pf, psi, o, ext_t, cent, ext_c, gate_floor, sigma2, gate, cluster_distance):
+    """:func:`gate_costs` from the tracks' stacked filter states X (T, 2n, 1), Pf (T, 2n,
+    2n), yaws ψ (T,) and centroid offsets o (T, n): the predicted centroids
+    p + R(ψ) o and the position blocks of P are formed here, not by some ten numpy
+    calls per scan."""
+    T = X.shape[0]
+    n = o.shape[1]
+    pc = np.empty((T, n))
+    Ppp = np.empty((T, n, n))
+    for i in range(T):
+        c, s = math.cos(psi[i]), math.sin(psi[i])
+        pc[i, 0] = X[i, 0, 0] + (c * o[i, 0] - s * o[i, 1])
+        pc[i, 1] = X[i, 1, 0] + (s * o[i, 0] + c * o[i, 1])
+        for a in range(2, n):
+            pc[i, a] = X[i, a, 0] + o[i, a]
+        for a in range(n):
+            for b in range(n):
+                Ppp[i, a, b] = Pf[i, a, b]
+    return gate_costs(pc, Ppp, ext_t, cent, ext_c, gate_floor, sigma2, gate, cluster_distance)
+
+
+@jit
+def fragment_owners(V, lo, hi, todo, rel, rel_lo, rel_hi, p, psi, gap0):
+    """For each cluster j of ``todo`` (rows lo[j]:hi[j] of V) the nearest of the tracks
+    (model rows rel_lo[i]:rel_hi[i] of rel, position p[i], yaw ψ[i]) closer than gap0,
+    the first on ties, or -1: :func:`fragment_distance` over all the pairs in one call
+    (a call per pair from Python cost more than most pairs' test)."""
+    out = np.full(todo.shape[0], -1, dtype=np.int64)
+    for a in range(todo.shape[0]):
+        j = todo[a]
+        gap = gap0
+        for i in range(rel_lo.shape[0]):
+            d = fragment_distance(
+                V[lo[j] : hi[j]], rel[rel_lo[i] : rel_hi[i]], p[i], psi[i], gap, gap0
+            )
+            if d < gap:
+                out[a] = i
+                gap = d
+    return out
