@@ -431,3 +431,26 @@ def test_kept_segments_are_segment_without_the_small_clusters(n):
         np.testing.assert_array_equal(ck, cent[ks])
         np.testing.assert_array_equal(ek, ext[ks])
         assert clutter == raw[raw < min_points].sum()
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_tracker_tracks_as_the_original(how):
+    """A deep copy or a pickle round trip of a tracker continues as the original: the
+    kernels update the filters through flat views of ``kf.x`` and ``yaw.x``, and a copy
+    that copied the views as arrays of their own moved them, not the filters."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(4)
+    a = CloudTracker(dimension=3, sigma=0.01)
+    scans = [_boxes(rng, 0.1 * k, 800) for k in range(6)]
+    for k in range(3):
+        a.update(0.1 * k, scans[k])
+    b = copy.deepcopy(a) if how == "deepcopy" else pickle.loads(pickle.dumps(a))
+    for k in range(3, 6):
+        a.update(0.1 * k, scans[k])
+        b.update(0.1 * k, scans[k])
+    _same(a, b, 0.55)
+    for ta, tb in zip(a.tracks, b.tracks):
+        np.testing.assert_array_equal(ta.kf.x, tb.kf.x)
+        np.testing.assert_array_equal(ta.yaw.P, tb.yaw.P)
