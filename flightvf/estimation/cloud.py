@@ -355,6 +355,17 @@ class CloudTrack:
         self.out_of_view = False
         self._views = (self.kf.x, self.yaw.x, self.kf.x.reshape(-1), self.yaw.x.reshape(-1))
 
+    def __getstate__(self) -> dict:
+        # the views are views only in this process's memory: a copy (deepcopy, pickle)
+        # would make them arrays of their own, and the kernels would move those
+        state = self.__dict__.copy()
+        del state["_views"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._views = (self.kf.x, self.yaw.x, self.kf.x.reshape(-1), self.yaw.x.reshape(-1))
+
     def flat_states(self) -> tuple[np.ndarray, np.ndarray]:
         """Flat views (2n,), (2,) of ``kf.x`` and ``yaw.x`` for the in-place kernels
         (re-made if someone assigned a new array to either)."""
