@@ -364,3 +364,93 @@ def test_no_compilation_inside_update():
             tr.estimate(0.1 * k)
     after = {k: len(v.signatures) for k, v in disp.items()}
     assert after == before
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_a_speed_gated_track_keeps_its_state_from_before_the_measurement(held):
+    """A measurement refused by ``max_speed`` leaves the track's filters where the scan's
+    prediction put them (exactly: the same arrays and time), a held track (unseen past
+    max_silence, kept out of view) at its hold, not predicted to the scan time."""
+    kw = dict(dimension=2, min_points=2, max_speed=5.0)
+    if held:
+        kw.update(max_silence=0.15, max_speed=2.0)
+    arc = np.column_stack([np.linspace(0.0, 3.0, 61), np.zeros(61)])
+    tr, want = CloudTracker(**kw), CloudTracker(**kw)  # the same scans: the same state
+    for x in (tr, want):
+        x.update(0.0, arc + [4.0, 0.0])
+        x.update(0.1, arc + [4.02, 0.0])
+        if held:
+            x.update(0.4, np.zeros((0, 2)), sees=lambda p: np.zeros(len(p), bool))
+    t = 0.5 if held else 0.2
+    for w in want.tracks:
+        w.predict(min(t, w.last_seen + want.cfg.max_silence), want.cfg)
+    tr.update(t, arc + [5.3, 0.4])  # 1.3 m in 0.1 s (or 0.4 s)
+    assert tr.stats["speed_gated"] == 1
+    a, b = tr.tracks[0], want.tracks[0]
+    assert a.t == b.t and a.hits == b.hits and a.last_seen == b.last_seen
+    for x, y in ((a.kf.x, b.kf.x), (a.kf.P, b.kf.P), (a.yaw.x, b.yaw.x), (a.yaw.P, b.yaw.P)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_draws_from_the_trackers_generator_between_scans_are_seen_by_icp():
+    """``tracker.rng`` is the generator ICP draws from: read after a scan it continues
+    the scan's draws, and draws made from it between scans move ICP's subsets as they
+    move the reference's."""
+    rng = np.random.default_rng(5)
+    cfg = CloudTrackerConfig(dimension=3, sigma=0.01, icp_max_points=20)
+    a, b = CloudTracker(cfg), ref.ReferenceCloudTracker(cfg)
+    for k in range(8):
+        P = _boxes(rng, 0.1 * k, 800)
+        assert _report(a.update(0.1 * k, P)) == _report(b.update(0.1 * k, P)), k
+        _same(a, b, 0.1 * k)
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state
+        if k % 3 == 1:
+            np.testing.assert_array_equal(a.rng.integers(0, 100, 7), b.rng.integers(0, 100, 7))
+    a.rng = np.random.default_rng(11)  # a new generator: the next draws are its own
+    b.rng = np.random.default_rng(11)
+    for k in range(8, 12):
+        P = _boxes(rng, 0.1 * k, 800)
+        assert _report(a.update(0.1 * k, P)) == _report(b.update(0.1 * k, P)), k
+        _same(a, b, 0.1 * k)
+    assert a.rng.bit_generator.state == b.rng.bit_generator.state
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_kept_segments_are_segment_without_the_small_clusters(n):
+    rng = np.random.default_rng(n)
+    P = np.concatenate([rng.uniform(0, 3, (300, n)), rng.uniform(5, 6, (3, n))])
+    off = cloud_grid.neighbour_offsets(n)
+    V, bounds, raw, cent, ext = cloud_grid.segment(P, 0.05, 0.25, off)
+    for min_points in (1, 2, 4):
+        Vk, lo, hi, ck, ek, clutter = cloud_grid.segment_kept(P, 0.05, 0.25, off, min_points)
+        ks = np.flatnonzero(raw >= min_points)
+        assert 0 < len(ks) and (min_points == 1 or len(ks) < len(raw))
+        np.testing.assert_array_equal(Vk, V)
+        np.testing.assert_array_equal(lo, bounds[ks])
+        np.testing.assert_array_equal(hi, bounds[ks + 1])
+        np.testing.assert_array_equal(ck, cent[ks])
+        np.testing.assert_array_equal(ek, ext[ks])
+        assert clutter == raw[raw < min_points].sum()
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_tracker_tracks_as_the_original(how):
+    """A deep copy or a pickle round trip of a tracker continues as the original: the
+    kernels update the filters through flat views of ``kf.x`` and ``yaw.x``, and a copy
+    that copied the views as arrays of their own moved them, not the filters."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(4)
+    a = CloudTracker(dimension=3, sigma=0.01)
+    scans = [_boxes(rng, 0.1 * k, 800) for k in range(6)]
+    for k in range(3):
+        a.update(0.1 * k, scans[k])
+    b = copy.deepcopy(a) if how == "deepcopy" else pickle.loads(pickle.dumps(a))
+    for k in range(3, 6):
+        a.update(0.1 * k, scans[k])
+        b.update(0.1 * k, scans[k])
+    _same(a, b, 0.55)
+    for ta, tb in zip(a.tracks, b.tracks):
+        np.testing.assert_array_equal(ta.kf.x, tb.kf.x)
+        np.testing.assert_array_equal(ta.yaw.P, tb.yaw.P)

@@ -268,8 +268,20 @@ def warm_up() -> None:
                 0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
                 0.1, 0.5,
             )  # fmt: skip
+            cloud_measure.predict_measure(
+                np.zeros(2 * n), np.eye(2 * n), np.zeros(2), np.eye(2), V, np.zeros(len(V)),
+                0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
+                0.1, 0.5, 0.1, 0.5, 1.0, 10.0,
+            )  # fmt: skip
         cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
         cloud_assign.fragment_distance(V, V, c, 0.0, 0.3, 0.3)
+        b = np.array([0, len(V)])
+        cloud_assign.fragment_owners(V, b[:1], b[1:], b[:1], V, b[:1], b[1:], V[:1], c[:1], 0.3)
+        X = np.zeros((1, 2 * n, 1))
+        cloud_assign.track_gate_costs(
+            X, np.eye(2 * n)[None], np.zeros(1), V[:1], np.ones(1), V[:1], np.ones(1), 0.1,
+            1e-4, 11.0, 0.25,
+        )  # fmt: skip
         cloud_kalman.cv_predict(np.zeros(2), np.eye(2), 0.1, 1.0)
         cloud_kalman.position_update(np.zeros(2), np.eye(2), np.zeros(1), 1.0)
         cloud_kalman.cv_predict(np.zeros(2 * n), np.eye(2 * n), 0.1, 1.0)
@@ -279,6 +291,7 @@ def warm_up() -> None:
         cloud_kalman.position_update(np.zeros(2 * n), np.eye(2 * n), np.zeros(n), 1.0)
         voxel_downsample(V, 0.05)
         cluster_cells(V, 0.25)
+        cloud_grid.segment_kept(V, 0.05, 0.25, _OFFSETS[n], 2)
         cloud_grid.valid_rows(V, 1e6)
     _WARM = True
 
@@ -340,6 +353,17 @@ class CloudTrack:
         self.rel_t = np.full(len(pts), float(t))
         self.extent = float(np.max(np.linalg.norm(pts - c, axis=1))) if len(pts) else 0.0
         self.out_of_view = False
+        self._views = (self.kf.x, self.yaw.x, self.kf.x.reshape(-1), self.yaw.x.reshape(-1))
+
+    def __getstate__(self) -> dict:
+        # the views are views only in this process's memory: a copy (deepcopy, pickle)
+        # would make them arrays of their own, and the kernels would move those
+        state = self.__dict__.copy()
+        del state["_views"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
         self._views = (self.kf.x, self.yaw.x, self.kf.x.reshape(-1), self.yaw.x.reshape(-1))
 
     def flat_states(self) -> tuple[np.ndarray, np.ndarray]:
@@ -439,6 +463,7 @@ class CloudTracker:
         self._voxel = float(config.voxel)
         self._cd = float(config.cluster_distance)
         self._horizon = float(max(config.keep_points, 0.0))
+        self._max_speed = float(config.max_speed)
         c = config  # the measurement's settings, typed once (a bool, floats, ints)
         self._measure_cfg = (
             bool(c.yaw_rate), float(c.round_tolerance), float(c.sigma), float(c.sigma_yaw),
@@ -521,47 +546,41 @@ class CloudTracker:
         n = cfg.dimension
         if len(P) == 0:
             return [], np.zeros((0, n)), np.zeros(0)
-        V, bounds, raw, cent, ext = cloud_grid.segment(P, self._voxel, self._cd, _OFFSETS[n])
-        ok = raw >= cfg.min_points
-        if not ok.all():
-            self._refuse(rep, "clutter", int(raw[~ok].sum()))
-        ks = np.flatnonzero(ok)
-        clusters = [V[bounds[k] : bounds[k + 1]] for k in ks.tolist()]
-        return clusters, cent[ks], ext[ks]
+        V, lo, hi, cent, ext, clutter = cloud_grid.segment_kept(
+            P, self._voxel, self._cd, _OFFSETS[n], int(cfg.min_points)
+        )
+        self._refuse(rep, "clutter", int(clutter))
+        self._seg = (V, lo, hi)  # for the fragments' kernel
+        clusters = [V[a:b] for a, b in zip(lo.tolist(), hi.tolist())]
+        return clusters, cent, ext
 
     def _associate(self, t: float, clusters, cent, ext, rep: CloudUpdateReport) -> set[int]:
         cfg = self.cfg
-        n = cfg.dimension
         T, C = len(self.tracks), len(clusters)
         if T == 0 or C == 0:
             return set()
         # the tracks' states gathered in a few array calls: per-element numpy indexing
         # in a loop over the tracks cost more than the gating itself
         tracks = self.tracks
-        psi = [float(tr.yaw.x[0, 0]) for tr in tracks]
-        c = np.array([math.cos(a) for a in psi])
-        sn = np.array([math.sin(a) for a in psi])
-        o = np.array([tr.centroid_offset for tr in tracks])
-        pc = np.array([tr.kf.x for tr in tracks])[:, :n, 0]  # a copy: p of each track
-        pc[:, 0] += c * o[:, 0] - sn * o[:, 1]  # + R(ψ) o
-        pc[:, 1] += sn * o[:, 0] + c * o[:, 1]
-        pc[:, 2:] += o[:, 2:]
-        pc = np.ascontiguousarray(pc)
-        Ppp = np.ascontiguousarray(np.array([tr.kf.P for tr in tracks])[:, :n, :n])
+        X = np.array([tr.kf.x for tr in tracks], dtype=float)
+        Pf = np.array([tr.kf.P for tr in tracks], dtype=float)
+        psi = np.array([tr.yaw.x[0, 0] for tr in tracks], dtype=float)
+        o = np.array([tr.centroid_offset for tr in tracks], dtype=float)
         ext_t = np.array([tr.extent for tr in tracks], dtype=float)
-        cost, near = cloud_assign.gate_costs(
-            pc, Ppp, ext_t, cent, ext, float(cfg.gate_floor), float(cfg.sigma) ** 2,
+        cost, near = cloud_assign.track_gate_costs(
+            X, Pf, psi, o, ext_t, cent, ext, float(cfg.gate_floor), float(cfg.sigma) ** 2,
             self._gate, self._cd,
         )  # fmt: skip
         big = 1e12
         fin = np.isfinite(cost)
         rows, cols = linear_sum_assignment(np.where(fin, cost, big))
-        pairs = {int(i): [int(j)] for i, j in zip(rows, cols) if fin[i, j]}
+        ok = fin[rows, cols].tolist()
+        pairs = {i: [j] for i, j, k in zip(rows.tolist(), cols.tolist(), ok) if k}
         matched = {j for js in pairs.values() for j in js}
         # A fragment of a matched track's object (the cluster split by dropouts or an
         # occlusion) is measured with it rather than starting a ghost track.
         if pairs and len(matched) < C:
-            self._fragments(clusters, pairs, matched)
+            self._fragments(len(clusters), pairs, matched, X, psi)
         # the generator's state into the kernels and back: the subsets ICP draws are
         # numpy's own (rng.integers), in the reference's order
         self._st = cloud_random.load_state(self.rng)
@@ -575,49 +594,52 @@ class CloudTracker:
             rep.matched += 1
             self.stats["matched"] += 1
         cloud_random.store_state(self.rng, self._st)
-        for j, close in enumerate(near.any(axis=0).tolist()):
-            if close and j not in matched:
+        for j in np.flatnonzero(near.any(axis=0)).tolist():
+            if j not in matched:
                 self._refuse(rep, "gated", 1)
         return matched
 
-    def _fragments(self, clusters, pairs: dict[int, list[int]], matched: set[int]) -> None:
-        """Each unmatched cluster closer than 1.5 cluster_distance to a matched track's
-        points joins the nearest such track (the first on ties, in track order)."""
+    def _fragments(self, C: int, pairs: dict[int, list[int]], matched: set[int], X, psi) -> None:
+        """Each unmatched cluster (of the C) closer than 1.5 cluster_distance to a matched
+        track's points joins the nearest such track (the first on ties, in track order);
+        X, ψ: the tracks' states, stacked."""
         gap0 = 1.5 * self.cfg.cluster_distance
-        for j, Vj in enumerate(clusters):
-            if j in matched:
-                continue
-            best, gap = None, gap0
-            for i in pairs:
-                tr = self.tracks[i]
-                d = cloud_assign.fragment_distance(Vj, tr.rel, tr.p.copy(), tr.psi, gap, gap0)
-                if d < gap:
-                    best, gap = i, d
-            if best is not None:
-                pairs[best].append(j)
+        todo = np.array([j for j in range(C) if j not in matched], dtype=np.int64)
+        owners = list(pairs)
+        rels = [self.tracks[i].rel for i in owners]
+        lens = np.array([len(r) for r in rels], dtype=np.int64)
+        hi = np.cumsum(lens)
+        idx = np.array(owners)
+        V, lo_c, hi_c = self._seg
+        best = cloud_assign.fragment_owners(
+            V, lo_c, hi_c, todo, np.concatenate(rels), hi - lens,
+            hi, np.ascontiguousarray(X[idx, : self.cfg.dimension, 0]), psi[idx], gap0,
+        )  # fmt: skip
+        for j, b in zip(todo.tolist(), best.tolist()):
+            if b >= 0:
+                pairs[owners[b]].append(j)
                 matched.add(j)
                 self.stats["fragments"] += 1
 
     def _measure(self, tr: CloudTrack, t: float, V: np.ndarray, cV: np.ndarray) -> bool:
         """Steps 5 and 6 for one matched track and its cluster V (centroid cV): one
-        compiled call (:func:`.cloud_measure.measure`), drawing from ``self._st``.
+        compiled call (:func:`.cloud_measure.predict_measure`), drawing from ``self._st``.
         False (the track left at its prediction) when the measured motion would be
         faster than ``max_speed``."""
         cfg = self.cfg
         fx, fy = tr.flat_states()
-        # predict and the kernel update the filters in place: kept to undo an impossible
-        # update, from before the prediction (a held track stays held)
-        before = (fx.copy(), tr.kf.P.copy(), fy.copy(), tr.yaw.P.copy(), tr.t)
-        tr.predict(t, cfg)  # a held (long unseen) track resumes from its hold
-        fx, fy = tr.flat_states()
-        rel, rel_t, co, extent, flags = cloud_measure.measure(
+        dt = t - tr.t  # a held (long unseen) track resumes from its hold
+        qy = float(cfg.q_yaw) if tr.yaw_observable else 1e-12
+        rel, rel_t, co, extent, flags = cloud_measure.predict_measure(
             fx, tr.kf.P, fy, tr.yaw.P,
             tr.rel, tr.rel_t, float(tr.last_seen), tr.centroid_offset, float(tr.extent),
-            V, cV, self._st, *self._measure_cfg, t, self._horizon,
+            V, cV, self._st, *self._measure_cfg, t, self._horizon, dt, float(cfg.q), qy,
+            self._max_speed,
         )  # fmt: skip
-        if not float(np.linalg.norm(fx[tr.n :])) <= cfg.max_speed:
-            fx[:], tr.kf.P[:], fy[:], tr.yaw.P[:], tr.t = before
-            return False
+        if flags & cloud_measure.SPEED_GATED:
+            return False  # the kernel left the filters as they were before the prediction
+        if dt > 0.0:
+            tr.t = t
         tr.yaw_observable = bool(flags & cloud_measure.YAW_OBSERVABLE)
         for bit, name in _FLAG_STATS:
             if flags & bit:
