@@ -90,16 +90,23 @@ def scenario_path(name: str, out: Path) -> str:
     return str(path)
 
 
-def fly_one(name: str, source: str, out: Path, duration: float) -> dict:
-    """Fly one scenario with one obstacle source; the ground-truth row."""
+def mission_for(scenario: str, source: str, duration: float) -> tuple[str, list[str]]:
+    """(mission text, simulator arguments) of one flight: ``scenario`` a builtin name or a
+    scenario file's path, ``source`` one of :data:`SOURCES`."""
     kind, keys, sim_args = flight_setup(source)
-    scenario = scenario_path(name, out)
-    accel = 2.9 if name == "paper-3d-dynamic" else 3.55  # the cf2x's worse axis in 3-D
+    accel = 2.9 if "paper-3d-dynamic" in scenario else 3.55  # the cf2x's worse axis in 3-D
     yaw = "velocity" if source == "depth-heading" else "fixed"
     mission = MISSION.format(
         scenario=scenario, duration=duration, source=kind, obstacle_keys=keys, accel=accel,
         yaw=yaw,
     )  # fmt: skip
+    return mission, sim_args
+
+
+def fly_one(name: str, source: str, out: Path, duration: float) -> dict:
+    """Fly one scenario with one obstacle source; the ground-truth row."""
+    scenario = scenario_path(name, out)
+    mission, sim_args = mission_for(scenario, source, duration)
     res = fly(
         out, scenario, mission, lockstep=True, sim_args=sim_args, name=f"{name}-{source}",
         timeout=max(120.0, 6.0 * duration),

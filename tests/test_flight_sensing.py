@@ -102,16 +102,12 @@ def test_3d_lidar_on_a_2d_mission_in_lockstep_keeps_lam(tmp_path):
     # came 0.025 m from the square, body to body, against lam = 0.1 m: ground returns in
     # the flight plane, 22 tracks for one obstacle, track speeds of 13 and 27 m/s, a
     # 30-105 m margin and Theta = 1 while passing the square.
-    from flightlab.reproduce_sensing_flights import CLOUD_TRACKER, LIDAR, MISSION
+    from flightlab.reproduce_sensing_flights import mission_for
 
-    mission = MISSION.format(
-        scenario="paper-2d-dynamic", duration=20.0, source="lidar",
-        obstacle_keys=CLOUD_TRACKER, accel=3.55,
-    )  # fmt: skip
+    mission, sim_args = mission_for("paper-2d-dynamic", "lidar", 20.0)
     res = fly(
-        tmp_path, "paper-2d-dynamic", mission, lockstep=True,
-        sim_args=["--lidar", LIDAR, "--no-points", "--no-poses"], timeout=200.0,
-    )  # fmt: skip
+        tmp_path, "paper-2d-dynamic", mission, lockstep=True, sim_args=sim_args, timeout=200.0
+    )
     assert res.rc == 0, res.text
     obs = res.summary["obstacles"]
     assert obs["scans"] > 150 and obs["ground_returns"] > 0, obs

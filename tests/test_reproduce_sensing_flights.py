@@ -6,17 +6,15 @@ from __future__ import annotations
 import pytest
 
 from bridge.mission import loads_mission
-from flightlab.reproduce_sensing_flights import MISSION, SOURCES, flight_setup, scenario_path
+from flightlab.reproduce_sensing_flights import SOURCES, flight_setup, mission_for, scenario_path
 
 
 @pytest.mark.parametrize("source", SOURCES)
 def test_every_source_gives_a_mission_the_commander_accepts(source, tmp_path):
-    kind, keys, sim_args = flight_setup(source)
-    text = MISSION.format(
-        scenario="paper-2d-dynamic", duration=5.0, source=kind, obstacle_keys=keys,
-        accel=3.55, yaw="velocity" if source == "depth-heading" else "fixed",
-    )  # fmt: skip
+    kind, _, _ = flight_setup(source)
+    text, sim_args = mission_for("paper-2d-dynamic", source, 5.0)
     m = loads_mission(text)
+    assert m.yaw == ("velocity" if source == "depth-heading" else "fixed")
     assert m.obstacle_feedforward is (source != "no-ff")
     anonymous = source in ("lidar", "depth", "depth-ring", "depth-heading")
     # anonymous sources: the simulator sends neither ids nor poses
