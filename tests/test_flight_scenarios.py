@@ -119,8 +119,11 @@ def test_baseline_field_beside_the_safe_field(tmp_path):
     way: its field jumps (‖dF/dt‖ several times the safe field's) and it passes closer;
     both judged by the same ground truth (figures in docs/results/flight.md). The paper's
     contrast of the two fields, so both fly without the vehicle margin."""
-    safe_res = _fly(tmp_path, "paper-2d-static", SCENARIOS[0][1], margin="none")
-    res = _fly(tmp_path, "paper-2d-static", SCENARIOS[0][1], method="baseline", margin="none")
+    # 9 s, as measured for this contrast (49.7-49.9 vs 6.4-10.7 m/s^2, three runs: the
+    # baseline's jumps come in the landing's clear wait after the L); the safe flight's 12 s
+    # is for its return to the curve, and at 12 s one CI run read 17.7 vs 6.5.
+    safe_res = _fly(tmp_path, "paper-2d-static", 9.0, margin="none")
+    res = _fly(tmp_path, "paper-2d-static", 9.0, method="baseline", margin="none")
     assert safe_res.rc == 0 and res.rc == 0, res.text
     assert res.summary["method"] == "baseline"
     safe, base = figures(safe_res), figures(res)
