@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.wire import mavlink
+from flightvf.mavlink_records import OD3D_RECORD as _OD3D_DTYPE
+from flightvf.mavlink_records import x25_crc_rows
 
 OBSTACLE_DISTANCE_3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
 _OD3D_CRC_EXTRA = mavlink.MAVLink_obstacle_distance_3d_message.crc_extra
@@ -106,39 +108,10 @@ def split_obstacle_points(
 # goes the frame-by-frame way above.
 
 OD3D_FRAME_LEN = 12 + _OD3D.size
-_OD3D_DTYPE = np.dtype(
-    [("t", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("mn", "<f4"), ("mx", "<f4"),
-     ("id", "<u2"), ("type", "u1"), ("frame", "u1")]
-)  # fmt: skip
 _OD3D_ID_BYTES = np.array(
     [OBSTACLE_DISTANCE_3D_ID & 0xFF, (OBSTACLE_DISTANCE_3D_ID >> 8) & 0xFF,
      OBSTACLE_DISTANCE_3D_ID >> 16], dtype=np.uint8,
 )  # fmt: skip
-
-
-def _crc16_word_table() -> np.ndarray:
-    t8 = np.zeros(256, dtype=np.uint32)
-    for b in range(256):
-        c = b
-        for _ in range(8):
-            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
-        t8[b] = c
-    v = np.arange(1 << 16, dtype=np.uint32)
-    for _ in range(2):
-        v = (v >> 8) ^ t8[v & 0xFF]
-    return v.astype(np.uint16)
-
-
-_CRC16_WORD = _crc16_word_table()
-
-
-def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
-    """X.25 CRC (CRC-16/MCRF4XX, init 0xFFFF) of every row of an (N, 2k) uint8 array."""
-    words = np.ascontiguousarray(rows).view("<u2")
-    crc = np.full(len(rows), 0xFFFF, dtype=np.uint16)
-    for k in range(words.shape[1]):
-        crc = _CRC16_WORD[crc ^ words[:, k]]
-    return crc
 
 
 @dataclass

@@ -62,6 +62,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from flightvf.mavlink_records import OD3D_RECORD as _OD3D_DTYPE
+from flightvf.mavlink_records import x25_crc_rows
 from sim.sensors import N_SECTORS, sector_distances
 from sim.sitl.link import UdpLink
 
@@ -132,37 +134,8 @@ def pack_obstacle_distance_3d(
 # CRC runs down its columns, two bytes a step through a 64 Ki-entry table (for a
 # reflected 16-bit CRC, feeding the word w from state c is T16[c ^ w]: two zero bytes
 # from that state). ~1 us a point instead of ~3 through struct and binascii per frame.
-_OD3D_DTYPE = np.dtype(
-    [("t", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("mn", "<f4"), ("mx", "<f4"),
-     ("id", "<u2"), ("type", "u1"), ("frame", "u1")]
-)  # fmt: skip
 assert _OD3D_DTYPE.itemsize == _OD3D_PAYLOAD.size
 OD3D_FRAME_LEN = 12 + _OD3D_PAYLOAD.size  # untrimmed: the last payload byte (frame) is not 0
-
-
-def _crc16_word_table() -> np.ndarray:
-    t8 = np.zeros(256, dtype=np.uint32)
-    for b in range(256):
-        c = b
-        for _ in range(8):
-            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
-        t8[b] = c
-    v = np.arange(1 << 16, dtype=np.uint32)
-    for _ in range(2):
-        v = (v >> 8) ^ t8[v & 0xFF]
-    return v.astype(np.uint16)
-
-
-_CRC16_WORD = _crc16_word_table()
-
-
-def x25_crc_rows(rows: np.ndarray) -> np.ndarray:
-    """X.25 CRC of every row of an (N, 2k) uint8 array (CRC-16/MCRF4XX, init 0xFFFF)."""
-    words = np.ascontiguousarray(rows).view("<u2")
-    crc = np.full(len(rows), 0xFFFF, dtype=np.uint16)
-    for k in range(words.shape[1]):
-        crc = _CRC16_WORD[crc ^ words[:, k]]
-    return crc
 
 
 def pack_obstacle_distance_3d_batch(
