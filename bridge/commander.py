@@ -205,6 +205,11 @@ def make_obstacles(m: Mission) -> ObstacleSource:
         return NoObstacles(m.dimension)
     if m.obstacle_source == "static":
         return StaticObstacles(m.static_obstacles, m.dimension)
+    # No track may be faster than the vehicle: such an obstacle is outside the envelope
+    # whatever the margin, and such speeds were wrong data (cloud associations over
+    # MAVLink at 13-27 m/s; one outlier on a young point track, 14.7 m/s) whose margin
+    # (L4) of metres displaced every other point and switched the avoidance off.
+    speed_limit = (m.response if m.response is not None else DEFAULT_RESPONSE).speed_max
     if m.obstacle_source in ("lidar", "depth", "rangefinders"):
         # anonymous range returns: no scenario obstacle is known in advance
         tracker = dict(m.tracker)
@@ -212,11 +217,7 @@ def make_obstacles(m: Mission) -> ObstacleSource:
             # a ring of single beams hits an object once or twice a reading: every
             # return may be an object (the mission's own keys still win)
             tracker = {**RANGEFINDER_TRACKER, **tracker}
-        # No track may be faster than the vehicle: such an obstacle is outside the
-        # envelope whatever the margin, and over MAVLink such speeds were wrong
-        # associations (13-27 m/s) whose margin (30-105 m) switched the avoidance off.
-        resp = m.response if m.response is not None else DEFAULT_RESPONSE
-        tracker.setdefault("max_speed", resp.speed_max)
+        tracker.setdefault("max_speed", speed_limit)
         return CloudObstacles(
             m.dimension,
             system_id=m.obstacle_system_id,
@@ -230,7 +231,7 @@ def make_obstacles(m: Mission) -> ObstacleSource:
         m.dimension,
         m.scenario.obstacles,
         system_id=m.obstacle_system_id,
-        tracker=m.tracker,
+        tracker={"max_speed": speed_limit, **m.tracker},
         keep_tracks=3.0 * m.hold_after,
         use=m.obstacle_use,
         max_rate=m.obstacle_max_rate,

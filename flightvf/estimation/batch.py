@@ -164,6 +164,7 @@ class BatchedPointTracks:
         sigma_a: float,
         gate: float,
         max_rejections: int,
+        max_speed: float = float("inf"),
     ) -> None:
         self.n = n
         self.model = model
@@ -171,6 +172,7 @@ class BatchedPointTracks:
         self.P0 = model.initial_P1(sigma, sigma_v, sigma_a)
         self.gate = float(gate)
         self.max_rejections = int(max_rejections)
+        self.max_speed = float(max_speed)
         k = model.order
         self.ids: list[Hashable] = []
         self._row: dict[Hashable, int] = {}
@@ -252,12 +254,13 @@ class BatchedPointTracks:
 
     def update(
         self, t: float, ids: Sequence[Hashable], z: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One measurement per id at time ``t`` (later than each track's state).
 
-        Returns (accepted, reinitialised) boolean masks over ``ids``; a gated
-        measurement leaves its track untouched unless it is the
-        ``max_rejections``-th in a row, which restarts the track there.
+        Returns (accepted, reinitialised, too_fast) boolean masks over ``ids``; a
+        gated measurement, or one whose update would make the track faster than
+        ``max_speed`` (``too_fast``), leaves its track untouched unless it is the
+        ``max_rejections``-th refusal in a row, which restarts the track there.
         """
         rows = self.rows(ids)
         dt = t - self.t[rows]
@@ -273,6 +276,12 @@ class BatchedPointTracks:
         A[:, :, 0] -= K
         P_new = A @ Pp @ np.swapaxes(A, 1, 2) + self.r * K[:, :, None] * K[:, None, :]
         x_new = xp + y[:, :, None] * K[:, None, :]
+        # Tested on the posterior (what the field would fly on), not on the innovation:
+        # a young track's gate is wide, and one outlier there becomes its velocity.
+        too_fast = ok & ~(
+            np.einsum("ma,ma->m", x_new[:, :, 1], x_new[:, :, 1]) <= self.max_speed**2
+        )
+        ok &= ~too_fast
 
         acc = rows[ok]
         self.x[acc] = x_new[ok]
@@ -291,7 +300,7 @@ class BatchedPointTracks:
             self.P[r] = self.P0
             self.t[r] = t
             self.rejections[r] = 0
-        return ok, restart
+        return ok, restart, too_fast
 
     def estimate(
         self, t: float, with_cov: bool | str = True, *, compiled: bool = True

@@ -91,6 +91,7 @@ class PointTracks:
         sigma_a: float,
         gate: float,
         max_rejections: int,
+        max_speed: float = float("inf"),
     ) -> None:
         self.n = n
         self.model = model
@@ -98,6 +99,7 @@ class PointTracks:
         self.sigma_v, self.sigma_a = sigma_v, sigma_a
         self.gate = float(gate)
         self.max_rejections = int(max_rejections)
+        self.max_speed = float(max_speed)
         self.tracks: dict[Hashable, PointTrack] = {}
 
     def __len__(self) -> int:
@@ -125,20 +127,28 @@ class PointTracks:
 
     def update(
         self, t: float, ids: Sequence[Hashable], z: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As ``BatchedPointTracks.update``: (accepted, reinitialised, too_fast)."""
         ok = np.zeros(len(ids), dtype=bool)
         restart = np.zeros(len(ids), dtype=bool)
+        too_fast = np.zeros(len(ids), dtype=bool)
+        n = self.n
         for j, (i, zi) in enumerate(zip(ids, z)):
             tr = self.tracks[i]
             if tr.mahalanobis2(t, zi) <= self.gate:
+                saved = (tr.kf.x.copy(), tr.kf.P.copy(), tr.t, tr.rejections)
                 tr.update(t, zi)
-                ok[j] = True
-                continue
+                v = tr.kf.x[n : 2 * n]
+                if v @ v <= self.max_speed**2:
+                    ok[j] = True
+                    continue
+                tr.kf.x, tr.kf.P, tr.t, tr.rejections = saved
+                too_fast[j] = True
             tr.rejections += 1
             if tr.rejections >= self.max_rejections:
                 tr.restart(t, zi)
                 restart[j] = True
-        return ok, restart
+        return ok, restart, too_fast
 
     def estimate(
         self, t: float, with_cov: bool | str = True

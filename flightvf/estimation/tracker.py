@@ -36,6 +36,14 @@ when refused, counted by reason in ``stats`` and logged in ``rejections``:
   gated measurements in a row the track is restarted at the latest one
   (``stats["restarted"]``): a track that lost its target must not refuse it
   forever.
+- ``speed_gated``: the update would make the track faster than ``max_speed``
+  (a body: any of its surface points, v + ω × r). A young track's gate is wide
+  (its velocity prior is ``sigma_v0``), and one outlier on its second
+  measurement would become its velocity: 0.3 m in 20 ms made a 14.7 m/s point,
+  whose vehicle margin (L4) displaces every other point by metres. No obstacle
+  the vehicle can escape moves faster than the vehicle (Assumption 3), so such a
+  track is a wrong measurement; the refusal counts towards ``max_rejections``
+  like a gated one.
 
 A refused measurement changes nothing in any track.
 
@@ -46,6 +54,7 @@ Ids of bodies and points live in separate name spaces; bodies appear in
 
 from __future__ import annotations
 
+import copy
 from collections import Counter, deque
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -65,7 +74,16 @@ OUT_OF_ORDER = "out_of_order"
 DUPLICATE = "duplicate_timestamp"
 GATED = "gated"
 OUT_OF_RANGE = "out_of_range"
-REASONS = (NON_FINITE, NON_FINITE_TIME, OUT_OF_RANGE, OUT_OF_ORDER, DUPLICATE, GATED)
+SPEED_GATED = "speed_gated"
+REASONS = (
+    NON_FINITE,
+    NON_FINITE_TIME,
+    OUT_OF_RANGE,
+    OUT_OF_ORDER,
+    DUPLICATE,
+    GATED,
+    SPEED_GATED,
+)
 
 
 @dataclass(frozen=True)
@@ -86,6 +104,7 @@ class TrackerConfig:
     sigma_theta: orientation noise std, rad. sigma_omega0: prior std of ω, rad/s.
     bodies: body id -> surface points in the body frame (N, n).
     max_abs_position: coordinates beyond this (m) are refused as ``out_of_range``.
+    max_speed: no track may be faster (m/s; inf: no limit), see ``speed_gated``.
     """
 
     dimension: int = 3
@@ -105,6 +124,7 @@ class TrackerConfig:
     sigma_omega0: float = 5.0
     bodies: Mapping[Hashable, np.ndarray] = field(default_factory=dict)
     max_abs_position: float = 1e6
+    max_speed: float = float("inf")
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -129,6 +149,13 @@ class TrackerConfig:
             positive(name)
         if self.body_q is not None:
             positive("body_q")
+        if isinstance(self.max_speed, bool) or not (
+            np.isscalar(self.max_speed) and self.max_speed > 0
+        ):
+            raise ValueError(
+                f"TrackerConfig.max_speed must be a number > 0 (inf: no limit), "
+                f"got {self.max_speed!r}"
+            )
         if not 0.0 < self.gate_probability <= 1.0:
             raise ValueError(
                 f"TrackerConfig.gate_probability must be in (0, 1], got {self.gate_probability}"
@@ -227,12 +254,13 @@ class ObstacleTracker:
         model = KinematicModel.named(c.model, c.q)
         if c.batched:
             self.points = BatchedPointTracks(
-                n, model, c.sigma, c.sigma_v0, c.sigma_a0, c.gate(n), c.max_rejections
-            )
+                n, model, c.sigma, c.sigma_v0, c.sigma_a0, c.gate(n), c.max_rejections,
+                c.max_speed,
+            )  # fmt: skip
         else:
             R = c.sigma**2 * np.eye(n) if c.R is None else np.asarray(c.R, dtype=float)
             self.points = PointTracks(
-                n, model, R, c.sigma_v0, c.sigma_a0, c.gate(n), c.max_rejections
+                n, model, R, c.sigma_v0, c.sigma_a0, c.gate(n), c.max_rejections, c.max_speed
             )
         self.body_model = KinematicModel.named(c.model, c.q if c.body_q is None else c.body_q)
         self.body_points: dict[Hashable, np.ndarray] = {
@@ -357,12 +385,14 @@ class ObstacleTracker:
                 upd[np.flatnonzero(upd)[~fresh]] = False
                 uid = [i for i, f in zip(uid, fresh) if f]
             if uid:
-                ok, restart = self.points.update(t, uid, z if upd.all() else z[upd])
+                ok, restart, fast = self.points.update(t, uid, z if upd.all() else z[upd])
                 n_ok = int(ok.sum())
                 report.accepted += n_ok
                 self._stats["accepted"] += n_ok
                 if n_ok < len(uid):
-                    self._reject(t, [i for i, o in zip(uid, ok) if not o], GATED, report)
+                    gated = ~ok & ~fast
+                    self._reject(t, [i for i, g in zip(uid, gated) if g], GATED, report)
+                    self._reject(t, [i for i, f in zip(uid, fast) if f], SPEED_GATED, report)
                 if restart.any():
                     r = [i for i, s in zip(uid, restart) if s]
                     self._stats["restarted"] += len(r)
@@ -427,18 +457,38 @@ class ObstacleTracker:
             self._reject(t, [key], DUPLICATE, report)
             return report
         elif tr.mahalanobis2(t, c, R) <= self._body_gate:
+            limit = self.config.max_speed
+            saved = copy.deepcopy(tr) if limit < np.inf else None
             tr.update(t, c, R)
+            if saved is not None:
+                _, v, _ = tr.estimate(t, with_cov=False)
+                if not np.einsum("ma,ma->m", v, v).max() <= limit**2:
+                    self.bodies[body_id] = tr = saved
+                    return self._refused(t, key, tr, SPEED_GATED, c, R, report)
         else:
-            self._reject(t, [key], GATED, report)
-            tr.rejections += 1
-            if tr.rejections < self.config.max_rejections:
-                return report
-            tr.restart(t, c, R)
-            self._stats["restarted"] += 1
-            report.restarted.append(key)
-            return report
+            return self._refused(t, key, tr, GATED, c, R, report)
         report.accepted += 1
         self._stats["accepted"] += 1
+        return report
+
+    def _refused(
+        self,
+        t: float,
+        key: tuple,
+        tr: RigidBodyTrack,
+        reason: str,
+        c: np.ndarray,
+        R: np.ndarray,
+        report: UpdateReport,
+    ) -> UpdateReport:
+        """A pose refused for ``reason``; the ``max_rejections``-th in a row restarts."""
+        self._reject(t, [key], reason, report)
+        tr.rejections += 1
+        if tr.rejections < self.config.max_rejections:
+            return report
+        tr.restart(t, c, R)
+        self._stats["restarted"] += 1
+        report.restarted.append(key)
         return report
 
     # --- output -------------------------------------------------------------------------
