@@ -123,6 +123,7 @@ def _check(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="flightvf-commander check")
     ap.add_argument("missions", nargs="+")
     args = ap.parse_args(argv)
+    from bridge.envelope import envelope_lines, mission_envelope
     from bridge.mission import MissionError, load_mission
 
     code = 0
@@ -143,43 +144,6 @@ def _check(argv: list[str]) -> int:
         if not env.inside:
             code = max(code, 1)
     return code
-
-
-def mission_envelope(m):
-    """The vehicle envelope of a mission (flightvf.vehicle_model.check_envelope): its v_r and
-    clamp, the scenario's obstacles' peak surface speed, the vehicle's response."""
-    from bridge.controller import loop_config
-    from flightvf.geometry import peak_surface_speed
-    from flightvf.vehicle_model import check_envelope
-
-    horizon = m.duration if m.duration is not None else m.scenario.duration
-    v_o = peak_surface_speed(m.scenario.obstacles, horizon)
-    return check_envelope(m.params, loop_config(m).margin, v_o, m.max_speed)
-
-
-def envelope_lines(m, env) -> list[str]:
-    from bridge.mission import DEFAULT_RESPONSE
-
-    resp = m.response if m.response is not None else DEFAULT_RESPONSE
-    src = "the mission's [response]" if m.response is not None else "the default response"
-    lines = [
-        f"vehicle: lag {resp.lag:g} s, accel {resp.accel:g} m/s^2, speed {resp.speed_max:g} m/s "
-        f"({src}); margin {m.margin}",
-        f"worst approach v_r + v_o = {env.worst_w:.3g} m/s -> margin {env.worst_margin:.3g} m "
-        f"beyond lam {m.params.lam:g} m",
-    ]
-    if len(m.vehicles) > 1:
-        lines.append(
-            f"{len(m.vehicles)} vehicles, one joint field: the margin is evaluated in "
-            "configuration space (flightvf.joint_loop), a pair's centres keep "
-            "separation + sqrt(2)*margin"
-        )
-    lines += [f"WARNING: {w}" for w in env.warnings]
-    if env.inside:
-        lines.append("inside the vehicle envelope")
-    else:
-        lines += [f"OUTSIDE the vehicle envelope: {r}" for r in env.reasons]
-    return lines
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from bridge.action import VehicleRefused
 from bridge.clock import VehicleClock
 from bridge.connection import LinkError
 from bridge.controller import FieldController, JointFieldController
+from bridge.envelope import envelope_lines, mission_envelope
 from bridge.holds import HoldTracker
 from bridge.logs import RunLog
 from bridge.mission import DEFAULT_RESPONSE, Mission
@@ -75,6 +76,7 @@ class Commander:
         self.following = Follow(self.rt, self.obstacles, self.controllers, self.joint)
         self.landing = SafeLanding(self.rt, self.obstacles, self.following)
         self.outcome = "not started"
+        self.envelope = mission_envelope(mission)
 
     # The parts a test (or a caller) drives one at a time.
     @property
@@ -117,6 +119,9 @@ class Commander:
     def _fly(self) -> int:
         """The phases up to the hand-over; an exit code (EXIT_OK if nothing went wrong)."""
         rt = self.rt
+        # Said before anything flies: what the vehicle can keep, and why not if it cannot.
+        for line in envelope_lines(self.m, self.envelope):
+            self.say(f"envelope: {line}")
         try:
             self.connect()
             rt.interruptible = True
@@ -184,6 +189,11 @@ class Commander:
             obstacles=self.obstacles.stats(),
             landing=self.landing.report or {"method": self.m.landing_method},
             sessions=self.rt.sessions,
+            envelope={
+                "inside": self.envelope.inside,
+                "reasons": list(self.envelope.reasons),
+                "warnings": list(self.envelope.warnings),
+            },
         )
 
     def _write_summary(self, code: int, wall_s: float) -> None:

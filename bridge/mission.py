@@ -42,6 +42,12 @@ overridden here. Format (every key but ``scenario`` is optional)::
     max_rate = 30.0      # Hz of vehicle time: scans and poses beyond this are skipped
     feedforward = true   # false: the field gets ȯ = 0 (no ∂D^h/∂t feed-forward) -- the
                          #   paper's ablation, for experiments only: it is not safe
+    coverage = "all"     # what the obstacle sensor sees of the horizon: "all", or arcs
+                         #   [[from, to], ...] in degrees clockwise from the nose (body
+                         #   frame), e.g. [[-43.5, 43.5]] for one forward depth camera;
+                         #   checked against the envelope (flightvf.coverage). Default
+                         #   "all" for "mavlink"/"static"; undeclared (a warning) for
+                         #   the anonymous sources, whose sensors the commander cannot see
     tracker = {}         # passed to flightvf.estimation's tracker configuration
     [[obstacles.list]]   # static list, scenario [[obstacles]] format (default: the scenario's)
 
@@ -207,6 +213,8 @@ class Mission:
     obstacle_use: str = "poses"
     obstacle_max_rate: float = 30.0
     obstacle_feedforward: bool = True
+    # arcs (degrees, body frame) the obstacle sensor covers; None: not declared
+    obstacle_coverage: tuple[tuple[float, float], ...] | None = None
     static_obstacles: list[Obstacle] = field(default_factory=list)
     state_timeout: float = 0.3
     heartbeat_timeout: float = 15.0
@@ -282,6 +290,7 @@ _OBSTACLE_KEYS = {
     "use",
     "max_rate",
     "feedforward",
+    "coverage",
 }
 _LINK_KEYS = {"state_timeout", "heartbeat_timeout", "ready_timeout", "lost_after"}
 _LANDING_KEYS = {"method", "clear_timeout", "descent_speed", "handover_height", "horizon"}
@@ -368,6 +377,32 @@ class _Reader:
         if not isinstance(v, dict):
             raise self.error(path, "must be a table")
         return v
+
+
+def _coverage(rd: _Reader, obst: dict, source: str) -> tuple[tuple[float, float], ...] | None:
+    """``[obstacles] coverage``: "all" or [[from, to], ...] degrees (see the format above)."""
+    from flightvf.coverage import FULL, covered_degrees
+
+    if "coverage" not in obst:
+        return None if source in ("lidar", "depth", "rangefinders") else FULL
+    v = obst["coverage"]
+    if v == "all":
+        return FULL
+
+    def pair(a: Any) -> bool:
+        number = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in a)
+        return isinstance(a, list) and len(a) == 2 and number
+
+    if not (isinstance(v, list) and v and all(pair(a) for a in v)):
+        raise rd.error(
+            "obstacles.coverage", f'must be "all" or a list of [from, to] degrees, got {v!r}'
+        )
+    arcs = tuple((float(a), float(b)) for a, b in v)
+    try:
+        covered_degrees(arcs)
+    except ValueError as exc:
+        raise rd.error("obstacles.coverage", str(exc)) from None
+    return arcs
 
 
 def _scenario_text(ref: str, base: Path) -> tuple[str, str]:
@@ -511,6 +546,7 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
         obst, "max_rate", "obstacles", D["obstacle_max_rate"], positive=True
     )
     m.obstacle_feedforward = rd.boolean(obst, "feedforward", "obstacles", D["obstacle_feedforward"])
+    m.obstacle_coverage = _coverage(rd, obst, m.obstacle_source)
     m.static_obstacles = list(scenario.obstacles)
 
     link = rd.table(data, "link", "")

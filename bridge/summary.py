@@ -79,6 +79,8 @@ class RunSummary:
     landing: dict
     vehicles: list[VehicleSummary] = field(default_factory=list)
     wall_s: float = 0.0
+    # the vehicle envelope said before flying: inside, reasons, warnings (bridge.envelope)
+    envelope: dict = field(default_factory=dict)
 
 
 def _absolute(path: str) -> str:
@@ -118,6 +120,7 @@ def build_summary(
     obstacles: dict,
     landing: dict,
     sessions: list[VehicleSession],
+    envelope: dict | None = None,
 ) -> RunSummary:
     st = stats
     c = np.array(st.compute_ms) if st.compute_ms else np.zeros(1)
@@ -160,4 +163,5 @@ def build_summary(
         landing=landing,
         vehicles=[vehicle_summary(s) for s in sessions],
         wall_s=wall_s,
+        envelope=envelope or {},
     )

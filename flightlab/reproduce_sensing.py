@@ -17,7 +17,7 @@ Sources (``--modes``):
 - ``lidar``: a 360° lidar, 10 Hz, 720 × 1 (2-D) or 360 × 16 beams over ±30° (3-D);
 - ``lidar-sectors``: the same lidar as PX4/ArduPilot get it on OBSTACLE_DISTANCE:
   72 sectors of 5°, the minimum range per sector in cm (2-D only);
-- ``depth``: one forward depth camera 87° × 58°, 64 × 48, 15 Hz, 5 m;
+- ``depth``: one forward depth camera 73° × 58°, 64 × 48, 15 Hz, 5 m;
 - ``depth-ring``: four of them (0/90/180/270°);
 - ``no-ff``: the true samples with ȯ = 0.
 

@@ -10,7 +10,7 @@ settings, each flown with what the commander is told about the obstacles:
 - ``lidar``: the simulator's 3-D lidar (360 × 16 beams over ±30°, 10 Hz, 8 m, σ 1 cm,
   20 % of the returns lost), anonymous returns (``obstacle_id`` = UINT16_MAX), the
   commander's ``CloudTracker``;
-- ``depth-ring`` / ``depth``: four depth cameras (or one forward), 64 × 48, 87° × 58°,
+- ``depth-ring`` / ``depth``: four depth cameras (or one forward), 64 × 48, 73° × 58°,
   15 Hz, 5 m, σ 5 mm + 0.002 z², 20 % of the pixels lost;
 - ``depth-heading``: the one forward camera with the mission's ``yaw = "velocity"``
   (the vehicle turns the camera where it flies);
@@ -45,6 +45,17 @@ DEPTH = (
 )
 RING = ",yaw_offsets_deg=0.0:90.0:180.0:270.0"  # one forward camera is the default
 
+
+def coverage_key(yaws_deg: Sequence[float]) -> str:
+    """``[obstacles] coverage`` of the depth cameras at these yaws, each its horizontal
+    field of view (72.9°), for the commander's envelope check."""
+    from sim.depth_camera import DepthCameraConfig
+
+    hfov = DepthCameraConfig().hfov_deg
+    arcs = ", ".join(f"[{y - hfov / 2:.2f}, {y + hfov / 2:.2f}]" for y in yaws_deg)
+    return f"coverage = [{arcs}]"
+
+
 MISSION = """
 scenario = "{scenario}"
 takeoff_altitude = 1.0
@@ -72,10 +83,12 @@ def flight_setup(source: str) -> tuple[str, str, list[str]]:
         return "mavlink", keys, []
     anonymous = ["--no-points", "--no-poses"]
     if source == "lidar":
-        return "lidar", CLOUD_TRACKER, ["--lidar", LIDAR, *anonymous]
+        return "lidar", 'coverage = "all"\n' + CLOUD_TRACKER, ["--lidar", LIDAR, *anonymous]
     if source in ("depth", "depth-ring", "depth-heading"):
-        camera = DEPTH + (RING if source == "depth-ring" else "")
-        return "depth", CLOUD_TRACKER, ["--depth-camera", camera, *anonymous]
+        ring = source == "depth-ring"
+        camera = DEPTH + (RING if ring else "")
+        keys = coverage_key((0.0, 90.0, 180.0, 270.0) if ring else (0.0,))
+        return "depth", keys + "\n" + CLOUD_TRACKER, ["--depth-camera", camera, *anonymous]
     raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {source!r}")
 
 
@@ -128,6 +141,7 @@ def fly_one(name: str, source: str, out: Path, duration: float) -> dict:
         holds=res.summary.get("holds"),
         scans=obs.get("scans"),
         tracks_created=obs.get("created"),
+        inside_envelope=res.summary.get("envelope", {}).get("inside"),
     )
     return row
 

@@ -78,10 +78,12 @@ to the inflated field as it stands, at a large price in path error).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from flightvf.coverage import blind_gaps, covered_degrees, hiding_distance
 from flightvf.margin_kernel import displaced, point_margins, radial_variances
 from flightvf.params import FieldParams
 
@@ -414,14 +416,19 @@ def check_envelope(
     policy: MarginPolicy,
     obstacle_speed: float,
     max_speed: float | None = None,
+    coverage: Sequence[Sequence[float]] | None = None,
+    half_width: float = math.inf,
 ) -> EnvelopeCheck:
     """The envelope the airframe can make safe, with the numbers.
 
     Outside: v_r above the vehicle's speed (it cannot fly the field); an obstacle at or
     above the vehicle's speed (it cannot be outrun, whatever the margin); an obstacle at
     or above v_r (Assumption 3: Ψ^h cannot escape it, η = 0); a setpoint clamp below v_r
-    (the clamp cuts Ψ^h, which needs v_r to escape). Warnings: λ below the body radius
-    (λ is centre to surface, so the body touches first).
+    (the clamp cuts Ψ^h, which needs v_r to escape); a blind gap of the obstacle sensor
+    (``coverage``, arcs in degrees, flightvf.coverage) in which the thinnest obstacle
+    (``half_width`` ρ, m) hides nearer than the reach of the field for the worst
+    approach, r_in + δ(w) + 2·width(w). Warnings: λ below the body radius (λ is centre
+    to surface, so the body touches first).
     """
     resp = policy.response
     v_r, v_o = float(params.v_r), float(obstacle_speed)
@@ -447,4 +454,16 @@ def check_envelope(
             "from the vehicle's centre, so the body touches before lam is reached"
         )
     w = v_r + v_o
-    return EnvelopeCheck(not reasons, tuple(reasons), tuple(warnings), w, safety_margin(w, policy))
+    margin = safety_margin(w, policy)
+    if coverage is not None:
+        reach = _blend_radii(params)[0] + margin + 2.0 * float(blend_width(w, params, resp))
+        for start, width in blind_gaps(coverage):
+            hide = hiding_distance(width, half_width)
+            if hide < reach:
+                reasons.append(
+                    f"the obstacle sensor is blind over {width:.4g} deg from {start:.4g} deg "
+                    f"(of {covered_degrees(coverage):.4g} deg seen): an obstacle of half-width "
+                    f"{half_width:.3g} m hides there beyond {hide:.3g} m, nearer than the "
+                    f"{reach:.3g} m from which the field must see it"
+                )
+    return EnvelopeCheck(not reasons, tuple(reasons), tuple(warnings), w, margin)

@@ -35,7 +35,9 @@ class DepthCameraConfig:
 
     width: int = 64
     height: int = 48
-    fov_deg: float = 58.0  # vertical, as PyBullet takes it (87 x 58 like a D435 at 4:3)
+    # vertical, as PyBullet takes it; at 4:3 the horizontal is 72.9 deg (a D435 is 87 x 58
+    # at 16:9)
+    fov_deg: float = 58.0
     near: float = 0.1
     far: float = 6.0
     rate: float = 15.0
