@@ -80,7 +80,8 @@ def fly_world(
 
     Every ``1/rate`` s (whole physics steps) the loop reads the vehicle's state (its
     estimator's, as the commander does, or the truth), the obstacle samples from
-    ``source(t, q)`` (default: the scenario's exact samples) and sends its setpoint;
+    ``source(t, q)`` (default: the scenario's exact samples; a source with a
+    ``position_cov`` (N, n, n) after the call has it added to the margin) and sends its setpoint;
     safety is measured on the true state. ``on_step`` replaces ``world.step(k)`` (e.g.
     to record frames). A failed evaluation holds position, as the commander does.
     """
@@ -99,7 +100,10 @@ def fly_world(
         t = world.t
         st = v.estimated_state() if use_estimate else v.true_state
         pts, vel = source(t, np.asarray(st.pos[:n], dtype=float))
-        out = loop.step(t, st.pos, pts, vel, st.vel)
+        # A tracking source's covariance goes into the margin, as the commander's does.
+        out = loop.step(
+            t, st.pos, pts, vel, st.vel, position_cov=getattr(source, "position_cov", None)
+        )
         ok = out.velocity is not None and v.set_velocity_setpoint(
             out.velocity.tolist(), accel_ff=None if out.accel is None else out.accel.tolist()
         )

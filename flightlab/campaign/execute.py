@@ -56,6 +56,11 @@ def _base_record(spec: CampaignSpec, index: int) -> dict:
         "cloud_tracks_max": math.nan,
         "cloud_created": math.nan,
         "cloud_gated": math.nan,
+        # tracked sensor models only (flightlab.campaign.sensor.TrackedSensor)
+        "tracked_updates": math.nan,
+        "tracked_gated": math.nan,
+        "tracked_speed_gated": math.nan,
+        "tracked_restarted": math.nan,
         "point_velocity_rmse": math.nan,
     }
 

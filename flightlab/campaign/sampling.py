@@ -60,10 +60,17 @@ class RunSample:
         return self.sensor.get("model", "points") == "lidar"
 
     @property
+    def tracked(self) -> str | None:
+        """ "points" or "poses" when the field sees the obstacles through the commander's
+        ``ObstacleTracker`` on the world's id-carrying stream (``TrackedSensor``)."""
+        model = self.sensor.get("model", "points")
+        return model.removeprefix("tracked-") if model.startswith("tracked-") else None
+
+    @property
     def noisy(self) -> bool:
         """Surface points with ids, but noisy or lossy (``NoisySensor``)."""
         s = self.sensor
-        if self.lidar:
+        if self.lidar or self.tracked:
             return False
         return s["noise"] > 0.0 or s["velocity_noise"] > 0.0 or s["dropout"] > 0.0
 

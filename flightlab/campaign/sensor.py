@@ -226,3 +226,78 @@ class LidarSensor:
             "cloud_gated": int(stats.get("gated", 0)),
             "point_velocity_rmse": float(np.sqrt(np.mean(err))) if err else math.nan,
         }
+
+
+class TrackedSensor:
+    """``obstacle_source(t, q) -> (points, velocities)`` for ``flightlab.fly.fly_world``:
+    the obstacles as the commander knows them from a motion-capture or id-carrying point
+    stream (``[obstacles] use = "points"`` or ``"poses"``).
+
+    The world's sensors observe every obstacle surface point with its id (or every
+    body's pose) at ``rate`` Hz, with noise σ = ``noise`` m and each observation lost
+    with probability ``dropout``; the observations go into the commander's
+    ``ObstacleTracker`` as ``bridge.obstacles.MavlinkObstacles`` configures it (σ the
+    sensor's, tracks never faster than the airframe, kept for the commander's 3 s), and
+    the field gets its estimate at t: positions, velocities, and ``position_cov``, whose
+    3σ along the line of sight the margin adds per point as the commander's does.
+    """
+
+    def __init__(self, world: World, use: str, sensor: dict, speed_max: float) -> None:
+        from flightvf.estimation import ObstacleTracker, TrackerConfig
+
+        if use not in ("points", "poses"):
+            raise ValueError(f"TrackedSensor: use must be 'points' or 'poses', got {use!r}")
+        self.world = world
+        self.scenario = world.scenario
+        self.n = int(self.scenario.dimension)
+        self.use = use
+        noise = float(sensor["noise"])
+        self.tracker = ObstacleTracker(
+            TrackerConfig(
+                dimension=self.n,
+                sigma=max(noise, 1e-3),  # the tracker's noise model needs a σ > 0
+                max_silence=3.0,
+                max_speed=float(speed_max),
+                bodies={o.id: o.body_points for o in self.scenario.obstacles},
+            )
+        )
+        self.position_cov: np.ndarray | None = None
+        self.updates = 0
+        self._vel_sq_err: list[float] = []
+
+    def __call__(self, t: float, q=None) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        obs = self.world.obstacle_observations(0)
+        if self.use == "points":
+            for o in obs.points:
+                self.tracker.update_points(o.t, o.ids.tolist(), o.positions[:, :n])
+                self.updates += 1
+        else:
+            for o in obs.poses:
+                self.tracker.update_pose(o.t, o.obstacle_id, o.position[:n], o.quat_xyzw)
+                self.updates += 1
+        if not self.updates:
+            z = np.zeros((0, n))
+            self.position_cov = np.zeros((0, n, n))
+            return z, z.copy()
+        est = self.tracker.estimate(t, with_cov="position")
+        self.position_cov = est.pos_cov
+        if len(est.points):
+            from flightlab.reproduce_sensing import true_velocity_at
+
+            e = est.velocities - true_velocity_at(self.scenario, est.points, t)
+            self._vel_sq_err.append(float(np.mean(np.sum(e * e, axis=1))))
+        return est.points, est.velocities
+
+    def summary(self) -> dict:
+        """Row columns: updates, the tracker's refusals, RMS error of the point velocities
+        the field got (against the rigid-body truth at each point)."""
+        err = self._vel_sq_err
+        stats = self.tracker.stats
+        return {
+            "tracked_updates": self.updates,
+            "tracked_gated": int(stats.get("gated", 0)),
+            "tracked_speed_gated": int(stats.get("speed_gated", 0)),
+            "tracked_restarted": int(stats.get("restarted", 0)),
+            "point_velocity_rmse": float(np.sqrt(np.mean(err))) if err else math.nan,
+        }

@@ -24,7 +24,7 @@ import numpy as np
 
 from flightlab.campaign.rows import build_scenario, metric_columns, psi_T_max
 from flightlab.campaign.sampling import RunSample, run_seed_sequence
-from flightlab.campaign.sensor import LidarSensor, NoisySensor, lidar_config
+from flightlab.campaign.sensor import LidarSensor, NoisySensor, TrackedSensor, lidar_config
 
 
 def _streams(sample: RunSample) -> tuple[np.random.Generator, int]:
@@ -105,6 +105,24 @@ def fly_sitl(sample: RunSample) -> dict:
             lidar=lidar_config(sample.sensor),
             obstacle_sensing=ObstacleSensing(poses=False, points=False),
         )
+    elif sample.tracked:
+        from sim.sensors import ObstacleSensing
+
+        sen = sample.sensor
+        rate, noise, dropout = float(sen["rate"]), float(sen["noise"]), float(sen["dropout"])
+        points = sample.tracked == "points"
+        world_kw = dict(
+            obstacle_sensing=ObstacleSensing(
+                poses=not points,
+                pose_rate=rate,
+                pose_pos_std=noise,
+                pose_dropout=dropout,
+                points=points,
+                point_rate=rate,
+                point_std=noise,
+                point_dropout=dropout,
+            )  # fmt: skip
+        )
     elif sample.noisy:
         source = NoisySensor(scenario.obstacles, n, sensor_rng, sample.sensor)
     start = np.asarray(scenario.start, dtype=float)
@@ -114,6 +132,8 @@ def fly_sitl(sample: RunSample) -> dict:
     airframe = load_airframe(sitl["airframe"])
     # 3σ of the position error of the points the field gets: the sensor's noise (the
     # lidar's per range; the tracker's fit is what the measurements below show).
+    # Tracked: none here, each point's own 3σ comes from the tracker's covariance, as
+    # the commander's does.
     sigma = float(sample.sensor["noise"]) if (sample.noisy or sample.lidar) else 0.0
     policy = margin_policy(airframe, n, float(sitl["control_rate"]), sitl["margin"], sigma)
     config = scenario_loop_config(
@@ -134,6 +154,9 @@ def fly_sitl(sample: RunSample) -> dict:
     ) as world:
         if sample.lidar:
             source = LidarSensor(world, sample.sensor)
+        elif sample.tracked:
+            speed_max = airframe.vehicle_response(n).speed_max
+            source = TrackedSensor(world, sample.tracked, sample.sensor, speed_max)
         res = fly_world(world, loop, scenario.duration, rate=sitl["control_rate"], source=source)
         safety = world.safety.summary()
     P = res.p[:, :n]
@@ -152,10 +175,11 @@ def fly_sitl(sample: RunSample) -> dict:
     row["vehicle_margin_max"] = float(np.max(res.series["margin"])) if K else 0.0
     row["laps"] = float(loop.laps.count)
     # The lidar knows an obstacle after its first scan and its velocity after the second.
-    acquisition = 2.0 / float(sample.sensor["rate"]) if sample.lidar else 0.0
+    # So does a tracker of ids or poses.
+    acquisition = 2.0 / float(sample.sensor["rate"]) if sample.lidar or sample.tracked else 0.0
     row["envelope"] = envelope_label(scenario, policy, config.max_speed, acquisition)
     row["body_min_distance"] = float(safety["min_distance"])
     row["body_contact"] = int(safety["collisions"]) > 0
-    if isinstance(source, LidarSensor):
+    if isinstance(source, (LidarSensor, TrackedSensor)):
         row.update(source.summary())
     return row

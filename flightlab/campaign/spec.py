@@ -43,8 +43,12 @@ SHAPES = ("box", "sphere", "cylinder")
 # What the field is given of the obstacles: "points" = the surface samples with their
 # ids (exact, or noisy and lossy through [sensor] noise/dropout: NoisySensor); "lidar" =
 # only what a simulated lidar on the vehicle returns (anonymous, body frame), tracked by
-# flightvf.estimation.cloud.CloudTracker (flightlab.campaign.sensor.LidarSensor).
-SENSOR_MODELS = ("points", "lidar")
+# flightvf.estimation.cloud.CloudTracker (flightlab.campaign.sensor.LidarSensor);
+# "tracked-points" / "tracked-poses" = the commander's ids path: the world's id-carrying
+# points (or bodies' poses) at [sensor] rate, noise and dropout, through the commander's
+# ObstacleTracker, its covariance in the margin (flightlab.campaign.sensor.TrackedSensor).
+SENSOR_MODELS = ("points", "lidar", "tracked-points", "tracked-poses")
+TRACKED_MODELS = ("tracked-points", "tracked-poses")
 MAX_LIDAR_BEAMS = 16383  # one rayTestBatch call (sim.sensors.MAX_RAYS_PER_BATCH)
 MAX_AGENTS = 6
 # Every size a campaign file sets is bounded, so that a typo (count = 1000000) is an
@@ -395,8 +399,19 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
 
 def _check_sensor_model(sensor: dict, mode: str, dimension: Dist) -> None:
     """The lidar model needs the simulator's PyBullet world (quadrotor mode: kinematic
-    runs have none) and, with one horizontal beam row, a 2-D family."""
-    if "lidar" not in sensor["model"].values:
+    runs have none) and, with one horizontal beam row, a 2-D family; the tracked models
+    the world's sensors (quadrotor mode). Neither measures velocities."""
+    models = set(sensor["model"].values)
+    if models & set(TRACKED_MODELS):
+        if mode != "sitl":
+            raise CampaignError(
+                "sensor.model", "the tracked models observe the quadrotor world: mode = 'sitl'"
+            )
+        if sensor["velocity_noise"].high > 0.0:
+            raise CampaignError(
+                "sensor.velocity_noise", "the tracked models measure no velocities: 0"
+            )
+    if "lidar" not in models:
         return
     if mode != "sitl":
         raise CampaignError(

@@ -72,13 +72,18 @@ COLUMNS = [
     "laps",
     "envelope",
     "wall_time",
-    # the sensor model ([sensor] model) and, for the lidar, what its tracker did
+    # the sensor model ([sensor] model) and, for the lidar and the tracked models, what
+    # their tracker did
     "sensor_model",
     "lidar_scans",
     "lidar_returns_median",
     "cloud_tracks_max",
     "cloud_created",
     "cloud_gated",
+    "tracked_updates",
+    "tracked_gated",
+    "tracked_speed_gated",
+    "tracked_restarted",
     "point_velocity_rmse",
 ]
 BOOL_COLUMNS = (
