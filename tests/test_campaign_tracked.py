@@ -67,8 +67,9 @@ def test_the_field_flies_on_the_trackers_estimates(tracked_rows):
 
 
 def test_tracked_draws_are_the_exact_points_draws():
+    # tracked-cf2x-truth, the comparison family, flies the same draws with exact points
     tracked = _spec()
-    exact = _spec(sensor={"model": "points"})
+    exact = _spec("tracked-cf2x-truth")
     for i in range(10):
         a, b = sample_run(tracked, i), sample_run(exact, i)
         assert {**a.scenario, "name": ""} == {**b.scenario, "name": ""}
