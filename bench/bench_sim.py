@@ -6,14 +6,20 @@ may be shared: CPU time is what the simulator itself costs).
     .venv/bin/python bench/bench_sim.py [--repeats 5] [--seconds 20] [--previous DIR]
 
 ``--previous DIR``: a checkout of the previous implementation (e.g. ``git archive 48444cb |
-tar -x -C DIR``); every case is then also run there, alternating, in a subprocess with
-``PYTHONPATH=DIR``, and the ratio current / previous is printed. Without it, the
-Python reference path of this tree (``World(compiled=False)``) is the comparison.
+tar -x -C DIR``); every repeat of a case is then run once on each tree, back to back (the
+order alternating), each in a fresh subprocess with ``PYTHONPATH`` on its tree, so both
+see the same load; the ratio is the median of these paired ratios, current / previous.
+Without it, the Python reference path of this tree (``World(compiled=False)``) is the
+comparison, paired the same way in this process.
+Each case also fingerprints its last flight (every vehicle's final state and the whole
+safety record: minimum distances, contacts, events, last distances, as exact floats);
+the ``same flight`` column says whether the two implementations flew the same floats.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -45,20 +51,39 @@ def _fly(world: World, seconds: float) -> tuple[float, float]:
     return time.perf_counter() - t0, time.process_time() - c0
 
 
+def fingerprint(world: World) -> str:
+    """A digest of the vehicles' exact final states and the safety record."""
+    parts = []
+    for v in world.vehicles:
+        s = v.true_state
+        parts += [x.hex() for x in (*s.pos, *s.vel, *s.quat_xyzw, *v.rpm)]
+    s = world.safety
+    parts.append(repr((s.summary(), s.events, sorted(s.last.items()))))
+    return hashlib.sha256(" ".join(parts).encode()).hexdigest()[:16]
+
+
 def rtf(
-    n: int, seconds: float, repeats: int, scenario=None, airframe: str = "cf2x", **kw
-) -> tuple[float, float]:
-    """Median real-time factors (wall clock, CPU time of this process)."""
+    n: int,
+    seconds: float,
+    repeats: int,
+    scenario=None,
+    airframe: str = "cf2x",
+    seed0: int = 0,
+    **kw,
+) -> tuple[float, float, str]:
+    """Median real-time factors (wall clock, CPU time of this process) and the last
+    flight's fingerprint."""
     wall, cpu = [], []
-    for r in range(repeats):
+    for r in range(seed0, seed0 + repeats):
         w = World(
             scenario, n_vehicles=n, airborne=True, spacing=1.0, airframe=airframe, seed=r, **kw
         )
         dw, dc = _fly(w, seconds)
         wall.append(seconds / dw)
         cpu.append(seconds / dc)
+        digest = fingerprint(w)
         w.close()
-    return statistics.median(wall), statistics.median(cpu)
+    return statistics.median(wall), statistics.median(cpu), digest
 
 
 def bare_bullet(seconds: float, repeats: int) -> tuple[float, float]:
@@ -78,7 +103,7 @@ def bare_bullet(seconds: float, repeats: int) -> tuple[float, float]:
         out.append(seconds / (time.perf_counter() - t0))
         cpu.append(seconds / (time.process_time() - c0))
         p.disconnect(c)
-    return statistics.median(out), statistics.median(cpu)
+    return statistics.median(out), statistics.median(cpu), ""
 
 
 CASES = [
@@ -103,7 +128,9 @@ CASES = [
 ]
 
 
-def run_case(k: int, seconds: float, repeats: int, reference: bool = False) -> tuple:
+def run_case(
+    k: int, seconds: float, repeats: int, reference: bool = False, seed0: int = 0
+) -> tuple:
     _, n, kw, _ = CASES[k]
     if n == "bare":
         return bare_bullet(seconds, repeats)
@@ -112,14 +139,14 @@ def run_case(k: int, seconds: float, repeats: int, reference: bool = False) -> t
         kw["lidar"] = LIDAR
     if reference:
         kw["compiled"] = False
-    return rtf(n, seconds, repeats, **kw)
+    return rtf(n, seconds, repeats, seed0=seed0, **kw)
 
 
-def run_previous(directory: str, k: int, seconds: float, repeats: int) -> tuple:
-    """The same case with the previous implementation (a subprocess on that tree)."""
+def run_tree(directory: str, k: int, seconds: float, seed: int) -> tuple:
+    """One repeat (seed) of case k on the tree in ``directory``, in a fresh subprocess."""
     env = dict(os.environ, PYTHONPATH=os.path.abspath(directory))
     out = subprocess.run(
-        [sys.executable, os.path.abspath(__file__), "--_case", json.dumps([k, seconds, repeats])],
+        [sys.executable, os.path.abspath(__file__), "--_case", json.dumps([k, seconds, seed])],
         env=env,
         cwd=directory,
         check=True,
@@ -138,33 +165,51 @@ def main() -> None:
     ap.add_argument("--_case", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a._case:
-        k, seconds, repeats = json.loads(a._case)
-        print(json.dumps(run_case(k, seconds, repeats)))
+        k, seconds, seed = json.loads(a._case)
+        print(json.dumps(run_case(k, seconds, 1, seed0=seed)))
         return
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     ks = range(len(CASES)) if not a.only else [int(x) for x in a.only.split(",")]
     what = f"previous ({a.previous})" if a.previous else "Python reference (compiled=False)"
     rows = []
     for k in ks:
-        now = run_case(k, a.seconds, a.repeats)
         if CASES[k][1] == "bare":
-            before = now
-        elif a.previous:
-            before = run_previous(a.previous, k, a.seconds, a.repeats)
+            now = run_case(k, a.seconds, a.repeats)
+            rows.append((CASES[k][0], now, now, (1.0, 1.0), CASES[k][3]))
+            continue
+        if a.previous:
+            pairs = []
+            for r in range(a.repeats):
+                trees = [here, a.previous] if r % 2 == 0 else [a.previous, here]
+                got = {d: run_tree(d, k, a.seconds, r) for d in trees}
+                pairs.append((got[here], got[a.previous]))
         else:
-            before = run_case(k, a.seconds, a.repeats, reference=True)
-        rows.append((CASES[k][0], now, before, CASES[k][3]))
+            pairs = [
+                (run_case(k, a.seconds, 1, seed0=r), run_case(k, a.seconds, 1, True, r))
+                for r in range(a.repeats)
+            ]
+        med = statistics.median
+        now = (med(x[0] for x, _ in pairs), med(x[1] for x, _ in pairs))
+        before = (med(y[0] for _, y in pairs), med(y[1] for _, y in pairs))
+        ratio = (med(x[0] / y[0] for x, y in pairs), med(x[1] / y[1] for x, y in pairs))
+        same = all(x[2] == y[2] for x, y in pairs)
+        rows.append((CASES[k][0], (*now, same), (*before, same), ratio, CASES[k][3]))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
         f"median real-time factor, {a.repeats} repeats of {a.seconds:g} s simulated, 240 Hz, "
         f"{os.cpu_count()} CPUs, load average {load:.1f} at the end; before = {what}"
     )
-    print("| case | wall RTF | CPU RTF | before: wall / CPU | ratio (wall, CPU) | target |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for name, (x, y), (bx, by), target in rows:
+    print(
+        "| case | wall RTF | CPU RTF | before: wall / CPU | paired ratio (wall, CPU) | target "
+        "| same flight |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---|")
+    for name, (x, y, same), (bx, by, _), (rx, ry), target in rows:
         tgt = f">= {target:g}x" if target else ""
+        flag = "" if same == "" else ("yes" if same else "NO")
         print(
             f"| {name} | {x:.1f}x | {y:.1f}x | {bx:.1f}x / {by:.1f}x | "
-            f"{x / bx:.2f} / {y / by:.2f} | {tgt} |"
+            f"{rx:.2f} / {ry:.2f} | {tgt} | {flag} |"
         )
 
 

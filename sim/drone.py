@@ -44,6 +44,7 @@ _TOUCHDOWN_SPEED = 0.15  # m/s
 _TOUCHDOWN_TIME = 0.25  # s of rest before touchdown is declared
 _TAKEOFF_DONE = 0.05  # m from the takeoff altitude
 _TOUCHDOWN_THRUST = 0.85  # thrust command below this fraction of the weight
+_NOISE_BLOCK = 64  # estimate samples drawn at once
 
 
 def _finite(values, n: int, name: str) -> tuple | None:
@@ -109,6 +110,10 @@ class Vehicle:
         self._est_raw: tuple | None = None
         self._est_period = max(1, round(1.0 / (noise.rate * dt)))
         self._steps = 0
+        self._noise = np.empty((0, 12))
+        self._noise_next = 0
+        # Above this height the land detector has nothing to do (see _pre_step_read).
+        self._clear_z = self.ground_z + rest_height + _TOUCHDOWN_HEIGHT + 1e-6
         self._read()
 
     # ----------------------------------------------------------------- state
@@ -157,14 +162,14 @@ class Vehicle:
         return self._estimate
 
     def _sample_estimate(self) -> None:
-        self._est_raw = (
-            self.t,
-            self._pos,
-            self._quat,
-            self._lin,
-            self._ang,
-            self.rng.standard_normal(12),
-        )
+        k = self._noise_next
+        if k == len(self._noise):
+            # One draw per 64 samples: the generator yields the same stream as 64 draws
+            # of 12 (only this method uses it), and a draw costs ~1 µs of call overhead.
+            self._noise = self.rng.standard_normal((_NOISE_BLOCK, 12))
+            k = 0
+        self._noise_next = k + 1
+        self._est_raw = (self.t, self._pos, self._quat, self._lin, self._ang, self._noise[k])
         self._estimate = None
 
     @property
@@ -404,7 +409,8 @@ class Vehicle:
     def _pre_step_read(self, buf: list) -> None:
         """The Python half of a step when the world runs `sim.fleet`: read the body,
         sample the estimate, run the land detector, and append this vehicle's kernel
-        inputs (pos, quat, lin, ang, mode, freeze, ground-effect height, wind) to ``buf``."""
+        inputs (pos, quat, lin, ang, mode, freeze, ground-effect height, wind) to ``buf``.
+        The world applies the kernel's wrench."""
         c = self.client
         body = self.body
         pos, q = _get_pose(body, c)
@@ -414,9 +420,14 @@ class Vehicle:
         if self._steps % self._est_period == 0:
             self._sample_estimate()
         pz = pos[2]
-        if not self.landed or pz - self._airborne_z > 0.0:
-            self._landing_logic(pz, lin[0], lin[1], lin[2])
         mode = self.mode
+        if pz > self._clear_z and not self.landed and mode != "takeoff" and self.has_ground:
+            # What _landing_logic does this high (h >= _TOUCHDOWN_HEIGHT even after
+            # rounding, thanks to the 1e-6 in _clear_z), without the call.
+            self._rest_time = 0.0
+        elif not self.landed or pz - self._airborne_z > 0.0:
+            self._landing_logic(pz, lin[0], lin[1], lin[2])
+            mode = self.mode
         if mode == "disarmed":
             code = 0.0
         elif mode == "idle":
@@ -432,12 +443,6 @@ class Vehicle:
         buf.append(1.0 if self.landed else 0.0)
         buf.append(pz - self.ground_z if self._use_ground_effect else math.nan)
         buf += self.wind
-
-    def _apply_wrench(self, w: list) -> None:
-        """Apply the world-frame force w[0:3] (at the body origin) and torque w[3:6]."""
-        c = self.client
-        _apply_force(self.body, -1, w[:3], self._pos, _WORLD_FRAME, c)
-        _apply_torque(self.body, -1, w[3:], _WORLD_FRAME, c)
 
     def _landing_logic(self, pz: float, vx: float, vy: float, vz: float) -> None:
         h = pz - self.ground_z - self.rest_height

@@ -29,7 +29,15 @@ try:
 except ImportError:  # pragma: no cover - the Python reference runs instead
     numba = None
 
-__all__ = ["AVAILABLE", "NX", "IN_COLS", "SLOTS", "fleet_params", "fleet_step"]
+__all__ = [
+    "AVAILABLE",
+    "NX",
+    "IN_COLS",
+    "SLOTS",
+    "fleet_params",
+    "fleet_step",
+    "pair_candidates",
+]
 
 AVAILABLE = numba is not None
 
@@ -333,6 +341,22 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
         OUT[i, 5] = r20 * tx + r21 * ty + r22 * tz
 
 
+def _pairs(IN, n, limit2, OUT):
+    """The pairs (a < b, in order) of the n vehicles whose centres, the positions in
+    ``IN``, are closer than ``sqrt(limit2)``: writes a·n + b into ``OUT``, returns how many."""
+    k = 0
+    for a in range(n):
+        ba = a * IN_COLS
+        ax, ay, az = IN[ba], IN[ba + 1], IN[ba + 2]
+        for b in range(a + 1, n):
+            bb = b * IN_COLS
+            dx, dy, dz = IN[bb] - ax, IN[bb + 1] - ay, IN[bb + 2] - az
+            if dx * dx + dy * dy + dz * dz < limit2:
+                OUT[k] = a * n + b
+                k += 1
+    return k
+
+
 if numba is not None:
     from numba import types as _t
 
@@ -341,5 +365,8 @@ if numba is not None:
     _f8 = _t.float64
     _sig = _t.void(_f8[::1], _f8[:, ::1], _f8[:, ::1], _t.PyArray(_f8, 1, "C"), _f8[:, ::1])
     fleet_step = numba.njit(_sig, cache=True, nogil=True)(_kernel)
+    _sig_pairs = _t.int64(_t.PyArray(_f8, 1, "C"), _t.int64, _f8, _t.int64[::1])
+    pair_candidates = numba.njit(_sig_pairs, cache=True, nogil=True)(_pairs)
 else:  # pragma: no cover
     fleet_step = None
+    pair_candidates = None

@@ -5,15 +5,21 @@ A distance ≤ 0 (a contact) is a collision; a collision *event* is counted once
 from first contact until the bodies separate. The minimum distance is kept per
 run, per vehicle and per obstacle. Vehicle pairs are checked with Bullet only
 when their centres come within ``2·collision_radius + pair_gate`` (a float test),
-so many vehicles stay cheap.
+so many vehicles stay cheap; when the world runs the compiled fleet, a compiled
+broad phase (`sim.fleet.pair_candidates`) first drops the pairs whose centres are too
+far apart to change any figure, and the float test runs on the rest.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from itertools import combinations
 
+import numpy as np
 import pybullet as p
+
+from sim import fleet
 
 __all__ = ["SafetyMonitor", "CollisionEvent"]
 
@@ -61,6 +67,10 @@ class SafetyMonitor:
         self.per_vehicle = [math.inf] * len(w.vehicles)
         self._in_contact: set = set()
         self._r = w.airframe.collision_radius
+        n = len(w.vehicles)
+        self._candidates = (
+            np.zeros(n * (n - 1) // 2, dtype=np.int64) if fleet.pair_candidates else None
+        )
         self.active = bool(self._pairs) or len(w.vehicles) > 1
 
     def _record(self, t: float, i: int, other: str, d: float, obstacle: bool = True) -> None:
@@ -99,25 +109,33 @@ class SafetyMonitor:
             self._pairs_update(t, vs)
 
     def _pairs_update(self, t: float, vs) -> None:
-        # A float loop: for ten vehicles (45 pairs) it is cheaper than building arrays.
         c = self.client
         r2 = 2.0 * self._r
         gate = r2 + self.pair_gate
         dist = math.dist
         dmin = self.min_vehicle_distance + r2
         n = len(vs)
-        for a in range(n):
-            pa = vs[a]._pos
-            for b in range(a + 1, n):
-                dc = dist(pa, vs[b]._pos)
-                if dc < dmin:
-                    dmin = dc
-                if dc < gate:
-                    pts = p.getClosestPoints(vs[a].body, vs[b].body, gate, physicsClientId=c)
-                    if pts:
-                        d = min(q[8] for q in pts)
-                        self._record(t, a, f"vehicle:{b}", d, obstacle=False)
-                        self._record(t, b, f"vehicle:{a}", d, obstacle=False)
+        inputs = getattr(self.world, "_fleet_inputs", None)
+        if inputs is None or self._candidates is None:
+            pairs = combinations(range(n), 2)
+        else:
+            # Only a pair closer than the gate or than the minimum so far changes a
+            # figure below. The kernel's squared distance and math.dist differ by ulps:
+            # the 1e-9 widening keeps every such pair (a superset), so the figures are
+            # the same floats as the full loop's.
+            limit = max(gate, dmin) * (1.0 + 1e-9)
+            k = fleet.pair_candidates(inputs, n, limit * limit, self._candidates)
+            pairs = [divmod(x, n) for x in self._candidates[:k].tolist()]
+        for a, b in pairs:
+            dc = dist(vs[a]._pos, vs[b]._pos)
+            if dc < dmin:
+                dmin = dc
+            if dc < gate:
+                pts = p.getClosestPoints(vs[a].body, vs[b].body, gate, physicsClientId=c)
+                if pts:
+                    d = min(q[8] for q in pts)
+                    self._record(t, a, f"vehicle:{b}", d, obstacle=False)
+                    self._record(t, b, f"vehicle:{a}", d, obstacle=False)
         if dmin - r2 < self.min_vehicle_distance:
             self.min_vehicle_distance = dmin - r2
 

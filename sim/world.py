@@ -95,6 +95,9 @@ class World:
         self._ctl_state = np.zeros((n_vehicles, fleet.NX))
         self._rpm = np.zeros((n_vehicles, 4))
         self._wrench = np.zeros((n_vehicles, 6))
+        # The same memory as (force, torque) pairs: tolist() hands each call its 3-list.
+        self._wrench_pairs = self._wrench.reshape(n_vehicles, 2, 3)
+        self._fleet_inputs: array | None = None  # this step's kernel inputs (safety reads them)
         self._fleet_params = (
             fleet.fleet_params(self.airframe, self.dt, drag)
             if compiled and fleet.AVAILABLE
@@ -227,10 +230,14 @@ class World:
         if pace is not None and self._wall0 is None:
             self._wall0, self._t_wall0 = time.perf_counter(), self.t
         stepSimulation = p.stepSimulation
+        force, torque, world_frame = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
         wind = self.wind
         P = self._fleet_params
-        X, RPM, OUT = self._ctl_state, self._rpm, self._wrench
+        X, RPM, OUT, pairs = self._ctl_state, self._rpm, self._wrench, self._wrench_pairs
         fleet_step = fleet.fleet_step
+        moving = obstacles.moving
+        safe = safety.active
+        sensing = [s for s in sensors if s.active]
         for _ in range(n):
             if wind is not None:
                 w = wind.step()
@@ -240,25 +247,26 @@ class World:
                 buf: list = []
                 for v in vehicles:
                     v._pre_step_read(buf)
-                fleet_step(P, X, RPM, array("d", buf), OUT)
-                for v, wrench in zip(vehicles, OUT.tolist()):
-                    v._apply_wrench(wrench)
+                inputs = self._fleet_inputs = array("d", buf)
+                fleet_step(P, X, RPM, inputs, OUT)
+                for v, (f, tq) in zip(vehicles, pairs.tolist()):
+                    force(v.body, -1, f, v._pos, world_frame, c)
+                    torque(v.body, -1, tq, world_frame, c)
             else:
                 for v in vehicles:
                     v._pre_step()
             self.n_steps += 1
             t = self.n_steps * dt
-            if obstacles.moving:
+            if moving:
                 obstacles.update(t)
             stepSimulation(c)
             self.t = t
             for v in vehicles:
                 v.t = t
-            if safety.active:
+            if safe:
                 safety.update(t)
-            for s in sensors:
-                if s.active:
-                    s.update(t)
+            for s in sensing:
+                s.update(t)
             if pace is not None:
                 ahead = (t - self._t_wall0) / pace - (time.perf_counter() - self._wall0)
                 if ahead > 0.0:

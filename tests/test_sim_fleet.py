@@ -5,6 +5,8 @@ the tolerance below (1e-12) only leaves room for a libm that rounds a sin/cos/at
 differently from the one numba links.
 """
 
+import math
+
 import numpy as np
 import pytest
 
@@ -77,3 +79,41 @@ def test_controller_attributes_are_views_of_the_world_rows():
         assert w.vehicles[0].control.vel_sp == [0.0, 0.0, 0.0]
     finally:
         w.close()
+
+
+def _truth_flight(compiled: bool) -> tuple:
+    """Eight vehicles in two converging rows past a box: pairs come within the gate,
+    some collide, and the minimum centre distance falls step by step."""
+    sc = {
+        "name": "pairs",
+        "dimension": 3,
+        "duration": 10.0,
+        "start": [0.0, 0.0, 1.0],
+        "curve": {"kind": "circle", "radius": 1.0, "center": [0.0, 0.0, 1.0]},
+        "params": {"M": [[0, -1, 0], [1, 0, 0], [0, 0, 0]]},
+        "obstacles": [
+            {"id": "box", "shape": "box", "size": [0.3, 0.3, 0.3], "motion": {"offset": [0, 1, 1]}}
+        ],
+    }
+    from flightvf.scenario import scenario_from_dict  # noqa: PLC0415
+
+    pos = [(0.4 * i, 0.0, 1.0) for i in range(4)] + [(0.4 * i + 0.2, 1.2, 1.0) for i in range(4)]
+    w = World(scenario_from_dict(sc), n_vehicles=8, airborne=True, positions=pos, compiled=compiled)
+    try:
+        for i, v in enumerate(w.vehicles):
+            v.set_velocity_setpoint([0.05 * i, 0.6 if i < 4 else -0.6, 0.0])
+        w.run(2.5)
+        s = w.safety
+        return s.summary(), list(s.events), dict(s.last)
+    finally:
+        w.close()
+
+
+def test_vehicle_pair_truth_of_the_compiled_fleet_equals_the_python_loop():
+    """The compiled broad phase only skips pairs that cannot change a figure: the
+    recorded minimum distances, contacts and last distances are the same floats."""
+    a = _truth_flight(True)
+    b = _truth_flight(False)
+    assert a[0]["collisions"] >= 1 and any(e.other.startswith("vehicle:") for e in a[1])
+    assert math.isfinite(a[0]["min_vehicle_distance"]) and a[0]["min_vehicle_distance"] <= 0.0
+    assert a == b
