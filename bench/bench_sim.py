@@ -106,6 +106,32 @@ def bare_bullet(seconds: float, repeats: int) -> tuple[float, float]:
     return statistics.median(out), statistics.median(cpu), ""
 
 
+def bullet_floor(n: int, seconds: float, repeats: int) -> tuple[float, float, str]:
+    """The PyBullet calls a step of n vehicles cannot do without, and nothing else: per
+    body the two state reads and the force and torque (the weight, so it hovers), then
+    the step. What is left of a vehicle step's cost is the controller and the glue."""
+    out, cpu = [], []
+    for r in range(repeats):
+        w = World(None, n_vehicles=n, airborne=True, spacing=1.0, seed=r)
+        c = w.client
+        gp, gv = p.getBasePositionAndOrientation, p.getBaseVelocity
+        force, torque, frame = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
+        lift = (0.0, 0.0, w.airframe.weight)
+        bodies = [v.body for v in w.vehicles]
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(round(seconds * 240)):
+            for b in bodies:
+                pos, _ = gp(b, c)
+                gv(b, c)
+                force(b, -1, lift, pos, frame, c)
+                torque(b, -1, (0.0, 0.0, 0.0), frame, c)
+            p.stepSimulation(c)
+        out.append(seconds / (time.perf_counter() - t0))
+        cpu.append(seconds / (time.process_time() - c0))
+        w.close()
+    return statistics.median(out), statistics.median(cpu), ""
+
+
 CASES = [
     ("bare Bullet step, 1 body, no controller", "bare", {}, None),
     ("cf2x, 1 vehicle, no obstacles", 1, {}, 500.0),
@@ -125,6 +151,9 @@ CASES = [
         None,
     ),
     ("cf2x, 10 vehicles, paper-2d-dynamic", 10, {"scenario": "paper-2d-dynamic"}, None),
+    ("floor: the PyBullet calls of 1 vehicle alone", "floor", {"n": 1}, None),
+    ("floor: the PyBullet calls of 10 vehicles alone", "floor", {"n": 10}, None),
+    ("floor: the PyBullet calls of 20 vehicles alone", "floor", {"n": 20}, None),
 ]
 
 
@@ -134,6 +163,8 @@ def run_case(
     _, n, kw, _ = CASES[k]
     if n == "bare":
         return bare_bullet(seconds, repeats)
+    if n == "floor":
+        return bullet_floor(kw["n"], seconds, repeats)
     kw = dict(kw)
     if kw.pop("lidar", False):
         kw["lidar"] = LIDAR
@@ -173,7 +204,7 @@ def main() -> None:
     what = f"previous ({a.previous})" if a.previous else "Python reference (compiled=False)"
     rows = []
     for k in ks:
-        if CASES[k][1] == "bare":
+        if CASES[k][1] in ("bare", "floor"):
             now = run_case(k, a.seconds, a.repeats)
             rows.append((CASES[k][0], now, now, (1.0, 1.0), CASES[k][3]))
             continue

@@ -68,6 +68,7 @@ class SafetyMonitor:
         self._in_contact: set = set()
         self._r = w.airframe.collision_radius
         n = len(w.vehicles)
+        self._other_keys = [f"vehicle:{j}" for j in range(n)]  # built once, not per record
         self._candidates = (
             np.zeros(n * (n - 1) // 2, dtype=np.int64) if fleet.pair_candidates else None
         )
@@ -115,6 +116,7 @@ class SafetyMonitor:
         dist = math.dist
         dmin = self.min_vehicle_distance + r2
         n = len(vs)
+        keys = self._other_keys
         inputs = getattr(self.world, "_fleet_inputs", None)
         if inputs is None or self._candidates is None:
             pairs = combinations(range(n), 2)
@@ -133,9 +135,9 @@ class SafetyMonitor:
             if dc < gate:
                 pts = p.getClosestPoints(vs[a].body, vs[b].body, gate, physicsClientId=c)
                 if pts:
-                    d = min(q[8] for q in pts)
-                    self._record(t, a, f"vehicle:{b}", d, obstacle=False)
-                    self._record(t, b, f"vehicle:{a}", d, obstacle=False)
+                    d = pts[0][8] if len(pts) == 1 else min(q[8] for q in pts)
+                    self._record(t, a, keys[b], d, obstacle=False)
+                    self._record(t, b, keys[a], d, obstacle=False)
         if dmin - r2 < self.min_vehicle_distance:
             self.min_vehicle_distance = dmin - r2
 
