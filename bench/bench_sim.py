@@ -11,8 +11,8 @@ order alternating), each in a fresh subprocess with ``PYTHONPATH`` on its tree, 
 see the same load; the ratio is the median of these paired ratios, current / previous.
 Without it, the Python reference path of this tree (``World(compiled=False)``) is the
 comparison, paired the same way in this process.
-Each case also fingerprints its last flight (every vehicle's final state and the whole
-safety record: minimum distances, contacts, events, last distances, as exact floats);
+Each case also fingerprints its last flight (every vehicle's final state and the safety
+record: minimum distances, contacts, events, last obstacle distances, as exact floats);
 the ``same flight`` column says whether the two implementations flew the same floats.
 """
 
@@ -58,7 +58,11 @@ def fingerprint(world: World) -> str:
         s = v.true_state
         parts += [x.hex() for x in (*s.pos, *s.vel, *s.quat_xyzw, *v.rpm)]
     s = world.safety
-    parts.append(repr((s.summary(), s.events, sorted(s.last.items()))))
+    # Vehicle-pair entries of ``last`` are left out: a pair skipped in a step (no contact,
+    # no new minimum possible) keeps its previous figure unless read in that step
+    # (sim.safety.PairDistances; tests/test_sim_fleet.py checks the read-in-step figures).
+    obstacle_last = sorted((k, d) for k, d in s.last.items() if not k[1].startswith("vehicle:"))
+    parts.append(repr((s.summary(), s.events, obstacle_last)))
     return hashlib.sha256(" ".join(parts).encode()).hexdigest()[:16]
 
 

@@ -7,7 +7,10 @@ run, per vehicle and per obstacle. Vehicle pairs are checked with Bullet only
 when their centres come within ``2·collision_radius + pair_gate`` (a float test),
 so many vehicles stay cheap; when the world runs the compiled fleet, a compiled
 broad phase (`sim.fleet.pair_candidates`) first drops the pairs whose centres are too
-far apart to change any figure, and the float test runs on the rest.
+far apart to change any figure, and the float test runs on the rest. Within the gate,
+a pair whose centre distance less both bounding radii is above zero and above the
+minimum so far cannot make a contact or a new minimum: its Bullet figure is measured
+only if someone reads it in that step (`PairDistances`).
 """
 
 from __future__ import annotations
@@ -21,7 +24,11 @@ import pybullet as p
 
 from sim import fleet
 
-__all__ = ["SafetyMonitor", "CollisionEvent"]
+__all__ = ["SafetyMonitor", "CollisionEvent", "PairDistances"]
+
+# Slack on the bounding-sphere lower bound of a Bullet distance (Bullet's figures are
+# within 1 mm of the analytic ones, tests/test_sim_obstacles.py).
+_BOUND_SLACK = 0.005
 
 
 @dataclass(frozen=True)
@@ -30,6 +37,32 @@ class CollisionEvent:
     vehicle: int
     other: str  # obstacle id, or "vehicle:<j>"
     distance: float
+
+
+class PairDistances(dict):
+    """``SafetyMonitor.last``: (vehicle, other) -> the distance at the last step it was measured.
+
+    A vehicle pair that the monitor skipped in this step (its figure could not be a
+    contact or a new minimum) is measured when read with ``get`` or ``[]`` before the next
+    step, when the bodies are where the step left them: a reader that asks for this
+    step's figure (the SITL truth) gets the float an every-step measurement would give.
+    Iteration and copies see the entries measured so far.
+    """
+
+    def __init__(self, measure) -> None:
+        super().__init__()
+        self.pending: dict = {}  # key -> (a, b), skipped in this step
+        self._measure = measure
+
+    def get(self, key, default=None):
+        if self.pending and key in self.pending:
+            self._measure(*self.pending[key])
+        return dict.get(self, key, default)
+
+    def __getitem__(self, key):
+        if self.pending and key in self.pending:
+            self._measure(*self.pending[key])
+        return dict.__getitem__(self, key)
 
 
 @dataclass
@@ -56,6 +89,7 @@ class SafetyMonitor:
     per_vehicle: list = field(default_factory=list)  # vehicle index -> min distance
     min_time: float | None = None
     last: dict = field(default_factory=dict)  # (vehicle, other) -> last distance
+    defer_pairs: bool = True  # False: every vehicle pair in the gate measured every step
 
     def __post_init__(self) -> None:
         w = self.world
@@ -69,6 +103,21 @@ class SafetyMonitor:
         self._r = w.airframe.collision_radius
         n = len(w.vehicles)
         self._other_keys = [f"vehicle:{j}" for j in range(n)]  # built once, not per record
+        self.last = PairDistances(self._measure_pair)
+        # Bounding radius of each vehicle's collision shape about its origin: the farthest
+        # corner of its AABB (any orientation keeps the shape within it).
+        self._bound = []
+        for v in w.vehicles:
+            lo, hi = p.getAABB(v.body, -1, physicsClientId=self.client)
+            o, _ = p.getBasePositionAndOrientation(v.body, physicsClientId=self.client)
+            self._bound.append(
+                max(
+                    math.dist(o, (x, y, z))
+                    for x in (lo[0], hi[0])
+                    for y in (lo[1], hi[1])
+                    for z in (lo[2], hi[2])
+                )
+            )
         self._candidates = (
             np.zeros(n * (n - 1) // 2, dtype=np.int64) if fleet.pair_candidates else None
         )
@@ -128,11 +177,24 @@ class SafetyMonitor:
             limit = max(gate, dmin) * (1.0 + 1e-9)
             k = fleet.pair_candidates(inputs, n, limit * limit, self._candidates)
             pairs = [divmod(x, n) for x in self._candidates[:k].tolist()]
+        pending = self.last.pending
+        pending.clear()  # a pair skipped in the previous step cannot be measured any more
+        defer = self.defer_pairs
+        bound = self._bound
         for a, b in pairs:
             dc = dist(vs[a]._pos, vs[b]._pos)
             if dc < dmin:
                 dmin = dc
             if dc < gate:
+                lb = dc - bound[a] - bound[b] - _BOUND_SLACK
+                if defer and lb > 0.0 and lb >= self.min_vehicle_distance:
+                    # Bullet's figure is >= lb: no contact (as _record would, end any
+                    # contact episode) and no new minimum; measured only if read.
+                    ka, kb = (a, keys[b]), (b, keys[a])
+                    pending[ka] = pending[kb] = (a, b)
+                    self._in_contact.discard(ka)
+                    self._in_contact.discard(kb)
+                    continue
                 pts = p.getClosestPoints(vs[a].body, vs[b].body, gate, physicsClientId=c)
                 if pts:
                     d = pts[0][8] if len(pts) == 1 else min(q[8] for q in pts)
@@ -140,6 +202,20 @@ class SafetyMonitor:
                     self._record(t, b, keys[a], d, obstacle=False)
         if dmin - r2 < self.min_vehicle_distance:
             self.min_vehicle_distance = dmin - r2
+
+    def _measure_pair(self, a: int, b: int) -> None:
+        """Bullet's figure for a pair skipped in this step, into ``last`` (read on demand)."""
+        keys = self._other_keys
+        ka, kb = (a, keys[b]), (b, keys[a])
+        last = self.last
+        del last.pending[ka], last.pending[kb]
+        vs = self.world.vehicles
+        gate = 2.0 * self._r + self.pair_gate
+        pts = p.getClosestPoints(vs[a].body, vs[b].body, gate, physicsClientId=self.client)
+        if pts:
+            d = pts[0][8] if len(pts) == 1 else min(q[8] for q in pts)
+            dict.__setitem__(last, ka, d)
+            dict.__setitem__(last, kb, d)
 
     def summary(self) -> dict:
         return {

@@ -81,9 +81,10 @@ def test_controller_attributes_are_views_of_the_world_rows():
         w.close()
 
 
-def _truth_flight(compiled: bool) -> tuple:
+def _truth_flight(compiled: bool, defer: bool = True, read: bool = True) -> tuple:
     """Eight vehicles in two converging rows past a box: pairs come within the gate,
-    some collide, and the minimum centre distance falls step by step."""
+    some collide, and the minimum centre distance falls step by step. Every step, each
+    pair within the gate is read from ``last`` as the SITL truth reads it."""
     sc = {
         "name": "pairs",
         "dimension": 3,
@@ -100,20 +101,78 @@ def _truth_flight(compiled: bool) -> tuple:
     pos = [(0.4 * i, 0.0, 1.0) for i in range(4)] + [(0.4 * i + 0.2, 1.2, 1.0) for i in range(4)]
     w = World(scenario_from_dict(sc), n_vehicles=8, airborne=True, positions=pos, compiled=compiled)
     try:
+        s = w.safety
+        s.defer_pairs = defer
+        gate = 2.0 * w.airframe.collision_radius + s.pair_gate
         for i, v in enumerate(w.vehicles):
             v.set_velocity_setpoint([0.05 * i, 0.6 if i < 4 else -0.6, 0.0])
-        w.run(2.5)
-        s = w.safety
-        return s.summary(), list(s.events), dict(s.last)
+        reads, deferred = [], 0
+        for _ in range(600):
+            w.step()
+            deferred += len(s.last.pending)
+            if not read:
+                continue
+            vs = w.vehicles
+            for a in range(8):
+                for b in range(a + 1, 8):
+                    if math.dist(vs[a]._pos, vs[b]._pos) < gate:
+                        reads.append((w.n_steps, a, b, s.last.get((a, f"vehicle:{b}"))))
+        obstacle_last = {k: d for k, d in s.last.items() if not k[1].startswith("vehicle:")}
+        return s.summary(), list(s.events), obstacle_last, reads, deferred
     finally:
         w.close()
 
 
 def test_vehicle_pair_truth_of_the_compiled_fleet_equals_the_python_loop():
     """The compiled broad phase only skips pairs that cannot change a figure: the
-    recorded minimum distances, contacts and last distances are the same floats."""
+    recorded minimum distances, contacts, obstacle distances and every in-gate pair
+    figure read in its step are the same floats."""
     a = _truth_flight(True)
     b = _truth_flight(False)
     assert a[0]["collisions"] >= 1 and any(e.other.startswith("vehicle:") for e in a[1])
     assert math.isfinite(a[0]["min_vehicle_distance"]) and a[0]["min_vehicle_distance"] <= 0.0
     assert a == b
+
+
+def test_deferred_vehicle_pairs_give_the_figures_of_measuring_every_step():
+    """Skipping Bullet for pairs whose bound rules out a contact or a new minimum, and
+    measuring them only when read, changes no figure: minimum, contacts, events, and the
+    distance of every pair in the gate read in its step (what the SITL truth folds)."""
+    lazy = _truth_flight(True, defer=True)
+    eager = _truth_flight(True, defer=False)
+    assert lazy[4] > 100 and eager[4] == 0  # pairs were skipped
+    assert lazy[:4] == eager[:4]
+    assert len(lazy[3]) > 1000
+    unread = _truth_flight(True, defer=True, read=False)  # nothing measured on demand
+    assert unread[4] > 100 and unread[:3] == eager[:3]
+
+
+def test_the_sitl_truth_folds_the_same_pair_figures_with_deferred_pairs():
+    from sim.sitl.truth import TruthRecorder  # noqa: PLC0415
+
+    def fly(defer: bool) -> tuple:
+        pos = [(0.3 * i, 0.0, 1.0) for i in range(5)]
+        w = World(n_vehicles=5, airborne=True, positions=pos)
+        try:
+            w.safety.defer_pairs = defer
+            truth = TruthRecorder(w)
+            for i, v in enumerate(w.vehicles):
+                v.set_velocity_setpoint([0.15 * (2 - i), 0.05 * i, 0.0])
+            deferred = 0
+            for _ in range(480):
+                w.step()
+                deferred += len(w.safety.last.pending)
+                truth.update()
+            return (
+                dict(truth.min_pair_body),
+                dict(truth.min_pair_center),
+                w.safety.summary(),
+                deferred > 0,
+            )
+        finally:
+            w.close()
+
+    lazy, eager = fly(True), fly(False)
+    assert lazy[3] and not eager[3]
+    assert lazy[:3] == eager[:3]
+    assert min(lazy[0].values()) <= 0.0 < max(lazy[0].values())  # contacts and clear pairs
