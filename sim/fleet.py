@@ -10,6 +10,8 @@ arithmetic, in the same order, as `sim.control.InnerLoop.update` + `mix`,
 controller's state lives in one (N, NX) array whose rows back each
 `InnerLoop`'s attributes, and the rotor speeds in one (N, 4) array behind each
 `Motors.rpm`, so the Python objects and the kernel never disagree.
+:func:`pair_candidates` is the safety monitor's broad phase over the same inputs
+(the vehicle pairs close enough to change a truth figure, `sim.safety`).
 
 Compiled once (explicit signature, cached in ``__pycache__``) at import, never in
 the stepping loop.
