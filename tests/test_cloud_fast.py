@@ -213,6 +213,35 @@ def test_grid_nearest_is_exact(n):
 
 
 @pytest.mark.parametrize("n", [2, 3])
+def test_nearest_bound_is_below_every_other_point(n):
+    """nearest's lower bound (what lets the next ICP iteration keep a partner without a
+    search) is at most the distance to every point but the answer, whether the search
+    started from the rings or from a hint (any point); queries on the set, between its
+    points and beyond its box. test_grid_nearest_is_exact checks the answers the bound
+    leads to; this checks the bound itself, on every query."""
+    rng = np.random.default_rng(40 + n)
+    for trial in range(20):
+        X = rng.uniform(-1, 1, (int(rng.integers(2, 300)), n)) * rng.uniform(0.05, 2, n)
+        if trial % 3 == 0:
+            X[:, -1] = 0.3
+        h = float(rng.uniform(0.02, 0.4))
+        grid = cloud_nn.build(np.ascontiguousarray(X), h)
+        h = grid[1]  # (doubled while the box has more cells than points)
+        near = X[rng.integers(0, len(X), 100)] + rng.normal(0, 0.3 * h, (100, n))
+        far = rng.uniform(-4, 4, (100, n))
+        Q = np.column_stack([np.concatenate([near, far]), np.zeros((200, 3 - n))])
+        for q in Q:
+            for hint in (-1, int(rng.integers(0, len(X)))):
+                d2, row, pos, low = cloud_nn.nearest(grid, *q, math.inf, hint)
+                dall = np.linalg.norm(X - q[:n], axis=1)
+                assert d2 == pytest.approx(dall.min() ** 2, rel=1e-12, abs=1e-300)
+                assert grid[5][pos] == row
+                others = np.delete(dall, row)
+                if len(others):
+                    assert low <= others.min() + 1e-12
+
+
+@pytest.mark.parametrize("n", [2, 3])
 def test_truncated_nearest_is_exact(n):
     """nearest_within (the chamfer cost's query: only the cube q ± rmax is scanned) is
     cKDTree's distance below rmax and inf at or beyond it, on any cell edge."""
