@@ -21,7 +21,11 @@ numba cache stays there): the pre-change compiled path, interleaved with the oth
 two, each compiled tracker right after a reference update (a second reference
 instance precedes the baseline), and the ratio baseline / compiled.
 
-Run: .venv/bin/python bench/bench_cloud.py [--baseline REV]
+``--accuracy`` reports instead what the estimates are worth on the scene's own truth
+(the boxes' point-velocity RMSE and the box tracks' velocity NEES, five seeds) for the
+compiled tracker and the baseline: for a change that does not keep the estimates.
+
+Run: .venv/bin/python bench/bench_cloud.py [--baseline REV] [--accuracy]
 """
 
 from __future__ import annotations
@@ -64,26 +68,97 @@ def baseline_trackers(rev: str):
     return mod.CloudTracker, mod.CloudTrackerConfig, sha
 
 
+def boxes(t: float, k: int = 6):
+    """The scene's K boxes at t: centres (K, 3), velocities (K, 3), yaw angles and yaw
+    rates (K,) (each turns about its centre; the wall is static)."""
+    C, Vel, psi, w = [], [], [], []
+    for j in range(k):
+        ang = 2 * np.pi * j / k
+        v = np.array([np.cos(ang + 1), np.sin(ang + 1), 0.0])
+        C.append(np.array([4 * np.cos(ang), 4 * np.sin(ang), 1.0]) + t * v)
+        Vel.append(v)
+        psi.append(0.3 * t * (1 if j % 2 else -1))
+        w.append(0.3 * (1 if j % 2 else -1))
+    return np.array(C), np.array(Vel), np.array(psi), np.array(w)
+
+
 def scene(rng, n_returns: int, t: float, k: int = 6) -> np.ndarray:
     per = n_returns // (k + 1)
     out = []
-    for j in range(k):
-        ang = 2 * np.pi * j / k
-        c = np.array([4 * np.cos(ang), 4 * np.sin(ang), 1.0]) + t * np.array(
-            [np.cos(ang + 1), np.sin(ang + 1), 0.0]
-        )
+    C, _, Psi, _ = boxes(t, k)
+    for c, psi in zip(C, Psi):
         # points on the two faces of a 0.5 m box that face the origin (approximately)
         u = rng.uniform(-0.25, 0.25, (per, 3))
         face = rng.integers(0, 2, per)
         u[face == 0, 0] = -0.25 * np.sign(c[0])
         u[face == 1, 1] = -0.25 * np.sign(c[1])
-        psi = 0.3 * t * (1 if j % 2 else -1)
         R = np.array([[np.cos(psi), -np.sin(psi), 0], [np.sin(psi), np.cos(psi), 0], [0, 0, 1]])
         out.append(c + u @ R.T)
     wall = np.column_stack([np.full(per, 7.0), rng.uniform(-5, 5, per), rng.uniform(0.2, 2.5, per)])
     P = np.concatenate(out + [wall])
     keep = rng.random(len(P)) >= 0.2
     return P[keep] + 0.01 * rng.standard_normal((int(keep.sum()), 3))
+
+
+def box_velocity(P: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """The true velocity v + ω e_z × (o − c) of the box each point o of P (N, 3) is on
+    (within the box's half-diagonal + 5 cm of its centre, horizontally), and which
+    points are on a box: the wall's tangential motion is unobservable from re-sampled
+    returns (the aperture problem), so the accuracy figures are the boxes'."""
+    C, Vel, _, w = boxes(t)
+    d = np.linalg.norm(P[:, None, :2] - C[None, :, :2], axis=2)
+    j = np.argmin(d, axis=1)
+    on = d[np.arange(len(P)), j] < 0.25 * np.sqrt(2) + 0.05
+    r = P - C[j]
+    v = Vel[j].copy()
+    v[:, 0] -= w[j] * r[:, 1]
+    v[:, 1] += w[j] * r[:, 0]
+    return v, on
+
+
+def accuracy(n_returns: int, frames: int, seeds, baseline=None, settle: int = 10) -> dict:
+    """Point-velocity RMSE (m/s) on the boxes against the scene's truth and the velocity
+    NEES of the box tracks (3 dof; the fraction inside the χ²₃ 95 % interval), per
+    tracker, over ``seeds`` (the first ``settle`` scans of each not counted): what a
+    change that alters the estimates must not make worse. Scans to t = (frames − 1)
+    × 0.1 s; before ~4.4 s no box reaches the wall."""
+    from scipy.stats import chi2  # noqa: PLC0415
+
+    lo, hi = chi2.ppf([0.025, 0.975], 3)
+    makers = {"compiled": lambda: CloudTracker(CloudTrackerConfig(dimension=3, sigma=0.01))}
+    if baseline is not None:
+        tracker, config, sha = baseline
+        makers[f"compiled {sha}"] = lambda: tracker(config(dimension=3, sigma=0.01))
+    se = {name: [] for name in makers}
+    nees = {name: [] for name in makers}
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        trackers = {name: make() for name, make in makers.items()}
+        for k in range(frames):
+            t = k * 0.1
+            P = scene(rng, int(n_returns / 0.8), t)
+            for name, tr in trackers.items():
+                tr.update(t, P)
+                if k < settle:
+                    continue
+                e = tr.estimate(t + 0.02)
+                v, on = box_velocity(e.points, t + 0.02)
+                se[name].append(np.sum((e.velocities - v)[on] ** 2, axis=1))
+                for track in tr.tracks:
+                    vt, on_t = box_velocity(track.p[None, :], t)
+                    if on_t[0]:  # (box tracks: their reference point on a box)
+                        err = track.v - vt[0]
+                        nees[name].append(float(err @ np.linalg.solve(track.kf.P[3:, 3:], err)))
+    out = {}
+    for name in makers:
+        x = np.array(nees[name])
+        out[name] = (
+            float(np.sqrt(np.concatenate(se[name]).mean())),
+            float(x.mean()),
+            float(np.mean((x >= lo) & (x <= hi))),
+            len(x),
+        )
+    return out
 
 
 def bench(n_returns: int, frames: int, baseline=None) -> dict:
@@ -140,8 +215,21 @@ def bench(n_returns: int, frames: int, baseline=None) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--baseline", help="also time the compiled tracker of this commit")
+    ap.add_argument(
+        "--accuracy",
+        action="store_true",
+        help="only the accuracy on the scene's truth (velocity RMSE, NEES), seeds 0-4",
+    )
     args = ap.parse_args()
     baseline = baseline_trackers(args.baseline) if args.baseline else None
+    if args.accuracy:
+        print("| returns per scan | tracker | box point velocity RMSE (m/s) | NEES mean (3 dof) "
+              "| NEES in 95 % | NEES samples |")  # fmt: skip
+        print("|---:|---|---:|---:|---:|---:|")
+        for n in (2000, 20000):
+            for name, (rmse, nm, n95, ns) in accuracy(n, 40, range(5), baseline).items():
+                print(f"| {n} | {name} | {rmse:.4f} | {nm:.2f} | {100 * n95:.0f} % | {ns} |")
+        return
     names = ["compiled", "reference"] + ([f"compiled {baseline[2]}"] if baseline else [])
     load0 = os.getloadavg()
     print(

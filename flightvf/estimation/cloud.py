@@ -138,6 +138,12 @@ class CloudTrackerConfig:
     static_yaw_rate: float = 0.1
     icp_iterations: int = 4
     icp_max_points: int = 150
+    # The alias re-start (step 5) runs when ICP and the centroid shift disagree by more
+    # than this many voxels. Half a voxel (2.5 cm) fired on ~45 % of the matched tracks
+    # of re-sampled scans (their centroids jitter by ~2.4 cm a scan) and won once in
+    # ~140 re-starts; the lattice aliases it is for (1° beams on a face at 1.5–3.2 m) are
+    # still corrected at one voxel (tests/test_estimation_cloud.py, the beam lattice).
+    realign_threshold: float = 1.0
     max_speed: float = 10.0
     max_abs_position: float = 1e6
     seed: int = 0
@@ -152,7 +158,7 @@ class CloudTrackerConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{k}: must be a finite number > 0, got {v!r}")
         for k in ("keep_points", "static_speed", "static_yaw_rate", "gate_floor",
-                  "round_tolerance"):  # fmt: skip
+                  "round_tolerance", "realign_threshold"):  # fmt: skip
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k}: must be a finite number >= 0, got {v!r}")
@@ -266,12 +272,12 @@ def warm_up() -> None:
             cloud_measure.measure(
                 np.zeros(2 * n), np.eye(2 * n), np.zeros(2), np.eye(2), V, np.zeros(len(V)),
                 0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
-                0.1, 0.5,
+                0.05, 0.1, 0.5,
             )  # fmt: skip
             cloud_measure.predict_measure(
                 np.zeros(2 * n), np.eye(2 * n), np.zeros(2), np.eye(2), V, np.zeros(len(V)),
                 0.0, c, 0.3, V + 0.1, c, st, yaw, 0.08, 0.03, 0.03, 0.1, 0.05, 4, 150, 15.0,
-                0.1, 0.5, 0.1, 0.5, 1.0, 10.0,
+                0.05, 0.1, 0.5, 0.1, 0.5, 1.0, 10.0,
             )  # fmt: skip
         cloud_nn.min_distance_grid(V, cloud_nn.build(V, 0.1), 0.1)
         cloud_assign.fragment_distance(V, V, c, 0.0, 0.3, 0.3)
@@ -468,7 +474,7 @@ class CloudTracker:
         self._measure_cfg = (
             bool(c.yaw_rate), float(c.round_tolerance), float(c.sigma), float(c.sigma_yaw),
             float(c.gate_floor), self._voxel, int(c.icp_iterations), int(c.icp_max_points),
-            self._gate1,
+            self._gate1, float(c.realign_threshold) * self._voxel,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ update

@@ -6,9 +6,10 @@ step, on the kernels of :mod:`.cloud_align` and :mod:`.cloud_kalman`:
 1. the shape test (Kasa): is the yaw observable?
 2. ICP from the prediction, on random subsets of the cluster (``icp_max_points``)
    and of the model (2 ×), drawn with the tracker's generator (:mod:`.cloud_random`);
-3. if the centroid shift disagrees with it by more than half a voxel, a second ICP
-   from the centroid shift (new subsets), kept if its two-sided chamfer cost on the
-   last scan's points is under half the first's (the beam-lattice alias);
+3. if the centroid shift disagrees with it by more than ``realign`` (m: the config's
+   ``realign_threshold`` voxels), a second ICP from the centroid shift (new subsets),
+   kept if its two-sided chamfer cost on the last scan's points is under half the
+   first's (the beam-lattice alias);
 4. the position update of the CV filter (σ², or the centroid shift with the larger
    R = σ² + s² when ICP found too few pairs), then the yaw update, gated;
 5. the model update and the re-anchoring of the reference point at its centroid.
@@ -76,7 +77,7 @@ def _rotate(psi, u):
 def measure(
     x, P, yx, yP, rel, rel_t, last_seen, co, extent, V, cV, st,
     yaw_rate, tol, sigma, sigma_yaw, gate_floor, voxel, iterations, max_points, gate1,
-    t, horizon,
+    realign, t, horizon,
 ):  # fmt: skip
     """Measure a track predicted to t (filters x, P and yaw yx, yP updated in place)
     by its cluster V (centroid cV). Returns (rel, rel_t, centroid offset, extent,
@@ -95,7 +96,7 @@ def measure(
     )
     pc = p_pred + _rotate(psi_pred, co)
     shift = cV - pc
-    if ok and math.sqrt(np.sum((shift - dt_) ** 2)) > 0.5 * voxel:
+    if ok and math.sqrt(np.sum((shift - dt_) ** 2)) > realign:
         dt2, dpsi2, ok2 = _icp_on_subsets(
             rel, V, p_pred, psi_pred, yaw_obs, shift, st, iterations, max_points, voxel
         )
@@ -156,7 +157,7 @@ def measure(
 def predict_measure(
     x, P, yx, yP, rel, rel_t, last_seen, co, extent, V, cV, st,
     yaw_rate, tol, sigma, sigma_yaw, gate_floor, voxel, iterations, max_points, gate1,
-    t, horizon, dt, q, q_yaw, max_speed,
+    realign, t, horizon, dt, q, q_yaw, max_speed,
 ):  # fmt: skip
     """The track's two filters predicted by dt (if dt > 0) and :func:`measure`d, the
     filters put back as they were (before the prediction: a held track stays held) and
@@ -169,7 +170,7 @@ def predict_measure(
     rel2, rel_t2, co2, ext2, flags = measure(
         x, P, yx, yP, rel, rel_t, last_seen, co, extent, V, cV, st,
         yaw_rate, tol, sigma, sigma_yaw, gate_floor, voxel, iterations, max_points, gate1,
-        t, horizon,
+        realign, t, horizon,
     )  # fmt: skip
     n = V.shape[1]
     v2 = 0.0

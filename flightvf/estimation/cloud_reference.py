@@ -469,7 +469,7 @@ class ReferenceCloudTracker:
         # scan's points is clearly better (an alias leaves a column unmatched at each end).
         pc = p_pred + _rot(psi_pred, n) @ tr.centroid_offset
         shift = V.mean(axis=0) - pc
-        if ok and float(np.linalg.norm(shift - dt_)) > 0.5 * cfg.voxel:
+        if ok and float(np.linalg.norm(shift - dt_)) > cfg.realign_threshold * cfg.voxel:
             dt2, dpsi2, ok2 = self._icp(src, V, p_pred, tr.yaw_observable, init=shift)
             if ok2:
                 last = src[tr.rel_t == tr.last_seen]
