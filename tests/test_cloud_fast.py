@@ -78,10 +78,11 @@ def _report(r):
     return (r.accepted, r.clusters, r.matched, r.created, r.rejected)
 
 
-@pytest.mark.parametrize("n_returns", [600, 3000])
-def test_same_as_reference_on_moving_boxes_3d(n_returns):
+# (the alias re-start's trigger at its default of one voxel, and at the half voxel it was)
+@pytest.mark.parametrize(("n_returns", "realign"), [(600, 1.0), (3000, 1.0), (600, 0.5)])
+def test_same_as_reference_on_moving_boxes_3d(n_returns, realign):
     rng = np.random.default_rng(3)
-    cfg = CloudTrackerConfig(dimension=3, sigma=0.01)
+    cfg = CloudTrackerConfig(dimension=3, sigma=0.01, realign_threshold=realign)
     a, b = CloudTracker(cfg), ref.ReferenceCloudTracker(cfg)
     for k in range(30):
         P = _boxes(rng, 0.1 * k, n_returns)

@@ -186,6 +186,9 @@ def test_refusals_are_counted_and_change_nothing():
         CloudTrackerConfig(voxel=1.0, cluster_distance=0.2)
     with pytest.raises(ValueError, match="dimension"):
         CloudTrackerConfig(dimension=4)
+    for bad in (-0.5, math.nan):
+        with pytest.raises(ValueError, match="realign_threshold"):
+            CloudTrackerConfig(realign_threshold=bad)
 
 
 def test_gated_jump_starts_a_new_track_and_is_counted():
