@@ -39,10 +39,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightvf import field_kernel, tick_kernel
 from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
 from flightvf.margin_kernel import peak_speed
 from flightvf.params import FieldParams
+from flightvf.safe_field import safe_field, terms_from_kernel
 from flightvf.vehicle_model import (
     NO_MARGIN,
     Margin,
@@ -50,6 +52,7 @@ from flightvf.vehicle_model import (
     blend_width,
     displaced_points,
     inflated_params,
+    margin_coefficients,
     radial_bound,
     required_margin,
     safety_margin,
@@ -347,11 +350,26 @@ class MarginGovernor:
         None). The field is then evaluated at p for those points and params."""
         policy = self.measured_policy(t, state_age)
         now = self.margin(p, points, velocities, vel, policy, uncertainty)
+        held, params = self.hold(t, now)
+        if params is None:
+            return held, points, None
+        return held, displaced_points(p, points, now), params
+
+    def hold(self, t: float, now: Margin) -> tuple[Margin, FieldParams | None]:
+        """The held margin of this tick from the margin ``now`` of this instant, and the
+        field's inflated parameters (None, and NO_MARGIN, while δ is 0)."""
         delta, w, width = self.held(t, now.delta, now.approach_speed, now.width)
         if not delta > 0.0:
-            return NO_MARGIN, points, None
-        held = Margin(delta, w, width, now.per_point)
-        return held, displaced_points(p, points, now), inflated_params(self.params, delta, width)
+            return NO_MARGIN, None
+        return Margin(delta, w, width, now.per_point), inflated_params(self.params, delta, width)
+
+    def feedforward_threshold(self, delta: float) -> float:
+        """The Θ from which dF/dt is fed forward at held margin δ (see
+        :meth:`feedforward_allowed`): −inf without a margin, 1 in the clear, +inf (never)
+        while δ > 0."""
+        if not self.active:
+            return -math.inf
+        return 1.0 if delta == 0.0 else math.inf
 
     def feedforward_allowed(self, delta: float, Theta: float) -> bool:
         """With a vehicle margin, dF/dt is fed forward only in the clear (δ = 0, Θ = 1).
@@ -364,7 +382,7 @@ class MarginGovernor:
         """
         if not self.active:
             return True
-        return delta == 0.0 and float(Theta) >= 1.0
+        return float(Theta) >= self.feedforward_threshold(delta)
 
 
 class OuterLoop:
@@ -393,6 +411,7 @@ class OuterLoop:
         self._field = METHODS[method]
         self.laps = LapCounter()
         self.governor = MarginGovernor(params, config.margin)
+        self._workspace = tick_kernel.TickWorkspace()
 
     def field(
         self, p: np.ndarray, t: float, points, velocities, *, terms: bool = False, params=None
@@ -422,11 +441,21 @@ class OuterLoop:
         vel: np.ndarray | None = None,
         state_age: float | None = None,
         position_cov: np.ndarray | None = None,
+        *,
+        compiled: bool = True,
     ) -> LoopOutput:
         """One tick at world position ``pos`` (3,), velocity ``vel`` (3,) if known, with
         obstacle samples (N, n); ``state_age`` (s), the measured age of pos and vel;
         ``position_cov`` (N, n, n), each sample's position covariance, if known (its 3σ
-        along the line of sight adds to that point's margin)."""
+        along the line of sight adds to that point's margin).
+
+        ``compiled``: where the inputs are its case, the tick in two compiled passes
+        (flightvf.tick_kernel, same numbers); False: the steps one by one below, the
+        reference it is tested against."""
+        if compiled:
+            out = self._step_compiled(t, pos, points, velocities, vel, state_age, position_cov)
+            if out is not None:
+                return out
         cfg = self.config
         n = cfg.dimension
         pos = np.asarray(pos, dtype=float)
@@ -438,7 +467,7 @@ class OuterLoop:
             mg, pts, params = self.governor.tick(
                 t, p, points, velocities, vel, state_age, uncertainty
             )
-            delta, w = mg.delta, mg.approach_speed
+            delta = mg.delta
             ft = self.field(p, t, pts, velocities, terms=True, params=params)
             F = np.asarray(ft.F, dtype=float)
             if not all_finite(F):
@@ -453,14 +482,117 @@ class OuterLoop:
                     raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
         except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
             return LoopOutput(None, error=f"{type(exc).__name__}: {exc}")
+        return self._output(pos, F, accel, ft, mg, _peak_speed(velocities), _largest(uncertainty))
+
+    def _output(
+        self,
+        pos: np.ndarray,
+        F: np.ndarray,
+        accel: np.ndarray | None,
+        ft: FieldTerms,
+        mg: Margin,
+        v_o: float,
+        uncertainty: float,
+    ) -> LoopOutput:
+        """Steps 3-6 after the field: laps, the shaped setpoint, the tick's figures."""
+        cfg = self.config
         self.laps.update(float(np.asarray(ft.s_star)))
         v, a3, saturated = shape_setpoint(F, accel, pos, cfg)
-        v_o = _peak_speed(velocities)
         policy = cfg.margin
         limit = (
             self.params.v_r if policy is None else min(self.params.v_r, policy.response.speed_max)
         )
         return LoopOutput(
-            v, a3, F, ft, saturated, margin=delta, approach_speed=w, obstacle_speed=v_o,
-            outside_envelope=v_o >= limit, uncertainty=_largest(uncertainty),
+            v, a3, F, ft, saturated, margin=mg.delta, approach_speed=mg.approach_speed,
+            obstacle_speed=v_o, outside_envelope=v_o >= limit, uncertainty=uncertainty,
         )  # fmt: skip
+
+    def _step_compiled(
+        self, t, pos, points, velocities, vel, state_age, position_cov
+    ) -> LoopOutput | None:
+        """:meth:`step` through flightvf.tick_kernel, or None where the inputs are not its
+        case (then the reference validates them and raises as before): the safe field on
+        a curve the field kernel knows, finite p and t, float (N >= 1, n) C-contiguous
+        points and velocities, covariances (N, n, n), a margin "approach" or none."""
+        cfg = self.config
+        n = cfg.dimension
+        policy = cfg.margin
+        active = policy is not None and policy.mode != "none"
+        # Only for the field this loop was built with: a field replaced on the instance
+        # (fault injection) or by a subclass, or another method, goes the reference way.
+        if not tick_kernel.AVAILABLE or self._field is not safe_field or "field" in vars(self):
+            return None
+        if type(self).field is not OuterLoop.field:
+            return None
+        if active and policy.mode != "approach":
+            return None
+        data = field_kernel.curve_kernel_data(self.curve)
+        if data is None or not _case(points, n) or not _case(velocities, n, points.shape):
+            return None
+        if type(t) is not float:
+            try:
+                t = float(t)
+            except (TypeError, ValueError):
+                return None
+        pos = np.asarray(pos, dtype=float)
+        if pos.shape != (3,) or not all(map(math.isfinite, pos.tolist())) or not math.isfinite(t):
+            return None
+        if position_cov is not None and not (
+            type(position_cov) is np.ndarray
+            and position_cov.dtype == np.float64
+            and position_cov.shape == (len(points), n, n)
+        ):
+            return None
+        p = pos[:n]
+        v = p
+        if active:
+            if vel is None:
+                return None
+            v = np.ascontiguousarray(vel, dtype=float)[:n]
+            if v.shape != (n,):
+                return None
+        gov = self.governor
+        ws = self._workspace.fit(len(points), n)
+        try:
+            policy = gov.measured_policy(t, state_age)
+            coefficients = margin_coefficients(self.params, policy) if active else None
+            k, largest, v_o = tick_kernel.margin_pass(
+                ws, p, points, velocities, v, position_cov, coefficients
+            )
+            now = NO_MARGIN
+            if k >= 0 and ws.rows[k, 3] > 0.0:
+                r_k = ws.rows[k].tolist()
+                now = Margin(r_k[3], r_k[1], r_k[2])
+            mg, params = gov.hold(t, now)
+            ff_theta = gov.feedforward_threshold(mg.delta) if cfg.accel_feedforward else math.inf
+            s_prev = self.laps.s_prev
+            sc, vec, accel = tick_kernel.field_pass(
+                ws, p, t, data, points, velocities, field_kernel.skew_matrix(self.params, n),
+                field_kernel.params_vector(self.params if params is None else params),
+                bool(self.reverse), math.nan if s_prev is None else float(s_prev),
+                now.delta if params is not None else 0.0, ff_theta, cfg.dfdt_step,
+            )  # fmt: skip
+            ft = terms_from_kernel(p, sc, vec)
+            F = ft.F
+            if not all_finite(F):
+                raise FloatingPointError(f"F is not finite: {F!r}")
+            if accel is not None and not all_finite(accel):
+                raise FloatingPointError(f"dF/dt is not finite: {accel!r}")
+        except Exception as exc:  # noqa: BLE001 - any failure of the math must become a hold
+            return LoopOutput(None, error=f"{type(exc).__name__}: {exc}")
+        return self._output(
+            pos, F, accel, ft, mg, v_o, largest if position_cov is not None else 0.0
+        )
+
+
+def _case(a, n: int, shape: tuple[int, ...] | None = None) -> bool:
+    """A float (N >= 1, n) C-contiguous array (of ``shape`` if given): the tick kernel's."""
+    return (
+        type(a) is np.ndarray
+        and a.dtype == np.float64
+        and a.ndim == 2
+        and a.shape[1] == n
+        and a.shape[0] > 0
+        and a.flags.c_contiguous
+        and (shape is None or a.shape == shape)
+    )

@@ -41,6 +41,7 @@ __all__ = [
     "safe_field",
     "blend_weights",
     "safe_blend_one",
+    "terms_from_kernel",
     "METHODS",
     "field_terms_squeeze",
 ]
@@ -166,6 +167,12 @@ def _compiled_one(p, t, curve, points, velocities, params, reverse, s_prev, term
     )
     if not terms:
         return vec[0]
+    return terms_from_kernel(p, sc, vec)
+
+
+def terms_from_kernel(p: np.ndarray, sc: np.ndarray, vec: np.ndarray) -> FieldTerms:
+    """The :class:`FieldTerms` of one point from the compiled kernel's scalars and vectors
+    (`flightvf.field_kernel.safe_field_one`); the vectors are views of ``vec``."""
     # Rows and slots in the order of field_kernel.VECTORS and field_kernel.SCALARS.
     F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T = vec
     Theta1, Theta2, Theta, B, D_h, dD_dt, s_star, d, C_phi, eta_Phi, eta_Psi, D_O = sc.tolist()

@@ -94,6 +94,7 @@ __all__ = [
     "Margin",
     "NO_MARGIN",
     "required_margin",
+    "margin_coefficients",
     "displaced_points",
     "radial_bound",
     "blend_width",
@@ -231,6 +232,25 @@ class Margin:
 NO_MARGIN = Margin()
 
 
+def margin_coefficients(
+    params: FieldParams, policy: MarginPolicy
+) -> tuple[float, float, float, float, float, float, float]:
+    """The constants of :func:`required_margin`'s compiled pass (flightvf.margin_kernel):
+    (τ_e + T + t_s, 1/(2 a_e), σ, r_in − λ, r_in0 − r_in, 2 v_r/a_e, λ)."""
+    resp = policy.response
+    lam = params.lam
+    r_in, r_in0 = _blend_radii(params)
+    return (
+        resp.lag + policy.period + policy.state_age,
+        1.0 / (2.0 * resp.accel),
+        policy.position_sigma,
+        r_in - lam,
+        r_in0 - r_in,
+        2.0 * params.v_r / resp.accel,
+        lam,
+    )
+
+
 def required_margin(
     p: np.ndarray,
     points: np.ndarray,
@@ -262,18 +282,9 @@ def required_margin(
         return NO_MARGIN
     lam = params.lam
     if compiled:
-        resp = policy.response
-        r_in, r_in0 = _blend_radii(params)
-        coefficients = (
-            resp.lag + policy.period + policy.state_age,
-            1.0 / (2.0 * resp.accel),
-            policy.position_sigma,
-            r_in - lam,
-            r_in0 - r_in,
-            2.0 * params.v_r / resp.accel,
-            lam,
+        rows = point_margins(
+            p, points, velocities, velocity, uncertainty, margin_coefficients(params, policy)
         )
-        rows = point_margins(p, points, velocities, velocity, uncertainty, coefficients)
         asked = rows[:, 3]
         k = int(np.argmax(asked))
         if not asked[k] > 0.0:
