@@ -89,6 +89,30 @@ def _radial_variances(p, O, P, out):
     """u_iᵀ P_i u_i (the trace at r_i = 0) into ``out``: u_i formed once per point and
     the quadratic form summed as the reference's einsum does, u_j P_jk u_k."""
     N, n = O.shape
+    if n == 3:
+        # The commander's case written out: one division per point (u = d·(1/r)) instead
+        # of three, and the quadratic form in registers (the general loop below took 19 µs
+        # for 1 000 points, more than the point margins and the peak speed together).
+        p0, p1, p2 = p[0], p[1], p[2]
+        for i in range(N):
+            d0 = p0 - O[i, 0]
+            d1 = p1 - O[i, 1]
+            d2 = p2 - O[i, 2]
+            r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if r > 0.0:
+                inv = 1.0 / r
+                u0 = d0 * inv
+                u1 = d1 * inv
+                u2 = d2 * inv
+                var = (
+                    u0 * P[i, 0, 0] * u0 + u0 * P[i, 0, 1] * u1 + u0 * P[i, 0, 2] * u2
+                    + u1 * P[i, 1, 0] * u0 + u1 * P[i, 1, 1] * u1 + u1 * P[i, 1, 2] * u2
+                    + u2 * P[i, 2, 0] * u0 + u2 * P[i, 2, 1] * u1 + u2 * P[i, 2, 2] * u2
+                )  # fmt: skip
+            else:
+                var = P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2]
+            out[i] = max(var, 0.0)
+        return
     u = np.empty(n)
     for i in range(N):
         r2 = 0.0
