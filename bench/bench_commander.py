@@ -22,6 +22,7 @@ the ticks, the missed ticks and the achieved setpoint rate from its summary.
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import numpy as np
@@ -145,6 +146,15 @@ def main() -> None:
         frame(t)
         t += 1.0 / 30.0
     ticks, frames, cpu = [], [], []
+    # Garbage collections, and how many began inside a tick (is the p99 the collector's?)
+    gc_runs = {"all": 0, "in_tick": 0, "in": False}
+
+    def _gc_seen(phase: str, info: dict) -> None:
+        if phase == "start":
+            gc_runs["all"] += 1
+            gc_runs["in_tick"] += gc_runs["in"]
+
+    gc.callbacks.append(_gc_seen)
     # per tick: state in, estimate, compute, setpoint out (wall s), and whether a frame
     # came just before (then the estimate is a new one, not the cached extrapolation)
     stages: list[tuple[float, float, float, float, bool]] = []
@@ -161,6 +171,7 @@ def main() -> None:
         pn = enu_to_ned(p)
         buf = enc_v.local_position_ned_encode(int(t * 1e3), *pn, 0.0, 0.0, 0.0).pack(enc_v)
 
+        gc_runs["in"] = True
         w0 = time.perf_counter()
         c0 = time.thread_time()
         sink.dispatch(rx.parse_char(buf))
@@ -176,11 +187,15 @@ def main() -> None:
         v = out.velocity
         encode_setpoint(sink, 1, 1, int(t * 1e3), Setpoint(v, 0.0)).pack(sink.mav)
         w4 = time.perf_counter()
+        c4 = time.thread_time()
+        gc_runs["in"] = False
         ticks.append(w4 - w0)
-        cpu.append(time.thread_time() - c0)
+        cpu.append(c4 - c0)
         stages.append((w1 - w0, w2 - w1, w3 - w2, w4 - w3, fresh))
         assert len(pts) == args.points
         t += dt
+
+    gc.callbacks.remove(_gc_seen)
 
     # The same tick with exact (static-list) points: no tracker; then with the numpy
     # reference field (the previous implementation) in a second controller, same run.
@@ -222,6 +237,11 @@ def main() -> None:
     fmt("  stage: compute (margin + field + dF/dt)", sa[:, 2])
     fmt("  stage: setpoint out (encode + pack)", sa[:, 3])
     fmt("  tick after a frame (ticks that follow one)", np.array(ticks)[after_frame])
+    fmt("  same, CPU time of the thread", np.array(cpu)[after_frame])
+    print(
+        f"  garbage collections during the ticks and frames: {gc_runs['all']}, "
+        f"{gc_runs['in_tick']} of them inside a tick"
+    )
     fmt("field only (exact points, no tracker)", exact)
     fmt("  same, numpy reference field (previous)", exact_ref)
     print(f"  ratio previous / compiled (medians): {np.median(exact_ref) / np.median(exact):.1f}x")

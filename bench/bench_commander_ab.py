@@ -4,7 +4,8 @@ On a shared machine the load changes from minute to minute, so a "before" measur
 now and an "after" measured later are not comparable. This runs
 ``bench/bench_commander.py`` of tree A (e.g. an export of the commit before a change)
 and of tree B (default: this checkout) alternately, ``--rounds`` times each, and
-prints each run's tick median and p99 (wall and CPU time of the thread), the pooled
+prints each run's tick median and p99 (wall and CPU time of the thread, and the wall
+time of the ticks that follow an observation frame), the pooled
 medians of those and the ratios A/B, with the load average before and after.
 
     git archive <commit> | tar -x -C /tmp/base
@@ -39,9 +40,11 @@ def run(tree: Path, ticks: int) -> dict[str, float]:
     lines = out.splitlines()
     wall = _LINE.search(next(x for x in lines if x.startswith("tick:")))
     cpu = _LINE.search(next(x for x in lines if "CPU time of the thread" in x))
+    after = _LINE.search(next(x for x in lines if "tick after a frame" in x))
     return {
         "median": float(wall[1]), "p99": float(wall[2]),
         "cpu_median": float(cpu[1]), "cpu_p99": float(cpu[2]),
+        "after_median": float(after[1]), "after_p99": float(after[2]),
     }  # fmt: skip
 
 
@@ -60,10 +63,11 @@ def main() -> None:
             res[name].append(r)
             print(
                 f"round {k + 1} {name}: tick median {r['median']:.3f} p99 {r['p99']:.3f} ms; "
-                f"CPU median {r['cpu_median']:.3f} p99 {r['cpu_p99']:.3f} ms  load {_load()}",
+                f"CPU median {r['cpu_median']:.3f} p99 {r['cpu_p99']:.3f} ms; after a frame "
+                f"{r['after_median']:.3f} / {r['after_p99']:.3f} ms  load {_load()}",
                 flush=True,
             )
-    for key in ("median", "p99", "cpu_median", "cpu_p99"):
+    for key in ("median", "p99", "cpu_median", "cpu_p99", "after_median", "after_p99"):
         a = statistics.median(r[key] for r in res["A"])
         b = statistics.median(r[key] for r in res["B"])
         print(f"{key:<11} A {a:7.3f} ms   B {b:7.3f} ms   A/B {a / b:5.2f}x")

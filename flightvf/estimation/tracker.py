@@ -46,6 +46,7 @@ Ids of bodies and points live in separate name spaces; bodies appear in
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -280,8 +281,11 @@ class ObstacleTracker:
         limit = self.config.max_silence
         gone: list[Hashable] = []
         if len(self.points):
-            old = (t - self.points.times()) > limit
-            if old.any():
+            times = self.points.times()
+            # t − min(times) is the largest silence exactly (rounding is monotone): one
+            # reduction on every estimate, the per-track test only when a track is due
+            if t - float(times.min()) > limit:
+                old = (t - times) > limit
                 gone_points = [i for i, o in zip(self.points.ids, old) if o]
                 self.points.remove(gone_points)
                 gone.extend(gone_points)
@@ -449,7 +453,7 @@ class ObstacleTracker:
         ``"position"`` gives only the position block (``pos_cov``, ``cov`` None), a
         quarter of the joint covariance, which is all the vehicle margin reads."""
         t = float(t)
-        if not np.isfinite(t):
+        if not math.isfinite(t):
             raise ValueError(f"estimate time must be finite, got {t}")
         if with_cov not in (True, False, "position"):
             raise ValueError(f"with_cov: True, False or 'position', got {with_cov!r}")
