@@ -145,25 +145,33 @@ class LapCounter:
         return abs(self.travel) / (2 * math.pi)
 
 
+def _scale_to(norm: float, limit: float) -> float:
+    """The factor that brings a vector of length ``norm`` down to ``limit`` (1 if shorter)."""
+    return limit / norm if norm > limit > 0.0 else 1.0
+
+
 def clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """``v`` scaled down to norm ``limit`` if longer."""
-    norm = math.sqrt(float(v @ v))
-    if norm > limit > 0.0:
-        return v * (limit / norm)
-    return v
+    s = _scale_to(math.sqrt(float(v @ v)), limit)
+    return v * s if s != 1.0 else v
 
 
 def lift(F: np.ndarray, pos: np.ndarray, config: OuterLoopConfig) -> tuple[np.ndarray, bool]:
-    """Steps 3–4: the n-D field as a clamped 3-D velocity; (v (3,), saturated)."""
+    """Steps 3–4: the n-D field as a clamped 3-D velocity; (v (3,), saturated).
+
+    In plain floats, one array made at the end: on the tick after an observation frame,
+    with the caches cold, each small numpy call (zeros, a 3-vector dot, a scaling) cost
+    10-50 µs (measured), the arithmetic nothing."""
     n = config.dimension
-    v = np.zeros(3)
-    v[:n] = F
+    v = F.tolist() if type(F) is np.ndarray else [float(x) for x in F]
     if n == 2:
         vz = config.altitude_gain * (config.altitude - float(pos[2]))
         half = 0.5 * config.max_speed
-        v[2] = min(max(vz, -half), half)
-    norm = math.sqrt(float(v @ v))
-    return clamp_norm(v, config.max_speed), norm > config.max_speed
+        v.append(min(max(vz, -half), half))
+    x, y, z = v
+    norm = math.sqrt(x * x + y * y + z * z)
+    s = _scale_to(norm, config.max_speed)
+    return np.array([x * s, y * s, z * s] if s != 1.0 else v), norm > config.max_speed
 
 
 def geofence(
@@ -208,8 +216,8 @@ def shape_setpoint(
     v, saturated = lift(F, pos, config)
     a3 = None
     if accel is not None:
-        a3 = np.zeros(3)
-        a3[: config.dimension] = accel
+        a = accel.tolist() if type(accel) is np.ndarray else [float(x) for x in accel]
+        a3 = np.array(a + [0.0] * (3 - config.dimension))
     v, a3 = geofence(pos, v, config.geofence, 3, a3)
     return v, a3, saturated
 
@@ -496,7 +504,8 @@ class OuterLoop:
     ) -> LoopOutput:
         """Steps 3-6 after the field: laps, the shaped setpoint, the tick's figures."""
         cfg = self.config
-        self.laps.update(float(np.asarray(ft.s_star)))
+        s_star = ft.s_star
+        self.laps.update(s_star if type(s_star) is float else float(np.asarray(s_star)))
         v, a3, saturated = shape_setpoint(F, accel, pos, cfg)
         policy = cfg.margin
         limit = (

@@ -157,6 +157,7 @@ class TickWorkspace:
             self.disp = np.empty((N, n))
             self.moved = np.empty((N, n))
             self.q = np.empty(n)
+            self.sc = np.empty(len(field_kernel.SCALARS))
             self.sc2 = np.empty(len(field_kernel.SCALARS))
             self.accel = np.empty(n)
         return self
@@ -206,14 +207,16 @@ def field_pass(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(scalars, vectors, dF/dt or None) of F at p for the points displaced by ``shift``
     (δ of this instant, 0: not displaced), see ``_field_pass``; raises ValueError for
-    non-finite points or velocities, as the field does."""
+    non-finite points or velocities, as the field does. The scalars and dF/dt are the
+    workspace's (overwritten by the next tick), the vectors a new array."""
     n = p.shape[0]
     kind, cp, table = data
-    sc = np.empty(len(field_kernel.SCALARS))
+    # the scalars are read out as floats, the vectors are the terms' own arrays
+    sc = ws.sc
     vec = np.empty((len(field_kernel.VECTORS), n))
     status, fed = _field_pass(
         p, t, kind, cp, table, s_prev, points, velocities, M, prm, reverse, shift, ws.share,
         shift > 0.0, ff_theta, h, ws.disp, ws.moved, ws.q, sc, vec, ws.sc2, ws.accel,
     )  # fmt: skip
     field_kernel._raise_status(status)
-    return sc, vec, ws.accel.copy() if fed else None
+    return sc, vec, ws.accel if fed else None
