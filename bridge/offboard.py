@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.connection import Link, mavlink
-from flightvf.frames import enu_to_ned, yaw_enu_to_ned
+from flightvf.frames import swap_enu_ned, yaw_enu_to_ned
 from flightvf.outer_loop import clamp_norm
 
 IGNORE_POSITION = 1 | 2 | 4
@@ -52,16 +52,18 @@ def encode_setpoint(
 ) -> object:
     """The SET_POSITION_TARGET_LOCAL_NED message for ``sp``; raises SetpointError on NaN/inf."""
     v = np.asarray(sp.velocity, dtype=float)
-    if v.shape != (3,) or not all(map(math.isfinite, v.tolist())) or not math.isfinite(sp.yaw):
+    v_list = v.tolist()
+    if v.shape != (3,) or not all(map(math.isfinite, v_list)) or not math.isfinite(sp.yaw):
         raise SetpointError(f"non-finite setpoint: velocity={v!r}, yaw={sp.yaw!r}")
-    v_ned = enu_to_ned(v)
+    v_ned = swap_enu_ned(*v_list)
     mask = TYPE_MASK_VELOCITY_YAW
-    a_ned = np.zeros(3)
+    a_ned = (0.0, 0.0, 0.0)
     if sp.accel is not None:
         a = np.asarray(sp.accel, dtype=float)
-        if a.shape != (3,) or not all(map(math.isfinite, a.tolist())):
+        a_list = a.tolist()
+        if a.shape != (3,) or not all(map(math.isfinite, a_list)):
             raise SetpointError(f"non-finite acceleration feed-forward: {a!r}")
-        a_ned = enu_to_ned(a)
+        a_ned = swap_enu_ned(*a_list)
         mask = TYPE_MASK_VELOCITY_YAW_ACCEL
     return link.mav.set_position_target_local_ned_encode(
         int(time_boot_ms) & 0xFFFFFFFF,

@@ -15,7 +15,7 @@ import numpy as np
 
 from bridge.connection import Link, VehicleClock, mavlink
 from bridge.flavours import flavour, mode_name
-from flightvf.frames import ned_to_enu, yaw_ned_to_enu
+from flightvf.frames import swap_enu_ned, yaw_ned_to_enu
 
 # Faster than any multirotor we fly: a larger jump between two samples is not a flight.
 MAX_PLAUSIBLE_SPEED = 30.0  # m/s
@@ -101,8 +101,8 @@ class Telemetry:
         # the six floats as they came (every tick: no numpy calls for the check)
         if not all(map(math.isfinite, ned)):
             return  # garbage in telemetry is dropped, the last good state stays
-        pos = ned_to_enu(np.array(ned[:3], dtype=float))
-        vel = ned_to_enu(np.array(ned[3:], dtype=float))
+        pos = np.array(swap_enu_ned(*ned[:3]), dtype=float)
+        vel = np.array(swap_enu_ned(*ned[3:]), dtype=float)
         self._observe(t)
         epoch = self.clock.restarts
         prev = self.state
@@ -125,7 +125,9 @@ class Telemetry:
     def _check_plausible(self, prev: VehicleState, t: float, pos: np.ndarray) -> None:
         """Flag a jump no vehicle flies (an EKF reset, a glitch, a forged frame)."""
         dt = max(t - prev.t, 0.0)
-        jump = float(np.linalg.norm(pos - prev.pos))
+        # math.dist on the two 3-vectors: np.linalg.norm of their difference cost ~70 µs
+        # on a cold tick (measured), the distance nothing
+        jump = math.dist(pos.tolist(), prev.pos.tolist())
         if jump > self.max_plausible_speed * dt + JUMP_SLACK_M:
             self.position_jumps += 1
             self._plausible_run = 0

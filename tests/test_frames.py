@@ -48,3 +48,14 @@ def test_quaternion_maps_body_vectors_consistently(q):
     assert np.allclose(frames.enu_to_ned(world_enu), world_ned, atol=1e-9)
     back = frames.quat_ned_frd_to_enu_flu(q_ned)
     assert np.allclose(_rot(back), _rot(q), atol=1e-9)
+
+
+@given(st.tuples(*[st.floats(allow_nan=False, allow_infinity=False)] * 3))
+def test_swap_in_floats_is_the_matrix_product_to_the_bit(v):
+    """frames.swap_enu_ned (the commander's per-tick conversion) gives enu_to_ned's and
+    ned_to_enu's numbers for every finite vector, the sign of a zero included."""
+    x, y, z = v
+    got = np.array(frames.swap_enu_ned(x, y, z))
+    for want in (frames.enu_to_ned(np.array([x, y, z])), frames.ned_to_enu(np.array([x, y, z]))):
+        assert np.array_equal(got, want)
+        assert np.array_equal(np.signbit(got), np.signbit(want))
