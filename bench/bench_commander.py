@@ -13,6 +13,7 @@ observation frame, not per tick.
 
     .venv/bin/python bench/bench_commander.py [--ticks 2000] [--points 1000]
     .venv/bin/python bench/bench_commander.py --flight 60   # + a real-time SITL flight
+    .venv/bin/python bench/bench_commander.py --cold 300    # + ticks with cold caches
 
 ``--flight S`` flies the paper's 3-D dynamic scenario for S seconds in the real
 simulator at real time (speed 1) with the commander process at --rate, and prints
@@ -78,6 +79,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=1000)
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--flight", type=float, default=None, help="also fly S s of SITL at 1x")
+    ap.add_argument("--cold", type=int, default=0, help="also N ticks each after 9 ms asleep")
     args = ap.parse_args()
 
     mission = loads_mission(
@@ -160,7 +162,9 @@ def main() -> None:
     stages: list[tuple[float, float, float, float, bool]] = []
     next_frame = t
     p = np.array([-1.0, 0.3, 1.0])
-    for k in range(args.ticks):
+    cold_rows: list[tuple[float, ...]] = []
+    for k in range(args.ticks + args.cold):
+        cold = k >= args.ticks
         fresh = t >= next_frame
         if fresh:
             frames.append(frame(t))
@@ -171,6 +175,10 @@ def main() -> None:
         pn = enu_to_ned(p)
         buf = enc_v.local_position_ned_encode(int(t * 1e3), *pn, 0.0, 0.0, 0.0).pack(enc_v)
 
+        if cold:
+            # Off the CPU for 9 ms, as between two ticks on a busy machine: other processes
+            # run and the caches go cold, which is what the slowest ticks look like.
+            time.sleep(0.009)
         gc_runs["in"] = True
         w0 = time.perf_counter()
         c0 = time.thread_time()
@@ -189,9 +197,12 @@ def main() -> None:
         w4 = time.perf_counter()
         c4 = time.thread_time()
         gc_runs["in"] = False
-        ticks.append(w4 - w0)
-        cpu.append(c4 - c0)
-        stages.append((w1 - w0, w2 - w1, w3 - w2, w4 - w3, fresh))
+        if cold:
+            cold_rows.append((w4 - w0, c4 - c0, w1 - w0, w2 - w1, w3 - w2, w4 - w3))
+        else:
+            ticks.append(w4 - w0)
+            cpu.append(c4 - c0)
+            stages.append((w1 - w0, w2 - w1, w3 - w2, w4 - w3, fresh))
         assert len(pts) == args.points
         t += dt
 
@@ -242,6 +253,12 @@ def main() -> None:
         f"  garbage collections during the ticks and frames: {gc_runs['all']}, "
         f"{gc_runs['in_tick']} of them inside a tick"
     )
+    if cold_rows:
+        ca = np.array(cold_rows)
+        fmt(f"tick after 9 ms asleep (cold caches, {args.cold})", ca[:, 0])
+        fmt("  same, CPU time of the thread", ca[:, 1])
+        for j, name in enumerate(("state in", "estimate", "compute", "setpoint out"), 2):
+            fmt(f"  stage: {name}", ca[:, j])
     fmt("field only (exact points, no tracker)", exact)
     fmt("  same, numpy reference field (previous)", exact_ref)
     print(f"  ratio previous / compiled (medians): {np.median(exact_ref) / np.median(exact):.1f}x")
