@@ -35,6 +35,32 @@ def tracker(request):
     return tr
 
 
+def test_oldest_track_time_follows_every_change_of_the_tracks(tracker):
+    """The silence test reads the oldest track time kept at each change (measurements,
+    new tracks, restarts, drops): it must be min(times) after each of them."""
+    pts = tracker.points
+
+    def check() -> None:
+        times = pts.times()
+        assert pts.oldest() == (times.min() if len(times) else np.inf)
+
+    check()
+    t = _feed(tracker, 1.0, 1.45, ids=(0, 1))  # point 2 falls behind
+    check()
+    assert pts.oldest() == pytest.approx(0.99)
+    tracker.update_points(t, [7], np.array([[5.0, 5.0, 5.0]]))  # a new track
+    check()
+    for _ in range(6):  # far off its prediction: gated, then restarted
+        t += 0.01
+        tracker.update_points(t, [0], np.array([[40.0, 0.0, 0.0]]))
+        check()
+    tracker.estimate(t + 0.2)  # point 2 silent for > 0.5 s: dropped
+    check()
+    assert 2 not in tracker.track_ages(t + 0.2)
+    pts.remove(list(pts.ids))
+    check()
+
+
 def test_outlier_is_gated_and_the_track_is_untouched(tracker):
     before = _state(tracker, 1.05)
     z = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]) + V * 1.0

@@ -27,6 +27,7 @@ d² = Σ_axes y² / S, χ² with n degrees of freedom: the gate.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Hashable, Sequence
 
 import numpy as np
@@ -177,6 +178,10 @@ class BatchedPointTracks:
         self.x = np.zeros((0, n, k))
         self.P = np.zeros((0, k, k))
         self.t = np.zeros(0)
+        # min(t), kept when t changes (once per measurement frame), so that the silence
+        # test on every estimate reads a float: that reduction, on the commander's tick
+        # after a frame with the caches cold, cost ~60 µs (measured)
+        self._oldest = math.inf
         self.rejections = np.zeros(0, dtype=int)
         # A cloud is usually measured with the same id list every frame: cache its rows.
         self._cache_ids: list | None = None
@@ -212,6 +217,13 @@ class BatchedPointTracks:
         """Time of the last accepted measurement of every track, in ``ids`` order."""
         return self.t
 
+    def oldest(self) -> float:
+        """The earliest of :meth:`times` (inf without tracks)."""
+        return self._oldest
+
+    def _times_changed(self) -> None:
+        self._oldest = float(self.t.min()) if len(self.t) else math.inf
+
     def last_time(self, ids: Sequence[Hashable]) -> np.ndarray:
         """Time of the last accepted measurement (= time of the stored state)."""
         return self.t[self.rows(ids)]
@@ -232,6 +244,7 @@ class BatchedPointTracks:
         self.P = np.concatenate([self.P, np.broadcast_to(self.P0, (M,) + self.P0.shape)])
         self.t = np.concatenate([self.t, np.full(M, float(t))])
         self.rejections = np.concatenate([self.rejections, np.zeros(M, dtype=int)])
+        self._times_changed()
 
     def _predict(self, rows: np.ndarray | slice, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if dt.size and np.all(dt == dt.flat[0]):
@@ -291,6 +304,7 @@ class BatchedPointTracks:
             self.P[r] = self.P0
             self.t[r] = t
             self.rejections[r] = 0
+        self._times_changed()
         return ok, restart
 
     def estimate(
@@ -335,3 +349,4 @@ class BatchedPointTracks:
         self._row = {i: j for j, i in enumerate(self.ids)}
         self.x, self.P = self.x[keep], self.P[keep]
         self.t, self.rejections = self.t[keep], self.rejections[keep]
+        self._times_changed()

@@ -116,6 +116,10 @@ class PointTracks:
     def times(self) -> np.ndarray:
         return np.array([tr.t for tr in self.tracks.values()], dtype=float)
 
+    def oldest(self) -> float:
+        """The earliest of :meth:`times` (inf without tracks)."""
+        return min((tr.t for tr in self.tracks.values()), default=float("inf"))
+
     def last_time(self, ids: Sequence[Hashable]) -> np.ndarray:
         return np.array([self.tracks[i].t for i in ids], dtype=float)
 

@@ -281,11 +281,10 @@ class ObstacleTracker:
         limit = self.config.max_silence
         gone: list[Hashable] = []
         if len(self.points):
-            times = self.points.times()
-            # t − min(times) is the largest silence exactly (rounding is monotone): one
-            # reduction on every estimate, the per-track test only when a track is due
-            if t - float(times.min()) > limit:
-                old = (t - times) > limit
+            # t − (the oldest time) is the largest silence exactly (rounding is monotone):
+            # the per-track test only when a track is due
+            if t - self.points.oldest() > limit:
+                old = (t - self.points.times()) > limit
                 gone_points = [i for i, o in zip(self.points.ids, old) if o]
                 self.points.remove(gone_points)
                 gone.extend(gone_points)
