@@ -2,9 +2,9 @@
 
 Both backends take the campaign and a list of run indices and *yield result rows
 as runs finish* (in completion order, not index order; the store and the
-report sort by index). Runs are sent in small chunks so that a 10 000-run
-campaign costs a few thousand messages, not ten thousand, while the progress
-bar still moves every few runs.
+report sort by index). The local pool hands out one run at a time from a shared
+counter (a run is ~50 ms, a claim a few microseconds); Ray gets small chunks so
+that a 10 000-run campaign costs a few thousand tasks, not ten thousand.
 
 ``execute_run`` is a pure function of (campaign, index), so a row does not
 depend on the backend, the worker, the chunking or the order.
@@ -16,9 +16,11 @@ import importlib
 import itertools
 import multiprocessing
 import os
+import signal
 import socket
 import threading
 from collections.abc import Iterator, Sequence
+from multiprocessing.connection import wait as wait_ready
 
 from flightlab.campaign.execute import execute_run
 from flightlab.campaign.spec import CampaignSpec
@@ -95,6 +97,32 @@ _PRELOAD = [
 _PRELOAD_SITL = ["flightlab.campaign.sitl", "flightlab.fly", "flightvf.outer_loop", "sim.world"]
 
 
+class PoolError(RuntimeError):
+    """A worker process of the local pool died (killed, crashed): the runs it held are
+    lost, so the pool stops rather than return a campaign with holes in it."""
+
+
+def _die_with_parent(parent: int) -> None:
+    """Ask the kernel to kill this worker when its parent dies (Linux), so that a
+    SIGKILLed campaign leaves no worker running on; if the parent is already gone
+    (died before the request), exit now."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the parent's pipe still ends the worker
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _worker_init() -> None:
+    """ProcessPoolExecutor initializer (the fork-server path): die with the fork server,
+    which dies with the campaign; one BLAS thread."""
+    _die_with_parent(os.getppid())
+    _limit_threads()
+
+
 def _limit_threads() -> None:
     """One BLAS thread per worker: the pool already uses every core.
 
@@ -130,9 +158,9 @@ def _pool_context(mode: str):
     With no other thread in this process (the CLI without a progress thread, a
     script), the workers are forked from it after it imported what a run needs:
     they start in milliseconds with every module (and the compiled kernels) loaded,
-    sharing their pages copy-on-write. ProcessPoolExecutor launches all workers before
-    its manager thread starts when the method is fork, so no thread is forked. With
-    threads (Ray, tqdm's monitor) forking is unsafe, and the fork server below is used.
+    sharing their pages copy-on-write (:func:`_fork_pool` forks from the calling
+    thread before it starts any other). With threads (Ray, a GUI) forking is unsafe,
+    and the fork server below is used.
 
     Why the pool used to be slower than one process: every worker imported numpy,
     scipy, numba (and the compiled kernels) and the main module again on its first
@@ -175,9 +203,12 @@ def run_serial(spec: CampaignSpec, indices: Sequence[int]) -> Iterator[dict]:
 def run_local(
     spec: CampaignSpec, indices: Sequence[int], workers: int | None = None
 ) -> Iterator[dict]:
-    """A local process pool with ``workers`` processes (default: every core)."""
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    """A local process pool with ``workers`` processes (default: every core).
 
+    From a single-threaded process the pool is this process plus ``workers - 1``
+    forked children (:func:`_fork_pool`); with threads alive it is a
+    ``ProcessPoolExecutor`` on the preloaded fork server (:func:`_server_pool`).
+    """
     check_workers(workers)
     indices = list(indices)
     if not indices:
@@ -187,9 +218,107 @@ def run_local(
         yield from run_serial(spec, indices)
         return
     ctx = _pool_context(spec.mode)
+    if ctx.get_start_method() == "fork":
+        yield from _fork_pool(ctx, spec, indices, workers)
+    else:
+        yield from _server_pool(ctx, spec, indices, workers)
+
+
+def _claims(indices: Sequence[int], counter, lock) -> Iterator[int]:
+    """The next unclaimed run of ``indices``, for whichever process asks first."""
+    while True:
+        with lock:
+            j = counter.value
+            counter.value = j + 1
+        if j >= len(indices):
+            return
+        yield indices[j]
+
+
+def _fork_worker(spec: CampaignSpec, indices, counter, lock, conn, parent: int) -> None:
+    # Ctrl-C reaches the whole process group: the parent alone decides, and stops us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the CLI's inherited handler
+    _die_with_parent(parent)
+    _limit_threads()
+    for i in _claims(indices, counter, lock):
+        conn.send(execute_run(spec, i))
+    conn.send(None)
+    conn.close()
+
+
+def _fork_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Iterator[dict]:
+    """This process and ``workers - 1`` children forked from it take runs one at a time.
+
+    Forked after the parent imported what a run needs, a child starts in milliseconds
+    with every module and compiled kernel loaded. One run per claim keeps both cores
+    busy to the end (chunks of runs of uneven length left one core idle in the last
+    chunk), and the parent flies runs too instead of waiting for results: its share
+    needs no start-up and its rows no pipe. A child's rows come back over a pipe as
+    they finish (a pickled row is ~1 kB, a few microseconds).
+    """
+    counter = ctx.RawValue("q", 0)
+    lock = ctx.Lock()
+    procs, conns = [], []
+    try:
+        for _ in range(workers - 1):
+            receive, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(
+                target=_fork_worker,
+                args=(spec, indices, counter, lock, send, os.getpid()),
+                daemon=True,
+            )
+            proc.start()
+            send.close()
+            procs.append(proc)
+            conns.append(receive)
+
+        def drain(block: bool) -> Iterator[dict]:
+            for conn in wait_ready(conns, timeout=None if block else 0):
+                try:
+                    row = conn.recv()
+                except EOFError:
+                    proc = procs[conns.index(conn)]
+                    proc.join(1.0)
+                    raise PoolError(
+                        f"a campaign worker (pid {proc.pid}) terminated abruptly "
+                        f"(exit code {proc.exitcode}); its runs are not stored, run again "
+                        "to resume"
+                    ) from None
+                if row is None:
+                    conns.remove(conn)
+                    conn.close()
+                else:
+                    yield row
+
+        for i in _claims(indices, counter, lock):
+            yield execute_run(spec, i)
+            yield from drain(block=False)
+        while conns:
+            yield from drain(block=True)
+    finally:
+        # Normal end: the children have exited or are about to. Interrupted (Ctrl-C,
+        # SIGTERM, a consumer that stops early, a dead sibling): their runs in flight
+        # are not stored anyway, so stop them now.
+        for conn in conns:
+            conn.close()
+        for proc in procs:
+            proc.join(0.5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+
+
+def _server_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Iterator[dict]:
+    """``ProcessPoolExecutor`` on the fork server, runs sent in chunks."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
     chunks = _chunks(indices, chunk_size(len(indices), workers))
     window = 4 * workers
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
     try:
         pending = set()
         todo = iter(chunks)

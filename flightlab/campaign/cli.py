@@ -65,6 +65,9 @@ def run_campaign(
     if progress:
         from tqdm import tqdm
 
+        # tqdm's monitor thread would make this process multi-threaded, and the local
+        # pool then cannot fork it (it falls back to the slower fork server).
+        tqdm.monitor_interval = 0
         bar = tqdm(
             total=spec.runs,
             initial=spec.runs - len(pending),
