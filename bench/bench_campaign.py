@@ -1,18 +1,22 @@
 """Campaign throughput (runs/s): one process vs the local pool, kinematic and quadrotor modes.
 
     python bench/bench_campaign.py                       # paper-family + sitl-small
-    python bench/bench_campaign.py --campaign tiny --runs 40
+    python bench/bench_campaign.py --campaign paper-family --runs 40 --baseline d5df40b
+    python bench/bench_campaign.py --history             # + the pools and sampling of issue 17
     python bench/bench_campaign.py --big 10000           # + the 10 000-run campaign (resumable)
 
-Each pool figure is measured twice in the same run, alternating, in fresh
-processes (the fork server is per process): with the current pool and with the
-previous one (fork server preloading only ``flightlab.campaign.execute``, thread
-variables set by the worker initializer); kinematic campaigns also with the runner's
-previous obstacle sampling (one call per RK4 stage, ``per-stage``). Besides runs/s
-over the whole trial (start-up included) it prints when the first row arrived and the steady rate
-(runs after the first quarter). Prints medians, the CPU time of a run
-in one process, and the load average with every figure. The big campaign is
-stored in runs/bench-paper-family and resumes if interrupted.
+Every trial runs in a fresh process (the pool, the imports and the fork server are
+per process), and the cases alternate within each repeat, so that the machine's load
+falls on all of them alike. ``--baseline REV`` adds the code of another commit
+(``git archive`` into a temporary directory, its numba caches warmed by an untimed
+trial first) as cases of the same run. ``--history`` adds the earlier comparisons:
+the pool before issue 17 (fork server preloading only ``flightlab.campaign.execute``)
+and the runner's per-stage obstacle sampling. A trial's rate is its runs over the
+wall time from asking for them to the end of the iteration (pool shut down);
+``to last row`` stops at the last result instead. It also reports when the first row
+arrived and the steady rate (runs after the first quarter), the CPU time of a run in
+one process, and the load average with every figure. The big campaign is stored in
+runs/bench-paper-family and resumes if interrupted.
 """
 
 from __future__ import annotations
@@ -20,10 +24,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pathlib
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def load() -> str:
@@ -80,12 +88,14 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         rows.append(row)
         arrivals.append(time.perf_counter() - t0)
     wall = time.perf_counter() - t0
+    assert len(rows) == runs, (len(rows), runs)
     bad = sum(r["status"] != "ok" for r in rows)
     # Steady state: the runs after the first quarter, over the time they took.
     q = len(arrivals) // 4
     steady = (len(arrivals) - 1 - q) / max(arrivals[-1] - arrivals[q], 1e-9)
     return {
         "rate": runs / wall,
+        "rate_last_row": runs / arrivals[-1],
         "first_row": arrivals[0],
         "steady": steady,
         "cpu_per_run": (time.process_time() - c0) / runs,
@@ -94,14 +104,29 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
     }
 
 
-def trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
+def trial(campaign: str, runs: int, workers: int, impl: str, root: pathlib.Path = ROOT) -> dict:
+    """One trial in a fresh process with the code under ``root`` on its path."""
+    env = dict(os.environ, PYTHONPATH=str(root))
     out = subprocess.run(
         [sys.executable, __file__, "--_trial", json.dumps([campaign, runs, workers, impl])],
         check=True,
         capture_output=True,
         text=True,
+        cwd=root,
+        env=env,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def baseline_tree(rev: str) -> tuple[pathlib.Path, str]:
+    """The tree of commit ``rev`` in a temporary directory, and its short hash."""
+    sha = subprocess.run(
+        ["git", "rev-parse", "--short", rev], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout.strip()
+    tree = pathlib.Path(tempfile.mkdtemp(prefix=f"bench-campaign-{sha}-"))
+    archive = subprocess.run(["git", "archive", rev], cwd=ROOT, check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
+    return tree, sha
 
 
 def main() -> None:
@@ -110,6 +135,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=60, help="runs per kinematic trial")
     ap.add_argument("--runs-sitl", type=int, default=16, help="runs per sitl-mode trial")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--baseline", help="also measure the code of this commit, same run")
+    ap.add_argument("--history", action="store_true", help="also the issue-17 comparisons")
     ap.add_argument("--big", type=int, default=0, help="size of the large campaign (0: skip)")
     ap.add_argument("--out", default="runs/bench-paper-family")
     ap.add_argument("--_trial", help=argparse.SUPPRESS)
@@ -120,47 +147,60 @@ def main() -> None:
     from flightlab.campaign.spec import load_campaign
 
     workers = os.cpu_count() or 1
+    roots = {"current": ROOT}
+    if args.baseline:
+        tree, sha = baseline_tree(args.baseline)
+        roots[sha] = tree
+    print(f"start: {load()}")
     for name in args.campaign or ["paper-family", "sitl-small"]:
         spec = load_campaign(name)
         runs = args.runs_sitl if spec.mode == "sitl" else args.runs
         print(f"campaign {spec.name} ({spec.mode}, duration {spec.duration.values}), {runs} runs")
-        cases = [(1, "current"), (workers, "current"), (workers, "forkserver")]
-        cases.append((workers, "previous"))
-        if spec.mode != "sitl":  # the sampling change is the kinematic runner's
-            cases += [(1, "per-stage"), (workers, "per-stage")]
+        # (label, workers, impl, code): impl as in _trial, code a key of roots
+        cases = []
+        for code in roots:
+            cases += [(f"one process, {code}", 1, "current", code)]
+            cases += [(f"pool of {workers}, {code}", workers, "current", code)]
+        cases.append((f"pool of {workers}, fork server", workers, "forkserver", "current"))
+        if args.history:
+            cases.append((f"pool of {workers}, before issue 17", workers, "previous", "current"))
+            if spec.mode != "sitl":  # the sampling change is the kinematic runner's
+                cases += [("one process, per-stage", 1, "per-stage", "current")]
+                cases += [(f"pool of {workers}, per-stage", workers, "per-stage", "current")]
+        for root in roots.values():  # numba caches of a fresh tree, imports: untimed
+            trial(name, 2, 1, "current", root)
         results: dict = {c: [] for c in cases}
         for _ in range(args.repeats):
             for c in cases:
-                results[c].append(trial(name, runs, c[0], c[1]))
+                r = trial(name, runs, c[1], c[2], roots[c[3]])
+                r["load"] = os.getloadavg()[0]
+                results[c].append(r)
         med = {}
-        for (w, impl), rs in results.items():
-            rates = [r["rate"] for r in rs]
-            med[(w, impl)] = statistics.median(rates)
-            label = f"one process, {impl}" if w == 1 else f"pool of {w}, {impl}"
+        for (label, w, _impl, _code), rs in results.items():
+            med[label] = statistics.median(r["rate"] for r in rs)
             extra = ""
             if w == 1:
                 extra = f", CPU {statistics.median(r['cpu_per_run'] for r in rs) * 1e3:.0f} ms/run"
-            errors = sum(r["errors"] for r in rs)
-            first = statistics.median(r["first_row"] for r in rs)
-            steady = statistics.median(r["steady"] for r in rs)
+            rates = ", ".join(f"{r['rate']:.2f}" for r in rs)
+            loads = ", ".join(f"{r['load']:.1f}" for r in rs)
             print(
-                f"  {label:24s} median {med[(w, impl)]:6.2f} runs/s "
-                f"(trials {', '.join(f'{x:.2f}' for x in rates)}), first row after {first:.2f} s,"
-                f" steady {steady:.2f} runs/s{extra}; errors {errors}"
+                f"  {label:30s} median {med[label]:6.2f} runs/s "
+                f"(trials {rates}; to last row "
+                f"{statistics.median(r['rate_last_row'] for r in rs):.2f}), first row after "
+                f"{statistics.median(r['first_row'] for r in rs):.2f} s, steady "
+                f"{statistics.median(r['steady'] for r in rs):.2f} runs/s{extra}; "
+                f"errors {sum(r['errors'] for r in rs)}; load {loads}"
             )
         if workers > 1:
-            one = med[(1, "current")]
-            print(
-                f"  pool / one process: current {med[(workers, 'current')] / one:.2f}x, "
-                f"fork server {med[(workers, 'forkserver')] / one:.2f}x, "
-                f"previous {med[(workers, 'previous')] / one:.2f}x; {load()}"
-            )
-            if (1, "per-stage") in med:
-                print(
-                    "  block sampling / per-stage sampling: one process "
-                    f"{one / med[(1, 'per-stage')]:.2f}x, pool "
-                    f"{med[(workers, 'current')] / med[(workers, 'per-stage')]:.2f}x"
-                )
+            for code in roots:
+                one, pool = med[f"one process, {code}"], med[f"pool of {workers}, {code}"]
+                print(f"  pool / one process, {code}: {pool / one:.2f}x")
+            if args.baseline:
+                base = list(roots)[1]
+                for kind in ("one process", f"pool of {workers}"):
+                    ratio = med[f"{kind}, current"] / med[f"{kind}, {base}"]
+                    print(f"  {kind}: current / {base} {ratio:.2f}x")
+            print(f"  {load()}")
     if args.big:
         from flightlab.campaign.cli import _print_summary, run_campaign
 

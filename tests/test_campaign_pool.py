@@ -149,3 +149,16 @@ def test_killed_worker_stops_the_pool_with_an_error():
             pass
     assert not _wait_gone(children)
     assert not _descendants(os.getpid()) - before
+
+
+def test_pool_gives_back_the_callers_blas_threads():
+    """The parent flies runs with one BLAS thread, and restores its own count after."""
+    from flightlab.campaign.backends import restore_blas_threads, set_blas_threads
+
+    mine = set_blas_threads(2)
+    try:
+        list(run_local(TINY, range(3), workers=2))
+        after = set_blas_threads(2)
+        assert [prev for _, prev in after] == [2] * len(after)
+    finally:
+        restore_blas_threads(mine)

@@ -132,24 +132,44 @@ def _limit_threads() -> None:
     """
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
+    set_blas_threads(1)
+
+
+# (set, get) entry points of the OpenBLAS builds numpy and scipy ship
+_BLAS_ENTRIES = (
+    ("openblas_set_num_threads", "openblas_get_num_threads"),
+    ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+    ("openblas_set_num_threads64_", "openblas_get_num_threads64_"),
+)
+
+
+def set_blas_threads(count: int) -> list[tuple]:
+    """Set the thread count of every OpenBLAS loaded in this process; returns
+    ``[(setter, previous count)]``, for :func:`restore_blas_threads`."""
+    changed = []
     try:
         import ctypes
 
         with open("/proc/self/maps") as maps:
             paths = {line.split()[-1] for line in maps if "openblas" in line.lower()}
-        for path in paths:
+        for path in sorted(paths):
             lib = ctypes.CDLL(path)
-            for name in (
-                "openblas_set_num_threads",
-                "scipy_openblas_set_num_threads64_",
-                "openblas_set_num_threads64_",
-            ):
-                fn = getattr(lib, name, None)
-                if fn is not None:
-                    fn(1)
+            for set_name, get_name in _BLAS_ENTRIES:
+                setter = getattr(lib, set_name, None)
+                if setter is not None:
+                    getter = getattr(lib, get_name, None)
+                    changed.append((setter, getter() if getter is not None else None))
+                    setter(count)
                     break
     except (OSError, ValueError, IndexError):  # no /proc, no OpenBLAS: nothing to limit
         pass
+    return changed
+
+
+def restore_blas_threads(changed: list[tuple]) -> None:
+    for setter, previous in changed:
+        if previous is not None and previous > 0:
+            setter(previous)
 
 
 def _pool_context(mode: str):
@@ -260,6 +280,8 @@ def _fork_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Ite
     counter = ctx.RawValue("q", 0)
     lock = ctx.Lock()
     procs, conns = [], []
+    # This process is a worker too: one BLAS thread while the pool runs, as the others.
+    blas = set_blas_threads(1)
     try:
         for _ in range(workers - 1):
             receive, send = ctx.Pipe(duplex=False)
@@ -310,6 +332,7 @@ def _fork_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Ite
             if proc.is_alive():
                 proc.kill()
                 proc.join()
+        restore_blas_threads(blas)
 
 
 def _server_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Iterator[dict]:
