@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import pathlib
+import resource
 import statistics
 import subprocess
 import sys
@@ -39,7 +40,7 @@ def load() -> str:
     return f"load {one:.2f}/{five:.2f} (1/5 min) on {os.cpu_count()} cores"
 
 
-def _previous_pool_context(mode: str):
+def _previous_pool_context(mode: str, teams: bool = False):
     """The pool's context before issue 17 (for the side-by-side figure)."""
     import multiprocessing
 
@@ -88,6 +89,10 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         rows.append(row)
         arrivals.append(time.perf_counter() - t0)
     wall = time.perf_counter() - t0
+    # Every process's CPU: this one and its reaped children (the forked workers; the
+    # fork server's are not this process's children and not counted).
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_all = time.process_time() - c0 + kids.ru_utime + kids.ru_stime
     assert len(rows) == runs, (len(rows), runs)
     bad = sum(r["status"] != "ok" for r in rows)
     # Steady state: the runs after the first quarter, over the time they took.
@@ -99,6 +104,7 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         "first_row": arrivals[0],
         "steady": steady,
         "cpu_per_run": (time.process_time() - c0) / runs,
+        "cpu_all_per_run": cpu_all / runs,
         "wall_per_run": statistics.median(r["wall_time"] for r in rows),
         "errors": bad,
     }
@@ -176,11 +182,11 @@ def main() -> None:
                 r["load"] = os.getloadavg()[0]
                 results[c].append(r)
         med = {}
-        for (label, w, _impl, _code), rs in results.items():
+        for (label, _w, impl, _code), rs in results.items():
             med[label] = statistics.median(r["rate"] for r in rs)
-            extra = ""
-            if w == 1:
-                extra = f", CPU {statistics.median(r['cpu_per_run'] for r in rs) * 1e3:.0f} ms/run"
+            cpu = statistics.median(r["cpu_all_per_run"] for r in rs) * 1e3
+            served = impl in ("forkserver", "previous")  # workers not our children
+            extra = "" if served else f", CPU {cpu:.0f} ms/run (all processes)"
             rates = ", ".join(f"{r['rate']:.2f}" for r in rs)
             loads = ", ".join(f"{r['load']:.1f}" for r in rs)
             print(

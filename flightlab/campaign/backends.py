@@ -92,8 +92,8 @@ _PRELOAD = [
     "flightvf.runner",
     "flightvf.safe_field",
     "flightvf.trace",
-    "flightvf.multirobot",
 ]
+_PRELOAD_TEAM = ["flightvf.multirobot"]  # ~10 ms, for the parent to import only when used
 _PRELOAD_SITL = ["flightlab.campaign.sitl", "flightlab.fly", "flightvf.outer_loop", "sim.world"]
 
 
@@ -172,7 +172,7 @@ def restore_blas_threads(changed: list[tuple]) -> None:
             setter(previous)
 
 
-def _pool_context(mode: str):
+def _pool_context(mode: str, teams: bool = False):
     """``fork`` from this process if it is single-threaded, else a preloaded fork server.
 
     With no other thread in this process (the CLI without a progress thread, a
@@ -193,6 +193,7 @@ def _pool_context(mode: str):
     from multiprocessing import forkserver
 
     modules = [*_PRELOAD, *(_PRELOAD_SITL if mode == "sitl" else [])]
+    modules += _PRELOAD_TEAM if teams else []
     if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
         for name in modules:
             importlib.import_module(name)
@@ -237,7 +238,7 @@ def run_local(
     if workers == 1:
         yield from run_serial(spec, indices)
         return
-    ctx = _pool_context(spec.mode)
+    ctx = _pool_context(spec.mode, teams=spec.agents.high > 1)
     if ctx.get_start_method() == "fork":
         yield from _fork_pool(ctx, spec, indices, workers)
     else:
