@@ -146,7 +146,9 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
 
     def fill(k0: int) -> None:
         t = dt * np.arange(k0, k0 + steps)
-        times = np.concatenate([t, t + h2, t + dt])
+        # Step k's last stage t_k + dt is t_{k+1} itself in four steps of five: each
+        # distinct time is sampled once (a quarter of the sampling of a campaign run).
+        times = np.unique(np.concatenate([t, t + h2, t + dt]))
         pts, vel = sample_obstacles_many(scenario.obstacles, times)
         if pts.flags.writeable:  # shared with the field, as a static obstacle's samples are
             pts.setflags(write=False)
