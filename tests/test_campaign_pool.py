@@ -162,3 +162,29 @@ def test_pool_gives_back_the_callers_blas_threads():
         assert [prev for _, prev in after] == [2] * len(after)
     finally:
         restore_blas_threads(mine)
+
+
+def _take_the_lock_and_die(lock) -> None:
+    lock.acquire()
+    os._exit(9)
+
+
+def test_a_claim_behind_a_worker_killed_holding_the_lock_stops():
+    """A worker killed inside its claim of the next run leaves the shared lock taken:
+    the others must notice (the pool's check) rather than wait for ever."""
+    import multiprocessing
+
+    from flightlab.campaign.backends import PoolError, _claims
+
+    ctx = multiprocessing.get_context("fork")
+    lock, counter = ctx.Lock(), ctx.RawValue("q", 0)
+    holder = ctx.Process(target=_take_the_lock_and_die, args=(lock,))
+    holder.start()
+    holder.join(30)
+
+    def check() -> None:
+        if holder.exitcode not in (None, 0):
+            raise PoolError(f"worker terminated, exit code {holder.exitcode}")
+
+    with pytest.raises(PoolError, match="terminated"):
+        next(_claims([4, 5], counter, lock, check))

@@ -245,12 +245,21 @@ def run_local(
         yield from _server_pool(ctx, spec, indices, workers)
 
 
-def _claims(indices: Sequence[int], counter, lock) -> Iterator[int]:
-    """The next unclaimed run of ``indices``, for whichever process asks first."""
+def _claims(indices: Sequence[int], counter, lock, check=None) -> Iterator[int]:
+    """The next unclaimed run of ``indices``, for whichever process asks first.
+
+    ``check()`` runs while the lock is awaited: a worker killed inside its claim
+    leaves the lock taken for good, and the caller then stops instead of waiting.
+    """
     while True:
-        with lock:
+        while not lock.acquire(timeout=1.0):
+            if check is not None:
+                check()
+        try:
             j = counter.value
             counter.value = j + 1
+        finally:
+            lock.release()
         if j >= len(indices):
             return
         yield indices[j]
@@ -296,25 +305,33 @@ def _fork_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Ite
             procs.append(proc)
             conns.append(receive)
 
+        def died(proc) -> PoolError:
+            return PoolError(
+                f"a campaign worker (pid {proc.pid}) terminated abruptly (exit code "
+                f"{proc.exitcode}); its runs are not stored, run again to resume"
+            )
+
+        def check() -> None:
+            for proc in procs:
+                if proc.exitcode not in (None, 0):
+                    raise died(proc)
+
         def drain(block: bool) -> Iterator[dict]:
             for conn in wait_ready(conns, timeout=None if block else 0):
                 try:
                     row = conn.recv()
                 except EOFError:
-                    proc = procs[conns.index(conn)]
+                    proc = procs[conns_all.index(conn)]
                     proc.join(1.0)
-                    raise PoolError(
-                        f"a campaign worker (pid {proc.pid}) terminated abruptly "
-                        f"(exit code {proc.exitcode}); its runs are not stored, run again "
-                        "to resume"
-                    ) from None
+                    raise died(proc) from None
                 if row is None:
                     conns.remove(conn)
                     conn.close()
                 else:
                     yield row
 
-        for i in _claims(indices, counter, lock):
+        conns_all = list(conns)
+        for i in _claims(indices, counter, lock, check):
             yield execute_run(spec, i)
             yield from drain(block=False)
         while conns:
