@@ -26,6 +26,7 @@ import json
 import os
 import pathlib
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -150,13 +151,23 @@ def main() -> None:
     if args._trial:
         print(json.dumps(_trial(*json.loads(args._trial))))
         return
-    from flightlab.campaign.spec import load_campaign
 
     workers = os.cpu_count() or 1
     roots = {"current": ROOT}
     if args.baseline:
         tree, sha = baseline_tree(args.baseline)
         roots[sha] = tree
+    try:
+        measure(args, roots, workers)
+    finally:
+        for code, root in roots.items():
+            if code != "current":
+                shutil.rmtree(root, ignore_errors=True)
+
+
+def measure(args, roots: dict, workers: int) -> None:
+    from flightlab.campaign.spec import load_campaign
+
     print(f"start: {load()}")
     for name in args.campaign or ["paper-family", "sitl-small"]:
         spec = load_campaign(name)
