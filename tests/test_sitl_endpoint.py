@@ -241,3 +241,49 @@ def test_do_reposition_flies_to_a_geodetic_point_and_holds():
     finally:
         link.close()
         world.close()
+
+
+def test_state_telemetry_is_stamped_with_the_estimate_sample_time():
+    """PX4 stamps LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, ... with the uORB
+    sample's timestamp (``lpos.timestamp``, ``att.timestamp`` in its mavlink streams),
+    not the send time; SYSTEM_TIME says the vehicle's clock now. The estimator samples at
+    50 Hz (every 5 physics steps) and a lockstep tick ends anywhere between two samples:
+    stamped with the send time, a state up to 20.8 ms old looked fresh, and a lidar scan
+    was put in the world with the attitude of a moment before its own time. Over
+    loopback: the endpoint's datagrams read by pymavlink's parser."""
+    import socket
+
+    world = World(None, n_vehicles=1)
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    link = UdpLink("api0", ("127.0.0.1", 0), rx.getsockname())
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES]
+        )
+        world.step(7)  # two steps after the sample of step 5
+        ep.update(world.t)
+        link.begin_bundle()
+        ep.stream(world.t)
+        link.flush_bundle()
+        est = world.vehicles[0].estimated_state()
+        assert est.t < world.t - 1e-3, (est.t, world.t)
+        parser = mavlink.MAVLink(None)
+        got = {}
+        while len(got) < len(tm.ONBOARD_RATES) - 3:
+            data = rx.recv(65535)
+            for m in parser.parse_buffer(data) or []:
+                got[m.get_type()] = m
+        sample_ms, now_ms = int(est.t * 1000.0 + 1e-6), int(world.t * 1000.0 + 1e-6)
+        assert sample_ms != now_ms
+        for name in ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION",
+                     "GLOBAL_POSITION_INT"):  # fmt: skip
+            assert got[name].time_boot_ms == sample_ms, (name, got[name].time_boot_ms)
+        for name in ("ALTITUDE", "GPS_RAW_INT"):
+            assert got[name].time_usec == int(est.t * 1e6 + 1e-3), name
+        assert got["SYSTEM_TIME"].time_boot_ms == now_ms
+    finally:
+        link.close()
+        rx.close()
+        world.close()

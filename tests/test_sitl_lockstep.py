@@ -201,7 +201,7 @@ def test_free_running_guard_switches_to_lockstep_when_the_commander_falls_behind
         times = []
         for _ in range(10):
             sitl.send_velocity(0, 0.0, 0.0, 0.0)
-            m = sitl.recv(0, "LOCAL_POSITION_NED", timeout=2.0,
+            m = sitl.recv(0, "SYSTEM_TIME", timeout=2.0,
                           condition=lambda m: not times or m.time_boot_ms > times[-1])  # fmt: skip
             assert m is not None
             times.append(m.time_boot_ms)

@@ -116,13 +116,15 @@ def test_obstacle_points_and_poses_match_the_scenario():
 def test_lockstep_advances_only_with_setpoints():
     args = ["--lockstep", "--lockstep-dt", "0.025", "--lockstep-timeout", "1.5"]
     with SitlProcess(speed=2.0, args=args) as sitl:
+        # The vehicle's clock is SYSTEM_TIME (sent with every tick); the state's stamps
+        # are the estimator's 50 Hz samples, which a 25 ms tick does not divide.
         times = []
         sitl.drain(0)
         for _ in range(15):
             sitl.send_velocity(0, 0.0, 0.0, 0.0)
             m = sitl.recv(
                 0,
-                "LOCAL_POSITION_NED",
+                "SYSTEM_TIME",
                 timeout=2.0,
                 condition=lambda m: not times or m.time_boot_ms > times[-1],
             )
@@ -136,7 +138,7 @@ def test_lockstep_advances_only_with_setpoints():
         assert sitl.recv(0, "HEARTBEAT", timeout=1.5) is not None
         m = sitl.recv(
             0,
-            "LOCAL_POSITION_NED",
+            "SYSTEM_TIME",
             timeout=0.3,
             condition=lambda m: m.time_boot_ms > times[-1] + 30,
         )
@@ -144,7 +146,7 @@ def test_lockstep_advances_only_with_setpoints():
         # ... until the lockstep timeout, then it runs free at --speed.
         m = sitl.recv(
             0,
-            "LOCAL_POSITION_NED",
+            "SYSTEM_TIME",
             timeout=4.0,
             condition=lambda m: m.time_boot_ms > times[-1] + 500,
         )
@@ -161,7 +163,7 @@ def test_lockstep_with_two_vehicles_waits_for_both():
         last = 0
         end = time.monotonic() + 0.4  # let in-flight ticks arrive; then time stands still
         while time.monotonic() < end:
-            m = sitl.recv(0, "LOCAL_POSITION_NED", timeout=0.1)
+            m = sitl.recv(0, "SYSTEM_TIME", timeout=0.1)
             if m is not None:
                 last = max(last, m.time_boot_ms)
 
@@ -169,7 +171,7 @@ def test_lockstep_with_two_vehicles_waits_for_both():
             for i in send:
                 sitl.send_velocity(i, 0.0, 0.0, 0.0)
             m = sitl.recv(
-                0, "LOCAL_POSITION_NED", timeout=timeout, condition=lambda m: m.time_boot_ms > last
+                0, "SYSTEM_TIME", timeout=timeout, condition=lambda m: m.time_boot_ms > last
             )
             return None if m is None else m.time_boot_ms
 

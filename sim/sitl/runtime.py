@@ -6,8 +6,8 @@ Pacing (simulated time vs wall time):
   ``speed=None``: as fast as the CPU allows.
 - lockstep: the world advances ``lockstep_dt`` simulated seconds each time every
   vehicle that is streaming setpoints has sent a new one, then sends telemetry
-  (LOCAL_POSITION_NED and ATTITUDE_QUATERNION after every tick, so a commander that
-  waits for fresh state never stalls). How long the world waits for a vehicle's next
+  (SYSTEM_TIME, LOCAL_POSITION_NED and ATTITUDE_QUATERNION after every tick, so a
+  commander that waits for fresh state never stalls). How long the world waits for a vehicle's next
   setpoint depends on what the vehicle is doing:
 
   - in offboard control (armed, OFFBOARD / GUIDED) it is strict: the world waits up
@@ -60,6 +60,7 @@ GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
 GUARD_MIN_SPAN_S = 0.25  # vehicle s armed before the guard judges
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
+TICK_MESSAGES = ("SYSTEM_TIME", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")  # every tick
 
 
 @dataclass
@@ -301,7 +302,11 @@ class SitlRuntime:
                 if tick:
                     for link in ep.links[:1]:
                         # Not twice in one datagram when the stream was due anyway.
-                        for name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+                        # The state is stamped with its sample time, up to an estimator
+                        # period before the tick: SYSTEM_TIME says where the vehicle's
+                        # clock stands, so the commander's clock (and the state's age)
+                        # follows the ticks, not the estimator's phase.
+                        for name in TICK_MESSAGES:
                             if name not in ep.streamed_now:
                                 ep.send(link, ep.build(name, link))
                 ep.wall_heartbeat()

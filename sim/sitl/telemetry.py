@@ -124,7 +124,14 @@ def _euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
 
 @dataclass(frozen=True)
 class Snapshot:
-    """One vehicle at one simulated time, in MAVLink conventions."""
+    """One vehicle at one simulated time, in MAVLink conventions.
+
+    ``t`` is the vehicle's clock now (when the snapshot is sent), ``t_sample`` the time
+    the estimate it holds was sampled: PX4 stamps the estimator's messages with the
+    sample (``lpos.timestamp``, ``att.timestamp``), so a receiver knows how old the
+    state is; the estimator runs slower than the physics and a send falls between two
+    samples.
+    """
 
     t: float
     pos_ned: np.ndarray
@@ -133,6 +140,7 @@ class Snapshot:
     rpy: tuple[float, float, float]
     rates_frd: np.ndarray
     home_ned: np.ndarray
+    t_sample: float
 
     # The epsilon keeps n * dt (inexact in binary) from truncating to the step before.
     @property
@@ -142,6 +150,14 @@ class Snapshot:
     @property
     def time_usec(self) -> int:
         return int(self.t * 1e6 + 1e-3)
+
+    @property
+    def sample_ms(self) -> int:
+        return int(self.t_sample * 1000.0 + 1e-6) & 0xFFFFFFFF
+
+    @property
+    def sample_usec(self) -> int:
+        return int(self.t_sample * 1e6 + 1e-3)
 
     @property
     def yaw(self) -> float:
@@ -161,6 +177,7 @@ def snapshot(t: float, state, home_enu: np.ndarray) -> Snapshot:
         rpy=_euler_from_quat(q_ned),
         rates_frd=np.array([w[0], -w[1], -w[2]]),  # FLU -> FRD
         home_ned=enu_to_ned(home_enu),
+        t_sample=float(state.t),
     )
 
 
@@ -171,19 +188,19 @@ def _hdg_cdeg(yaw: float) -> int:
 def local_position_ned(s: Snapshot):
     p, v = s.pos_ned, s.vel_ned
     return mavlink.MAVLink_local_position_ned_message(
-        s.time_boot_ms, p[0], p[1], p[2], v[0], v[1], v[2]
+        s.sample_ms, p[0], p[1], p[2], v[0], v[1], v[2]
     )
 
 
 def attitude(s: Snapshot):
     r = s.rates_frd
-    return mavlink.MAVLink_attitude_message(s.time_boot_ms, *s.rpy, r[0], r[1], r[2])
+    return mavlink.MAVLink_attitude_message(s.sample_ms, *s.rpy, r[0], r[1], r[2])
 
 
 def attitude_quaternion(s: Snapshot):
     q, r = s.q_ned, s.rates_frd
     return mavlink.MAVLink_attitude_quaternion_message(
-        s.time_boot_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2]
+        s.sample_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2]
     )
 
 
@@ -192,7 +209,7 @@ def global_position_int(s: Snapshot, home: Home):
     rel = float(s.home_ned[2] - s.pos_ned[2])
     v = s.vel_ned * 100.0
     return mavlink.MAVLink_global_position_int_message(
-        s.time_boot_ms,
+        s.sample_ms,
         int(round(lat * 1e7)),
         int(round(lon * 1e7)),
         int(round(alt * 1000.0)),
@@ -209,7 +226,7 @@ def gps_raw_int(s: Snapshot, home: Home):
     speed = math.hypot(s.vel_ned[0], s.vel_ned[1])
     cog = _hdg_cdeg(math.atan2(s.vel_ned[1], s.vel_ned[0])) if speed > 0.1 else 0
     return mavlink.MAVLink_gps_raw_int_message(
-        s.time_usec,
+        s.sample_usec,
         mavlink.GPS_FIX_TYPE_3D_FIX,
         int(round(lat * 1e7)),
         int(round(lon * 1e7)),
@@ -232,7 +249,7 @@ def altitude(s: Snapshot, home: Home):
     up = -float(s.pos_ned[2])
     amsl = home.alt + up
     rel = float(s.home_ned[2] - s.pos_ned[2])
-    return mavlink.MAVLink_altitude_message(s.time_usec, amsl, amsl, up, rel, up, up)
+    return mavlink.MAVLink_altitude_message(s.sample_usec, amsl, amsl, up, rel, up, up)
 
 
 def vfr_hud(s: Snapshot, home: Home, throttle: int):
