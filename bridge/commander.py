@@ -184,6 +184,7 @@ class Commander:
             obstacles=self.obstacles.stats(),
             landing=self.landing.report or {"method": self.m.landing_method},
             sessions=self.rt.sessions,
+            still_ticks=self.rt.still_ticks,
         )
 
     def _write_summary(self, code: int, wall_s: float) -> None:

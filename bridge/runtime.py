@@ -19,6 +19,12 @@ from bridge.logs import RunLog
 from bridge.mission import Mission
 from bridge.session import Interrupted, Options, VehicleSession
 
+# Wall seconds without a move of the vehicle clock before a tick goes out anyway: longer
+# than a lockstep tick on a loaded machine (the longest wait seen with a lidar on the
+# shared 2 cores was 0.49 s, most are under 0.1 s), shorter than PX4's COM_OF_LOSS_T
+# (1 s) at real time.
+STILL_RESEND_S = 0.25
+
 
 class Runtime:
     """The sessions, log and holds of one run, and the loop primitives on them."""
@@ -34,6 +40,9 @@ class Runtime:
         self.hurry = False  # a second signal: skip the safe landing
         self.holds = HoldTracker(say=self.say)
         self._next_hb = 0.0
+        self._tick_seen: float | None = None  # the vehicle's newest timestamp at the last tick
+        self._tick_restarts = 0
+        self.still_ticks = 0  # ticks sent after STILL_RESEND_S without a move of the vehicle
 
     @property
     def period(self) -> float:
@@ -103,20 +112,35 @@ class Runtime:
             raise Interrupted(self.stop_reason)
 
     def pace(self, next_t: float, last_wall: float) -> None:
-        """Spin until vehicle time ``next_t``, or one period of wall time after ``last_wall``.
+        """Spin until vehicle time ``next_t`` has come on a vehicle clock that moved since
+        the last tick; after ``STILL_RESEND_S`` of wall time without a move, tick anyway.
 
-        The wall bound is for lockstep simulators: their clock moves only when our
-        setpoint arrives, so we tick at least at real-time rate.
+        A lockstep simulator moves its clock only when our setpoint arrives, and then by
+        one tick. Ticking on the extrapolated clock alone, or at one period of wall time,
+        sent a second setpoint while the world was still computing the first (a slow
+        tick: a lidar scan's thousands of returns), and the world took both in one wait:
+        47 ticks per vehicle second against 25 asked, one setpoint in three never flown.
+        So a tick waits for the vehicle's newest timestamp to pass the one it was computed
+        on. The wall bound stays as a resend for a setpoint lost on the way (a lockstep
+        world would wait for it) and for a vehicle whose telemetry stopped; it is longer
+        than a loaded lockstep tick, and well inside PX4's offboard-loss time.
         """
         clock = self.clock
-        period = self.period
-        while clock.now() < next_t and time.monotonic() - last_wall < period:
-            remaining = clock.wall_for(next_t - clock.now())
+        seen, restarts = self._tick_seen, self._tick_restarts
+        while True:
+            moved = seen is None or clock.restarts != restarts or (clock.t_last or 0.0) > seen
+            if moved and clock.now() >= next_t:
+                break
+            if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
+                self.still_ticks += 1
+                break
+            remaining = clock.wall_for(next_t - clock.now()) if moved else 0.0
             # Always wait in select, never spin on a zero timeout: select wakes as soon
             # as the vehicle's state arrives, and a spinning commander takes the CPU a
             # lockstep simulator on the same (shared, 2-core) machine needs to send it.
             self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
+        self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts
 
     def lost_link(self) -> VehicleSession | None:
         """The first vehicle not heard for ``link.lost_after`` wall seconds, if any."""

@@ -79,6 +79,9 @@ class RunSummary:
     landing: dict
     vehicles: list[VehicleSummary] = field(default_factory=list)
     wall_s: float = 0.0
+    # Ticks sent after bridge.runtime.STILL_RESEND_S of wall time with the vehicle clock
+    # standing still (a lost setpoint, stopped telemetry): none in a healthy lockstep.
+    still_ticks: int = 0
 
 
 def _absolute(path: str) -> str:
@@ -118,6 +121,7 @@ def build_summary(
     obstacles: dict,
     landing: dict,
     sessions: list[VehicleSession],
+    still_ticks: int = 0,
 ) -> RunSummary:
     st = stats
     c = np.array(st.compute_ms) if st.compute_ms else np.zeros(1)
@@ -160,4 +164,5 @@ def build_summary(
         landing=landing,
         vehicles=[vehicle_summary(s) for s in sessions],
         wall_s=wall_s,
+        still_ticks=still_ticks,
     )

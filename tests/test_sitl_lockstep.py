@@ -227,3 +227,30 @@ def test_free_running_guard_leaves_a_commander_that_keeps_up_alone():
         sitl.stop()
         stats = sitl.exit_stats
     assert stats["pacing"]["guard"] is None and not stats["pacing"]["lockstep"], stats["pacing"]
+
+
+@pytest.mark.timeout(300)
+def test_commander_ticks_once_per_lockstep_tick_with_a_lidar(tmp_path):
+    """Lockstep at 25 Hz with the 16-row lidar (hundreds of returns a scan, 10 Hz): the
+    simulator moves one tick per setpoint, so every commander tick in OFFBOARD must be
+    one tick of the world. Measured before the fix: 47 ticks per vehicle second, 485
+    commander ticks against 298 world ticks: the commander ticked on its extrapolated
+    clock and on its one-period wall bound while the world (slowed by the scans) had not
+    moved, and two setpoints reached the world in one wait (one of them never flown)."""
+    from flightlab.reproduce_sensing_flights import mission_for
+
+    mission, sim_args = mission_for("paper-3d-dynamic", "lidar", 8.0)
+    res = fly(tmp_path, "paper-3d-dynamic", mission, lockstep=True, sim_args=sim_args,
+              timeout=240.0)  # fmt: skip
+    assert res.rc == 0, res.text
+    sm, lock = res.summary, res.lockstep
+    keys = ("ticks", "missed_ticks", "achieved_rate_hz", "still_ticks")
+    print("commander", {k: sm[k] for k in keys})
+    print("lockstep", lock)
+    # Every setpoint of the follow and the landing went out in OFFBOARD, where each one
+    # is a world tick (the stream before OFFBOARD ticks the world too, hence <=).
+    assert sm["ticks"] <= lock["strict_steps"], (sm["ticks"], lock)
+    t = np.array([float(r["t"]) for r in res.ticks if r["mode"] in ("follow", "hold")])
+    rate = (len(t) - 1) / (t[-1] - t[0])
+    assert rate <= 1.02 * RATE, rate  # ticks per vehicle second, against 25 Hz asked
+    assert res.truth["collisions"] == 0
