@@ -3,13 +3,17 @@ processes (flightlab.flights.fly, lockstep at 25 Hz), a scenario's following pha
 
     python bench/bench_lockstep.py [--scenario paper-3d-dynamic] [--duration 60]
                                    [--use poses|points|both] [--repeat 1] [--profile DIR]
+                                   [--baseline REV]
 
 Prints per flight: the real-time factor while the vehicle is in OFFBOARD (the
 simulator's strict lockstep ticks: vehicle seconds / wall seconds, tick to tick), how
 that wall time splits between the simulator's work and its wait for the commander's
 setpoints, and CPU milliseconds per tick of each process (on a shared machine the CPU
 figures say more than the wall clock). ``--profile DIR`` runs both under cProfile
-(DIR/sim.prof, DIR/bridge.prof).
+(DIR/sim.prof, DIR/bridge.prof). ``--baseline REV`` flies the code of commit REV
+(``git archive`` into a temporary tree, its own bench_lockstep.py run with that tree
+on PYTHONPATH) alternately with this checkout, ``--repeat`` flights each, and prints
+the medians, the ratio now / baseline of the real-time factor and the load average.
 """
 
 from __future__ import annotations
@@ -17,7 +21,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -60,6 +67,53 @@ def flight(out: Path, scenario: str, duration: float, use: str) -> dict:
     }
 
 
+def _export(rev: str, into: Path) -> str:
+    """``git archive`` of ``rev`` into ``into``; returns the short commit id."""
+    root = Path(__file__).resolve().parents[1]
+    sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=root, check=True,
+                         capture_output=True, text=True).stdout.strip()  # fmt: skip
+    archive = subprocess.run(["git", "archive", sha], cwd=root, check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return sha
+
+
+def _tree_flight(tree: Path, out: Path, args) -> dict:
+    """One flight of ``tree``'s own bench_lockstep.py, in a child with that tree first on
+    the import path (so its simulator and commander processes are that tree's too)."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    script = str(tree / "bench" / "bench_lockstep.py")
+    cmd = [sys.executable, script, "--scenario", args.scenario, "--duration",
+           str(args.duration), "--use", args.use, "--out", str(out)]  # fmt: skip
+    text = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
+    return json.loads(text.stdout.strip().splitlines()[-1])
+
+
+def _ab(args) -> int:
+    here = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory(prefix="bench-lockstep-base-") as tmp:
+        base = Path(tmp)
+        sha = _export(args.baseline, base)
+        out = Path(args.out).resolve()
+        runs: dict[str, list[dict]] = {sha: [], "now": []}
+        for k in range(args.repeat):
+            for name, tree in ((sha, base), ("now", here)):
+                f = _tree_flight(tree, out / f"{name}-{k}", args)
+                f["code"] = name
+                runs[name].append(f)
+                print(json.dumps(f), flush=True)
+    summary = {"use": args.use, "load_end": round(os.getloadavg()[0], 2)}
+    for name, fs in runs.items():
+        ok = [f for f in fs if f["rc"] == 0]
+        summary[name] = {
+            key: statistics.median(f[key] for f in ok) if ok else None
+            for key in ("rtf", "ms_per_tick", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick", "load")
+        }
+    a, b = summary[sha]["rtf"], summary["now"]["rtf"]
+    summary["rtf_ratio_now_over_baseline"] = round(b / a, 2) if a and b else None
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="paper-3d-dynamic")
@@ -68,7 +122,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--out", default="runs/bench-lockstep")
     ap.add_argument("--profile", default=None, help="directory for sim.prof, bridge.prof")
+    ap.add_argument("--baseline", default=None, help="also fly this commit, alternately")
     args = ap.parse_args(argv)
+    if args.baseline:
+        return _ab(args)
     if args.profile:
         Path(args.profile).mkdir(parents=True, exist_ok=True)
         processes.python_module = _profiled(Path(args.profile).resolve())
