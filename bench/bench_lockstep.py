@@ -95,6 +95,14 @@ def _ab(args) -> int:
         sha = _export(args.baseline, base)
         out = Path(args.out).resolve()
         runs: dict[str, list[dict]] = {sha: [], "now": []}
+        warm = argparse.Namespace(**{**vars(args), "duration": 2.0})
+        for name, tree in ((sha, base), ("now", here)):
+            # Untimed: a fresh tree compiles its numba kernels into its caches at the
+            # first start, longer than the simulator's 30 s start-up wait on a loaded box.
+            try:
+                _tree_flight(tree, out / f"warm-{name}", warm)
+            except subprocess.CalledProcessError:
+                _tree_flight(tree, out / f"warm-{name}-again", warm)
         for k in range(args.repeat):
             for name, tree in ((sha, base), ("now", here)):
                 f = _tree_flight(tree, out / f"{name}-{k}", args)

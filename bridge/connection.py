@@ -20,6 +20,7 @@ from bridge.flavours import ARDUPILOT, FLAVOURS, PX4
 from bridge.framing import (
     OBSTACLE_DISTANCE_3D_ID,
     PointBatch,
+    decode_frames,
     decode_point_datagram,
     looks_like_points,
     split_obstacle_points,
@@ -118,6 +119,8 @@ class Link:
         self._raw = isinstance(self.conn, mavutil.mavudp)
         self._verify = self.verifier
         self._allow_unsigned = key is None or allow_unsigned
+        # Unsigned links only: with a key, pymavlink's decode applies the signing policy.
+        self._fast_frames = self._raw and key is None
         self.received = 0
         self.bad = 0
         self.last_rx_wall: float | None = None
@@ -224,6 +227,13 @@ class Link:
             self._points(None, points)
         if not rest:
             return
+        if self._fast_frames:
+            msgs, rest = decode_frames(rest)
+            for msg in msgs:
+                self.conn.post_message(msg)
+                self._dispatch(msg)
+            if not rest:
+                return
         try:
             msgs = self.mav.parse_buffer(rest) or []
         except Exception as exc:  # noqa: BLE001 - garbage must not kill the commander

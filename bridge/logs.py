@@ -118,17 +118,13 @@ def loop_fields(out: LoopOutput) -> dict[str, float]:
 
 
 def _num(x: Any) -> Any:
+    # Every column of every tick comes through here; "g" already writes nan, inf, -inf.
     if x is None:
         return ""
     try:
-        f = float(x)
+        return f"{float(x):.6g}"
     except (TypeError, ValueError):
         return x
-    if math.isnan(f):
-        return "nan"
-    if math.isinf(f):
-        return "inf" if f > 0 else "-inf"
-    return f"{f:.6g}"
 
 
 def _jsonable(x: Any) -> Any:

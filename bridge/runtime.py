@@ -134,10 +134,11 @@ class Runtime:
             if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
                 self.still_ticks += 1
                 break
-            remaining = clock.wall_for(next_t - clock.now()) if moved else 0.0
-            # Always wait in select, never spin on a zero timeout: select wakes as soon
-            # as the vehicle's state arrives, and a spinning commander takes the CPU a
-            # lockstep simulator on the same (shared, 2-core) machine needs to send it.
+            # Waiting for the vehicle to move, sleep in select until its state arrives;
+            # else until our time comes. Never spin on a zero timeout: a spinning
+            # commander takes the CPU a lockstep simulator on the same (shared, 2-core)
+            # machine needs to send that state.
+            remaining = clock.wall_for(next_t - clock.now()) if moved else 0.002
             self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
         self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -33,6 +34,50 @@ _MARKERS = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 MAX_BUNDLE_BYTES = 1400
 PEER_TIMEOUT_S = 10.0  # wall seconds a peer that spoke to us keeps getting our streams
 MAX_PEERS = 4
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, flags x2, seq, ids, msgid
+_pack_plans: dict[int, tuple | None] = {}
+
+
+def _pack_plan(cls) -> tuple | None:
+    """(struct, crc extra, wire-ordered fields with their array length, id) of a message
+    class; None for one with text fields (those keep pymavlink's packer)."""
+    if cls.id not in _pack_plans:
+        plan = None
+        if "char" not in cls.fieldtypes:
+            lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+            names = tuple((name, lengths[name]) for name in cls.ordered_fieldnames)
+            plan = (cls.unpacker, cls.crc_extra, names, cls.id)
+        _pack_plans[cls.id] = plan
+    return _pack_plans[cls.id]
+
+
+def pack_frame(msg: mavlink.MAVLink_message, seq: int, sysid: int, compid: int) -> bytes | None:
+    """The unsigned MAVLink 2 frame pymavlink's encoder would send, byte for byte, or
+    None for a message this packer leaves to pymavlink (text fields).
+
+    pymavlink's generated pack costs ~15 us a message (60 for ODOMETRY's covariances);
+    every lockstep tick sends about eight: struct, the trailing-zero trim of MAVLink 2
+    and the same C CRC (fastcrc's mcrf4xx, with the message's CRC extra) do the same.
+    """
+    plan = _pack_plan(type(msg))
+    if plan is None:
+        return None
+    unpacker, crc_extra, names, msgid = plan  # the class's id: a field may be named "id"
+    values: list = []
+    for name, length in names:
+        v = getattr(msg, name)
+        if length:
+            values.extend(v)
+        else:
+            values.append(v)
+    payload = unpacker.pack(*values)
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    head = _HEADER.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+    body = head + payload
+    crc = mavlink.mcrf4xx(body[1:] + bytes((crc_extra,)), 0xFFFF)
+    return body + struct.pack("<H", crc)
 
 
 class _ByteSink:
@@ -130,7 +175,16 @@ class UdpLink:
         return enc
 
     def pack(self, msg: mavlink.MAVLink_message, sysid: int, compid: int) -> bytes:
-        self._encoder(sysid, compid).send(msg)
+        enc = self._encoder(sysid, compid)
+        if not enc.signing.sign_outgoing:
+            buf = pack_frame(msg, enc.seq, sysid, compid)
+            if buf is not None:
+                # The encoder's sequence, so frames of both packers interleave in order.
+                enc.seq = (enc.seq + 1) % 256
+                enc.total_packets_sent += 1
+                enc.total_bytes_sent += len(buf)
+                return buf
+        enc.send(msg)
         return self._sink.data
 
     def destinations(self) -> list[tuple[str, int]]:

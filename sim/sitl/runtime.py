@@ -60,6 +60,9 @@ GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
 GUARD_MIN_SPAN_S = 0.25  # vehicle s armed before the guard judges
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
+# Wall seconds a waiting round sleeps in select when nothing arrives (a setpoint wakes it
+# at once): fine enough for the standstill SYSTEM_TIME and the lockstep timeouts.
+WAIT_POLL_S = 0.005
 TICK_MESSAGES = ("SYSTEM_TIME", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")  # every tick
 
 
@@ -322,6 +325,15 @@ class SitlRuntime:
         for pub in self.publishers:
             pub.publish_bulk()
 
+    def _idle(self) -> None:
+        """A round of waiting for setpoints owes the links only its wall-clock duties: the
+        world stands still, so no stream (paced in vehicle time) is due and no sensor saw
+        anything new. Building the telemetry there anyway cost the simulator about a
+        tenth of its CPU in a lockstep flight (several waiting rounds a tick)."""
+        for ep in self.endpoints:
+            ep.wall_heartbeat()
+            ep.poll_services()
+
     def _free_steps(self) -> tuple[int, float]:
         """(steps to run now, wall seconds until the next one is due) when free running."""
         dt = self.world.dt
@@ -435,8 +447,8 @@ class SitlRuntime:
                         self._wait_since = now
                     if live & strict:
                         self._standstill_time(now)
-                    self._telemetry()
-                    self.poll(0.002)
+                    self._idle()
+                    self.poll(WAIT_POLL_S)
                 return
             self._wait_since = None
             self._last_strict_wall = None
