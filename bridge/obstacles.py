@@ -486,6 +486,8 @@ class CloudObstacles:
         self.late_returns = 0
         self._flushed: float | None = None
         self._views: dict[float, object] = {}  # scan time -> sees(points) of that scan
+        # scan time -> (link, sector points, message, increment) not yet in the world
+        self._sector_scans: dict[float, list] = defaultdict(list)
         # scan time -> rangefinder beams (vehicle k, FLU direction, half fov, reach m)
         self._beams: dict[float, list[tuple[int, np.ndarray, float, float]]] = defaultdict(list)
         self._clouds: set[float] = set()  # scan times with 3-D returns (no view known)
@@ -562,12 +564,24 @@ class CloudObstacles:
         )
         self.sector_messages += 1
         t = m.time_usec * 1e-6
-        # horizontal sectors: a return is an obstacle at the sensor's height, never the ground
-        W = self._to_world(k, t, np.column_stack([xy, np.zeros(len(xy))]), ground=False)
-        if W is not None:
-            self._pending[t].append(W)
-            self._newest_scan = max(self._newest_scan, t)
-            self._views[t] = self._sector_view(k, t, m, inc)
+        # Put in the world at the flush, not now: the vehicle's telemetry is stamped with
+        # its estimator's samples, and the one after the scan's time (which the pose at
+        # that time is interpolated to) is often still to come.
+        self._sector_scans[t].append((k, xy, m, inc))
+        self._pending.setdefault(t, [])
+        self._newest_scan = max(self._newest_scan, t)
+
+    def _sectors_to_world(self, ts: float) -> list[np.ndarray]:
+        """The sector scans of time ``ts`` in the world (their views into ``_views``)."""
+        out = []
+        for k, xy, m, inc in self._sector_scans.pop(ts, ()):
+            # horizontal sectors: a return is an obstacle at the sensor's height, never
+            # the ground
+            W = self._to_world(k, ts, np.column_stack([xy, np.zeros(len(xy))]), ground=False)
+            if W is not None:
+                out.append(W)
+                self._views[ts] = self._sector_view(k, ts, m, inc)
+        return out
 
     def _sector_view(self, k: int, t: float, m: object, inc: float):
         """``sees(world points)``: inside a sector the sensor looked into (not
@@ -654,6 +668,7 @@ class CloudObstacles:
                 # the tail of a scan already handed over (it arrived after its settle
                 # time): dropped and counted, the tracker has moved on
                 self.late_returns += len(self._pending.pop(ts))
+                self._sector_scans.pop(ts, None)
                 self._views.pop(ts, None)
                 self._beams.pop(ts, None)
                 self._clouds.discard(ts)
@@ -662,6 +677,7 @@ class CloudObstacles:
                 break  # the newest scan may still be arriving
             parts = self._pending.pop(ts)
             clouds = [p for p in parts if isinstance(p, np.ndarray)]
+            clouds += self._sectors_to_world(ts)
             rows = [p for p in parts if not isinstance(p, np.ndarray)]
             if rows:
                 R = np.array(rows, dtype=float)

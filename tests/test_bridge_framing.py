@@ -130,3 +130,14 @@ def test_the_simulator_packs_every_message_as_pymavlink_does():
             assert buf == sink.data, cls.msgname
             (got,), rest = decode_frames(buf)
             assert rest == b"" and got.to_dict() == msg.to_dict()
+
+
+def test_a_message_class_with_its_own_pack_keeps_it():
+    """The simulator's TIMESYNC reply adds the MAVLink 2 extension fields pymavlink's
+    class lacks (its own ``pack``): the fast packer must not pack it as a plain TIMESYNC
+    (it did: the requester's ids were lost, test_sitl_px4_compat caught it)."""
+    from sim.sitl.link import pack_frame
+    from sim.sitl.messages import TimesyncReply
+
+    assert pack_frame(TimesyncReply(1, 2, 255, 190), 0, 1, 1) is None
+    assert pack_frame(mavlink.MAVLink_timesync_message(1, 2), 0, 1, 1) is not None

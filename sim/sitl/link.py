@@ -37,25 +37,27 @@ MAX_PEERS = 4
 
 
 _HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, flags x2, seq, ids, msgid
-_pack_plans: dict[int, tuple | None] = {}
+_pack_plans: dict[type, tuple | None] = {}
 
 
 def _pack_plan(cls) -> tuple | None:
     """(struct, crc extra, wire-ordered fields with their array length, id) of a message
-    class; None for one with text fields (those keep pymavlink's packer)."""
-    if cls.id not in _pack_plans:
+    class; None for one with text fields, or not the dialect's own class for its id (a
+    subclass with its own ``pack``, e.g. TIMESYNC with its extension fields): those keep
+    pymavlink's packer."""
+    if cls not in _pack_plans:
         plan = None
-        if "char" not in cls.fieldtypes:
+        if "char" not in cls.fieldtypes and mavlink.mavlink_map.get(cls.id) is cls:
             lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
             names = tuple((name, lengths[name]) for name in cls.ordered_fieldnames)
             plan = (cls.unpacker, cls.crc_extra, names, cls.id)
-        _pack_plans[cls.id] = plan
-    return _pack_plans[cls.id]
+        _pack_plans[cls] = plan
+    return _pack_plans[cls]
 
 
 def pack_frame(msg: mavlink.MAVLink_message, seq: int, sysid: int, compid: int) -> bytes | None:
     """The unsigned MAVLink 2 frame pymavlink's encoder would send, byte for byte, or
-    None for a message this packer leaves to pymavlink (text fields).
+    None for a message this packer leaves to pymavlink (see :func:`_pack_plan`).
 
     pymavlink's generated pack costs ~15 us a message (60 for ODOMETRY's covariances);
     every lockstep tick sends about eight: struct, the trailing-zero trim of MAVLink 2
