@@ -67,6 +67,12 @@ def flight(out: Path, scenario: str, duration: float, use: str) -> dict:
     }
 
 
+WARM_IMPORTS = (
+    "import sim.sitl.cli, sim.world, bridge.cli, bridge.commander, bridge.obstacles; "
+    "from sim.world import World; w = World(None, n_vehicles=1); w.step(10); w.close()"
+)
+
+
 def _export(rev: str, into: Path) -> str:
     """``git archive`` of ``rev`` into ``into``; returns the short commit id."""
     root = Path(__file__).resolve().parents[1]
@@ -98,7 +104,10 @@ def _ab(args) -> int:
         warm = argparse.Namespace(**{**vars(args), "duration": 2.0})
         for name, tree in ((sha, base), ("now", here)):
             # Untimed: a fresh tree compiles its numba kernels into its caches at the
-            # first start, longer than the simulator's 30 s start-up wait on a loaded box.
+            # first start, longer than the simulator's 30 s start-up wait on a loaded box:
+            # the imports first (no wait), then a short flight.
+            env = dict(os.environ, PYTHONPATH=str(tree))
+            subprocess.run([sys.executable, "-c", WARM_IMPORTS], cwd=tree, env=env, check=True)
             try:
                 _tree_flight(tree, out / f"warm-{name}", warm)
             except subprocess.CalledProcessError:
