@@ -194,6 +194,7 @@ class Commander:
                 "reasons": list(self.envelope.reasons),
                 "warnings": list(self.envelope.warnings),
             },
+            still_ticks=self.rt.still_ticks,
         )
 
     def _write_summary(self, code: int, wall_s: float) -> None:

@@ -81,6 +81,9 @@ class RunSummary:
     wall_s: float = 0.0
     # the vehicle envelope said before flying: inside, reasons, warnings (bridge.envelope)
     envelope: dict = field(default_factory=dict)
+    # Ticks sent after bridge.runtime.STILL_RESEND_S of wall time with the vehicle clock
+    # standing still (a lost setpoint, stopped telemetry): none in a healthy lockstep.
+    still_ticks: int = 0
 
 
 def _absolute(path: str) -> str:
@@ -121,6 +124,7 @@ def build_summary(
     landing: dict,
     sessions: list[VehicleSession],
     envelope: dict | None = None,
+    still_ticks: int = 0,
 ) -> RunSummary:
     st = stats
     c = np.array(st.compute_ms) if st.compute_ms else np.zeros(1)
@@ -164,4 +168,5 @@ def build_summary(
         vehicles=[vehicle_summary(s) for s in sessions],
         wall_s=wall_s,
         envelope=envelope or {},
+        still_ticks=still_ticks,
     )

@@ -6,8 +6,8 @@ Pacing (simulated time vs wall time):
   ``speed=None``: as fast as the CPU allows.
 - lockstep: the world advances ``lockstep_dt`` simulated seconds each time every
   vehicle that is streaming setpoints has sent a new one, then sends telemetry
-  (LOCAL_POSITION_NED and ATTITUDE_QUATERNION after every tick, so a commander that
-  waits for fresh state never stalls). How long the world waits for a vehicle's next
+  (SYSTEM_TIME, LOCAL_POSITION_NED and ATTITUDE_QUATERNION after every tick, so a
+  commander that waits for fresh state never stalls). How long the world waits for a vehicle's next
   setpoint depends on what the vehicle is doing:
 
   - in offboard control (armed, OFFBOARD / GUIDED) it is strict: the world waits up
@@ -60,6 +60,10 @@ GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
 GUARD_MIN_SPAN_S = 0.25  # vehicle s armed before the guard judges
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
+# Wall seconds a waiting round sleeps in select when nothing arrives (a setpoint wakes it
+# at once): fine enough for the standstill SYSTEM_TIME and the lockstep timeouts.
+WAIT_POLL_S = 0.005
+TICK_MESSAGES = ("SYSTEM_TIME", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")  # every tick
 
 
 @dataclass
@@ -301,7 +305,11 @@ class SitlRuntime:
                 if tick:
                     for link in ep.links[:1]:
                         # Not twice in one datagram when the stream was due anyway.
-                        for name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+                        # The state is stamped with its sample time, up to an estimator
+                        # period before the tick: SYSTEM_TIME says where the vehicle's
+                        # clock stands, so the commander's clock (and the state's age)
+                        # follows the ticks, not the estimator's phase.
+                        for name in TICK_MESSAGES:
                             if name not in ep.streamed_now:
                                 ep.send(link, ep.build(name, link))
                 ep.wall_heartbeat()
@@ -316,6 +324,15 @@ class SitlRuntime:
         # they are packed (and they are many datagrams of their own anyway).
         for pub in self.publishers:
             pub.publish_bulk()
+
+    def _idle(self) -> None:
+        """A round of waiting for setpoints owes the links only its wall-clock duties: the
+        world stands still, so no stream (paced in vehicle time) is due and no sensor saw
+        anything new. Building the telemetry there anyway cost the simulator about a
+        tenth of its CPU in a lockstep flight (several waiting rounds a tick)."""
+        for ep in self.endpoints:
+            ep.wall_heartbeat()
+            ep.poll_services()
 
     def _free_steps(self) -> tuple[int, float]:
         """(steps to run now, wall seconds until the next one is due) when free running."""
@@ -430,8 +447,8 @@ class SitlRuntime:
                         self._wait_since = now
                     if live & strict:
                         self._standstill_time(now)
-                    self._telemetry()
-                    self.poll(0.002)
+                    self._idle()
+                    self.poll(WAIT_POLL_S)
                 return
             self._wait_since = None
             self._last_strict_wall = None
