@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 
 
@@ -17,4 +19,18 @@ def compiled_kernels():
     from flightvf.estimation.cloud import warm_up
 
     warm_up()
+    yield
+
+
+@pytest.fixture(scope="session", autouse=True)
+def interruptible_children():
+    """Child processes that the tests stop with SIGINT must not inherit it ignored.
+
+    A shell starts a background job (``.ci/run &``) with SIGINT ignored, and an ignored
+    signal stays ignored across exec: the campaign process then ignored the tests'
+    SIGINT and finished with exit code 0 instead of 130. A handled signal is reset to
+    the default at exec, so the children start as they would from a terminal.
+    """
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
