@@ -44,7 +44,10 @@ if numba is not None:
     # joint covariance, read in place instead of copied every tick.
     _TYPES = {
         "f8": _t.float64,
+        "i8": _t.int64,
+        "b1": _t.boolean,
         "void": _t.void,
+        "Tuple": _t.Tuple,
         "R1": _t.Array(_t.float64, 1, "C", readonly=True),
         "R2": _t.Array(_t.float64, 2, "C", readonly=True),
         "A3": _t.Array(_t.float64, 3, "A", readonly=True),

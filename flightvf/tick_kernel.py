@@ -30,8 +30,9 @@ import numpy as np
 
 from flightvf import field_kernel
 from flightvf.field_kernel import OK, _safe_field_kernel
-from flightvf.margin_kernel import (
+from flightvf.margin_kernel import (  # _jit: eager, cached compilation, the one place
     _displaced_points,
+    _jit,
     _peak_speed,
     _point_margins,
     _radial_bounds,
@@ -41,35 +42,6 @@ from flightvf.margin_kernel import (
 __all__ = ["AVAILABLE", "TickWorkspace", "margin_pass", "field_pass"]
 
 AVAILABLE = numba is not None and field_kernel.AVAILABLE
-
-
-def _jit(signature: str):
-    """Eager compilation (cached on disk), as flightvf.margin_kernel: at import, never
-    in the commander's first tick."""
-
-    def wrap(fn):
-        if numba is None:  # pragma: no cover
-            return fn
-        sig = eval(signature, {}, _TYPES)  # noqa: S307 - our own constant strings
-        return numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
-
-    return wrap
-
-
-if numba is not None:
-    from numba import types as _t
-
-    _TYPES = {
-        "f8": _t.float64,
-        "i8": _t.int64,
-        "b1": _t.boolean,
-        "Tuple": _t.Tuple,
-        "R1": _t.Array(_t.float64, 1, "C", readonly=True),
-        "R2": _t.Array(_t.float64, 2, "C", readonly=True),
-        "A3": _t.Array(_t.float64, 3, "A", readonly=True),
-        "W1": _t.float64[::1],
-        "W2": _t.float64[:, ::1],
-    }
 
 
 @_jit("Tuple((i8, f8, f8))(R1, R2, R2, R1, A3, b1, b1, f8, f8, f8, f8, f8, f8, f8, W1, W2, W1)")

@@ -17,7 +17,7 @@ import pytest
 from flightlab.campaign.backends import run_local, run_serial
 from flightlab.campaign.sampling import sample_run
 from flightlab.campaign.spec import CampaignError, load_campaign, parse_campaign
-from flightlab.campaign.store import NONDETERMINISTIC
+from tests.test_campaign import assert_rows_equal
 
 pytest.importorskip("pybullet")
 
@@ -38,14 +38,7 @@ def tracked_rows():
 
 
 def test_tracked_runs_are_deterministic_on_the_pool(tracked_rows):
-    pooled = {r["index"]: r for r in run_local(_spec(), [3, 1, 0, 2], workers=2)}
-    for r in tracked_rows:
-        p = pooled[r["index"]]
-        for k, v in r.items():
-            if k in NONDETERMINISTIC:
-                continue
-            same = (isinstance(v, float) and math.isnan(v) and math.isnan(p[k])) or v == p[k]
-            assert same, (r["index"], k, v, p[k])
+    assert_rows_equal(run_local(_spec(), [3, 1, 0, 2], workers=2), tracked_rows)
 
 
 def test_the_field_flies_on_the_trackers_estimates(tracked_rows):
