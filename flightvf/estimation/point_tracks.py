@@ -57,6 +57,14 @@ class PointTrack:
         self.t = float(t)
         self.rejections = 0
 
+    def snapshot(self) -> tuple:
+        """The filter state an update changes, for :meth:`restore` (an update refused
+        after the fact: the tracker's speed gate)."""
+        return self.kf.x.copy(), self.kf.P.copy(), self.t, self.rejections
+
+    def restore(self, state: tuple) -> None:
+        self.kf.x, self.kf.P, self.t, self.rejections = state
+
     def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x⁻, P⁻, F, Q) at ``t`` without changing the track."""
         dt = t - self.t
@@ -140,13 +148,13 @@ class PointTracks:
         for j, (i, zi) in enumerate(zip(ids, z)):
             tr = self.tracks[i]
             if tr.mahalanobis2(t, zi) <= self.gate:
-                saved = (tr.kf.x.copy(), tr.kf.P.copy(), tr.t, tr.rejections)
+                saved = tr.snapshot()
                 tr.update(t, zi)
                 v = tr.kf.x[n : 2 * n]
                 if v @ v <= self.max_speed**2:
                     ok[j] = True
                     continue
-                tr.kf.x, tr.kf.P, tr.t, tr.rejections = saved
+                tr.restore(saved)
                 too_fast[j] = True
             tr.rejections += 1
             if tr.rejections >= self.max_rejections:

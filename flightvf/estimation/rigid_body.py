@@ -140,6 +140,19 @@ class RigidBodyTrack:
         self.rotation.restart(t, R)
         self.rejections = 0
 
+    def snapshot(self) -> tuple:
+        """The filter state an update changes, for :meth:`restore` (an update refused
+        after the fact: the tracker's speed gate)."""
+        rot = self.rotation
+        rotation = (rot.R.copy(), rot.omega.copy(), rot.P.copy(), rot.t)
+        return self.translation.snapshot(), rotation, self.rejections
+
+    def restore(self, state: tuple) -> None:
+        translation, rotation, self.rejections = state
+        self.translation.restore(translation)
+        rot = self.rotation
+        rot.R, rot.omega, rot.P, rot.t = rotation
+
     def mahalanobis2(self, t: float, position: np.ndarray, R: np.ndarray) -> float:
         y, S = self.rotation.innovation(t, R)
         return self.translation.mahalanobis2(t, position) + float(y @ np.linalg.solve(S, y))

@@ -54,7 +54,6 @@ Ids of bodies and points live in separate name spaces; bodies appear in
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import Counter, deque
 from collections.abc import Hashable, Mapping, Sequence
@@ -461,12 +460,12 @@ class ObstacleTracker:
             return report
         elif tr.mahalanobis2(t, c, R) <= self._body_gate:
             limit = self.config.max_speed
-            saved = copy.deepcopy(tr) if limit < np.inf else None
+            saved = tr.snapshot() if limit < np.inf else None
             tr.update(t, c, R)
             if saved is not None:
                 _, v, _ = tr.estimate(t, with_cov=False)
                 if not np.einsum("ma,ma->m", v, v).max() <= limit**2:
-                    self.bodies[body_id] = tr = saved
+                    tr.restore(saved)
                     return self._refused(t, key, tr, SPEED_GATED, c, R, report)
         else:
             return self._refused(t, key, tr, GATED, c, R, report)
