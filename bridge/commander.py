@@ -22,7 +22,7 @@ from bridge.controller import FieldController, JointFieldController
 from bridge.envelope import envelope_lines, mission_envelope
 from bridge.holds import HoldTracker
 from bridge.logs import RunLog
-from bridge.mission import DEFAULT_RESPONSE, Mission
+from bridge.mission import ANONYMOUS_SOURCES, DEFAULT_RESPONSE, Mission
 from bridge.obstacles import (
     RANGEFINDER_TRACKER,
     CloudObstacles,
@@ -221,7 +221,7 @@ def make_obstacles(m: Mission) -> ObstacleSource:
     # MAVLink at 13-27 m/s; one outlier on a young point track, 14.7 m/s) whose margin
     # (L4) of metres displaced every other point and switched the avoidance off.
     speed_limit = (m.response if m.response is not None else DEFAULT_RESPONSE).speed_max
-    if m.obstacle_source in ("lidar", "depth", "rangefinders"):
+    if m.obstacle_source in ANONYMOUS_SOURCES:
         # anonymous range returns: no scenario obstacle is known in advance
         tracker = dict(m.tracker)
         if m.obstacle_source == "rangefinders":

@@ -280,6 +280,9 @@ _RESPONSE_KEYS = {"lag", "accel", "speed_max", "radius"}
 # A conservative response for a vehicle nobody identified: slower and laggier than
 # both shipped airframes (cf2x lag 0.204 s / 3.55 m/s^2; generic_quad 0.236 s / 2.72).
 DEFAULT_RESPONSE = VehicleResponse(lag=0.3, accel=2.5, speed_max=5.0, radius=0.0)
+# Sources of anonymous range returns (no obstacle id, no pose): the commander tracks
+# clouds, and cannot know what the sensor covers unless the mission says.
+ANONYMOUS_SOURCES = ("lidar", "depth", "rangefinders")
 _OBSTACLE_KEYS = {
     "source",
     "system_id",
@@ -384,7 +387,7 @@ def _coverage(rd: _Reader, obst: dict, source: str) -> tuple[tuple[float, float]
     from flightvf.coverage import FULL, covered_degrees
 
     if "coverage" not in obst:
-        return None if source in ("lidar", "depth", "rangefinders") else FULL
+        return None if source in ANONYMOUS_SOURCES else FULL
     v = obst["coverage"]
     if v == "all":
         return FULL
@@ -526,7 +529,7 @@ def mission_from_document(doc: TomlDocument, base: Path | None = None) -> Missio
         "source",
         "obstacles",
         D["obstacle_source"],
-        ("mavlink", "static", "none", "lidar", "depth", "rangefinders"),
+        ("mavlink", "static", "none", *ANONYMOUS_SOURCES),
     )
     m.obstacle_system_id = rd.integer(
         obst, "system_id", "obstacles", D["obstacle_system_id"], 1, 255
