@@ -14,6 +14,7 @@ These run free (``--speed``), not lockstep: the faults are in wall time.
 from __future__ import annotations
 
 import random
+import re
 import signal
 import time
 
@@ -67,6 +68,14 @@ def _safe(res) -> None:
     print(res.summary.get("mission"), f)
 
 
+def _offboard_loss(res) -> tuple[float, float]:
+    """(last setpoint, failsafe) vehicle times of the simulator's offboard-loss record."""
+    text = (res.log_dir.parent / "sim.log").read_text()
+    m = re.search(r"offboard lost at t=([0-9.]+) s: last setpoint at t=([0-9.]+) s", text)
+    assert m, text[-2000:]
+    return float(m.group(2)), float(m.group(1))
+
+
 def _landed(res) -> None:
     v = res.sim_stats["vehicles"][0]
     assert not v["armed"] and -v["pos_ned"][2] < 0.2, res.sim_stats
@@ -111,7 +120,10 @@ def test_commander_killed_mid_flight_vehicle_holds_then_lands(tmp_path):
     assert res.rc == -signal.SIGKILL
     assert state.get("disarmed"), "the vehicle never disarmed after the commander died"
     c = res.truth_cols
-    t_kill = max(float(r["t"]) for r in res.ticks)  # the last setpoint the commander sent
+    # The last setpoint the vehicle received, by its own clock, as the simulator logs it
+    # when the failsafe fires. Not the commander's ticks.csv: SIGKILL loses the rows it had
+    # not flushed, and the time read from them came early (1.604 s to the hold, once).
+    t_kill, t_fired = _offboard_loss(res)
     mode = c["v0_mode"]
     after = c["t"] > t_kill
     hold = np.flatnonzero(after & (mode == "hold"))
@@ -119,6 +131,7 @@ def test_commander_killed_mid_flight_vehicle_holds_then_lands(tmp_path):
     assert hold.size and land.size, list(zip(c["t"][after][::10], mode[after][::10]))
     t_hold, t_land = c["t"][hold[0]], c["t"][land[0]]
     assert 0.5 <= t_hold - t_kill <= 1.6, (t_kill, t_hold)  # COM_OF_LOSS_T = 1 s
+    assert abs(t_hold - t_fired) <= 0.1, (t_fired, t_hold)  # truth shows the hold it logged
     assert 1.5 <= t_land - t_hold <= 2.6, (t_hold, t_land)  # COM_FAIL_ACT_T = 2 s
     # It held: within 0.5 m of where the hold began (flying on at ~1 m/s would have
     # covered 2 m), at flight height.

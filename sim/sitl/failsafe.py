@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.sitl import px4_modes as px4
+
+log = logging.getLogger("sim.sitl.vehicle_endpoint")
 
 
 class OffboardFailsafe:
@@ -28,6 +32,12 @@ class OffboardFailsafe:
         if not self.landed:
             self.vehicle.hold()
         delay = self.param("COM_FAIL_ACT_T")
+        # The vehicle's own record of when its stream stopped: a killed commander's logs
+        # lose their unflushed tail, so this is the time to judge the failsafe from.
+        last = "none" if self.sp_last is None else f"{self.sp_last:.4f} s"
+        log.warning(
+            "vehicle %d: offboard lost at t=%.4f s: last setpoint at t=%s", self.index, t, last
+        )
         self.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard signal")
         self.statustext(
             mavlink.MAV_SEVERITY_WARNING,
