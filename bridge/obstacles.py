@@ -336,6 +336,7 @@ def rangefinder_direction(orientation: int, quaternion=None) -> np.ndarray | Non
 
 
 UNKNOWN_OBSTACLE_ID = 0xFFFF
+MAX_BIRTHS = 200  # births kept for the summary: enough to show a ghost storm, bounded
 _FRD = np.array([1.0, -1.0, -1.0])  # FRD <-> FLU
 
 
@@ -478,6 +479,8 @@ class CloudObstacles:
         self._newest_scan: float = -math.inf
         self._clock = -math.inf  # newest vehicle time seen on any link
         self.last_data_t: float | None = None
+        # (t, where) each track began, for telling ghost tracks from re-acquisitions
+        self.births: list[list[float]] = []
         self.sector_messages = 0
         self.point_messages = 0
         self.ignored = 0
@@ -696,6 +699,11 @@ class CloudObstacles:
             self._flushed = ts
             rep = self.tracker.update(ts, P, sees=sees)
             self.scans += 1
+            if rep.created and len(self.births) < MAX_BIRTHS:
+                born = {tr.id: tr for tr in self.tracker.tracks if tr.id in rep.created}
+                for tid in rep.created[: MAX_BIRTHS - len(self.births)]:
+                    if tid in born:
+                        self.births.append([ts, *(round(float(x), 3) for x in born[tid].p)])
             if rep.accepted or not rep.rejected:
                 if self.last_data_t is None or ts > self.last_data_t:
                     self.last_data_t = ts
@@ -763,6 +771,7 @@ class CloudObstacles:
             rangefinder_returns=self.rangefinder_returns,
             rangefinder_no_return=self.rangefinder_no_return,
             rangefinder_rejected={k: v for k, v in self.rangefinder_rejected.items() if v},
+            births=self.births,
         )
         return s
 

@@ -283,3 +283,28 @@ def test_a_face_on_a_fixed_beam_lattice_does_not_alias_into_a_sliding_velocity(s
     # along the face (y) the cube does not move; before the fix -0.56 and -1.07 m/s.
     # (x and z still carry the view's re-sampling error, up to 0.13 m/s: not this bug.)
     assert abs(float(e.velocities[:, 1].mean())) < 0.1, e.velocities.mean(axis=0)
+
+
+@pytest.mark.parametrize("reference", [False, True])
+def test_peak_tracks_tells_reacquisition_from_ghosts(reference):
+    """``created`` counts a track lost and found again (an obstacle leaving the sensor's
+    reach, re-acquired later) like a ghost; ``peak_tracks``, the most tracks alive after
+    any scan, does not: one obstacle, lost twice, is 3 created and a peak of 1."""
+    from flightvf.estimation.cloud_reference import ReferenceCloudTracker
+
+    cls = ReferenceCloudTracker if reference else CloudTracker
+    tr = cls(CloudTrackerConfig(dimension=2, sigma=0.005, max_silence=0.5, yaw_rate=False))
+    for k in range(60):
+        t = 0.1 * k
+        if 15 <= k % 30 < 25:  # 1 s unseen, twice
+            tr.update(t, np.zeros((0, 2)))
+            continue
+        P, N, _ = _square(t, v=(0.2, 0.0))
+        tr.update(t, P[_visible(P, N)])
+    assert tr.stats["created"] == 3 and tr.stats["dropped"] == 2, tr.stats
+    assert tr.stats["peak_tracks"] == 1, tr.stats
+    # a second obstacle alive beside it is a second track at once
+    P, N, _ = _square(6.0, v=(0.2, 0.0))
+    Q, M, _ = _square(6.0, c0=(-2.0, 3.0), v=(0.0, 0.0))
+    tr.update(6.0, np.concatenate([P[_visible(P, N)], Q[_visible(Q, M)]]))
+    assert tr.stats["peak_tracks"] == 2, tr.stats

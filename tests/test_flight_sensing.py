@@ -6,6 +6,7 @@ on the tracked points and velocities. Judged by the simulator's ground truth."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from tests.flight_harness import fly
@@ -13,6 +14,10 @@ from tests.flight_harness import fly
 pytestmark = [pytest.mark.sitl, pytest.mark.slow, pytest.mark.timeout(240)]
 
 MARGIN = 0.05  # m beyond the vehicle radius, as in test_flight_scenarios.py
+# A track of the square begins at the centroid of the part seen, inside the square: within
+# its half-diagonal (paper-2d-dynamic: side 0.8 m, 0.57 m) of its centre, plus the scan's
+# noise and pose error. The ground's ghosts were arcs 5-8 m away.
+SQUARE_REACH = 0.7
 
 MISSION = """
 scenario = "paper-3d-dynamic"
@@ -111,7 +116,16 @@ def test_3d_lidar_on_a_2d_mission_in_lockstep_keeps_lam(tmp_path):
     assert res.rc == 0, res.text
     obs = res.summary["obstacles"]
     assert obs["scans"] > 150 and obs["ground_returns"] > 0, obs
-    assert obs["created"] <= 3, obs  # one square: no ghost tracks of the ground
+    # One square: no ghost tracks of the ground beside it. Not ``created``: that also
+    # counts the square lost and found again (a fresh-clone CI run: 4 created, 3 dropped,
+    # one alive), which depends on where the square was when following began.
+    assert obs["peak_tracks"] <= 2, obs  # the square, and for a scan a fragment of it
+    # and every track began on the square (where the truth had it at that time)
+    c = res.truth_cols
+    assert len(obs["births"]) == obs["created"], obs
+    for t, x, y in obs["births"]:
+        sq = np.array([np.interp(t, c["t"], c["square_x"]), np.interp(t, c["t"], c["square_y"])])
+        assert np.hypot(x - sq[0], y - sq[1]) < SQUARE_REACH, (t, x, y, sq, obs)
     rows = res.follow_rows()
     assert max(float(r["obstacle_speed"] or 0.0) for r in rows) < 3.0  # the cf2x's speed_max
     assert min(float(r["Theta"]) for r in rows) < 1.0  # it met the square

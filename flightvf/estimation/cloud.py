@@ -461,6 +461,7 @@ class CloudTracker:
             icp_realigned=0,
             yaw_gated=0,
             fragments=0,
+            peak_tracks=0,  # most tracks alive after a scan: ghosts, not re-acquisitions
         )
         self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
         self._gate1 = float(chi2.ppf(config.gate_probability, 1))
@@ -536,6 +537,7 @@ class CloudTracker:
                 continue
             keep.append(tr)
         self.tracks = keep
+        self.stats["peak_tracks"] = max(self.stats["peak_tracks"], len(keep))
         rep.accepted = len(P)
         self.stats["accepted"] += len(P)
         return rep

@@ -230,6 +230,7 @@ class ReferenceCloudTracker:
             icp_realigned=0,
             yaw_gated=0,
             fragments=0,
+            peak_tracks=0,  # most tracks alive after a scan: ghosts, not re-acquisitions
         )
         self._gate = float(chi2.ppf(config.gate_probability, config.dimension))
         self._gate1 = float(chi2.ppf(config.gate_probability, 1))
@@ -295,6 +296,7 @@ class ReferenceCloudTracker:
                 tr.rel, tr.rel_t = tr.rel[~old], tr.rel_t[~old]
             keep.append(tr)
         self.tracks = keep
+        self.stats["peak_tracks"] = max(self.stats["peak_tracks"], len(keep))
         rep.accepted = len(P)
         self.stats["accepted"] += len(P)
         return rep
