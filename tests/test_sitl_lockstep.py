@@ -218,6 +218,32 @@ def test_free_running_guard_switches_to_lockstep_when_the_commander_falls_behind
     assert np.all(np.abs(steps - tick_ms) <= 1), steps  # one tick per setpoint
 
 
+def test_free_running_guard_judges_silence_after_arming():
+    """At --speed max a commander that streamed before arming and then fell silent (the
+    demo's flight once: descheduled after its ARM was accepted) never gave the guard the
+    two armed setpoints it judged a rate from, and PX4's COM_DISARM_PRFLT (10 vehicle s,
+    milliseconds at max speed) disarmed the vehicle under it. Silence after arming is
+    judged too: the switch comes at once, the armed vehicle waits for its commander."""
+    args = ["--setpoint-rate", f"{RATE:g}"]
+    arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    with SitlProcess(speed="max", args=args) as sitl:
+        assert sitl.recv(0, "HEARTBEAT", timeout=10) is not None
+        for _ in range(5):  # a sparse proof-of-life stream, as a slow commander's
+            sitl.send_velocity(0, 0.0, 0.0, 0.0)
+            time.sleep(0.02)
+        assert sitl.command_long(0, arm, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        time.sleep(0.5)  # silent: hundreds of vehicle seconds if the world ran on
+        hb = sitl.recv(0, "HEARTBEAT", timeout=5.0)
+        sitl.stop()
+        stats, err = sitl.exit_stats, sitl.log_text()
+    guard = stats["pacing"]["guard"]
+    print(guard, stats["lockstep"])
+    assert guard is not None and guard["achieved_hz"] < 0.8 * RATE, stats["pacing"]
+    assert "Disarmed: no takeoff" not in err, err[-2000:]
+    assert hb is not None and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, hb
+    assert stats["vehicles"][0]["armed"], stats["vehicles"]
+
+
 def test_free_running_guard_leaves_a_commander_that_keeps_up_alone():
     """At real time the guard is off (the commander is the speed of a real vehicle); at 2x
     a client that streams at 25 Hz of vehicle time keeps up: no switch."""

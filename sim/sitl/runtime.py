@@ -27,8 +27,9 @@ Pacing (simulated time vs wall time):
   rate the commander was asked to stream at, Hz of vehicle time), an armed vehicle (its
   take-off and offboard control) whose setpoints arrive at less than ``GUARD_FRACTION``
   of that rate over the
-  last ``GUARD_WINDOW_S`` of vehicle time (judged after ``GUARD_MIN_SPAN_S``) means the
-  commander cannot follow the simulator: the world switches to (strict) lockstep at
+  last ``GUARD_WINDOW_S`` of vehicle time (judged after ``GUARD_MIN_SPAN_S``), or that
+  hears nothing for ``GUARD_SILENCE_S`` after a stream had begun, means the
+  commander cannot follow the simulator: the world switches to (strict from arming) lockstep at
   ``1 / setpoint_rate`` per setpoint for the rest of the run, says so in the log and in
   :meth:`SitlRuntime.stats`. A simulator that runs faster than its commander silently
   degrades what the flight measures (missed ticks, held setpoints flown longer).
@@ -59,6 +60,9 @@ STANDSTILL_TIME_S = 0.02  # wall s between SYSTEM_TIMEs while the world waits (s
 GUARD_WINDOW_S = 1.0  # vehicle s of setpoints the free-running guard judges the rate on
 GUARD_FRACTION = 0.8  # below this share of the asked rate the commander cannot follow
 GUARD_MIN_SPAN_S = 0.25  # vehicle s armed before the guard judges
+# Vehicle s an armed vehicle may go without a setpoint once a stream began (6 periods at
+# 25 Hz): the rate is judged on setpoints, so a silent commander must be judged apart.
+GUARD_SILENCE_S = 0.25
 GUARD_LOCKSTEP_TIMEOUT = 0.05  # after the guard's switch, as the flight harness runs
 # Wall seconds a waiting round sleeps in select when nothing arrives (a setpoint wakes it
 # at once): fine enough for the standstill SYSTEM_TIME and the lockstep timeouts.
@@ -181,6 +185,7 @@ class SitlRuntime:
         # The free-running guard: vehicle times of recent setpoints in offboard control.
         self._sp_times: dict[int, collections.deque[float]] = {}
         self._armed_since: dict[int, float] = {}
+        self._sp_last: dict[int, float] = {}  # vehicle time of each one's latest setpoint
         self.guard: dict | None = None  # set when the guard switched to lockstep
         self.stopped = False
         self.rounds = 0
@@ -229,6 +234,7 @@ class SitlRuntime:
     def _guard(self, ep: VehicleEndpoint, t: float) -> None:
         """One setpoint at vehicle time ``t`` while free-running faster than real time."""
         i = ep.index
+        self._sp_last[i] = t
         # Judged from arming on, not from OFFBOARD only: the commander streams its hold at
         # the setpoint rate through the take-off, and at --speed max one that cannot keep
         # up lost OFFBOARD to the offboard-loss failsafe within 1.4 vehicle s of switching,
@@ -253,6 +259,19 @@ class SitlRuntime:
         if achieved < GUARD_FRACTION * rate:
             self._switch_to_lockstep(ep, t, achieved)
 
+    def _guard_silence(self) -> bool:
+        """Before free steps: an armed vehicle whose commander streamed and then went
+        silent for ``GUARD_SILENCE_S``. At --speed max the demo's commander, descheduled
+        after its ARM was accepted, sent no second armed setpoint for ``_guard`` to judge
+        before PX4's no-takeoff disarm (10 vehicle s) came. True if it switched."""
+        t = self.world.t
+        for ep in self.endpoints:
+            last = self._sp_last.get(ep.index)
+            if ep.armed and last is not None and t - last > GUARD_SILENCE_S:
+                self._switch_to_lockstep(ep, t, 1.0 / (t - last))
+                return True
+        return False
+
     def _switch_to_lockstep(self, ep: VehicleEndpoint, t: float, achieved: float) -> None:
         p = self.pacing
         rate = float(p.setpoint_rate)
@@ -271,6 +290,9 @@ class SitlRuntime:
             ep.index + 1, achieved, rate, speed, 1.0 / rate, t,
         )  # fmt: skip
         p.lockstep = True
+        # From arming on: a take-off flown free at max speed while its commander is away
+        # is the world running ahead of it again (and PX4's no-takeoff disarm in ms).
+        p.strict_from = "armed"
         p.lockstep_dt = 1.0 / rate
         p.lockstep_timeout = GUARD_LOCKSTEP_TIMEOUT
         if p.offboard_timeout is None:
@@ -452,6 +474,8 @@ class SitlRuntime:
                 return
             self._wait_since = None
             self._last_strict_wall = None
+        if p.guarded and self._guard_silence():
+            return
         n, wait = self._free_steps()
         if n:
             self._step(n)
