@@ -37,14 +37,21 @@ LIDAR = "n_azimuth=360,n_elevation=24,elevation_deg=-30.0:30.0,range=6.0,std=0.0
 
 
 def test_anonymous_lidar_flight_is_safe(tmp_path):
+    # Lockstep: free at 2x this lidar (86 400 returns a vehicle second) was more than the
+    # commander could decode, and it missed 153 of 309 ticks: the safety judged below
+    # would have been that of a 12 Hz commander, not of the law at its 25 Hz.
     res = fly(
         tmp_path,
         "paper-3d-dynamic",
         MISSION.format(duration=20.0),
-        speed=2.0,
+        lockstep=True,
         sim_args=["--lidar", LIDAR, "--no-points", "--no-poses"],
+        timeout=200.0,
     )
     assert res.rc == 0, res.text
+    # the law at its rate (free at 2x: 15 Hz); not missed_ticks, which in lockstep counts
+    # the commander's clock running ahead of a world that waited for it
+    assert res.summary["achieved_rate_hz"] >= 0.95 * 25.0, res.summary
     obs = res.summary["obstacles"]
     assert obs["point_messages"] > 10000 and obs["scans"] > 100, obs
     # whole scans reach the tracker: no scan is split into a refused tail
