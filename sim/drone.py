@@ -19,6 +19,7 @@ import math
 import numpy as np
 import pybullet as p
 
+from sim import fleet
 from sim.airframes import Airframe
 from sim.control import InnerLoop
 from sim.motors import RPM_TO_RAD, Motors
@@ -76,8 +77,7 @@ class Vehicle:
         ground_effect: bool = False,
         ground_z: float | None = 0.0,
         *,
-        control_state: np.ndarray | None = None,
-        rpm_store: np.ndarray | None = None,
+        row: np.ndarray | None = None,
     ) -> None:
         self.index = index
         self.airframe = airframe
@@ -96,13 +96,16 @@ class Vehicle:
         self._drag_z = -airframe.drag_z
         # A vehicle resting on the ground skips the land detector until it rises.
         self._airborne_z = self.ground_z + rest_height + _AIRBORNE_HEIGHT
-        self.motors = Motors(airframe, dt, rpm_store)
-        self.wind = (0.0, 0.0, 0.0)  # air velocity at the vehicle, set by the world
-        self.control = InnerLoop(airframe, dt, control_state)
-        self.mode = "disarmed"
-        self.landed = True
+        # Everything the compiled step reads or writes for this vehicle (sim.fleet.ROW): by
+        # default a private row, in a world a row of its (N, ROW) array.
+        r = self._row = np.zeros(fleet.ROW) if row is None else row
+        self.motors = Motors(airframe, dt, r[fleet.ROW_RPM : fleet.ROW_RPM + 4])
+        self.control = InnerLoop(airframe, dt, r[: fleet.NX])
+        r[fleet.ROW_TAIL + 2] = self.ground_z if self._use_ground_effect else math.nan
+        self._wind = (0.0, 0.0, 0.0)
+        self._mode = "disarmed"
+        self._landed = True
         self.t = 0.0
-        self.t_armed = 0.0
         self._rest_time = 0.0
         self._low_thrust = _TOUCHDOWN_THRUST * airframe.weight
         self._takeoff_alt = 0.0
@@ -114,7 +117,67 @@ class Vehicle:
         self._noise_next = 0
         # Above this height the land detector has nothing to do (see _pre_step_read).
         self._clear_z = self.ground_z + rest_height + _TOUCHDOWN_HEIGHT + 1e-6
+        self._clear_above = math.inf  # _clear_z when the land detector can be skipped there
+        self._refresh()
         self._read()
+
+    # ------------------------------------------- inputs of the compiled step (sim.fleet)
+    @property
+    def mode(self) -> str:
+        """The flight mode (see the module docstring)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, value: str) -> None:
+        self._mode = value
+        self._refresh()
+
+    @property
+    def landed(self) -> bool:
+        return self._landed
+
+    @landed.setter
+    def landed(self, value: bool) -> None:
+        self._landed = bool(value)
+        self._refresh()
+
+    @property
+    def wind(self) -> tuple:
+        """Air velocity at the vehicle (m/s, ENU), set by the world."""
+        return self._wind
+
+    @wind.setter
+    def wind(self, value) -> None:
+        self._wind = value
+        k = fleet.ROW_TAIL + 3
+        self._row[k : k + 3] = value
+
+    @property
+    def t_armed(self) -> float:
+        """Seconds flown armed and out of idle (the battery model's clock)."""
+        return float(self._row[fleet.ROW_T_ARMED])
+
+    @t_armed.setter
+    def t_armed(self, value: float) -> None:
+        self._row[fleet.ROW_T_ARMED] = value
+
+    def _refresh(self) -> None:
+        """The row's mode and landed inputs, and the height above which the step skips
+        the land detector, after a change of mode or landed (rare: commands, touchdown),
+        so that the per-step path does not test them."""
+        mode, landed = self._mode, self._landed
+        r = self._row
+        r[fleet.ROW_TAIL] = (
+            fleet.MODE_DISARMED
+            if mode == "disarmed"
+            else (fleet.MODE_IDLE if mode == "idle" else fleet.MODE_ACTIVE)
+        )
+        r[fleet.ROW_TAIL + 1] = 1.0 if landed else 0.0
+        # What _landing_logic does above _clear_z when not landed, with a ground and out of
+        # takeoff, is to zero _rest_time (h >= _TOUCHDOWN_HEIGHT even after rounding,
+        # thanks to the 1e-6 in _clear_z).
+        skip = not landed and mode != "takeoff" and self.has_ground
+        self._clear_above = self._clear_z if skip else math.inf
 
     # ----------------------------------------------------------------- state
     def _read(self) -> None:
@@ -406,43 +469,8 @@ class Vehicle:
         _apply_torque(body, -1, (wtx, wty, wtz), _WORLD_FRAME, c)
 
     # -------------------------------------------- hot path, compiled fleet (sim.fleet)
-    def _pre_step_read(self, buf: list) -> None:
-        """The Python half of a step when the world runs `sim.fleet`: read the body,
-        sample the estimate, run the land detector, and append this vehicle's kernel
-        inputs (pos, quat, lin, ang, mode, freeze, ground-effect height, wind) to ``buf``.
-        The world applies the kernel's wrench."""
-        c = self.client
-        body = self.body
-        pos, q = _get_pose(body, c)
-        lin, ang = _get_velocity(body, c)
-        self._pos, self._quat, self._lin, self._ang = pos, q, lin, ang
-        self._steps += 1
-        if self._steps % self._est_period == 0:
-            self._sample_estimate()
-        pz = pos[2]
-        mode = self.mode
-        if pz > self._clear_z and not self.landed and mode != "takeoff" and self.has_ground:
-            # What _landing_logic does this high (h >= _TOUCHDOWN_HEIGHT even after
-            # rounding, thanks to the 1e-6 in _clear_z), without the call.
-            self._rest_time = 0.0
-        elif not self.landed or pz - self._airborne_z > 0.0:
-            self._landing_logic(pz, lin[0], lin[1], lin[2])
-            mode = self.mode
-        if mode == "disarmed":
-            code = 0.0
-        elif mode == "idle":
-            code = 1.0
-        else:
-            code = 2.0
-            self.t_armed += self.dt
-        buf += pos
-        buf += q
-        buf += lin
-        buf += ang
-        buf.append(code)
-        buf.append(1.0 if self.landed else 0.0)
-        buf.append(pz - self.ground_z if self._use_ground_effect else math.nan)
-        buf += self.wind
+    # World.step reads the body into the row and runs the land detector inline (its
+    # branch on _clear_above); the kernel does the rest, from the row.
 
     def _landing_logic(self, pz: float, vx: float, vy: float, vz: float) -> None:
         h = pz - self.ground_z - self.rest_height

@@ -6,10 +6,11 @@ in Python, then calls :func:`fleet_step` once for all vehicles, and applies the
 returned wrenches (two calls a vehicle). :func:`fleet_step` is the same
 arithmetic, in the same order, as `sim.control.InnerLoop.update` + `mix`,
 `sim.motors.Motors.step` and the force/torque lines of `sim.drone.Vehicle._pre_step`
-(which stay the readable reference and the fallback without numba); the
-controller's state lives in one (N, NX) array whose rows back each
-`InnerLoop`'s attributes, and the rotor speeds in one (N, 4) array behind each
-`Motors.rpm`, so the Python objects and the kernel never disagree.
+(which stay the readable reference and the fallback without numba); each
+vehicle's controller state, rotor speeds, inputs and wrench live in one row of
+the world's (N, ROW) array, whose slices back each `InnerLoop`'s attributes,
+`Motors.rpm` and the vehicle's mode, landed and wind inputs, so the Python
+objects and the kernel never disagree.
 :func:`pair_candidates` is the safety monitor's broad phase over the same inputs
 (the vehicle pairs close enough to change a truth figure, `sim.safety`).
 
@@ -34,7 +35,14 @@ except ImportError:  # pragma: no cover - the Python reference runs instead
 __all__ = [
     "AVAILABLE",
     "NX",
+    "ROW",
+    "ROW_RPM",
+    "ROW_OUT",
+    "ROW_IN",
     "IN_COLS",
+    "ROW_TAIL",
+    "TAIL_COLS",
+    "ROW_T_ARMED",
     "SLOTS",
     "fleet_params",
     "fleet_step",
@@ -62,8 +70,25 @@ SLOTS = {
     "tilt_saturated": (32, 1),
 }
 NX = 33
-# Input columns of a vehicle: pos 3, quat 4, lin 3, ang 3, mode, freeze, height, wind 3.
-IN_COLS = 19
+# A world keeps everything the kernel reads and writes for vehicle i in one float row
+# ``S[i]`` of ROW columns, so that a step passes two arrays (the numba dispatcher costs
+# ~60 ns an argument) and the world writes Bullet's state straight into it:
+#   [0, NX)                 controller state (SLOTS; InnerLoop's attributes are views)
+#   [ROW_RPM, +4)           rotor speeds (Motors.rpm is a view)
+#   [ROW_OUT, +6)           out: world force, world torque
+#   [ROW_IN, +IN_COLS)      in, from Bullet every step: pos 3, quat xyzw 4, lin 3, ang 3
+#   [ROW_TAIL, +TAIL_COLS)  in, set by the vehicle when they change: mode code, landed
+#                           (freezes the integrators), ground z if ground effect else NaN,
+#                           wind 3
+#   ROW_T_ARMED             armed time, s (the kernel adds dt each active step)
+ROW_RPM = NX
+ROW_OUT = ROW_RPM + 4
+ROW_IN = ROW_OUT + 6
+IN_COLS = 13
+ROW_TAIL = ROW_IN + IN_COLS
+TAIL_COLS = 6
+ROW_T_ARMED = ROW_TAIL + TAIL_COLS
+ROW = ROW_T_ARMED + 1
 MODE_DISARMED, MODE_IDLE, MODE_ACTIVE = 0.0, 1.0, 2.0
 
 
@@ -88,11 +113,9 @@ def fleet_params(airframe: Airframe, dt: float, drag: bool) -> np.ndarray:
     return np.array(vals, dtype=float)
 
 
-def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the reference, in order
-    """For each vehicle i: inner loop (if active), rotors, rotor drag, world wrench -> OUT[i].
-
-    ``IN[i·IN_COLS : (i+1)·IN_COLS]`` are vehicle i's inputs (see IN_COLS).
-    """
+def _kernel(P, S):  # noqa: C901 - one transcription of the reference, in order
+    """For each vehicle i: inner loop (if active), rotors, rotor drag, world wrench, all
+    in row ``S[i]`` (see ROW)."""
     dt, m, Jx, Jy, Jz = P[0], P[1], P[2], P[3], P[4]
     v_xy_max, amax, a_up_max, a_down_max = P[29], P[30], P[31], P[32]
     tan_tilt, rmax, ymax, T_max, T_min = P[33], P[34], P[35], P[36], P[37]
@@ -103,13 +126,13 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
     drag_xy, drag_z, rpm_to_rad, g = P[75], P[76], P[77], P[78]
     drag = P[79] != 0.0
     two_pi = 2.0 * math.pi
-    for i in range(X.shape[0]):
-        x = X[i]
-        b = i * IN_COLS
-        px, py, pz = IN[b + 0], IN[b + 1], IN[b + 2]
-        qx_, qy_, qz_, qw_ = IN[b + 3], IN[b + 4], IN[b + 5], IN[b + 6]
-        vx, vy, vz = IN[b + 7], IN[b + 8], IN[b + 9]
-        mode = IN[b + 13]
+    for i in range(S.shape[0]):
+        x = S[i]
+        b = ROW_IN
+        px, py, pz = x[b + 0], x[b + 1], x[b + 2]
+        qx_, qy_, qz_, qw_ = x[b + 3], x[b + 4], x[b + 5], x[b + 6]
+        vx, vy, vz = x[b + 7], x[b + 8], x[b + 9]
+        mode = x[ROW_TAIL]
         # quaternion -> rotation matrix (as Vehicle._pre_step)
         xx, yy, zz = qx_ * qx_, qy_ * qy_, qz_ * qz_
         xy_, xz, yz = qx_ * qy_, qx_ * qz_, qy_ * qz_
@@ -122,11 +145,12 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
         elif mode == MODE_IDLE:
             c0 = c1 = c2 = c3 = idle
         else:
-            awx, awy, awz = IN[b + 10], IN[b + 11], IN[b + 12]
+            awx, awy, awz = x[b + 10], x[b + 11], x[b + 12]
             wx = r00 * awx + r10 * awy + r20 * awz
             wy = r01 * awx + r11 * awy + r21 * awz
             wz = r02 * awx + r12 * awy + r22 * awz
-            freeze = IN[b + 14] != 0.0
+            x[ROW_T_ARMED] += dt
+            freeze = x[ROW_TAIL + 1] != 0.0
             x[16] = 1.0 if freeze else 0.0
             # --- InnerLoop.update ---
             vsx, vsy, vsz = x[6], x[7], x[8]
@@ -299,8 +323,8 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
                 c2 = math.sqrt(max(f2 + k * y2, 0.0) / kf)
                 c3 = math.sqrt(max(f3 + k * y3, 0.0) / kf)
         # --- Motors.step ---
-        w = RPM[i]
-        w0, w1, w2, w3 = w[0], w[1], w[2], w[3]
+        r = ROW_RPM
+        w0, w1, w2, w3 = x[r], x[r + 1], x[r + 2], x[r + 3]
         c0 = 0.0 if c0 < 0.0 else (mx if c0 > mx else c0)
         c1 = 0.0 if c1 < 0.0 else (mx if c1 > mx else c1)
         c2 = 0.0 if c2 < 0.0 else (mx if c2 > mx else c2)
@@ -309,11 +333,12 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
         w1 += (au if c1 > w1 else ad) * (c1 - w1)
         w2 += (au if c2 > w2 else ad) * (c2 - w2)
         w3 += (au if c3 > w3 else ad) * (c3 - w3)
-        w[0], w[1], w[2], w[3] = w0, w1, w2, w3
+        x[r], x[r + 1], x[r + 2], x[r + 3] = w0, w1, w2, w3
         s0, s1, s2, s3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
         kfe = kf
-        height = IN[b + 15]
-        if not math.isnan(height):
+        ground = x[ROW_TAIL + 2]
+        if not math.isnan(ground):
+            height = pz - ground
             h = height if height > ge_h_min else ge_h_min
             q = prop_radius / (4.0 * h)
             kfe = kf * (1.0 + ge_coeff * q * q)
@@ -328,31 +353,31 @@ def _kernel(P, X, RPM, IN, OUT):  # noqa: C901 - one transcription of the refere
             s = (w0 + w1 + w2 + w3) * rpm_to_rad
             kxy = drag_xy * s
             kz = drag_z * s
-            ax, ay, az = vx - IN[b + 16], vy - IN[b + 17], vz - IN[b + 18]
+            ax, ay, az = vx - x[ROW_TAIL + 3], vy - x[ROW_TAIL + 4], vz - x[ROW_TAIL + 5]
             ux = kxy * (r00 * ax + r10 * ay + r20 * az)
             uy = kxy * (r01 * ax + r11 * ay + r21 * az)
             uz = kz * (r02 * ax + r12 * ay + r22 * az)
             fx += r00 * ux + r01 * uy + r02 * uz
             fy += r10 * ux + r11 * uy + r12 * uz
             fz += r20 * ux + r21 * uy + r22 * uz
-        OUT[i, 0] = fx
-        OUT[i, 1] = fy
-        OUT[i, 2] = fz
-        OUT[i, 3] = r00 * tx + r01 * ty + r02 * tz
-        OUT[i, 4] = r10 * tx + r11 * ty + r12 * tz
-        OUT[i, 5] = r20 * tx + r21 * ty + r22 * tz
+        o = ROW_OUT
+        x[o] = fx
+        x[o + 1] = fy
+        x[o + 2] = fz
+        x[o + 3] = r00 * tx + r01 * ty + r02 * tz
+        x[o + 4] = r10 * tx + r11 * ty + r12 * tz
+        x[o + 5] = r20 * tx + r21 * ty + r22 * tz
 
 
-def _pairs(IN, n, limit2, OUT):
-    """The pairs (a < b, in order) of the n vehicles whose centres, the positions in
-    ``IN``, are closer than ``sqrt(limit2)``: writes a·n + b into ``OUT``, returns how many."""
+def _pairs(S, limit2, OUT):
+    """The pairs (a < b, in order) of the vehicles whose centres, the positions in the rows
+    of ``S``, are closer than ``sqrt(limit2)``: writes a·n + b into ``OUT``, returns how many."""
+    n = S.shape[0]
     k = 0
     for a in range(n):
-        ba = a * IN_COLS
-        ax, ay, az = IN[ba], IN[ba + 1], IN[ba + 2]
+        ax, ay, az = S[a, ROW_IN], S[a, ROW_IN + 1], S[a, ROW_IN + 2]
         for b in range(a + 1, n):
-            bb = b * IN_COLS
-            dx, dy, dz = IN[bb] - ax, IN[bb + 1] - ay, IN[bb + 2] - az
+            dx, dy, dz = S[b, ROW_IN] - ax, S[b, ROW_IN + 1] - ay, S[b, ROW_IN + 2] - az
             if dx * dx + dy * dy + dz * dz < limit2:
                 OUT[k] = a * n + b
                 k += 1
@@ -362,12 +387,10 @@ def _pairs(IN, n, limit2, OUT):
 if numba is not None:
     from numba import types as _t
 
-    # IN is a flat array.array("d") of N·IN_COLS floats: the world builds it from one list
-    # of floats and passes it as is (no numpy conversion, no reshape).
     _f8 = _t.float64
-    _sig = _t.void(_f8[::1], _f8[:, ::1], _f8[:, ::1], _t.PyArray(_f8, 1, "C"), _f8[:, ::1])
+    _sig = _t.void(_f8[::1], _f8[:, ::1])
     fleet_step = numba.njit(_sig, cache=True, nogil=True)(_kernel)
-    _sig_pairs = _t.int64(_t.PyArray(_f8, 1, "C"), _t.int64, _f8, _t.int64[::1])
+    _sig_pairs = _t.int64(_f8[:, ::1], _f8, _t.int64[::1])
     pair_candidates = numba.njit(_sig_pairs, cache=True, nogil=True)(_pairs)
 else:  # pragma: no cover
     fleet_step = None

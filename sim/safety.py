@@ -166,8 +166,8 @@ class SafetyMonitor:
         dmin = self.min_vehicle_distance + r2
         n = len(vs)
         keys = self._other_keys
-        inputs = getattr(self.world, "_fleet_inputs", None)
-        if inputs is None or self._candidates is None:
+        rows = getattr(self.world, "_fleet_inputs", None)
+        if rows is None or self._candidates is None:
             pairs = combinations(range(n), 2)
         else:
             # Only a pair closer than the gate or than the minimum so far changes a
@@ -175,7 +175,7 @@ class SafetyMonitor:
             # the 1e-9 widening keeps every such pair (a superset), so the figures are
             # the same floats as the full loop's.
             limit = max(gate, dmin) * (1.0 + 1e-9)
-            k = fleet.pair_candidates(inputs, n, limit * limit, self._candidates)
+            k = fleet.pair_candidates(rows, limit * limit, self._candidates)
             pairs = [divmod(x, n) for x in self._candidates[:k].tolist()]
         pending = self.last.pending
         pending.clear()  # a pair skipped in the previous step cannot be measured any more

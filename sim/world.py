@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 import pathlib
+import struct
 import time
-from array import array
 
 import numpy as np
 import pybullet as p
@@ -91,13 +91,19 @@ class World:
         self.lidar_config = lidar
         self._drag = drag
         self._ground_effect = ground_effect
-        # Controller state and rotor speeds of every vehicle, one row each (sim.fleet).
-        self._ctl_state = np.zeros((n_vehicles, fleet.NX))
-        self._rpm = np.zeros((n_vehicles, 4))
-        self._wrench = np.zeros((n_vehicles, 6))
-        # The same memory as (force, torque) pairs: tolist() hands each call its 3-list.
-        self._wrench_pairs = self._wrench.reshape(n_vehicles, 2, 3)
-        self._fleet_inputs: array | None = None  # this step's kernel inputs (safety reads them)
+        # Controller state, rotor speeds, inputs and wrench of every vehicle, one row each
+        # (sim.fleet.ROW); the named slices are views of it.
+        S = self._fleet_state = np.zeros((n_vehicles, fleet.ROW))
+        self._ctl_state = S[:, : fleet.NX]
+        self._rpm = S[:, fleet.ROW_RPM : fleet.ROW_RPM + 4]
+        # The wrenches as (force, torque) pairs: tolist() hands each call its 3-list.
+        self._wrench_pairs = S[:, fleet.ROW_OUT : fleet.ROW_OUT + 6].reshape(n_vehicles, 2, 3)
+        # Bullet's state goes straight into the rows: one pack_into per vehicle per step, at
+        # these byte offsets (cheaper than a list turned into an array each step).
+        self._state_bytes = memoryview(S).cast("B")
+        self._pack_in = struct.Struct(f"{fleet.IN_COLS}d").pack_into
+        self._in_offsets = [(i * fleet.ROW + fleet.ROW_IN) * S.itemsize for i in range(n_vehicles)]
+        self._fleet_inputs: np.ndarray | None = None  # S once it holds a step's inputs (safety)
         self._fleet_params = (
             fleet.fleet_params(self.airframe, self.dt, drag)
             if compiled and fleet.AVAILABLE
@@ -211,8 +217,7 @@ class World:
             drag=self._drag,
             ground_effect=self._ground_effect,
             ground_z=self.ground_z,
-            control_state=self._ctl_state[index],
-            rpm_store=self._rpm[index],
+            row=self._fleet_state[index],
         )
         v.landed = z <= ground + rest + 0.01
         return v
@@ -220,6 +225,77 @@ class World:
     # ------------------------------------------------------------- stepping
     def step(self, n: int = 1) -> None:
         """Advance the simulation by n physics steps (n·dt simulated seconds)."""
+        if self._fleet_params is None:
+            self._step_reference(n)
+            return
+        c = self.client
+        vehicles = self.vehicles
+        obstacles = self.obstacles
+        safety = self.safety
+        dt = self.dt
+        pace = self.realtime_factor
+        if pace is not None and self._wall0 is None:
+            self._wall0, self._t_wall0 = time.perf_counter(), self.t
+        stepSimulation = p.stepSimulation
+        force, torque, world_frame = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
+        gp, gv = p.getBasePositionAndOrientation, p.getBaseVelocity
+        pack, mem = self._pack_in, self._state_bytes
+        wind = self.wind
+        P, S, pairs = self._fleet_params, self._fleet_state, self._wrench_pairs
+        fleet_step = fleet.fleet_step
+        moving = obstacles.moving
+        safe = safety.active
+        sensing = [s for s in self._sensors if s.active]
+        rows = list(zip(vehicles, [v.body for v in vehicles], self._in_offsets))
+        # The noise settings and dt are the world's: every vehicle samples its estimate
+        # in the same steps (Vehicle._pre_step's count, kept here once).
+        period = vehicles[0]._est_period
+        k = self.n_steps
+        for _ in range(n):
+            if wind is not None:
+                w = wind.step()
+                for v in vehicles:
+                    v.wind = w
+            for v, b, off in rows:
+                pos, q = gp(b, c)  # positional: keyword parsing costs ~0.3 us a call
+                lin, ang = gv(b, c)
+                v._pos, v._quat, v._lin, v._ang = pos, q, lin, ang
+                pack(mem, off, *pos, *q, *lin, *ang)
+                pz = pos[2]
+                if pz > v._clear_above:
+                    v._rest_time = 0.0
+                elif not v._landed or pz > v._airborne_z:
+                    v._landing_logic(pz, lin[0], lin[1], lin[2])
+            k += 1
+            if k % period == 0:
+                for v in vehicles:
+                    v._sample_estimate()
+            self._fleet_inputs = S
+            fleet_step(P, S)
+            for (v, b, _), (f, tq) in zip(rows, pairs.tolist()):
+                force(b, -1, f, v._pos, world_frame, c)
+                torque(b, -1, tq, world_frame, c)
+            self.n_steps = k
+            t = k * dt
+            if moving:
+                obstacles.update(t)
+            stepSimulation(c)
+            self.t = t
+            for v in vehicles:
+                v.t = t
+            if safe:
+                safety.update(t)
+            for s in sensing:
+                s.update(t)
+            if pace is not None:
+                ahead = (t - self._t_wall0) / pace - (time.perf_counter() - self._wall0)
+                if ahead > 0.0:
+                    time.sleep(ahead)
+        for v in vehicles:
+            v._steps = k  # what Vehicle._pre_step would have counted
+
+    def _step_reference(self, n: int) -> None:
+        """World.step with the Python reference of the inner loop (``compiled=False``)."""
         c = self.client
         vehicles = self.vehicles
         obstacles = self.obstacles
@@ -230,11 +306,7 @@ class World:
         if pace is not None and self._wall0 is None:
             self._wall0, self._t_wall0 = time.perf_counter(), self.t
         stepSimulation = p.stepSimulation
-        force, torque, world_frame = p.applyExternalForce, p.applyExternalTorque, p.WORLD_FRAME
         wind = self.wind
-        P = self._fleet_params
-        X, RPM, OUT, pairs = self._ctl_state, self._rpm, self._wrench, self._wrench_pairs
-        fleet_step = fleet.fleet_step
         moving = obstacles.moving
         safe = safety.active
         sensing = [s for s in sensors if s.active]
@@ -243,18 +315,8 @@ class World:
                 w = wind.step()
                 for v in vehicles:
                     v.wind = w
-            if P is not None:
-                buf: list = []
-                for v in vehicles:
-                    v._pre_step_read(buf)
-                inputs = self._fleet_inputs = array("d", buf)
-                fleet_step(P, X, RPM, inputs, OUT)
-                for v, (f, tq) in zip(vehicles, pairs.tolist()):
-                    force(v.body, -1, f, v._pos, world_frame, c)
-                    torque(v.body, -1, tq, world_frame, c)
-            else:
-                for v in vehicles:
-                    v._pre_step()
+            for v in vehicles:
+                v._pre_step()
             self.n_steps += 1
             t = self.n_steps * dt
             if moving:

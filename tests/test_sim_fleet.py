@@ -39,7 +39,7 @@ def _fly(compiled: bool, airframe: str, **kw) -> np.ndarray:
                 s = v.true_state
                 rows.append(np.concatenate([s.pos, s.vel, s.quat_xyzw, v.rpm, [v.control.thrust]]))
             rec.append(np.concatenate(rows))
-        modes = [v.mode for v in w.vehicles]
+        modes = [(v.mode, v.landed, v.t_armed) for v in w.vehicles]  # t_armed: the kernel's
         return np.array(rec), modes, [v.control.i_vel for v in w.vehicles]
     finally:
         w.close()
@@ -60,6 +60,29 @@ def test_compiled_fleet_equals_python_reference(airframe, kw):
     assert modes_a == modes_b
     assert np.allclose(iv_a, iv_b, rtol=0, atol=1e-12)
     assert np.allclose(a, b, rtol=1e-12, atol=1e-12), np.abs(a - b).max()
+
+
+def test_row_inputs_follow_the_vehicle():
+    """Mode, landed and wind are set on the vehicle and read by the kernel from its row."""
+    w = World(n_vehicles=2, seed=0)
+    try:
+        v = w.vehicles[1]
+        row = w._fleet_state[1]
+        tail = fleet.ROW_TAIL
+        assert row[tail : tail + 2].tolist() == [fleet.MODE_DISARMED, 1.0]
+        v.arm()
+        assert row[tail] == fleet.MODE_IDLE
+        v.takeoff(1.0)
+        assert row[tail] == fleet.MODE_ACTIVE and v._clear_above == math.inf
+        w.step(240)
+        assert not v.landed and row[tail + 1] == 0.0
+        assert v.t_armed == row[fleet.ROW_T_ARMED] > 0.9
+        v.wind = (1.0, 2.0, 3.0)
+        assert row[tail + 3 : tail + 6].tolist() == [1.0, 2.0, 3.0]
+        v.disarm()
+        assert row[tail] == fleet.MODE_DISARMED
+    finally:
+        w.close()
 
 
 def test_state_slots_agree():
