@@ -114,6 +114,22 @@ class ObstacleBody:
             for j in range(n)
         ]
         self._yaw = (float(m.yaw0), float(m.yaw_rate))
+        self._seen_t: float | None = None
+        self._seen: tuple = ()
+
+    def observed(self, t: float) -> tuple:
+        """(position (3,), yaw, velocity (3,), angular velocity (3,)) at t, what a motion-capture
+        sample reports before noise; the arrays are read-only. Kept for the last t: every
+        vehicle's sensors sample the same obstacles at the same steps."""
+        if t != self._seen_t:
+            pos, _ = self.pose(t)
+            pos = np.asarray(pos)
+            vel, omega = self.velocity(t)
+            for a in (pos, vel, omega):
+                a.setflags(write=False)
+            self._seen = (pos, self.obstacle.motion.yaw(t), vel, omega)
+            self._seen_t = t
+        return self._seen
 
     def pose(self, t: float) -> tuple[tuple, tuple]:
         """World position and quaternion (x, y, z, w) of the obstacle frame at t."""

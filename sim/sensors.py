@@ -462,19 +462,18 @@ class VehicleSensors:
             z = rng.standard_normal(4)
             if u < cfg.pose_dropout:
                 continue
-            pos, _ = ob.pose(t)
-            yaw = ob.obstacle.motion.yaw(t) + cfg.pose_yaw_std * z[3]
-            vel, omega = ob.velocity(t)
+            pos, yaw, vel, omega = ob.observed(t)
+            yaw = yaw + cfg.pose_yaw_std * z[3]
             self._push(
                 "poses",
                 PoseObservation(
                     t=t,
                     body_index=ob.index,
                     obstacle_id=ob.obstacle.id,
-                    position=np.asarray(pos) + cfg.pose_pos_std * z[:3],
+                    position=pos + cfg.pose_pos_std * z[:3],
                     quat_xyzw=np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)]),
-                    velocity=vel,
-                    angular_velocity=omega,
+                    velocity=vel.copy(),  # each observation its own arrays, as before
+                    angular_velocity=omega.copy(),
                 ),
             )
 

@@ -1,0 +1,25 @@
+"""Motion-capture samples share one evaluation of each obstacle's motion per step."""
+
+import numpy as np
+
+from sim.world import World
+
+
+def test_vehicles_sample_the_same_obstacle_pose_each_into_its_own_arrays():
+    w = World("paper-2d-dynamic", n_vehicles=2, airborne=True, seed=1)
+    try:
+        w.step(12)
+        a, b = (w.obstacle_observations(i).poses for i in range(2))
+        assert len(a) == len(b) > 0
+        ob = w.obstacles.items[0]
+        for pa, pb in zip(a, b):
+            pos, _ = ob.pose(pa.t)
+            vel, omega = ob.velocity(pa.t)
+            assert pa.position.tolist() == pb.position.tolist() == list(pos)
+            assert pa.velocity.tolist() == pb.velocity.tolist() == vel.tolist()
+            assert pa.angular_velocity.tolist() == omega.tolist()
+            assert not np.shares_memory(pa.velocity, pb.velocity)
+            pa.velocity[0] += 1.0  # a reader may change its copy
+            assert pb.velocity.tolist() == vel.tolist()
+    finally:
+        w.close()
