@@ -48,6 +48,15 @@ def _quat_mul(a, b):
     )
 
 
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+
+
+def _yaw_only(q: tuple) -> tuple:
+    """``_quat_mul(q, _IDENTITY)`` for a yaw quaternion (0, 0, s, c), the same floats
+    (0.0 + s turns a -0.0 into 0.0 as the product does) without the 16 products."""
+    return (0.0, 0.0, 0.0 + q[2], q[3])
+
+
 def _is_convex(v: np.ndarray) -> bool:
     e = np.roll(v, -1, axis=0) - v
     cross = e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)
@@ -166,7 +175,8 @@ class ObstacleSet:
             self.altitude = float(scenario.altitude)
             for j, o in enumerate(scenario.obstacles):
                 self.items.append(self._build(j, o))
-        self.moving = any(b.moving for b in self.items)
+        self._moving = [b for b in self.items if b.moving]
+        self.moving = bool(self._moving)
         self.body_ids = [b.body for b in self.items]
         self._points_t: float | None = None
         self._points = np.zeros((0, 3))
@@ -275,14 +285,18 @@ class ObstacleSet:
             qz = q
             cz, sz = qz[3] ** 2 - qz[2] ** 2, 2.0 * qz[2] * qz[3]  # cos, sin of yaw
             pos = (pos[0] + cz * ox - sz * oy, pos[1] + sz * ox + cz * oy, pos[2] + oz)
-        q = _quat_mul(q, item.base_quat)
+        q = _quat_mul(q, item.base_quat) if item.base_quat != _IDENTITY else _yaw_only(q)
         p.resetBasePositionAndOrientation(item.body, pos, q, physicsClientId=self.client)
 
     def update(self, t: float) -> None:
         """Move every moving obstacle to its pose at time t."""
-        for item in self.items:
-            if item.moving or t == 0.0:
+        if t == 0.0:
+            for item in self.items:
                 self._place(item, t)
+            return
+        place = self._place
+        for item in self._moving:
+            place(item, t)
 
     def points_at(self, t: float) -> np.ndarray:
         """Every obstacle's surface samples at t, stacked in scenario order, 3-D world

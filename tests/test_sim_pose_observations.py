@@ -23,3 +23,19 @@ def test_vehicles_sample_the_same_obstacle_pose_each_into_its_own_arrays():
             assert pb.velocity.tolist() == vel.tolist()
     finally:
         w.close()
+
+
+def test_a_yaw_quaternion_times_identity_is_the_shortcut_bit_for_bit():
+    import math
+    import struct
+
+    from sim.obstacles import _IDENTITY, _quat_mul, _yaw_only
+
+    def bits(q):
+        return struct.pack("4d", *q)
+
+    rng = np.random.default_rng(0)
+    halves = [0.0, -0.0, math.pi, -math.pi, 1e-300, -1e-300, *rng.normal(0, 50, 2000)]
+    for h in halves:
+        q = (0.0, 0.0, math.sin(h), math.cos(h))
+        assert bits(_yaw_only(q)) == bits(_quat_mul(q, _IDENTITY)), h
