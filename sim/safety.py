@@ -8,9 +8,12 @@ when their centres come within ``2·collision_radius + pair_gate`` (a float test
 so many vehicles stay cheap; when the world runs the compiled fleet, a compiled
 broad phase (`sim.fleet.pair_candidates`) first drops the pairs whose centres are too
 far apart to change any figure, and the float test runs on the rest. Within the gate,
-a pair whose centre distance less both bounding radii is above zero and above the
-minimum so far cannot make a contact or a new minimum: its Bullet figure is measured
-only if someone reads it in that step (`PairDistances`).
+a pair whose centre distance after the step less both bounding radii (and 5 mm for
+Bullet's error) is above zero and above the minimum so far cannot make a contact or a
+new minimum: its Bullet figure is measured only if someone reads it in that step
+(`PairDistances`). The centres the vehicles hold are from before the step; for such a
+pair they are read again (a pair closing at 13 m/s or more moves the 5.4 cm the cf2x's
+bound has to spare in one step).
 """
 
 from __future__ import annotations
@@ -181,12 +184,22 @@ class SafetyMonitor:
         pending.clear()  # a pair skipped in the previous step cannot be measured any more
         defer = self.defer_pairs
         bound = self._bound
+        now: dict = {}  # vehicle -> its centre after the step, read only for a deferral
         for a, b in pairs:
             dc = dist(vs[a]._pos, vs[b]._pos)
             if dc < dmin:
                 dmin = dc
             if dc < gate:
                 lb = dc - bound[a] - bound[b] - _BOUND_SLACK
+                if defer and lb > 0.0 and lb >= self.min_vehicle_distance:
+                    # vs[]._pos are the centres before the step, Bullet's figure is after it:
+                    # the bound that lets the pair go unmeasured is taken from the bodies'
+                    # centres now (measuring is always sound, so the first test only
+                    # saves the reads).
+                    for k in (a, b):
+                        if k not in now:
+                            now[k] = p.getBasePositionAndOrientation(vs[k].body, c)[0]
+                    lb = dist(now[a], now[b]) - bound[a] - bound[b] - _BOUND_SLACK
                 if defer and lb > 0.0 and lb >= self.min_vehicle_distance:
                     # Bullet's figure is >= lb: no contact (as _record would, end any
                     # contact episode) and no new minimum; measured only if read.

@@ -8,6 +8,7 @@ differently from the one numba links.
 import math
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from sim import control, fleet
@@ -199,3 +200,37 @@ def test_the_sitl_truth_folds_the_same_pair_figures_with_deferred_pairs():
     assert lazy[3] and not eager[3]
     assert lazy[:3] == eager[:3]
     assert min(lazy[0].values()) <= 0.0 < max(lazy[0].values())  # contacts and clear pairs
+
+
+def _fast_pair_flight(defer: bool, speed: float, gap: float) -> tuple:
+    """Vehicles 0 and 1 touch at the start (the minimum so far is a contact); then 2 and 3,
+    ``gap`` m apart, fly at each other at ``speed`` m/s each (set on the bodies, motors off)."""
+    pos = [(0.0, 0.0, 1.0), (0.1, 0.0, 1.0), (0.0, 3.0, 1.0), (gap, 3.0, 1.0)]
+    w = World(n_vehicles=4, airborne=True, positions=pos, seed=0)
+    try:
+        w.safety.defer_pairs = defer
+        for v in w.vehicles:
+            v.disarm()
+        w.step(1)
+        for k, s in ((2, speed), (3, -speed)):
+            p.resetBaseVelocity(w.vehicles[k].body, [s, 0, 0], [0, 0, 0], physicsClientId=w.client)
+        deferred = 0
+        for _ in range(60):
+            w.step()
+            deferred += len(w.safety.last.pending)
+        return w.safety.summary(), list(w.safety.events), deferred
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("speed, gap", [(8.0, 1.05), (10.0, 1.025), (12.0, 1.075)])
+def test_deferred_pairs_miss_no_contact_of_a_fast_closing_pair(speed, gap):
+    """A pair is deferred on a bound of its distance after the step: the centres it is
+    computed from must be the bodies' after the step too. From the centres read before
+    the step, a pair closing at 16-24 m/s (more than the bound's 5.4 cm of slack for cf2x in
+    one step) had its first contact step unrecorded and its event a step late."""
+    lazy = _fast_pair_flight(True, speed, gap)
+    eager = _fast_pair_flight(False, speed, gap)
+    assert lazy[2] > 0 and eager[2] == 0
+    assert any(e.vehicle == 2 for e in eager[1])
+    assert lazy[:2] == eager[:2]
