@@ -147,6 +147,8 @@ class World:
                     v.landed = False
                     v.arm()
                     v.motors.reset(self.airframe.hover_rpm)
+            # What the compiled step's loop needs of each vehicle, built once.
+            self._rows = [(v, v.body, o) for v, o in zip(self.vehicles, self._in_offsets)]
             self.obstacles = ObstacleSet(self.scenario, self.client)
             self.obstacles.update(0.0)
             self.safety = SafetyMonitor(self, margin=safety_margin)
@@ -246,7 +248,7 @@ class World:
         moving = obstacles.moving
         safe = safety.active
         sensing = [s for s in self._sensors if s.active]
-        rows = list(zip(vehicles, [v.body for v in vehicles], self._in_offsets))
+        rows = self._rows
         # The noise settings and dt are the world's: every vehicle samples its estimate
         # in the same steps (Vehicle._pre_step's count, kept here once).
         period = vehicles[0]._est_period
