@@ -1,9 +1,11 @@
 """One quadrotor: a PyBullet body, its rotors, its inner loop and its flight modes.
 
-The world calls :meth:`Vehicle._pre_step` once per physics step: read the body's
-state (two PyBullet calls), run the inner loop, advance the rotors, apply the
-wrench (two calls; Bullet clears external forces after every step, so they are
-re-applied every step). Everything in between is plain floats.
+Once per physics step the body's state is read (two PyBullet calls), the inner
+loop and the rotors run, and the wrench is applied (two calls; Bullet clears
+external forces after every step, so they are re-applied every step). With the
+compiled fleet (`sim.fleet`, the default) the world does this for all vehicles
+from their rows; :meth:`Vehicle._pre_step` is the readable reference in plain
+floats (``World(compiled=False)``).
 
 Flight modes (``Vehicle.mode``): ``"disarmed"``, ``"idle"`` (armed on the
 ground, rotors at idle), ``"takeoff"``, ``"hold"`` / ``"position"``,
@@ -115,7 +117,7 @@ class Vehicle:
         self._steps = 0
         self._noise = np.empty((0, 12))
         self._noise_next = 0
-        # Above this height the land detector has nothing to do (see _pre_step_read).
+        # Above this height the land detector has nothing to do (see _refresh).
         self._clear_z = self.ground_z + rest_height + _TOUCHDOWN_HEIGHT + 1e-6
         self._clear_above = math.inf  # _clear_z when the land detector can be skipped there
         self._refresh()

@@ -418,6 +418,27 @@ class VehicleSensors:
             or rangefinders is not None
         )
 
+    @property
+    def periods(self) -> tuple[int, ...]:
+        """The step periods of this vehicle's enabled sensors: :meth:`update` does
+        something only in a step whose count one of them divides (the world skips the
+        call in the others and sets ``_k``)."""
+        cfg = self.cfg
+        out = []
+        if len(self.world.obstacles):
+            if cfg.poses:
+                out.append(self._pose_period)
+            if cfg.points:
+                out.append(self._point_period)
+        for cfg_, period in (
+            (self.lidar, self._lidar_period),
+            (self.depth, self._depth_period),
+            (self.rangefinders, self._range_period),
+        ):
+            if cfg_ is not None:
+                out.append(period)
+        return tuple(sorted(set(out)))
+
     def take(self) -> Observations:
         out, self._buf = self._buf, Observations()
         return out

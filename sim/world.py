@@ -248,6 +248,9 @@ class World:
         moving = obstacles.moving
         safe = safety.active
         sensing = [s for s in self._sensors if s.active]
+        # A sensor does something only in steps its periods divide: the others skip the
+        # call (its count, _k, is the world's step count, set before each call).
+        periods = sorted({q for s in sensing for q in s.periods})
         rows = self._rows
         # The noise settings and dt are the world's: every vehicle samples its estimate
         # in the same steps (Vehicle._pre_step's count, kept here once).
@@ -287,14 +290,20 @@ class World:
                 v.t = t
             if safe:
                 safety.update(t)
-            for s in sensing:
-                s.update(t)
+            for q in periods:
+                if k % q == 0:
+                    for s in sensing:
+                        s._k = k - 1
+                        s.update(t)
+                    break
             if pace is not None:
                 ahead = (t - self._t_wall0) / pace - (time.perf_counter() - self._wall0)
                 if ahead > 0.0:
                     time.sleep(ahead)
         for v in vehicles:
             v._steps = k  # what Vehicle._pre_step would have counted
+        for s in sensing:
+            s._k = k
 
     def _step_reference(self, n: int) -> None:
         """World.step with the Python reference of the inner loop (``compiled=False``)."""

@@ -39,3 +39,21 @@ def test_a_yaw_quaternion_times_identity_is_the_shortcut_bit_for_bit():
     for h in halves:
         q = (0.0, 0.0, math.sin(h), math.cos(h))
         assert bits(_yaw_only(q)) == bits(_quat_mul(q, _IDENTITY)), h
+
+
+def test_sensors_sample_in_the_steps_their_periods_divide_when_the_world_skips_the_others():
+    from sim.sensors import ObstacleSensing
+
+    cfg = ObstacleSensing(pose_rate=48.0, point_rate=20.0)  # every 5th and 12th step
+    w = World("paper-2d-dynamic", airborne=True, seed=1, obstacle_sensing=cfg)
+    try:
+        s = w._sensors[0]
+        assert s.periods == (5, 12)
+        w.step(7)
+        w.step(18)
+        assert s._k == w.n_steps == 25
+        obs = w.obstacle_observations(0)
+        assert [round(p.t / w.dt) for p in obs.poses] == [5, 10, 15, 20, 25]
+        assert [round(p.t / w.dt) for p in obs.points] == [12, 24]
+    finally:
+        w.close()
