@@ -61,7 +61,10 @@ def fingerprint(world: World) -> str:
     # Vehicle-pair entries of ``last`` are left out: a pair skipped in a step (no contact,
     # no new minimum possible) keeps its previous figure unless read in that step
     # (sim.safety.PairDistances; tests/test_sim_fleet.py checks the read-in-step figures).
-    obstacle_last = sorted((k, d) for k, d in s.last.items() if not k[1].startswith("vehicle:"))
+    # Obstacle entries are read with get, which measures a deferred pair now.
+    obstacle_last = sorted(
+        (k, s.last.get(k)) for k in list(s.last) if not k[1].startswith("vehicle:")
+    )
     parts.append(repr((s.summary(), s.events, obstacle_last)))
     return hashlib.sha256(" ".join(parts).encode()).hexdigest()[:16]
 

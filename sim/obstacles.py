@@ -124,6 +124,7 @@ class ObstacleBody:
         ]
         self._yaw = (float(m.yaw0), float(m.yaw_rate))
         self._seen_t: float | None = None
+        self.placed: tuple = ()  # (origin, sin, cos of half the yaw) as last placed in Bullet
         self._seen: tuple = ()
 
     def observed(self, t: float) -> tuple:
@@ -285,6 +286,8 @@ class ObstacleSet:
             qz = q
             cz, sz = qz[3] ** 2 - qz[2] ** 2, 2.0 * qz[2] * qz[3]  # cos, sin of yaw
             pos = (pos[0] + cz * ox - sz * oy, pos[1] + sz * ox + cz * oy, pos[2] + oz)
+        # What the safety monitor's motion bound needs: the body's origin and its yaw half-angle.
+        item.placed = (pos, q[2], q[3])
         q = _quat_mul(q, item.base_quat) if item.base_quat != _IDENTITY else _yaw_only(q)
         p.resetBasePositionAndOrientation(item.body, pos, q, physicsClientId=self.client)
 

@@ -141,7 +141,8 @@ def _truth_flight(compiled: bool, defer: bool = True, read: bool = True) -> tupl
                 for b in range(a + 1, 8):
                     if math.dist(vs[a]._pos, vs[b]._pos) < gate:
                         reads.append((w.n_steps, a, b, s.last.get((a, f"vehicle:{b}"))))
-        obstacle_last = {k: d for k, d in s.last.items() if not k[1].startswith("vehicle:")}
+        # Read with get: a deferred obstacle pair is measured when read (sim.safety).
+        obstacle_last = {k: s.last.get(k) for k in list(s.last) if not k[1].startswith("vehicle:")}
         return s.summary(), list(s.events), obstacle_last, reads, deferred
     finally:
         w.close()
