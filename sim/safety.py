@@ -1,5 +1,8 @@
 """Ground-truth safety: the distance from each vehicle's collision shape to every
-obstacle (``getClosestPoints``) and to the other vehicles, every step.
+obstacle (``getClosestPoints``) and to the other vehicles, every step: every contact
+and every new minimum is recorded in its step, as if every pair were measured every
+step. A vehicle-obstacle pair whose figure cannot be either (a motion bound since its
+last measurement, `SafetyMonitor._obstacles_deferred`) is measured only if read.
 
 A distance ≤ 0 (a contact) is a collision; a collision *event* is counted once
 from first contact until the bodies separate. The minimum distance is kept per
