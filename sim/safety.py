@@ -135,19 +135,22 @@ class SafetyMonitor:
         # Vehicle-obstacle pairs: each obstacle body's bounding radius about its origin
         # (the farthest AABB corner of its links as placed at t = 0), and per pair the
         # reference of its last measurement (see update).
-        self._ob_items = {ob.obstacle.id: ob for ob in w.obstacles}
-        self._ob_bound = {}
+        bound_o = []
         for ob in w.obstacles:
             o, _ = p.getBasePositionAndOrientation(ob.body, physicsClientId=self.client)
             links = range(-1, p.getNumJoints(ob.body, physicsClientId=self.client))
-            self._ob_bound[ob.obstacle.id] = max(
-                math.dist(o, (x, y, z))
-                for k in links
-                for lo, hi in [p.getAABB(ob.body, k, physicsClientId=self.client)]
-                for x in (lo[0], hi[0])
-                for y in (lo[1], hi[1])
-                for z in (lo[2], hi[2])
+            bound_o.append(
+                max(
+                    math.dist(o, (x, y, z))
+                    for k in links
+                    for lo, hi in [p.getAABB(ob.body, k, physicsClientId=self.client)]
+                    for x in (lo[0], hi[0])
+                    for y in (lo[1], hi[1])
+                    for z in (lo[2], hi[2])
+                )
             )
+        # Per pair (in _pairs' order): the obstacle body and its bounding radius.
+        self._pair_ob = [(ob, bound_o[j]) for _ in w.vehicles for j, ob in enumerate(w.obstacles)]
         self._ref: list = [None] * len(self._pairs)
         self._now: dict = {}  # vehicle -> (position, quaternion) after this step, as read
         self._read_steps = 0  # consecutive steps in which `last` was read
@@ -225,19 +228,20 @@ class SafetyMonitor:
         (one read a vehicle) and the obstacles' as placed for this step.
         """
         refs = self._ref
-        items = self._ob_items
-        bound_v, bound_o = self._bound, self._ob_bound
+        pair_ob = self._pair_ob
+        bound_v = self._bound
         per_obstacle, per_vehicle = self.per_obstacle, self.per_vehicle
         pending = self.last.pending
         dist, sqrt = math.dist, math.sqrt
         for k, (i, vb, oid, _) in enumerate(self._pairs):
             ref = refs[k]
             if ref is not None:
-                (P, Q), (o, s, cy) = self._pose_now(i, vb), items[oid].placed
+                ob, bound_o = pair_ob[k]
+                (P, Q), (o, s, cy) = self._pose_now(i, vb), ob.placed
                 d, P0, Q0, o0, s0, c0 = ref
                 dot = Q[0] * Q0[0] + Q[1] * Q0[1] + Q[2] * Q0[2] + Q[3] * Q0[3]
                 move = dist(P, P0) + 2.0 * bound_v[i] * sqrt(max(0.0, 1.0 - dot * dot))
-                move += dist(o, o0) + 2.0 * bound_o[oid] * abs(s * c0 - cy * s0)
+                move += dist(o, o0) + 2.0 * bound_o * abs(s * c0 - cy * s0)
                 lb = d - move - _BOUND_SLACK
                 if lb > 0.0 and lb >= per_obstacle[oid] and lb >= per_vehicle[i]:
                     key = (i, oid)
@@ -259,7 +263,7 @@ class SafetyMonitor:
                 self.per_obstacle[oid] = d
             self._record(self._t, i, oid, d)
         P, Q = self._pose_now(i, vb)
-        o, s, c = self._ob_items[oid].placed
+        o, s, c = self._pair_ob[k][0].placed
         self._ref[k] = (d, P, Q, o, s, c)
         return d
 
