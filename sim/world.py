@@ -245,6 +245,7 @@ class World:
         wind = self.wind
         P, S, pairs = self._fleet_params, self._fleet_state, self._wrench_pairs
         fleet_step = fleet.fleet_step
+        winds = S[:, fleet.ROW_TAIL + 3 : fleet.ROW_TAIL + 6]  # every vehicle's, one write
         moving = obstacles.moving
         safe = safety.active
         sensing = [s for s in self._sensors if s.active]
@@ -259,8 +260,9 @@ class World:
         for _ in range(n):
             if wind is not None:
                 w = wind.step()
+                winds[:] = w  # what each Vehicle.wind setter would write, for all at once
                 for v in vehicles:
-                    v.wind = w
+                    v._wind = w
             for v, b, off in rows:
                 pos, q = gp(b, c)  # positional: keyword parsing costs ~0.3 us a call
                 lin, ang = gv(b, c)
