@@ -418,6 +418,27 @@ class VehicleSensors:
             or rangefinders is not None
         )
 
+    @property
+    def periods(self) -> tuple[int, ...]:
+        """The step periods of this vehicle's enabled sensors: :meth:`update` does
+        something only in a step whose count one of them divides (the world skips the
+        call in the others and sets ``_k``)."""
+        cfg = self.cfg
+        out = []
+        if len(self.world.obstacles):
+            if cfg.poses:
+                out.append(self._pose_period)
+            if cfg.points:
+                out.append(self._point_period)
+        for cfg_, period in (
+            (self.lidar, self._lidar_period),
+            (self.depth, self._depth_period),
+            (self.rangefinders, self._range_period),
+        ):
+            if cfg_ is not None:
+                out.append(period)
+        return tuple(sorted(set(out)))
+
     def take(self) -> Observations:
         out, self._buf = self._buf, Observations()
         return out
@@ -462,19 +483,18 @@ class VehicleSensors:
             z = rng.standard_normal(4)
             if u < cfg.pose_dropout:
                 continue
-            pos, _ = ob.pose(t)
-            yaw = ob.obstacle.motion.yaw(t) + cfg.pose_yaw_std * z[3]
-            vel, omega = ob.velocity(t)
+            pos, yaw, vel, omega = ob.observed(t)
+            yaw = yaw + cfg.pose_yaw_std * z[3]
             self._push(
                 "poses",
                 PoseObservation(
                     t=t,
                     body_index=ob.index,
                     obstacle_id=ob.obstacle.id,
-                    position=np.asarray(pos) + cfg.pose_pos_std * z[:3],
+                    position=pos + cfg.pose_pos_std * z[:3],
                     quat_xyzw=np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)]),
-                    velocity=vel,
-                    angular_velocity=omega,
+                    velocity=vel.copy(),  # each observation its own arrays, as before
+                    angular_velocity=omega.copy(),
                 ),
             )
 

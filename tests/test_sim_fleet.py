@@ -8,6 +8,7 @@ differently from the one numba links.
 import math
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from sim import control, fleet
@@ -39,7 +40,7 @@ def _fly(compiled: bool, airframe: str, **kw) -> np.ndarray:
                 s = v.true_state
                 rows.append(np.concatenate([s.pos, s.vel, s.quat_xyzw, v.rpm, [v.control.thrust]]))
             rec.append(np.concatenate(rows))
-        modes = [v.mode for v in w.vehicles]
+        modes = [(v.mode, v.landed, v.t_armed) for v in w.vehicles]  # t_armed: the kernel's
         return np.array(rec), modes, [v.control.i_vel for v in w.vehicles]
     finally:
         w.close()
@@ -60,6 +61,29 @@ def test_compiled_fleet_equals_python_reference(airframe, kw):
     assert modes_a == modes_b
     assert np.allclose(iv_a, iv_b, rtol=0, atol=1e-12)
     assert np.allclose(a, b, rtol=1e-12, atol=1e-12), np.abs(a - b).max()
+
+
+def test_row_inputs_follow_the_vehicle():
+    """Mode, landed and wind are set on the vehicle and read by the kernel from its row."""
+    w = World(n_vehicles=2, seed=0)
+    try:
+        v = w.vehicles[1]
+        row = w._fleet_state[1]
+        tail = fleet.ROW_TAIL
+        assert row[tail : tail + 2].tolist() == [fleet.MODE_DISARMED, 1.0]
+        v.arm()
+        assert row[tail] == fleet.MODE_IDLE
+        v.takeoff(1.0)
+        assert row[tail] == fleet.MODE_ACTIVE and v._clear_above == math.inf
+        w.step(240)
+        assert not v.landed and row[tail + 1] == 0.0
+        assert v.t_armed == row[fleet.ROW_T_ARMED] > 0.9
+        v.wind = (1.0, 2.0, 3.0)
+        assert row[tail + 3 : tail + 6].tolist() == [1.0, 2.0, 3.0]
+        v.disarm()
+        assert row[tail] == fleet.MODE_DISARMED
+    finally:
+        w.close()
 
 
 def test_state_slots_agree():
@@ -117,7 +141,8 @@ def _truth_flight(compiled: bool, defer: bool = True, read: bool = True) -> tupl
                 for b in range(a + 1, 8):
                     if math.dist(vs[a]._pos, vs[b]._pos) < gate:
                         reads.append((w.n_steps, a, b, s.last.get((a, f"vehicle:{b}"))))
-        obstacle_last = {k: d for k, d in s.last.items() if not k[1].startswith("vehicle:")}
+        # Read with get: a deferred obstacle pair is measured when read (sim.safety).
+        obstacle_last = {k: s.last.get(k) for k in list(s.last) if not k[1].startswith("vehicle:")}
         return s.summary(), list(s.events), obstacle_last, reads, deferred
     finally:
         w.close()
@@ -176,3 +201,37 @@ def test_the_sitl_truth_folds_the_same_pair_figures_with_deferred_pairs():
     assert lazy[3] and not eager[3]
     assert lazy[:3] == eager[:3]
     assert min(lazy[0].values()) <= 0.0 < max(lazy[0].values())  # contacts and clear pairs
+
+
+def _fast_pair_flight(defer: bool, speed: float, gap: float) -> tuple:
+    """Vehicles 0 and 1 touch at the start (the minimum so far is a contact); then 2 and 3,
+    ``gap`` m apart, fly at each other at ``speed`` m/s each (set on the bodies, motors off)."""
+    pos = [(0.0, 0.0, 1.0), (0.1, 0.0, 1.0), (0.0, 3.0, 1.0), (gap, 3.0, 1.0)]
+    w = World(n_vehicles=4, airborne=True, positions=pos, seed=0)
+    try:
+        w.safety.defer_pairs = defer
+        for v in w.vehicles:
+            v.disarm()
+        w.step(1)
+        for k, s in ((2, speed), (3, -speed)):
+            p.resetBaseVelocity(w.vehicles[k].body, [s, 0, 0], [0, 0, 0], physicsClientId=w.client)
+        deferred = 0
+        for _ in range(60):
+            w.step()
+            deferred += len(w.safety.last.pending)
+        return w.safety.summary(), list(w.safety.events), deferred
+    finally:
+        w.close()
+
+
+@pytest.mark.parametrize("speed, gap", [(8.0, 1.05), (10.0, 1.025), (12.0, 1.075)])
+def test_deferred_pairs_miss_no_contact_of_a_fast_closing_pair(speed, gap):
+    """A pair is deferred on a bound of its distance after the step: the centres it is
+    computed from must be the bodies' after the step too. From the centres read before
+    the step, a pair closing at 16-24 m/s (more than the bound's 5.4 cm of slack for cf2x in
+    one step) had its first contact step unrecorded and its event a step late."""
+    lazy = _fast_pair_flight(True, speed, gap)
+    eager = _fast_pair_flight(False, speed, gap)
+    assert lazy[2] > 0 and eager[2] == 0
+    assert any(e.vehicle == 2 for e in eager[1])
+    assert lazy[:2] == eager[:2]
