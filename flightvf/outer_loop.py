@@ -565,13 +565,10 @@ class OuterLoop:
         try:
             policy = gov.measured_policy(t, state_age)
             coefficients = margin_coefficients(self.params, policy) if active else None
-            k, largest, v_o = tick_kernel.margin_pass(
+            k, largest, v_o, delta_k, w_k, width_k = tick_kernel.margin_pass(
                 ws, p, points, velocities, v, position_cov, coefficients
             )
-            now = NO_MARGIN
-            if k >= 0 and ws.rows[k, 3] > 0.0:
-                r_k = ws.rows[k].tolist()
-                now = Margin(r_k[3], r_k[1], r_k[2])
+            now = Margin(delta_k, w_k, width_k) if k >= 0 and delta_k > 0.0 else NO_MARGIN
             mg, params = gov.hold(t, now)
             ff_theta = gov.feedforward_threshold(mg.delta) if cfg.accel_feedforward else math.inf
             s_prev = self.laps.s_prev

@@ -10,21 +10,26 @@ frames) than in the arithmetic, and on the tick after an observation frame,
 with the caches cold, that glue took the larger part of the tick. Here the same
 compiled loops are called from two compiled passes:
 
-- :func:`margin_pass`: radial bounds, point margins, the largest one, peak speed;
+- :func:`margin_pass`: radial bounds, point margins, the largest one, peak speed,
+  in one loop over the points (the margin kernel's five loops, fused: each point
+  read once, the same arithmetic in the same order, so the same bits);
 - :func:`field_pass`: displaced points, F (32) with its terms, and the
   feed-forward field at p + hF, t + h with the points moved on.
 
 Between the two the margin is held and the field parameters inflated in Python
 (:class:`flightvf.outer_loop.MarginGovernor`, the one place those rules live).
-Nothing is computed here that the loops it calls do not compute; the Python
-step stays the reference (``OuterLoop.step(..., compiled=False)``) and
-``tests/test_tick_kernel.py`` checks both give the same outputs.
+Nothing is computed here that flightvf.margin_kernel and flightvf.field_kernel do
+not compute; the Python step stays the reference (``OuterLoop.step(...,
+compiled=False)``) and ``tests/test_tick_kernel.py`` checks both give the same
+outputs, and the fused loop the bits of the five.
 
 The scratch arrays live in a :class:`TickWorkspace` owned by the loop, so a tick
 allocates only what it returns.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -33,9 +38,6 @@ from flightvf.field_kernel import OK, _safe_field_kernel
 from flightvf.margin_kernel import (  # _jit: eager, cached compilation, the one place
     _displaced_points,
     _jit,
-    _peak_speed,
-    _point_margins,
-    _radial_bounds,
     numba,
 )
 
@@ -44,38 +46,100 @@ __all__ = ["AVAILABLE", "TickWorkspace", "margin_pass", "field_pass"]
 AVAILABLE = numba is not None and field_kernel.AVAILABLE
 
 
-@_jit("Tuple((i8, f8, f8))(R1, R2, R2, R1, A3, b1, b1, f8, f8, f8, f8, f8, f8, f8, W1, W2, W1)")
+@_jit("Tuple((i8, f8, f8, f8, f8, f8))(R1, R2, R2, R1, A3, b1, b1, f8, f8, f8, f8, f8, f8, f8, W1)")
 def _margin_pass(p, O, V, v, P, has_cov, want_margin, c_lin, c_quad, sigma, reach0, base_w, k_w,
-                 lam, unc, rows, share):  # fmt: skip
-    """(index of the largest ramped δ_i or −1, largest 3σ bound, peak speed); the
-    bounds into ``unc``, the point rows into ``rows`` and the δ_i into ``share``."""
-    N = O.shape[0]
+                 lam, share):  # fmt: skip
+    """(index k of the largest ramped δ_i or −1, largest 3σ bound, peak speed, and the
+    δ_k, w_k, width_k of that point); the δ_i into ``share``.
+
+    One loop over the points for what ``_radial_bounds``, the largest bound,
+    ``_peak_speed``, ``_point_margins`` and the argmax do in five: each point's
+    position, velocity and covariance is read once, while in cache. On the tick after
+    an observation frame those arrays come cold, and every further pass over 1 000
+    points went back for them. The arithmetic is those loops', in their order, so the
+    numbers are the same to the bit (``tests/test_tick_kernel.py``).
+    """
+    N, n = O.shape
     largest = 0.0
-    if has_cov:
-        _radial_bounds(p, O, P, 3.0, unc)
-        # as the reference's float(np.max(...)): a NaN bound is the largest
-        largest = unc[0]
-        for i in range(1, N):
-            if unc[i] > largest or unc[i] != unc[i]:
-                largest = unc[i]
-                if largest != largest:
-                    break
-    peak = _peak_speed(V)
-    if not want_margin:
-        return -1, largest, peak
-    _point_margins(p, O, V, v, unc if has_cov else unc[:0], c_lin, c_quad, sigma, reach0,
-                   base_w, k_w, lam, rows)  # fmt: skip
-    # np.argmax: the first largest, or the first NaN
-    k = 0
+    peak = 0.0
+    k = -1
+    delta_k = w_k = width_k = 0.0
+    best = 0.0  # share[k]
+    u = np.empty(n)  # p − o_i; n = 3 (the commander's) keeps it in registers instead
     for i in range(N):
-        x = rows[i, 3]
+        # --- _peak_speed: NaN once any speed is NaN, as numpy's max
+        s2 = 0.0
+        for j in range(n):
+            s2 += V[i, j] * V[i, j]
+        speed = math.sqrt(s2)
+        if peak == peak and (speed > peak or speed != speed):
+            peak = speed
+        # --- the distance as every loop forms it, (p − o_i)·(p − o_i) summed in order;
+        # then _radial_bounds' 3·√(u_iᵀ P_i u_i) (the trace at r_i = 0) and (L2)'s
+        # (p − o_i)·v
+        var = 0.0
+        if n == 3:
+            d0 = p[0] - O[i, 0]
+            d1 = p[1] - O[i, 1]
+            d2 = p[2] - O[i, 2]
+            r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if has_cov:
+                if r > 0.0:
+                    inv = 1.0 / r
+                    u0 = d0 * inv
+                    u1 = d1 * inv
+                    u2 = d2 * inv
+                    var = (
+                        u0 * P[i, 0, 0] * u0 + u0 * P[i, 0, 1] * u1 + u0 * P[i, 0, 2] * u2
+                        + u1 * P[i, 1, 0] * u0 + u1 * P[i, 1, 1] * u1 + u1 * P[i, 1, 2] * u2
+                        + u2 * P[i, 2, 0] * u0 + u2 * P[i, 2, 1] * u1 + u2 * P[i, 2, 2] * u2
+                    )  # fmt: skip
+                else:
+                    var = P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2]
+            dv = d0 * v[0] + d1 * v[1] + d2 * v[2]
+        else:
+            r2 = 0.0
+            dv = 0.0
+            for j in range(n):
+                d = p[j] - O[i, j]
+                u[j] = d
+                r2 += d * d
+                dv += d * v[j]
+            r = math.sqrt(r2)
+            if has_cov:
+                if r > 0.0:
+                    for j in range(n):
+                        for m in range(n):
+                            var += (u[j] / r) * P[i, j, m] * (u[m] / r)
+                else:
+                    for j in range(n):
+                        var += P[i, j, j]
+        unc = 0.0
+        if has_cov:
+            unc = 3.0 * math.sqrt(max(var, 0.0))
+            # as the reference's float(np.max(...)): a NaN bound is the largest
+            if i == 0 or (largest == largest and (unc > largest or unc != unc)):
+                largest = unc
+        if not want_margin:
+            continue
+        # --- _point_margins: w_i (L2), the ramped δ_i (L3)
+        w = -dv / r + speed if r > 0.0 else 0.0
+        if not (w > 0.0) or not math.isfinite(w):
+            w = 0.0
+        delta = w * c_lin + w * w * c_quad + sigma
+        if has_cov and unc > 0.0:
+            delta += unc
+        width = max(base_w, k_w * w)
+        ramp = (delta + reach0 + 2.0 * width - (r - lam)) / width
+        ramp = min(max(ramp, 0.0), 1.0)
+        x = delta * ramp
         share[i] = x
-        if x != x:
-            if rows[k, 3] == rows[k, 3]:
-                k = i
-        elif x > rows[k, 3]:
+        # --- np.argmax: the first largest, or the first NaN
+        if k < 0 or (best == best and (x != x or x > best)):
             k = i
-    return k, largest, peak
+            best = x
+            delta_k, w_k, width_k = x, w, width
+    return k, largest, peak, delta_k, w_k, width_k
 
 
 _FIELD_PASS = (
@@ -123,8 +187,6 @@ class TickWorkspace:
     def fit(self, N: int, n: int) -> TickWorkspace:
         if self.shape != (N, n):
             self.shape = (N, n)
-            self.unc = np.empty(N)
-            self.rows = np.empty((N, 4))
             self.share = np.empty(N)
             self.disp = np.empty((N, n))
             self.moved = np.empty((N, n))
@@ -146,20 +208,20 @@ def margin_pass(
     velocity: np.ndarray,
     position_cov: np.ndarray | None,
     coefficients: tuple[float, float, float, float, float, float, float] | None,
-) -> tuple[int, float, float]:
-    """(k, largest 3σ bound, peak speed) and the rows in ``ws`` (see ``_margin_pass``);
-    ``coefficients`` as flightvf.vehicle_model.margin_coefficients, None: no margin.
+) -> tuple[int, float, float, float, float, float]:
+    """(k, largest 3σ bound, peak speed, δ_k, w_k, width_k) and the δ_i in ``ws.share``
+    (see ``_margin_pass``); ``coefficients`` as
+    flightvf.vehicle_model.margin_coefficients, None: no margin.
 
     The caller has checked the shapes (the loops read by the points' rows unchecked).
     """
     has_cov = position_cov is not None
     want = coefficients is not None
     c = coefficients if want else (0.0,) * 7
-    k, largest, peak = _margin_pass(
+    return _margin_pass(
         p, points, velocities, velocity, position_cov if has_cov else _NO_COV, has_cov, want,
-        *c, ws.unc, ws.rows, ws.share,
+        *c, ws.share,
     )  # fmt: skip
-    return k, largest, peak
 
 
 def field_pass(

@@ -181,3 +181,57 @@ def test_a_field_replaced_on_the_loop_is_the_one_evaluated():
     loop.field = broken
     out = loop.step(0.0, pts.mean(axis=0) + [0.5, 0, 0], pts, vel, np.zeros(3))
     assert out.error == "ArithmeticError: injected"
+
+
+def _five_loops(p, O, V, v, P, coefficients):
+    """What the fused margin pass replaces: the margin kernel's loops one after the other."""
+    from flightvf import margin_kernel as mk
+
+    N = len(O)
+    unc = np.empty(N) if P is not None else np.zeros(0)
+    largest = 0.0
+    if P is not None:
+        mk._radial_bounds(p, O, P, 3.0, unc)
+        largest = float(np.max(unc))
+    peak = float(mk._peak_speed(V))
+    rows = np.empty((N, 4))
+    mk._point_margins(p, O, V, v, unc, *coefficients, rows)
+    k = int(np.argmax(rows[:, 3]))
+    return k, largest, peak, rows[k, 3], rows[k, 1], rows[k, 2], rows[:, 3]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(2, 3),
+    st.integers(1, 40),
+    st.booleans(),
+    st.sampled_from(["none", "nan_point", "nan_velocity", "nan_cov", "at_p"]),
+    st.integers(0, 2**31 - 1),
+)
+def test_the_fused_margin_pass_is_the_five_loops_to_the_bit(n, N, with_cov, special, seed):
+    """One loop over the points gives the bits of the margin kernel's five passes (radial
+    bounds, their largest, peak speed, point margins, argmax), NaN where they give NaN."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=n)
+    O = rng.normal(size=(N, n))
+    V = rng.normal(scale=0.5, size=(N, n))
+    v = rng.normal(size=n)
+    A = rng.normal(scale=0.05, size=(N, n, n))
+    P = A @ np.swapaxes(A, 1, 2) if with_cov else None
+    j = int(rng.integers(N))
+    if special == "nan_point":
+        O[j, 0] = math.nan
+    elif special == "nan_velocity":
+        V[j, -1] = math.nan
+    elif special == "nan_cov" and P is not None:
+        P[j, 0, 0] = math.nan
+    elif special == "at_p":
+        O[j] = p
+    c = tuple(float(x) for x in rng.uniform(0.0, 0.5, 7))
+    ws = tick_kernel.TickWorkspace().fit(N, n)
+    got = tick_kernel.margin_pass(ws, p, O, V, v, P, c)
+    want = _five_loops(p, O, V, v, P, c)
+    np.testing.assert_array_equal(got, want[:6])
+    np.testing.assert_array_equal(ws.share, want[6])
+    no_margin = tick_kernel.margin_pass(ws, p, O, V, v, P, None)
+    np.testing.assert_array_equal(no_margin[:3], (-1, *want[1:3]))

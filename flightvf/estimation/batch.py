@@ -54,7 +54,7 @@ def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
 def _estimate_rows(x, P, t_last, t, q, pos, vel, cov):
     """Every track predicted to ``t``: positions and velocities (M, n) into ``pos`` and
     ``vel`` and, unless ``cov`` is empty, the joint [position, velocity] covariance
-    (M, 2n, 2n) into ``cov`` (zeroed by the caller), or its position block when ``cov``
+    (M, 2n, 2n) into ``cov`` (every entry written), or its position block when ``cov``
     is (M, n, n): one pass
     for what ``_predict`` and ``_joint_cov`` do in a dozen numpy calls on (M, k, k)
     stacks (the commander asks for it on every tick after new data).
@@ -125,10 +125,16 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov):
                     Pp[a, c] = s + Q[a, c]
             p00, p01, p10, p11 = Pp[0, 0], Pp[0, 1], Pp[1, 0], Pp[1, 1]
         # [position, velocity] blocks, each the per-axis value on its diagonal (the axes
-        # are independent filters); ``cov`` comes zeroed; width n: the position block only
+        # are independent filters); width n: the position block only. The zeros are
+        # written here, row by row, not by an np.zeros before: on the commander's tick
+        # after a frame that was a second pass over 72 kB of cold memory.
+        w = cov.shape[1]
+        for a in range(w):
+            for b in range(w):
+                cov[m, a, b] = 0.0
         for i in range(n):
             cov[m, i, i] = p00
-        if cov.shape[1] > n:
+        if w > n:
             for i in range(n):
                 cov[m, i, n + i] = p01
                 cov[m, n + i, i] = p10
@@ -335,7 +341,7 @@ class BatchedPointTracks:
         if compiled and COMPILED:
             M = len(self.ids)
             pos, vel = np.empty((M, n)), np.empty((M, n))
-            cov = np.zeros((M, w, w) if with_cov else (0, 0, 0))
+            cov = np.empty((M, w, w) if with_cov else (0, 0, 0))
             x, P = np.ascontiguousarray(self.x), np.ascontiguousarray(self.P)
             _estimate_rows(
                 x, P, np.ascontiguousarray(self.t), float(t), self.model.q, pos, vel, cov
