@@ -49,9 +49,11 @@ from flightvf.vehicle_model import (
     NO_MARGIN,
     Margin,
     MarginPolicy,
+    _positive,
     blend_width,
     displaced_points,
     inflated_params,
+    inflated_params_vector,
     margin_coefficients,
     radial_bound,
     required_margin,
@@ -266,6 +268,8 @@ class MarginGovernor:
         self._w_worst = 0.0
         self._hold: tuple[float, float, float, float] | None = None  # (t, δ, w, width)
         self._t_last: float | None = None
+        # (params, policy, the six coefficients that depend on nothing else)
+        self._fixed_coefficients: tuple | None = None
 
     @property
     def active(self) -> bool:
@@ -311,15 +315,39 @@ class MarginGovernor:
         policy = self.policy
         if policy is None:
             return None
+        period, age = self._delays(t, state_age)
+        if period == policy.period and age == policy.state_age:
+            return policy
+        return policy.with_delays(period, age)
+
+    def _delays(self, t: float, state_age: float | None) -> tuple[float, float]:
+        """(T, t_s) of this tick for :meth:`measured_policy`, whose clock it advances."""
+        policy = self.policy
         period, age = policy.period, policy.state_age
         if self._t_last is not None and t > self._t_last:
             period = max(period, t - self._t_last)
         if state_age is not None and math.isfinite(state_age):
             age = max(age, float(state_age))
         self._t_last = t
-        if period == policy.period and age == policy.state_age:
-            return policy
-        return policy.with_delays(period, age)
+        return period, age
+
+    def measured_coefficients(
+        self, t: float, state_age: float | None
+    ) -> tuple[float, float, float, float, float, float, float]:
+        """``margin_coefficients(params, measured_policy(t, state_age))`` (an active
+        policy), without the policy copy (measured T differs from the configured one on
+        most ticks): of the seven only τ_e + T + t_s changes from tick to tick."""
+        policy = self.policy
+        period, age = self._delays(t, state_age)
+        if period != policy.period:
+            period = _positive("period", period, zero_ok=True)  # as with_delays validates
+        if age != policy.state_age:
+            age = _positive("state_age", age, zero_ok=True)
+        memo = self._fixed_coefficients
+        if memo is None or memo[0] is not self.params or memo[1] is not policy:
+            memo = (self.params, policy, margin_coefficients(self.params, policy)[1:])
+            self._fixed_coefficients = memo
+        return (policy.response.lag + period + age, *memo[2])
 
     def held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
         """δ and the blend width may rise at once but fall no faster than the vehicle can
@@ -370,6 +398,16 @@ class MarginGovernor:
         if not delta > 0.0:
             return NO_MARGIN, None
         return Margin(delta, w, width, now.per_point), inflated_params(self.params, delta, width)
+
+    def hold_vector(self, t: float, now: Margin) -> tuple[Margin, np.ndarray | None]:
+        """:meth:`hold` with the inflated parameters as the field kernel's vector
+        (flightvf.field_kernel.params_vector), not a FieldParams built every tick."""
+        delta, w, width = self.held(t, now.delta, now.approach_speed, now.width)
+        if not delta > 0.0:
+            return NO_MARGIN, None
+        return Margin(delta, w, width, now.per_point), inflated_params_vector(
+            self.params, delta, width
+        )
 
     def feedforward_threshold(self, delta: float) -> float:
         """The Θ from which dF/dt is fed forward at held margin δ (see
@@ -563,20 +601,23 @@ class OuterLoop:
         gov = self.governor
         ws = self._workspace.fit(len(points), n)
         try:
-            policy = gov.measured_policy(t, state_age)
-            coefficients = margin_coefficients(self.params, policy) if active else None
+            coefficients = None
+            if active:
+                coefficients = gov.measured_coefficients(t, state_age)
+            else:
+                gov.measured_policy(t, state_age)  # the governor's clock, as the reference
             k, largest, v_o, delta_k, w_k, width_k = tick_kernel.margin_pass(
                 ws, p, points, velocities, v, position_cov, coefficients
             )
             now = Margin(delta_k, w_k, width_k) if k >= 0 and delta_k > 0.0 else NO_MARGIN
-            mg, params = gov.hold(t, now)
+            mg, prm = gov.hold_vector(t, now)
             ff_theta = gov.feedforward_threshold(mg.delta) if cfg.accel_feedforward else math.inf
             s_prev = self.laps.s_prev
             sc, vec, accel = tick_kernel.field_pass(
                 ws, p, t, data, points, velocities, field_kernel.skew_matrix(self.params, n),
-                field_kernel.params_vector(self.params if params is None else params),
+                field_kernel.params_vector(self.params) if prm is None else prm,
                 bool(self.reverse), math.nan if s_prev is None else float(s_prev),
-                now.delta if params is not None else 0.0, ff_theta, cfg.dfdt_step,
+                now.delta if prm is not None else 0.0, ff_theta, cfg.dfdt_step,
             )  # fmt: skip
             ft = terms_from_kernel(p, sc, vec)
             F = ft.F

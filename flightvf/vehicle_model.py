@@ -103,6 +103,7 @@ __all__ = [
     "safety_margin",
     "safety_margin_array",
     "inflated_params",
+    "inflated_params_vector",
     "EnvelopeCheck",
     "check_envelope",
 ]
@@ -387,22 +388,41 @@ def safety_margin(w: float, policy: MarginPolicy) -> float:
     )
 
 
-def inflated_params(params: FieldParams, delta: float, width: float | None = None) -> FieldParams:
-    """The field's parameters for clearance λ + δ (L3): r_in moves out by δ, and the blend
-    ends ``width`` beyond it (default: its own width, r_in0 − r_in)."""
-    if not delta > 0.0:
-        return params
+def _inflated_clearance(
+    params: FieldParams, delta: float, width: float | None
+) -> tuple[float, float, float]:
+    """(λ + δ, B_in, B_in0) of :func:`inflated_params`, unvalidated."""
     lam = params.lam
     r_in, r_in0 = _blend_radii(params)
     width = r_in0 - r_in if width is None else max(float(width), r_in0 - r_in)
     lam_e = lam + delta
     r_in_e = r_in + delta
     r_in0_e = r_in_e + width
-    return params.with_clearance(
+    return (
         lam_e,
         0.5 * (r_in_e * r_in_e - lam_e * lam_e),
         0.5 * (r_in0_e * r_in0_e - lam_e * lam_e),
     )
+
+
+def inflated_params(params: FieldParams, delta: float, width: float | None = None) -> FieldParams:
+    """The field's parameters for clearance λ + δ (L3): r_in moves out by δ, and the blend
+    ends ``width`` beyond it (default: its own width, r_in0 − r_in)."""
+    if not delta > 0.0:
+        return params
+    return params.with_clearance(*_inflated_clearance(params, delta, width))
+
+
+def inflated_params_vector(params: FieldParams, delta: float, width: float) -> np.ndarray:
+    """:func:`inflated_params` as the field kernel's parameter vector
+    (flightvf.field_kernel.params_vector): the same numbers, without building a
+    FieldParams on every tick. Invalid values raise as :func:`inflated_params` does."""
+    lam_e, B_in, B_in0 = _inflated_clearance(params, delta, width)
+    ok = 0.0 < lam_e < math.inf and 0.0 < B_in < B_in0 < math.inf
+    if not (delta > 0.0 and ok):
+        q = inflated_params(params, delta, width)  # raises as it does if invalid
+        return np.array([q.v_r, q.k_G, q.lam, q.B_in, q.B_in0, q.k_B, q.h])
+    return np.array([params.v_r, params.k_G, lam_e, B_in, B_in0, params.k_B, params.h])
 
 
 @dataclass(frozen=True)

@@ -235,3 +235,26 @@ def test_the_fused_margin_pass_is_the_five_loops_to_the_bit(n, N, with_cov, spec
     np.testing.assert_array_equal(ws.share, want[6])
     no_margin = tick_kernel.margin_pass(ws, p, O, V, v, P, None)
     np.testing.assert_array_equal(no_margin[:3], (-1, *want[1:3]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 0.1), min_size=1, max_size=6),
+    st.lists(st.one_of(st.none(), st.floats(0.0, 0.2), st.just(math.inf)), min_size=6),
+)
+def test_measured_coefficients_are_those_of_the_measured_policy(gaps, ages):
+    """The compiled tick's margin coefficients, tick after tick (late ticks, stale
+    states): margin_coefficients of the policy measured_policy builds, to the bit, and
+    both governors' clocks advance alike."""
+    from flightvf.outer_loop import MarginGovernor
+    from flightvf.params import FieldParams
+    from flightvf.vehicle_model import margin_coefficients
+
+    policy = MarginPolicy(RESP, period=0.02, state_age=0.01, position_sigma=0.003)
+    fast, ref = MarginGovernor(FieldParams(), policy), MarginGovernor(FieldParams(), policy)
+    t = 0.0
+    for gap, age in zip(gaps, ages):
+        t += gap
+        want = margin_coefficients(ref.params, ref.measured_policy(t, age))
+        assert fast.measured_coefficients(t, age) == want
+        assert fast._t_last == ref._t_last

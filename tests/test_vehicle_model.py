@@ -4,6 +4,7 @@ and its identification from the simulator (sim.identify)."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -316,3 +317,27 @@ def test_compiled_margin_passes_refuse_mismatched_shapes():
     for vel, v in ((np.zeros((4, 3)), np.zeros(3)), (np.zeros((5, 3)), np.zeros(2))):
         with pytest.raises(ValueError):
             required_margin(p, pts, vel, v, params, pol)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(0.01, 1.0),
+    st.floats(1e-3, 0.5),
+    st.floats(1e-3, 0.5),
+    st.one_of(st.floats(-1.0, 5.0), st.sampled_from([0.0, math.nan, math.inf, 1e300])),
+    st.one_of(st.floats(0.0, 3.0), st.sampled_from([math.nan, math.inf])),
+)
+def test_inflated_params_vector_is_the_kernel_vector_of_inflated_params(lam, B_in, gap, d, w):
+    """The compiled tick's parameter vector for clearance λ + δ: the numbers of
+    params_vector(inflated_params(...)) to the bit, and the same error where that raises."""
+    from flightvf.field_kernel import params_vector
+    from flightvf.vehicle_model import inflated_params, inflated_params_vector
+
+    params = FieldParams(lam=lam, B_in=B_in, B_in0=B_in + gap)
+    try:
+        want = params_vector(inflated_params(params, d, w))
+    except ValueError as exc:
+        with pytest.raises(type(exc), match=re.escape(str(exc))):
+            inflated_params_vector(params, d, w)
+        return
+    np.testing.assert_array_equal(inflated_params_vector(params, d, w), want)
