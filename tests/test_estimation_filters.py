@@ -223,6 +223,14 @@ def test_compiled_batched_estimate_equals_the_numpy_reference(model, n, M, seed,
         assert fast[1].flags.c_contiguous and fast[2].flags.c_contiguous
         if with_cov == "position":
             assert fast[3].shape == (M, n, n) and fast[3].flags.c_contiguous
+        # the tracker's ages from the same pass: t − the last times, to the bit
+        with_ages = tr.estimate_ages(t + ahead, with_cov)
+        np.testing.assert_array_equal(with_ages[4], (t + ahead) - ref[4])
+        for a, b in zip(with_ages[1:4], fast[1:4]):
+            np.testing.assert_array_equal(a, b)
+    # a state that is not C-contiguous (the kernel's layout) is read through a copy
+    tr.x = np.asfortranarray(tr.x)
+    np.testing.assert_allclose(tr.estimate(t)[1], tr.estimate(t, compiled=False)[1], rtol=1e-12)
 
 
 @pytest.mark.parametrize("batched", [True, False])

@@ -51,11 +51,11 @@ def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
     return out.reshape(M, 2 * n, 2 * n)
 
 
-def _estimate_rows(x, P, t_last, t, q, pos, vel, cov):
+def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
     """Every track predicted to ``t``: positions and velocities (M, n) into ``pos`` and
     ``vel`` and, unless ``cov`` is empty, the joint [position, velocity] covariance
     (M, 2n, 2n) into ``cov`` (every entry written), or its position block when ``cov``
-    is (M, n, n): one pass
+    is (M, n, n), and unless ``ages`` is empty t − t_last into it: one pass
     for what ``_predict`` and ``_joint_cov`` do in a dozen numpy calls on (M, k, k)
     stacks (the commander asks for it on every tick after new data).
 
@@ -66,12 +66,15 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov):
     """
     M, n, k = x.shape
     want_cov = cov.shape[0] == M
+    want_ages = ages.shape[0] == M
     F = np.zeros((k, k))
     Q = np.empty((k, k))
     A = np.empty((k, k))
     Pp = np.empty((k, k))
     for m in range(M):
         dt = t - t_last[m]
+        if want_ages:
+            ages[m] = dt
         if k == 2:
             for i in range(n):
                 pos[m, i] = x[m, i, 0] + dt * x[m, i, 1]
@@ -149,7 +152,7 @@ if numba is not None:
     # Eager (at import, cached on disk): never a compilation inside a control loop.
     _estimate_rows = numba.njit(
         _t.void(_R1.copy(ndim=3), _R3, _R1, _t.float64, _t.float64, _t.float64[:, ::1],
-                _t.float64[:, ::1], _t.float64[:, :, ::1]),
+                _t.float64[:, ::1], _t.float64[:, :, ::1], _t.float64[::1]),
         cache=True, nogil=True, error_model="numpy",
     )(_estimate_rows)  # fmt: skip
 
@@ -339,20 +342,36 @@ class BatchedPointTracks:
         if not self.ids:
             return [], np.zeros((0, n)), np.zeros((0, n)), np.zeros((0, w, w)), self.t
         if compiled and COMPILED:
-            M = len(self.ids)
-            pos, vel = np.empty((M, n)), np.empty((M, n))
-            cov = np.empty((M, w, w) if with_cov else (0, 0, 0))
-            x, P = np.ascontiguousarray(self.x), np.ascontiguousarray(self.P)
-            _estimate_rows(
-                x, P, np.ascontiguousarray(self.t), float(t), self.model.q, pos, vel, cov
-            )
-            return list(self.ids), pos, vel, cov if with_cov else None, self.t.copy()
+            ids, pos, vel, cov, _ = self.estimate_ages(t, with_cov)
+            return ids, pos, vel, cov, self.t.copy()
         dt = t - self.t
         xp, Pp = self._predict(slice(None), dt)
         cov = _joint_cov(Pp, self.n) if with_cov else None
         if with_cov == "position":
             cov = np.ascontiguousarray(cov[:, :n, :n])
         return list(self.ids), xp[:, :, 0], xp[:, :, 1], cov, self.t.copy()
+
+    def estimate_ages(
+        self, t: float, with_cov: bool | str = True
+    ) -> tuple[list, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+        """:meth:`estimate` (compiled) with t − (time of each track's last accepted
+        measurement) in place of those times: the tracker's ages, from the same pass."""
+        n = self.n
+        w = n if with_cov == "position" else 2 * n
+        M = len(self.ids)
+        if not M or not COMPILED:
+            ids, pos, vel, cov, t_last = self.estimate(t, with_cov, compiled=False)
+            return ids, pos, vel, cov, t - t_last
+        pos, vel, ages = np.empty((M, n)), np.empty((M, n)), np.empty(M)
+        cov = np.empty((M, w, w) if with_cov else (0, 0, 0))
+        t = float(t)
+        try:
+            _estimate_rows(self.x, self.P, self.t, t, self.model.q, pos, vel, cov, ages)
+        except TypeError:  # a state not C-contiguous (it is kept so): the kernel's layout
+            x, P = np.ascontiguousarray(self.x), np.ascontiguousarray(self.P)
+            _estimate_rows(x, P, np.ascontiguousarray(self.t), t, self.model.q, pos, vel, cov,
+                           ages)  # fmt: skip
+        return list(self.ids), pos, vel, cov if with_cov else None, ages
 
     def remove(self, ids: Sequence[Hashable]) -> None:
         if not ids:

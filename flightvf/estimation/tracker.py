@@ -306,6 +306,8 @@ class ObstacleTracker:
     def prune(self, t: float) -> list[Hashable]:
         """Drop tracks silent for more than ``max_silence`` at ``t``; returns their keys."""
         limit = self.config.max_silence
+        if not self.bodies and not (len(self.points) and t - self.points.oldest() > limit):
+            return []  # nothing due: the commander's every tick, in as few steps as may be
         gone: list[Hashable] = []
         if len(self.points):
             # t − (the oldest time) is the largest silence exactly (rounding is monotone):
@@ -508,8 +510,13 @@ class ObstacleTracker:
         self.prune(t)
         n = self.n
         only_pos = with_cov == "position"
-        ids, pos, vel, cov, t_last = self.points.estimate(t, with_cov)
-        parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [t - t_last]
+        if type(self.points) is BatchedPointTracks:
+            # the ages from the kernel's pass, not a copy of the times and a subtraction
+            ids, pos, vel, cov, ages = self.points.estimate_ages(t, with_cov)
+        else:
+            ids, pos, vel, cov, t_last = self.points.estimate(t, with_cov)
+            ages = t - t_last
+        parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [ages]
         for b, tr in self.bodies.items():
             p, v, cv = tr.estimate(t, bool(with_cov))
             if only_pos:
