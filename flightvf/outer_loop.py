@@ -44,11 +44,12 @@ from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
 from flightvf.margin_kernel import peak_speed
 from flightvf.params import FieldParams
-from flightvf.safe_field import safe_field, terms_from_kernel
+from flightvf.safe_field import safe_field
 from flightvf.vehicle_model import (
     NO_MARGIN,
     Margin,
     MarginPolicy,
+    _blend_radii,
     _positive,
     blend_width,
     displaced_points,
@@ -331,6 +332,20 @@ class MarginGovernor:
         self._t_last = t
         return period, age
 
+    def hold_rates(self) -> tuple[float, float, float]:
+        """(a_e, τ_e + T + t_s of the configured policy, 2 v_r): the constants of
+        :meth:`held`'s rates, for the compiled tick (an active policy, or any while there
+        is one)."""
+        policy = self.policy
+        if policy is None:
+            return 0.0, 0.0, 0.0
+        resp = policy.response
+        return resp.accel, resp.lag + policy.period + policy.state_age, 2.0 * self.params.v_r
+
+    def radii(self) -> tuple[float, float, float]:
+        """(λ, r_in, r_in0) of the uninflated parameters, for the compiled tick."""
+        return (self.params.lam, *_blend_radii(self.params))
+
     def measured_coefficients(
         self, t: float, state_age: float | None
     ) -> tuple[float, float, float, float, float, float, float]:
@@ -599,6 +614,8 @@ class OuterLoop:
             if v.shape != (n,):
                 return None
         gov = self.governor
+        if gov.params is not self.params:
+            return None
         ws = self._workspace.fit(len(points), n)
         try:
             coefficients = None
@@ -606,21 +623,28 @@ class OuterLoop:
                 coefficients = gov.measured_coefficients(t, state_age)
             else:
                 gov.measured_policy(t, state_age)  # the governor's clock, as the reference
-            k, largest, v_o, delta_k, w_k, width_k = tick_kernel.margin_pass(
-                ws, p, points, velocities, v, position_cov, coefficients
-            )
-            now = Margin(delta_k, w_k, width_k) if k >= 0 and delta_k > 0.0 else NO_MARGIN
-            mg, prm = gov.hold_vector(t, now)
-            ff_theta = gov.feedforward_threshold(mg.delta) if cfg.accel_feedforward else math.inf
+            last, pol = gov._hold, gov.policy
+            holding = pol is not None and last is not None and t > last[0]
+            if not cfg.accel_feedforward:
+                ff_mode = tick_kernel.FF_NEVER
+            else:
+                ff_mode = tick_kernel.FF_IN_THE_CLEAR if gov.active else tick_kernel.FF_ALWAYS
             s_prev = self.laps.s_prev
-            sc, vec, accel = tick_kernel.field_pass(
-                ws, p, t, data, points, velocities, field_kernel.skew_matrix(self.params, n),
-                field_kernel.params_vector(self.params) if prm is None else prm,
-                bool(self.reverse), math.nan if s_prev is None else float(s_prev),
-                now.delta if prm is not None else 0.0, ff_theta, cfg.dfdt_step,
+            status, fed, largest, v_o, d_h, w_h, width_h, vec = tick_kernel.tick_pass(
+                ws, p, t, data, points, velocities, v, position_cov,
+                field_kernel.skew_matrix(self.params, n), field_kernel.params_vector(self.params),
+                coefficients, (True, *last) if holding else (False, 0.0, 0.0, 0.0, 0.0),
+                gov.hold_rates(), gov.radii(), bool(self.reverse), ff_mode,
+                math.nan if s_prev is None else float(s_prev), cfg.dfdt_step,
             )  # fmt: skip
-            ft = terms_from_kernel(p, sc, vec)
+            gov._hold = (t, d_h, w_h, width_h)
+            if status == tick_kernel.BAD_CLEARANCE:
+                inflated_params(self.params, d_h, width_h)  # raises as the reference's hold
+            field_kernel._raise_status(status)
+            mg = Margin(d_h, w_h, width_h) if d_h > 0.0 else NO_MARGIN
+            ft = _terms(ws.sc, vec)
             F = ft.F
+            accel = ws.accel if fed else None
             if not all_finite(F):
                 raise FloatingPointError(f"F is not finite: {F!r}")
             if accel is not None and not all_finite(accel):
@@ -643,3 +667,16 @@ def _case(a, n: int, shape: tuple[int, ...] | None = None) -> bool:
         and a.flags.c_contiguous
         and (shape is None or a.shape == shape)
     )
+
+
+def _terms(sc: np.ndarray, vec: np.ndarray) -> FieldTerms:
+    """safe_field.terms_from_kernel's FieldTerms from tick_kernel.tick_pass's scalars and
+    its vectors, whose last row is the witness obstacle point already (no ufunc call)."""
+    F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T, witness = vec
+    Theta1, Theta2, Theta, B, D_h, dD_dt, s_star, d, C_phi, eta_Phi, eta_Psi, D_O = sc.tolist()
+    return FieldTerms(
+        F=F, Phi=Phi, Psi=Psi, Theta1=Theta1, Theta2=Theta2, Theta=Theta, B=B, D_h=D_h,
+        grad_D_h=grad, dD_h_dt=dD_dt, witness_obstacle=witness, witness_curve=c,
+        s_star=s_star, curve_distance=d, C_phi=C_phi, Phi_S=Phi_S, Phi_T=Phi_T, Psi_S=Psi_S,
+        Psi_T=Psi_T, eta_Phi=eta_Phi, eta_Psi=eta_Psi, D_O=D_O, method="safe",
+    )  # fmt: skip

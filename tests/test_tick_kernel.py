@@ -113,7 +113,8 @@ def test_the_margin_and_the_feedforward_are_both_exercised():
 
 
 @pytest.mark.parametrize(
-    "bad", ["nan_point", "inf_velocity", "short_velocities", "cov_shape", "no_vel"]
+    "bad",
+    ["nan_point", "inf_velocity", "short_velocities", "cov_shape", "no_vel", "infinite_hold"],
 )
 def test_bad_inputs_give_the_reference_error(bad):
     compiled, reference = _pair("paper-3d-dynamic", "approach", True)
@@ -130,6 +131,9 @@ def test_bad_inputs_give_the_reference_error(bad):
         vel = vel[:-1]
     elif bad == "cov_shape":
         cov = cov[:-1]
+    elif bad == "infinite_hold":  # a held δ the inflated parameters cannot take
+        for loop in (compiled, reference):
+            loop.governor._hold = (-0.02, math.inf, 0.0, 0.0)
     else:
         v = None
     a = compiled.step(0.0, pos, pts, vel, v, 0.0, cov)
@@ -151,7 +155,7 @@ def test_tick_kernels_are_compiled_at_import_not_in_the_first_tick():
         "from flightlab.fly import scenario_loop_config\n"
         "from flightvf.scenario import builtin\n"
         "from flightvf.vehicle_model import MarginPolicy, VehicleResponse\n"
-        "ks = (tk._margin_pass, tk._field_pass)\n"
+        "ks = (tk._margin_pass, tk._field_pass, tk._tick_pass)\n"
         "before = [len(k.signatures) for k in ks]\n"
         "assert all(before), before\n"
         "sc = builtin('paper-3d-dynamic')\n"
