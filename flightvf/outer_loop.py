@@ -54,7 +54,6 @@ from flightvf.vehicle_model import (
     blend_width,
     displaced_points,
     inflated_params,
-    inflated_params_vector,
     margin_coefficients,
     radial_bound,
     required_margin,
@@ -271,6 +270,7 @@ class MarginGovernor:
         self._t_last: float | None = None
         # (params, policy, the six coefficients that depend on nothing else)
         self._fixed_coefficients: tuple | None = None
+        self._tick_constants: tuple | None = None  # (params, policy, tick_constants())
 
     @property
     def active(self) -> bool:
@@ -332,19 +332,21 @@ class MarginGovernor:
         self._t_last = t
         return period, age
 
-    def hold_rates(self) -> tuple[float, float, float]:
-        """(a_e, τ_e + T + t_s of the configured policy, 2 v_r): the constants of
-        :meth:`held`'s rates, for the compiled tick (an active policy, or any while there
-        is one)."""
-        policy = self.policy
-        if policy is None:
-            return 0.0, 0.0, 0.0
-        resp = policy.response
-        return resp.accel, resp.lag + policy.period + policy.state_age, 2.0 * self.params.v_r
-
-    def radii(self) -> tuple[float, float, float]:
-        """(λ, r_in, r_in0) of the uninflated parameters, for the compiled tick."""
-        return (self.params.lam, *_blend_radii(self.params))
+    def tick_constants(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """For the compiled tick, memoised per params and policy: the constants of
+        :meth:`held`'s rates (a_e, τ_e + T + t_s of the configured policy, 2 v_r; zeros
+        without a policy) and (λ, r_in, r_in0) of the uninflated parameters."""
+        memo = self._tick_constants
+        if memo is None or memo[0] is not self.params or memo[1] is not self.policy:
+            policy = self.policy
+            rates = (0.0, 0.0, 0.0)
+            if policy is not None:
+                resp = policy.response
+                lag = resp.lag + policy.period + policy.state_age
+                rates = (resp.accel, lag, 2.0 * self.params.v_r)
+            radii = (self.params.lam, *_blend_radii(self.params))
+            memo = self._tick_constants = (self.params, policy, (rates, radii))
+        return memo[2]
 
     def measured_coefficients(
         self, t: float, state_age: float | None
@@ -413,16 +415,6 @@ class MarginGovernor:
         if not delta > 0.0:
             return NO_MARGIN, None
         return Margin(delta, w, width, now.per_point), inflated_params(self.params, delta, width)
-
-    def hold_vector(self, t: float, now: Margin) -> tuple[Margin, np.ndarray | None]:
-        """:meth:`hold` with the inflated parameters as the field kernel's vector
-        (flightvf.field_kernel.params_vector), not a FieldParams built every tick."""
-        delta, w, width = self.held(t, now.delta, now.approach_speed, now.width)
-        if not delta > 0.0:
-            return NO_MARGIN, None
-        return Margin(delta, w, width, now.per_point), inflated_params_vector(
-            self.params, delta, width
-        )
 
     def feedforward_threshold(self, delta: float) -> float:
         """The Θ from which dF/dt is fed forward at held margin δ (see
@@ -630,16 +622,18 @@ class OuterLoop:
             else:
                 ff_mode = tick_kernel.FF_IN_THE_CLEAR if gov.active else tick_kernel.FF_ALWAYS
             s_prev = self.laps.s_prev
+            rates, radii = gov.tick_constants()
             status, fed, largest, v_o, d_h, w_h, width_h, vec = tick_kernel.tick_pass(
                 ws, p, t, data, points, velocities, v, position_cov,
                 field_kernel.skew_matrix(self.params, n), field_kernel.params_vector(self.params),
                 coefficients, (True, *last) if holding else (False, 0.0, 0.0, 0.0, 0.0),
-                gov.hold_rates(), gov.radii(), bool(self.reverse), ff_mode,
+                rates, radii, bool(self.reverse), ff_mode,
                 math.nan if s_prev is None else float(s_prev), cfg.dfdt_step,
             )  # fmt: skip
             gov._hold = (t, d_h, w_h, width_h)
             if status == tick_kernel.BAD_CLEARANCE:
                 inflated_params(self.params, d_h, width_h)  # raises as the reference's hold
+                raise ArithmeticError(f"inflated clearance not valid: δ = {d_h!r}")
             field_kernel._raise_status(status)
             mg = Margin(d_h, w_h, width_h) if d_h > 0.0 else NO_MARGIN
             ft = _terms(ws.sc, vec)

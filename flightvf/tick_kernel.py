@@ -15,7 +15,7 @@ the code and the Python objects it touches, not the obstacle arrays.
 - :func:`margin_pass`: radial bounds, point margins, the largest one, peak speed,
   in one loop over the points (the margin kernel's five loops, fused: each point
   read once, the same arithmetic in the same order, so the same bits);
-- :func:`field_pass`: displaced points, F (32) with its terms, and the
+- ``_field_pass``: displaced points, F (32) with its terms, and the
   feed-forward field at p + hF, t + h with the points moved on;
 - :func:`tick_pass`, what the loop calls: the two with the margin held and the
   field's parameters inflated between them, as
@@ -46,7 +46,7 @@ from flightvf.margin_kernel import (  # _jit: eager, cached compilation, the one
     numba,
 )
 
-__all__ = ["AVAILABLE", "TickWorkspace", "margin_pass", "field_pass", "tick_pass"]
+__all__ = ["AVAILABLE", "TickWorkspace", "margin_pass", "tick_pass"]
 
 AVAILABLE = numba is not None and field_kernel.AVAILABLE
 
@@ -310,38 +310,6 @@ def margin_pass(
         p, points, velocities, velocity, position_cov if has_cov else _NO_COV, has_cov, want,
         *c, ws.share,
     )  # fmt: skip
-
-
-def field_pass(
-    ws: TickWorkspace,
-    p: np.ndarray,
-    t: float,
-    data: tuple[int, np.ndarray, np.ndarray],
-    points: np.ndarray,
-    velocities: np.ndarray,
-    M: np.ndarray,
-    prm: np.ndarray,
-    reverse: bool,
-    s_prev: float,
-    shift: float,
-    ff_theta: float,
-    h: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """(scalars, vectors, dF/dt or None) of F at p for the points displaced by ``shift``
-    (δ of this instant, 0: not displaced), see ``_field_pass``; raises ValueError for
-    non-finite points or velocities, as the field does. The scalars and dF/dt are the
-    workspace's (overwritten by the next tick), the vectors a new array."""
-    n = p.shape[0]
-    kind, cp, table = data
-    # the scalars are read out as floats, the vectors are the terms' own arrays
-    sc = ws.sc
-    vec = np.empty((len(field_kernel.VECTORS), n))
-    status, fed = _field_pass(
-        p, t, kind, cp, table, s_prev, points, velocities, M, prm, reverse, shift, ws.share,
-        shift > 0.0, ff_theta, h, ws.disp, ws.moved, ws.q, sc, vec, ws.sc2, ws.accel,
-    )  # fmt: skip
-    field_kernel._raise_status(status)
-    return sc, vec, ws.accel if fed else None
 
 
 def tick_pass(
