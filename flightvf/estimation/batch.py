@@ -54,7 +54,7 @@ def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
 def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
     """Every track predicted to ``t``: positions and velocities (M, n) into ``pos`` and
     ``vel`` and, unless ``cov`` is empty, the joint [position, velocity] covariance
-    (M, 2n, 2n) into ``cov`` (every entry written), or its position block when ``cov``
+    (M, 2n, 2n) into ``cov`` (zeroed by the caller), or its position block when ``cov``
     is (M, n, n), and unless ``ages`` is empty t − t_last into it: one pass
     for what ``_predict`` and ``_joint_cov`` do in a dozen numpy calls on (M, k, k)
     stacks (the commander asks for it on every tick after new data).
@@ -128,16 +128,10 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
                     Pp[a, c] = s + Q[a, c]
             p00, p01, p10, p11 = Pp[0, 0], Pp[0, 1], Pp[1, 0], Pp[1, 1]
         # [position, velocity] blocks, each the per-axis value on its diagonal (the axes
-        # are independent filters); width n: the position block only. The zeros are
-        # written here, row by row, not by an np.zeros before: on the commander's tick
-        # after a frame that was a second pass over 72 kB of cold memory.
-        w = cov.shape[1]
-        for a in range(w):
-            for b in range(w):
-                cov[m, a, b] = 0.0
+        # are independent filters); ``cov`` comes zeroed; width n: the position block only
         for i in range(n):
             cov[m, i, i] = p00
-        if w > n:
+        if cov.shape[1] > n:
             for i in range(n):
                 cov[m, i, n + i] = p01
                 cov[m, n + i, i] = p10
@@ -363,7 +357,8 @@ class BatchedPointTracks:
             ids, pos, vel, cov, t_last = self.estimate(t, with_cov, compiled=False)
             return ids, pos, vel, cov, t - t_last
         pos, vel, ages = np.empty((M, n)), np.empty((M, n)), np.empty(M)
-        cov = np.empty((M, w, w) if with_cov else (0, 0, 0))
+        # np.zeros, not zeros written by the kernel: measured, 1.5 us against 6 us more
+        cov = np.zeros((M, w, w) if with_cov else (0, 0, 0))
         t = float(t)
         try:
             _estimate_rows(self.x, self.P, self.t, t, self.model.q, pos, vel, cov, ages)
