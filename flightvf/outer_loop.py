@@ -44,11 +44,13 @@ from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
 from flightvf.margin_kernel import peak_speed
 from flightvf.params import FieldParams
-from flightvf.safe_field import safe_field, terms_from_kernel
+from flightvf.safe_field import safe_field
 from flightvf.vehicle_model import (
     NO_MARGIN,
     Margin,
     MarginPolicy,
+    _blend_radii,
+    _positive,
     blend_width,
     displaced_points,
     inflated_params,
@@ -266,6 +268,9 @@ class MarginGovernor:
         self._w_worst = 0.0
         self._hold: tuple[float, float, float, float] | None = None  # (t, δ, w, width)
         self._t_last: float | None = None
+        # (params, policy, the six coefficients that depend on nothing else)
+        self._fixed_coefficients: tuple | None = None
+        self._tick_constants: tuple | None = None  # (params, policy, tick_constants())
 
     @property
     def active(self) -> bool:
@@ -311,15 +316,55 @@ class MarginGovernor:
         policy = self.policy
         if policy is None:
             return None
+        period, age = self._delays(t, state_age)
+        if period == policy.period and age == policy.state_age:
+            return policy
+        return policy.with_delays(period, age)
+
+    def _delays(self, t: float, state_age: float | None) -> tuple[float, float]:
+        """(T, t_s) of this tick for :meth:`measured_policy`, whose clock it advances."""
+        policy = self.policy
         period, age = policy.period, policy.state_age
         if self._t_last is not None and t > self._t_last:
             period = max(period, t - self._t_last)
         if state_age is not None and math.isfinite(state_age):
             age = max(age, float(state_age))
         self._t_last = t
-        if period == policy.period and age == policy.state_age:
-            return policy
-        return policy.with_delays(period, age)
+        return period, age
+
+    def tick_constants(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """For the compiled tick, memoised per params and policy: the constants of
+        :meth:`held`'s rates (a_e, τ_e + T + t_s of the configured policy, 2 v_r; zeros
+        without a policy) and (λ, r_in, r_in0) of the uninflated parameters."""
+        memo = self._tick_constants
+        if memo is None or memo[0] is not self.params or memo[1] is not self.policy:
+            policy = self.policy
+            rates = (0.0, 0.0, 0.0)
+            if policy is not None:
+                resp = policy.response
+                lag = resp.lag + policy.period + policy.state_age
+                rates = (resp.accel, lag, 2.0 * self.params.v_r)
+            radii = (self.params.lam, *_blend_radii(self.params))
+            memo = self._tick_constants = (self.params, policy, (rates, radii))
+        return memo[2]
+
+    def measured_coefficients(
+        self, t: float, state_age: float | None
+    ) -> tuple[float, float, float, float, float, float, float]:
+        """``margin_coefficients(params, measured_policy(t, state_age))`` (an active
+        policy), without the policy copy (measured T differs from the configured one on
+        most ticks): of the seven only τ_e + T + t_s changes from tick to tick."""
+        policy = self.policy
+        period, age = self._delays(t, state_age)
+        if period != policy.period:
+            period = _positive("period", period, zero_ok=True)  # as with_delays validates
+        if age != policy.state_age:
+            age = _positive("state_age", age, zero_ok=True)
+        memo = self._fixed_coefficients
+        if memo is None or memo[0] is not self.params or memo[1] is not policy:
+            memo = (self.params, policy, margin_coefficients(self.params, policy)[1:])
+            self._fixed_coefficients = memo
+        return (policy.response.lag + period + age, *memo[2])
 
     def held(self, t: float, delta: float, w: float, width: float) -> tuple[float, float, float]:
         """δ and the blend width may rise at once but fall no faster than the vehicle can
@@ -561,28 +606,39 @@ class OuterLoop:
             if v.shape != (n,):
                 return None
         gov = self.governor
+        if gov.params is not self.params:
+            return None
         ws = self._workspace.fit(len(points), n)
         try:
-            policy = gov.measured_policy(t, state_age)
-            coefficients = margin_coefficients(self.params, policy) if active else None
-            k, largest, v_o = tick_kernel.margin_pass(
-                ws, p, points, velocities, v, position_cov, coefficients
-            )
-            now = NO_MARGIN
-            if k >= 0 and ws.rows[k, 3] > 0.0:
-                r_k = ws.rows[k].tolist()
-                now = Margin(r_k[3], r_k[1], r_k[2])
-            mg, params = gov.hold(t, now)
-            ff_theta = gov.feedforward_threshold(mg.delta) if cfg.accel_feedforward else math.inf
+            coefficients = None
+            if active:
+                coefficients = gov.measured_coefficients(t, state_age)
+            else:
+                gov.measured_policy(t, state_age)  # the governor's clock, as the reference
+            last, pol = gov._hold, gov.policy
+            holding = pol is not None and last is not None and t > last[0]
+            if not cfg.accel_feedforward:
+                ff_mode = tick_kernel.FF_NEVER
+            else:
+                ff_mode = tick_kernel.FF_IN_THE_CLEAR if gov.active else tick_kernel.FF_ALWAYS
             s_prev = self.laps.s_prev
-            sc, vec, accel = tick_kernel.field_pass(
-                ws, p, t, data, points, velocities, field_kernel.skew_matrix(self.params, n),
-                field_kernel.params_vector(self.params if params is None else params),
-                bool(self.reverse), math.nan if s_prev is None else float(s_prev),
-                now.delta if params is not None else 0.0, ff_theta, cfg.dfdt_step,
+            rates, radii = gov.tick_constants()
+            status, fed, largest, v_o, d_h, w_h, width_h, vec = tick_kernel.tick_pass(
+                ws, p, t, data, points, velocities, v, position_cov,
+                field_kernel.skew_matrix(self.params, n), field_kernel.params_vector(self.params),
+                coefficients, (True, *last) if holding else (False, 0.0, 0.0, 0.0, 0.0),
+                rates, radii, bool(self.reverse), ff_mode,
+                math.nan if s_prev is None else float(s_prev), cfg.dfdt_step,
             )  # fmt: skip
-            ft = terms_from_kernel(p, sc, vec)
+            gov._hold = (t, d_h, w_h, width_h)
+            if status == tick_kernel.BAD_CLEARANCE:
+                inflated_params(self.params, d_h, width_h)  # raises as the reference's hold
+                raise ArithmeticError(f"inflated clearance not valid: δ = {d_h!r}")
+            field_kernel._raise_status(status)
+            mg = Margin(d_h, w_h, width_h) if d_h > 0.0 else NO_MARGIN
+            ft = _terms(ws.sc, vec)
             F = ft.F
+            accel = ws.accel if fed else None
             if not all_finite(F):
                 raise FloatingPointError(f"F is not finite: {F!r}")
             if accel is not None and not all_finite(accel):
@@ -605,3 +661,16 @@ def _case(a, n: int, shape: tuple[int, ...] | None = None) -> bool:
         and a.flags.c_contiguous
         and (shape is None or a.shape == shape)
     )
+
+
+def _terms(sc: np.ndarray, vec: np.ndarray) -> FieldTerms:
+    """safe_field.terms_from_kernel's FieldTerms from tick_kernel.tick_pass's scalars and
+    its vectors, whose last row is the witness obstacle point already (no ufunc call)."""
+    F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T, witness = vec
+    Theta1, Theta2, Theta, B, D_h, dD_dt, s_star, d, C_phi, eta_Phi, eta_Psi, D_O = sc.tolist()
+    return FieldTerms(
+        F=F, Phi=Phi, Psi=Psi, Theta1=Theta1, Theta2=Theta2, Theta=Theta, B=B, D_h=D_h,
+        grad_D_h=grad, dD_h_dt=dD_dt, witness_obstacle=witness, witness_curve=c,
+        s_star=s_star, curve_distance=d, C_phi=C_phi, Phi_S=Phi_S, Phi_T=Phi_T, Psi_S=Psi_S,
+        Psi_T=Psi_T, eta_Phi=eta_Phi, eta_Psi=eta_Psi, D_O=D_O, method="safe",
+    )  # fmt: skip

@@ -113,7 +113,8 @@ def test_the_margin_and_the_feedforward_are_both_exercised():
 
 
 @pytest.mark.parametrize(
-    "bad", ["nan_point", "inf_velocity", "short_velocities", "cov_shape", "no_vel"]
+    "bad",
+    ["nan_point", "inf_velocity", "short_velocities", "cov_shape", "no_vel", "infinite_hold"],
 )
 def test_bad_inputs_give_the_reference_error(bad):
     compiled, reference = _pair("paper-3d-dynamic", "approach", True)
@@ -130,6 +131,9 @@ def test_bad_inputs_give_the_reference_error(bad):
         vel = vel[:-1]
     elif bad == "cov_shape":
         cov = cov[:-1]
+    elif bad == "infinite_hold":  # a held δ the inflated parameters cannot take
+        for loop in (compiled, reference):
+            loop.governor._hold = (-0.02, math.inf, 0.0, 0.0)
     else:
         v = None
     a = compiled.step(0.0, pos, pts, vel, v, 0.0, cov)
@@ -151,7 +155,7 @@ def test_tick_kernels_are_compiled_at_import_not_in_the_first_tick():
         "from flightlab.fly import scenario_loop_config\n"
         "from flightvf.scenario import builtin\n"
         "from flightvf.vehicle_model import MarginPolicy, VehicleResponse\n"
-        "ks = (tk._margin_pass, tk._field_pass)\n"
+        "ks = (tk._margin_pass, tk._field_pass, tk._tick_pass)\n"
         "before = [len(k.signatures) for k in ks]\n"
         "assert all(before), before\n"
         "sc = builtin('paper-3d-dynamic')\n"
@@ -181,3 +185,80 @@ def test_a_field_replaced_on_the_loop_is_the_one_evaluated():
     loop.field = broken
     out = loop.step(0.0, pts.mean(axis=0) + [0.5, 0, 0], pts, vel, np.zeros(3))
     assert out.error == "ArithmeticError: injected"
+
+
+def _five_loops(p, O, V, v, P, coefficients):
+    """What the fused margin pass replaces: the margin kernel's loops one after the other."""
+    from flightvf import margin_kernel as mk
+
+    N = len(O)
+    unc = np.empty(N) if P is not None else np.zeros(0)
+    largest = 0.0
+    if P is not None:
+        mk._radial_bounds(p, O, P, 3.0, unc)
+        largest = float(np.max(unc))
+    peak = float(mk._peak_speed(V))
+    rows = np.empty((N, 4))
+    mk._point_margins(p, O, V, v, unc, *coefficients, rows)
+    k = int(np.argmax(rows[:, 3]))
+    return k, largest, peak, rows[k, 3], rows[k, 1], rows[k, 2], rows[:, 3]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(2, 3),
+    st.integers(1, 40),
+    st.booleans(),
+    st.sampled_from(["none", "nan_point", "nan_velocity", "nan_cov", "at_p"]),
+    st.integers(0, 2**31 - 1),
+)
+def test_the_fused_margin_pass_is_the_five_loops_to_the_bit(n, N, with_cov, special, seed):
+    """One loop over the points gives the bits of the margin kernel's five passes (radial
+    bounds, their largest, peak speed, point margins, argmax), NaN where they give NaN."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=n)
+    O = rng.normal(size=(N, n))
+    V = rng.normal(scale=0.5, size=(N, n))
+    v = rng.normal(size=n)
+    A = rng.normal(scale=0.05, size=(N, n, n))
+    P = A @ np.swapaxes(A, 1, 2) if with_cov else None
+    j = int(rng.integers(N))
+    if special == "nan_point":
+        O[j, 0] = math.nan
+    elif special == "nan_velocity":
+        V[j, -1] = math.nan
+    elif special == "nan_cov" and P is not None:
+        P[j, 0, 0] = math.nan
+    elif special == "at_p":
+        O[j] = p
+    c = tuple(float(x) for x in rng.uniform(0.0, 0.5, 7))
+    ws = tick_kernel.TickWorkspace().fit(N, n)
+    got = tick_kernel.margin_pass(ws, p, O, V, v, P, c)
+    want = _five_loops(p, O, V, v, P, c)
+    np.testing.assert_array_equal(got, want[:6])
+    np.testing.assert_array_equal(ws.share, want[6])
+    no_margin = tick_kernel.margin_pass(ws, p, O, V, v, P, None)
+    np.testing.assert_array_equal(no_margin[:3], (-1, *want[1:3]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 0.1), min_size=1, max_size=6),
+    st.lists(st.one_of(st.none(), st.floats(0.0, 0.2), st.just(math.inf)), min_size=6),
+)
+def test_measured_coefficients_are_those_of_the_measured_policy(gaps, ages):
+    """The compiled tick's margin coefficients, tick after tick (late ticks, stale
+    states): margin_coefficients of the policy measured_policy builds, to the bit, and
+    both governors' clocks advance alike."""
+    from flightvf.outer_loop import MarginGovernor
+    from flightvf.params import FieldParams
+    from flightvf.vehicle_model import margin_coefficients
+
+    policy = MarginPolicy(RESP, period=0.02, state_age=0.01, position_sigma=0.003)
+    fast, ref = MarginGovernor(FieldParams(), policy), MarginGovernor(FieldParams(), policy)
+    t = 0.0
+    for gap, age in zip(gaps, ages):
+        t += gap
+        want = margin_coefficients(ref.params, ref.measured_policy(t, age))
+        assert fast.measured_coefficients(t, age) == want
+        assert fast._t_last == ref._t_last
