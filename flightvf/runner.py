@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flightvf import field_kernel, run_kernel
 from flightvf.geometry import sample_obstacles_many
 from flightvf.safe_field import METHODS
 from flightvf.scenario import Scenario
@@ -169,6 +170,98 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     return source
 
 
+class _CompiledPlan:
+    """What :func:`_fly_compiled` hands the compiled step (`flightvf.run_kernel`) for one run:
+    the curve's kernel data, M, the gains, and the arrays the steps' terms go into."""
+
+    def __init__(self, data: tuple, M: np.ndarray, prm: np.ndarray, reverse: bool, n: int, K: int):
+        self.data, self.M, self.prm, self.reverse = data, M, prm, bool(reverse)
+        self.sc = np.empty((K + 1, len(field_kernel.SCALARS)))
+        self.vec = np.empty((K + 1, len(field_kernel.VECTORS), n))
+        self.work = np.empty((4, len(field_kernel.VECTORS), n))
+        self.work_sc = np.empty(len(field_kernel.SCALARS))
+
+    def series(self, P: np.ndarray, Fs: np.ndarray, scal: dict, vecs: dict) -> None:
+        """The logged columns, as the Python loop fills them from each step's FieldTerms."""
+        Fs[:] = self.vec[:, 0]
+        for name, col in scal.items():
+            col[:] = self.sc[:, field_kernel.SCALARS.index(name)]
+        for name, col in vecs.items():
+            if name == "witness_obstacle":  # o*^h = p − ∇D^h, as terms_from_kernel
+                col[:] = P - self.vec[:, field_kernel.VECTORS.index("grad_D_h")]
+            else:
+                col[:] = self.vec[:, field_kernel.VECTORS.index(name)]
+
+
+def _compiled_plan(scenario: Scenario, method: str, params, n: int, K: int) -> _CompiledPlan | None:
+    """The compiled step's inputs if this run is its case, else None (the Python loop).
+
+    Its case is the one `safe_field` sends to the compiled kernel at every stage: the safe
+    field, a curve the kernel knows, and obstacle samples (N ≥ 1, n) from the exact source.
+    """
+    if not (method == "safe" and run_kernel.AVAILABLE and scenario.obstacles):
+        return None
+    obstacles = scenario.obstacles
+    if any(o.n != n for o in obstacles) or not sum(len(o.body_points) for o in obstacles):
+        return None
+    curve = scenario.curve
+    data = field_kernel.curve_kernel_data(curve) if curve.n == n else None
+    if data is None:
+        return None
+    M = field_kernel.skew_matrix(params, n)
+    return _CompiledPlan(data, M, field_kernel.params_vector(params), scenario.reverse, n, K)
+
+
+def _fly_compiled(
+    plan: _CompiledPlan,
+    source: ObstacleSource,
+    F: Field,
+    p: np.ndarray,
+    ts: np.ndarray,
+    dt: float,
+    P: np.ndarray,
+    state: dict,
+) -> int:
+    """The run's steps through the compiled step; returns the field evaluations.
+
+    The obstacle samples are asked of ``source`` at the stage times in the order the
+    Python loop asks (its block fills are the same); a stage point that is not finite
+    is left to that loop's :func:`rk4_step` (``F``), which raises as it always did.
+    """
+    K = len(ts) - 1
+    h2 = 0.5 * dt
+    P[0] = p
+    s_prev = math.nan
+    evaluations = 0
+    for k in range(K + 1):
+        t = ts[k]
+        last = k == K
+        O1, V1 = source(t, P[k])
+        # Stage points are not needed to sample the exact source (it ignores them).
+        O2, V2 = (O1, V1) if last else source(t + h2, P[k])
+        O4, V4 = (O1, V1) if last else source(t + dt, P[k])
+        status = run_kernel.step(
+            P[k], t, dt, plan.data, s_prev, (O1, V1, O2, V2, O4, V4), plan.M, plan.prm,
+            plan.reverse, last, plan.sc, plan.vec, k, P, plan.work, plan.work_sc,
+        )  # fmt: skip
+        evaluations += 1 if last else 4
+        if status == run_kernel.BAD_F:
+            raise FloatingPointError(
+                f"safe field not finite at t={t:.6g}, p={P[k]}: {plan.vec[k, 0]}"
+            )
+        if status == run_kernel.BAD_STATE:
+            raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {P[k + 1]}")
+        field_kernel._raise_status(status)
+        s_prev = float(plan.sc[k, field_kernel.SCALARS.index("s_star")])
+        if status == run_kernel.BAD_STAGE:
+            state["s"] = s_prev
+            q = rk4_step(F, t, P[k].copy(), dt, k1=plan.vec[k, 0].copy())
+            if not np.all(np.isfinite(q)):
+                raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {q}")
+            P[k + 1] = q
+    return evaluations
+
+
 def run_kinematic(
     scenario: Scenario,
     method: str = "safe",
@@ -218,29 +311,36 @@ def run_kinematic(
     vecs = {k: np.full((K + 1, n), np.nan) for k in _VECTORS}
     true_d = np.empty(K + 1)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    evaluations = 0
-    for k in range(K + 1):
-        t = ts[k]
-        ft = terms(t, p)
-        evaluations += 1
-        if not np.all(np.isfinite(ft.F)):
-            raise FloatingPointError(f"{method} field not finite at t={t:.6g}, p={p}: {ft.F}")
-        P[k], Fs[k] = p, ft.F
-        for name in _SCALARS:
-            v = getattr(ft, name, None)
-            if v is not None:
-                scal[name][k] = v
-        for name in _VECTORS:
-            v = getattr(ft, name, None)
-            if v is not None:
-                vecs[name][k] = v
-        true_d[k] = scenario.true_distance(p, t)
-        if k == K:
-            break
-        p = rk4_step(F, t, p, dt, k1=ft.F)
-        evaluations += 3
-        if not np.all(np.isfinite(p)):
-            raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
+    plan = _compiled_plan(scenario, method, params, n, K) if obstacle_source is None else None
+    if plan is not None:
+        evaluations = _fly_compiled(plan, source, F, p, ts, dt, P, state)
+        plan.series(P, Fs, scal, vecs)
+        for k in range(K + 1):
+            true_d[k] = scenario.true_distance(P[k], ts[k])
+    else:
+        evaluations = 0
+        for k in range(K + 1):
+            t = ts[k]
+            ft = terms(t, p)
+            evaluations += 1
+            if not np.all(np.isfinite(ft.F)):
+                raise FloatingPointError(f"{method} field not finite at t={t:.6g}, p={p}: {ft.F}")
+            P[k], Fs[k] = p, ft.F
+            for name in _SCALARS:
+                v = getattr(ft, name, None)
+                if v is not None:
+                    scal[name][k] = v
+            for name in _VECTORS:
+                v = getattr(ft, name, None)
+                if v is not None:
+                    vecs[name][k] = v
+            true_d[k] = scenario.true_distance(p, t)
+            if k == K:
+                break
+            p = rk4_step(F, t, p, dt, k1=ft.F)
+            evaluations += 3
+            if not np.all(np.isfinite(p)):
+                raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     series = {**scal, **vecs, "true_distance": true_d}
     metrics = compute_metrics(
