@@ -31,23 +31,31 @@ def _jit(fn):
 def _rigid_samples(b, c, s, turned, center, center_velocity, yaw_rate, pts, vel):
     T, N, n = pts.shape
     for k in range(T):
+        # The time's values in locals: the stores into pts/vel may alias the inputs as far
+        # as the compiler knows, and it reloaded every one of them for every point.
+        ck, sk, rot = c[k], s[k], turned[k]
+        c0, c1 = center[k, 0], center[k, 1]
+        v0, v1 = center_velocity[k, 0], center_velocity[k, 1]
+        P, V = pts[k], vel[k]
         for i in range(N):
-            if turned[k]:
-                r0 = c[k] * b[i, 0] - s[k] * b[i, 1]
-                r1 = s[k] * b[i, 0] + c[k] * b[i, 1]
+            b0, b1 = b[i, 0], b[i, 1]
+            if rot:
+                r0 = ck * b0 - sk * b1
+                r1 = sk * b0 + ck * b1
             else:
-                r0 = b[i, 0]
-                r1 = b[i, 1]
-            pts[k, i, 0] = r0 + center[k, 0]
-            pts[k, i, 1] = r1 + center[k, 1]
-            vel[k, i, 0] = center_velocity[k, 0]
-            vel[k, i, 1] = center_velocity[k, 1]
+                r0 = b0
+                r1 = b1
+            P[i, 0] = r0 + c0
+            P[i, 1] = r1 + c1
             if yaw_rate != 0.0:
-                vel[k, i, 0] -= yaw_rate * r1
-                vel[k, i, 1] += yaw_rate * r0
+                V[i, 0] = v0 - yaw_rate * r1
+                V[i, 1] = v1 + yaw_rate * r0
+            else:
+                V[i, 0] = v0
+                V[i, 1] = v1
             for j in range(2, n):
-                pts[k, i, j] = b[i, j] + center[k, j]
-                vel[k, i, j] = center_velocity[k, j]
+                P[i, j] = b[i, j] + center[k, j]
+                V[i, j] = center_velocity[k, j]
 
 
 def rigid_samples(

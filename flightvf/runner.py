@@ -144,16 +144,36 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     h2 = 0.5 * dt
     block: dict[float, int] = {}
     arrays: list[np.ndarray] = [np.empty(0), np.empty(0)]
+    obstacles = scenario.obstacles
+    sizes = [len(o.body_points) for o in obstacles]
+    # Two pairs of block arrays, refilled in turn: a new (T, N, n) pair per block cost
+    # more in page faults than the sampling itself. What a fill hands out stays valid
+    # until the fill after next, and with two steps or more a block holds all of a
+    # step's stages, so a step's samples span at most one fill.
+    buffers = []
+    if steps >= 2 and any(not o.is_static for o in obstacles):
+        shape = (3 * steps, sum(sizes), obstacles[0].n)
+        buffers = [(np.empty(shape), np.empty(shape)) for _ in range(2)]
+    fills = [0]
 
     def fill(k0: int) -> None:
         t = dt * np.arange(k0, k0 + steps)
         # Step k's last stage t_k + dt is t_{k+1} itself in four steps of five: each
         # distinct time is sampled once (a quarter of the sampling of a campaign run).
         times = np.unique(np.concatenate([t, t + h2, t + dt]))
-        pts, vel = sample_obstacles_many(scenario.obstacles, times)
-        if pts.flags.writeable:  # shared with the field, as a static obstacle's samples are
-            pts.setflags(write=False)
-            vel.setflags(write=False)
+        if buffers:
+            P, V = buffers[fills[0] % 2]
+            fills[0] += 1
+            pts, vel = P[: len(times)], V[: len(times)]
+            a = 0
+            for o, size in zip(obstacles, sizes):
+                o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
+                a += size
+        else:
+            pts, vel = sample_obstacles_many(obstacles, times)
+            if pts.flags.writeable:  # shared with the field, as a static obstacle's are
+                pts.setflags(write=False)
+                vel.setflags(write=False)
         arrays[:] = [pts, vel]
         block.clear()
         block.update((float(x), j) for j, x in enumerate(times))
