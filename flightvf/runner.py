@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -128,6 +129,19 @@ class RunResult:
 
 # Obstacle samples held per block of steps: about this many floats (points and velocities).
 _BLOCK_FLOATS = 400_000
+# Block arrays of the sources that are gone, for the next: a campaign process flies run
+# after run, and fresh arrays cost page faults on every run (a few ms of a ~20 ms run).
+_BLOCKS: list[np.ndarray] = []
+_BLOCKS_KEPT = 8
+
+
+def _take_block(size: int) -> np.ndarray:
+    """A flat float array of at least ``size`` from :data:`_BLOCKS`, or a new one."""
+    del _BLOCKS[:-_BLOCKS_KEPT]
+    for i, a in enumerate(_BLOCKS):
+        if a.size >= size:
+            return _BLOCKS.pop(i)
+    return np.empty(size)
 
 
 def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
@@ -151,9 +165,13 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     # until the fill after next, and with two steps or more a block holds all of a
     # step's stages, so a step's samples span at most one fill.
     buffers = []
+    flats: list[np.ndarray] = []
     if steps >= 2 and any(not o.is_static for o in obstacles):
         shape = (3 * steps, sum(sizes), obstacles[0].n)
-        buffers = [(np.empty(shape), np.empty(shape)) for _ in range(2)]
+        size = math.prod(shape)
+        flats = [_take_block(size) for _ in range(4)]
+        views = [a[:size].reshape(shape) for a in flats]
+        buffers = [(views[0], views[1]), (views[2], views[3])]
     fills = [0]
 
     def fill(k0: int) -> None:
@@ -187,6 +205,8 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
             return scenario.sample_obstacles(t)
         return arrays[0][j], arrays[1][j]
 
+    if flats:
+        weakref.finalize(source, _BLOCKS.extend, flats)
     return source
 
 

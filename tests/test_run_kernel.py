@@ -125,3 +125,21 @@ def test_stale_cache_is_dropped_when_the_field_kernel_changes(tmp_path):
     dependency.write_text("v2")
     assert run_kernel.drop_stale_cache(module, dependency)
     assert [p.name for p in cache.glob("*.nb?")] == ["other._f-1.py311.nbi"]
+
+
+def test_block_sources_alive_together_keep_their_own_samples():
+    """The runner's sources reuse the block arrays of sources that are gone, never of
+    one still alive: two interleaved sources each return their own time's samples."""
+    sc = loads_scenario(SCENARIOS["moving-3d"])
+    a, b = runner._exact_source(sc, 0.02), runner._exact_source(sc, 0.02)
+    pa = a(0.0, None)[0].copy()
+    pb = b(1.0, None)[0].copy()
+    assert not np.array_equal(pa, pb)
+    assert np.array_equal(a(0.0, None)[0], pa) and np.array_equal(b(1.0, None)[0], pb)
+    assert np.array_equal(pa, sc.sample_obstacles(0.0)[0])
+    kept = len(runner._BLOCKS)
+    del a
+    assert len(runner._BLOCKS) == kept + 4  # its two pairs, for the next source
+    c = runner._exact_source(sc, 0.02)
+    assert len(runner._BLOCKS) == kept
+    assert np.array_equal(c(1.0, None)[0], pb) and np.array_equal(b(1.0, None)[0], pb)
