@@ -610,6 +610,30 @@ class Obstacle:
             return one(*q)
         return self.shape.distance(self.to_body(p, t))
 
+    def true_distance_along(self, P: np.ndarray, ts: np.ndarray) -> list[float]:
+        """``true_distance(P[k], ts[k])`` for every k (a trajectory), the same floats: the
+        centres of all times in one numpy pass instead of one pass a step."""
+        P, ts = np.asarray(P, dtype=float), np.asarray(ts, dtype=float)
+        one = getattr(self.shape, "_distance_one", None)
+        if one is None or P.ndim != 2 or P.shape[1] != self.n or len(P) != len(ts):
+            return [float(self.true_distance(p, t)) for p, t in zip(P, ts)]
+        m = self.motion
+        Q = (P - m.center(ts[:, None])).tolist()
+        out = []
+        for q, yaw in zip(Q, (m.yaw0 + m.yaw_rate * ts).tolist()):
+            if yaw != 0.0:
+                c, s = math.cos(yaw), math.sin(yaw)
+                q[0], q[1] = c * q[0] + s * q[1], -s * q[0] + c * q[1]
+            out.append(one(*q))
+        return out
+
+
+def true_distance_along(obstacles, P: np.ndarray, ts: np.ndarray) -> list[float]:
+    """``true_distance(obstacles, P[k], ts[k])`` for every k, the same floats."""
+    if not obstacles:
+        return [math.inf] * len(ts)
+    return [min(ds) for ds in zip(*(o.true_distance_along(P, ts) for o in obstacles))]
+
 
 def sample_obstacles(obstacles, t: float) -> tuple[np.ndarray, np.ndarray]:
     """All obstacles' samples stacked (points, velocities), in obstacle order."""

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightvf import field_kernel, run_kernel
-from flightvf.geometry import sample_obstacles_many
+from flightvf.geometry import sample_obstacles_many, true_distance_along
 from flightvf.safe_field import METHODS
 from flightvf.scenario import Scenario
 from flightvf.trace import SCALARS as _SCALARS
@@ -355,8 +355,7 @@ def run_kinematic(
     if plan is not None:
         evaluations = _fly_compiled(plan, source, F, p, ts, dt, P, state)
         plan.series(P, Fs, scal, vecs)
-        for k in range(K + 1):
-            true_d[k] = scenario.true_distance(P[k], ts[k])
+        true_d[:] = true_distance_along(scenario.obstacles, P, ts)
     else:
         evaluations = 0
         for k in range(K + 1):
