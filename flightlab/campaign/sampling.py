@@ -351,8 +351,18 @@ def peak_obstacle_speed(obstacles, duration: float, samples: int = 64) -> float:
     for ob in obstacles:
         _, v = ob.sample_many(ts)
         if v.size:
-            best = max(best, float(np.sqrt((v * v).sum(axis=2)).max()))
+            best = max(best, float(np.sqrt(_squared_norms(v).max())))
     return best
+
+
+def _squared_norms(v: np.ndarray) -> np.ndarray:
+    """(v * v).sum(axis=-1), summed left to right as that reduction does, in whole-array
+    passes: numpy's reduction over an axis of 2 or 3 costs ~20 ns per point, and this
+    was most of a run's sampling (max √ = √ max: the square root is monotone)."""
+    sq = v[..., 0] * v[..., 0]
+    for j in range(1, v.shape[-1]):
+        sq += v[..., j] * v[..., j]
+    return sq
 
 
 def scenario_text(sample: RunSample, replay: str | None = None) -> str:
