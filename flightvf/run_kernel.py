@@ -24,7 +24,7 @@ import numpy as np
 
 from flightvf import field_kernel
 
-__all__ = ["AVAILABLE", "OK", "BAD_STAGE", "BAD_STATE", "BAD_F", "step"]
+__all__ = ["AVAILABLE", "OK", "BAD_STAGE", "BAD_STATE", "BAD_F", "step", "block"]
 
 AVAILABLE = field_kernel.AVAILABLE
 OK = field_kernel.OK  # statuses 1, 2: field_kernel.BAD_POINTS, BAD_VELOCITIES
@@ -76,10 +76,21 @@ if field_kernel.numba is not None:
     )  # fmt: skip
 
     _jit = numba.njit(_SIG, cache=True, nogil=True, error_model="numpy")
+    _I1 = _t.Array(_t.int64, 1, "C", readonly=True)
+    _R3 = _t.Array(_t.float64, 3, "C", readonly=True)
+    _SIG_BLOCK = _t.Tuple((_t.int64, _t.int64, _t.float64))(
+        _t.int64, _t.int64, _t.int64, _R1, _t.float64, _t.int64, _R2, _R2, _t.float64,
+        _R3, _R3, _I1, _I1, _I1, _R2, _R1, _t.boolean,
+        _t.float64[:, ::1], _t.float64[:, :, ::1], _t.float64[:, ::1],
+        _t.float64[:, :, ::1], _t.float64[::1],
+    )  # fmt: skip
+    _jit_block = numba.njit(_SIG_BLOCK, cache=True, nogil=True, error_model="numpy")
 else:  # pragma: no cover - exercised only without numba
 
     def _jit(fn):
         return fn
+
+    _jit_block = _jit
 
 
 @_jit
@@ -126,6 +137,52 @@ def _step(p, t, dt, kind, cp, table, s_prev, O1, V1, O2, V2, O4, V4, M, prm, rev
         out[j] = p[j] + c * (((k1[j] + 2.0 * k2[j]) + 2.0 * k3[j]) + k4[j])
         finite &= math.isfinite(out[j])
     return OK if finite else BAD_STATE
+
+
+@_jit_block
+def _block(k0, k1, K, ts, dt, kind, cp, table, s_prev, pts, vel, i1, i2, i4, M, prm, reverse,
+           sc_all, vec_all, P, work, work_sc):  # fmt: skip
+    for k in range(k0, k1):
+        j = k - k0
+        a, b, c = i1[j], i2[j], i4[j]
+        status = _step(P[k], ts[k], dt, kind, cp, table, s_prev, pts[a], vel[a], pts[b], vel[b],
+                       pts[c], vel[c], M, prm, reverse, k == K, sc_all, vec_all, k, P, work,
+                       work_sc)  # fmt: skip
+        if status != OK:
+            return status, k, s_prev
+        s_prev = sc_all[k, 6]
+    return OK, k1, s_prev
+
+
+def block(
+    k0: int,
+    k1: int,
+    ts: np.ndarray,
+    dt: float,
+    data: tuple,
+    s_prev: float,
+    pts: np.ndarray,
+    vel: np.ndarray,
+    index: tuple[np.ndarray, np.ndarray, np.ndarray],
+    M: np.ndarray,
+    prm: np.ndarray,
+    reverse: bool,
+    sc_all: np.ndarray,
+    vec_all: np.ndarray,
+    P: np.ndarray,
+    work: np.ndarray,
+    work_sc: np.ndarray,
+) -> tuple[int, int, float]:
+    """Steps ``k0 .. k1 - 1`` as :func:`step`, in one call: step k's stages read the
+    samples ``pts[i][k - k0]``/``vel[i][k - k0]`` of ``index`` = (rows of t_k, of
+    t_k + dt/2, of t_k + dt) in the (T, N, n) block. Returns (status, the step it
+    stopped at, or k1, and the s* warm start for the next step)."""
+    kind, cp, table = data
+    i1, i2, i4 = index
+    return _block(
+        k0, k1, len(ts) - 1, ts, dt, kind, cp, table, s_prev, pts, vel, i1, i2, i4, M, prm,
+        reverse, sc_all, vec_all, P, work, work_sc,
+    )  # fmt: skip
 
 
 def step(

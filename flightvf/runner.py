@@ -165,13 +165,8 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     # until the fill after next, and with two steps or more a block holds all of a
     # step's stages, so a step's samples span at most one fill.
     buffers = []
-    flats: list[np.ndarray] = []
-    if steps >= 2 and any(not o.is_static for o in obstacles):
-        shape = (3 * steps, sum(sizes), obstacles[0].n)
-        size = math.prod(shape)
-        flats = [_take_block(size) for _ in range(4)]
-        views = [a[:size].reshape(shape) for a in flats]
-        buffers = [(views[0], views[1]), (views[2], views[3])]
+    flats: list[np.ndarray] = []  # taken at the first fill (a source may never fill)
+    reuse = steps >= 2 and any(not o.is_static for o in obstacles)
     fills = [0]
 
     def fill(k0: int) -> None:
@@ -179,6 +174,12 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
         # Step k's last stage t_k + dt is t_{k+1} itself in four steps of five: each
         # distinct time is sampled once (a quarter of the sampling of a campaign run).
         times = np.unique(np.concatenate([t, t + h2, t + dt]))
+        if reuse and not buffers:
+            shape = (3 * steps, sum(sizes), obstacles[0].n)
+            size = math.prod(shape)
+            flats.extend(_take_block(size) for _ in range(4))
+            views = [a[:size].reshape(shape) for a in flats]
+            buffers.extend([(views[0], views[1]), (views[2], views[3])])
         if buffers:
             P, V = buffers[fills[0] % 2]
             fills[0] += 1
@@ -205,7 +206,7 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
             return scenario.sample_obstacles(t)
         return arrays[0][j], arrays[1][j]
 
-    if flats:
+    if reuse:
         weakref.finalize(source, _BLOCKS.extend, flats)
     return source
 
@@ -254,7 +255,7 @@ def _compiled_plan(scenario: Scenario, method: str, params, n: int, K: int) -> _
 
 def _fly_compiled(
     plan: _CompiledPlan,
-    source: ObstacleSource,
+    scenario: Scenario,
     F: Field,
     p: np.ndarray,
     ts: np.ndarray,
@@ -262,44 +263,68 @@ def _fly_compiled(
     P: np.ndarray,
     state: dict,
 ) -> int:
-    """The run's steps through the compiled step; returns the field evaluations.
+    """The run's steps through the compiled step, a block of steps per call; returns the
+    field evaluations.
 
-    The obstacle samples are asked of ``source`` at the stage times in the order the
-    Python loop asks (its block fills are the same); a stage point that is not finite
-    is left to that loop's :func:`rk4_step` (``F``), which raises as it always did.
+    Each block's stage times are sampled at once, as :func:`_exact_source` samples them
+    (a time's samples do not depend on the other times of the call), and the block's
+    steps run in one compiled call that reads their stages' rows. A stage point that is
+    not finite is left to the Python loop's :func:`rk4_step` (``F``), which raises as it
+    always did.
     """
     K = len(ts) - 1
     h2 = 0.5 * dt
+    obstacles = scenario.obstacles
+    sizes = [len(o.body_points) for o in obstacles]
+    N, n = sum(sizes), P.shape[1]
+    steps = max(1, min(256, _BLOCK_FLOATS // (3 * 2 * n * N)))
+    shape = (3 * steps, N, n)
+    size = math.prod(shape)
+    flats = [_take_block(size), _take_block(size)]
+    pts_all, vel_all = (a[:size].reshape(shape) for a in flats)
     P[0] = p
     s_prev = math.nan
-    evaluations = 0
-    for k in range(K + 1):
-        t = ts[k]
-        last = k == K
-        O1, V1 = source(t, P[k])
-        # Stage points are not needed to sample the exact source (it ignores them).
-        O2, V2 = (O1, V1) if last else source(t + h2, P[k])
-        O4, V4 = (O1, V1) if last else source(t + dt, P[k])
-        status = run_kernel.step(
-            P[k], t, dt, plan.data, s_prev, (O1, V1, O2, V2, O4, V4), plan.M, plan.prm,
-            plan.reverse, last, plan.sc, plan.vec, k, P, plan.work, plan.work_sc,
-        )  # fmt: skip
-        evaluations += 1 if last else 4
-        if status == run_kernel.BAD_F:
-            raise FloatingPointError(
-                f"safe field not finite at t={t:.6g}, p={P[k]}: {plan.vec[k, 0]}"
-            )
-        if status == run_kernel.BAD_STATE:
-            raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {P[k + 1]}")
-        field_kernel._raise_status(status)
-        s_prev = float(plan.sc[k, field_kernel.SCALARS.index("s_star")])
-        if status == run_kernel.BAD_STAGE:
-            state["s"] = s_prev
-            q = rk4_step(F, t, P[k].copy(), dt, k1=plan.vec[k, 0].copy())
-            if not np.all(np.isfinite(q)):
-                raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {q}")
-            P[k + 1] = q
-    return evaluations
+    s_col = field_kernel.SCALARS.index("s_star")
+    try:
+        for k0 in range(0, K + 1, steps):
+            k1 = min(k0 + steps, K + 1)
+            t = ts[k0:k1]
+            stages = (t, t + h2, t + dt)
+            times = np.unique(np.concatenate(stages))
+            pts, vel = pts_all[: len(times)], vel_all[: len(times)]
+            a = 0
+            for o, size in zip(obstacles, sizes):
+                o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
+                a += size
+            index = [np.searchsorted(times, x) for x in stages]  # exact: each x is in times
+            k = k0
+            while k < k1:
+                status, k, s_prev = run_kernel.block(
+                    k, k1, ts, dt, plan.data, s_prev, pts, vel,
+                    tuple(i[k - k0 :] for i in index), plan.M, plan.prm, plan.reverse,
+                    plan.sc, plan.vec, P, plan.work, plan.work_sc,
+                )  # fmt: skip
+                if status == run_kernel.OK:
+                    break
+                if status == run_kernel.BAD_F:
+                    raise FloatingPointError(
+                        f"safe field not finite at t={ts[k]:.6g}, p={P[k]}: {plan.vec[k, 0]}"
+                    )
+                if status == run_kernel.BAD_STATE:
+                    raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {P[k + 1]}")
+                field_kernel._raise_status(status)
+                # BAD_STAGE: this step the Python way, with the s* of its first stage
+                s_prev = float(plan.sc[k, s_col])
+                state["s"] = s_prev
+                q = rk4_step(F, ts[k], P[k].copy(), dt, k1=plan.vec[k, 0].copy())
+                if not np.all(np.isfinite(q)):
+                    raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {q}")
+                P[k + 1] = q
+                k += 1
+            s_prev = float(s_prev)
+    finally:
+        _BLOCKS.extend(flats)
+    return 4 * K + 1
 
 
 def run_kinematic(
@@ -353,7 +378,7 @@ def run_kinematic(
     wall0, cpu0 = time.perf_counter(), time.process_time()
     plan = _compiled_plan(scenario, method, params, n, K) if obstacle_source is None else None
     if plan is not None:
-        evaluations = _fly_compiled(plan, source, F, p, ts, dt, P, state)
+        evaluations = _fly_compiled(plan, scenario, F, p, ts, dt, P, state)
         plan.series(P, Fs, scal, vecs)
         true_d[:] = true_distance_along(scenario.obstacles, P, ts)
     else:

@@ -91,13 +91,15 @@ def test_a_non_finite_stage_point_is_left_to_the_python_step(monkeypatch):
     """BAD_STAGE: the step is redone by rk4_step (which raises as it did); here the
     status is forced on every step, so every state comes from the Python stages."""
     sc = loads_scenario(SCENARIOS["static-2d"])
-    real = run_kernel.step
+    real = run_kernel.block
 
-    def refuse(*args):
-        status = real(*args)
-        return run_kernel.BAD_STAGE if status == run_kernel.OK and not args[9] else status
+    def refuse(k0, k1, ts, dt, data, s_prev, *rest):
+        status, k, s = real(k0, k0 + 1, ts, dt, data, s_prev, *rest)
+        if status == run_kernel.OK and k0 < len(ts) - 1:
+            return run_kernel.BAD_STAGE, k0, s_prev
+        return status, k, s
 
-    monkeypatch.setattr(run_kernel, "step", refuse)
+    monkeypatch.setattr(run_kernel, "block", refuse)
     assert_same_run(run_kinematic(sc, "safe", dt=0.02), python_loop(sc, 0.02))
 
 
@@ -141,5 +143,5 @@ def test_block_sources_alive_together_keep_their_own_samples():
     del a
     assert len(runner._BLOCKS) == kept + 4  # its two pairs, for the next source
     c = runner._exact_source(sc, 0.02)
-    assert len(runner._BLOCKS) == kept
     assert np.array_equal(c(1.0, None)[0], pb) and np.array_equal(b(1.0, None)[0], pb)
+    assert len(runner._BLOCKS) == kept  # taken at c's first fill
