@@ -10,9 +10,11 @@ per process), and the cases alternate within each repeat, so that the machine's 
 falls on all of them alike. ``--baseline REV`` adds the code of another commit
 (``git archive`` into a temporary directory, its numba caches warmed by an untimed
 trial first) as cases of the same run. ``--history`` adds the earlier comparisons:
-the pool before issue 17 (fork server preloading only ``flightlab.campaign.execute``)
-and the runner's per-stage obstacle sampling. A trial's rate is its runs over the
-wall time from asking for them to the end of the iteration (pool shut down);
+the pool before issue 17 (fork server preloading only ``flightlab.campaign.execute``),
+the runner's Python loop (safe_field four times a step instead of the compiled block
+of steps, ``flightvf.run_kernel``), and that loop with per-stage obstacle sampling.
+A trial's rate is its runs over the wall time from asking for them to the end of the
+iteration (pool shut down);
 ``to last row`` stops at the last result instead. It also reports when the first row
 arrived and the steady rate (runs after the first quarter), the CPU time of a run in
 one process, and the load average with every figure. The big campaign is stored in
@@ -71,10 +73,14 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
     from flightlab.campaign import backends
     from flightlab.campaign.spec import load_campaign
 
-    if impl == "per-stage":
+    if impl in ("per-stage", "python-loop"):
         import flightvf.runner
 
-        flightvf.runner._exact_source = _per_stage_source
+        # The runner's Python loop (safe_field four times a step), not the compiled step;
+        # "per-stage" also with the sampling before the block source.
+        flightvf.runner._compiled_plan = lambda *args: None
+        if impl == "per-stage":
+            flightvf.runner._exact_source = _per_stage_source
     elif impl == "previous":
         backends._pool_context = _previous_pool_context
     elif impl == "forkserver":  # the current pool's fallback when this process has threads
@@ -182,6 +188,7 @@ def measure(args, roots: dict, workers: int) -> None:
         if args.history:
             cases.append((f"pool of {workers}, before issue 17", workers, "previous", "current"))
             if spec.mode != "sitl":  # the sampling change is the kinematic runner's
+                cases += [("one process, Python loop", 1, "python-loop", "current")]
                 cases += [("one process, per-stage", 1, "per-stage", "current")]
                 cases += [(f"pool of {workers}, per-stage", workers, "per-stage", "current")]
         for root in roots.values():  # numba caches of a fresh tree, imports: untimed
