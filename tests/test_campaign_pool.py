@@ -188,3 +188,22 @@ def test_a_claim_behind_a_worker_killed_holding_the_lock_stops():
 
     with pytest.raises(PoolError, match="terminated"):
         next(_claims([4, 5], counter, lock, check))
+
+
+def test_fork_pool_loads_the_lazy_sampling_kernel_before_forking():
+    """The children inherit the compiled obstacle sampling: the types the parent warmed
+    are all that runs give it (a new one would be loaded again by every worker)."""
+    from flightlab.campaign import backends
+    from flightlab.campaign.execute import execute_run
+    from flightlab.campaign.spec import load_campaign
+    from flightvf import motion_kernel
+
+    if not hasattr(motion_kernel._rigid_samples, "signatures"):
+        pytest.skip("needs numba")
+    backends._warm_lazy_kernels()
+    warmed = set(motion_kernel._rigid_samples.signatures)
+    assert len(warmed) == 2
+    spec = load_campaign("paper-family")
+    for i in range(6):  # 1-3 obstacles: whole arrays and stacked slices
+        assert execute_run(spec, i)["status"] == "ok"
+    assert set(motion_kernel._rigid_samples.signatures) == warmed

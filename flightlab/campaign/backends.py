@@ -197,6 +197,7 @@ def _pool_context(mode: str, teams: bool = False):
     if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
         for name in modules:
             importlib.import_module(name)
+        _warm_lazy_kernels()
         return multiprocessing.get_context("fork")
     ctx = multiprocessing.get_context("forkserver")
     preload = ["__main__", *modules]
@@ -213,6 +214,24 @@ def _pool_context(mode: str, teams: bool = False):
             else:
                 os.environ[var] = value
     return ctx
+
+
+def _warm_lazy_kernels() -> None:
+    """Load the compiled obstacle sampling (``flightvf.motion_kernel``, compiled on first
+    use) for the argument types a run gives it, before the pool forks: loaded inside
+    the first run instead, it was loaded again by every forked worker (7 ms each on a
+    quiet machine, several times that on a loaded one)."""
+    import numpy as np
+
+    from flightvf.motion_kernel import rigid_samples
+
+    body = np.zeros((1, 3))
+    body.setflags(write=False)  # as an obstacle's body points
+    one = np.zeros((2, 3))
+    times = np.zeros(2)
+    rigid_samples(body, times, one, one, 0.0)  # whole arrays
+    pts, vel = np.empty((2, 3, 3)), np.empty((2, 3, 3))
+    rigid_samples(body, times, one, one, 0.0, (pts[:, :1], vel[:, :1]))  # a stacked slice
 
 
 def run_serial(spec: CampaignSpec, indices: Sequence[int]) -> Iterator[dict]:
