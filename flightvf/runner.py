@@ -28,12 +28,14 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightvf.geometry import sample_obstacles_many
+from flightvf import field_kernel, run_kernel
+from flightvf.geometry import sample_obstacles_many, true_distance_along
 from flightvf.safe_field import METHODS
 from flightvf.scenario import Scenario
 from flightvf.trace import SCALARS as _SCALARS
@@ -127,6 +129,19 @@ class RunResult:
 
 # Obstacle samples held per block of steps: about this many floats (points and velocities).
 _BLOCK_FLOATS = 400_000
+# Block arrays of the sources that are gone, for the next: a campaign process flies run
+# after run, and fresh arrays cost page faults on every run (a few ms of a ~20 ms run).
+_BLOCKS: list[np.ndarray] = []
+_BLOCKS_KEPT = 8
+
+
+def _take_block(size: int) -> np.ndarray:
+    """A flat float array of at least ``size`` from :data:`_BLOCKS`, or a new one."""
+    del _BLOCKS[:-_BLOCKS_KEPT]
+    for i, a in enumerate(_BLOCKS):
+        if a.size >= size:
+            return _BLOCKS.pop(i)
+    return np.empty(size)
 
 
 def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
@@ -143,16 +158,41 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     h2 = 0.5 * dt
     block: dict[float, int] = {}
     arrays: list[np.ndarray] = [np.empty(0), np.empty(0)]
+    obstacles = scenario.obstacles
+    sizes = [len(o.body_points) for o in obstacles]
+    # Two pairs of block arrays, refilled in turn: a new (T, N, n) pair per block cost
+    # more in page faults than the sampling itself. What a fill hands out stays valid
+    # until the fill after next, and with two steps or more a block holds all of a
+    # step's stages, so a step's samples span at most one fill.
+    buffers = []
+    flats: list[np.ndarray] = []  # taken at the first fill (a source may never fill)
+    reuse = steps >= 2 and any(not o.is_static for o in obstacles)
+    fills = [0]
 
     def fill(k0: int) -> None:
         t = dt * np.arange(k0, k0 + steps)
         # Step k's last stage t_k + dt is t_{k+1} itself in four steps of five: each
         # distinct time is sampled once (a quarter of the sampling of a campaign run).
         times = np.unique(np.concatenate([t, t + h2, t + dt]))
-        pts, vel = sample_obstacles_many(scenario.obstacles, times)
-        if pts.flags.writeable:  # shared with the field, as a static obstacle's samples are
-            pts.setflags(write=False)
-            vel.setflags(write=False)
+        if reuse and not buffers:
+            shape = (3 * steps, sum(sizes), obstacles[0].n)
+            size = math.prod(shape)
+            flats.extend(_take_block(size) for _ in range(4))
+            views = [a[:size].reshape(shape) for a in flats]
+            buffers.extend([(views[0], views[1]), (views[2], views[3])])
+        if buffers:
+            P, V = buffers[fills[0] % 2]
+            fills[0] += 1
+            pts, vel = P[: len(times)], V[: len(times)]
+            a = 0
+            for o, size in zip(obstacles, sizes):
+                o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
+                a += size
+        else:
+            pts, vel = sample_obstacles_many(obstacles, times)
+            if pts.flags.writeable:  # shared with the field, as a static obstacle's are
+                pts.setflags(write=False)
+                vel.setflags(write=False)
         arrays[:] = [pts, vel]
         block.clear()
         block.update((float(x), j) for j, x in enumerate(times))
@@ -166,7 +206,125 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
             return scenario.sample_obstacles(t)
         return arrays[0][j], arrays[1][j]
 
+    if reuse:
+        weakref.finalize(source, _BLOCKS.extend, flats)
     return source
+
+
+class _CompiledPlan:
+    """What :func:`_fly_compiled` hands the compiled step (`flightvf.run_kernel`) for one run:
+    the curve's kernel data, M, the gains, and the arrays the steps' terms go into."""
+
+    def __init__(self, data: tuple, M: np.ndarray, prm: np.ndarray, reverse: bool, n: int, K: int):
+        self.data, self.M, self.prm, self.reverse = data, M, prm, bool(reverse)
+        self.sc = np.empty((K + 1, len(field_kernel.SCALARS)))
+        self.vec = np.empty((K + 1, len(field_kernel.VECTORS), n))
+        self.work = np.empty((4, len(field_kernel.VECTORS), n))
+        self.work_sc = np.empty(len(field_kernel.SCALARS))
+
+    def series(self, P: np.ndarray, Fs: np.ndarray, scal: dict, vecs: dict) -> None:
+        """The logged columns, as the Python loop fills them from each step's FieldTerms."""
+        Fs[:] = self.vec[:, 0]
+        for name, col in scal.items():
+            col[:] = self.sc[:, field_kernel.SCALARS.index(name)]
+        for name, col in vecs.items():
+            if name == "witness_obstacle":  # o*^h = p − ∇D^h, as terms_from_kernel
+                col[:] = P - self.vec[:, field_kernel.VECTORS.index("grad_D_h")]
+            else:
+                col[:] = self.vec[:, field_kernel.VECTORS.index(name)]
+
+
+def _compiled_plan(scenario: Scenario, method: str, params, n: int, K: int) -> _CompiledPlan | None:
+    """The compiled step's inputs if this run is its case, else None (the Python loop).
+
+    Its case is the one `safe_field` sends to the compiled kernel at every stage: the safe
+    field, a curve the kernel knows, and obstacle samples (N ≥ 1, n) from the exact source.
+    """
+    if not (method == "safe" and run_kernel.AVAILABLE and scenario.obstacles):
+        return None
+    obstacles = scenario.obstacles
+    if any(o.n != n for o in obstacles) or not sum(len(o.body_points) for o in obstacles):
+        return None
+    curve = scenario.curve
+    data = field_kernel.curve_kernel_data(curve) if curve.n == n else None
+    if data is None:
+        return None
+    M = field_kernel.skew_matrix(params, n)
+    return _CompiledPlan(data, M, field_kernel.params_vector(params), scenario.reverse, n, K)
+
+
+def _fly_compiled(
+    plan: _CompiledPlan,
+    scenario: Scenario,
+    F: Field,
+    p: np.ndarray,
+    ts: np.ndarray,
+    dt: float,
+    P: np.ndarray,
+    state: dict,
+) -> int:
+    """The run's steps through the compiled step, a block of steps per call; returns the
+    field evaluations.
+
+    Each block's stage times are sampled at once, as :func:`_exact_source` samples them
+    (a time's samples do not depend on the other times of the call), and the block's
+    steps run in one compiled call that reads their stages' rows. A stage point that is
+    not finite is left to the Python loop's :func:`rk4_step` (``F``), which raises as it
+    always did.
+    """
+    K = len(ts) - 1
+    h2 = 0.5 * dt
+    obstacles = scenario.obstacles
+    sizes = [len(o.body_points) for o in obstacles]
+    N, n = sum(sizes), P.shape[1]
+    steps = max(1, min(256, _BLOCK_FLOATS // (3 * 2 * n * N)))
+    shape = (3 * steps, N, n)
+    size = math.prod(shape)
+    flats = [_take_block(size), _take_block(size)]
+    pts_all, vel_all = (a[:size].reshape(shape) for a in flats)
+    P[0] = p
+    s_prev = math.nan
+    s_col = field_kernel.SCALARS.index("s_star")
+    try:
+        for k0 in range(0, K + 1, steps):
+            k1 = min(k0 + steps, K + 1)
+            t = ts[k0:k1]
+            stages = (t, t + h2, t + dt)
+            times = np.unique(np.concatenate(stages))
+            pts, vel = pts_all[: len(times)], vel_all[: len(times)]
+            a = 0
+            for o, size in zip(obstacles, sizes):
+                o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
+                a += size
+            index = [np.searchsorted(times, x) for x in stages]  # exact: each x is in times
+            k = k0
+            while k < k1:
+                status, k, s_prev = run_kernel.block(
+                    k, k1, ts, dt, plan.data, s_prev, pts, vel,
+                    tuple(i[k - k0 :] for i in index), plan.M, plan.prm, plan.reverse,
+                    plan.sc, plan.vec, P, plan.work, plan.work_sc,
+                )  # fmt: skip
+                if status == run_kernel.OK:
+                    break
+                if status == run_kernel.BAD_F:
+                    raise FloatingPointError(
+                        f"safe field not finite at t={ts[k]:.6g}, p={P[k]}: {plan.vec[k, 0]}"
+                    )
+                if status == run_kernel.BAD_STATE:
+                    raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {P[k + 1]}")
+                field_kernel._raise_status(status)
+                # BAD_STAGE: this step the Python way, with the s* of its first stage
+                s_prev = float(plan.sc[k, s_col])
+                state["s"] = s_prev
+                q = rk4_step(F, ts[k], P[k].copy(), dt, k1=plan.vec[k, 0].copy())
+                if not np.all(np.isfinite(q)):
+                    raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {q}")
+                P[k + 1] = q
+                k += 1
+            s_prev = float(s_prev)
+    finally:
+        _BLOCKS.extend(flats)
+    return 4 * K + 1
 
 
 def run_kinematic(
@@ -218,29 +376,35 @@ def run_kinematic(
     vecs = {k: np.full((K + 1, n), np.nan) for k in _VECTORS}
     true_d = np.empty(K + 1)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    evaluations = 0
-    for k in range(K + 1):
-        t = ts[k]
-        ft = terms(t, p)
-        evaluations += 1
-        if not np.all(np.isfinite(ft.F)):
-            raise FloatingPointError(f"{method} field not finite at t={t:.6g}, p={p}: {ft.F}")
-        P[k], Fs[k] = p, ft.F
-        for name in _SCALARS:
-            v = getattr(ft, name, None)
-            if v is not None:
-                scal[name][k] = v
-        for name in _VECTORS:
-            v = getattr(ft, name, None)
-            if v is not None:
-                vecs[name][k] = v
-        true_d[k] = scenario.true_distance(p, t)
-        if k == K:
-            break
-        p = rk4_step(F, t, p, dt, k1=ft.F)
-        evaluations += 3
-        if not np.all(np.isfinite(p)):
-            raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
+    plan = _compiled_plan(scenario, method, params, n, K) if obstacle_source is None else None
+    if plan is not None:
+        evaluations = _fly_compiled(plan, scenario, F, p, ts, dt, P, state)
+        plan.series(P, Fs, scal, vecs)
+        true_d[:] = true_distance_along(scenario.obstacles, P, ts)
+    else:
+        evaluations = 0
+        for k in range(K + 1):
+            t = ts[k]
+            ft = terms(t, p)
+            evaluations += 1
+            if not np.all(np.isfinite(ft.F)):
+                raise FloatingPointError(f"{method} field not finite at t={t:.6g}, p={p}: {ft.F}")
+            P[k], Fs[k] = p, ft.F
+            for name in _SCALARS:
+                v = getattr(ft, name, None)
+                if v is not None:
+                    scal[name][k] = v
+            for name in _VECTORS:
+                v = getattr(ft, name, None)
+                if v is not None:
+                    vecs[name][k] = v
+            true_d[k] = scenario.true_distance(p, t)
+            if k == K:
+                break
+            p = rk4_step(F, t, p, dt, k1=ft.F)
+            evaluations += 3
+            if not np.all(np.isfinite(p)):
+                raise FloatingPointError(f"non-finite state at t={ts[k + 1]:.6g}: {p}")
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     series = {**scal, **vecs, "true_distance": true_d}
     metrics = compute_metrics(
