@@ -87,6 +87,24 @@ def _point_margins(p, O, V, v, unc, c_lin, c_quad, sigma, reach0, base_w, k_w, l
         out[i, 3] = delta * ramp
 
 
+@_jit("f8(A3, i8, f8, f8, f8, f8)")
+def _radial_variance3(P, i, d0, d1, d2, r):
+    """u_iᵀ P_i u_i for u_i = d / r in 3-D (the trace at r = 0): one division per point
+    (u = d·(1/r)) instead of three, the quadratic form in registers, summed as the
+    reference's einsum does, u_j P_jk u_k. The margin and the fused tick pass share it."""
+    if r > 0.0:
+        inv = 1.0 / r
+        u0 = d0 * inv
+        u1 = d1 * inv
+        u2 = d2 * inv
+        return (
+            u0 * P[i, 0, 0] * u0 + u0 * P[i, 0, 1] * u1 + u0 * P[i, 0, 2] * u2
+            + u1 * P[i, 1, 0] * u0 + u1 * P[i, 1, 1] * u1 + u1 * P[i, 1, 2] * u2
+            + u2 * P[i, 2, 0] * u0 + u2 * P[i, 2, 1] * u1 + u2 * P[i, 2, 2] * u2
+        )  # fmt: skip
+    return P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2]
+
+
 @_jit("void(R1, R2, A3, W1)")
 def _radial_variances(p, O, P, out):
     """u_iᵀ P_i u_i (the trace at r_i = 0) into ``out``: u_i formed once per point and
@@ -102,19 +120,7 @@ def _radial_variances(p, O, P, out):
             d1 = p1 - O[i, 1]
             d2 = p2 - O[i, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            if r > 0.0:
-                inv = 1.0 / r
-                u0 = d0 * inv
-                u1 = d1 * inv
-                u2 = d2 * inv
-                var = (
-                    u0 * P[i, 0, 0] * u0 + u0 * P[i, 0, 1] * u1 + u0 * P[i, 0, 2] * u2
-                    + u1 * P[i, 1, 0] * u0 + u1 * P[i, 1, 1] * u1 + u1 * P[i, 1, 2] * u2
-                    + u2 * P[i, 2, 0] * u0 + u2 * P[i, 2, 1] * u1 + u2 * P[i, 2, 2] * u2
-                )  # fmt: skip
-            else:
-                var = P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2]
-            out[i] = max(var, 0.0)
+            out[i] = max(_radial_variance3(P, i, d0, d1, d2, r), 0.0)
         return
     u = np.empty(n)
     for i in range(N):

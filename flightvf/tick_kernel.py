@@ -43,6 +43,7 @@ from flightvf.field_kernel import OK, _safe_field_kernel
 from flightvf.margin_kernel import (  # _jit: eager, cached compilation, the one place
     _displaced_points,
     _jit,
+    _radial_variance3,
     numba,
 )
 
@@ -89,18 +90,7 @@ def _margin_pass(p, O, V, v, P, has_cov, want_margin, c_lin, c_quad, sigma, reac
             d2 = p[2] - O[i, 2]
             r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             if has_cov:
-                if r > 0.0:
-                    inv = 1.0 / r
-                    u0 = d0 * inv
-                    u1 = d1 * inv
-                    u2 = d2 * inv
-                    var = (
-                        u0 * P[i, 0, 0] * u0 + u0 * P[i, 0, 1] * u1 + u0 * P[i, 0, 2] * u2
-                        + u1 * P[i, 1, 0] * u0 + u1 * P[i, 1, 1] * u1 + u1 * P[i, 1, 2] * u2
-                        + u2 * P[i, 2, 0] * u0 + u2 * P[i, 2, 1] * u1 + u2 * P[i, 2, 2] * u2
-                    )  # fmt: skip
-                else:
-                    var = P[i, 0, 0] + P[i, 1, 1] + P[i, 2, 2]
+                var = _radial_variance3(P, i, d0, d1, d2, r)
             dv = d0 * v[0] + d1 * v[1] + d2 * v[2]
         else:
             r2 = 0.0
