@@ -480,3 +480,113 @@ def test_batch_obstacle_point_packing_is_byte_identical_to_pymavlink():
         assert got == b"".join(want)
     with pytest.raises(ValueError):
         pack_obstacle_distance_3d_batch(0, 1, 1, 0, 0, 0, np.zeros(1), np.zeros((1, 3)), 0, 1)
+
+
+_ZEROISH = st.one_of(st.just(0.0), st.just(-0.0), st.floats(-50.0, 50.0, width=32))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from([S.MASK_VELOCITY, S.MASK_VELOCITY_ACCEL, S.MASK_POSITION, S.MASK_VELOCITY_YAW]),
+    st.sampled_from(S.ARDUPILOT_FRAMES),
+    st.lists(_ZEROISH, min_size=9, max_size=9),
+    st.lists(_ZEROISH, min_size=3, max_size=3),
+    st.floats(-3.0, 3.0),
+)
+def test_setpoint_decode_gives_the_numbers_of_the_matrix_path(mask, frame, values, here, yaw):
+    """The float fast path (no rotation) and the matrix path (body frames) give the
+    numbers of ``ned_to_enu(R @ v)`` (+ the position for offset frames), bit for bit."""
+    from flightvf.frames import ned_to_enu
+
+    pos, vel, acc = values[:3], values[3:6], values[6:]
+    msg = _sp(mask, frame=frame, pos=pos, vel=vel, acc=acc)
+    pos32 = np.array([msg.x, msg.y, msg.z], dtype=float)
+    vel32 = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+    acc32 = np.array([msg.afx, msg.afy, msg.afz], dtype=float)
+    sp = S.decode_local_ned(
+        msg, position_ned=np.array(here), yaw_ned=yaw, frames=S.ARDUPILOT_FRAMES
+    )
+    body = frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
+    offset = frame != mavlink.MAV_FRAME_LOCAL_NED
+    R = S._yaw_rotation(yaw) if body else np.eye(3)
+
+    def same(a, b):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        assert a.tobytes() == b.tobytes() or (np.array_equal(a, b) and not body), (a, b)
+        if not body:  # the fast path: signed zeros too
+            assert np.array_equal(np.signbit(a), np.signbit(b)), (a, b)
+
+    if mask == S.MASK_POSITION:
+        same(sp.vector, ned_to_enu(R @ pos32 + (np.array(here) if offset else 0.0)))
+    else:
+        same(sp.vector, ned_to_enu(R @ vel32))
+    if mask == S.MASK_VELOCITY_ACCEL:
+        same(sp.accel_ff, ned_to_enu(R @ acc32))
+
+
+def _link_decode(data: bytes, fast: bool, monkeypatch) -> tuple[list, tuple]:
+    """What a fresh link decodes from one datagram, with or without the fast decoder."""
+    import sim.sitl.link as L
+
+    with monkeypatch.context() as mp:
+        if not fast:
+            mp.setattr(L, "decode_frames", lambda d: ([], d))
+        link = UdpLink("t", ("127.0.0.1", 0), None)
+        try:
+            got = link.decode_datagram(data, ("127.0.0.1", 9))
+            st_ = link.stats
+            return got, (st_.frames, st_.bad_data, st_.truncated, st_.rejected_signature)
+        finally:
+            link.close()
+
+
+def _same_msg(a, b) -> None:
+    assert type(a) is type(b)
+    assert a.to_dict() == b.to_dict()
+    assert a.get_msgbuf() == b.get_msgbuf() and a.get_srcSystem() == b.get_srcSystem()
+    assert a.get_srcComponent() == b.get_srcComponent() and a.get_seq() == b.get_seq()
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.sampled_from(["sp", "hb", "cmd", "param"]), min_size=1, max_size=5),
+    st.sampled_from(["none", "crc", "signed", "cut", "v1", "garbage"]),
+    st.data(),
+)
+def test_link_fast_decoder_reads_a_datagram_as_pymavlink_does(kinds, damage, data):
+    """The link's fast decoder (unsigned MAVLink 2) against pymavlink's parser alone: the
+    same messages, the same counts of frames, bad data and truncation, for good datagrams
+    and ones with a damaged, signed, cut, MAVLink 1 or garbage frame among them."""
+    monkeypatch = pytest.MonkeyPatch()
+    build = {
+        "sp": lambda: _sp(S.MASK_VELOCITY, vel=(1.0, -2.0, 0.25)),
+        "hb": lambda: mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3),
+        "cmd": lambda: mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+        "param": lambda: mavlink.MAVLink_param_request_read_message(1, 1, b"MPC_XY_VEL_MAX", -1),
+    }
+    frames = [_pack(build[k]()) for k in kinds]
+    k = data.draw(st.integers(0, len(frames) - 1))
+    bad = bytearray(frames[k])
+    if damage == "crc":
+        bad[-1] ^= 0x5A
+    elif damage == "signed":
+        bad = bytearray(_pack(build[kinds[k]](), key=b"k" * 32))
+    elif damage == "cut":
+        bad = bad[: max(1, len(bad) - 3)]
+        frames = frames[: k + 1]
+    elif damage == "v1":
+        bad[0] = 0xFE
+    elif damage == "garbage":
+        bad = bytearray(b"\x13\x00zz") + bad
+    frames[k] = bytes(bad)
+    datagram = b"".join(frames)
+    try:
+        fast, fast_counts = _link_decode(datagram, True, monkeypatch)
+        ref, ref_counts = _link_decode(datagram, False, monkeypatch)
+    finally:
+        monkeypatch.undo()
+    assert fast_counts == ref_counts
+    assert len(fast) == len(ref)
+    for a, b in zip(fast, ref):
+        _same_msg(a.msg, b.msg)
+        assert a.signed == b.signed

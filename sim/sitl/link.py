@@ -279,13 +279,22 @@ class UdpLink:
         if start > 0:
             self._bad(f"bad prefix ({start} bytes)", addr)
             data = data[start:]
+        out: list[Received] = []
+        # Unsigned MAVLink 2 frames of the dialect first, without pymavlink's byte-wise
+        # parser (~60 us for the setpoint of every lockstep tick); from the first frame
+        # it does not take on (signed, MAVLink 1, a bad CRC, cut, unknown) pymavlink
+        # parses the rest as before, so every kind of damage is still counted the same.
+        msgs, rest = decode_frames(data)
+        for m in msgs:
+            self._accept(m, addr, out)
+        if not rest:
+            return out
         p = self._parser
         p.buf = bytearray()
         p.buf_index = 0
         p.expected_length = mavlink.HEADER_LEN_V1 + 2
         p.have_prefix_error = False
-        out: list[Received] = []
-        chunk: bytes = data
+        chunk: bytes = rest
         while True:
             try:
                 m = p.parse_char(chunk)
@@ -301,23 +310,27 @@ class UdpLink:
             if m.get_type() == "UNKNOWN" or isinstance(m, mavlink.MAVLink_unknown):
                 self._bad(f"unknown message id {m.get_msgId()}", addr)
                 continue
-            self.stats.frames += 1
-            verdict = self.signing.check(m.get_msgbuf(), m.get_msgId())
-            if not self.signing.accepted(verdict):
-                self.stats.rejected_signature += 1
-                self._warn(f"{self.name}: {verdict} {m.get_type()} from {addr}")
-                continue
-            self._peers[addr] = time.monotonic()
-            if len(self._peers) > MAX_PEERS:
-                oldest = min(self._peers, key=self._peers.get)
-                del self._peers[oldest]
-            if self.recorder is not None:
-                self.recorder(m.get_msgbuf())
-            out.append(Received(m, addr, self, verdict == "accepted_signed"))
+            self._accept(m, addr, out)
         if p.buf_len() > 0:
             self.stats.truncated += 1
             self._warn(f"{self.name}: dropped {p.buf_len()} trailing bytes from {addr}")
         return out
+
+    def _accept(self, m: mavlink.MAVLink_message, addr: tuple[str, int], out: list) -> None:
+        """A whole, checked frame: the signing policy's verdict, the peer, the record."""
+        self.stats.frames += 1
+        verdict = self.signing.check(m.get_msgbuf(), m.get_msgId())
+        if not self.signing.accepted(verdict):
+            self.stats.rejected_signature += 1
+            self._warn(f"{self.name}: {verdict} {m.get_type()} from {addr}")
+            return
+        self._peers[addr] = time.monotonic()
+        if len(self._peers) > MAX_PEERS:
+            oldest = min(self._peers, key=self._peers.get)
+            del self._peers[oldest]
+        if self.recorder is not None:
+            self.recorder(m.get_msgbuf())
+        out.append(Received(m, addr, self, verdict == "accepted_signed"))
 
     def _bad(self, reason: str, addr: tuple[str, int]) -> None:
         self.stats.bad(reason)
@@ -341,3 +354,66 @@ def _first_marker(data: bytes, start: int) -> int:
     """Index of the first MAVLink start byte at or after ``start``, or -1."""
     hits = [i for i in (data.find(bytes([m]), start) for m in _MARKERS) if i >= 0]
     return min(hits) if hits else -1
+
+
+# The commander's fast decoder (bridge.framing.decode_frames; sim and bridge do not import
+# each other): whole unsigned MAVLink 2 frames of the dialect, CRC checked with pymavlink's
+# C mcrf4xx, unpacked with the message's own struct into the object pymavlink builds.
+_decode_plans: dict[int, tuple] = {}
+
+
+def _decode_plan(msgid: int) -> tuple | None:
+    """(class, struct, size, crc extra, fields) of a message id: ``fields`` holds (index
+    into the unpacked tuple, array length) in the constructor's order."""
+    plan = _decode_plans.get(msgid)
+    if plan is None:
+        cls = mavlink.mavlink_map.get(msgid)
+        if cls is None:
+            return None
+        lengths = cls.lengths
+        fields = tuple((sum(lengths[:order]), lengths[order]) for order in cls.orders)
+        plan = (cls, cls.unpacker, cls.unpacker.size, cls.crc_extra, fields)
+        _decode_plans[msgid] = plan
+    return plan
+
+
+def decode_frames(data: bytes) -> tuple[list, bytes]:
+    """The unsigned MAVLink 2 frames at the start of a datagram, decoded as pymavlink
+    decodes them; the bytes from the first frame this path does not take on."""
+    out: list = []
+    i, n = 0, len(data)
+    mcrf4xx, header = mavlink.mcrf4xx, mavlink.MAVLink_header
+    while i < n:
+        if data[i] != 0xFD or i + 12 > n or data[i + 2] != 0:  # not v2, cut, or signed
+            break
+        plen = data[i + 1]
+        end = i + 12 + plen
+        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        plan = _decode_plan(msgid)
+        if end > n or plan is None:
+            break
+        cls, unpacker, size, crc_extra, fields = plan
+        frame = data[i:end]
+        crc = frame[-2] | (frame[-1] << 8)
+        if mcrf4xx(frame[1:-2] + bytes((crc_extra,)), 0xFFFF) != crc:
+            break
+        payload = frame[10:-2]
+        if plen < size:
+            payload += bytes(size - plen)  # MAVLink 2 trims trailing zero bytes
+        t = unpacker.unpack(payload[:size])
+        args = []
+        for tip, length in fields:
+            f = t[tip]
+            if length == 1 or isinstance(f, bytes):
+                args.append(f.rstrip(b"\x00") if isinstance(f, bytes) else f)
+            else:
+                args.append(list(t[tip : tip + length]))
+        m = cls(*args)
+        m._signed = False
+        m._msgbuf = bytearray(frame)
+        m._payload = bytearray(frame[6:-2])
+        m._crc = crc
+        m._header = header(msgid, 0, frame[3], plen, frame[4], frame[5], frame[6])
+        out.append(m)
+        i = end
+    return out, data[i:]

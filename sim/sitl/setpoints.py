@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightvf.frames import ned_to_enu, wrap_pi, yaw_ned_to_enu
+from flightvf.frames import ned_to_enu, swap_enu_ned, wrap_pi, yaw_ned_to_enu
 
 IGNORE_POS = (
     mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE,
@@ -93,13 +93,26 @@ def _used(mask: int, bits: tuple[int, int, int], name: str) -> bool:
     return n == 3
 
 
-def _finite(values: tuple[float, ...], name: str, bound: float) -> np.ndarray:
-    arr = np.array(values, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise SetpointError(f"{name} is not finite: {values}")
-    if np.any(np.abs(arr) > bound):
-        raise SetpointError(f"{name} out of range (|.| <= {bound}): {values}")
-    return arr
+def _finite(values: tuple[float, ...], name: str, bound: float) -> tuple[float, ...]:
+    """``values`` as floats, checked finite and within ``bound``. Plain floats: the
+    setpoint of every lockstep tick passes here, and a handful of small arrays cost the
+    simulator ~80 us a setpoint with its caches cold (the commander ran in between)."""
+    out = tuple(float(x) for x in values)
+    for x in out:
+        if not math.isfinite(x):
+            raise SetpointError(f"{name} is not finite: {values}")
+    for x in out:
+        if abs(x) > bound:
+            raise SetpointError(f"{name} out of range (|.| <= {bound}): {values}")
+    return out
+
+
+def _ned_to_enu(v: tuple[float, ...], R: np.ndarray | None) -> np.ndarray:
+    """A NED vector rotated by ``R`` (None: not rotated) in ENU: the numbers of
+    ``ned_to_enu(R @ v)`` (with R the identity, signed zeros included)."""
+    if R is None:
+        return np.array(swap_enu_ned(*v))
+    return ned_to_enu(R @ np.array(v))
 
 
 def _yaw_rotation(yaw_ned: float) -> np.ndarray:
@@ -141,7 +154,7 @@ def decode_local_ned(
         mavlink.MAV_FRAME_BODY_OFFSET_NED,
         mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
     )
-    R = _yaw_rotation(yaw_ned) if body else np.eye(3)
+    R = _yaw_rotation(yaw_ned) if body else None
 
     yaw = yaw_rate = None
     if use_yaw:
@@ -157,18 +170,21 @@ def decode_local_ned(
     accel = None
     if use_acc:
         a = _finite((msg.afx, msg.afy, msg.afz), "acceleration", MAX_ABS_ACCEL)
-        accel = ned_to_enu(R @ a)
+        accel = _ned_to_enu(a, R)
 
     if use_pos:
         p = _finite((msg.x, msg.y, msg.z), "position", MAX_ABS_POSITION)
-        p_ned = R @ p + (np.asarray(position_ned, dtype=float) if offset else 0.0)
+        if R is not None:
+            p = tuple((R @ np.array(p)).tolist())
+        if offset:
+            p = tuple(a + float(b) for a, b in zip(p, np.asarray(position_ned, dtype=float)))
         # PX4 flies position+velocity as position with velocity feed-forward; the
         # simulated controller takes the position (the feed-forward is dropped).
         if use_vel:
             _finite((msg.vx, msg.vy, msg.vz), "velocity", MAX_ABS_VELOCITY)
-        return Setpoint("position", ned_to_enu(p_ned), yaw, yaw_rate, None)
+        return Setpoint("position", _ned_to_enu(p, None), yaw, yaw_rate, None)
     v = _finite((msg.vx, msg.vy, msg.vz), "velocity", MAX_ABS_VELOCITY)
-    return Setpoint("velocity", ned_to_enu(R @ v), yaw, yaw_rate, accel)
+    return Setpoint("velocity", _ned_to_enu(v, R), yaw, yaw_rate, accel)
 
 
 def clamp_velocity(v_enu: np.ndarray, xy_max: float, up_max: float, down_max: float) -> np.ndarray:
