@@ -85,3 +85,35 @@ def test_disarmed_vehicle_is_not_part_of_the_flight_and_files_read_back(tmp_path
     assert np.all(np.diff(cols["t"]) > 0.049)
     assert np.allclose(cols["ball_v0_center"], np.hypot(cols["v0_x"] - 1.0, 0.0) - 0.2, atol=0.02)
     w.close()
+
+
+def test_truth_taken_at_each_step_and_folded_later_is_the_same(tmp_path):
+    """A lockstep tick defers the truth of its steps until its telemetry is out
+    (TruthRecorder.defer, fold): the rows, minima and collisions are those of recording
+    at every step, through a collision and a disarm."""
+
+    def fly(deferred: bool) -> tuple:
+        w = _world(tmp_path)
+        rec = TruthRecorder(w, period=0.02)
+        v = w.vehicles[0]
+        v.set_velocity_setpoint(np.array([1.0, 0.0, 0.0]))
+        try:
+            for k in range(int(2.0 / w.dt)):
+                if k == 400:
+                    v.disarm()
+                w.step()
+                if deferred:
+                    rec.defer(w.t)
+                    if k % 10 == 9:
+                        rec.fold()
+                else:
+                    rec.update()
+            s = rec.summary()  # folds what is left
+            return rec.rows, s, rec.steps
+        finally:
+            w.close()
+
+    now, later = fly(False), fly(True)
+    assert now[1]["collisions"] >= 1 and now[2] == later[2]
+    assert now[0] == later[0]
+    assert now[1] == later[1]

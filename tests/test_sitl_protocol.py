@@ -590,3 +590,21 @@ def test_link_fast_decoder_reads_a_datagram_as_pymavlink_does(kinds, damage, dat
     for a, b in zip(fast, ref):
         _same_msg(a.msg, b.msg)
         assert a.signed == b.signed
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_ZEROISH, min_size=9, max_size=9))
+def test_snapshot_vectors_are_the_numbers_of_enu_to_ned(values):
+    """The snapshot swaps position, velocity and home as floats: bit for bit (signed zeros
+    too) what enu_to_ned gives."""
+    from types import SimpleNamespace
+
+    from sim.sitl.telemetry import snapshot
+
+    pos, vel, home = (np.array(values[k : k + 3]) for k in (0, 3, 6))
+    state = SimpleNamespace(
+        pos=pos, vel=vel, quat_xyzw=(0.0, 0.0, 0.0, 1.0), omega_body=(0.0, 0.0, 0.0), t=1.0
+    )
+    s = snapshot(1.0, state, home)
+    for got, ref in ((s.pos_ned, pos), (s.vel_ned, vel), (s.home_ned, home)):
+        assert got.dtype == float and got.tobytes() == enu_to_ned(ref).tobytes(), (got, ref)

@@ -302,16 +302,23 @@ class SitlRuntime:
         self._wait_since = None
 
     # ------------------------------------------------------------ physics
-    def _step(self, n: int) -> None:
+    def _step(self, n: int, defer_truth: bool = False) -> None:
+        """``n`` physics steps; ``defer_truth``: the truth's share of each is taken now and
+        recorded at :meth:`_fold_truth` (a lockstep tick, after its telemetry is out)."""
         world = self.world
         truth = self.truth
+        record = None if truth is None else (truth.defer if defer_truth else truth.update)
         for _ in range(n):
             world.step(1)
             t = world.t
             for ep in self.endpoints:
                 ep.update(t)
-            if truth is not None:
-                truth.update(t)
+            if record is not None:
+                record(t)
+
+    def _fold_truth(self) -> None:
+        if self.truth is not None:
+            self.truth.fold()
 
     def _telemetry(self, tick: bool = False) -> None:
         t = self.world.t
@@ -402,11 +409,14 @@ class SitlRuntime:
         self._lock_pending.clear()
         self._last_strict_wall = now if strict else None
         self._last_strict_cpu = cpu
-        self._step(n)
+        # The truth of these steps (~0.13 ms a tick) is recorded once the telemetry is
+        # out, while the commander computes: the commander waits for nothing it needs.
+        self._step(n, defer_truth=True)
         st.steps += 1
         st.strict_steps += int(strict)
         st.sim_s += n * self.world.dt
         self._telemetry(tick=True)
+        self._fold_truth()
         self._resync()
         # The world now waits for the next setpoints (measured from here: the commander's
         # processing of this tick is part of each wait).

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, yaw_enu_to_ned
+from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, swap_enu_ned, yaw_enu_to_ned
 from sim.sitl.setpoints import (
     IGNORE_YAW,
     IGNORE_YAW_RATE,
@@ -169,14 +169,16 @@ def snapshot(t: float, state, home_enu: np.ndarray) -> Snapshot:
     qx, qy, qz, qw = (float(c) for c in state.quat_xyzw)
     q_ned = quat_enu_flu_to_ned_frd(np.array([qw, qx, qy, qz]))
     w = np.asarray(state.omega_body, dtype=float)
+    # Three 3-vectors swapped as floats (the numbers of enu_to_ned for finite vectors):
+    # every lockstep tick takes a snapshot, with the simulator's caches cold.
     return Snapshot(
         t=t,
-        pos_ned=enu_to_ned(state.pos),
-        vel_ned=enu_to_ned(state.vel),
+        pos_ned=np.array(swap_enu_ned(*np.asarray(state.pos, dtype=float).tolist())),
+        vel_ned=np.array(swap_enu_ned(*np.asarray(state.vel, dtype=float).tolist())),
         q_ned=q_ned,
         rpy=_euler_from_quat(q_ned),
         rates_frd=np.array([w[0], -w[1], -w[2]]),  # FLU -> FRD
-        home_ned=enu_to_ned(home_enu),
+        home_ned=np.array(swap_enu_ned(*np.asarray(home_enu, dtype=float).tolist())),
         t_sample=float(state.t),
     )
 

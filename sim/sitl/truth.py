@@ -84,29 +84,57 @@ class TruthRecorder:
         self.near = 1.0
         self.check_period = 0.02
         self._next_check = [[-math.inf] * m for _ in range(k)]
+        self._deferred: list[tuple] = []  # steps taken by defer(), not yet folded in
 
     # ------------------------------------------------------------------ record
     def update(self, t: float | None = None) -> None:
         """Fold in the world's state after a step (and add a row when one is due)."""
+        self._apply(self._capture(self.world.t if t is None else t))
+
+    def defer(self, t: float) -> None:
+        """What :meth:`update` reads, taken now and folded in at :meth:`fold`: a lockstep
+        tick sends its telemetry first and records the truth of its steps while the
+        commander computes. With several vehicles it is :meth:`update` (a pair's Bullet
+        figure is measured on demand, only until the next step)."""
+        if self.pairs:
+            self.update(t)
+        else:
+            self._deferred.append(self._capture(t))
+
+    def fold(self) -> None:
+        """Apply the steps :meth:`defer` took, in order."""
+        recs, self._deferred = self._deferred, []
+        for rec in recs:
+            self._apply(rec)
+
+    def _capture(self, t: float) -> tuple:
+        """(t, per vehicle (armed, position, velocity, mode), per vehicle and obstacle
+        Bullet's distance at this step or None, how many collision events so far)."""
+        last = self.world.safety.last
+        vehicles = tuple((v.armed, v._pos, v._lin, v.mode) for v in self.vehicles)
+        bodies = tuple(
+            tuple(last.get((i, ob.id)) for ob in self.obstacles) for i in range(len(vehicles))
+        )
+        return t, vehicles, bodies, len(self.world.safety.events)
+
+    def _apply(self, rec: tuple) -> None:
+        t, vehicles, bodies, n_events = rec
         w = self.world
-        t = w.t if t is None else t
         self.steps += 1
-        last = w.safety.last
         dim = self.dim
         events = w.safety.events
-        while self._seen_events < len(events):
+        while self._seen_events < n_events:
             e = events[self._seen_events]
             self._seen_events += 1
-            armed = self.vehicles[e.vehicle].armed
+            armed = vehicles[e.vehicle][0]
             if e.other.startswith("vehicle:"):
-                armed = armed or self.vehicles[int(e.other.split(":")[1])].armed
+                armed = armed or vehicles[int(e.other.split(":")[1])][0]
             (self.flight_events if armed else self.ground_events).append(e)
-        for i, v in enumerate(self.vehicles):
-            if not v.armed:
+        for i, (armed, pos, _, _) in enumerate(vehicles):
+            if not armed:
                 continue  # on the ground, motors off: not part of the flight
-            pos = v._pos
             for j, ob in enumerate(self.obstacles):
-                d = last.get((i, ob.id))
+                d = bodies[i][j]
                 if d is not None and d < self.min_body[i][j]:
                     self.min_body[i][j] = d
                 if d is not None and d > self.near and t < self._next_check[i][j]:
@@ -116,6 +144,16 @@ class TruthRecorder:
                 if dc < self.min_center[i][j]:
                     self.min_center[i][j] = dc
                     self.min_center_t[i][j] = t
+        if self.pairs:
+            self._pairs_update(t)  # only ever applied at once (see defer)
+        if t >= self._next_row - 1e-12:
+            self._next_row = t + self.period
+            self.rows.append(self._row(rec))
+
+    def _pairs_update(self, t: float) -> None:
+        w = self.world
+        last = w.safety.last
+        dim = self.dim
         r2 = 2.0 * self.radius
         gate = r2 + w.safety.pair_gate
         for a, b in self.pairs:
@@ -134,22 +172,20 @@ class TruthRecorder:
             db = last.get((a, f"vehicle:{b}"), d3 - r2) if d3 < gate else d3 - r2
             if db < self.min_pair_body[(a, b)]:
                 self.min_pair_body[(a, b)] = db
-        if t >= self._next_row - 1e-12:
-            self._next_row = t + self.period
-            self.rows.append(self._row(t))
 
-    def _row(self, t: float) -> list:
+    def _row(self, rec: tuple) -> list:
+        t, vehicles, bodies, _ = rec
         row: list = [round(t, 6)]
-        for v in self.vehicles:
-            row += [*v._pos, *v._lin, int(v.armed), v.mode]
-        last = self.world.safety.last
+        for armed, pos, lin, mode in vehicles:
+            row += [*pos, *lin, int(armed), mode]
         dim = self.dim
-        for ob, body in zip(self.obstacles, self.obstacle_bodies):
+        for j, (ob, body) in enumerate(zip(self.obstacles, self.obstacle_bodies)):
             pos, _ = body.pose(t)
             row += list(pos)
-            for i, v in enumerate(self.vehicles):
-                dc = float(ob.true_distance(np.asarray(v._pos[:dim], dtype=float), t))
-                row += [dc, last.get((i, ob.id), math.inf)]
+            for i, (_, vpos, _, _) in enumerate(vehicles):
+                dc = float(ob.true_distance(np.asarray(vpos[:dim], dtype=float), t))
+                d = bodies[i][j]
+                row += [dc, math.inf if d is None else d]
         return row
 
     def header(self) -> list[str]:
@@ -165,6 +201,7 @@ class TruthRecorder:
     # ------------------------------------------------------------------ output
     def summary(self) -> dict:
         """The run's ground-truth figures (JSON-ready; inf/nan as strings)."""
+        self.fold()
         safety = self.world.safety
         per_vehicle = []
         for i in range(len(self.vehicles)):
@@ -224,6 +261,7 @@ class TruthRecorder:
 
     def write(self, directory: str | Path) -> tuple[Path, Path]:
         """``truth.csv`` and ``truth.json`` into ``directory`` (created); returns both paths."""
+        self.fold()
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         csv_path, json_path = d / "truth.csv", d / "truth.json"

@@ -170,7 +170,12 @@ class VehicleEndpoint(
             self.landed_since = None
         elif self.landed_since is None:
             self.landed_since = t
-        self.mode_logic(t, self.vehicle.estimated_state())
+        # In offboard control the mode logic reads no state (the offboard-loss check runs
+        # on setpoint times): building the estimate's record at every physics step cost
+        # the lockstep tick ~8 us a step. Built later, it is the same record (the noise
+        # is drawn when the sample is taken).
+        s = None if self.mode == px4.OFFBOARD else self.vehicle.estimated_state()
+        self.mode_logic(t, s)
         if self.armed:
             self.auto_disarm(t, landed)
 
