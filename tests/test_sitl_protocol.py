@@ -608,3 +608,40 @@ def test_snapshot_vectors_are_the_numbers_of_enu_to_ned(values):
     s = snapshot(1.0, state, home)
     for got, ref in ((s.pos_ned, pos), (s.vel_ned, vel), (s.home_ned, home)):
         assert got.dtype == float and got.tobytes() == enu_to_ned(ref).tobytes(), (got, ref)
+
+
+def test_a_lockstep_tick_sends_its_point_scan_before_the_vehicle_state():
+    """A commander ticks once its vehicle clock moved (the state of the tick arrived): the
+    tick's surface points must be in its socket by then, so they go first. Sent after the
+    state, whether a tick saw its scan depended on how fast the simulator packed it."""
+    from sim.sitl import cli
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    argv = ["paper-3d-dynamic", "-n", "1", "--api-ports", str(rx.getsockname()[1]), "--no-gcs"]
+    rt = cli.build_runtime(cli.build_parser().parse_args([*argv, "--lockstep"]))
+    parser = mavlink.MAVLink(None)
+    ticks_with_points = 0
+    try:
+        for _ in range(12):
+            rt._step(10)
+            rt._telemetry(tick=True)
+            kinds = []  # per datagram: the message types in it, in arrival order
+            while True:
+                try:
+                    data = rx.recv(65535)
+                except BlockingIOError:
+                    break
+                kinds.append({m.get_type() for m in parser.parse_buffer(data) or []})
+            state = [k for k, types in enumerate(kinds) if "SYSTEM_TIME" in types]
+            points = [k for k, types in enumerate(kinds) if "OBSTACLE_DISTANCE_3D" in types]
+            assert len(state) == 1, kinds
+            if points:
+                ticks_with_points += 1
+                assert max(points) < state[0], kinds
+    finally:
+        rt.close()
+        rt.world.close()
+        rx.close()
+    assert ticks_with_points >= 3

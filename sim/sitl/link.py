@@ -159,6 +159,7 @@ class UdpLink:
         self.recorder = None
         # addr -> frames waiting for one datagram, while a bundle is open (None: closed).
         self._bundle: dict[tuple[str, int], bytearray] | None = None
+        self._bundle_dests: list[tuple[str, int]] | None = None
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -190,12 +191,17 @@ class UdpLink:
         return self._sink.data
 
     def destinations(self) -> list[tuple[str, int]]:
-        """The configured remote plus peers that sent us an accepted message lately."""
+        """The configured remote plus peers that sent us an accepted message lately (the
+        same list for every message of an open bundle: nothing is received meanwhile)."""
+        if self._bundle is not None and self._bundle_dests is not None:
+            return self._bundle_dests
         now = time.monotonic()
         for addr in [a for a, t in self._peers.items() if now - t > PEER_TIMEOUT_S]:
             del self._peers[addr]
         out = [] if self.remote is None else [self.remote]
         out += [a for a in self._peers if a != self.remote]
+        if self._bundle is not None:
+            self._bundle_dests = out
         return out
 
     def send(
@@ -219,6 +225,7 @@ class UdpLink:
         read)."""
         if self._bundle is None:
             self._bundle = {}
+            self._bundle_dests = None
 
     def flush_bundle(self) -> None:
         """Send the open bundle's datagrams and close it."""
@@ -226,6 +233,10 @@ class UdpLink:
         for addr, buf in (bundle or {}).items():
             if buf:
                 self._sendto(bytes(buf), addr)
+
+    def send_now(self, buf: bytes, addr: tuple[str, int]) -> None:
+        """Send at once, ahead of an open bundle."""
+        self._sendto(buf, addr)
 
     def send_raw(self, buf: bytes, addr: tuple[str, int]) -> None:
         bundle = self._bundle

@@ -220,6 +220,7 @@ class ObstaclePublisher:
         self._components: set[int] = set()
         self._held_clouds: list[tuple[object, np.ndarray]] = []  # (scan, body points)
         self._held_points = None  # the newest surface-point scan, until publish_bulk
+        self._ahead = False  # publish_bulk is sending ahead of the link's bundle
 
     def components(self) -> list[int]:
         """The component ids this publisher sends from (each with its heartbeat)."""
@@ -249,8 +250,8 @@ class ObstaclePublisher:
     def publish(self, t: float, bulk: bool = True) -> None:
         """Send what the sensors observed since the last call. ``bulk=False`` holds the
         point clouds and surface points (hundreds of frames) for :meth:`publish_bulk`:
-        a lockstep tick sends the few messages a commander acts on first, in one
-        datagram with the vehicle state, and packs the clouds while the commander works."""
+        a lockstep tick sends them ahead of its bundle (the vehicle state and the few
+        messages a commander acts on, in one datagram)."""
         self._heartbeats(t)
         obs = self.world.obstacle_observations(self.index)
         if obs:
@@ -269,8 +270,10 @@ class ObstaclePublisher:
         if bulk:
             self.publish_bulk()
 
-    def publish_bulk(self) -> None:
-        """The clouds and surface points held by ``publish(t, bulk=False)``."""
+    def publish_bulk(self, ahead: bool = False) -> None:
+        """The clouds and surface points held by ``publish(t, bulk=False)``; ``ahead``:
+        sent at once, before the link's open bundle goes out."""
+        self._ahead = ahead
         clouds, self._held_clouds = self._held_clouds, []
         for scan, pb in clouds:
             self._send_cloud(scan, pb)
@@ -386,8 +389,9 @@ class ObstaclePublisher:
 
     def _flush(self, batch: bytearray, dests) -> None:
         if batch:
+            send = self.link.send_now if self._ahead else self.link.send_raw
             for addr in dests:
-                self.link.send_raw(bytes(batch), addr)
+                send(bytes(batch), addr)
 
     def _send_pose(self, pose) -> None:
         qx, qy, qz, qw = (float(c) for c in pose.quat_xyzw)

@@ -345,14 +345,16 @@ class SitlRuntime:
                 ep.poll_services()
             for pub in self.publishers:
                 pub.publish(t, bulk=False)
+            # The point floods go before the state, on the same socket: a commander that
+            # ticks once the vehicle's clock moved has then read this tick's scan too
+            # (sent after the state, whether the tick saw it depended on the timing), and
+            # it decodes the points while the state is built.
+            for pub in self.publishers:
+                pub.publish_bulk(ahead=True)
         finally:
             # Never leave a bundle open: command replies sent outside it go at once.
             for link in links:
                 link.flush_bundle()
-        # The point floods go after the state: the commander computes its tick while
-        # they are packed (and they are many datagrams of their own anyway).
-        for pub in self.publishers:
-            pub.publish_bulk()
 
     def _idle(self) -> None:
         """A round of waiting for setpoints owes the links only its wall-clock duties: the
