@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -328,18 +328,20 @@ class Follow:
             out = outs[i]
             flying = reason is None and out is not None and out.velocity is not None
             sent = self._send(s, out if flying else None, t_now)
-            row = TickRow(
+            values = dict(
                 t=t_now, wall=time.time(), vehicle=s.spec.system_id, obstacle_age=obs_age,
                 n_obstacles=len(pts), state_age=ages[i], compute_ms=compute,
                 latency_ms=ages[i] * 1e3 + compute, mode="follow" if flying else "hold",
                 reason=kind or "", laps=st.laps, **command_fields(sent.velocity),
             )  # fmt: skip
             if s.tel.state is not None:
-                row = _with(row, state_fields(s.tel.state.pos, s.tel.state.vel))
+                values.update(state_fields(s.tel.state.pos, s.tel.state.vel))
             if out is not None and out.terms is not None:
-                row = _with(row, loop_fields(out))
+                values.update(loop_fields(out))
                 self._measure(t_now, out)
-            rt.log.tick(row)
+            # One row built once: two dataclasses.replace() of a 35-field row cost more
+            # than the rest of the row's logging.
+            rt.log.tick(TickRow(**values))
 
     def _send(self, s: VehicleSession, out: LoopOutput | None, t_now: float) -> Setpoint:
         if out is None:
@@ -369,7 +371,3 @@ class Follow:
                     f"the field asks for {asked:.3g} m/s, more than max_speed "
                     f"{self.rt.m.max_speed:g} m/s: clamped (counted in the summary)"
                 )
-
-
-def _with(row: TickRow, values: dict) -> TickRow:
-    return replace(row, **values)
