@@ -33,6 +33,15 @@ def x25_crc(data: bytes) -> int:
     return int(f"{c:016b}"[::-1], 2)
 
 
+_OD3D_ID_WIRE = bytes(
+    (
+        OBSTACLE_DISTANCE_3D_ID & 0xFF,
+        (OBSTACLE_DISTANCE_3D_ID >> 8) & 0xFF,
+        OBSTACLE_DISTANCE_3D_ID >> 16,
+    )
+)  # the message id as a frame carries it (bytes 7..9)
+
+
 def split_obstacle_points(
     data: bytes,
     decode: bool = True,
@@ -51,6 +60,10 @@ def split_obstacle_points(
     are the link's -- or, without ``verify``, left to pymavlink with the rest.
     Unsigned frames are refused when ``allow_unsigned`` is False.
     """
+    if _OD3D_ID_WIRE not in data:
+        # No frame can be one (the vehicle's state bundle of every tick): the loop below
+        # would copy the datagram frame by frame into ``rest``.
+        return [], bytes(data)
     points: list[tuple] = []
     rest = bytearray()
     i, n = 0, len(data)

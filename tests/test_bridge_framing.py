@@ -141,3 +141,28 @@ def test_a_message_class_with_its_own_pack_keeps_it():
 
     assert pack_frame(TimesyncReply(1, 2, 255, 190), 0, 1, 1) is None
     assert pack_frame(mavlink.MAVLink_timesync_message(1, 2), 0, 1, 1) is not None
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from(CLASSES), min_size=0, max_size=6), st.integers(0, 2**32),
+       st.binary(max_size=8), st.booleans())  # fmt: skip
+def test_split_obstacle_points_shortcut_is_the_loop(classes, seed, tail, cut):
+    """A datagram without OBSTACLE_DISTANCE_3D's id bytes skips the frame loop: the same
+    (no points, the datagram itself) as the loop gives, garbage and cut frames included."""
+    import bridge.framing as F
+
+    rng = random.Random(seed)
+    sink = _Sink()
+    enc = mavlink.MAVLink(sink, srcSystem=1, srcComponent=1)
+    for cls in classes:
+        enc.send(_random(cls, rng))
+    data = sink.data[:-3] if cut and sink.data else sink.data
+    data += tail
+    fast = F.split_obstacle_points(data)
+    saved = F._OD3D_ID_WIRE
+    try:
+        F._OD3D_ID_WIRE = b""  # always "in" a datagram: the loop runs
+        loop = F.split_obstacle_points(data)
+    finally:
+        F._OD3D_ID_WIRE = saved
+    assert fast == loop
