@@ -34,7 +34,7 @@ from collections.abc import Callable
 import numpy as np
 
 from bridge.connection import Link, mavlink
-from flightvf.frames import ned_to_enu, quat_ned_frd_to_enu_flu
+from flightvf.frames import ned_to_enu, quat_ned_frd_to_enu_flu, swap_enu_ned
 from flightvf.geometry import Obstacle
 
 POINT_COMPONENT = mavlink.MAV_COMP_ID_OBSTACLE_AVOIDANCE  # 196
@@ -238,7 +238,7 @@ class MavlinkObstacles:
         if t < self._last_body_t.get(index, -math.inf) + self.min_interval - 1e-9:
             return  # duplicate from a second link, or above the rate limit
         self._last_body_t[index] = t
-        c = ned_to_enu(np.array([msg.x, msg.y, msg.z], dtype=float)) + origin
+        c = np.array(swap_enu_ned(float(msg.x), float(msg.y), float(msg.z))) + origin
         q_wxyz = quat_ned_frd_to_enu_flu(np.asarray(msg.q, dtype=float))
         q_xyzw = np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])
         if self._pending:

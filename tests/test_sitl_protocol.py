@@ -645,3 +645,29 @@ def test_a_lockstep_tick_sends_its_point_scan_before_the_vehicle_state():
         rt.world.close()
         rx.close()
     assert ticks_with_points >= 3
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(_ZEROISH, min_size=9, max_size=9))
+def test_odometry_of_a_pose_carries_enu_to_ned_numbers(values):
+    """The pose stream swaps position, velocity and angular velocity as floats: the
+    ODOMETRY fields are enu_to_ned's numbers (float32 on the wire) of the pose's."""
+    from types import SimpleNamespace
+
+    from sim.sitl.obstacle_publisher import ObstaclePublisher
+
+    sent = []
+    link = SimpleNamespace(send=lambda m, sysid, compid: sent.append(m))
+    pub = ObstaclePublisher(SimpleNamespace(), 0, link)
+    p, v, w = (np.array(values[k : k + 3]) for k in (0, 3, 6))
+    pose = SimpleNamespace(
+        t=1.0, position=p, velocity=v, angular_velocity=w, quat_xyzw=(0, 0, 0, 1), body_index=0
+    )
+    pub._send_pose(pose)
+    (m,) = sent
+    for got, ref in (
+        ((m.x, m.y, m.z), enu_to_ned(p)),
+        ((m.vx, m.vy, m.vz), enu_to_ned(v)),
+        ((m.rollspeed, m.pitchspeed, m.yawspeed), enu_to_ned(w)),
+    ):
+        assert np.array(got, dtype=float).tobytes() == ref.tobytes(), (got, ref)
