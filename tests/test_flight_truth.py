@@ -117,3 +117,21 @@ def test_truth_taken_at_each_step_and_folded_later_is_the_same(tmp_path):
     assert now[1]["collisions"] >= 1 and now[2] == later[2]
     assert now[0] == later[0]
     assert now[1] == later[1]
+
+
+def test_a_row_reuses_the_steps_centre_distance_exactly(tmp_path):
+    """A row due at a step where the minimum was checked takes that centre distance: the
+    rows are those of a recorder that never checks (so computes every row's itself)."""
+    w = _world(tmp_path)
+    try:
+        reuse = TruthRecorder(w, period=0.02)
+        alone = TruthRecorder(w, period=0.02)
+        alone.near, alone.check_period = -math.inf, math.inf  # checks once, at the start
+        w.vehicles[0].set_velocity_setpoint(np.array([1.0, 0.0, 0.0]))
+        for _ in range(int(1.0 / w.dt)):
+            w.step()
+            reuse.update()
+            alone.update()
+        assert len(reuse.rows) > 40 and reuse.rows == alone.rows
+    finally:
+        w.close()

@@ -130,6 +130,7 @@ class TruthRecorder:
             if e.other.startswith("vehicle:"):
                 armed = armed or vehicles[int(e.other.split(":")[1])][0]
             (self.flight_events if armed else self.ground_events).append(e)
+        centre: dict[tuple[int, int], float] = {}  # this step's centre distances (the row's too)
         for i, (armed, pos, _, _) in enumerate(vehicles):
             if not armed:
                 continue  # on the ground, motors off: not part of the flight
@@ -139,7 +140,7 @@ class TruthRecorder:
                     self.min_body[i][j] = d
                 if d is not None and d > self.near and t < self._next_check[i][j]:
                     continue
-                dc = float(ob.true_distance(np.asarray(pos[:dim], dtype=float), t))
+                dc = centre[(i, j)] = float(ob.true_distance(np.asarray(pos[:dim], dtype=float), t))
                 self._next_check[i][j] = t + self.check_period
                 if dc < self.min_center[i][j]:
                     self.min_center[i][j] = dc
@@ -148,7 +149,7 @@ class TruthRecorder:
             self._pairs_update(t)  # only ever applied at once (see defer)
         if t >= self._next_row - 1e-12:
             self._next_row = t + self.period
-            self.rows.append(self._row(rec))
+            self.rows.append(self._row(rec, centre))
 
     def _pairs_update(self, t: float) -> None:
         w = self.world
@@ -173,7 +174,10 @@ class TruthRecorder:
             if db < self.min_pair_body[(a, b)]:
                 self.min_pair_body[(a, b)] = db
 
-    def _row(self, rec: tuple) -> list:
+    def _row(self, rec: tuple, centre: dict[tuple[int, int], float]) -> list:
+        """A truth.csv row; ``centre`` holds the centre distances this step already took
+        (the same function at the same point and time: the check and the row period are
+        both 0.02 s in a flight, and each evaluation costs ~18 us)."""
         t, vehicles, bodies, _ = rec
         row: list = [round(t, 6)]
         for armed, pos, lin, mode in vehicles:
@@ -183,7 +187,9 @@ class TruthRecorder:
             pos, _ = body.pose(t)
             row += list(pos)
             for i, (_, vpos, _, _) in enumerate(vehicles):
-                dc = float(ob.true_distance(np.asarray(vpos[:dim], dtype=float), t))
+                dc = centre.get((i, j))
+                if dc is None:
+                    dc = float(ob.true_distance(np.asarray(vpos[:dim], dtype=float), t))
                 d = bodies[i][j]
                 row += [dc, math.inf if d is None else d]
         return row
