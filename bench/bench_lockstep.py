@@ -13,7 +13,9 @@ figures say more than the wall clock). ``--profile DIR`` runs both under cProfil
 (DIR/sim.prof, DIR/bridge.prof). ``--baseline REV`` flies the code of commit REV
 (``git archive`` into a temporary tree, its own bench_lockstep.py run with that tree
 on PYTHONPATH) alternately with this checkout, ``--repeat`` flights each, and prints
-the medians, the ratio now / baseline of the real-time factor and the load average.
+the medians, the ratio now / baseline of the real-time factor, the paired ratios (each
+flight of this checkout against the baseline flight before it: real-time factor and CPU per
+tick of each process) and the load average.
 """
 
 from __future__ import annotations
@@ -94,6 +96,24 @@ def _tree_flight(tree: Path, out: Path, args) -> dict:
     return json.loads(text.stdout.strip().splitlines()[-1])
 
 
+PAIRED_KEYS = ("rtf", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick")
+
+
+def paired_ratios(base: list[dict], now: list[dict]) -> dict:
+    """now / baseline of each flight pair (flown one after the other, so under about the
+    same load), per key: the ratios and their median. On a shared machine the load moves
+    more between pairs than within one: the paired ratios say more than the medians."""
+    out: dict = {}
+    pairs = [(a, b) for a, b in zip(base, now) if a["rc"] == 0 and b["rc"] == 0]
+    for key in PAIRED_KEYS:
+        ratios = [round(b[key] / a[key], 3) for a, b in pairs if a[key] and b[key]]
+        out[key] = {
+            "ratios": ratios,
+            "median": round(statistics.median(ratios), 3) if ratios else None,
+        }
+    return out
+
+
 def _ab(args) -> int:
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-base-") as tmp:
@@ -127,6 +147,7 @@ def _ab(args) -> int:
         }
     a, b = summary[sha]["rtf"], summary["now"]["rtf"]
     summary["rtf_ratio_now_over_baseline"] = round(b / a, 2) if a and b else None
+    summary["paired"] = paired_ratios(runs[sha], runs["now"])
     print(json.dumps(summary), flush=True)
     return 0
 
