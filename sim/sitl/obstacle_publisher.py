@@ -61,7 +61,7 @@ import struct
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, swap_enu_ned
 from flightvf.mavlink_records import OD3D_RECORD as _OD3D_DTYPE
 from flightvf.mavlink_records import x25_crc_rows
 from sim.sensors import N_SECTORS, sector_distances
@@ -220,6 +220,7 @@ class ObstaclePublisher:
         self._components: set[int] = set()
         self._held_clouds: list[tuple[object, np.ndarray]] = []  # (scan, body points)
         self._held_points = None  # the newest surface-point scan, until publish_bulk
+        self._ahead = False  # publish_bulk is sending ahead of the link's bundle
 
     def components(self) -> list[int]:
         """The component ids this publisher sends from (each with its heartbeat)."""
@@ -249,8 +250,8 @@ class ObstaclePublisher:
     def publish(self, t: float, bulk: bool = True) -> None:
         """Send what the sensors observed since the last call. ``bulk=False`` holds the
         point clouds and surface points (hundreds of frames) for :meth:`publish_bulk`:
-        a lockstep tick sends the few messages a commander acts on first, in one
-        datagram with the vehicle state, and packs the clouds while the commander works."""
+        a lockstep tick sends them ahead of its bundle (the vehicle state and the few
+        messages a commander acts on, in one datagram)."""
         self._heartbeats(t)
         obs = self.world.obstacle_observations(self.index)
         if obs:
@@ -269,8 +270,10 @@ class ObstaclePublisher:
         if bulk:
             self.publish_bulk()
 
-    def publish_bulk(self) -> None:
-        """The clouds and surface points held by ``publish(t, bulk=False)``."""
+    def publish_bulk(self, ahead: bool = False) -> None:
+        """The clouds and surface points held by ``publish(t, bulk=False)``; ``ahead``:
+        sent at once, before the link's open bundle goes out."""
+        self._ahead = ahead
         clouds, self._held_clouds = self._held_clouds, []
         for scan, pb in clouds:
             self._send_cloud(scan, pb)
@@ -386,15 +389,18 @@ class ObstaclePublisher:
 
     def _flush(self, batch: bytearray, dests) -> None:
         if batch:
+            send = self.link.send_now if self._ahead else self.link.send_raw
             for addr in dests:
-                self.link.send_raw(bytes(batch), addr)
+                send(bytes(batch), addr)
 
     def _send_pose(self, pose) -> None:
         qx, qy, qz, qw = (float(c) for c in pose.quat_xyzw)
         q = quat_enu_flu_to_ned_frd(np.array([qw, qx, qy, qz]))
-        p = enu_to_ned(pose.position)
-        v = enu_to_ned(pose.velocity)
-        w = enu_to_ned(pose.angular_velocity)
+        # swap_enu_ned: enu_to_ned's numbers for a finite 3-vector, without three small
+        # matrix products per pose (two poses a lockstep tick at 50 Hz)
+        p = swap_enu_ned(*np.asarray(pose.position, dtype=float).tolist())
+        v = swap_enu_ned(*np.asarray(pose.velocity, dtype=float).tolist())
+        w = swap_enu_ned(*np.asarray(pose.angular_velocity, dtype=float).tolist())
         frame = mavlink.MAV_FRAME_LOCAL_NED
         m = mavlink.MAVLink_odometry_message(
             int(pose.t * 1e6),
