@@ -19,7 +19,7 @@ import numpy as np
 
 from bridge.wire import mavlink
 from flightvf.mavlink_records import OD3D_RECORD as _OD3D_DTYPE
-from flightvf.mavlink_records import x25_crc_rows
+from flightvf.mavlink_records import FrameDecoder, x25_crc_rows
 
 OBSTACLE_DISTANCE_3D_ID = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D
 _OD3D_CRC_EXTRA = mavlink.MAVLink_obstacle_distance_3d_message.crc_extra
@@ -240,63 +240,4 @@ def decode_point_datagram(
 # fast path does not take (MAVLink 1, signed, unknown id, a failed CRC, a cut frame) goes
 # to pymavlink with the rest of the datagram, in order, so it is counted as before.
 
-_MAVLINK_MAP = mavlink.mavlink_map
-_plans: dict[int, tuple] = {}
-
-
-def _plan(msgid: int) -> tuple | None:
-    """(class, struct, size, crc extra, fields) of a message id, as pymavlink's decode
-    reads them: ``fields`` holds (index into the unpacked tuple, array length) in the
-    constructor's order (MAVLink 2 sends fields sorted by size)."""
-    plan = _plans.get(msgid)
-    if plan is None:
-        cls = _MAVLINK_MAP.get(msgid)
-        if cls is None:
-            return None
-        lengths = cls.lengths
-        fields = tuple((sum(lengths[:order]), lengths[order]) for order in cls.orders)
-        plan = (cls, cls.unpacker, cls.unpacker.size, cls.crc_extra, fields)
-        _plans[msgid] = plan
-    return plan
-
-
-def decode_frames(data: bytes) -> tuple[list, bytes]:
-    """The unsigned MAVLink 2 frames at the start of a datagram decoded; the bytes from
-    the first frame this path does not take on (for pymavlink, which counts them)."""
-    out: list = []
-    i, n = 0, len(data)
-    mcrf4xx, header = mavlink.mcrf4xx, mavlink.MAVLink_header
-    while i < n:
-        if data[i] != 0xFD or i + 12 > n or data[i + 2] != 0:  # not v2, cut, or signed
-            break
-        plen = data[i + 1]
-        end = i + 12 + plen
-        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        plan = _plan(msgid)
-        if end > n or plan is None:
-            break
-        cls, unpacker, size, crc_extra, fields = plan
-        frame = data[i:end]
-        crc = frame[-2] | (frame[-1] << 8)
-        if mcrf4xx(frame[1:-2] + bytes((crc_extra,)), 0xFFFF) != crc:
-            break
-        payload = frame[10:-2]
-        if plen < size:
-            payload += bytes(size - plen)  # MAVLink 2 trims trailing zero bytes
-        t = unpacker.unpack(payload[:size])
-        args = []
-        for tip, length in fields:
-            f = t[tip]
-            if length == 1 or isinstance(f, bytes):
-                args.append(f.rstrip(b"\x00") if isinstance(f, bytes) else f)
-            else:
-                args.append(list(t[tip : tip + length]))
-        m = cls(*args)
-        m._signed = False
-        m._msgbuf = bytearray(frame)
-        m._payload = bytearray(frame[6:-2])
-        m._crc = crc
-        m._header = header(msgid, 0, frame[3], plen, frame[4], frame[5], frame[6])
-        out.append(m)
-        i = end
-    return out, data[i:]
+decode_frames = FrameDecoder(mavlink).decode

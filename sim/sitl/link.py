@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightvf.mavlink_records import FrameDecoder
 from sim.sitl.signing import SigningPolicy
 
 log = logging.getLogger(__name__)
@@ -367,64 +368,6 @@ def _first_marker(data: bytes, start: int) -> int:
     return min(hits) if hits else -1
 
 
-# The commander's fast decoder (bridge.framing.decode_frames; sim and bridge do not import
-# each other): whole unsigned MAVLink 2 frames of the dialect, CRC checked with pymavlink's
-# C mcrf4xx, unpacked with the message's own struct into the object pymavlink builds.
-_decode_plans: dict[int, tuple] = {}
-
-
-def _decode_plan(msgid: int) -> tuple | None:
-    """(class, struct, size, crc extra, fields) of a message id: ``fields`` holds (index
-    into the unpacked tuple, array length) in the constructor's order."""
-    plan = _decode_plans.get(msgid)
-    if plan is None:
-        cls = mavlink.mavlink_map.get(msgid)
-        if cls is None:
-            return None
-        lengths = cls.lengths
-        fields = tuple((sum(lengths[:order]), lengths[order]) for order in cls.orders)
-        plan = (cls, cls.unpacker, cls.unpacker.size, cls.crc_extra, fields)
-        _decode_plans[msgid] = plan
-    return plan
-
-
-def decode_frames(data: bytes) -> tuple[list, bytes]:
-    """The unsigned MAVLink 2 frames at the start of a datagram, decoded as pymavlink
-    decodes them; the bytes from the first frame this path does not take on."""
-    out: list = []
-    i, n = 0, len(data)
-    mcrf4xx, header = mavlink.mcrf4xx, mavlink.MAVLink_header
-    while i < n:
-        if data[i] != 0xFD or i + 12 > n or data[i + 2] != 0:  # not v2, cut, or signed
-            break
-        plen = data[i + 1]
-        end = i + 12 + plen
-        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        plan = _decode_plan(msgid)
-        if end > n or plan is None:
-            break
-        cls, unpacker, size, crc_extra, fields = plan
-        frame = data[i:end]
-        crc = frame[-2] | (frame[-1] << 8)
-        if mcrf4xx(frame[1:-2] + bytes((crc_extra,)), 0xFFFF) != crc:
-            break
-        payload = frame[10:-2]
-        if plen < size:
-            payload += bytes(size - plen)  # MAVLink 2 trims trailing zero bytes
-        t = unpacker.unpack(payload[:size])
-        args = []
-        for tip, length in fields:
-            f = t[tip]
-            if length == 1 or isinstance(f, bytes):
-                args.append(f.rstrip(b"\x00") if isinstance(f, bytes) else f)
-            else:
-                args.append(list(t[tip : tip + length]))
-        m = cls(*args)
-        m._signed = False
-        m._msgbuf = bytearray(frame)
-        m._payload = bytearray(frame[6:-2])
-        m._crc = crc
-        m._header = header(msgid, 0, frame[3], plen, frame[4], frame[5], frame[6])
-        out.append(m)
-        i = end
-    return out, data[i:]
+# Whole unsigned MAVLink 2 frames decoded as pymavlink does, without its per-byte parser
+# (the commander reads its traffic with the same decoder).
+decode_frames = FrameDecoder(mavlink).decode
