@@ -20,6 +20,7 @@ from flightlab.campaign.spec import load_campaign, parse_campaign
 from flightlab.campaign.store import COLUMNS, NONDETERMINISTIC, ResultStore, load_results
 
 TINY = load_campaign("tiny").with_overrides(runs=6)
+RUNS_INTERRUPTED = 200
 
 
 def _same(a, b) -> bool:
@@ -115,7 +116,9 @@ def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
     """A real interruption (SIGINT to the `campaign` process) keeps the stored runs."""
     out = tmp_path / "int"
     spec_file = tmp_path / "tiny.toml"
-    spec_file.write_text(TINY.with_overrides(runs=12).to_toml())
+    # Enough runs that the signal lands mid-campaign: 12 used to be, until the compiled
+    # runner (~17 ms a run) finished them between the third row and the signal.
+    spec_file.write_text(TINY.with_overrides(runs=RUNS_INTERRUPTED).to_toml())
     # The local pool (2 workers): the interruption has to stop the workers too.
     cmd = [
         sys.executable,
@@ -146,10 +149,10 @@ def test_cli_interrupted_then_resumed(tmp_path, serial_rows):
     assert proc.returncode == 130, err
     assert "interrupted" in err
     done = len(load_results(out))
-    assert 3 <= done < 12
-    spec12 = load_campaign(spec_file)
-    s = run_campaign(spec12, out, backend="serial", progress=False, report=False)
-    assert s["new_runs"] == 12 - done and s["runs"] == 12
+    assert 3 <= done < RUNS_INTERRUPTED
+    spec_all = load_campaign(spec_file)
+    s = run_campaign(spec_all, out, backend="serial", progress=False, report=False)
+    assert s["new_runs"] == RUNS_INTERRUPTED - done and s["runs"] == RUNS_INTERRUPTED
     df = load_results(out)
     for r in serial_rows:  # the first runs agree with an uninterrupted run
         assert df[df["index"] == r["index"]].iloc[0]["min_true_distance"] == r["min_true_distance"]
