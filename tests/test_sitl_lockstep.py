@@ -71,20 +71,25 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
         seen["paused"] = True
 
     sc = _open_circle(tmp_path)
-    mission = MISSION.format(scenario=sc, duration=30.0, state_timeout=STATE_TIMEOUT)
+    # 1 s, not the 0.5 s of the other flights: at ~15x a commander descheduled 35 ms
+    # between a state and its tick extrapolates its clock 0.52 s past it (seen once at
+    # load 2.5: a hold) while the lockstep world waits. That is the clock's estimate
+    # under load, not the pause; the pause's old failure read 2.3 s and still fails.
+    timeout_s = 2.0 * STATE_TIMEOUT
+    mission = MISSION.format(scenario=sc, duration=30.0, state_timeout=timeout_s)
     res = fly(tmp_path, sc, mission, lockstep=True, during=pause, timeout=120)
     assert seen.get("paused") and res.rc == 0, res.text
     lock = res.lockstep
     print("lockstep", lock, "clock", res.summary["vehicles"][0])
     assert lock["stalls"] >= 1 and lock["max_wait_s"] >= 0.9 * PAUSE_S, lock
     assert lock["fallbacks"] == 0, lock
-    assert res.summary["holds"] == 0, res.text  # state_timeout 0.5 s: a stale state holds
+    assert res.summary["holds"] == 0, res.text  # a state older than timeout_s holds
     rows = res.follow_rows()
     ages = np.array([float(r["state_age"]) for r in rows])
     # The old clock, held at its extrapolation over the pause, gave ages of seconds
     # (rate x pause: 2.3 s measured); under load a tick's state is up to ~0.3 s old as
     # the clock's rate estimate settles after OFFBOARD (measured 0.31 s at load 7).
-    assert ages.max() < STATE_TIMEOUT, ages.max()
+    assert ages.max() < timeout_s, ages.max()
     t = np.array([float(r["t"]) for r in rows])
     # The mission's 30 s were flown in vehicle time: the extrapolated pause (rate x
     # pause, 16.7 s seen) must not count as following.

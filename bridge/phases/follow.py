@@ -160,6 +160,13 @@ class Follow:
                 self.outcome = f"interrupted ({rt.stop_reason})"
                 break
             if m.duration is not None and st.elapsed >= m.duration:
+                # An extrapolation over our own stall (SIGSTOP, a descheduled process)
+                # reads the duration as passed while a lockstep vehicle's clock stood
+                # still; what the vehicle sent since steps the clock back (an overshoot,
+                # bridge.clock), so read it before deciding. Seen: 30 s ended at 6-7 s.
+                rt.spin(0.0)
+                now_t = self.advance()
+            if m.duration is not None and st.elapsed >= m.duration:
                 self.outcome = "completed (duration)"
                 break
             if m.laps is not None and st.laps >= m.laps:
