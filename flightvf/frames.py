@@ -40,6 +40,12 @@ def swap_enu_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
     return (y + 0.0, x + 0.0, 0.0 - z)
 
 
+def swap_enu_ned_vector(v) -> tuple[float, float, float]:
+    """:func:`swap_enu_ned` of an array-like 3-vector (a tuple, a numpy array)."""
+    x, y, z = np.asarray(v, dtype=float).tolist()
+    return swap_enu_ned(x, y, z)
+
+
 def yaw_enu_to_ned(yaw_enu: float) -> float:
     """ENU yaw (from East, counter-clockwise) to NED yaw (from North, clockwise)."""
     return wrap_pi(math.pi / 2.0 - yaw_enu)

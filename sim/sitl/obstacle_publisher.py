@@ -61,7 +61,7 @@ import struct
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, swap_enu_ned
+from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, swap_enu_ned_vector
 from flightvf.mavlink_records import OD3D_RECORD as _OD3D_DTYPE
 from flightvf.mavlink_records import x25_crc_rows
 from sim.sensors import N_SECTORS, sector_distances
@@ -396,11 +396,11 @@ class ObstaclePublisher:
     def _send_pose(self, pose) -> None:
         qx, qy, qz, qw = (float(c) for c in pose.quat_xyzw)
         q = quat_enu_flu_to_ned_frd(np.array([qw, qx, qy, qz]))
-        # swap_enu_ned: enu_to_ned's numbers for a finite 3-vector, without three small
+        # swap_enu_ned_vector: enu_to_ned's numbers for a finite 3-vector, without three small
         # matrix products per pose (two poses a lockstep tick at 50 Hz)
-        p = swap_enu_ned(*np.asarray(pose.position, dtype=float).tolist())
-        v = swap_enu_ned(*np.asarray(pose.velocity, dtype=float).tolist())
-        w = swap_enu_ned(*np.asarray(pose.angular_velocity, dtype=float).tolist())
+        p = swap_enu_ned_vector(pose.position)
+        v = swap_enu_ned_vector(pose.velocity)
+        w = swap_enu_ned_vector(pose.angular_velocity)
         frame = mavlink.MAV_FRAME_LOCAL_NED
         m = mavlink.MAVLink_odometry_message(
             int(pose.t * 1e6),

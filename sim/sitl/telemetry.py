@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, swap_enu_ned, yaw_enu_to_ned
+from flightvf.frames import enu_to_ned, quat_enu_flu_to_ned_frd, swap_enu_ned_vector, yaw_enu_to_ned
 from sim.sitl.setpoints import (
     IGNORE_YAW,
     IGNORE_YAW_RATE,
@@ -173,12 +173,12 @@ def snapshot(t: float, state, home_enu: np.ndarray) -> Snapshot:
     # every lockstep tick takes a snapshot, with the simulator's caches cold.
     return Snapshot(
         t=t,
-        pos_ned=np.array(swap_enu_ned(*np.asarray(state.pos, dtype=float).tolist())),
-        vel_ned=np.array(swap_enu_ned(*np.asarray(state.vel, dtype=float).tolist())),
+        pos_ned=np.array(swap_enu_ned_vector(state.pos)),
+        vel_ned=np.array(swap_enu_ned_vector(state.vel)),
         q_ned=q_ned,
         rpy=_euler_from_quat(q_ned),
         rates_frd=np.array([w[0], -w[1], -w[2]]),  # FLU -> FRD
-        home_ned=np.array(swap_enu_ned(*np.asarray(home_enu, dtype=float).tolist())),
+        home_ned=np.array(swap_enu_ned_vector(home_enu)),
         t_sample=float(state.t),
     )
 
