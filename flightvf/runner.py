@@ -144,6 +144,15 @@ def _take_block(size: int) -> np.ndarray:
     return np.empty(size)
 
 
+def _sample_into(obstacles, sizes: list[int], times: np.ndarray, pts, vel) -> None:
+    """Every obstacle's samples at ``times`` into its columns of ``pts`` / ``vel``
+    (T, N, n): the block arrays the exact source and the compiled run both refill."""
+    a = 0
+    for o, size in zip(obstacles, sizes):
+        o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
+        a += size
+
+
 def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     """Exact sampling, a block of steps at a time.
 
@@ -184,10 +193,7 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
             P, V = buffers[fills[0] % 2]
             fills[0] += 1
             pts, vel = P[: len(times)], V[: len(times)]
-            a = 0
-            for o, size in zip(obstacles, sizes):
-                o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
-                a += size
+            _sample_into(obstacles, sizes, times, pts, vel)
         else:
             pts, vel = sample_obstacles_many(obstacles, times)
             if pts.flags.writeable:  # shared with the field, as a static obstacle's are
@@ -292,10 +298,7 @@ def _fly_compiled(
             stages = (t, t + h2, t + dt)
             times = np.unique(np.concatenate(stages))
             pts, vel = pts_all[: len(times)], vel_all[: len(times)]
-            a = 0
-            for o, size in zip(obstacles, sizes):
-                o.sample_many(times, out=(pts[:, a : a + size], vel[:, a : a + size]))
-                a += size
+            _sample_into(obstacles, sizes, times, pts, vel)
             index = [np.searchsorted(times, x) for x in stages]  # exact: each x is in times
             k = k0
             while k < k1:
