@@ -44,7 +44,7 @@ from flightvf.curves import Curve
 from flightvf.field_terms import FieldTerms
 from flightvf.margin_kernel import peak_speed
 from flightvf.params import FieldParams
-from flightvf.safe_field import safe_field
+from flightvf.safe_field import safe_field, terms_from_kernel
 from flightvf.vehicle_model import (
     NO_MARGIN,
     Margin,
@@ -636,7 +636,7 @@ class OuterLoop:
                 raise ArithmeticError(f"inflated clearance not valid: δ = {d_h!r}")
             field_kernel._raise_status(status)
             mg = Margin(d_h, w_h, width_h) if d_h > 0.0 else NO_MARGIN
-            ft = _terms(ws.sc, vec)
+            ft = terms_from_kernel(None, ws.sc, vec)
             F = ft.F
             accel = ws.accel if fed else None
             if not all_finite(F):
@@ -661,16 +661,3 @@ def _case(a, n: int, shape: tuple[int, ...] | None = None) -> bool:
         and a.flags.c_contiguous
         and (shape is None or a.shape == shape)
     )
-
-
-def _terms(sc: np.ndarray, vec: np.ndarray) -> FieldTerms:
-    """safe_field.terms_from_kernel's FieldTerms from tick_kernel.tick_pass's scalars and
-    its vectors, whose last row is the witness obstacle point already (no ufunc call)."""
-    F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T, witness = vec
-    Theta1, Theta2, Theta, B, D_h, dD_dt, s_star, d, C_phi, eta_Phi, eta_Psi, D_O = sc.tolist()
-    return FieldTerms(
-        F=F, Phi=Phi, Psi=Psi, Theta1=Theta1, Theta2=Theta2, Theta=Theta, B=B, D_h=D_h,
-        grad_D_h=grad, dD_h_dt=dD_dt, witness_obstacle=witness, witness_curve=c,
-        s_star=s_star, curve_distance=d, C_phi=C_phi, Phi_S=Phi_S, Phi_T=Phi_T, Psi_S=Psi_S,
-        Psi_T=Psi_T, eta_Phi=eta_Phi, eta_Psi=eta_Psi, D_O=D_O, method="safe",
-    )  # fmt: skip

@@ -170,11 +170,15 @@ def _compiled_one(p, t, curve, points, velocities, params, reverse, s_prev, term
     return terms_from_kernel(p, sc, vec)
 
 
-def terms_from_kernel(p: np.ndarray, sc: np.ndarray, vec: np.ndarray) -> FieldTerms:
+def terms_from_kernel(p: np.ndarray | None, sc: np.ndarray, vec: np.ndarray) -> FieldTerms:
     """The :class:`FieldTerms` of one point from the compiled kernel's scalars and vectors
-    (`flightvf.field_kernel.safe_field_one`); the vectors are views of ``vec``."""
+    (`flightvf.field_kernel.safe_field_one`); the vectors are views of ``vec``.
+
+    The witness obstacle point is o*^h = p − ∇D^h; a kernel that computed it already
+    (`flightvf.tick_kernel.tick_pass`) hands it as a tenth row, and ``p`` may be None."""
     # Rows and slots in the order of field_kernel.VECTORS and field_kernel.SCALARS.
-    F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T = vec
+    F, Phi, Psi, grad, c, Phi_S, Phi_T, Psi_S, Psi_T = vec[:9]
+    witness = vec[9] if len(vec) > 9 else p - grad
     Theta1, Theta2, Theta, B, D_h, dD_dt, s_star, d, C_phi, eta_Phi, eta_Psi, D_O = sc.tolist()
     return FieldTerms(
         F=F,
@@ -187,7 +191,7 @@ def terms_from_kernel(p: np.ndarray, sc: np.ndarray, vec: np.ndarray) -> FieldTe
         D_h=D_h,
         grad_D_h=grad,
         dD_h_dt=dD_dt,
-        witness_obstacle=p - grad,
+        witness_obstacle=witness,
         witness_curve=c,
         s_star=s_star,
         curve_distance=d,
