@@ -4,6 +4,7 @@
     python bench/bench_campaign.py --campaign paper-family --runs 40 --baseline d5df40b
     python bench/bench_campaign.py --history             # + the pools and sampling of issue 17
     python bench/bench_campaign.py --big 10000           # + the 10 000-run campaign (resumable)
+    python bench/bench_campaign.py --ceiling             # what two processes reach here at all
 
 Every trial runs in a fresh process (the pool, the imports and the fork server are
 per process), and the cases alternate within each repeat, so that the machine's load
@@ -19,6 +20,14 @@ iteration (pool shut down);
 arrived and the steady rate (runs after the first quarter), the CPU time of a run in
 one process, and the load average with every figure. The big campaign is stored in
 runs/bench-paper-family and resumes if interrupted.
+
+``--ceiling`` measures what any pool of two can reach on this machine: the campaign's
+run loop (``execute_run`` over the same indices, split in two by alternation) in two
+independent processes released together, against one process flying them all; and
+the same for fixed CPU-bound reference work (a compiled scalar loop, small-array numpy
+calls, a memory-bound numpy pass). Each process imports and flies one untimed run
+first, so only the loop is timed. "balanced" divides by the mean of the two loops'
+times (what a pool that hands out one run at a time approaches), "split" by the longer.
 """
 
 from __future__ import annotations
@@ -52,7 +61,7 @@ def _previous_pool_context(mode: str, teams: bool = False):
     return ctx
 
 
-def _per_stage_source(scenario, dt):
+def _per_stage_source(scenario, dt, buffers=None):
     """The kinematic runner's obstacle source before the block sampling (issue 17): one
     sampling call per RK4 stage time, with a two-entry cache."""
     cache: dict = {}
@@ -91,6 +100,7 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
     spec = load_campaign(campaign)
     t0 = time.perf_counter()
     c0 = time.process_time()
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     rows, arrivals = [], []
     for row in backends.run_local(spec, range(runs), workers=workers):
         rows.append(row)
@@ -112,9 +122,143 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         "steady": steady,
         "cpu_per_run": (time.process_time() - c0) / runs,
         "cpu_all_per_run": cpu_all / runs,
+        "faults_per_run": (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0 + kids.ru_minflt)
+        / runs,
+        # the share of the wall time each side was on a CPU: the parent (which also flies
+        # runs in the fork pool) and its reaped children together
+        "parent_busy": (time.process_time() - c0) / wall,
+        "children_busy": (kids.ru_utime + kids.ru_stime) / wall,
         "wall_per_run": statistics.median(r["wall_time"] for r in rows),
         "errors": bad,
     }
+
+
+def _reference_work(kind: str):
+    """One unit (~15 ms on this machine, quiet) of fixed CPU-bound reference work."""
+    import numpy as np
+
+    if kind == "numba":
+        import numba
+
+        @numba.njit(cache=False)
+        def spin(n):
+            x = 0.0
+            for i in range(n):
+                x = x * 0.999999 + (i & 7) * 1e-3
+            return x
+
+        spin(10)
+        return lambda: spin(12_000_000)
+    if kind == "numpy-small":
+        a, b = np.linspace(0.0, 1.0, 48).reshape(16, 3), np.ones(3)
+
+        def small():
+            x = 0.0
+            for _ in range(2_000):
+                x += float(np.sqrt(((a - b) ** 2).sum(axis=1)).min())
+            return x
+
+        return small
+    big = np.linspace(0.0, 1.0, 4_000_000)  # 32 MB: beyond the L2, through memory
+    out = np.empty_like(big)
+    return lambda: np.multiply(big, 1.0001, out=out).sum()
+
+
+def _ceiling_process(campaign: str, indices: list[int], kind: str) -> None:
+    """One process of a ceiling trial: prepare, say ready, wait for the word, time the loop."""
+    if kind == "campaign":
+        from flightlab.campaign.backends import _limit_threads
+        from flightlab.campaign.execute import execute_run
+        from flightlab.campaign.spec import load_campaign
+
+        _limit_threads()
+        spec = load_campaign(campaign)
+        execute_run(spec, max(indices) + 1)  # imports and numba cache loads, untimed
+
+        def work():
+            for i in indices:
+                execute_run(spec, i)
+    else:
+        unit = _reference_work(kind)
+        unit()
+
+        def work():
+            for _ in indices:
+                unit()
+
+    print("ready", flush=True)
+    sys.stdin.readline()
+    t0, c0 = time.perf_counter(), time.process_time()
+    work()
+    t1, c1 = time.perf_counter(), time.process_time()
+    print(json.dumps({"start": t0, "end": t1, "cpu": c1 - c0, "units": len(indices)}))
+
+
+def ceiling_trial(campaign: str, runs: int, kind: str, processes: int) -> dict:
+    """``runs`` units in ``processes`` independent processes released at once (CLOCK_MONOTONIC
+    is one clock for all processes, so their start and end times compare)."""
+    indices = list(range(runs))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="1")
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--_ceiling",
+                json.dumps([campaign, indices[j::processes], kind]),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=env,
+        )
+        for j in range(processes)
+    ]
+    for p in procs:
+        assert p.stdout.readline().strip() == "ready"
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    res = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    span = max(r["end"] for r in res) - min(r["start"] for r in res)
+    busy = statistics.mean(r["end"] - r["start"] for r in res)
+    return {
+        "split": runs / span,
+        "balanced": runs / busy,
+        "cpu_per_unit": sum(r["cpu"] for r in res) / runs,
+    }
+
+
+def ceiling(args) -> None:
+    """Two independent processes against one, for the campaign loop and the references."""
+    print(f"ceiling: {load()}")
+    kinds = ["campaign", "numba", "numpy-small", "numpy-large"]
+    campaign = (args.campaign or ["paper-family"])[0]
+    results: dict = {(k, p): [] for k in kinds for p in (1, 2)}
+    for _ in range(args.repeats):
+        for k in kinds:
+            for p in (1, 2):
+                r = ceiling_trial(campaign, args.runs, k, p)
+                r["load"] = os.getloadavg()[0]
+                results[k, p].append(r)
+    for k in kinds:
+        one, two = results[k, 1], results[k, 2]
+        r1 = statistics.median(r["split"] for r in one)
+        split = statistics.median(r["split"] for r in two)
+        bal = statistics.median(r["balanced"] for r in two)
+        pairs = [b["balanced"] / a["split"] for a, b in zip(one, two)]
+        c1 = statistics.median(r["cpu_per_unit"] for r in one) * 1e3
+        c2 = statistics.median(r["cpu_per_unit"] for r in two) * 1e3
+        loads = ", ".join(f"{r['load']:.1f}" for r in one + two)
+        what = f"{campaign} runs" if k == "campaign" else f"{k} units"
+        print(
+            f"  {what:22s} one {r1:6.1f}/s, two {split:6.1f}/s split, {bal:6.1f}/s balanced: "
+            f"{split / r1:.2f}x / {bal / r1:.2f}x (paired balanced "
+            f"{', '.join(f'{x:.2f}' for x in pairs)}); CPU a unit {c1:.1f} ms alone, "
+            f"{c2:.1f} ms two at once; load {loads}"
+        )
+    print(f"  {load()}")
 
 
 def trial(campaign: str, runs: int, workers: int, impl: str, root: pathlib.Path = ROOT) -> dict:
@@ -152,10 +296,18 @@ def main() -> None:
     ap.add_argument("--history", action="store_true", help="also the issue-17 comparisons")
     ap.add_argument("--big", type=int, default=0, help="size of the large campaign (0: skip)")
     ap.add_argument("--out", default="runs/bench-paper-family")
+    ap.add_argument("--ceiling", action="store_true", help="only the machine's parallel ceiling")
     ap.add_argument("--_trial", help=argparse.SUPPRESS)
+    ap.add_argument("--_ceiling", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._trial:
         print(json.dumps(_trial(*json.loads(args._trial))))
+        return
+    if args._ceiling:
+        _ceiling_process(*json.loads(args._ceiling))
+        return
+    if args.ceiling:
+        ceiling(args)
         return
 
     workers = os.cpu_count() or 1
@@ -204,7 +356,16 @@ def measure(args, roots: dict, workers: int) -> None:
             med[label] = statistics.median(r["rate"] for r in rs)
             cpu = statistics.median(r["cpu_all_per_run"] for r in rs) * 1e3
             served = impl in ("forkserver", "previous")  # workers not our children
-            extra = "" if served else f", CPU {cpu:.0f} ms/run (all processes)"
+            busy = (
+                f" (busy: parent {statistics.median(r['parent_busy'] for r in rs):.2f}, "
+                f"children {statistics.median(r['children_busy'] for r in rs):.2f})"
+            )
+            faults = statistics.median(r["faults_per_run"] for r in rs)
+            extra = (
+                ""
+                if served
+                else f", CPU {cpu:.1f} ms/run (all processes){busy}, {faults:.0f} page faults/run"
+            )
             rates = ", ".join(f"{r['rate']:.2f}" for r in rs)
             loads = ", ".join(f"{r['load']:.1f}" for r in rs)
             print(

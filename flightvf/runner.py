@@ -42,7 +42,7 @@ from flightvf.trace import SCALARS as _SCALARS
 from flightvf.trace import VECTORS as _VECTORS
 from flightvf.trace import compute_metrics
 
-__all__ = ["rk4_step", "integrate", "run_kinematic", "RunResult", "compute_metrics"]
+__all__ = ["rk4_step", "integrate", "run_kinematic", "RunBuffers", "RunResult", "compute_metrics"]
 
 Field = Callable[[float, np.ndarray], np.ndarray]
 ObstacleSource = Callable[[float, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -129,19 +129,37 @@ class RunResult:
 
 # Obstacle samples held per block of steps: about this many floats (points and velocities).
 _BLOCK_FLOATS = 400_000
-# Block arrays of the sources that are gone, for the next: a campaign process flies run
-# after run, and fresh arrays cost page faults on every run (a few ms of a ~20 ms run).
-_BLOCKS: list[np.ndarray] = []
-_BLOCKS_KEPT = 8
 
 
-def _take_block(size: int) -> np.ndarray:
-    """A flat float array of at least ``size`` from :data:`_BLOCKS`, or a new one."""
-    del _BLOCKS[:-_BLOCKS_KEPT]
-    for i, a in enumerate(_BLOCKS):
-        if a.size >= size:
-            return _BLOCKS.pop(i)
-    return np.empty(size)
+class RunBuffers:
+    """Block arrays handed from run to run by a caller that flies run after run (a
+    campaign worker): fresh arrays cost page faults on every run, a few ms of a ~15 ms
+    run. Owned by that caller and given to :func:`run_kinematic` (``buffers=``); a run
+    without it allocates its own. At most ``kept`` arrays are held between runs.
+    """
+
+    def __init__(self, kept: int = 8) -> None:
+        self.kept = kept
+        self._free: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self._free)
+
+    def take(self, size: int) -> np.ndarray:
+        """A flat float array of at least ``size``: a held one, or a new one."""
+        for i, a in enumerate(self._free):
+            if a.size >= size:
+                return self._free.pop(i)
+        return np.empty(size)
+
+    def give(self, arrays: list[np.ndarray]) -> None:
+        """Arrays a run no longer reads, for the next; the newest ``kept`` are held."""
+        self._free.extend(arrays)
+        del self._free[: -self.kept or None]
+
+
+def _take(buffers: RunBuffers | None, size: int) -> np.ndarray:
+    return np.empty(size) if buffers is None else buffers.take(size)
 
 
 def _sample_into(obstacles, sizes: list[int], times: np.ndarray, pts, vel) -> None:
@@ -153,14 +171,17 @@ def _sample_into(obstacles, sizes: list[int], times: np.ndarray, pts, vel) -> No
         a += size
 
 
-def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
+def _exact_source(
+    scenario: Scenario, dt: float, buffers: RunBuffers | None = None
+) -> ObstacleSource:
     """Exact sampling, a block of steps at a time.
 
     RK4 step k asks for the obstacles at t_k, t_k + dt/2 (twice) and t_k + dt. The
     times are formed here with the integrator's own float arithmetic, so its requests
     hit the block exactly; sampling them in one vectorised call instead of one call a
     stage took 40 % off a kinematic campaign run. A time outside the block (another
-    caller) is sampled directly.
+    caller) is sampled directly. With ``buffers`` the block arrays come from there and go
+    back when the source is gone.
     """
     n_floats = 2 * scenario.dimension * max(1, len(scenario.sample_obstacles(0.0)[0]))
     steps = max(1, min(256, _BLOCK_FLOATS // (3 * n_floats)))
@@ -173,7 +194,7 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
     # more in page faults than the sampling itself. What a fill hands out stays valid
     # until the fill after next, and with two steps or more a block holds all of a
     # step's stages, so a step's samples span at most one fill.
-    buffers = []
+    pairs = []
     flats: list[np.ndarray] = []  # taken at the first fill (a source may never fill)
     reuse = steps >= 2 and any(not o.is_static for o in obstacles)
     fills = [0]
@@ -183,14 +204,14 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
         # Step k's last stage t_k + dt is t_{k+1} itself in four steps of five: each
         # distinct time is sampled once (a quarter of the sampling of a campaign run).
         times = np.unique(np.concatenate([t, t + h2, t + dt]))
-        if reuse and not buffers:
+        if reuse and not pairs:
             shape = (3 * steps, sum(sizes), obstacles[0].n)
             size = math.prod(shape)
-            flats.extend(_take_block(size) for _ in range(4))
+            flats.extend(_take(buffers, size) for _ in range(4))
             views = [a[:size].reshape(shape) for a in flats]
-            buffers.extend([(views[0], views[1]), (views[2], views[3])])
-        if buffers:
-            P, V = buffers[fills[0] % 2]
+            pairs.extend([(views[0], views[1]), (views[2], views[3])])
+        if pairs:
+            P, V = pairs[fills[0] % 2]
             fills[0] += 1
             pts, vel = P[: len(times)], V[: len(times)]
             _sample_into(obstacles, sizes, times, pts, vel)
@@ -212,8 +233,8 @@ def _exact_source(scenario: Scenario, dt: float) -> ObstacleSource:
             return scenario.sample_obstacles(t)
         return arrays[0][j], arrays[1][j]
 
-    if reuse:
-        weakref.finalize(source, _BLOCKS.extend, flats)
+    if reuse and buffers is not None:
+        weakref.finalize(source, buffers.give, flats)
     return source
 
 
@@ -268,6 +289,7 @@ def _fly_compiled(
     dt: float,
     P: np.ndarray,
     state: dict,
+    buffers: RunBuffers | None = None,
 ) -> int:
     """The run's steps through the compiled step, a block of steps per call; returns the
     field evaluations.
@@ -286,7 +308,7 @@ def _fly_compiled(
     steps = max(1, min(256, _BLOCK_FLOATS // (3 * 2 * n * N)))
     shape = (3 * steps, N, n)
     size = math.prod(shape)
-    flats = [_take_block(size), _take_block(size)]
+    flats = [_take(buffers, size), _take(buffers, size)]
     pts_all, vel_all = (a[:size].reshape(shape) for a in flats)
     P[0] = p
     s_prev = math.nan
@@ -326,7 +348,8 @@ def _fly_compiled(
                 k += 1
             s_prev = float(s_prev)
     finally:
-        _BLOCKS.extend(flats)
+        if buffers is not None:
+            buffers.give(flats)
     return 4 * K + 1
 
 
@@ -339,6 +362,7 @@ def run_kinematic(
     *,
     start=None,
     params=None,
+    buffers: RunBuffers | None = None,
 ) -> RunResult:
     """Fly ``scenario`` as a single integrator ṗ = F(p, t) with RK4 at step ``dt``.
 
@@ -347,6 +371,8 @@ def run_kinematic(
     samples (e.g. by a tracker's estimate); the safety figures are always measured
     against the scenario's true geometry. ``start`` and ``params`` override the
     scenario's. Four field evaluations per step; the terms of stage 1 are logged.
+    ``buffers`` (:class:`RunBuffers`) lends the obstacle sample blocks of earlier runs
+    (same results, fewer page faults).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -354,7 +380,8 @@ def run_kinematic(
     duration = scenario.duration if duration is None else float(duration)
     K = _step_count(0.0, duration, dt)
     params = scenario.params if params is None else params
-    source = _exact_source(scenario, dt) if obstacle_source is None else obstacle_source
+    exact = obstacle_source is None
+    source = _exact_source(scenario, dt, buffers) if exact else obstacle_source
     curve, reverse = scenario.curve, scenario.reverse
     p = np.array(scenario.start if start is None else start, dtype=float).reshape(-1)
     if p.size != scenario.dimension:
@@ -381,7 +408,7 @@ def run_kinematic(
     wall0, cpu0 = time.perf_counter(), time.process_time()
     plan = _compiled_plan(scenario, method, params, n, K) if obstacle_source is None else None
     if plan is not None:
-        evaluations = _fly_compiled(plan, scenario, F, p, ts, dt, P, state)
+        evaluations = _fly_compiled(plan, scenario, F, p, ts, dt, P, state, buffers)
         plan.series(P, Fs, scal, vecs)
         true_d[:] = true_distance_along(scenario.obstacles, P, ts)
     else:

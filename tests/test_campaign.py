@@ -47,6 +47,19 @@ def serial_rows():
     return rows
 
 
+def test_runs_sharing_a_workers_buffers_give_the_rows_of_fresh_runs():
+    """A campaign worker lends one RunBuffers to run after run (paper-family: 2-D and 3-D,
+    1-3 obstacles, so blocks of several sizes); each row equals a fresh run's."""
+    from flightvf.runner import RunBuffers
+
+    spec = load_campaign("paper-family")
+    buffers = RunBuffers()
+    shared = [execute_run(spec, i, buffers=buffers) for i in range(8)]
+    assert len(buffers) > 0  # the runs did hand their blocks on
+    assert all(r["status"] == "ok" for r in shared), [r["error"] for r in shared]
+    assert_rows_equal(shared, [execute_run(spec, i) for i in range(8)])
+
+
 def test_run_is_a_function_of_seed_and_index_only():
     alone = sample_run(TINY, 4)
     for i in (5, 0, 3):

@@ -130,18 +130,42 @@ def test_stale_cache_is_dropped_when_the_field_kernel_changes(tmp_path):
 
 
 def test_block_sources_alive_together_keep_their_own_samples():
-    """The runner's sources reuse the block arrays of sources that are gone, never of
-    one still alive: two interleaved sources each return their own time's samples."""
+    """Sources sharing a caller's buffers reuse the block arrays of sources that are gone,
+    never of one still alive: two interleaved sources each return their own time's samples."""
     sc = loads_scenario(SCENARIOS["moving-3d"])
-    a, b = runner._exact_source(sc, 0.02), runner._exact_source(sc, 0.02)
+    buffers = runner.RunBuffers()
+    a, b = runner._exact_source(sc, 0.02, buffers), runner._exact_source(sc, 0.02, buffers)
     pa = a(0.0, None)[0].copy()
     pb = b(1.0, None)[0].copy()
     assert not np.array_equal(pa, pb)
     assert np.array_equal(a(0.0, None)[0], pa) and np.array_equal(b(1.0, None)[0], pb)
     assert np.array_equal(pa, sc.sample_obstacles(0.0)[0])
-    kept = len(runner._BLOCKS)
+    kept = len(buffers)
     del a
-    assert len(runner._BLOCKS) == kept + 4  # its two pairs, for the next source
-    c = runner._exact_source(sc, 0.02)
+    assert len(buffers) == kept + 4  # its two pairs, for the next source
+    c = runner._exact_source(sc, 0.02, buffers)
     assert np.array_equal(c(1.0, None)[0], pb) and np.array_equal(b(1.0, None)[0], pb)
-    assert len(runner._BLOCKS) == kept  # taken at c's first fill
+    assert len(buffers) == kept  # taken at c's first fill
+
+
+def test_a_run_without_buffers_keeps_nothing_for_the_next():
+    """No pool in flightvf: a run given no buffers allocates its own and leaves no state."""
+    sc = loads_scenario(SCENARIOS["moving-3d"])
+    assert not hasattr(runner, "_BLOCKS")
+    buffers = runner.RunBuffers()
+    run_kinematic(sc, "safe", dt=0.02)
+    assert len(buffers) == 0
+    run_kinematic(sc, "safe", dt=0.02, buffers=buffers)
+    assert len(buffers) == 2  # the compiled run's pair, back for the next run
+
+
+@pytest.mark.parametrize("method", ["safe", "baseline"])  # compiled run; exact source
+def test_runs_sharing_buffers_give_the_rows_of_fresh_runs(method):
+    """Run after run on one caller's buffers (as a campaign worker flies them), each run
+    equals a fresh run bit for bit, also when the next run's blocks are of another size."""
+    scs = [loads_scenario(SCENARIOS[n]) for n in ("moving-3d", "static-2d", "moving-3d")]
+    buffers = runner.RunBuffers()
+    shared = [run_kinematic(sc, method, dt=0.02, buffers=buffers) for sc in scs]
+    assert len(buffers) > 0
+    for sc, run in zip(scs, shared):
+        assert_same_run(run, run_kinematic(sc, method, dt=0.02))

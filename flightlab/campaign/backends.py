@@ -21,9 +21,13 @@ import socket
 import threading
 from collections.abc import Iterator, Sequence
 from multiprocessing.connection import wait as wait_ready
+from typing import TYPE_CHECKING
 
 from flightlab.campaign.execute import execute_run
 from flightlab.campaign.spec import CampaignSpec
+
+if TYPE_CHECKING:  # imported by the first worker_buffers, with the compiled kernels
+    from flightvf.runner import RunBuffers
 
 RAY_CONNECT_TIMEOUT = 3.0  # wall s to reach a Ray head before giving up
 
@@ -77,8 +81,19 @@ def chunk_size(n_runs: int, workers: int) -> int:
     return max(1, min(16, n_runs // max(1, 8 * workers)))
 
 
+def worker_buffers(spec: CampaignSpec) -> RunBuffers | None:
+    """The block arrays one worker lends to its kinematic runs, one run after the other
+    (``flightvf.runner.RunBuffers``; None in quadrotor mode, which does not use them)."""
+    if spec.mode == "sitl":
+        return None
+    from flightvf.runner import RunBuffers
+
+    return RunBuffers()
+
+
 def run_chunk(spec: CampaignSpec, indices: list[int]) -> list[dict]:
-    return [execute_run(spec, i) for i in indices]
+    buffers = worker_buffers(spec)
+    return [execute_run(spec, i, buffers=buffers) for i in indices]
 
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
@@ -236,8 +251,9 @@ def _warm_lazy_kernels() -> None:
 
 def run_serial(spec: CampaignSpec, indices: Sequence[int]) -> Iterator[dict]:
     """In this process, one after the other (debugging, replay)."""
+    buffers = worker_buffers(spec)
     for i in indices:
-        yield execute_run(spec, i)
+        yield execute_run(spec, i, buffers=buffers)
 
 
 def run_local(
@@ -290,8 +306,9 @@ def _fork_worker(spec: CampaignSpec, indices, counter, lock, conn, parent: int) 
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the CLI's inherited handler
     _die_with_parent(parent)
     _limit_threads()
+    buffers = worker_buffers(spec)
     for i in _claims(indices, counter, lock):
-        conn.send(execute_run(spec, i))
+        conn.send(execute_run(spec, i, buffers=buffers))
     conn.send(None)
     conn.close()
 
@@ -350,8 +367,9 @@ def _fork_pool(ctx, spec: CampaignSpec, indices: list[int], workers: int) -> Ite
                     yield row
 
         conns_all = list(conns)
+        buffers = worker_buffers(spec)
         for i in _claims(indices, counter, lock, check):
-            yield execute_run(spec, i)
+            yield execute_run(spec, i, buffers=buffers)
             yield from drain(block=False)
         while conns:
             yield from drain(block=True)

@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from flightlab.campaign.rows import build_scenario, kinematic_metrics
 from flightlab.campaign.sampling import RunSample, SamplingError, run_streams, sample_run
 from flightlab.campaign.spec import CampaignSpec
+
+if TYPE_CHECKING:  # the runner (and its compiled kernels) is imported when a run flies
+    from flightvf.runner import RunBuffers
 
 
 def _base_record(spec: CampaignSpec, index: int) -> dict:
@@ -90,8 +94,11 @@ def _describe(sample: RunSample) -> dict:
     }
 
 
-def execute_run(spec: CampaignSpec, index: int) -> dict:
-    """Draw and fly run ``index``; return its result row (see module docstring)."""
+def execute_run(spec: CampaignSpec, index: int, *, buffers: RunBuffers | None = None) -> dict:
+    """Draw and fly run ``index``; return its result row (see module docstring).
+
+    ``buffers``: the calling worker's block arrays, lent to a kinematic run (the same
+    row; fewer page faults for a process that flies run after run)."""
     t0 = time.perf_counter()
     rec = _base_record(spec, index)
     try:
@@ -110,7 +117,7 @@ def execute_run(spec: CampaignSpec, index: int) -> dict:
 
             rec.update(fly_sitl(sample))
         else:
-            rec.update(fly_kinematic(sample))
+            rec.update(fly_kinematic(sample, buffers=buffers))
     except Exception as exc:
         rec.update(status="error", error=f"{type(exc).__name__}: {exc}")
     lam = rec.get("lam", math.nan)
@@ -127,7 +134,9 @@ def execute_run(spec: CampaignSpec, index: int) -> dict:
     return rec
 
 
-def fly_kinematic(sample: RunSample, *, return_result: bool = False):
+def fly_kinematic(
+    sample: RunSample, *, return_result: bool = False, buffers: RunBuffers | None = None
+):
     """The single-integrator run of ``flightvf.runner`` (ṗ = F(p, t)), with the sensor model."""
     from flightlab.campaign.sensor import NoisySensor
     from flightvf.runner import run_kinematic
@@ -143,7 +152,9 @@ def fly_kinematic(sample: RunSample, *, return_result: bool = False):
     if math.isfinite(v_max):
         result = fly_speed_limited(scenario, sample.method, sample.dt, source, v_max)
     else:
-        result = run_kinematic(scenario, method=sample.method, dt=sample.dt, obstacle_source=source)
+        result = run_kinematic(
+            scenario, sample.method, sample.dt, obstacle_source=source, buffers=buffers
+        )
     row = kinematic_metrics(scenario, result)
     return (row, result) if return_result else row
 
