@@ -1,6 +1,8 @@
 """Campaign files: validation names the field; distributions stay in their ranges."""
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -93,6 +95,22 @@ def test_fingerprint_ignores_run_count_not_seed():
     base = load_campaign("tiny")
     assert base.with_overrides(runs=500).fingerprint() == base.fingerprint()
     assert base.with_overrides(seed=base.seed + 1).fingerprint() != base.fingerprint()
+
+
+def test_clopper_pearson_bound_is_beta_ppf_without_scipy_stats():
+    """The bound is Beta(k + 1, n − k)'s 0.95 quantile to the bit, and a report does not
+    pay for importing scipy.stats (~0.8 s of every `campaign run`)."""
+    from scipy.stats import beta
+
+    for n in [*range(1, 120), 1000, 2100, 10_000]:
+        for k in range(min(n, 40)):
+            assert clopper_pearson_upper(k, n) == float(beta.ppf(0.95, k + 1, n - k)), (k, n)
+    code = (
+        "import sys; from flightlab.campaign.report import clopper_pearson_upper as u; "
+        "u(3, 100); print('scipy.stats' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_clopper_pearson_upper_bound():

@@ -24,7 +24,9 @@ CONFIDENCE = 0.95
 
 def clopper_pearson_upper(k: int, n: int, confidence: float = CONFIDENCE) -> float:
     """One-sided exact upper confidence bound on a binomial rate (k successes of n)."""
-    from scipy.stats import beta
+    # Beta's quantile is the inverse regularised incomplete beta function: the same
+    # numbers as scipy.stats.beta.ppf without importing scipy.stats (~0.8 s, every report).
+    from scipy.special import betaincinv
 
     if n <= 0:
         return 1.0
@@ -32,7 +34,7 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = CONFIDENCE) -> flo
         raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
     if k == n:
         return 1.0
-    return float(beta.ppf(confidence, k + 1, n - k))
+    return float(betaincinv(k + 1, n - k, confidence))
 
 
 def _group_row(name: str, g) -> dict:
