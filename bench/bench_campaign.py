@@ -98,11 +98,15 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         stop = threading.Event()
         threading.Thread(target=stop.wait, daemon=True).start()
     spec = load_campaign(campaign)
+    if impl == "ray":  # a private local Ray instance on `workers` CPUs, started in the window
+        rows_of = backends.run_ray(spec, range(runs), address="local", num_cpus=workers)
+    else:
+        rows_of = backends.run_local(spec, range(runs), workers=workers)
     t0 = time.perf_counter()
     c0 = time.process_time()
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     rows, arrivals = [], []
-    for row in backends.run_local(spec, range(runs), workers=workers):
+    for row in rows_of:
         rows.append(row)
         arrivals.append(time.perf_counter() - t0)
     wall = time.perf_counter() - t0
@@ -297,6 +301,12 @@ def main() -> None:
     ap.add_argument("--big", type=int, default=0, help="size of the large campaign (0: skip)")
     ap.add_argument("--out", default="runs/bench-paper-family")
     ap.add_argument("--ceiling", action="store_true", help="only the machine's parallel ceiling")
+    ap.add_argument("--ray", action="store_true", help="also a private local Ray instance")
+    ap.add_argument(
+        "--command",
+        action="store_true",
+        help="instead: the whole `campaign run` command (process start to exit, the report too)",
+    )
     ap.add_argument("--_trial", help=argparse.SUPPRESS)
     ap.add_argument("--_ceiling", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -316,11 +326,78 @@ def main() -> None:
         tree, sha = baseline_tree(args.baseline)
         roots[sha] = tree
     try:
-        measure(args, roots, workers)
+        (measure_command if args.command else measure)(args, roots, workers)
     finally:
         for code, root in roots.items():
             if code != "current":
                 shutil.rmtree(root, ignore_errors=True)
+
+
+def command_trial(campaign: str, runs: int, backend: list[str], root: pathlib.Path) -> dict:
+    """``campaign run`` as a user types it (progress bar on, report written), in a fresh
+    process: wall time from starting it to its exit, and the CPU of it and its workers."""
+    out = tempfile.mkdtemp(prefix="bench-campaign-command-")
+    env = dict(os.environ, PYTHONPATH=str(root))
+    argv = [sys.executable, "-m", "flightlab.campaign.cli", "run", campaign, "--runs", str(runs)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(
+        [*argv, "--out", out, *backend], check=True, capture_output=True, cwd=root, env=env
+    )
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    shutil.rmtree(out, ignore_errors=True)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return {"rate": runs / wall, "wall": wall, "cpu_per_run": cpu / runs}
+
+
+def measure_command(args, roots: dict, workers: int) -> None:
+    """The whole command: Python's start, the imports, the store, the runs, the report."""
+    from flightlab.campaign.spec import load_campaign
+
+    print(f"start: {load()}")
+    for name in args.campaign or ["paper-family", "sitl-small"]:
+        spec = load_campaign(name)
+        runs = args.runs_sitl if spec.mode == "sitl" else args.runs
+        print(f"campaign run {spec.name} --runs {runs} ({spec.mode})")
+        cases = []
+        for code in roots:
+            cases += [(f"--workers 1, {code}", ["--workers", "1"], code)]
+            cases += [(f"default pool ({workers}), {code}", [], code)]
+        if args.ray:
+            cases += [("--ray-address local", ["--ray-address", "local"], "current")]
+        for root in roots.values():  # numba caches of a fresh tree: untimed
+            command_trial(name, 2, ["--workers", "1"], root)
+        results: dict = {c[0]: [] for c in cases}
+        for _ in range(args.repeats):
+            for label, backend, code in cases:
+                r = command_trial(name, runs, backend, roots[code])
+                r["load"] = os.getloadavg()[0]
+                results[label].append(r)
+        med = {}
+        for label, rs in results.items():
+            med[label] = statistics.median(r["rate"] for r in rs)
+            rates = ", ".join(f"{r['rate']:.2f}" for r in rs)
+            loads = ", ".join(f"{r['load']:.1f}" for r in rs)
+            wall = statistics.median(r["wall"] for r in rs)
+            cpu = statistics.median(r["cpu_per_run"] for r in rs) * 1e3
+            print(
+                f"  {label:30s} median {med[label]:6.2f} runs/s (trials {rates}; wall "
+                f"{wall:.2f} s), CPU {cpu:.1f} ms/run (all processes, start-up and report "
+                f"included); load {loads}"
+            )
+        for code in roots:
+            one = [r["rate"] for r in results[f"--workers 1, {code}"]]
+            pool = [r["rate"] for r in results[f"default pool ({workers}), {code}"]]
+            pairs = ", ".join(f"{b / a:.2f}" for a, b in zip(one, pool))
+            ratio = med[f"default pool ({workers}), {code}"] / med[f"--workers 1, {code}"]
+            print(f"  pool / one process, {code}: {ratio:.2f}x (paired {pairs})")
+        if len(roots) > 1:
+            base = list(roots)[1]
+            for kind in ("--workers 1", f"default pool ({workers})"):
+                ratio = med[f"{kind}, current"] / med[f"{kind}, {base}"]
+                print(f"  {kind}: current / {base} {ratio:.2f}x")
+        print(f"  {load()}")
 
 
 def measure(args, roots: dict, workers: int) -> None:
@@ -337,6 +414,8 @@ def measure(args, roots: dict, workers: int) -> None:
             cases += [(f"one process, {code}", 1, "current", code)]
             cases += [(f"pool of {workers}, {code}", workers, "current", code)]
         cases.append((f"pool of {workers}, fork server", workers, "forkserver", "current"))
+        if args.ray:
+            cases.append((f"ray local, {workers} CPUs", workers, "ray", "current"))
         if args.history:
             cases.append((f"pool of {workers}, before issue 17", workers, "previous", "current"))
             if spec.mode != "sitl":  # the sampling change is the kinematic runner's
@@ -355,7 +434,7 @@ def measure(args, roots: dict, workers: int) -> None:
         for (label, _w, impl, _code), rs in results.items():
             med[label] = statistics.median(r["rate"] for r in rs)
             cpu = statistics.median(r["cpu_all_per_run"] for r in rs) * 1e3
-            served = impl in ("forkserver", "previous")  # workers not our children
+            served = impl in ("forkserver", "previous", "ray")  # workers not our children
             busy = (
                 f" (busy: parent {statistics.median(r['parent_busy'] for r in rs):.2f}, "
                 f"children {statistics.median(r['children_busy'] for r in rs):.2f})"
