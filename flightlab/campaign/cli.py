@@ -41,6 +41,25 @@ class UsageError(ValueError):
     """A bad option or path: one line on stderr, exit 2."""
 
 
+def preload_summary(report: bool) -> None:
+    """Import what the summary and the report need after the runs (pandas, scipy.special,
+    matplotlib's Agg pyplot: ~1 s of one core).
+
+    Called at the first row: the pool's parent is one of its workers, and while it
+    imports these the other workers keep taking runs from the shared counter, so the
+    imports overlap the runs instead of following the last one with a core idle. In
+    one process it is the same work, earlier.
+    """
+    import pandas  # noqa: F401
+    import scipy.special  # noqa: F401
+
+    if report:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # noqa: F401
+
+
 def run_campaign(
     spec: CampaignSpec,
     out: str | pathlib.Path,
@@ -75,7 +94,7 @@ def run_campaign(
             desc=spec.name,
             dynamic_ncols=True,
         )
-    violations = errors = 0
+    violations = errors = stored = 0
     say = bar.write if bar is not None else (lambda text: print(text, file=sys.stderr))
     t0 = time.perf_counter()
     try:
@@ -84,6 +103,9 @@ def run_campaign(
                 spec, pending, backend=backend, workers=workers, ray_address=ray_address
             ):
                 store.append([rec])
+                if stored == 0:
+                    preload_summary(report)
+                stored += 1
                 violations += bool(rec.get("lambda_violation"))
                 if rec["status"] == "error":
                     if errors < MAX_SHOWN_ERRORS:
