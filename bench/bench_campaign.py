@@ -231,6 +231,8 @@ def ceiling_trial(campaign: str, runs: int, kind: str, processes: int) -> dict:
         "split": runs / span,
         "balanced": runs / busy,
         "cpu_per_unit": sum(r["cpu"] for r in res) / runs,
+        # each process's share of its loop's wall time on a CPU, the least of them
+        "busy": min(r["cpu"] / (r["end"] - r["start"]) for r in res),
     }
 
 
@@ -303,6 +305,11 @@ def main() -> None:
     ap.add_argument("--ceiling", action="store_true", help="only the machine's parallel ceiling")
     ap.add_argument("--ray", action="store_true", help="also a private local Ray instance")
     ap.add_argument(
+        "--with-ceiling",
+        action="store_true",
+        help="also the ceiling's campaign loop (one vs two independent processes) as cases",
+    )
+    ap.add_argument(
         "--command",
         action="store_true",
         help="instead: the whole `campaign run` command (process start to exit, the report too)",
@@ -331,6 +338,10 @@ def main() -> None:
         for code, root in roots.items():
             if code != "current":
                 shutil.rmtree(root, ignore_errors=True)
+
+
+def _pairs(ratios: list[float]) -> str:
+    return ", ".join(f"{x:.2f}" for x in ratios) + f" (median {statistics.median(ratios):.2f})"
 
 
 def command_trial(campaign: str, runs: int, backend: list[str], root: pathlib.Path) -> dict:
@@ -416,6 +427,9 @@ def measure(args, roots: dict, workers: int) -> None:
         cases.append((f"pool of {workers}, fork server", workers, "forkserver", "current"))
         if args.ray:
             cases.append((f"ray local, {workers} CPUs", workers, "ray", "current"))
+        if args.with_ceiling:  # the machine's ceiling in the same window as the pools
+            cases.append(("loop only, one process", 1, "ceiling", "current"))
+            cases.append(("loop only, two processes", 2, "ceiling", "current"))
         if args.history:
             cases.append((f"pool of {workers}, before issue 17", workers, "previous", "current"))
             if spec.mode != "sitl":  # the sampling change is the kinematic runner's
@@ -427,11 +441,16 @@ def measure(args, roots: dict, workers: int) -> None:
         results: dict = {c: [] for c in cases}
         for _ in range(args.repeats):
             for c in cases:
-                r = trial(name, runs, c[1], c[2], roots[c[3]])
+                if c[2] == "ceiling":
+                    r = ceiling_trial(name, runs, "campaign", c[1])
+                else:
+                    r = trial(name, runs, c[1], c[2], roots[c[3]])
                 r["load"] = os.getloadavg()[0]
                 results[c].append(r)
         med = {}
         for (label, _w, impl, _code), rs in results.items():
+            if impl == "ceiling":
+                continue
             med[label] = statistics.median(r["rate"] for r in rs)
             cpu = statistics.median(r["cpu_all_per_run"] for r in rs) * 1e3
             served = impl in ("forkserver", "previous", "ray")  # workers not our children
@@ -455,10 +474,36 @@ def measure(args, roots: dict, workers: int) -> None:
                 f"{statistics.median(r['steady'] for r in rs):.2f} runs/s{extra}; "
                 f"errors {sum(r['errors'] for r in rs)}; load {loads}"
             )
+        if args.with_ceiling:
+            one = results[("loop only, one process", 1, "ceiling", "current")]
+            two = results[("loop only, two processes", 2, "ceiling", "current")]
+            for label, rs, key in (
+                ("one process", one, "split"),
+                ("two processes", two, "balanced"),
+            ):
+                rate = statistics.median(r[key] for r in rs)
+                rates = ", ".join(f"{r[key]:.2f}" for r in rs)
+                split = statistics.median(r["split"] for r in rs)
+                cpu = statistics.median(r["cpu_per_unit"] for r in rs) * 1e3
+                loads = ", ".join(f"{r['load']:.1f}" for r in rs)
+                busy = statistics.median(r["busy"] for r in rs)
+                print(
+                    f"  loop only, {label:17s} median {rate:6.2f} runs/s (trials {rates}; "
+                    f"split {split:.2f}), CPU {cpu:.1f} ms/run, busy {busy:.2f}; load {loads}"
+                )
+            ceil = [b["balanced"] / a["split"] for a, b in zip(one, two)]
+            print(f"  ceiling, two / one process (loop only), paired: {_pairs(ceil)}")
         if workers > 1:
             for code in roots:
                 one, pool = med[f"one process, {code}"], med[f"pool of {workers}, {code}"]
-                print(f"  pool / one process, {code}: {pool / one:.2f}x")
+                rs1 = results[(f"one process, {code}", 1, "current", code)]
+                rs2 = results[(f"pool of {workers}, {code}", workers, "current", code)]
+                trials = _pairs([b["rate"] / a["rate"] for a, b in zip(rs1, rs2)])
+                steady = _pairs([b["steady"] / a["steady"] for a, b in zip(rs1, rs2)])
+                print(
+                    f"  pool / one process, {code}: {pool / one:.2f}x (paired: trial {trials}; "
+                    f"steady {steady})"
+                )
             if args.baseline:
                 base = list(roots)[1]
                 for kind in ("one process", f"pool of {workers}"):
