@@ -21,6 +21,10 @@ arrived and the steady rate (runs after the first quarter), the CPU time of a ru
 one process, and the load average with every figure. The big campaign is stored in
 runs/bench-paper-family and resumes if interrupted.
 
+``--bytecode`` lets the trials write and read ``__pycache__`` where the environment
+forbids it (PYTHONDONTWRITEBYTECODE): without, every process compiles the project's
+sources when it imports them, which an installed package does not.
+
 ``--ceiling`` measures what any pool of two can reach on this machine: the campaign's
 run loop (``execute_run`` over the same indices, split in two by alternation) in two
 independent processes released together, against one process flying them all; and
@@ -305,6 +309,11 @@ def main() -> None:
     ap.add_argument("--ceiling", action="store_true", help="only the machine's parallel ceiling")
     ap.add_argument("--ray", action="store_true", help="also a private local Ray instance")
     ap.add_argument(
+        "--bytecode",
+        action="store_true",
+        help="let the trials write and read bytecode caches (unset PYTHONDONTWRITEBYTECODE)",
+    )
+    ap.add_argument(
         "--with-ceiling",
         action="store_true",
         help="also the ceiling's campaign loop (one vs two independent processes) as cases",
@@ -323,6 +332,12 @@ def main() -> None:
     if args._ceiling:
         _ceiling_process(*json.loads(args._ceiling))
         return
+    if args.bytecode:
+        # As an installed package has them: the untimed first trial of each tree writes
+        # the __pycache__ its timed trials then read (otherwise every process compiles
+        # the project's sources on import, ~50 ms of the runner's import alone).
+        os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    print(f"bytecode caches: {'off' if os.environ.get('PYTHONDONTWRITEBYTECODE') else 'on'}")
     if args.ceiling:
         ceiling(args)
         return
@@ -380,11 +395,16 @@ def measure_command(args, roots: dict, workers: int) -> None:
         for root in roots.values():  # numba caches of a fresh tree: untimed
             command_trial(name, 2, ["--workers", "1"], root)
         results: dict = {c[0]: [] for c in cases}
+        ceiling_pairs = []
         for _ in range(args.repeats):
             for label, backend, code in cases:
                 r = command_trial(name, runs, backend, roots[code])
                 r["load"] = os.getloadavg()[0]
                 results[label].append(r)
+            if args.with_ceiling:  # what the machine gave two processes in this repeat
+                one = ceiling_trial(name, runs, "campaign", 1)
+                two = ceiling_trial(name, runs, "campaign", 2)
+                ceiling_pairs.append(two["balanced"] / one["split"])
         med = {}
         for label, rs in results.items():
             med[label] = statistics.median(r["rate"] for r in rs)
@@ -403,6 +423,8 @@ def measure_command(args, roots: dict, workers: int) -> None:
             pairs = ", ".join(f"{b / a:.2f}" for a, b in zip(one, pool))
             ratio = med[f"default pool ({workers}), {code}"] / med[f"--workers 1, {code}"]
             print(f"  pool / one process, {code}: {ratio:.2f}x (paired {pairs})")
+        if ceiling_pairs:
+            print(f"  ceiling, two / one process (loop only), paired: {_pairs(ceiling_pairs)}")
         if len(roots) > 1:
             base = list(roots)[1]
             for kind in ("--workers 1", f"default pool ({workers})"):
