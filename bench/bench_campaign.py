@@ -4,6 +4,7 @@
     python bench/bench_campaign.py --campaign paper-family --runs 40 --baseline d5df40b
     python bench/bench_campaign.py --history             # + the pools and sampling of issue 17
     python bench/bench_campaign.py --big 10000           # + the 10 000-run campaign (resumable)
+    python bench/bench_campaign.py --ceiling             # what two processes reach here at all
 
 Every trial runs in a fresh process (the pool, the imports and the fork server are
 per process), and the cases alternate within each repeat, so that the machine's load
@@ -19,6 +20,18 @@ iteration (pool shut down);
 arrived and the steady rate (runs after the first quarter), the CPU time of a run in
 one process, and the load average with every figure. The big campaign is stored in
 runs/bench-paper-family and resumes if interrupted.
+
+``--bytecode`` lets the trials write and read ``__pycache__`` where the environment
+forbids it (PYTHONDONTWRITEBYTECODE): without, every process compiles the project's
+sources when it imports them, which an installed package does not.
+
+``--ceiling`` measures what any pool of two can reach on this machine: the campaign's
+run loop (``execute_run`` over the same indices, split in two by alternation) in two
+independent processes released together, against one process flying them all; and
+the same for fixed CPU-bound reference work (a compiled scalar loop, small-array numpy
+calls, a memory-bound numpy pass). Each process imports and flies one untimed run
+first, so only the loop is timed. "balanced" divides by the mean of the two loops'
+times (what a pool that hands out one run at a time approaches), "split" by the longer.
 """
 
 from __future__ import annotations
@@ -52,7 +65,7 @@ def _previous_pool_context(mode: str, teams: bool = False):
     return ctx
 
 
-def _per_stage_source(scenario, dt):
+def _per_stage_source(scenario, dt, buffers=None):
     """The kinematic runner's obstacle source before the block sampling (issue 17): one
     sampling call per RK4 stage time, with a two-entry cache."""
     cache: dict = {}
@@ -89,10 +102,15 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         stop = threading.Event()
         threading.Thread(target=stop.wait, daemon=True).start()
     spec = load_campaign(campaign)
+    if impl == "ray":  # a private local Ray instance on `workers` CPUs, started in the window
+        rows_of = backends.run_ray(spec, range(runs), address="local", num_cpus=workers)
+    else:
+        rows_of = backends.run_local(spec, range(runs), workers=workers)
     t0 = time.perf_counter()
     c0 = time.process_time()
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     rows, arrivals = [], []
-    for row in backends.run_local(spec, range(runs), workers=workers):
+    for row in rows_of:
         rows.append(row)
         arrivals.append(time.perf_counter() - t0)
     wall = time.perf_counter() - t0
@@ -112,9 +130,145 @@ def _trial(campaign: str, runs: int, workers: int, impl: str) -> dict:
         "steady": steady,
         "cpu_per_run": (time.process_time() - c0) / runs,
         "cpu_all_per_run": cpu_all / runs,
+        "faults_per_run": (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0 + kids.ru_minflt)
+        / runs,
+        # the share of the wall time each side was on a CPU: the parent (which also flies
+        # runs in the fork pool) and its reaped children together
+        "parent_busy": (time.process_time() - c0) / wall,
+        "children_busy": (kids.ru_utime + kids.ru_stime) / wall,
         "wall_per_run": statistics.median(r["wall_time"] for r in rows),
         "errors": bad,
     }
+
+
+def _reference_work(kind: str):
+    """One unit (~15 ms on this machine, quiet) of fixed CPU-bound reference work."""
+    import numpy as np
+
+    if kind == "numba":
+        import numba
+
+        @numba.njit(cache=False)
+        def spin(n):
+            x = 0.0
+            for i in range(n):
+                x = x * 0.999999 + (i & 7) * 1e-3
+            return x
+
+        spin(10)
+        return lambda: spin(12_000_000)
+    if kind == "numpy-small":
+        a, b = np.linspace(0.0, 1.0, 48).reshape(16, 3), np.ones(3)
+
+        def small():
+            x = 0.0
+            for _ in range(2_000):
+                x += float(np.sqrt(((a - b) ** 2).sum(axis=1)).min())
+            return x
+
+        return small
+    big = np.linspace(0.0, 1.0, 4_000_000)  # 32 MB: beyond the L2, through memory
+    out = np.empty_like(big)
+    return lambda: np.multiply(big, 1.0001, out=out).sum()
+
+
+def _ceiling_process(campaign: str, indices: list[int], kind: str) -> None:
+    """One process of a ceiling trial: prepare, say ready, wait for the word, time the loop."""
+    if kind == "campaign":
+        from flightlab.campaign.backends import _limit_threads
+        from flightlab.campaign.execute import execute_run
+        from flightlab.campaign.spec import load_campaign
+
+        _limit_threads()
+        spec = load_campaign(campaign)
+        execute_run(spec, max(indices) + 1)  # imports and numba cache loads, untimed
+
+        def work():
+            for i in indices:
+                execute_run(spec, i)
+    else:
+        unit = _reference_work(kind)
+        unit()
+
+        def work():
+            for _ in indices:
+                unit()
+
+    print("ready", flush=True)
+    sys.stdin.readline()
+    t0, c0 = time.perf_counter(), time.process_time()
+    work()
+    t1, c1 = time.perf_counter(), time.process_time()
+    print(json.dumps({"start": t0, "end": t1, "cpu": c1 - c0, "units": len(indices)}))
+
+
+def ceiling_trial(campaign: str, runs: int, kind: str, processes: int) -> dict:
+    """``runs`` units in ``processes`` independent processes released at once (CLOCK_MONOTONIC
+    is one clock for all processes, so their start and end times compare)."""
+    indices = list(range(runs))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="1")
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--_ceiling",
+                json.dumps([campaign, indices[j::processes], kind]),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=env,
+        )
+        for j in range(processes)
+    ]
+    for p in procs:
+        assert p.stdout.readline().strip() == "ready"
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    res = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
+    span = max(r["end"] for r in res) - min(r["start"] for r in res)
+    busy = statistics.mean(r["end"] - r["start"] for r in res)
+    return {
+        "split": runs / span,
+        "balanced": runs / busy,
+        "cpu_per_unit": sum(r["cpu"] for r in res) / runs,
+        # each process's share of its loop's wall time on a CPU, the least of them
+        "busy": min(r["cpu"] / (r["end"] - r["start"]) for r in res),
+    }
+
+
+def ceiling(args) -> None:
+    """Two independent processes against one, for the campaign loop and the references."""
+    print(f"ceiling: {load()}")
+    kinds = ["campaign", "numba", "numpy-small", "numpy-large"]
+    campaign = (args.campaign or ["paper-family"])[0]
+    results: dict = {(k, p): [] for k in kinds for p in (1, 2)}
+    for _ in range(args.repeats):
+        for k in kinds:
+            for p in (1, 2):
+                r = ceiling_trial(campaign, args.runs, k, p)
+                r["load"] = os.getloadavg()[0]
+                results[k, p].append(r)
+    for k in kinds:
+        one, two = results[k, 1], results[k, 2]
+        r1 = statistics.median(r["split"] for r in one)
+        split = statistics.median(r["split"] for r in two)
+        bal = statistics.median(r["balanced"] for r in two)
+        pairs = [b["balanced"] / a["split"] for a, b in zip(one, two)]
+        c1 = statistics.median(r["cpu_per_unit"] for r in one) * 1e3
+        c2 = statistics.median(r["cpu_per_unit"] for r in two) * 1e3
+        loads = ", ".join(f"{r['load']:.1f}" for r in one + two)
+        what = f"{campaign} runs" if k == "campaign" else f"{k} units"
+        print(
+            f"  {what:22s} one {r1:6.1f}/s, two {split:6.1f}/s split, {bal:6.1f}/s balanced: "
+            f"{split / r1:.2f}x / {bal / r1:.2f}x (paired balanced "
+            f"{', '.join(f'{x:.2f}' for x in pairs)}); CPU a unit {c1:.1f} ms alone, "
+            f"{c2:.1f} ms two at once; load {loads}"
+        )
+    print(f"  {load()}")
 
 
 def trial(campaign: str, runs: int, workers: int, impl: str, root: pathlib.Path = ROOT) -> dict:
@@ -152,10 +306,40 @@ def main() -> None:
     ap.add_argument("--history", action="store_true", help="also the issue-17 comparisons")
     ap.add_argument("--big", type=int, default=0, help="size of the large campaign (0: skip)")
     ap.add_argument("--out", default="runs/bench-paper-family")
+    ap.add_argument("--ceiling", action="store_true", help="only the machine's parallel ceiling")
+    ap.add_argument("--ray", action="store_true", help="also a private local Ray instance")
+    ap.add_argument(
+        "--bytecode",
+        action="store_true",
+        help="let the trials write and read bytecode caches (unset PYTHONDONTWRITEBYTECODE)",
+    )
+    ap.add_argument(
+        "--with-ceiling",
+        action="store_true",
+        help="also the ceiling's campaign loop (one vs two independent processes) as cases",
+    )
+    ap.add_argument(
+        "--command",
+        action="store_true",
+        help="instead: the whole `campaign run` command (process start to exit, the report too)",
+    )
     ap.add_argument("--_trial", help=argparse.SUPPRESS)
+    ap.add_argument("--_ceiling", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._trial:
         print(json.dumps(_trial(*json.loads(args._trial))))
+        return
+    if args._ceiling:
+        _ceiling_process(*json.loads(args._ceiling))
+        return
+    if args.bytecode:
+        # As an installed package has them: the untimed first trial of each tree writes
+        # the __pycache__ its timed trials then read (otherwise every process compiles
+        # the project's sources on import, ~50 ms of the runner's import alone).
+        os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    print(f"bytecode caches: {'off' if os.environ.get('PYTHONDONTWRITEBYTECODE') else 'on'}")
+    if args.ceiling:
+        ceiling(args)
         return
 
     workers = os.cpu_count() or 1
@@ -164,11 +348,89 @@ def main() -> None:
         tree, sha = baseline_tree(args.baseline)
         roots[sha] = tree
     try:
-        measure(args, roots, workers)
+        (measure_command if args.command else measure)(args, roots, workers)
     finally:
         for code, root in roots.items():
             if code != "current":
                 shutil.rmtree(root, ignore_errors=True)
+
+
+def _pairs(ratios: list[float]) -> str:
+    return ", ".join(f"{x:.2f}" for x in ratios) + f" (median {statistics.median(ratios):.2f})"
+
+
+def command_trial(campaign: str, runs: int, backend: list[str], root: pathlib.Path) -> dict:
+    """``campaign run`` as a user types it (progress bar on, report written), in a fresh
+    process: wall time from starting it to its exit, and the CPU of it and its workers."""
+    out = tempfile.mkdtemp(prefix="bench-campaign-command-")
+    env = dict(os.environ, PYTHONPATH=str(root))
+    argv = [sys.executable, "-m", "flightlab.campaign.cli", "run", campaign, "--runs", str(runs)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(
+        [*argv, "--out", out, *backend], check=True, capture_output=True, cwd=root, env=env
+    )
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    shutil.rmtree(out, ignore_errors=True)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return {"rate": runs / wall, "wall": wall, "cpu_per_run": cpu / runs}
+
+
+def measure_command(args, roots: dict, workers: int) -> None:
+    """The whole command: Python's start, the imports, the store, the runs, the report."""
+    from flightlab.campaign.spec import load_campaign
+
+    print(f"start: {load()}")
+    for name in args.campaign or ["paper-family", "sitl-small"]:
+        spec = load_campaign(name)
+        runs = args.runs_sitl if spec.mode == "sitl" else args.runs
+        print(f"campaign run {spec.name} --runs {runs} ({spec.mode})")
+        cases = []
+        for code in roots:
+            cases += [(f"--workers 1, {code}", ["--workers", "1"], code)]
+            cases += [(f"default pool ({workers}), {code}", [], code)]
+        if args.ray:
+            cases += [("--ray-address local", ["--ray-address", "local"], "current")]
+        for root in roots.values():  # numba caches of a fresh tree: untimed
+            command_trial(name, 2, ["--workers", "1"], root)
+        results: dict = {c[0]: [] for c in cases}
+        ceiling_pairs = []
+        for _ in range(args.repeats):
+            for label, backend, code in cases:
+                r = command_trial(name, runs, backend, roots[code])
+                r["load"] = os.getloadavg()[0]
+                results[label].append(r)
+            if args.with_ceiling:  # what the machine gave two processes in this repeat
+                one = ceiling_trial(name, runs, "campaign", 1)
+                two = ceiling_trial(name, runs, "campaign", 2)
+                ceiling_pairs.append(two["balanced"] / one["split"])
+        med = {}
+        for label, rs in results.items():
+            med[label] = statistics.median(r["rate"] for r in rs)
+            rates = ", ".join(f"{r['rate']:.2f}" for r in rs)
+            loads = ", ".join(f"{r['load']:.1f}" for r in rs)
+            wall = statistics.median(r["wall"] for r in rs)
+            cpu = statistics.median(r["cpu_per_run"] for r in rs) * 1e3
+            print(
+                f"  {label:30s} median {med[label]:6.2f} runs/s (trials {rates}; wall "
+                f"{wall:.2f} s), CPU {cpu:.1f} ms/run (all processes, start-up and report "
+                f"included); load {loads}"
+            )
+        for code in roots:
+            one = [r["rate"] for r in results[f"--workers 1, {code}"]]
+            pool = [r["rate"] for r in results[f"default pool ({workers}), {code}"]]
+            pairs = ", ".join(f"{b / a:.2f}" for a, b in zip(one, pool))
+            ratio = med[f"default pool ({workers}), {code}"] / med[f"--workers 1, {code}"]
+            print(f"  pool / one process, {code}: {ratio:.2f}x (paired {pairs})")
+        if ceiling_pairs:
+            print(f"  ceiling, two / one process (loop only), paired: {_pairs(ceiling_pairs)}")
+        if len(roots) > 1:
+            base = list(roots)[1]
+            for kind in ("--workers 1", f"default pool ({workers})"):
+                ratio = med[f"{kind}, current"] / med[f"{kind}, {base}"]
+                print(f"  {kind}: current / {base} {ratio:.2f}x")
+        print(f"  {load()}")
 
 
 def measure(args, roots: dict, workers: int) -> None:
@@ -185,6 +447,11 @@ def measure(args, roots: dict, workers: int) -> None:
             cases += [(f"one process, {code}", 1, "current", code)]
             cases += [(f"pool of {workers}, {code}", workers, "current", code)]
         cases.append((f"pool of {workers}, fork server", workers, "forkserver", "current"))
+        if args.ray:
+            cases.append((f"ray local, {workers} CPUs", workers, "ray", "current"))
+        if args.with_ceiling:  # the machine's ceiling in the same window as the pools
+            cases.append(("loop only, one process", 1, "ceiling", "current"))
+            cases.append(("loop only, two processes", 2, "ceiling", "current"))
         if args.history:
             cases.append((f"pool of {workers}, before issue 17", workers, "previous", "current"))
             if spec.mode != "sitl":  # the sampling change is the kinematic runner's
@@ -196,15 +463,29 @@ def measure(args, roots: dict, workers: int) -> None:
         results: dict = {c: [] for c in cases}
         for _ in range(args.repeats):
             for c in cases:
-                r = trial(name, runs, c[1], c[2], roots[c[3]])
+                if c[2] == "ceiling":
+                    r = ceiling_trial(name, runs, "campaign", c[1])
+                else:
+                    r = trial(name, runs, c[1], c[2], roots[c[3]])
                 r["load"] = os.getloadavg()[0]
                 results[c].append(r)
         med = {}
         for (label, _w, impl, _code), rs in results.items():
+            if impl == "ceiling":
+                continue
             med[label] = statistics.median(r["rate"] for r in rs)
             cpu = statistics.median(r["cpu_all_per_run"] for r in rs) * 1e3
-            served = impl in ("forkserver", "previous")  # workers not our children
-            extra = "" if served else f", CPU {cpu:.0f} ms/run (all processes)"
+            served = impl in ("forkserver", "previous", "ray")  # workers not our children
+            busy = (
+                f" (busy: parent {statistics.median(r['parent_busy'] for r in rs):.2f}, "
+                f"children {statistics.median(r['children_busy'] for r in rs):.2f})"
+            )
+            faults = statistics.median(r["faults_per_run"] for r in rs)
+            extra = (
+                ""
+                if served
+                else f", CPU {cpu:.1f} ms/run (all processes){busy}, {faults:.0f} page faults/run"
+            )
             rates = ", ".join(f"{r['rate']:.2f}" for r in rs)
             loads = ", ".join(f"{r['load']:.1f}" for r in rs)
             print(
@@ -215,10 +496,36 @@ def measure(args, roots: dict, workers: int) -> None:
                 f"{statistics.median(r['steady'] for r in rs):.2f} runs/s{extra}; "
                 f"errors {sum(r['errors'] for r in rs)}; load {loads}"
             )
+        if args.with_ceiling:
+            one = results[("loop only, one process", 1, "ceiling", "current")]
+            two = results[("loop only, two processes", 2, "ceiling", "current")]
+            for label, rs, key in (
+                ("one process", one, "split"),
+                ("two processes", two, "balanced"),
+            ):
+                rate = statistics.median(r[key] for r in rs)
+                rates = ", ".join(f"{r[key]:.2f}" for r in rs)
+                split = statistics.median(r["split"] for r in rs)
+                cpu = statistics.median(r["cpu_per_unit"] for r in rs) * 1e3
+                loads = ", ".join(f"{r['load']:.1f}" for r in rs)
+                busy = statistics.median(r["busy"] for r in rs)
+                print(
+                    f"  loop only, {label:17s} median {rate:6.2f} runs/s (trials {rates}; "
+                    f"split {split:.2f}), CPU {cpu:.1f} ms/run, busy {busy:.2f}; load {loads}"
+                )
+            ceil = [b["balanced"] / a["split"] for a, b in zip(one, two)]
+            print(f"  ceiling, two / one process (loop only), paired: {_pairs(ceil)}")
         if workers > 1:
             for code in roots:
                 one, pool = med[f"one process, {code}"], med[f"pool of {workers}, {code}"]
-                print(f"  pool / one process, {code}: {pool / one:.2f}x")
+                rs1 = results[(f"one process, {code}", 1, "current", code)]
+                rs2 = results[(f"pool of {workers}, {code}", workers, "current", code)]
+                trials = _pairs([b["rate"] / a["rate"] for a, b in zip(rs1, rs2)])
+                steady = _pairs([b["steady"] / a["steady"] for a, b in zip(rs1, rs2)])
+                print(
+                    f"  pool / one process, {code}: {pool / one:.2f}x (paired: trial {trials}; "
+                    f"steady {steady})"
+                )
             if args.baseline:
                 base = list(roots)[1]
                 for kind in ("one process", f"pool of {workers}"):
