@@ -3,7 +3,7 @@ processes (flightlab.flights.fly, lockstep at 25 Hz), a scenario's following pha
 
     python bench/bench_lockstep.py [--scenario paper-3d-dynamic] [--duration 60]
                                    [--use poses|points|both] [--repeat 1] [--profile DIR]
-                                   [--baseline REV]
+                                   [--baseline REV] [--timeline]
 
 Prints per flight: the real-time factor while the vehicle is in OFFBOARD (the
 simulator's strict lockstep ticks: vehicle seconds / wall seconds, tick to tick), how
@@ -16,11 +16,21 @@ on PYTHONPATH) alternately with this checkout, ``--repeat`` flights each, and pr
 the medians, the ratio now / baseline of the real-time factor, the paired ratios (each
 flight of this checkout against the baseline flight before it: real-time factor and CPU per
 tick of each process) and the load average.
+
+``--timeline`` records both processes' timelines (flightvf.timeline, FLIGHTVF_TIMELINE)
+and prints the critical path of a strict tick, medians in microseconds: the
+simulator's work from the setpoint's arrival to its last telemetry datagram sent
+(``sim_path``), the wake-up to the commander's read of that state (``wake_cmd``), the
+commander's work from that read to its setpoint sent (``cmd_path``, of which
+``cmd_pace`` in its pacing loop), the wake-up to the simulator's read of the setpoint
+(``wake_sim``), and what each does after its send while the other works
+(``sim_after``, ``cmd_after``; off the path unless longer than the other's turn).
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import os
 import statistics
@@ -34,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import flightlab.processes as processes  # noqa: E402
 from flightlab.flights import SCENARIO_MISSION, fly  # noqa: E402
+from flightvf.timeline import ENV  # noqa: E402
 
 
 def _profiled(directory: Path):
@@ -44,12 +55,81 @@ def _profiled(directory: Path):
     return python_module
 
 
-def flight(out: Path, scenario: str, duration: float, use: str) -> dict:
+def _median_us(values: list[int]) -> float | None:
+    return round(statistics.median(values) / 1e3, 1) if values else None
+
+
+def critical_path(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict:
+    """Medians (us) of the parts of each strict lockstep cycle, from the two processes'
+    timelines (module doc). A cycle is one commander tick: the state it read (the
+    simulator's tick that began with the setpoint before it), its setpoint, and the
+    simulator's read of that setpoint. Cycles longer than 20 ms (before OFFBOARD, a
+    descheduled process) are left out and counted."""
+    sp_rx, sent, s_idle = (sorted(sim.get(k, [])) for k in ("sp_rx", "sent", "idle"))
+    st_rx, paced, sp_sent, done = (
+        sorted(cmd.get(k, [])) for k in ("state_rx", "paced", "sp_sent", "tick_done")
+    )
+    parts: dict[str, list[int]] = {k: [] for k in (
+        "cycle", "sim_path", "wake_cmd", "cmd_path", "cmd_pace", "wake_sim", "sim_after",
+        "cmd_after")}  # fmt: skip
+    long = 0
+
+    def last_before(xs: list[int], x: int) -> int | None:
+        k = bisect.bisect_right(xs, x) - 1
+        return xs[k] if k >= 0 else None
+
+    def first_after(xs: list[int], x: int) -> int | None:
+        k = bisect.bisect_right(xs, x)
+        return xs[k] if k < len(xs) else None
+
+    for c in sp_sent:
+        r = last_before(st_rx, c)
+        p = last_before(paced, c)
+        a = None if r is None else last_before(sp_rx, r)
+        s = None if a is None else first_after(sent, a)
+        a2 = first_after(sp_rx, c)
+        d = first_after(done, c)
+        if None in (r, p, a, s, a2, d) or s > r + 1_000_000:
+            continue
+        if a2 - a > 20_000_000:
+            long += 1
+            continue
+        si = first_after(s_idle, s)
+        parts["cycle"].append(a2 - a)
+        parts["sim_path"].append(s - a)
+        parts["wake_cmd"].append(r - s)
+        parts["cmd_path"].append(c - r)
+        parts["cmd_pace"].append(p - r)
+        parts["wake_sim"].append(a2 - c)
+        parts["cmd_after"].append(d - c)
+        if si is not None:
+            parts["sim_after"].append(si - s)
+    out = {k: _median_us(v) for k, v in parts.items()}
+    out["cycles"] = len(parts["cycle"])
+    out["left_out"] = long
+    return out
+
+
+def _timeline(directory: Path) -> dict:
+    def read(name: str) -> dict:
+        files = sorted(directory.glob(f"{name}-*.json"))
+        return json.loads(files[-1].read_text()) if files else {}
+
+    return critical_path(read("sim"), read("commander"))
+
+
+def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool = False) -> dict:
     body = SCENARIO_MISSION.format(scenario=scenario, duration=duration, method="safe")
     body = body.replace('use = "poses"', f'use = "{use}"')
     load = os.getloadavg()[0]
+    tl_dir = (Path(out) / "timeline").resolve()
+    if timeline:
+        os.environ[ENV] = str(tl_dir)
     w0 = time.monotonic()
-    res = fly(out, scenario, body, lockstep=True, timeout=4 * duration + 120, name=scenario)
+    try:
+        res = fly(out, scenario, body, lockstep=True, timeout=4 * duration + 120, name=scenario)
+    finally:
+        os.environ.pop(ENV, None)
     wall = time.monotonic() - w0
     ls, sm = res.lockstep, res.summary
     ticks = max(int(ls.get("strict_steps", 0)), 1)
@@ -66,6 +146,7 @@ def flight(out: Path, scenario: str, duration: float, use: str) -> dict:
         "stalls": ls.get("stalls"),
         "collisions": res.truth.get("collisions"),
         "wall_s": round(wall, 1),
+        **({"timeline_us": _timeline(tl_dir)} if timeline else {}),
     }
 
 
@@ -161,6 +242,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/bench-lockstep")
     ap.add_argument("--profile", default=None, help="directory for sim.prof, bridge.prof")
     ap.add_argument("--baseline", default=None, help="also fly this commit, alternately")
+    ap.add_argument("--timeline", action="store_true", help="the critical path of a tick")
     args = ap.parse_args(argv)
     if args.baseline:
         return _ab(args)
@@ -168,7 +250,7 @@ def main(argv=None) -> int:
         Path(args.profile).mkdir(parents=True, exist_ok=True)
         processes.python_module = _profiled(Path(args.profile).resolve())
     for k in range(args.repeat):
-        f = flight(Path(args.out) / f"{k}", args.scenario, args.duration, args.use)
+        f = flight(Path(args.out) / f"{k}", args.scenario, args.duration, args.use, args.timeline)
         print(json.dumps(f), flush=True)
     return 0
 

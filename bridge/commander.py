@@ -175,6 +175,8 @@ class Commander:
             for s in rt.sessions:
                 s.link.close()
             self.log.close()
+            if rt.timeline is not None:
+                rt.timeline.write()
         return code
 
     def summary(self, code: int, wall_s: float) -> RunSummary:

@@ -14,6 +14,7 @@ import collections
 import struct
 import time
 from collections.abc import Callable
+from time import perf_counter_ns
 
 from bridge.clock import VehicleClock
 from bridge.flavours import ARDUPILOT, FLAVOURS, PX4
@@ -124,6 +125,7 @@ class Link:
         self.received = 0
         self.bad = 0
         self.last_rx_wall: float | None = None
+        self.rx_ns = 0  # perf_counter_ns when the newest datagram was read (timelines)
 
     def _log_sent(self, msg: object) -> None:
         if self.tlog is not None:
@@ -204,6 +206,7 @@ class Link:
             data = self.conn.recv()
             if not data:
                 break
+            self.rx_ns = perf_counter_ns()
             n += 1
             if self._allow_unsigned and looks_like_points(data):
                 grams.append(data)

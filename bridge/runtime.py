@@ -18,6 +18,7 @@ from bridge.holds import HoldTracker
 from bridge.logs import RunLog
 from bridge.mission import Mission
 from bridge.session import Interrupted, Options, VehicleSession
+from flightvf.timeline import Timeline
 
 # Wall seconds without a move of the vehicle clock before a tick goes out anyway: longer
 # than a lockstep tick on a loaded machine (the longest wait seen with a lidar on the
@@ -43,6 +44,8 @@ class Runtime:
         self._tick_seen: float | None = None  # the vehicle's newest timestamp at the last tick
         self._tick_restarts = 0
         self.still_ticks = 0  # ticks sent after STILL_RESEND_S without a move of the vehicle
+        # FLIGHTVF_TIMELINE: when each tick's state came and its setpoint went out
+        self.timeline = Timeline.from_env("commander")
 
     @property
     def period(self) -> float:
@@ -127,6 +130,9 @@ class Runtime:
         """
         clock = self.clock
         seen, restarts = self._tick_seen, self._tick_restarts
+        timeline = self.timeline
+        if timeline is not None:
+            timeline.mark("idle")
         while True:
             moved = seen is None or clock.restarts != restarts or (clock.t_last or 0.0) > seen
             if moved and clock.now() >= next_t:
@@ -142,6 +148,9 @@ class Runtime:
             self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
         self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts
+        if timeline is not None:
+            timeline.mark("state_rx", self.sessions[0].link.rx_ns)
+            timeline.mark("paced")
 
     def lost_link(self) -> VehicleSession | None:
         """The first vehicle not heard for ``link.lost_after`` wall seconds, if any."""

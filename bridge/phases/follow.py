@@ -335,6 +335,8 @@ class Follow:
             out = outs[i]
             flying = reason is None and out is not None and out.velocity is not None
             sent = self._send(s, out if flying else None, t_now)
+            if rt.timeline is not None:
+                rt.timeline.mark("sp_sent")
             values = dict(
                 t=t_now, wall=time.time(), vehicle=s.spec.system_id, obstacle_age=obs_age,
                 n_obstacles=len(pts), state_age=ages[i], compute_ms=compute,
@@ -349,6 +351,8 @@ class Follow:
             # One row built once: two dataclasses.replace() of a 35-field row cost more
             # than the rest of the row's logging.
             rt.log.tick(TickRow(**values))
+        if rt.timeline is not None:
+            rt.timeline.mark("tick_done")
 
     def _send(self, s: VehicleSession, out: LoopOutput | None, t_now: float) -> Setpoint:
         if out is None:

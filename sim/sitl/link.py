@@ -13,6 +13,7 @@ import socket
 import struct
 import time
 from dataclasses import dataclass, field
+from time import perf_counter_ns
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -161,6 +162,7 @@ class UdpLink:
         # addr -> frames waiting for one datagram, while a bundle is open (None: closed).
         self._bundle: dict[tuple[str, int], bytearray] | None = None
         self._bundle_dests: list[tuple[str, int]] | None = None
+        self.rx_ns = 0  # perf_counter_ns when the newest datagram was read (timelines)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -275,6 +277,7 @@ class UdpLink:
             except OSError:
                 # e.g. ECONNREFUSED reported for an earlier send; nothing to read.
                 continue
+            self.rx_ns = perf_counter_ns()
             self.stats.datagrams += 1
             out.extend(self.decode_datagram(data, addr))
         return out

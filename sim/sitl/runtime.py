@@ -47,6 +47,7 @@ import select
 import time
 from dataclasses import dataclass, field
 
+from flightvf.timeline import Timeline
 from sim.sitl import px4_modes as px4
 from sim.sitl.link import UdpLink
 from sim.sitl.obstacle_publisher import ObstaclePublisher
@@ -191,6 +192,8 @@ class SitlRuntime:
         self.rounds = 0
         self.handler_errors = 0
         self.truth = None  # a sim.sitl.truth.TruthRecorder, updated every physics step
+        # FLIGHTVF_TIMELINE: when each tick's setpoint came and its telemetry went out
+        self.timeline = Timeline.from_env("sim")
 
     # ------------------------------------------------------------ network
     def poll(self, timeout: float) -> None:
@@ -211,6 +214,8 @@ class SitlRuntime:
                     log.exception("vehicle %d: error handling %s", ep.index, rx.msg.get_type())
                     continue
                 if tick:
+                    if self.timeline is not None:
+                        self.timeline.mark("sp_rx", link.rx_ns)
                     self._lock_pending.add(ep.index)
                     self._lock_last[ep.index] = time.perf_counter()
                     self._fallen.discard(ep.index)
@@ -418,12 +423,16 @@ class SitlRuntime:
         st.strict_steps += int(strict)
         st.sim_s += n * self.world.dt
         self._telemetry(tick=True)
+        if self.timeline is not None:
+            self.timeline.mark("sent")
         self._fold_truth()
         self._resync()
         # The world now waits for the next setpoints (measured from here: the commander's
         # processing of this tick is part of each wait).
         self._wait_since = time.perf_counter()
         self.poll(0.0)
+        if self.timeline is not None:
+            self.timeline.mark("idle")
 
     def _standstill_time(self, now: float) -> None:
         """While the world waits, SYSTEM_TIME with the unchanged vehicle time every
@@ -577,6 +586,8 @@ class SitlRuntime:
         return "; ".join(parts)
 
     def close(self) -> None:
+        if self.timeline is not None:
+            self.timeline.write()
         for ep in self.endpoints:
             for link in ep.links:
                 link.close()
