@@ -56,7 +56,7 @@ class RunSummary:
     exit_code: int
     rate_hz: float
     ticks: int
-    missed_ticks: int
+    missed_ticks: int  # ticks the vehicle's time passed without a setpoint
     follow_vehicle_s: float
     follow_wall_s: float
     real_time_factor: float | None
@@ -84,6 +84,9 @@ class RunSummary:
     # Ticks sent after bridge.runtime.STILL_RESEND_S of wall time with the vehicle clock
     # standing still (a lost setpoint, stopped telemetry): none in a healthy lockstep.
     still_ticks: int = 0
+    # Ticks the commander's extrapolated clock ran past while the vehicle's clock stood
+    # still (a lockstep world waiting for the setpoint): not missed, the world waited.
+    clock_ahead_ticks: int = 0
 
 
 def _absolute(path: str) -> str:
@@ -169,4 +172,5 @@ def build_summary(
         wall_s=wall_s,
         envelope=envelope or {},
         still_ticks=still_ticks,
+        clock_ahead_ticks=st.ahead,
     )

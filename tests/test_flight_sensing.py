@@ -49,8 +49,9 @@ def test_anonymous_lidar_flight_is_safe(tmp_path):
         timeout=200.0,
     )
     assert res.rc == 0, res.text
-    # the law at its rate (free at 2x: 15 Hz); not missed_ticks, which in lockstep counts
-    # the commander's clock running ahead of a world that waited for it
+    # the law at its rate (free at 2x: 15 Hz); missed_ticks is no measure of it in
+    # lockstep (the world waits: none missed; clock_ahead_ticks counts the commander's
+    # clock running ahead of the world that waited for it)
     assert res.summary["achieved_rate_hz"] >= 0.95 * 25.0, res.summary
     obs = res.summary["obstacles"]
     assert obs["point_messages"] > 10000 and obs["scans"] > 100, obs

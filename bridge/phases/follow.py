@@ -35,6 +35,10 @@ from bridge.session import ObstacleSource, VehicleSession
 from flightvf.outer_loop import LoopOutput
 
 PROGRESS_EVERY = 10.0  # vehicle s between progress lines
+# A late tick missed ticks of the vehicle only if the vehicle's own time moved on by more
+# than this many periods since our last tick (a lockstep world moves one tick, n physics
+# steps of about a period, per setpoint; a free-running one two or more past a late tick).
+MOVED_ON_PERIODS = 1.5
 
 
 @dataclass
@@ -61,7 +65,10 @@ class FollowStats:
     """What the follow loop measured (the run summary reads it)."""
 
     ticks: int = 0
-    missed: int = 0
+    missed: int = 0  # ticks the vehicle's time passed without our setpoint
+    # Ticks our extrapolated clock ran past while the vehicle's stood still (a lockstep
+    # world waiting for the setpoint): late in our clock, missed by no vehicle.
+    ahead: int = 0
     follow_ticks: int | None = None  # ticks of the mission itself (``ticks`` adds the landing's)
     compute_ms: list[float] = field(default_factory=list)
     field_errors: int = 0
@@ -152,6 +159,7 @@ class Follow:
         restarts = clock.restarts
         last_tick_wall = time.monotonic()
         next_report = st.elapsed + PROGRESS_EVERY
+        vehicle_t = clock.t_last or 0.0  # the vehicle's newest timestamp at the last tick
         while True:
             now_t = self.advance()
             if clock.restarts != restarts:
@@ -188,6 +196,9 @@ class Follow:
             rt.pace(next_t, last_tick_wall)
             self.tick()
             last_tick_wall = time.monotonic()
+            prev_vehicle_t, vehicle_t = vehicle_t, clock.t_last or 0.0
+            if clock.restarts != restarts:
+                prev_vehicle_t = vehicle_t
             if st.elapsed >= next_report:
                 self._progress()
                 next_report += PROGRESS_EVERY
@@ -198,8 +209,14 @@ class Follow:
                 next_t = clock.now()
             behind = clock.now() - next_t
             if behind > period:
-                # Late: count the ticks that never went out and send the next one now.
-                st.missed += int(behind / period)
+                # Late: send the next one now, and count the ticks that never went out,
+                # if the vehicle's own time says they passed. A lockstep world waits for
+                # each setpoint (its time moves one tick per setpoint): only our
+                # extrapolated clock ran ahead of it.
+                if vehicle_t - prev_vehicle_t > MOVED_ON_PERIODS * period:
+                    st.missed += int(behind / period)
+                else:
+                    st.ahead += int(behind / period)
                 next_t = clock.now()
         self.finish()
 

@@ -220,7 +220,6 @@ class ObstaclePublisher:
         self._components: set[int] = set()
         self._held_clouds: list[tuple[object, np.ndarray]] = []  # (scan, body points)
         self._held_points = None  # the newest surface-point scan, until publish_bulk
-        self._ahead = False  # publish_bulk is sending ahead of the link's bundle
 
     def components(self) -> list[int]:
         """The component ids this publisher sends from (each with its heartbeat)."""
@@ -273,15 +272,14 @@ class ObstaclePublisher:
     def publish_bulk(self, ahead: bool = False) -> None:
         """The clouds and surface points held by ``publish(t, bulk=False)``; ``ahead``:
         sent at once, before the link's open bundle goes out."""
-        self._ahead = ahead
         clouds, self._held_clouds = self._held_clouds, []
         for scan, pb in clouds:
-            self._send_cloud(scan, pb)
+            self._send_cloud(scan, pb, ahead)
         points, self._held_points = self._held_points, None
         if points is not None:
-            self._send_points(points)
+            self._send_points(points, ahead)
 
-    def _send_points(self, scan) -> None:
+    def _send_points(self, scan, ahead: bool = False) -> None:
         ids = np.asarray(scan.ids, dtype=np.int64)
         if len(ids) == 0:
             return
@@ -294,7 +292,7 @@ class ObstaclePublisher:
         sensor = mavlink.MAV_DISTANCE_SENSOR_UNKNOWN
         frame = mavlink.MAV_FRAME_LOCAL_NED
         if not self.link.signing.enabled:
-            self._send_batch(ms, sensor, frame, ids[ok], ned, 0.0, self.max_range)
+            self._send_batch(ms, sensor, frame, ids[ok], ned, 0.0, self.max_range, ahead)
             self.sent_points += len(ned)
             return
         batch = bytearray()
@@ -305,13 +303,15 @@ class ObstaclePublisher:
             )
             buf = self.link.pack(m, self.sysid, POINTS_COMPID)
             if len(batch) + len(buf) > MAX_DATAGRAM_BYTES:
-                self._flush(batch, dests)
+                self._flush(batch, dests, ahead)
                 batch = bytearray()
             batch += buf
             self.sent_points += 1
-        self._flush(batch, dests)
+        self._flush(batch, dests, ahead)
 
-    def _send_batch(self, ms, sensor, frame, ids, xyz, min_distance, max_distance) -> None:
+    def _send_batch(
+        self, ms, sensor, frame, ids, xyz, min_distance, max_distance, ahead: bool = False
+    ) -> None:
         """Unsigned frames of one scan, packed at once, as many to a datagram as fit."""
         data = pack_obstacle_distance_3d_batch(
             self._seq, self.sysid, POINTS_COMPID, ms, sensor, frame, ids, xyz,
@@ -321,7 +321,7 @@ class ObstaclePublisher:
         step = (MAX_DATAGRAM_BYTES // OD3D_FRAME_LEN) * OD3D_FRAME_LEN
         dests = self.link.destinations()
         for k in range(0, len(data), step):
-            self._flush(data[k : k + step], dests)
+            self._flush(data[k : k + step], dests, ahead)
 
     def _send_scan(self, scan) -> None:
         """A lidar or depth scan: OBSTACLE_DISTANCE (horizontal lidar) and/or anonymous
@@ -350,7 +350,7 @@ class ObstaclePublisher:
         self.link.send(m, self.sysid, POINTS_COMPID)
         self.sent_sectors += 1
 
-    def _send_cloud(self, scan, pb: np.ndarray) -> None:
+    def _send_cloud(self, scan, pb: np.ndarray, ahead: bool = False) -> None:
         if len(pb) == 0:
             return
         frd = pb * FRD
@@ -364,7 +364,7 @@ class ObstaclePublisher:
         rmax = float(scan.max_range)
         if not self.link.signing.enabled:
             ids = np.full(len(frd), UNKNOWN_ID)
-            self._send_batch(ms, sensor, frame, ids, frd, 0.0, rmax)
+            self._send_batch(ms, sensor, frame, ids, frd, 0.0, rmax, ahead)
             self.sent_cloud += len(frd)
             return
         batch = bytearray()
@@ -375,11 +375,11 @@ class ObstaclePublisher:
             )
             buf = self.link.pack(m, self.sysid, POINTS_COMPID)
             if len(batch) + len(buf) > MAX_DATAGRAM_BYTES:
-                self._flush(batch, dests)
+                self._flush(batch, dests, ahead)
                 batch = bytearray()
             batch += buf
             self.sent_cloud += 1
-        self._flush(batch, dests)
+        self._flush(batch, dests, ahead)
 
     def _send_ranges(self, reading) -> None:
         """Every rangefinder's reading as DISTANCE_SENSOR (module doc for the fields)."""
@@ -387,9 +387,10 @@ class ObstaclePublisher:
             self.link.send(m, self.sysid, POINTS_COMPID)
             self.sent_ranges += 1
 
-    def _flush(self, batch: bytearray, dests) -> None:
+    def _flush(self, batch: bytearray, dests, ahead: bool) -> None:
+        """``ahead``: at once, before the link's open bundle (else into it)."""
         if batch:
-            send = self.link.send_now if self._ahead else self.link.send_raw
+            send = self.link.send_now if ahead else self.link.send_raw
             for addr in dests:
                 send(bytes(batch), addr)
 
