@@ -198,11 +198,13 @@ class Link:
                 self._datagram(data, decode)
         grams.clear()
 
-    def _pump_raw(self, max_datagrams: int) -> int:
+    def _pump_raw(self, max_datagrams: int, stop: Callable[[], bool] | None = None) -> int:
         n = 0
         decode = not self.drop_points and bool(self._point_handlers or self._batch_handlers)
         grams: list[bytes] = []
         while n < max_datagrams:
+            if stop is not None and stop():
+                break
             data = self.conn.recv()
             if not data:
                 break
@@ -232,8 +234,12 @@ class Link:
             return
         if self._fast_frames:
             msgs, rest = decode_frames(rest)
+            # Without pymavlink's post_message (~10 us a message, ~8 a lockstep tick):
+            # its per-system message table, loss count and mode string are for
+            # recv_match and wait_heartbeat, which the commander does not use (its
+            # handlers keep what it reads); signed links, whose link id it learns, do
+            # not come this way.
             for msg in msgs:
-                self.conn.post_message(msg)
                 self._dispatch(msg)
             if not rest:
                 return
@@ -248,12 +254,16 @@ class Link:
             self.conn.post_message(msg)
             self._dispatch(msg)
 
-    def pump(self, max_messages: int = 10000) -> int:
-        """Read every message waiting, dispatch it; returns how many were read."""
+    def pump(self, max_messages: int = 10000, stop: Callable[[], bool] | None = None) -> int:
+        """Read every message waiting, dispatch it; returns how many were read. ``stop``
+        is asked before each read (a datagram, or a message off a stream): True leaves
+        the rest waiting."""
         if self._raw:
-            return self._pump_raw(max_messages)
+            return self._pump_raw(max_messages, stop)
         n = 0
         while n < max_messages:
+            if stop is not None and stop():
+                break
             try:
                 msg = self.conn.recv_msg()
             except (OSError, struct.error, ValueError, IndexError) as exc:

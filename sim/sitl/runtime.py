@@ -325,7 +325,9 @@ class SitlRuntime:
         if self.truth is not None:
             self.truth.fold()
 
-    def _telemetry(self, tick: bool = False) -> None:
+    def _telemetry(self, tick: bool = False, later: list | None = None) -> None:
+        """Send what is due; ``tick``: a lockstep tick's state too; ``later``: collect
+        the streams no tick waits for there (per endpoint), for :meth:`_telemetry_later`."""
         t = self.world.t
         links = self._links
         # One datagram per link and round where it fits (sim.sitl.link.MAX_BUNDLE_BYTES):
@@ -335,7 +337,12 @@ class SitlRuntime:
             link.begin_bundle()
         try:
             for ep in self.endpoints:
-                ep.stream(t)
+                if later is None:
+                    ep.stream(t)
+                else:
+                    streams: list = []
+                    later.append((ep, streams))
+                    ep.stream(t, streams)
                 if tick:
                     for link in ep.links[:1]:
                         # Not twice in one datagram when the stream was due anyway.
@@ -358,6 +365,19 @@ class SitlRuntime:
                 pub.publish_bulk(ahead=True)
         finally:
             # Never leave a bundle open: command replies sent outside it go at once.
+            for link in links:
+                link.flush_bundle()
+
+    def _telemetry_later(self, later: list) -> None:
+        """The streams a strict tick held back, once its state is out (one datagram a
+        link again)."""
+        links = self._links
+        for link in links:
+            link.begin_bundle()
+        try:
+            for ep, streams in later:
+                ep.send_streamed(streams)
+        finally:
             for link in links:
                 link.flush_bundle()
 
@@ -422,9 +442,14 @@ class SitlRuntime:
         st.steps += 1
         st.strict_steps += int(strict)
         st.sim_s += n * self.world.dt
-        self._telemetry(tick=True)
+        # In offboard control the commander waits for this state: what it does not read
+        # in its tick goes after it.
+        later: list | None = [] if strict else None
+        self._telemetry(tick=True, later=later)
         if self.timeline is not None:
             self.timeline.mark("sent")
+        if later:
+            self._telemetry_later(later)
         self._fold_truth()
         self._resync()
         # The world now waits for the next setpoints (measured from here: the commander's

@@ -15,6 +15,25 @@ from sim.sitl import telemetry as tm
 from sim.sitl.endpoint_core import PX4_VERSION
 from sim.sitl.link import UdpLink
 
+# Streams on the API link no commander's tick reads (its state is LOCAL_POSITION_NED and
+# SYSTEM_TIME, its mode the HEARTBEAT, its landing EXTENDED_SYS_STATE, a cloud's poses
+# ATTITUDE_QUATERNION): a strict lockstep tick sends them after the state, while the
+# commander computes (the same messages at the same vehicle times, a datagram later).
+AFTER_TICK = frozenset(
+    {
+        "ATTITUDE",
+        "GLOBAL_POSITION_INT",
+        "GPS_RAW_INT",
+        "ALTITUDE",
+        "VFR_HUD",
+        "TIMESYNC",
+        "BATTERY_STATUS",
+        "POSITION_TARGET_LOCAL_NED",
+        "MISSION_CURRENT",
+        "NAMED_VALUE_INT",
+    }
+)
+
 
 class TelemetryStreams:
     """HEARTBEAT, SYS_STATUS, positions, attitude, ... built from the latest snapshot."""
@@ -139,8 +158,11 @@ class TelemetryStreams:
             [0] * 18,
         )
 
-    def stream(self, t: float) -> None:
-        """Send what is due on each link at simulated time ``t``."""
+    def stream(self, t: float, later: list | None = None) -> None:
+        """Send what is due on each link at simulated time ``t``. With ``later`` (a
+        strict lockstep tick), the due messages no tick waits for (:data:`AFTER_TICK` on
+        the API link, all but the HEARTBEAT on the others) are put there as (link,
+        name) for :meth:`send_streamed` once the tick's state is out."""
         self.t = t
         est, home = self.vehicle.estimated_state(), self.home_enu
         # A lockstep world waiting for setpoints calls this every round with time and
@@ -155,15 +177,28 @@ class TelemetryStreams:
             if k == 0:
                 self.streamed_now.update(due)
             for name in due:
-                if name == "NAMED_VALUE_INT":
-                    for m in self.named_values(link):
-                        self.send(link, m)
-                    continue
-                msg = self.build(name, link)
-                if msg is not None:
-                    self.send(link, msg)
-                if name == "HEARTBEAT":
-                    self._last_hb_wall = time.monotonic()
+                if later is not None and name != "HEARTBEAT" and (k or name in AFTER_TICK):
+                    later.append((link, name))
+                else:
+                    self._send_streamed(link, name)
+
+    def send_streamed(self, later: list) -> None:
+        """Send the messages :meth:`stream` put in ``later``, in order. Built now: no
+        physics step and no message came in since, so they are the messages it would
+        have built."""
+        for link, name in later:
+            self._send_streamed(link, name)
+
+    def _send_streamed(self, link: UdpLink, name: str) -> None:
+        if name == "NAMED_VALUE_INT":
+            for m in self.named_values(link):
+                self.send(link, m)
+            return
+        msg = self.build(name, link)
+        if msg is not None:
+            self.send(link, msg)
+        if name == "HEARTBEAT":
+            self._last_hb_wall = time.monotonic()
 
     def wall_heartbeat(self) -> None:
         """A heartbeat at least once per wall second, also when simulated time stalls."""
