@@ -158,3 +158,32 @@ def test_body_without_registered_points_is_its_origin_and_points_can_be_register
     np.testing.assert_allclose(e.points, [[1.1, 2, 3], [1, 2.1, 3]])
     with pytest.raises(ValueError, match="body_points"):
         tr.register_body("b", np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_position_covariance_is_the_point_block_of_the_joint_one(n):
+    """``with_cov="position"`` (what the commander's vehicle margin reads every tick) in
+    closed form, Pc_pp + L P_θθ Lᵀ, is the point block of the full J Σ Jᵀ (the
+    reference), for a body tracked through turns and extrapolated ahead of its data."""
+    rng = np.random.default_rng(n)
+    body = rng.uniform(-0.4, 0.4, size=(40, n))
+    tr = ObstacleTracker(TrackerConfig(dimension=n, bodies={"b": body}))
+    for k in range(120):
+        t = k * DT
+        yaw = 0.8 * t + 0.01 * rng.standard_normal()
+        if n == 2:
+            q = so.yaw_to_quat(yaw)
+        else:
+            q = so.matrix_to_quat(so.exp_map(np.array([0.2 * t, -0.1 * t, yaw])))
+        c = np.r_[0.3 * t, np.sin(t), 0.1 * t][:n] + 0.005 * rng.standard_normal(n)
+        assert tr.update_pose(t, "b", c, q).accepted == 1
+    track = tr.bodies["b"]
+    for t in (k * DT, k * DT + 0.013, k * DT + 0.4):
+        p_full, v_full, full = track.estimate(t, True)
+        p, v, pos = track.estimate(t, "position")
+        np.testing.assert_array_equal(p, p_full)
+        np.testing.assert_array_equal(v, v_full)
+        assert pos.shape == (len(body), n, n)
+        np.testing.assert_allclose(pos, full[:, :n, :n], rtol=1e-12, atol=1e-15)
+        e = tr.estimate(t, with_cov="position")
+        np.testing.assert_allclose(e.pos_cov, tr.estimate(t).cov[:, :n, :n], rtol=1e-12, atol=1e-15)

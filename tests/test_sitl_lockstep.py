@@ -15,6 +15,7 @@ vehicle clock, the simulator's counters and its ground truth.
 from __future__ import annotations
 
 import math
+import select
 import signal
 import time
 
@@ -285,3 +286,60 @@ def test_commander_ticks_once_per_lockstep_tick_with_a_lidar(tmp_path):
     rate = (len(t) - 1) / (t[-1] - t[0])
     assert rate <= 1.02 * RATE, rate  # ticks per vehicle second, against 25 Hz asked
     assert res.truth["collisions"] == 0
+
+
+def test_strict_tick_sends_its_observations_before_its_state():
+    """In offboard control each strict tick's obstacle observations (poses at 50 Hz, the
+    point scans) reach the client in the datagrams up to the one with that tick's state
+    (SYSTEM_TIME), and none is newer than it or left for a later tick: a commander that
+    ticks once it has read the state's datagram has read exactly the observations up to
+    it. (The simulator may send them while it steps, before the state.)"""
+    args = ["--lockstep", "--lockstep-dt", f"{PERIOD:g}", "--lockstep-timeout", "0.05",
+            "--lockstep-offboard-timeout", "3", "--param", "MIS_TAKEOFF_ALT=1.5"]  # fmt: skip
+    arm, takeoff = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF
+    with SitlProcess("paper-3d-dynamic", speed=1.0, args=args, rates={}) as sitl:
+        assert sitl.recv(0, "HEARTBEAT", timeout=10) is not None
+        assert sitl.command_long(0, arm, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        nan = math.nan
+        assert sitl.command_long(0, takeoff, 0, 0, 0, nan, nan, nan, nan).result == 0
+        up = sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.3)
+        assert up is not None, "takeoff altitude not reached"
+        ack = sitl.enter_offboard(0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
+        sock = sitl.conns[0].port
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        sitl.drain(0)
+        tick_t = None  # vehicle ms of the last tick's state
+        cycles, poses, scans = 0, 0, set()
+        late = []
+        for _ in range(60):
+            sitl.send_velocity(0, 0.0, 0.0, 0.0)
+            seen: list[float] = []
+            t_new = None
+            deadline = time.monotonic() + 5.0
+            while t_new is None and time.monotonic() < deadline:
+                if not select.select([sock], [], [], 1.0)[0]:
+                    continue
+                # whole datagrams: what a commander has read when the state's is in
+                for m in parser.parse_buffer(sock.recv(65535)) or []:
+                    kind, src = m.get_type(), m.get_srcSystem()
+                    if src == 200 and kind == "ODOMETRY":
+                        seen.append(m.time_usec * 1e-3)
+                        poses += 1
+                    elif src == 200 and kind == "OBSTACLE_DISTANCE_3D":
+                        seen.append(float(m.time_boot_ms))
+                        scans.add(m.time_boot_ms)
+                    elif src == 1 and kind == "SYSTEM_TIME":
+                        if tick_t is None or m.time_boot_ms > tick_t:
+                            t_new = float(m.time_boot_ms)
+            assert t_new is not None, "no state after a setpoint"
+            if tick_t is not None:
+                cycles += 1
+                late += [s for s in seen if not tick_t - 1.0 < s <= t_new + 1.0]
+                assert seen, f"no observation between {tick_t} and {t_new} ms"
+            tick_t = t_new
+    assert cycles >= 50 and not late, (cycles, late[:10])
+    # 50 Hz poses over the ticks of 1/24 s; the 10 Hz scans as the publisher's rate limit
+    # (judged at the ticks' times) lets them through: 100 and 150 ms apart, one a 3 ticks
+    assert poses >= 0.9 * 50.0 * cycles / 24.0 and len(scans) >= 0.9 * cycles / 3.0, (poses, scans)

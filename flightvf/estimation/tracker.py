@@ -518,9 +518,7 @@ class ObstacleTracker:
             ages = t - t_last
         parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [ages]
         for b, tr in self.bodies.items():
-            p, v, cv = tr.estimate(t, bool(with_cov))
-            if only_pos:
-                cv = cv[:, :n, :n]
+            p, v, cv = tr.estimate(t, "position" if only_pos else bool(with_cov))
             parts_p.append(p)
             parts_v.append(v)
             parts_c.append(cv)
