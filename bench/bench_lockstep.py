@@ -19,12 +19,14 @@ tick of each process) and the load average.
 
 ``--timeline`` records both processes' timelines (flightvf.timeline, FLIGHTVF_TIMELINE)
 and prints the critical path of a strict tick, medians in microseconds: the
-simulator's work from the setpoint's arrival to its last telemetry datagram sent
-(``sim_path``), the wake-up to the commander's read of that state (``wake_cmd``), the
-commander's work from that read to its setpoint sent (``cmd_path``, of which
-``cmd_pace`` in its pacing loop), the wake-up to the simulator's read of the setpoint
-(``wake_sim``), and what each does after its send while the other works
-(``sim_after``, ``cmd_after``; off the path unless longer than the other's turn).
+simulator's work from the setpoint's arrival to its last telemetry datagram handed to
+sendto (``sim_path``), the send and wake-up to the commander's read of that state
+(``wake_cmd``), the commander's work from that read to its setpoint handed to the
+socket (``cmd_path``, of which ``cmd_pace`` in its pacing loop), the send and wake-up
+to the simulator's read of the setpoint (``wake_sim``), and what each does after its
+send while the other works (``sim_after``, ``cmd_after``; off the path unless longer
+than the other's turn). On a busy machine a sendto that wakes the peer often returns
+only after the peer ran (the sender is preempted): that time is in the wake-ups.
 """
 
 from __future__ import annotations

@@ -126,6 +126,7 @@ class Link:
         self.bad = 0
         self.last_rx_wall: float | None = None
         self.rx_ns = 0  # perf_counter_ns when the newest datagram was read (timelines)
+        self.tx_ns = 0  # ... and when the newest message was handed to the socket
 
     def _log_sent(self, msg: object) -> None:
         if self.tlog is not None:
@@ -284,6 +285,7 @@ class Link:
             self.conn.select(timeout)
 
     def send(self, msg: object) -> None:
+        self.tx_ns = perf_counter_ns()
         self.mav.send(msg)
 
     def send_heartbeat(self) -> None:

@@ -14,6 +14,7 @@ import math
 import pathlib
 import struct
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pybullet as p
@@ -225,10 +226,15 @@ class World:
         return v
 
     # ------------------------------------------------------------- stepping
-    def step(self, n: int = 1) -> None:
-        """Advance the simulation by n physics steps (n·dt simulated seconds)."""
+    def step(self, n: int = 1, after_step: Callable[[float], None] | None = None) -> None:
+        """Advance the simulation by n physics steps (n·dt simulated seconds).
+
+        ``after_step(t)`` is called after each of them (the world then as ``step(1)``
+        leaves it): ``n`` steps with it are ``n`` calls of ``step(1)`` each followed by
+        ``after_step(t)``, without setting the loop up ``n`` times (the SITL's lockstep
+        tick: its vehicle endpoints and ground truth after every physics step)."""
         if self._fleet_params is None:
-            self._step_reference(n)
+            self._step_reference(n, after_step)
             return
         c = self.client
         vehicles = self.vehicles
@@ -302,12 +308,18 @@ class World:
                 ahead = (t - self._t_wall0) / pace - (time.perf_counter() - self._wall0)
                 if ahead > 0.0:
                     time.sleep(ahead)
+            if after_step is not None:
+                for v in vehicles:
+                    v._steps = k
+                for s in sensing:
+                    s._k = k
+                after_step(t)
         for v in vehicles:
             v._steps = k  # what Vehicle._pre_step would have counted
         for s in sensing:
             s._k = k
 
-    def _step_reference(self, n: int) -> None:
+    def _step_reference(self, n: int, after_step: Callable[[float], None] | None = None) -> None:
         """World.step with the Python reference of the inner loop (``compiled=False``)."""
         c = self.client
         vehicles = self.vehicles
@@ -346,6 +358,8 @@ class World:
                 ahead = (t - self._t_wall0) / pace - (time.perf_counter() - self._wall0)
                 if ahead > 0.0:
                     time.sleep(ahead)
+            if after_step is not None:
+                after_step(t)
 
     def run(self, duration: float) -> None:
         """Step for ``duration`` simulated seconds."""

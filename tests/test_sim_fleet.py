@@ -235,3 +235,37 @@ def test_deferred_pairs_miss_no_contact_of_a_fast_closing_pair(speed, gap):
     assert lazy[2] > 0 and eager[2] == 0
     assert any(e.vehicle == 2 for e in eager[1])
     assert lazy[:2] == eager[:2]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_step_with_after_step_is_step_one_then_the_callback(compiled):
+    """``World.step(n, after_step)`` (the SITL's lockstep tick) is ``n`` calls of
+    ``step(1)`` each followed by ``after_step(t)``, bit for bit: a callback that steers the
+    vehicle from what it reads, with both obstacle sensors on."""
+
+    def run(one_at_a_time: bool) -> list:
+        seen: list = []
+        with World("paper-3d-dynamic", n_vehicles=1, compiled=compiled) as w:
+            v = w.vehicles[0]
+            v.arm()
+            v.takeoff(1.0)
+
+            def after(t: float) -> None:
+                s = v.true_state
+                seen.append((t, w.t, *s.pos.tolist(), *s.vel.tolist()))
+                if len(seen) % 7 == 0:
+                    v.set_velocity_setpoint(np.array([0.3, -0.2, 0.1]) * math.sin(t))
+                obs = w.obstacle_observations(0)
+                seen.append((len(obs.points), len(obs.poses)))
+
+            for _ in range(40):
+                if one_at_a_time:
+                    for _ in range(10):
+                        w.step(1)
+                        after(w.t)
+                else:
+                    w.step(10, after)
+            seen.append(tuple(v.estimated_state().pos.tolist()))
+        return seen
+
+    assert run(True) == run(False)

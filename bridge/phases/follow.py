@@ -353,7 +353,7 @@ class Follow:
             flying = reason is None and out is not None and out.velocity is not None
             sent = self._send(s, out if flying else None, t_now)
             if rt.timeline is not None:
-                rt.timeline.mark("sp_sent")
+                rt.timeline.mark("sp_sent", s.link.tx_ns)
             values = dict(
                 t=t_now, wall=time.time(), vehicle=s.spec.system_id, obstacle_age=obs_age,
                 n_obstacles=len(pts), state_age=ages[i], compute_ms=compute,

@@ -163,6 +163,9 @@ class UdpLink:
         self._bundle: dict[tuple[str, int], bytearray] | None = None
         self._bundle_dests: list[tuple[str, int]] | None = None
         self.rx_ns = 0  # perf_counter_ns when the newest datagram was read (timelines)
+        # ... and when the newest was handed to sendto: a sendto that wakes the reader may
+        # return only after the reader ran (on a busy box), which is the reader's time.
+        self.tx_ns = 0
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -256,6 +259,7 @@ class UdpLink:
         pending += buf
 
     def _sendto(self, buf: bytes, addr: tuple[str, int]) -> None:
+        self.tx_ns = perf_counter_ns()
         try:
             self.sock.sendto(buf, addr)
             self.stats.sent += 1

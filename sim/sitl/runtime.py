@@ -310,16 +310,18 @@ class SitlRuntime:
     def _step(self, n: int, defer_truth: bool = False) -> None:
         """``n`` physics steps; ``defer_truth``: the truth's share of each is taken now and
         recorded at :meth:`_fold_truth` (a lockstep tick, after its telemetry is out)."""
-        world = self.world
         truth = self.truth
         record = None if truth is None else (truth.defer if defer_truth else truth.update)
-        for _ in range(n):
-            world.step(1)
-            t = world.t
-            for ep in self.endpoints:
+        endpoints = self.endpoints
+
+        def after_step(t: float) -> None:
+            for ep in endpoints:
                 ep.update(t)
             if record is not None:
                 record(t)
+
+        # One call: the world's step loop set up once a tick, not once a physics step.
+        self.world.step(n, after_step)
 
     def _fold_truth(self) -> None:
         if self.truth is not None:
@@ -447,7 +449,7 @@ class SitlRuntime:
         later: list | None = [] if strict else None
         self._telemetry(tick=True, later=later)
         if self.timeline is not None:
-            self.timeline.mark("sent")
+            self.timeline.mark("sent", max(link.tx_ns for link in self._links))
         if later:
             self._telemetry_later(later)
         self._fold_truth()
