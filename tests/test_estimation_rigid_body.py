@@ -187,3 +187,35 @@ def test_position_covariance_is_the_point_block_of_the_joint_one(n):
         np.testing.assert_allclose(pos, full[:, :n, :n], rtol=1e-12, atol=1e-15)
         e = tr.estimate(t, with_cov="position")
         np.testing.assert_allclose(e.pos_cov, tr.estimate(t).cov[:, :n, :n], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_speed_gate_reads_the_estimate_at_the_track_time(n):
+    """The tracker's speed gate after each pose (max_point_speed2, from the state) is the
+    largest squared point speed of ``estimate(t)`` at the track's time, exactly; and a
+    pose gated then taken at one t predicts the rotation once, with the same result."""
+    rng = np.random.default_rng(10 + n)
+    body = rng.uniform(-0.5, 0.5, size=(60, n))
+    tr = ObstacleTracker(TrackerConfig(dimension=n, bodies={"b": body}))
+    accepted = 0
+    for k in range(80):
+        t = k * DT
+        yaw = 0.8 * t + 0.01 * rng.standard_normal()
+        if n == 2:
+            q = so.yaw_to_quat(yaw)
+        else:
+            q = so.matrix_to_quat(so.exp_map(np.array([0.2 * t, -0.1 * t, yaw])))
+        c = np.r_[0.3 * t, np.sin(t), 0.1 * t][:n] + 0.005 * rng.standard_normal(n)
+        accepted += tr.update_pose(t, "b", c, q).accepted
+        track = tr.bodies["b"]
+        _, vel, _ = track.estimate(track.t, with_cov=False)
+        assert track.max_point_speed2() == np.einsum("ma,ma->m", vel, vel).max()
+    assert accepted >= 70
+    rot = track.rotation
+    t1 = track.t + 0.03
+    first = rot.predicted(t1)
+    fresh = rot._predict(t1)
+    for a, b in zip(first, rot.predicted(t1)):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(first, fresh):
+        np.testing.assert_array_equal(a, b)

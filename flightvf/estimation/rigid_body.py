@@ -60,9 +60,23 @@ class RotationTrack:
         self.omega = np.zeros(d)
         self.P = np.diag([self.sigma_theta**2] * d + [self.sigma_omega**2] * d)
         self.t = float(t)
+        self._memo: tuple | None = None
 
     def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R̂⁻, ω̂⁻, P⁻) at ``t`` without changing the track."""
+        # A pose is gated (innovation) and then taken (update) at the same t on the same
+        # state: the second prediction is the first (state arrays are replaced, never
+        # written in place, so identity says the state is unchanged).
+        memo = self._memo
+        if memo is not None and memo[0] == t and memo[1] is self.R and memo[2] is self.omega \
+                and memo[3] is self.P and memo[4] == self.t:  # fmt: skip
+            R_pred, omega, P = memo[5]
+            return R_pred.copy(), omega.copy(), P.copy()
+        out = self._predict(t)
+        self._memo = (t, self.R, self.omega, self.P, self.t, out)
+        return out[0].copy(), out[1].copy(), out[2].copy()
+
+    def _predict(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = self.d
         dt = t - self.t
         phi = self.omega * dt
@@ -152,6 +166,16 @@ class RigidBodyTrack:
         self.translation.restore(translation)
         rot = self.rotation
         rot.R, rot.omega, rot.P, rot.t = rotation
+
+    def max_point_speed2(self) -> float:
+        """The largest squared speed ‖v + ω × (R r)‖² of a surface point at the track's
+        own time: :meth:`estimate`'s velocities at ``self.t`` without extrapolating the
+        state by zero seconds (the tracker's speed gate, after every pose)."""
+        n = self.n
+        rot = self.rotation
+        v = self.translation.kf.x[n : 2 * n]
+        vel = v + so.omega_cross(rot.omega, self.body_points @ rot.R.T)
+        return float(np.einsum("ma,ma->m", vel, vel).max())
 
     def mahalanobis2(self, t: float, position: np.ndarray, R: np.ndarray) -> float:
         y, S = self.rotation.innovation(t, R)

@@ -465,8 +465,7 @@ class ObstacleTracker:
             saved = tr.snapshot() if limit < np.inf else None
             tr.update(t, c, R)
             if saved is not None:
-                _, v, _ = tr.estimate(t, with_cov=False)
-                if not np.einsum("ma,ma->m", v, v).max() <= limit**2:
+                if not tr.max_point_speed2() <= limit**2:
                     tr.restore(saved)
                     return self._refused(t, key, tr, SPEED_GATED, c, R, report)
         else:
