@@ -199,13 +199,11 @@ class Link:
                 self._datagram(data, decode)
         grams.clear()
 
-    def _pump_raw(self, max_datagrams: int, stop: Callable[[], bool] | None = None) -> int:
+    def _pump_raw(self, max_datagrams: int) -> int:
         n = 0
         decode = not self.drop_points and bool(self._point_handlers or self._batch_handlers)
         grams: list[bytes] = []
         while n < max_datagrams:
-            if stop is not None and stop():
-                break
             data = self.conn.recv()
             if not data:
                 break
@@ -255,16 +253,12 @@ class Link:
             self.conn.post_message(msg)
             self._dispatch(msg)
 
-    def pump(self, max_messages: int = 10000, stop: Callable[[], bool] | None = None) -> int:
-        """Read every message waiting, dispatch it; returns how many were read. ``stop``
-        is asked before each read (a datagram, or a message off a stream): True leaves
-        the rest waiting."""
+    def pump(self, max_messages: int = 10000) -> int:
+        """Read every message waiting, dispatch it; returns how many were read."""
         if self._raw:
-            return self._pump_raw(max_messages, stop)
+            return self._pump_raw(max_messages)
         n = 0
         while n < max_messages:
-            if stop is not None and stop():
-                break
             try:
                 msg = self.conn.recv_msg()
             except (OSError, struct.error, ValueError, IndexError) as exc:

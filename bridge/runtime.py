@@ -81,10 +81,8 @@ class Runtime:
             raise Interrupted(self.stop_reason)
 
     # ---- the wait ---------------------------------------------------------------------
-    def spin(self, dt: float, stop=None) -> None:
-        """Wait up to ``dt`` wall seconds: read every link, keep heartbeats and setpoint
-        streams. ``stop()`` True ends the reading of the first vehicle's link (see
-        :meth:`pace`)."""
+    def spin(self, dt: float) -> None:
+        """Wait up to ``dt`` wall seconds: read every link, keep heartbeats and setpoint streams."""
         fds = [s.link.conn.fd for s in self.sessions if s.link.conn.fd is not None]
         if dt > 0 and fds:
             try:
@@ -93,8 +91,8 @@ class Runtime:
                 time.sleep(dt)
         elif dt > 0:
             time.sleep(dt)
-        for k, s in enumerate(self.sessions):
-            s.link.pump(stop=stop if k == 0 else None)
+        for s in self.sessions:
+            s.link.pump()
         now = time.monotonic()
         if now >= self._next_hb:
             for s in self.sessions:
@@ -135,13 +133,9 @@ class Runtime:
         timeline = self.timeline
         if timeline is not None:
             timeline.mark("idle")
-
-        def moved() -> bool:
-            return seen is None or clock.restarts != restarts or (clock.t_last or 0.0) > seen
-
         while True:
-            has_moved = moved()
-            if has_moved and clock.now() >= next_t:
+            moved = seen is None or clock.restarts != restarts or (clock.t_last or 0.0) > seen
+            if moved and clock.now() >= next_t:
                 break
             if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
                 self.still_ticks += 1
@@ -150,15 +144,12 @@ class Runtime:
             # else until our time comes. Never spin on a zero timeout: a spinning
             # commander takes the CPU a lockstep simulator on the same (shared, 2-core)
             # machine needs to send that state.
-            remaining = clock.wall_for(next_t - clock.now()) if has_moved else 0.002
-            # Reading stops at the datagram that moved the clock: what came after it (a
-            # lockstep world's streams no tick reads, sent after the state) is read
-            # after this tick, while the world steps, not before it.
-            self.spin(min(max(remaining, 0.0001), 0.002), None if has_moved else moved)
-        self.spin(0.0, moved)
+            remaining = clock.wall_for(next_t - clock.now()) if moved else 0.002
+            self.spin(min(max(remaining, 0.0001), 0.002))
+        self.spin(0.0)
         self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts
         if timeline is not None:
-            timeline.mark("state_rx", self.sessions[0].link.rx_ns)
+            timeline.mark("state_rx", self.sessions[0].tel.clock_rx_ns)
             timeline.mark("paced")
 
     def lost_link(self) -> VehicleSession | None:

@@ -61,6 +61,7 @@ class Telemetry:
     position_jumps: int = 0
     max_plausible_speed: float = MAX_PLAUSIBLE_SPEED
     clock_jump: float = 0.0  # s the vehicle clock went back at its newest restart
+    clock_rx_ns: int = 0  # perf_counter_ns of the datagram that last moved the clock
     _plausible_run: int = 0
     _resync_samples: int = 0
     statustext: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
@@ -121,6 +122,9 @@ class Telemetry:
             self._resync_samples = 0
             self._plausible_run = 0
             self.implausible = None  # judged again on the new clock
+        if self.clock.t_last != before:
+            # the datagram that moved it (timelines; a link without the stamp reads 0)
+            self.clock_rx_ns = getattr(self.link, "rx_ns", 0)
 
     def _check_plausible(self, prev: VehicleState, t: float, pos: np.ndarray) -> None:
         """Flag a jump no vehicle flies (an EKF reset, a glitch, a forged frame)."""
