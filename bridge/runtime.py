@@ -133,9 +133,15 @@ class Runtime:
         timeline = self.timeline
         if timeline is not None:
             timeline.mark("idle")
+        # The vehicle's own stamps moved a period on since the last tick: its tick has
+        # come whatever our extrapolation says (a lockstep world moves one tick per
+        # setpoint; a rate estimate it dragged down made pace wait for the wall bound).
+        # Half a millisecond for time_boot_ms's rounding.
+        step = self.period - 0.0005
         while True:
-            moved = seen is None or clock.restarts != restarts or (clock.t_last or 0.0) > seen
-            if moved and clock.now() >= next_t:
+            same = seen is not None and clock.restarts == restarts
+            moved = not same or (clock.t_last or 0.0) > seen
+            if moved and ((same and (clock.t_last or 0.0) - seen >= step) or clock.now() >= next_t):
                 break
             if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
                 self.still_ticks += 1

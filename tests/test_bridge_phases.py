@@ -367,3 +367,24 @@ def test_landing_clearance_waits_for_an_obstacle_close_by(tmp_path):
     # Far now but coming at 2 m/s: not clear either (it would arrive during the descent).
     coming = np.array([[-2.0, 0.0, 0.0]])
     assert not landing.clearance(s, np.array([[2.0, 0.0, 1.0]]), coming)[1]
+
+
+def test_pace_ticks_once_the_vehicle_moved_a_period_whatever_its_clock_estimate(tmp_path):
+    """Strict lockstep just after OFFBOARD: the commander's clock had run ahead of the
+    vehicle (by less than bridge.clock.OVERSHOOT_RESET_S, so it holds) at a rate estimate
+    the standing world had dragged down, and the next tick was due on that clock. The
+    vehicle's state of its next tick (one period of its own time) came, yet pace waited
+    for the extrapolation and ticked only on the STILL_RESEND_S wall bound: seen 8 times
+    at a follow start (0.25 s each, 2 s of a 3.5 s flight), in old and new code alike."""
+    m, rt, s, link, said = _runtime(tmp_path)
+    clock = s.tel.clock
+    w = time.monotonic()
+    for k in range(11):  # 0.2 vehicle s in the last wall second: rate 0.2
+        clock.observe(5.0 + 0.02 * k, wall=w - 1.0 + 0.1 * k)
+    seen = clock.t_last
+    rt._tick_seen, rt._tick_restarts = seen, clock.restarts
+    next_t = clock.now(wall=w + 0.5) + 2 * rt.period  # our clock, ahead of the vehicle
+    clock.observe(seen + rt.period, wall=time.monotonic())  # the world's next tick
+    assert clock.t_last > seen and clock.now() < next_t
+    rt.pace(next_t, time.monotonic())
+    assert rt.still_ticks == 0
