@@ -14,6 +14,7 @@ import collections
 import struct
 import time
 from collections.abc import Callable
+from time import perf_counter_ns
 
 from bridge.clock import VehicleClock
 from bridge.flavours import ARDUPILOT, FLAVOURS, PX4
@@ -124,6 +125,8 @@ class Link:
         self.received = 0
         self.bad = 0
         self.last_rx_wall: float | None = None
+        self.rx_ns = 0  # perf_counter_ns when the newest datagram was read (timelines)
+        self.tx_ns = 0  # ... and when the newest message was handed to the socket
 
     def _log_sent(self, msg: object) -> None:
         if self.tlog is not None:
@@ -204,6 +207,7 @@ class Link:
             data = self.conn.recv()
             if not data:
                 break
+            self.rx_ns = perf_counter_ns()
             n += 1
             if self._allow_unsigned and looks_like_points(data):
                 grams.append(data)
@@ -229,8 +233,12 @@ class Link:
             return
         if self._fast_frames:
             msgs, rest = decode_frames(rest)
+            # Without pymavlink's post_message (~10 us a message, ~8 a lockstep tick):
+            # its per-system message table, loss count and mode string are for
+            # recv_match and wait_heartbeat, which the commander does not use (its
+            # handlers keep what it reads); signed links, whose link id it learns, do
+            # not come this way.
             for msg in msgs:
-                self.conn.post_message(msg)
                 self._dispatch(msg)
             if not rest:
                 return
@@ -271,6 +279,7 @@ class Link:
             self.conn.select(timeout)
 
     def send(self, msg: object) -> None:
+        self.tx_ns = perf_counter_ns()
         self.mav.send(msg)
 
     def send_heartbeat(self) -> None:

@@ -60,9 +60,23 @@ class RotationTrack:
         self.omega = np.zeros(d)
         self.P = np.diag([self.sigma_theta**2] * d + [self.sigma_omega**2] * d)
         self.t = float(t)
+        self._memo: tuple | None = None
 
     def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(R̂⁻, ω̂⁻, P⁻) at ``t`` without changing the track."""
+        # A pose is gated (innovation) and then taken (update) at the same t on the same
+        # state: the second prediction is the first (state arrays are replaced, never
+        # written in place, so identity says the state is unchanged).
+        memo = self._memo
+        if memo is not None and memo[0] == t and memo[1] is self.R and memo[2] is self.omega \
+                and memo[3] is self.P and memo[4] == self.t:  # fmt: skip
+            R_pred, omega, P = memo[5]
+            return R_pred.copy(), omega.copy(), P.copy()
+        out = self._predict(t)
+        self._memo = (t, self.R, self.omega, self.P, self.t, out)
+        return out[0].copy(), out[1].copy(), out[2].copy()
+
+    def _predict(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d = self.d
         dt = t - self.t
         phi = self.omega * dt
@@ -153,6 +167,16 @@ class RigidBodyTrack:
         rot = self.rotation
         rot.R, rot.omega, rot.P, rot.t = rotation
 
+    def max_point_speed2(self) -> float:
+        """The largest squared speed ‖v + ω × (R r)‖² of a surface point at the track's
+        own time: :meth:`estimate`'s velocities at ``self.t`` without extrapolating the
+        state by zero seconds (the tracker's speed gate, after every pose)."""
+        n = self.n
+        rot = self.rotation
+        v = self.translation.kf.x[n : 2 * n]
+        vel = v + so.omega_cross(rot.omega, self.body_points @ rot.R.T)
+        return float(np.einsum("ma,ma->m", vel, vel).max())
+
     def mahalanobis2(self, t: float, position: np.ndarray, R: np.ndarray) -> float:
         y, S = self.rotation.innovation(t, R)
         return self.translation.mahalanobis2(t, position) + float(y @ np.linalg.solve(S, y))
@@ -170,11 +194,11 @@ class RigidBodyTrack:
         return {"position": x[:n], "velocity": x[n : 2 * n], "R": R, "omega": omega}
 
     def estimate(
-        self, t: float, with_cov: bool = True
+        self, t: float, with_cov: bool | str = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Surface points (N, n), their velocities v + ω × (R r) (N, n), and the
         linearised covariance of [point, velocity] (N, 2n, 2n) at ``t`` (None
-        unless ``with_cov``)."""
+        unless ``with_cov``; ``"position"``: its position block (N, n, n) only)."""
         n = self.n
         x, Pc, _, _ = self.translation.predicted(t)
         R, omega, Pr = self.rotation.predicted(t)
@@ -186,8 +210,15 @@ class RigidBodyTrack:
         if not with_cov:
             return points, velocities, None
 
-        M = len(a)
         L = so.lever(a)  # (M, n, d)
+        if with_cov == "position":
+            # The point rows of J below are [I, 0, L, 0] and Σ is block diagonal
+            # (translation, rotation): J Σ Jᵀ's point block is Pc_pp + L Pr_θθ Lᵀ,
+            # without the (M, 2n, 2n + 2d) products (~0.15 ms for a 386-point body).
+            cov = L @ Pr[:d, :d] @ np.swapaxes(L, 1, 2)
+            cov += Pc[:n, :n]
+            return points, velocities, cov
+        M = len(a)
         W = so.omega_matrix(omega)
         J = np.zeros((M, 2 * n, 2 * n + 2 * d))
         J[:, :, : 2 * n] = np.eye(2 * n)

@@ -465,8 +465,7 @@ class ObstacleTracker:
             saved = tr.snapshot() if limit < np.inf else None
             tr.update(t, c, R)
             if saved is not None:
-                _, v, _ = tr.estimate(t, with_cov=False)
-                if not np.einsum("ma,ma->m", v, v).max() <= limit**2:
+                if not tr.max_point_speed2() <= limit**2:
                     tr.restore(saved)
                     return self._refused(t, key, tr, SPEED_GATED, c, R, report)
         else:
@@ -518,9 +517,7 @@ class ObstacleTracker:
             ages = t - t_last
         parts_p, parts_v, parts_c, parts_a = [pos], [vel], [cov], [ages]
         for b, tr in self.bodies.items():
-            p, v, cv = tr.estimate(t, bool(with_cov))
-            if only_pos:
-                cv = cv[:, :n, :n]
+            p, v, cv = tr.estimate(t, "position" if only_pos else bool(with_cov))
             parts_p.append(p)
             parts_v.append(v)
             parts_c.append(cv)

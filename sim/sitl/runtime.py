@@ -47,6 +47,7 @@ import select
 import time
 from dataclasses import dataclass, field
 
+from flightvf.timeline import Timeline
 from sim.sitl import px4_modes as px4
 from sim.sitl.link import UdpLink
 from sim.sitl.obstacle_publisher import ObstaclePublisher
@@ -191,6 +192,8 @@ class SitlRuntime:
         self.rounds = 0
         self.handler_errors = 0
         self.truth = None  # a sim.sitl.truth.TruthRecorder, updated every physics step
+        # FLIGHTVF_TIMELINE: when each tick's setpoint came and its telemetry went out
+        self.timeline = Timeline.from_env("sim")
 
     # ------------------------------------------------------------ network
     def poll(self, timeout: float) -> None:
@@ -211,6 +214,8 @@ class SitlRuntime:
                     log.exception("vehicle %d: error handling %s", ep.index, rx.msg.get_type())
                     continue
                 if tick:
+                    if self.timeline is not None:
+                        self.timeline.mark("sp_rx", link.rx_ns)
                     self._lock_pending.add(ep.index)
                     self._lock_last[ep.index] = time.perf_counter()
                     self._fallen.discard(ep.index)
@@ -305,22 +310,26 @@ class SitlRuntime:
     def _step(self, n: int, defer_truth: bool = False) -> None:
         """``n`` physics steps; ``defer_truth``: the truth's share of each is taken now and
         recorded at :meth:`_fold_truth` (a lockstep tick, after its telemetry is out)."""
-        world = self.world
         truth = self.truth
         record = None if truth is None else (truth.defer if defer_truth else truth.update)
-        for _ in range(n):
-            world.step(1)
-            t = world.t
-            for ep in self.endpoints:
+        endpoints = self.endpoints
+
+        def after_step(t: float) -> None:
+            for ep in endpoints:
                 ep.update(t)
             if record is not None:
                 record(t)
+
+        # One call: the world's step loop set up once a tick, not once a physics step.
+        self.world.step(n, after_step)
 
     def _fold_truth(self) -> None:
         if self.truth is not None:
             self.truth.fold()
 
-    def _telemetry(self, tick: bool = False) -> None:
+    def _telemetry(self, tick: bool = False, later: list | None = None) -> None:
+        """Send what is due; ``tick``: a lockstep tick's state too; ``later``: collect
+        the streams no tick waits for there (per endpoint), for :meth:`_telemetry_later`."""
         t = self.world.t
         links = self._links
         # One datagram per link and round where it fits (sim.sitl.link.MAX_BUNDLE_BYTES):
@@ -330,7 +339,12 @@ class SitlRuntime:
             link.begin_bundle()
         try:
             for ep in self.endpoints:
-                ep.stream(t)
+                if later is None:
+                    ep.stream(t)
+                else:
+                    streams: list = []
+                    later.append((ep, streams))
+                    ep.stream(t, streams)
                 if tick:
                     for link in ep.links[:1]:
                         # Not twice in one datagram when the stream was due anyway.
@@ -353,6 +367,19 @@ class SitlRuntime:
                 pub.publish_bulk(ahead=True)
         finally:
             # Never leave a bundle open: command replies sent outside it go at once.
+            for link in links:
+                link.flush_bundle()
+
+    def _telemetry_later(self, later: list) -> None:
+        """The streams a strict tick held back, once its state is out (one datagram a
+        link again)."""
+        links = self._links
+        for link in links:
+            link.begin_bundle()
+        try:
+            for ep, streams in later:
+                ep.send_streamed(streams)
+        finally:
             for link in links:
                 link.flush_bundle()
 
@@ -417,13 +444,22 @@ class SitlRuntime:
         st.steps += 1
         st.strict_steps += int(strict)
         st.sim_s += n * self.world.dt
-        self._telemetry(tick=True)
+        # In offboard control the commander waits for this state: what it does not read
+        # in its tick goes after it.
+        later: list | None = [] if strict else None
+        self._telemetry(tick=True, later=later)
+        if self.timeline is not None:
+            self.timeline.mark("sent", max(link.tx_ns for link in self._links))
+        if later:
+            self._telemetry_later(later)
         self._fold_truth()
         self._resync()
         # The world now waits for the next setpoints (measured from here: the commander's
         # processing of this tick is part of each wait).
         self._wait_since = time.perf_counter()
         self.poll(0.0)
+        if self.timeline is not None:
+            self.timeline.mark("idle")
 
     def _standstill_time(self, now: float) -> None:
         """While the world waits, SYSTEM_TIME with the unchanged vehicle time every
@@ -577,6 +613,8 @@ class SitlRuntime:
         return "; ".join(parts)
 
     def close(self) -> None:
+        if self.timeline is not None:
+            self.timeline.write()
         for ep in self.endpoints:
             for link in ep.links:
                 link.close()
