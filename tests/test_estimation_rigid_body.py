@@ -160,6 +160,20 @@ def test_body_without_registered_points_is_its_origin_and_points_can_be_register
         tr.register_body("b", np.zeros((2, 2)))
 
 
+def _turning_poses(rng: np.random.Generator, n: int, steps: int):
+    """(t, centre, quaternion) of a body drifting and turning (yaw, and in 3-D a slow roll
+    and pitch), with a little noise: ``steps`` poses DT apart."""
+    for k in range(steps):
+        t = k * DT
+        yaw = 0.8 * t + 0.01 * rng.standard_normal()
+        if n == 2:
+            q = so.yaw_to_quat(yaw)
+        else:
+            q = so.matrix_to_quat(so.exp_map(np.array([0.2 * t, -0.1 * t, yaw])))
+        c = np.r_[0.3 * t, np.sin(t), 0.1 * t][:n] + 0.005 * rng.standard_normal(n)
+        yield t, c, q
+
+
 @pytest.mark.parametrize("n", [2, 3])
 def test_position_covariance_is_the_point_block_of_the_joint_one(n):
     """``with_cov="position"`` (what the commander's vehicle margin reads every tick) in
@@ -168,17 +182,10 @@ def test_position_covariance_is_the_point_block_of_the_joint_one(n):
     rng = np.random.default_rng(n)
     body = rng.uniform(-0.4, 0.4, size=(40, n))
     tr = ObstacleTracker(TrackerConfig(dimension=n, bodies={"b": body}))
-    for k in range(120):
-        t = k * DT
-        yaw = 0.8 * t + 0.01 * rng.standard_normal()
-        if n == 2:
-            q = so.yaw_to_quat(yaw)
-        else:
-            q = so.matrix_to_quat(so.exp_map(np.array([0.2 * t, -0.1 * t, yaw])))
-        c = np.r_[0.3 * t, np.sin(t), 0.1 * t][:n] + 0.005 * rng.standard_normal(n)
+    for t, c, q in _turning_poses(rng, n, 120):
         assert tr.update_pose(t, "b", c, q).accepted == 1
     track = tr.bodies["b"]
-    for t in (k * DT, k * DT + 0.013, k * DT + 0.4):
+    for t in (track.t, track.t + 0.013, track.t + 0.4):
         p_full, v_full, full = track.estimate(t, True)
         p, v, pos = track.estimate(t, "position")
         np.testing.assert_array_equal(p, p_full)
@@ -198,14 +205,7 @@ def test_speed_gate_reads_the_estimate_at_the_track_time(n):
     body = rng.uniform(-0.5, 0.5, size=(60, n))
     tr = ObstacleTracker(TrackerConfig(dimension=n, bodies={"b": body}))
     accepted = 0
-    for k in range(80):
-        t = k * DT
-        yaw = 0.8 * t + 0.01 * rng.standard_normal()
-        if n == 2:
-            q = so.yaw_to_quat(yaw)
-        else:
-            q = so.matrix_to_quat(so.exp_map(np.array([0.2 * t, -0.1 * t, yaw])))
-        c = np.r_[0.3 * t, np.sin(t), 0.1 * t][:n] + 0.005 * rng.standard_normal(n)
+    for t, c, q in _turning_poses(rng, n, 80):
         accepted += tr.update_pose(t, "b", c, q).accepted
         track = tr.bodies["b"]
         _, vel, _ = track.estimate(track.t, with_cov=False)

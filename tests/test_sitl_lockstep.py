@@ -176,9 +176,8 @@ def test_dead_commander_in_strict_lockstep_gets_the_offboard_failsafe(tmp_path):
     assert res.truth["collisions"] == 0
 
 
-def _offboard(sitl: SitlProcess, wall_period: float, seconds: float) -> None:
-    """Arm, take off (AUTO.TAKEOFF to 1.5 m), switch to OFFBOARD, then stream a hover
-    for ``seconds`` of wall time at ``wall_period`` (a commander of that speed)."""
+def _take_off(sitl: SitlProcess) -> None:
+    """Arm and take off (AUTO.TAKEOFF to the scenario's 1.5 m); returns above 1.3 m."""
     arm, takeoff = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF
     assert sitl.recv(0, "HEARTBEAT", timeout=10) is not None
     assert sitl.command_long(0, arm, 1).result == mavlink.MAV_RESULT_ACCEPTED
@@ -186,6 +185,12 @@ def _offboard(sitl: SitlProcess, wall_period: float, seconds: float) -> None:
     assert sitl.command_long(0, takeoff, 0, 0, 0, nan, nan, nan, nan).result == 0
     up = sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.3)
     assert up is not None, "takeoff altitude not reached"
+
+
+def _offboard(sitl: SitlProcess, wall_period: float, seconds: float) -> None:
+    """Arm, take off (AUTO.TAKEOFF to 1.5 m), switch to OFFBOARD, then stream a hover
+    for ``seconds`` of wall time at ``wall_period`` (a commander of that speed)."""
+    _take_off(sitl)
     # The proof-of-life stream at the client's own speed too: the guard judges from arming.
     ack = sitl.enter_offboard(0, rate=1.0 / wall_period)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
@@ -296,14 +301,8 @@ def test_strict_tick_sends_its_observations_before_its_state():
     it. (The simulator may send them while it steps, before the state.)"""
     args = ["--lockstep", "--lockstep-dt", f"{PERIOD:g}", "--lockstep-timeout", "0.05",
             "--lockstep-offboard-timeout", "3", "--param", "MIS_TAKEOFF_ALT=1.5"]  # fmt: skip
-    arm, takeoff = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF
     with SitlProcess("paper-3d-dynamic", speed=1.0, args=args, rates={}) as sitl:
-        assert sitl.recv(0, "HEARTBEAT", timeout=10) is not None
-        assert sitl.command_long(0, arm, 1).result == mavlink.MAV_RESULT_ACCEPTED
-        nan = math.nan
-        assert sitl.command_long(0, takeoff, 0, 0, 0, nan, nan, nan, nan).result == 0
-        up = sitl.recv(0, "LOCAL_POSITION_NED", timeout=20, condition=lambda m: m.z < -1.3)
-        assert up is not None, "takeoff altitude not reached"
+        _take_off(sitl)
         ack = sitl.enter_offboard(0)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
         sock = sitl.conns[0].port
