@@ -61,55 +61,219 @@ def _median_us(values: list[int]) -> float | None:
     return round(statistics.median(values) / 1e3, 1) if values else None
 
 
-def critical_path(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict:
-    """Medians (us) of the parts of each strict lockstep cycle, from the two processes'
-    timelines (module doc). A cycle is one commander tick: the state it read (the
-    simulator's tick that began with the setpoint before it), its setpoint, and the
-    simulator's read of that setpoint. Cycles longer than 20 ms (before OFFBOARD, a
-    descheduled process) are left out and counted."""
+def _last_before(xs: list[int], x: int) -> int | None:
+    k = bisect.bisect_right(xs, x) - 1
+    return xs[k] if k >= 0 else None
+
+
+def _first_after(xs: list[int], x: int) -> int | None:
+    k = bisect.bisect_right(xs, x)
+    return xs[k] if k < len(xs) else None
+
+
+def strict_cycles(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> tuple[list[dict], int]:
+    """The strict lockstep cycles of the two timelines, each the stamps (ns) of one
+    commander tick: ``a`` the simulator's read of the setpoint before it, ``s`` that
+    tick's state handed to sendto, ``i`` the simulator free again, ``r`` the commander's
+    read of that state, ``p`` paced, ``c`` its setpoint sent, ``d`` its tick done, ``a2``
+    the simulator's read of that setpoint; and how many cycles longer than 20 ms (before
+    OFFBOARD, a descheduled process) were left out."""
     sp_rx, sent, s_idle = (sorted(sim.get(k, [])) for k in ("sp_rx", "sent", "idle"))
     st_rx, paced, sp_sent, done = (
         sorted(cmd.get(k, [])) for k in ("state_rx", "paced", "sp_sent", "tick_done")
     )
-    parts: dict[str, list[int]] = {k: [] for k in (
-        "cycle", "sim_path", "wake_cmd", "cmd_path", "cmd_pace", "wake_sim", "sim_after",
-        "cmd_after")}  # fmt: skip
+    out: list[dict] = []
     long = 0
-
-    def last_before(xs: list[int], x: int) -> int | None:
-        k = bisect.bisect_right(xs, x) - 1
-        return xs[k] if k >= 0 else None
-
-    def first_after(xs: list[int], x: int) -> int | None:
-        k = bisect.bisect_right(xs, x)
-        return xs[k] if k < len(xs) else None
-
     for c in sp_sent:
-        r = last_before(st_rx, c)
-        p = last_before(paced, c)
-        a = None if r is None else last_before(sp_rx, r)
-        s = None if a is None else first_after(sent, a)
-        a2 = first_after(sp_rx, c)
-        d = first_after(done, c)
+        r = _last_before(st_rx, c)
+        p = _last_before(paced, c)
+        a = None if r is None else _last_before(sp_rx, r)
+        s = None if a is None else _first_after(sent, a)
+        a2 = _first_after(sp_rx, c)
+        d = _first_after(done, c)
         if None in (r, p, a, s, a2, d) or s > r + 1_000_000:
             continue
         if a2 - a > 20_000_000:
             long += 1
             continue
-        si = first_after(s_idle, s)
-        parts["cycle"].append(a2 - a)
-        parts["sim_path"].append(s - a)
-        parts["wake_cmd"].append(r - s)
-        parts["cmd_path"].append(c - r)
-        parts["cmd_pace"].append(p - r)
-        parts["wake_sim"].append(a2 - c)
-        parts["cmd_after"].append(d - c)
-        if si is not None:
-            parts["sim_after"].append(si - s)
+        out.append({"a": a, "s": s, "i": _first_after(s_idle, s), "r": r, "p": p, "c": c,
+                    "d": d, "a2": a2})  # fmt: skip
+    return out, long
+
+
+def critical_path(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict:
+    """Medians (us) of the parts of each strict lockstep cycle (:func:`strict_cycles`),
+    from the two processes' timelines (module doc)."""
+    cycles, long = strict_cycles(sim, cmd)
+    parts: dict[str, list[int]] = {k: [] for k in (
+        "cycle", "sim_path", "wake_cmd", "cmd_path", "cmd_pace", "wake_sim", "sim_after",
+        "cmd_after")}  # fmt: skip
+    for y in cycles:
+        parts["cycle"].append(y["a2"] - y["a"])
+        parts["sim_path"].append(y["s"] - y["a"])
+        parts["wake_cmd"].append(y["r"] - y["s"])
+        parts["cmd_path"].append(y["c"] - y["r"])
+        parts["cmd_pace"].append(y["p"] - y["r"])
+        parts["wake_sim"].append(y["a2"] - y["c"])
+        parts["cmd_after"].append(y["d"] - y["c"])
+        if y["i"] is not None:
+            parts["sim_after"].append(y["i"] - y["s"])
     out = {k: _median_us(v) for k, v in parts.items()}
-    out["cycles"] = len(parts["cycle"])
+    out["cycles"] = len(cycles)
     out["left_out"] = long
     return out
+
+
+SEGMENTS = ("sim_path", "wake_cmd", "cmd_pace", "cmd_work", "wake_sim")
+# Wall time in a segment that was not the process's CPU time, beyond this, is counted as
+# preemption (the clocks' own granularity and a syscall's sleep are below it).
+OFF_CPU_NS = 50_000
+
+
+def _in(xs: list[int], lo: int, hi: int) -> bool:
+    k = bisect.bisect_left(xs, lo)
+    return k < len(xs) and xs[k] <= hi
+
+
+def _gc_ns(starts: list[int], stops: list[int], lo: int, hi: int) -> int:
+    """Collector time inside [lo, hi] (stamps of one process, starts and stops paired)."""
+    total = 0
+    k = bisect.bisect_left(stops, lo)
+    while k < len(starts) and starts[k] <= hi:
+        total += max(0, min(stops[k], hi) - max(starts[k], lo))
+        k += 1
+    return total
+
+
+def _cpu_at(tl: dict[str, list[int]], event: str) -> dict[int, int]:
+    return dict(zip(tl.get(event, []), tl.get("cpu:" + event, []), strict=False))
+
+
+def tail_breakdown(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict:
+    """Where the time of the ticks longer than the median goes (us per tick, over all
+    strict cycles): the cycle's distribution, and its excess over the median split by
+    segment and by cause. Each segment's excess over its own median is given to, in
+    turn: preemption (wall that was not the process's CPU time), the cyclic collector
+    (gc), the other side not free yet (``cmd_after``: the commander's after-send work
+    of its last tick when the state came, ``sim_after`` the simulator's), a point scan
+    sent (``sim_path``) or decoded and tracked (commander), a still resend, and the rest
+    (``work`` in a process, ``wake`` in a hand-over). A cause's share is its excess over
+    the sum of the segments' excesses."""
+    cycles, long = strict_cycles(sim, cmd)
+    if not cycles:
+        return {"cycles": 0}
+    gc = {}
+    for who, tl in (("sim", sim), ("cmd", cmd)):
+        starts = sorted(x for g in range(3) for x in tl.get(f"gc{g}_start", []))
+        stops = sorted(x for g in range(3) for x in tl.get(f"gc{g}_stop", []))
+        gc[who] = (starts[: len(stops)], stops)
+    s_tick, s_scan = sorted(sim.get("tick", [])), sorted(sim.get("scan", []))
+    c_idle, c_scan = sorted(cmd.get("idle", [])), sorted(cmd.get("scan", []))
+    c_still = sorted(cmd.get("still", []))
+    cpu_tick, cpu_sent = _cpu_at(sim, "tick"), _cpu_at(sim, "sent")
+    cpu_paced, cpu_sp = _cpu_at(cmd, "paced"), _cpu_at(cmd, "sp_sent")
+    seg = {k: [] for k in SEGMENTS}
+    for y in cycles:
+        seg["sim_path"].append(y["s"] - y["a"])
+        seg["wake_cmd"].append(y["r"] - y["s"])
+        seg["cmd_pace"].append(y["p"] - y["r"])
+        seg["cmd_work"].append(y["c"] - y["p"])
+        seg["wake_sim"].append(y["a2"] - y["c"])
+    med = {k: statistics.median(v) for k, v in seg.items()}
+    causes: dict[str, float] = {}
+    by_seg = {k: 0.0 for k in SEGMENTS}
+
+    def give(cause: str, ns: float, left: float) -> float:
+        take = min(max(ns, 0.0), left)
+        if take > 0:
+            causes[cause] = causes.get(cause, 0.0) + take
+        return left - take
+
+    counts = {"sim_scan": 0, "cmd_scan": 0, "gc_sim": 0, "gc_cmd": 0, "still": 0}
+    for j, y in enumerate(cycles):
+        a, s_, r, p, c, a2 = y["a"], y["s"], y["r"], y["p"], y["c"], y["a2"]
+        # The simulator marks a scan once it is sent, after the tick's state stamp.
+        scan_sim = _in(s_scan, a, y["i"] if y["i"] is not None else s_)
+        scan_cmd = _in(c_scan, p, c)
+        still = _in(c_still, r, c)
+        counts["sim_scan"] += scan_sim
+        counts["cmd_scan"] += scan_cmd
+        counts["still"] += still
+        g_sim, g_cmd = _gc_ns(*gc["sim"], a, a2), _gc_ns(*gc["cmd"], a, a2)
+        counts["gc_sim"] += g_sim > 0
+        counts["gc_cmd"] += g_cmd > 0
+        for name in SEGMENTS:
+            left = seg[name][j] - med[name]
+            if left <= 0:
+                continue
+            by_seg[name] += left
+            if name == "sim_path":
+                t0 = _first_after(s_tick, a - 1)
+                if t0 is not None and t0 <= s_ and t0 in cpu_tick and s_ in cpu_sent:
+                    off = (s_ - t0) - (cpu_sent[s_] - cpu_tick[t0])
+                    left = give("sim_preempted", off - OFF_CPU_NS, left)
+                left = give("sim_gc", _gc_ns(*gc["sim"], a, s_), left)
+                left = give("sim_scan" if scan_sim else "sim_work", left, left)
+            elif name == "wake_cmd":
+                i0 = _last_before(c_idle, r)
+                busy = 0 if i0 is None else i0 - s_
+                left = give("cmd_gc", _gc_ns(*gc["cmd"], s_, r), left)
+                left = give("cmd_after", busy, left)
+                left = give("wake_cmd", left, left)
+            elif name == "cmd_pace":
+                left = give("cmd_gc", _gc_ns(*gc["cmd"], r, p), left)
+                left = give("still_resend", left if still else 0, left)
+                left = give("cmd_scan" if scan_cmd else "cmd_work", left, left)
+            elif name == "cmd_work":
+                if p in cpu_paced and c in cpu_sp:
+                    off = (c - p) - (cpu_sp[c] - cpu_paced[p])
+                    left = give("cmd_preempted", off - OFF_CPU_NS, left)
+                left = give("cmd_gc", _gc_ns(*gc["cmd"], p, c), left)
+                left = give("cmd_scan" if scan_cmd else "cmd_work", left, left)
+            else:
+                i = y["i"]
+                busy = 0 if i is None else i - c
+                left = give("sim_gc", _gc_ns(*gc["sim"], c, a2), left)
+                left = give("sim_after", busy, left)
+                left = give("wake_sim", left, left)
+    n = len(cycles)
+    cyc = sorted(y["a2"] - y["a"] for y in cycles)
+    total = sum(by_seg.values()) or 1.0
+    span = cycles[-1]["a2"] - cycles[0]["a"]
+
+    def pct(q: float) -> float:
+        return round(cyc[min(int(q * n), n - 1)] / 1e3, 1)
+
+    gc_runs = {}
+    for who, (starts, stops) in gc.items():
+        inside = _gc_ns(starts, stops, cycles[0]["a"], cycles[-1]["a2"])
+        k = sum(1 for x in starts if cycles[0]["a"] <= x <= cycles[-1]["a2"])
+        gc_runs[who] = {"collections": k, "ms": round(inside / 1e6, 2)}
+    return {
+        "cycles": n,
+        "left_out": long,
+        "cycle_us": {
+            "mean": round(sum(cyc) / n / 1e3, 1),
+            "p50": pct(0.5),
+            "p90": pct(0.9),
+            "p99": pct(0.99),
+            "max": round(cyc[-1] / 1e3, 1),
+            "excess_over_median": round((sum(cyc) / n - statistics.median(cyc)) / 1e3, 1),
+        },  # fmt: skip
+        # Wall between the first and the last cycle that no cycle covers (left out, or a
+        # tick the commander did not answer): ms per tick.
+        "uncovered_us_per_tick": round((span - sum(cyc)) / n / 1e3, 1),
+        "segment_median_us": {k: round(v / 1e3, 1) for k, v in med.items()},
+        "segment_excess_us": {k: round(v / n / 1e3, 1) for k, v in by_seg.items()},
+        "cause_excess_us": {
+            k: round(v / n / 1e3, 1) for k, v in sorted(causes.items(), key=lambda kv: -kv[1])
+        },
+        "cause_share": {
+            k: round(v / total, 3) for k, v in sorted(causes.items(), key=lambda kv: -kv[1])
+        },
+        "ticks_with": counts,
+        "gc": gc_runs,
+    }
 
 
 def _timeline(directory: Path) -> dict:
@@ -117,7 +281,8 @@ def _timeline(directory: Path) -> dict:
         files = sorted(directory.glob(f"{name}-*.json"))
         return json.loads(files[-1].read_text()) if files else {}
 
-    return critical_path(read("sim"), read("commander"))
+    sim, cmd = read("sim"), read("commander")
+    return {**critical_path(sim, cmd), "tail": tail_breakdown(sim, cmd)}
 
 
 def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool = False) -> dict:
@@ -175,8 +340,18 @@ def _tree_flight(tree: Path, out: Path, args) -> dict:
     script = str(tree / "bench" / "bench_lockstep.py")
     cmd = [sys.executable, script, "--scenario", args.scenario, "--duration",
            str(args.duration), "--use", args.use, "--out", str(out)]  # fmt: skip
+    if args.timeline:
+        cmd.append("--timeline")
     text = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
-    return json.loads(text.stdout.strip().splitlines()[-1])
+    f = json.loads(text.stdout.strip().splitlines()[-1])
+    if args.timeline:
+        # Read here, by this checkout's analysis: the baseline's own bench may not have
+        # it (its timeline lacks the newer marks; the cycle distribution needs none).
+        f.pop("timeline_us", None)
+        tail = _timeline(out / "0" / "timeline")["tail"]
+        f["cycle_us"] = tail.get("cycle_us")
+        f["cause_excess_us"] = tail.get("cause_excess_us")
+    return f
 
 
 PAIRED_KEYS = ("rtf", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick")
@@ -228,6 +403,11 @@ def _ab(args) -> int:
             key: statistics.median(f[key] for f in ok) if ok else None
             for key in ("rtf", "ms_per_tick", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick", "load")
         }
+        cyc = [f["cycle_us"] for f in ok if f.get("cycle_us")]
+        if cyc:
+            summary[name]["cycle_us"] = {
+                k: statistics.median(c[k] for c in cyc) for k in ("mean", "p50", "p90", "p99")
+            }
     a, b = summary[sha]["rtf"], summary["now"]["rtf"]
     summary["rtf_ratio_now_over_baseline"] = round(b / a, 2) if a and b else None
     summary["paired"] = paired_ratios(runs[sha], runs["now"])

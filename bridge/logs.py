@@ -154,6 +154,7 @@ class RunLog:
         self._rows = 0
         self._errors = 0
         self._last_flush = time.monotonic()
+        self.timeline = None  # a flightvf.timeline.Timeline: marks each periodic flush
         if self.dir is not None:
             self.dir.mkdir(parents=True, exist_ok=True)
             self._csv = open(self.dir / "ticks.csv", "w", newline="")  # noqa: SIM115
@@ -187,6 +188,8 @@ class RunLog:
         if now - self._last_flush > 0.5:
             self._csv.flush()
             self._last_flush = now
+            if self.timeline is not None:
+                self.timeline.mark("log_flush")
 
     def field_error(
         self, p: np.ndarray, t: float, points: np.ndarray, velocities: Any, error: str

@@ -46,6 +46,7 @@ class Runtime:
         self.still_ticks = 0  # ticks sent after STILL_RESEND_S without a move of the vehicle
         # FLIGHTVF_TIMELINE: when each tick's state came and its setpoint went out
         self.timeline = Timeline.from_env("commander")
+        log.timeline = self.timeline
 
     @property
     def period(self) -> float:
@@ -145,6 +146,8 @@ class Runtime:
                 break
             if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
                 self.still_ticks += 1
+                if timeline is not None:
+                    timeline.mark("still")
                 break
             # Waiting for the vehicle to move, sleep in select until its state arrives;
             # else until our time comes. Never spin on a zero timeout: a spinning
@@ -153,6 +156,8 @@ class Runtime:
             remaining = clock.wall_for(next_t - clock.now()) if moved else 0.002
             self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
+        if timeline is not None and clock.restarts != restarts:
+            timeline.mark("clock_restart")
         self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts
         if timeline is not None:
             timeline.mark("state_rx", self.sessions[0].tel.clock_rx_ns)

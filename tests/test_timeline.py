@@ -7,6 +7,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
+
 from flightvf.timeline import ENV, Timeline
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,6 +35,24 @@ def test_off_without_the_variable_and_written_with_it(tmp_path, monkeypatch):
     assert path.name.startswith("sim-") and data["sent"][0] == 5 and data["sent"][1] > 5
 
 
+def test_marks_carry_cpu_time_and_collections_are_marked(tmp_path):
+    import gc
+
+    tl = Timeline(tmp_path, "cmd")
+    try:
+        tl.mark("a")
+        sum(i * i for i in range(200_000))  # CPU work between the marks
+        tl.mark("b")
+        gc.collect()
+    finally:
+        tl.close()
+    gc.collect()  # not marked any more
+    data = json.loads(tl.write().read_text())
+    assert data["cpu:b"][0] > data["cpu:a"][0]
+    assert len(data["gc2_start"]) == len(data["gc2_stop"]) == 1
+    assert data["gc2_start"][0] <= data["gc2_stop"][0]
+
+
 def test_critical_path_splits_each_cycle():
     us = 1000  # ns
     sim: dict[str, list[int]] = {"sp_rx": [], "sent": [], "idle": []}
@@ -56,3 +76,60 @@ def test_critical_path_splits_each_cycle():
     assert cp["sim_path"] == 800 and cp["wake_cmd"] == 50 and cp["cmd_path"] == 400
     assert cp["cmd_pace"] == 100 and cp["wake_sim"] == 60 and cp["cycle"] == 1310
     assert cp["sim_after"] == 100 and cp["cmd_after"] == 50
+
+
+def test_tail_breakdown_gives_each_long_tick_its_cause():
+    """Synthetic cycles of 1000 us (sim 500, wake 100, pace 100, work 200, wake 100);
+    every fourth has a scan (+400 us of simulator CPU, +300 of commander tracking), one
+    a 200 us simulator collection, one 300 us of the simulator preempted, one the
+    commander's last tick's work still running when the state came (+150 us)."""
+    us = 1000
+    sim: dict[str, list[int]] = {k: [] for k in ("sp_rx", "tick", "sent", "idle", "scan")}
+    cmd: dict[str, list[int]] = {
+        k: [] for k in ("idle", "state_rx", "paced", "sp_sent", "tick_done", "scan")
+    }
+    sim.update({"cpu:tick": [], "cpu:sent": [], "gc0_start": [], "gc0_stop": []})
+    cmd.update({"cpu:paced": [], "cpu:sp_sent": []})
+    t = cpu_s = cpu_c = 0
+    for k in range(40):
+        scan, gc, pre, busy = k % 4 == 1, k == 6, k == 10, k == 14
+        sim_work = 500 + 400 * scan + 200 * gc
+        sim_wall = sim_work + 300 * pre
+        sim["sp_rx"].append(t)
+        sim["tick"].append(t)
+        sim["cpu:tick"].append(cpu_s)
+        if gc:
+            sim["gc0_start"].append(t + 100 * us)
+            sim["gc0_stop"].append(t + 300 * us)
+        s = t + sim_wall * us
+        sim["sent"].append(s)
+        cpu_s += sim_work * us
+        sim["cpu:sent"].append(cpu_s)
+        if scan:
+            sim["scan"].append(s + 10 * us)
+        sim["idle"].append(s + 50 * us)
+        cmd["idle"].append(s + (150 * us if busy else -10 * us))
+        r = s + (250 if busy else 100) * us
+        p = r + 100 * us
+        cmd["state_rx"].append(r)
+        cmd["paced"].append(p)
+        cmd["cpu:paced"].append(cpu_c)
+        if scan:
+            cmd["scan"].append(p + 1 * us)
+        c = p + (200 + 300 * scan) * us
+        cpu_c += c - p
+        cmd["sp_sent"].append(c)
+        cmd["cpu:sp_sent"].append(cpu_c)
+        cmd["tick_done"].append(c + 50 * us)
+        t = c + 100 * us
+    sim["sp_rx"].append(t)
+    tb = _bench().tail_breakdown(sim, cmd)
+    assert tb["cycles"] == 40 and tb["cycle_us"]["p50"] == 1000.0
+    ex = {k: pytest.approx(v, abs=0.06) for k, v in tb["cause_excess_us"].items()}
+    assert ex["sim_scan"] == 10 * 400 / 40 and ex["cmd_scan"] == 10 * 300 / 40
+    assert ex["sim_gc"] == 200 / 40 and ex["sim_preempted"] == (300 - 50) / 40
+    assert ex["sim_work"] == 50 / 40  # preemption up to the allowance is not counted
+    assert ex["cmd_after"] == 150 / 40
+    assert tb["ticks_with"]["sim_scan"] == 10 and tb["ticks_with"]["cmd_scan"] == 10
+    assert tb["ticks_with"]["gc_sim"] == 1 and tb["gc"]["sim"]["collections"] == 1
+    assert abs(sum(tb["cause_share"].values()) - 1.0) < 0.01

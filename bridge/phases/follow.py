@@ -109,6 +109,7 @@ class Follow:
         self._last_now: float | None = None
         self._restarts = 0
         self._overshoots = 0
+        self._points_seen = 0  # obstacle points decoded by the last tick (timelines)
 
     def advance(self) -> float:
         """Vehicle time now, after adding what passed since the last call to ``elapsed``.
@@ -323,6 +324,12 @@ class Follow:
         """One control tick for every vehicle."""
         rt, m, st = self.rt, self.rt.m, self.stats
         wall0 = time.perf_counter()
+        if rt.timeline is not None:
+            # Points decoded while pacing, handed to the tracker in this tick: a scan.
+            seen = getattr(self.obstacles, "point_messages", 0)
+            if seen != self._points_seen:
+                self._points_seen = seen
+                rt.timeline.mark("scan")
         t_now = self.advance()
         t_field = t_now if m.time_origin == "vehicle" else st.elapsed
         ages = [s.tel.state_age() for s in rt.sessions]

@@ -415,6 +415,10 @@ class SitlRuntime:
         p, st = self.pacing, self.lock
         waited = 0.0 if self._wait_since is None else now - self._wait_since
         cpu = time.process_time()
+        timeline = self.timeline
+        if timeline is not None:
+            timeline.mark("tick")
+            points = sum(pub.sent_points for pub in self.publishers)
         n = max(1, round(p.lockstep_dt / self.world.dt))
         if strict and self._last_strict_wall is not None:
             # The real-time factor while the commander flies: tick to tick, stepping
@@ -448,8 +452,10 @@ class SitlRuntime:
         # in its tick goes after it.
         later: list | None = [] if strict else None
         self._telemetry(tick=True, later=later)
-        if self.timeline is not None:
-            self.timeline.mark("sent", max(link.tx_ns for link in self._links))
+        if timeline is not None:
+            if sum(pub.sent_points for pub in self.publishers) != points:
+                timeline.mark("scan")
+            timeline.mark("sent", max(link.tx_ns for link in self._links))
         if later:
             self._telemetry_later(later)
         self._fold_truth()
@@ -458,8 +464,8 @@ class SitlRuntime:
         # processing of this tick is part of each wait).
         self._wait_since = time.perf_counter()
         self.poll(0.0)
-        if self.timeline is not None:
-            self.timeline.mark("idle")
+        if timeline is not None:
+            timeline.mark("idle")
 
     def _standstill_time(self, now: float) -> None:
         """While the world waits, SYSTEM_TIME with the unchanged vehicle time every
