@@ -9,6 +9,7 @@ both tick on it) and :meth:`Runtime.lost_link` the one lost-link check.
 
 from __future__ import annotations
 
+import math
 import select
 import signal
 import time
@@ -25,6 +26,8 @@ from flightvf.timeline import Timeline
 # shared 2 cores was 0.49 s, most are under 0.1 s), shorter than PX4's COM_OF_LOSS_T
 # (1 s) at real time.
 STILL_RESEND_S = 0.25
+# time_boot_ms's rounding: a vehicle stamp one period on may read half a millisecond short.
+STAMP_ROUNDING_S = 0.0005
 
 
 class Runtime:
@@ -105,12 +108,20 @@ class Runtime:
                 continue
             # At the rate on the vehicle clock, and never slower than that in wall time:
             # a lockstep simulator advances only when setpoints arrive, so waiting for its
-            # clock to move would stop both.
+            # clock to move would stop both. Or once the vehicle's own stamps moved a
+            # period, as pace ticks: our clock, held ahead of a lockstep world at a rate
+            # estimate it dragged down, left only the wall bound (the world at ~1x).
             valid = s.tel is not None and s.tel.clock.valid
             t = s.tel.clock.now() if valid else 0.0
-            if (valid and t - s.last_stream_t >= period) or now - s.last_stream_wall >= period:
+            stamp = s.tel.clock.t_last if valid else -math.inf
+            if (
+                (valid and t - s.last_stream_t >= period)
+                or self._moved_a_period(stamp, s.last_stream_seen)
+                or now - s.last_stream_wall >= period
+            ):
                 s.offboard.hold(t, s.yaw)
                 s.last_stream_t = t
+                s.last_stream_seen = stamp
                 s.last_stream_wall = now
         if self.interruptible and self.stop_reason is not None:
             raise Interrupted(self.stop_reason)
@@ -137,12 +148,12 @@ class Runtime:
         # The vehicle's own stamps moved a period on since the last tick: its tick has
         # come whatever our extrapolation says (a lockstep world moves one tick per
         # setpoint; a rate estimate it dragged down made pace wait for the wall bound).
-        # Half a millisecond for time_boot_ms's rounding.
-        step = self.period - 0.0005
         while True:
             same = seen is not None and clock.restarts == restarts
             moved = not same or (clock.t_last or 0.0) > seen
-            if moved and ((same and (clock.t_last or 0.0) - seen >= step) or clock.now() >= next_t):
+            if moved and (
+                (same and self._moved_a_period(clock.t_last or 0.0, seen)) or clock.now() >= next_t
+            ):
                 break
             if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
                 self.still_ticks += 1
@@ -162,6 +173,10 @@ class Runtime:
         if timeline is not None:
             timeline.mark("state_rx", self.sessions[0].tel.clock_rx_ns)
             timeline.mark("paced")
+
+    def _moved_a_period(self, stamp: float, seen: float) -> bool:
+        """The vehicle's newest stamp is a period (of its own time) past ``seen``."""
+        return stamp - seen >= self.period - STAMP_ROUNDING_S
 
     def lost_link(self) -> VehicleSession | None:
         """The first vehicle not heard for ``link.lost_after`` wall seconds, if any."""

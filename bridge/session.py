@@ -52,6 +52,7 @@ class VehicleSession:
     offboard: Offboard | None = None
     streaming: bool = False
     last_stream_t: float = -math.inf
+    last_stream_seen: float = -math.inf  # the vehicle's newest stamp at the last hold
     last_stream_wall: float = -math.inf
     ground_z: float = 0.0
     yaw: float = 0.0

@@ -79,6 +79,9 @@ class RecordingLink:
     def pump(self) -> int:
         return 0
 
+    def flush_points(self) -> None:
+        pass
+
     def commands(self) -> list:
         return [m for m in mavlink.MAVLink(None).parse_buffer(bytes(self.out.data)) or []]
 
@@ -388,3 +391,32 @@ def test_pace_ticks_once_the_vehicle_moved_a_period_whatever_its_clock_estimate(
     assert clock.t_last > seen and clock.now() < next_t
     rt.pace(next_t, time.monotonic())
     assert rt.still_ticks == 0
+
+
+def test_hold_stream_follows_the_vehicle_stamps_in_lockstep(tmp_path):
+    """The hold stream between OFFBOARD and the follow start (and through any wait) in
+    strict lockstep: our clock had run ahead of the vehicle (held, less than
+    bridge.clock.OVERSHOOT_RESET_S) at a low rate estimate, so the next hold was due only
+    on the one-period wall bound, though the world's next state (one period on in its
+    own time) had come: the world ticked at about real time there (12 ticks of 23 ms at
+    a follow start, 0.36 s of a 3.2 s strict flight). A hold goes once the vehicle's own
+    stamps moved a period, as pace ticks."""
+    m, rt, s, link, _ = _runtime(tmp_path)
+    rt.o.rate = 5.0  # a 0.2 s period: the wall bound cannot come within the test
+    clock = s.tel.clock
+    w = time.monotonic()
+    for k in range(11):  # 0.2 vehicle s in the last wall second: rate 0.2
+        clock.observe(5.0 + 0.02 * k, wall=w - 1.0 + 0.1 * k)
+    clock.now(wall=w + 2.0)  # our clock ran 0.4 s ahead of the vehicle's 5.2 s
+
+    def holds() -> int:
+        return sum(msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for msg in link.sent)
+
+    s.streaming = True
+    rt.spin(0.0)
+    assert holds() == 1
+    clock.observe(5.2 + rt.period, wall=time.monotonic())  # the world's next tick
+    rt.spin(0.0)
+    assert holds() == 2
+    rt.spin(0.0)  # nothing moved: no second hold for the same state
+    assert holds() == 2
