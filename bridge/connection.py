@@ -39,6 +39,10 @@ from bridge.signing import SignatureVerifier, signing_key
 from bridge.tlog import TlogWriter
 from bridge.wire import LinkError, mavlink, mavutil
 
+# Point datagrams held for one decode (Link._pump_raw) at most: a scan is a dozen or
+# two; a stream of points with no gap is still decoded in bounded pieces.
+MAX_HELD_POINT_DATAGRAMS = 256
+
 __all__ = [
     "ARDUPILOT",
     "COMMANDER_COMPONENT_ID",
@@ -124,6 +128,8 @@ class Link:
         self._fast_frames = self._raw and key is None
         self.received = 0
         self.bad = 0
+        # Point datagrams read and not decoded yet (see _pump_raw).
+        self._grams: list[bytes] = []
         self.last_rx_wall: float | None = None
         self.rx_ns = 0  # perf_counter_ns when the newest datagram was read (timelines)
         self.tx_ns = 0  # ... and when the newest message was handed to the socket
@@ -200,9 +206,15 @@ class Link:
         grams.clear()
 
     def _pump_raw(self, max_datagrams: int) -> int:
+        """Read and dispatch; point datagrams are held and decoded together when the
+        next other datagram comes (in arrival order, before it), when a pump finds the
+        socket idle, or at :meth:`flush_points`. A simulator sends a scan as a dozen
+        datagrams ahead of its state: decoded as they trickled in, a scan took 3-4
+        decodes of ~55 us fixed cost each, and that work took the CPU from the
+        simulator still sending it."""
         n = 0
-        decode = not self.drop_points and bool(self._point_handlers or self._batch_handlers)
-        grams: list[bytes] = []
+        decode = self._decode_points()
+        grams = self._grams
         while n < max_datagrams:
             data = self.conn.recv()
             if not data:
@@ -215,8 +227,17 @@ class Link:
             # In arrival order: the points before a pose or a state that came after them.
             self._flush_point_datagrams(grams, decode)
             self._datagram(data, decode)
-        self._flush_point_datagrams(grams, decode)
+        if n == 0 or len(grams) >= MAX_HELD_POINT_DATAGRAMS:
+            self._flush_point_datagrams(grams, decode)
         return n
+
+    def _decode_points(self) -> bool:
+        return not self.drop_points and bool(self._point_handlers or self._batch_handlers)
+
+    def flush_points(self) -> None:
+        """Hand the point datagrams read so far to the handlers (before a tick reads them)."""
+        if self._grams:
+            self._flush_point_datagrams(self._grams, self._decode_points())
 
     def _datagram(self, data: bytes, decode: bool) -> None:
         """One datagram the frame-by-frame way: points split out, the rest to pymavlink."""

@@ -167,6 +167,8 @@ class Runtime:
             remaining = clock.wall_for(next_t - clock.now()) if moved else 0.002
             self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
+        for s in self.sessions:
+            s.link.flush_points()  # everything read so far is this tick's to see
         if timeline is not None and clock.restarts != restarts:
             timeline.mark("clock_restart")
         self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts

@@ -724,6 +724,55 @@ def test_link_hands_point_datagrams_to_batch_and_point_handlers():
         link.close()
 
 
+def test_a_scan_read_in_pieces_is_decoded_once_before_what_follows_it():
+    """A scan's datagrams read one pump at a time reach the handlers together, in one
+    batch, and before the state datagram that came after them (or at flush_points, or
+    at a pump that finds the socket idle): never after it, never lost."""
+    from bridge.framing import PointBatch
+
+    port = free_udp_ports(1)[0]
+    link = Link(f"udpin:127.0.0.1:{port}")
+    batches: list[PointBatch] = []
+    order: list[str] = []
+    link.on_obstacle_points(lambda b: (batches.append(b), order.append("points")))
+    link.on("HEARTBEAT", lambda _m: order.append("state"))
+    tx = mavlink.MAVLink(None, srcSystem=200, srcComponent=196)
+    rng = np.random.default_rng(11)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def pump_one(want: int) -> None:
+        deadline = time.monotonic() + 5
+        got = 0
+        while got < want and time.monotonic() < deadline:
+            link.wait(0.05)
+            got += link.pump(1)
+
+    try:
+        frames = _od3d_frames(tx, 12, rng)
+        for k in range(0, 12, 3):
+            raw.sendto(b"".join(frames[k : k + 3]), ("127.0.0.1", port))
+        raw.sendto(bytes(tx.heartbeat_encode(6, 8, 0, 0, 0).pack(tx)), ("127.0.0.1", port))
+        pump_one(4)  # the four point datagrams, one a pump
+        assert batches == []
+        pump_one(1)  # the state: the scan first
+        assert order == ["points", "state"] and len(batches) == 1
+        assert [int(i) for i in batches[0].obstacle_id] == list(range(12))
+        frames = _od3d_frames(tx, 6, rng, ms=1100)
+        raw.sendto(b"".join(frames[:3]), ("127.0.0.1", port))
+        raw.sendto(b"".join(frames[3:]), ("127.0.0.1", port))
+        pump_one(2)
+        assert len(batches) == 1
+        link.flush_points()
+        assert len(batches) == 2 and len(batches[1]) == 6
+        raw.sendto(b"".join(_od3d_frames(tx, 2, rng, ms=1200)), ("127.0.0.1", port))
+        pump_one(1)
+        assert len(batches) == 2
+        assert link.pump() == 0 and len(batches) == 3  # idle socket: handed over
+    finally:
+        raw.close()
+        link.close()
+
+
 def test_obstacle_points_batch_handler_matches_the_point_handler():
     """MavlinkObstacles takes a datagram's points at once exactly as one by one: the
     source filter, the frame check, the scan rate limit, the second link's duplicates."""
