@@ -263,6 +263,7 @@ def tail_breakdown(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict
         # Wall between the first and the last cycle that no cycle covers (left out, or a
         # tick the commander did not answer): ms per tick.
         "uncovered_us_per_tick": round((span - sum(cyc)) / n / 1e3, 1),
+        "cycles_wall_s": round(sum(cyc) / 1e9, 3),
         "segment_median_us": {k: round(v / 1e3, 1) for k, v in med.items()},
         "segment_excess_us": {k: round(v / n / 1e3, 1) for k, v in by_seg.items()},
         "cause_excess_us": {
@@ -301,7 +302,7 @@ def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool =
     ls, sm = res.lockstep, res.summary
     ticks = max(int(ls.get("strict_steps", 0)), 1)
     cmd_cpu = sm.get("follow_cpu_share", float("nan")) * sm.get("follow_wall_s", float("nan"))
-    return {
+    out = {
         "rc": res.rc,
         "load": round(load, 2),
         "rtf": round(ls["strict_sim_s"] / ls["strict_wall_s"], 2),
@@ -313,8 +314,16 @@ def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool =
         "stalls": ls.get("stalls"),
         "collisions": res.truth.get("collisions"),
         "wall_s": round(wall, 1),
-        **({"timeline_us": _timeline(tl_dir)} if timeline else {}),
     }
+    if timeline:
+        tl = _timeline(tl_dir)
+        out["timeline_us"] = tl
+        # The strict ticks outside the follow phase's cycles (OFFBOARD before the
+        # follow starts, the safe landing): in the real-time factor, not in the tail.
+        cyc = tl["tail"].get("cycles_wall_s")
+        if cyc is not None:
+            out["strict_wall_outside_cycles_s"] = round(ls["strict_wall_s"] - cyc, 3)
+    return out
 
 
 WARM_IMPORTS = (
@@ -351,6 +360,9 @@ def _tree_flight(tree: Path, out: Path, args) -> dict:
         tail = _timeline(out / "0" / "timeline")["tail"]
         f["cycle_us"] = tail.get("cycle_us")
         f["cause_excess_us"] = tail.get("cause_excess_us")
+        f["strict_wall_outside_cycles_s"] = round(
+            f["ms_per_tick"] * f["ticks"] / 1e3 - tail.get("cycles_wall_s", 0.0), 3
+        )
     return f
 
 
