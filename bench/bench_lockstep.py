@@ -170,6 +170,7 @@ def tail_breakdown(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict
     s_tick, s_scan = sorted(sim.get("tick", [])), sorted(sim.get("scan", []))
     c_idle, c_scan = sorted(cmd.get("idle", [])), sorted(cmd.get("scan", []))
     c_still = sorted(cmd.get("still", []))
+    c_flush = sorted(cmd.get("log_flush", []))
     cpu_tick, cpu_sent = _cpu_at(sim, "tick"), _cpu_at(sim, "sent")
     cpu_paced, cpu_sp = _cpu_at(cmd, "paced"), _cpu_at(cmd, "sp_sent")
     seg = {k: [] for k in SEGMENTS}
@@ -189,7 +190,7 @@ def tail_breakdown(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict
             causes[cause] = causes.get(cause, 0.0) + take
         return left - take
 
-    counts = {"sim_scan": 0, "cmd_scan": 0, "gc_sim": 0, "gc_cmd": 0, "still": 0}
+    counts = {"sim_scan": 0, "cmd_scan": 0, "gc_sim": 0, "gc_cmd": 0, "still": 0, "log_flush": 0}
     for j, y in enumerate(cycles):
         a, s_, r, p, c, a2 = y["a"], y["s"], y["r"], y["p"], y["c"], y["a2"]
         # The simulator marks a scan once it is sent, after the tick's state stamp.
@@ -199,6 +200,7 @@ def tail_breakdown(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict
         counts["sim_scan"] += scan_sim
         counts["cmd_scan"] += scan_cmd
         counts["still"] += still
+        counts["log_flush"] += _in(c_flush, a, a2)
         g_sim, g_cmd = _gc_ns(*gc["sim"], a, a2), _gc_ns(*gc["cmd"], a, a2)
         counts["gc_sim"] += g_sim > 0
         counts["gc_cmd"] += g_cmd > 0
