@@ -9,6 +9,7 @@ both tick on it) and :meth:`Runtime.lost_link` the one lost-link check.
 
 from __future__ import annotations
 
+import math
 import select
 import signal
 import time
@@ -25,6 +26,8 @@ from flightvf.timeline import Timeline
 # shared 2 cores was 0.49 s, most are under 0.1 s), shorter than PX4's COM_OF_LOSS_T
 # (1 s) at real time.
 STILL_RESEND_S = 0.25
+# time_boot_ms's rounding: a vehicle stamp one period on may read half a millisecond short.
+STAMP_ROUNDING_S = 0.0005
 
 
 class Runtime:
@@ -46,6 +49,7 @@ class Runtime:
         self.still_ticks = 0  # ticks sent after STILL_RESEND_S without a move of the vehicle
         # FLIGHTVF_TIMELINE: when each tick's state came and its setpoint went out
         self.timeline = Timeline.from_env("commander")
+        log.timeline = self.timeline
 
     @property
     def period(self) -> float:
@@ -104,12 +108,20 @@ class Runtime:
                 continue
             # At the rate on the vehicle clock, and never slower than that in wall time:
             # a lockstep simulator advances only when setpoints arrive, so waiting for its
-            # clock to move would stop both.
+            # clock to move would stop both. Or once the vehicle's own stamps moved a
+            # period, as pace ticks: our clock, held ahead of a lockstep world at a rate
+            # estimate it dragged down, left only the wall bound (the world at ~1x).
             valid = s.tel is not None and s.tel.clock.valid
             t = s.tel.clock.now() if valid else 0.0
-            if (valid and t - s.last_stream_t >= period) or now - s.last_stream_wall >= period:
+            stamp = s.tel.clock.t_last if valid else -math.inf
+            if (
+                (valid and t - s.last_stream_t >= period)
+                or self._moved_a_period(stamp, s.last_stream_seen)
+                or now - s.last_stream_wall >= period
+            ):
                 s.offboard.hold(t, s.yaw)
                 s.last_stream_t = t
+                s.last_stream_seen = stamp
                 s.last_stream_wall = now
         if self.interruptible and self.stop_reason is not None:
             raise Interrupted(self.stop_reason)
@@ -136,15 +148,17 @@ class Runtime:
         # The vehicle's own stamps moved a period on since the last tick: its tick has
         # come whatever our extrapolation says (a lockstep world moves one tick per
         # setpoint; a rate estimate it dragged down made pace wait for the wall bound).
-        # Half a millisecond for time_boot_ms's rounding.
-        step = self.period - 0.0005
         while True:
             same = seen is not None and clock.restarts == restarts
             moved = not same or (clock.t_last or 0.0) > seen
-            if moved and ((same and (clock.t_last or 0.0) - seen >= step) or clock.now() >= next_t):
+            if moved and (
+                (same and self._moved_a_period(clock.t_last or 0.0, seen)) or clock.now() >= next_t
+            ):
                 break
             if time.monotonic() - last_wall >= max(self.period, STILL_RESEND_S):
                 self.still_ticks += 1
+                if timeline is not None:
+                    timeline.mark("still")
                 break
             # Waiting for the vehicle to move, sleep in select until its state arrives;
             # else until our time comes. Never spin on a zero timeout: a spinning
@@ -153,10 +167,18 @@ class Runtime:
             remaining = clock.wall_for(next_t - clock.now()) if moved else 0.002
             self.spin(min(max(remaining, 0.0001), 0.002))
         self.spin(0.0)
+        for s in self.sessions:
+            s.link.flush_points()  # everything read so far is this tick's to see
+        if timeline is not None and clock.restarts != restarts:
+            timeline.mark("clock_restart")
         self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts
         if timeline is not None:
             timeline.mark("state_rx", self.sessions[0].tel.clock_rx_ns)
             timeline.mark("paced")
+
+    def _moved_a_period(self, stamp: float, seen: float) -> bool:
+        """The vehicle's newest stamp is a period (of its own time) past ``seen``."""
+        return stamp - seen >= self.period - STAMP_ROUNDING_S
 
     def lost_link(self) -> VehicleSession | None:
         """The first vehicle not heard for ``link.lost_after`` wall seconds, if any."""
