@@ -42,6 +42,7 @@ when simulated time stands still.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import select
 import time
@@ -331,13 +332,7 @@ class SitlRuntime:
         """Send what is due; ``tick``: a lockstep tick's state too; ``later``: collect
         the streams no tick waits for there (per endpoint), for :meth:`_telemetry_later`."""
         t = self.world.t
-        links = self._links
-        # One datagram per link and round where it fits (sim.sitl.link.MAX_BUNDLE_BYTES):
-        # after a lockstep tick the commander wakes once, to the state, the attitude and
-        # the obstacle poses together, instead of once per message.
-        for link in links:
-            link.begin_bundle()
-        try:
+        with self._bundled():
             for ep in self.endpoints:
                 if later is None:
                     ep.stream(t)
@@ -365,21 +360,26 @@ class SitlRuntime:
             # it decodes the points while the state is built.
             for pub in self.publishers:
                 pub.publish_bulk(ahead=True)
-        finally:
-            # Never leave a bundle open: command replies sent outside it go at once.
-            for link in links:
-                link.flush_bundle()
 
     def _telemetry_later(self, later: list) -> None:
         """The streams a strict tick held back, once its state is out (one datagram a
         link again)."""
+        with self._bundled():
+            for ep, streams in later:
+                ep.send_streamed(streams)
+
+    @contextlib.contextmanager
+    def _bundled(self):
+        """What is sent inside goes in one datagram per link where it fits
+        (sim.sitl.link.MAX_BUNDLE_BYTES): after a lockstep tick the commander wakes once,
+        to the state, the attitude and the obstacle poses together, not once a message."""
         links = self._links
         for link in links:
             link.begin_bundle()
         try:
-            for ep, streams in later:
-                ep.send_streamed(streams)
+            yield
         finally:
+            # Never leave a bundle open: command replies sent outside it go at once.
             for link in links:
                 link.flush_bundle()
 
