@@ -76,9 +76,11 @@ def strict_cycles(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> tuple
     commander tick: ``a`` the simulator's read of the setpoint before it, ``s`` that
     tick's state handed to sendto, ``i`` the simulator free again, ``r`` the commander's
     read of that state, ``p`` paced, ``c`` its setpoint sent, ``d`` its tick done, ``a2``
-    the simulator's read of that setpoint; and how many cycles longer than 20 ms (before
-    OFFBOARD, a descheduled process) were left out."""
+    the simulator's read of that setpoint, ``t`` and ``st`` the simulator's tick start and
+    its physics stepped (None when its timeline lacks the marks); and how many cycles
+    longer than 20 ms (before OFFBOARD, a descheduled process) were left out."""
     sp_rx, sent, s_idle = (sorted(sim.get(k, [])) for k in ("sp_rx", "sent", "idle"))
+    s_tick, s_stepped = sorted(sim.get("tick", [])), sorted(sim.get("stepped", []))
     st_rx, paced, sp_sent, done = (
         sorted(cmd.get(k, [])) for k in ("state_rx", "paced", "sp_sent", "tick_done")
     )
@@ -96,18 +98,24 @@ def strict_cycles(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> tuple
         if a2 - a > 20_000_000:
             long += 1
             continue
+        t0 = _first_after(s_tick, a - 1)
+        st = None if t0 is None else _first_after(s_stepped, t0 - 1)
+        if t0 is not None and (t0 > s or (st is not None and st > s)):
+            t0 = st = None
         out.append({"a": a, "s": s, "i": _first_after(s_idle, s), "r": r, "p": p, "c": c,
-                    "d": d, "a2": a2})  # fmt: skip
+                    "d": d, "a2": a2, "t": t0, "st": st})  # fmt: skip
     return out, long
 
 
 def critical_path(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict:
     """Medians (us) of the parts of each strict lockstep cycle (:func:`strict_cycles`),
-    from the two processes' timelines (module doc)."""
+    from the two processes' timelines (module doc); ``sim_path`` split into ``sim_rx``
+    (setpoint read to tick start), ``sim_step`` (the tick's physics steps) and
+    ``sim_tx`` (telemetry built and sent) where the simulator marks them."""
     cycles, long = strict_cycles(sim, cmd)
     parts: dict[str, list[int]] = {k: [] for k in (
-        "cycle", "sim_path", "wake_cmd", "cmd_path", "cmd_pace", "wake_sim", "sim_after",
-        "cmd_after")}  # fmt: skip
+        "cycle", "sim_path", "sim_rx", "sim_step", "sim_tx", "wake_cmd", "cmd_path",
+        "cmd_pace", "wake_sim", "sim_after", "cmd_after")}  # fmt: skip
     for y in cycles:
         parts["cycle"].append(y["a2"] - y["a"])
         parts["sim_path"].append(y["s"] - y["a"])
@@ -118,6 +126,10 @@ def critical_path(sim: dict[str, list[int]], cmd: dict[str, list[int]]) -> dict:
         parts["cmd_after"].append(y["d"] - y["c"])
         if y["i"] is not None:
             parts["sim_after"].append(y["i"] - y["s"])
+        if y["st"] is not None:
+            parts["sim_rx"].append(y["t"] - y["a"])
+            parts["sim_step"].append(y["st"] - y["t"])
+            parts["sim_tx"].append(y["s"] - y["st"])
     out = {k: _median_us(v) for k, v in parts.items()}
     out["cycles"] = len(cycles)
     out["left_out"] = long
@@ -359,7 +371,9 @@ def _tree_flight(tree: Path, out: Path, args) -> dict:
         # Read here, by this checkout's analysis: the baseline's own bench may not have
         # it (its timeline lacks the newer marks; the cycle distribution needs none).
         f.pop("timeline_us", None)
-        tail = _timeline(out / "0" / "timeline")["tail"]
+        tl = _timeline(out / "0" / "timeline")
+        tail = tl["tail"]
+        f["sim_step_us"] = tl.get("sim_step")  # None before the simulator marked it
         f["cycle_us"] = tail.get("cycle_us")
         f["cause_excess_us"] = tail.get("cause_excess_us")
         f["strict_wall_outside_cycles_s"] = round(
@@ -368,7 +382,7 @@ def _tree_flight(tree: Path, out: Path, args) -> dict:
     return f
 
 
-PAIRED_KEYS = ("rtf", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick")
+PAIRED_KEYS = ("rtf", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick", "sim_step_us")
 
 
 def paired_ratios(base: list[dict], now: list[dict]) -> dict:
@@ -378,7 +392,7 @@ def paired_ratios(base: list[dict], now: list[dict]) -> dict:
     out: dict = {}
     pairs = [(a, b) for a, b in zip(base, now) if a["rc"] == 0 and b["rc"] == 0]
     for key in PAIRED_KEYS:
-        ratios = [round(b[key] / a[key], 3) for a, b in pairs if a[key] and b[key]]
+        ratios = [round(b[key] / a[key], 3) for a, b in pairs if a.get(key) and b.get(key)]
         out[key] = {
             "ratios": ratios,
             "median": round(statistics.median(ratios), 3) if ratios else None,
@@ -417,6 +431,9 @@ def _ab(args) -> int:
             key: statistics.median(f[key] for f in ok) if ok else None
             for key in ("rtf", "ms_per_tick", "sim_cpu_ms_per_tick", "cmd_cpu_ms_per_tick", "load")
         }
+        steps = [f["sim_step_us"] for f in ok if f.get("sim_step_us") is not None]
+        if steps:
+            summary[name]["sim_step_us"] = statistics.median(steps)
         cyc = [f["cycle_us"] for f in ok if f.get("cycle_us")]
         if cyc:
             summary[name]["cycle_us"] = {

@@ -76,6 +76,32 @@ def test_critical_path_splits_each_cycle():
     assert cp["sim_path"] == 800 and cp["wake_cmd"] == 50 and cp["cmd_path"] == 400
     assert cp["cmd_pace"] == 100 and cp["wake_sim"] == 60 and cp["cycle"] == 1310
     assert cp["sim_after"] == 100 and cp["cmd_after"] == 50
+    assert cp["sim_step"] is None  # a timeline without the tick's marks
+
+
+def test_critical_path_splits_the_simulators_part_where_it_is_marked():
+    us = 1000  # ns
+    sim: dict[str, list[int]] = {k: [] for k in ("sp_rx", "tick", "stepped", "sent", "idle")}
+    cmd: dict[str, list[int]] = {
+        k: [] for k in ("idle", "state_rx", "paced", "sp_sent", "tick_done")
+    }
+    t = 0
+    for _ in range(5):  # setpoint read 30 us before the tick, stepping 450, telemetry 320
+        sim["sp_rx"].append(t)
+        sim["tick"].append(t + 30 * us)
+        sim["stepped"].append(t + 480 * us)
+        sim["sent"].append(t + 800 * us)
+        sim["idle"].append(t + 900 * us)
+        cmd["state_rx"].append(t + 850 * us)
+        cmd["paced"].append(t + 950 * us)
+        cmd["sp_sent"].append(t + 1250 * us)
+        cmd["tick_done"].append(t + 1300 * us)
+        cmd["idle"].append(t + 1310 * us)
+        t += 1310 * us
+    sim["sp_rx"].append(t)
+    cp = _bench().critical_path(sim, cmd)
+    assert cp["cycles"] == 5 and cp["sim_path"] == 800
+    assert cp["sim_rx"] == 30 and cp["sim_step"] == 450 and cp["sim_tx"] == 320
 
 
 def test_tail_breakdown_gives_each_long_tick_its_cause():

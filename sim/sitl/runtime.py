@@ -445,6 +445,8 @@ class SitlRuntime:
         # The truth of these steps (~0.13 ms a tick) is recorded once the telemetry is
         # out, while the commander computes: the commander waits for nothing it needs.
         self._step(n, defer_truth=True)
+        if timeline is not None:
+            timeline.mark("stepped")
         st.steps += 1
         st.strict_steps += int(strict)
         st.sim_s += n * self.world.dt
