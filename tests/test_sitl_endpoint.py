@@ -287,3 +287,66 @@ def test_state_telemetry_is_stamped_with_the_estimate_sample_time():
         link.close()
         rx.close()
         world.close()
+
+
+def _offboard_flight(quiet: bool) -> list:
+    """Take off, fly OFFBOARD on setpoints every 10 steps (a lockstep tick), descend into
+    the ground (landed in OFFBOARD, PX4's auto-disarm), arm and fly again, then let the
+    stream stop (offboard-loss failsafe, its action): per step what the mode logic set."""
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    seen: list = []
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES]
+        )
+        ep._quiet_offboard = quiet
+
+        def setpoint(v_ned) -> None:
+            msg = mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, MASK_VELOCITY, 0, 0, 0, *v_ned, 0, 0, 0, 0, 0
+            )
+            assert ep._on_setpoint(msg, world.t)
+
+        def run(ticks: int, v_ned=None) -> None:
+            for _ in range(ticks):
+                if v_ned is not None:
+                    setpoint(v_ned)
+                for _ in range(10):
+                    world.step(1)
+                    ep.update(world.t)
+                    seen.append((world.t, ep.t, ep.mode.name, ep.armed, ep.failsafe,
+                                 ep.landed_since, ep.has_taken_off,
+                                 ep.failsafe_t0 if ep.failsafe else None))  # fmt: skip
+
+        run(30)  # pre-arm checks
+        custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        for _ in range(2):
+            assert ep.arm_request() == 0 and ep.takeoff_request(math.nan) == 0
+            run(200)
+            assert ep.mode == px4.AUTO_LOITER
+            run(30, (0.0, 0.0, 0.0))  # the proof-of-life stream
+            assert ep.set_mode_request(custom, px4.MAIN_OFFBOARD) == 0
+            run(40, (0.5, -0.3, 0.1))
+            run(160, (0.0, 0.0, 1.0))  # down into the ground, still in OFFBOARD
+            assert not ep.armed and any(s[5] is not None for s in seen)
+        assert ep.arm_request() == 0 and ep.takeoff_request(math.nan) == 0
+        run(200)
+        run(30, (0.0, 0.0, 0.0))
+        assert ep.set_mode_request(custom, px4.MAIN_OFFBOARD) == 0
+        run(20, (0.3, 0.0, 0.0))
+        run(250)  # the stream stops: failsafe, then its action
+        assert any(s[4] == "offboard_loss" for s in seen)
+        seen.append(tuple(world.vehicles[0].true_state.pos.tolist()))
+        return seen
+    finally:
+        link.close()
+        world.close()
+
+
+def test_quiet_offboard_steps_keep_the_mode_logic_of_every_step():
+    """``VehicleEndpoint.update`` skips the mode logic of a physics step in which it can
+    do nothing (armed in OFFBOARD, airborne, no failsafe, the stream fresh): each change
+    (landing in OFFBOARD, auto-disarm, offboard loss, its action) in the same step as the
+    full logic of every step."""
+    assert _offboard_flight(quiet=True) == _offboard_flight(quiet=False)

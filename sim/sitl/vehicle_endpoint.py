@@ -95,6 +95,15 @@ class VehicleEndpoint(
     """PX4 personality. ``links`` are the API link first, then the GCS link (optional)."""
 
     def init_services(self) -> None:
+        # The quiet OFFBOARD steps of update() are PX4's mode logic doing nothing; a
+        # personality with its own (ArduPilot's GUIDED timeout) runs it at every step.
+        # False: the full logic at every step (the reference they are tested against).
+        cls = type(self)
+        self._quiet_offboard = (
+            cls.mode_logic is FlightModes.mode_logic
+            and cls.auto_disarm is Arming.auto_disarm
+            and cls.check_offboard_loss is OffboardFailsafe.check_offboard_loss
+        )
         self.param_service = ParamService(self)
         self.mission = MissionResponder()
         self._ack_cache = {}
@@ -152,6 +161,22 @@ class VehicleEndpoint(
     def update(self, t: float) -> None:
         """Mode logic after a physics step at simulated time ``t``."""
         self.t = t
+        # Armed and airborne in OFFBOARD, no failsafe, the stream fresh (what
+        # check_offboard_loss tests, the same float comparison): nothing below changes
+        # anything (has_taken_off is set, landed_since None, auto_disarm needs landed).
+        # This is most steps of a flight, 240 a second; the full logic cost ~4 us each.
+        if (
+            self.failsafe is None
+            and self.landed_since is None
+            and self.has_taken_off
+            and self._quiet_offboard
+            and self.mode == px4.OFFBOARD
+            and self.sp_last is not None
+            and not t - self.sp_last > self.param("COM_OF_LOSS_T")
+        ):
+            v = self.vehicle
+            if v.armed and not v.landed:
+                return
         if self._was_armed and not self.armed:
             # The simulator disarms by itself at touchdown in land mode.
             if self.mode == px4.AUTO_MISSION and self.mission_phase == "land":
