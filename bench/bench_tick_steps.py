@@ -7,7 +7,9 @@ commander's law, fed in process at 25 Hz: no wire, no second process).
     python bench/bench_tick_steps.py [--scenario paper-3d-dynamic] [--seconds 40]
                                      [--repeats 5] [--previous REV]
 
-Prints the median microseconds of a tick's stepping and of its truth fold, and a
+Prints the median microseconds of a tick's stepping (wall, and this process's CPU
+time: on a shared machine the wall clock also holds the others' load) and of its truth
+fold, and a
 fingerprint of the flight (the truth summary, every truth row and the vehicle's final
 state as exact floats). ``--previous REV``: the code of commit REV (``git archive`` into a
 temporary tree) flies each repeat too, alternately with this checkout, each flight in a
@@ -74,16 +76,17 @@ def _flight(scenario: str, seconds: float) -> dict:
             setpoint()
             rt._step(n)
         assert ep.set_mode_request(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6) == 0
-        steps, folds = [], []
+        steps, folds, cpus = [], [], []
         t_end = w.t + seconds
         while w.t < t_end:
             setpoint()
-            t0 = time.perf_counter_ns()
+            c0, t0 = time.process_time_ns(), time.perf_counter_ns()
             rt._step(n, defer_truth=True)
-            t1 = time.perf_counter_ns()
+            t1, c1 = time.perf_counter_ns(), time.process_time_ns()
             rt._fold_truth()
             t2 = time.perf_counter_ns()
             steps.append(t1 - t0)
+            cpus.append(c1 - c0)
             folds.append(t2 - t1)
         assert ep.mode == px4.OFFBOARD and ep.armed
         summary = rt.truth.summary()
@@ -93,6 +96,7 @@ def _flight(scenario: str, seconds: float) -> dict:
         ).hexdigest()[:16]
         return {
             "step_us": round(statistics.median(steps) / 1e3, 1),
+            "step_cpu_us": round(statistics.median(cpus) / 1e3, 1),
             "fold_us": round(statistics.median(folds) / 1e3, 1),
             "ticks": len(steps),
             "min_body": summary["min_body_distance"],
@@ -147,9 +151,9 @@ def main(argv=None) -> int:
             pairs.append(got)
     summary: dict = {"load_end": round(os.getloadavg()[0], 2)}
     for name in ("previous", "now"):
-        for key in ("step_us", "fold_us"):
+        for key in ("step_us", "step_cpu_us", "fold_us"):
             summary[f"{name}_{key}"] = statistics.median(g[name][key] for g in pairs)
-    for key in ("step_us", "fold_us"):
+    for key in ("step_us", "step_cpu_us", "fold_us"):
         ratios = [round(g["now"][key] / g["previous"][key], 3) for g in pairs]
         summary[f"{key}_ratios"] = ratios
         summary[f"{key}_ratio_median"] = statistics.median(ratios)

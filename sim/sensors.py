@@ -411,6 +411,20 @@ class VehicleSensors:
         self._ids = np.arange(n)
         self._ids.setflags(write=False)
         has_obs = len(world.obstacles) > 0
+        # Zero noise and dropout and no range sensor: every draw of ``rng`` would be
+        # multiplied by 0 or compared with 0, and nothing else reads it, so the poses and
+        # point scans skip the draws (the same bytes; the draws of a 386-point scan cost
+        # ~20 us, a third of the sensors' work in a lockstep tick).
+        self._noise_free = (
+            lidar is None
+            and depth is None
+            and rangefinders is None
+            and cfg.pose_pos_std == 0.0
+            and cfg.pose_yaw_std == 0.0
+            and cfg.pose_dropout == 0.0
+            and cfg.point_std == 0.0
+            and cfg.point_dropout == 0.0
+        )
         self.active = (
             (has_obs and (cfg.poses or cfg.points))
             or lidar is not None
@@ -478,20 +492,28 @@ class VehicleSensors:
     def _poses(self, t: float, obstacles) -> None:
         cfg = self.cfg
         rng = self.rng
+        draw = not self._noise_free
         for ob in obstacles:
-            u = rng.random()
-            z = rng.standard_normal(4)
-            if u < cfg.pose_dropout:
-                continue
+            if draw:
+                u = rng.random()
+                z = rng.standard_normal(4)
+                if u < cfg.pose_dropout:
+                    continue
             pos, yaw, vel, omega = ob.observed(t)
-            yaw = yaw + cfg.pose_yaw_std * z[3]
+            if draw:
+                yaw = yaw + cfg.pose_yaw_std * z[3]
+                pos = pos + cfg.pose_pos_std * z[:3]
+            else:
+                # pos + 0.0 * z, the same floats (a -0.0 coordinate, which no motion
+                # yields, comes out +0.0, as for half the draws).
+                pos = pos + 0.0
             self._push(
                 "poses",
                 PoseObservation(
                     t=t,
                     body_index=ob.index,
                     obstacle_id=ob.obstacle.id,
-                    position=pos + cfg.pose_pos_std * z[:3],
+                    position=pos,
                     quat_xyzw=np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)]),
                     velocity=vel.copy(),  # each observation its own arrays, as before
                     angular_velocity=omega.copy(),
@@ -503,13 +525,17 @@ class VehicleSensors:
         rng = self.rng
         P = obstacles.points_at(t)
         ids = self._ids
-        noise = rng.standard_normal(P.shape)
-        keep = rng.random(len(P)) >= cfg.point_dropout
-        if cfg.point_std > 0.0:
-            P = P + cfg.point_std * noise
+        if self._noise_free:
+            keep = None
+        else:
+            noise = rng.standard_normal(P.shape)
+            keep = rng.random(len(P)) >= cfg.point_dropout
+            if cfg.point_std > 0.0:
+                P = P + cfg.point_std * noise
         if cfg.point_range is not None:
-            keep &= np.linalg.norm(P - np.asarray(self.vehicle._pos), axis=1) <= cfg.point_range
-        if keep.all():
+            near = np.linalg.norm(P - np.asarray(self.vehicle._pos), axis=1) <= cfg.point_range
+            keep = near if keep is None else keep & near
+        if keep is None or keep.all():
             self._push("points", PointObservation(t=t, ids=ids, positions=P))
         else:
             self._push("points", PointObservation(t=t, ids=ids[keep], positions=P[keep]))
