@@ -289,7 +289,8 @@ class ObstacleSet:
         # What the safety monitor's motion bound needs: the body's origin and its yaw half-angle.
         item.placed = (pos, q[2], q[3])
         q = _quat_mul(q, item.base_quat) if item.base_quat != _IDENTITY else _yaw_only(q)
-        p.resetBasePositionAndOrientation(item.body, pos, q, physicsClientId=self.client)
+        # Positional: keyword parsing costs ~0.3 us, and this runs every physics step.
+        p.resetBasePositionAndOrientation(item.body, pos, q, self.client)
 
     def update(self, t: float) -> None:
         """Move every moving obstacle to its pose at time t."""

@@ -85,6 +85,7 @@ class TruthRecorder:
         self.check_period = 0.02
         self._next_check = [[-math.inf] * m for _ in range(k)]
         self._deferred: list[tuple] = []  # steps taken by defer(), not yet folded in
+        self._keys = [[(i, ob.id) for ob in self.obstacles] for i in range(k)]
 
     # ------------------------------------------------------------------ record
     def update(self, t: float | None = None) -> None:
@@ -110,12 +111,13 @@ class TruthRecorder:
     def _capture(self, t: float) -> tuple:
         """(t, per vehicle (armed, position, velocity, mode), per vehicle and obstacle
         Bullet's distance at this step or None, how many collision events so far)."""
-        last = self.world.safety.last
-        vehicles = tuple((v.armed, v._pos, v._lin, v.mode) for v in self.vehicles)
-        bodies = tuple(
-            tuple(last.get((i, ob.id)) for ob in self.obstacles) for i in range(len(vehicles))
-        )
-        return t, vehicles, bodies, len(self.world.safety.events)
+        safety = self.world.safety
+        get = safety.last.get
+        # List comprehensions over keys built once: this runs after every physics step of
+        # a lockstep tick (the generators and key tuples cost ~1.5 us a step).
+        vehicles = [(v.armed, v._pos, v._lin, v.mode) for v in self.vehicles]
+        bodies = [[get(key) for key in keys] for keys in self._keys]
+        return t, vehicles, bodies, len(safety.events)
 
     def _apply(self, rec: tuple) -> None:
         t, vehicles, bodies, n_events = rec
