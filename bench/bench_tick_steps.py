@@ -2,7 +2,9 @@
 defer_truth=True)`` (10 physics steps at 240 Hz with the PX4 endpoint's mode logic and
 the ground truth after each) of a SITL runtime built as ``flightvf-sim`` builds it, its
 vehicle in OFFBOARD flying the scenario's field (``flightvf.outer_loop``, the
-commander's law, fed in process at 25 Hz: no wire, no second process).
+commander's law, fed in process at 25 Hz: no wire, no second process). The obstacle
+observations are taken after each tick, as the SITL's publishers take them (left to
+pile up, the sensors' buffers made the stepping ~30 % slower).
 
     python bench/bench_tick_steps.py [--scenario paper-3d-dynamic] [--seconds 40]
                                      [--repeats 5] [--previous REV]
@@ -85,6 +87,8 @@ def _flight(scenario: str, seconds: float) -> dict:
             t1, c1 = time.perf_counter_ns(), time.process_time_ns()
             rt._fold_truth()
             t2 = time.perf_counter_ns()
+            for i in range(len(w.vehicles)):
+                w.obstacle_observations(i)  # as the publishers take them each tick
             steps.append(t1 - t0)
             cpus.append(c1 - c0)
             folds.append(t2 - t1)
