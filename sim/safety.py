@@ -60,6 +60,8 @@ class PairDistances(dict):
         self.pending: dict = {}  # key -> (measure, argument), skipped in this step
         self.touched = False  # read with get or [] since the monitor last looked
 
+    dict_get = dict.get  # the stored figure, without measuring or marking a read
+
     def get(self, key, default=None):
         self.touched = True
         if self.pending and key in self.pending:

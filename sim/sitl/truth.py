@@ -112,9 +112,15 @@ class TruthRecorder:
         """(t, per vehicle (armed, position, velocity, mode), per vehicle and obstacle
         Bullet's distance at this step or None, how many collision events so far)."""
         safety = self.world.safety
-        get = safety.last.get
+        last = safety.last
         # List comprehensions over keys built once: this runs after every physics step of
-        # a lockstep tick (the generators and key tuples cost ~1.5 us a step).
+        # a lockstep tick (the generators and key tuples cost ~1.5 us a step). With no
+        # pair deferred, PairDistances.get is the dict's own get plus its read mark.
+        if last.pending:
+            get = last.get
+        else:
+            last.touched = True
+            get = last.dict_get
         vehicles = [(v.armed, v._pos, v._lin, v.mode) for v in self.vehicles]
         bodies = [[get(key) for key in keys] for keys in self._keys]
         return t, vehicles, bodies, len(safety.events)
