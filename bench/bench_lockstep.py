@@ -48,6 +48,8 @@ import flightlab.processes as processes  # noqa: E402
 from flightlab.flights import SCENARIO_MISSION, fly  # noqa: E402
 from flightvf.timeline import ENV  # noqa: E402
 
+BUSY_POLL_ENV = "FLIGHTVF_BUSY_POLL"  # flightvf.busy_poll.ENV (older trees lack the module)
+
 
 def _profiled(directory: Path):
     def python_module(module: str, *args: str) -> list[str]:
@@ -317,6 +319,10 @@ def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool =
         "collisions": res.truth.get("collisions"),
         "wall_s": round(wall, 1),
     }
+    # flightvf.busy_poll on each side (absent in trees before it)
+    busy = {"sim": (res.sim_stats or {}).get("busy_poll"), "cmd": sm.get("busy_poll")}
+    if any(busy.values()):
+        out["busy_poll"] = busy
     if timeline:
         tl = _timeline(tl_dir)
         out["timeline_us"] = tl
@@ -344,10 +350,13 @@ def _export(rev: str, into: Path) -> str:
     return sha
 
 
-def _tree_flight(tree: Path, out: Path, args) -> dict:
+def _tree_flight(tree: Path, out: Path, args, busy_poll: str | None = None) -> dict:
     """One flight of ``tree``'s own bench_lockstep.py, in a child with that tree first on
-    the import path (so its simulator and commander processes are that tree's too)."""
+    the import path (so its simulator and commander processes are that tree's too);
+    ``busy_poll``: both processes' mode (FLIGHTVF_BUSY_POLL), else their default."""
     env = dict(os.environ, PYTHONPATH=str(tree))
+    if busy_poll is not None:
+        env[BUSY_POLL_ENV] = busy_poll
     script = str(tree / "bench" / "bench_lockstep.py")
     cmd = [sys.executable, script, "--scenario", args.scenario, "--duration",
            str(args.duration), "--use", args.use, "--out", str(out)]  # fmt: skip
@@ -362,6 +371,7 @@ def _tree_flight(tree: Path, out: Path, args) -> dict:
         tail = _timeline(out / "0" / "timeline")["tail"]
         f["cycle_us"] = tail.get("cycle_us")
         f["cause_excess_us"] = tail.get("cause_excess_us")
+        f["segment_median_us"] = tail.get("segment_median_us")
         f["strict_wall_outside_cycles_s"] = round(
             f["ms_per_tick"] * f["ticks"] / 1e3 - tail.get("cycles_wall_s", 0.0), 3
         )
@@ -377,6 +387,14 @@ def paired_ratios(base: list[dict], now: list[dict]) -> dict:
     more between pairs than within one: the paired ratios say more than the medians."""
     out: dict = {}
     pairs = [(a, b) for a, b in zip(base, now) if a["rc"] == 0 and b["rc"] == 0]
+    for key in ("mean", "p50"):
+        ratios = [
+            round(b["cycle_us"][key] / a["cycle_us"][key], 3)
+            for a, b in pairs
+            if a.get("cycle_us") and b.get("cycle_us")
+        ]
+        if ratios:
+            out[f"cycle_{key}"] = {"ratios": ratios, "median": round(statistics.median(ratios), 3)}
     for key in PAIRED_KEYS:
         ratios = [round(b[key] / a[key], 3) for a, b in pairs if a[key] and b[key]]
         out[key] = {
@@ -387,10 +405,17 @@ def paired_ratios(base: list[dict], now: list[dict]) -> dict:
 
 
 def _ab(args) -> int:
+    """Flights of the baseline (``--baseline REV``, or this checkout with busy-polling
+    off for ``--compare-busy-poll``) and of this checkout, alternately."""
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-base-") as tmp:
         base = Path(tmp)
-        sha = _export(args.baseline, base)
+        if args.compare_busy_poll:
+            sha, base = "busy-poll-off", here
+            modes = {sha: "off", "now": args.busy_poll or "auto"}
+        else:
+            sha = _export(args.baseline, base)
+            modes = {sha: None, "now": args.busy_poll}
         out = Path(args.out).resolve()
         runs: dict[str, list[dict]] = {sha: [], "now": []}
         warm = argparse.Namespace(**{**vars(args), "duration": 2.0})
@@ -401,12 +426,12 @@ def _ab(args) -> int:
             env = dict(os.environ, PYTHONPATH=str(tree))
             subprocess.run([sys.executable, "-c", WARM_IMPORTS], cwd=tree, env=env, check=True)
             try:
-                _tree_flight(tree, out / f"warm-{name}", warm)
+                _tree_flight(tree, out / f"warm-{name}", warm, modes[name])
             except subprocess.CalledProcessError:
-                _tree_flight(tree, out / f"warm-{name}-again", warm)
+                _tree_flight(tree, out / f"warm-{name}-again", warm, modes[name])
         for k in range(args.repeat):
             for name, tree in ((sha, base), ("now", here)):
-                f = _tree_flight(tree, out / f"{name}-{k}", args)
+                f = _tree_flight(tree, out / f"{name}-{k}", args, modes[name])
                 f["code"] = name
                 runs[name].append(f)
                 print(json.dumps(f), flush=True)
@@ -421,6 +446,11 @@ def _ab(args) -> int:
         if cyc:
             summary[name]["cycle_us"] = {
                 k: statistics.median(c[k] for c in cyc) for k in ("mean", "p50", "p90", "p99")
+            }
+        seg = [f["segment_median_us"] for f in ok if f.get("segment_median_us")]
+        if seg:
+            summary[name]["segment_median_us"] = {
+                k: statistics.median(c[k] for c in seg) for k in seg[0]
             }
     a, b = summary[sha]["rtf"], summary["now"]["rtf"]
     summary["rtf_ratio_now_over_baseline"] = round(b / a, 2) if a and b else None
@@ -439,9 +469,19 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", default=None, help="directory for sim.prof, bridge.prof")
     ap.add_argument("--baseline", default=None, help="also fly this commit, alternately")
     ap.add_argument("--timeline", action="store_true", help="the critical path of a tick")
+    ap.add_argument(
+        "--busy-poll", default=None, choices=("auto", "on", "off"),
+        help="both processes' busy-poll mode (FLIGHTVF_BUSY_POLL; default: theirs)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--compare-busy-poll", action="store_true",
+        help="the A/B of this checkout with busy-polling off against --busy-poll (auto)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
-    if args.baseline:
+    if args.baseline or args.compare_busy_poll:
         return _ab(args)
+    if args.busy_poll is not None:
+        os.environ[BUSY_POLL_ENV] = args.busy_poll
     if args.profile:
         Path(args.profile).mkdir(parents=True, exist_ok=True)
         processes.python_module = _profiled(Path(args.profile).resolve())

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from bridge.connection import FLAVOURS, signing_key
+from flightvf.busy_poll import DEFAULT_BOUND_S, MODES, default_mode
 
 DEFAULT_CONNECT = "udpin:0.0.0.0:14540"
 
@@ -35,6 +36,8 @@ def _check_options(args: argparse.Namespace) -> str | None:
         return f"--rate: must be a finite number in (0, 1000] Hz, got {args.rate!r}"
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         return f"--duration: must be a finite number > 0 (vehicle seconds), got {args.duration!r}"
+    if not (math.isfinite(args.busy_poll_us) and args.busy_poll_us >= 0):
+        return f"--busy-poll-us: must be a finite number >= 0, got {args.busy_poll_us!r}"
     why = connection_error(args.connect)
     if why:
         return f"--connect: {why}"
@@ -71,6 +74,20 @@ def fly_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--duration", type=float, default=None, help="override the mission's duration")
     ap.add_argument("--quiet", action="store_true", help="no progress messages on stdout")
+    ap.add_argument(
+        "--busy-poll",
+        choices=MODES,
+        default=default_mode(),
+        help="poll the links without blocking for up to --busy-poll-us after a setpoint "
+        "before blocking in select (auto: with >= 2 CPUs, backing off when the cores are "
+        "contended; default from FLIGHTVF_BUSY_POLL, else auto)",
+    )
+    ap.add_argument(
+        "--busy-poll-us",
+        type=float,
+        default=DEFAULT_BOUND_S * 1e6,
+        help="the busy-poll's bound, wall microseconds after the setpoint went out (2000)",
+    )
     return ap
 
 
@@ -110,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         allow_unsigned=args.allow_unsigned,
         log_dir=args.log_dir,
         quiet=args.quiet,
+        busy_poll=args.busy_poll,
+        busy_poll_bound=args.busy_poll_us * 1e-6,
     )
     try:
         commander = Commander(mission, opts)

@@ -197,6 +197,11 @@ class Commander:
                 "warnings": list(self.envelope.warnings),
             },
             still_ticks=self.rt.still_ticks,
+            busy_poll={
+                "mode": self.rt.busy.mode,
+                "enabled": self.rt.busy.enabled,
+                **self.rt.busy.stats.as_dict(),
+            },  # fmt: skip
         )
 
     def _write_summary(self, code: int, wall_s: float) -> None:

@@ -19,6 +19,7 @@ from bridge.holds import HoldTracker
 from bridge.logs import RunLog
 from bridge.mission import Mission
 from bridge.session import Interrupted, Options, VehicleSession
+from flightvf.busy_poll import BusyPoll
 from flightvf.timeline import Timeline
 
 # Wall seconds without a move of the vehicle clock before a tick goes out anyway: longer
@@ -49,6 +50,9 @@ class Runtime:
         self.still_ticks = 0  # ticks sent after STILL_RESEND_S without a move of the vehicle
         # FLIGHTVF_TIMELINE: when each tick's state came and its setpoint went out
         self.timeline = Timeline.from_env("commander")
+        # Spins on the links for up to its bound after each send of ours (a lockstep
+        # simulator's answer, its state, comes within about a tick's work).
+        self.busy = BusyPoll(mode=opts.busy_poll, bound=opts.busy_poll_bound)
         log.timeline = self.timeline
 
     @property
@@ -88,6 +92,12 @@ class Runtime:
     def spin(self, dt: float) -> None:
         """Wait up to ``dt`` wall seconds: read every link, keep heartbeats and setpoint streams."""
         fds = [s.link.conn.fd for s in self.sessions if s.link.conn.fd is not None]
+        if dt > 0 and fds and self.busy.enabled:
+            for fd in fds:
+                self.busy.register(fd)
+            sent = max(s.link.tx_ns for s in self.sessions) * 1e-9
+            if self.busy.wait(min(sent + self.busy.bound, time.perf_counter() + dt)):
+                dt = 0.0
         if dt > 0 and fds:
             try:
                 select.select(fds, [], [], dt)

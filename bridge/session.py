@@ -11,6 +11,7 @@ from bridge.mission import VehicleSpec
 from bridge.obstacles import CloudObstacles, MavlinkObstacles, NoObstacles, StaticObstacles
 from bridge.offboard import Offboard
 from bridge.telemetry import Telemetry
+from flightvf.busy_poll import DEFAULT_BOUND_S
 
 # Where the obstacle points of a tick come from (``estimate(t) -> (points, velocities, age)``).
 ObstacleSource = MavlinkObstacles | CloudObstacles | StaticObstacles | NoObstacles
@@ -38,6 +39,10 @@ class Options:
     allow_unsigned: bool = False
     log_dir: str | None = None
     quiet: bool = False
+    # Poll the links without blocking for up to busy_poll_bound wall s after a setpoint
+    # before blocking in select (flightvf.busy_poll): "auto" | "on" | "off".
+    busy_poll: str = "auto"
+    busy_poll_bound: float = DEFAULT_BOUND_S
 
 
 @dataclass

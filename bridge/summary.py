@@ -87,6 +87,8 @@ class RunSummary:
     # Ticks the commander's extrapolated clock ran past while the vehicle's clock stood
     # still (a lockstep world waiting for the setpoint): not missed, the world waited.
     clock_ahead_ticks: int = 0
+    # flightvf.busy_poll: the mode, whether it spun, its spins, hits, back-offs
+    busy_poll: dict = field(default_factory=dict)
 
 
 def _absolute(path: str) -> str:
@@ -128,6 +130,7 @@ def build_summary(
     sessions: list[VehicleSession],
     envelope: dict | None = None,
     still_ticks: int = 0,
+    busy_poll: dict | None = None,
 ) -> RunSummary:
     st = stats
     c = np.array(st.compute_ms) if st.compute_ms else np.zeros(1)
@@ -173,4 +176,5 @@ def build_summary(
         envelope=envelope or {},
         still_ticks=still_ticks,
         clock_ahead_ticks=st.ahead,
+        busy_poll=busy_poll or {},
     )

@@ -26,6 +26,7 @@ import signal
 import sys
 from pathlib import Path
 
+from flightvf.busy_poll import DEFAULT_BOUND_S, MODES, default_mode
 from sim.sitl import telemetry as tm
 from sim.sitl.ardupilot import ArduPilotEndpoint
 from sim.sitl.link import UdpLink
@@ -187,6 +188,20 @@ def build_parser() -> argparse.ArgumentParser:
         default="offboard",
         help="when the strict wait begins: in offboard control (default), or from arming to "
         "disarm (the take-off too, paced by the commander's hold stream)",
+    )
+    g.add_argument(
+        "--busy-poll",
+        choices=MODES,
+        default=default_mode(),
+        help="poll the sockets without blocking for up to --busy-poll-us after a lockstep "
+        "tick before blocking in select (auto: with >= 2 CPUs, backing off when the cores "
+        "are contended; default from FLIGHTVF_BUSY_POLL, else auto)",
+    )
+    g.add_argument(
+        "--busy-poll-us",
+        type=_number(0.0, strict=False),
+        default=DEFAULT_BOUND_S * 1e6,
+        help="the busy-poll's bound, wall microseconds after the tick's telemetry (2000)",
     )
     g.add_argument(
         "--setpoint-rate",
@@ -517,6 +532,8 @@ def build_runtime(args) -> SitlRuntime:
         offboard_timeout=args.lockstep_offboard_timeout,
         setpoint_rate=args.setpoint_rate,
         strict_from=args.lockstep_strict,
+        busy_poll=args.busy_poll,
+        busy_poll_bound=args.busy_poll_us * 1e-6,
     )
     return SitlRuntime(world, endpoints, publishers, pacing)
 

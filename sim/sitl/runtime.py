@@ -48,6 +48,7 @@ import select
 import time
 from dataclasses import dataclass, field
 
+from flightvf.busy_poll import DEFAULT_BOUND_S, MODES, BusyPoll
 from flightvf.timeline import Timeline
 from sim.sitl import px4_modes as px4
 from sim.sitl.link import UdpLink
@@ -83,6 +84,10 @@ class Pacing:
     offboard_timeout: float | None = None
     setpoint_rate: float | None = None  # Hz of vehicle time asked of the commander (guard)
     strict_from: str = "offboard"  # "offboard" | "armed": when the strict wait begins
+    # After a lockstep tick, poll the sockets without blocking for up to busy_poll_bound
+    # wall s before blocking (flightvf.busy_poll): "auto" | "on" | "off".
+    busy_poll: str = "auto"
+    busy_poll_bound: float = DEFAULT_BOUND_S
 
     def __post_init__(self) -> None:
         if self.speed is not None and not self.speed > 0.0:
@@ -97,6 +102,10 @@ class Pacing:
             raise ValueError("setpoint_rate must be > 0")
         if self.strict_from not in ("offboard", "armed"):
             raise ValueError(f"strict_from must be 'offboard' or 'armed', got {self.strict_from!r}")
+        if self.busy_poll not in MODES:
+            raise ValueError(f"busy_poll must be one of {', '.join(MODES)}, got {self.busy_poll!r}")
+        if not self.busy_poll_bound >= 0.0:
+            raise ValueError("busy_poll_bound must be >= 0")
 
     @property
     def strict_timeout(self) -> float:
@@ -195,10 +204,17 @@ class SitlRuntime:
         self.truth = None  # a sim.sitl.truth.TruthRecorder, updated every physics step
         # FLIGHTVF_TIMELINE: when each tick's setpoint came and its telemetry went out
         self.timeline = Timeline.from_env("sim")
+        self.busy = BusyPoll(self._fds, pacing.busy_poll, pacing.busy_poll_bound)
+        self._spin_until = 0.0  # perf_counter s: a wait before this spins first
 
     # ------------------------------------------------------------ network
     def poll(self, timeout: float) -> None:
-        """Wait at most ``timeout`` wall seconds for traffic, then dispatch all of it."""
+        """Wait at most ``timeout`` wall seconds for traffic, then dispatch all of it.
+        Within the busy-poll's bound after a lockstep tick the wait spins first: the
+        commander's setpoint is then read as it lands, not after a wake-up."""
+        if timeout > 0.0 and self._spin_until > 0.0:
+            if self.busy.wait(min(self._spin_until, time.perf_counter() + timeout)):
+                timeout = 0.0
         if timeout > 0.0:
             try:
                 select.select(self._fds, [], [], timeout)
@@ -463,6 +479,7 @@ class SitlRuntime:
         # The world now waits for the next setpoints (measured from here: the commander's
         # processing of this tick is part of each wait).
         self._wait_since = time.perf_counter()
+        self._spin_until = self._wait_since + self.pacing.busy_poll_bound
         self.poll(0.0)
         if timeline is not None:
             timeline.mark("idle")
@@ -572,6 +589,11 @@ class SitlRuntime:
                 "guard": self.guard,
             },
             "lockstep": self.lock.as_dict(),
+            "busy_poll": {
+                "mode": p.busy_poll,
+                "enabled": self.busy.enabled,
+                **self.busy.stats.as_dict(),
+            },  # fmt: skip
             "vehicles": [],
         }
         for ep in self.endpoints:

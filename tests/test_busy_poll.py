@@ -1,0 +1,120 @@
+"""flightvf.busy_poll on real sockets and real processes: what it reports and when it
+backs off (no wall durations are asserted, only which way each wait went)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from flightvf import busy_poll as bp
+
+
+@pytest.fixture
+def pair():
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    yield rx, tx
+    rx.close()
+    tx.close()
+
+
+def test_a_waiting_datagram_is_a_hit(pair):
+    rx, tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="on")
+    tx.sendto(b"x", rx.getsockname())
+    assert busy.wait(time.perf_counter() + 5.0)  # returns at once, long before the bound
+    assert busy.stats.spins == 1 and busy.stats.hits == 1
+    assert rx.recv(16) == b"x"
+
+
+def test_nothing_comes_spins_to_the_deadline_then_says_so(pair):
+    rx, _tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="on")
+    until = time.perf_counter() + 0.002
+    assert not busy.wait(until)
+    assert time.perf_counter() >= until
+    assert busy.stats.spins == 1 and busy.stats.hits == 0
+
+
+def test_off_never_spins(pair):
+    rx, tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="off")
+    tx.sendto(b"x", rx.getsockname())
+    assert not busy.enabled
+    assert not busy.wait(time.perf_counter() + 5.0)
+    assert busy.stats.spins == 0
+
+
+def test_a_past_deadline_does_not_spin(pair):
+    rx, _tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="on")
+    assert not busy.wait(time.perf_counter() - 1.0)
+    assert busy.stats.spins == 0
+
+
+def test_auto_needs_two_cpus():
+    before = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {min(before)})
+        assert not bp.BusyPoll(mode="auto").enabled
+        assert bp.BusyPoll(mode="on").enabled  # forced: still backs off (below)
+    finally:
+        os.sched_setaffinity(0, before)
+    assert bp.BusyPoll(mode="auto").enabled == (len(before) >= 2)
+
+
+def test_bad_mode_and_bound_are_refused():
+    with pytest.raises(ValueError, match="mode"):
+        bp.BusyPoll(mode="always")
+    with pytest.raises(ValueError, match="bound"):
+        bp.BusyPoll(bound=float("nan"))
+    assert not bp.BusyPoll(mode="on", bound=0.0).enabled
+
+
+def test_spins_that_rarely_hit_back_off(pair):
+    rx, _tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="on", bound=0.0002)
+    results = [busy.wait(time.perf_counter() + 0.0002) for _ in range(200)]
+    assert not any(results)
+    # the moving hit rate fell below HIT_RATE_MIN: most waits then blocked at once
+    assert busy.stats.skipped > busy.stats.spins
+    assert busy.stats.spins + busy.stats.skipped == 200
+
+
+def test_a_spin_that_shares_its_core_backs_off(pair):
+    """Pinned to one CPU with a busy process on it: the spin is descheduled (sched_yield
+    hands the core over), counted as preempted, and the next waits block at once."""
+    rx, _tx = pair
+    before = os.sched_getaffinity(0)
+    cpu = min(before)
+    hog = subprocess.Popen(
+        [sys.executable, "-c", f"import os; os.sched_setaffinity(0, {{{cpu}}})\nwhile 1: pass"]
+    )
+    try:
+        os.sched_setaffinity(0, {cpu})
+        busy = bp.BusyPoll([rx.fileno()], mode="on", bound=0.2)
+        assert not busy.wait(time.perf_counter() + 0.2)
+        assert busy.stats.preempted == 1
+        skipped = [busy.wait(time.perf_counter() + 0.2) for _ in range(bp.MIN_SKIP)]
+        assert not any(skipped) and busy.stats.skipped == bp.MIN_SKIP
+        assert busy.stats.spins == 1
+    finally:
+        os.sched_setaffinity(0, before)
+        hog.kill()
+        hog.wait()
+
+
+def test_default_mode_from_the_environment(monkeypatch):
+    monkeypatch.setenv(bp.ENV, "off")
+    assert bp.default_mode() == "off"
+    monkeypatch.setenv(bp.ENV, "nonsense")
+    assert bp.default_mode() == "auto"
+    monkeypatch.delenv(bp.ENV)
+    assert bp.default_mode() == "auto"
