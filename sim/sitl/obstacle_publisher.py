@@ -264,7 +264,11 @@ class ObstaclePublisher:
                 for pose in obs.poses:
                     self._send_pose(pose)
             if self.points and obs.points and t >= self._next_points:
-                self._next_points = t + self.point_period
+                # From the due time, not the send: judged at tick times (40 ms ticks, a
+                # 100 ms period), t + period sent at 8.3 Hz. A late send (a stall, no
+                # scan at the tick) restarts the phase rather than bursting to catch up.
+                nxt = self._next_points + self.point_period
+                self._next_points = nxt if nxt > t else t + self.point_period
                 self._held_points = obs.points[-1]
         if bulk:
             self.publish_bulk()
