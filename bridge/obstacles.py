@@ -151,6 +151,19 @@ class MavlinkObstacles:
         if self.use in ("poses", "both"):
             link.on("ODOMETRY", lambda msg: self._pose(msg, self._origins[k]))
 
+    def request_streams(self, link: Link) -> None:
+        """Tell the obstacle system on ``link`` which of its messages this source reads
+        (SET_MESSAGE_INTERVAL, -1: stop, 0: its default): a simulator then does not build
+        the point scans (or poses) that would be dropped here. Best effort, unacked."""
+        for msg_id, wanted in (
+            (mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, self.use in ("points", "both")),
+            (mavlink.MAVLINK_MSG_ID_ODOMETRY, self.use in ("poses", "both")),
+        ):
+            link.mav.command_long_send(
+                self.system_id, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(msg_id), 0.0 if wanted else -1.0, 0, 0, 0, 0, 0,
+            )  # fmt: skip
+
     def _want_scan(self, time_boot_ms: int) -> bool:
         """Rate limit on point scans: keep one scan, skip the next ones for ``min_interval``."""
         t = time_boot_ms * 1e-3

@@ -61,3 +61,65 @@ def test_point_scans_go_out_at_the_configured_rate(rig, tick_s, rate):
     stamps = np.array(sorted(times)) * 1e-3
     in_a_second = np.searchsorted(stamps, stamps + 1.0, side="left") - np.arange(len(stamps))
     assert in_a_second.max() <= rate + 1
+
+
+def _drain_types(rx: socket.socket, parser) -> list[tuple[str, int, int, object]]:
+    out = []
+    while True:
+        try:
+            data = rx.recv(65535)
+        except BlockingIOError:
+            return out
+        for m in parser.parse_buffer(data) or []:
+            out.append((m.get_type(), m.get_srcSystem(), m.get_srcComponent(), m))
+
+
+@pytest.mark.parametrize("use", ["poses", "points", "both"])
+def test_the_commander_says_what_it_reads_and_nothing_else_is_built(use):
+    """The commander's MavlinkObstacles.request_streams over a real pymavlink link to the
+    simulator's runtime (cli-built, real UDP): with ``use = "poses"`` no point scan is
+    built or sent, with ``"points"`` no ODOMETRY, with ``"both"`` both; the obstacle
+    system acknowledges each request, and the vehicle's state still comes every tick."""
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from bridge.obstacles import MavlinkObstacles
+    from sim.sitl import cli
+
+    cmd = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    port = cmd.port.getsockname()[1]
+    argv = ["paper-3d-dynamic", "-n", "1", "--api-ports", str(port), "--no-gcs", "--lockstep"]
+    rt = cli.build_runtime(cli.build_parser().parse_args(argv))
+    parser = mavlink.MAVLink(None)
+    pub = rt.publishers[0]
+    try:
+        rt._telemetry(tick=True)
+        cmd.recv_match(type="HEARTBEAT", blocking=True, timeout=5)  # learns the sim's address
+        link = type("L", (), {"mav": cmd.mav})()
+        MavlinkObstacles(3, [], use=use).request_streams(link)
+        for _ in range(50):
+            rt.poll(0.01)
+            if pub.commands == 2:
+                break
+        acks = []
+        kinds: list[tuple] = []
+        for _ in range(25):  # 1 vehicle s of lockstep ticks
+            rt._step(10)
+            rt._telemetry(tick=True)
+            rt.poll(0.0)
+            got = _drain_types(cmd.port, parser)
+            kinds += got
+            acks += [m for k, s, _c, m in got if k == "COMMAND_ACK" and s == pub.sysid]
+    finally:
+        rt.close()
+        rt.world.close()
+        cmd.close()
+    assert pub.commands == 2
+    assert [a.result for a in acks] == [mavlink.MAV_RESULT_ACCEPTED] * 2
+    assert sum(k == "LOCAL_POSITION_NED" for k, *_ in kinds) >= 25
+    points = sum(k == "OBSTACLE_DISTANCE_3D" for k, *_ in kinds)
+    poses = sum(k == "ODOMETRY" for k, *_ in kinds)
+    assert (points > 0) == (use != "poses"), (use, points)
+    assert (poses > 0) == (use != "points"), (use, poses)
+    assert (pub.sent_points > 0) == (use != "poses")
+    assert (pub.sent_poses > 0) == (use != "points")

@@ -56,3 +56,5 @@ def connect(rt: Runtime, obstacles: ObstacleSource) -> None:
             global_position=5.0,
         )
         request_home(s.link, s.ident.system_id)
+        if isinstance(obstacles, MavlinkObstacles):
+            obstacles.request_streams(s.link)

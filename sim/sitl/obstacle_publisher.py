@@ -45,6 +45,13 @@ Every component that sends announces itself with a 1 Hz ``HEARTBEAT``
 (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID): SDKs and ground stations see
 an onboard sensor computer, not a second vehicle.
 
+A receiver says which of these it reads with MAV_CMD_SET_MESSAGE_INTERVAL addressed to
+this system (:meth:`ObstaclePublisher.command`): OBSTACLE_DISTANCE_3D (surface points
+and 3-D clouds) or ODOMETRY (poses), interval -1 to stop, 0 for the default, > 0 for
+points a period (poses keep the sensor's rate). What no one reads is then not built:
+a commander flying on poses dropped every point scan (~85 us of the simulator's tick).
+The heartbeats stay those of the configured components.
+
 Every OBSTACLE_DISTANCE_3D of one scan carries the scan's time_boot_ms, so a receiver
 can regroup a scan. Frames of one scan are packed several to a datagram (MAVLink over
 UDP allows this; pymavlink's parser reads them all). Points are published at most at
@@ -202,6 +209,7 @@ class ObstaclePublisher:
         self.link = link
         self.sysid = sysid
         self.point_period = 0.0 if point_rate <= 0 else 1.0 / point_rate
+        self._default_point_period = self.point_period
         self.max_range = max_range
         self.points = points
         self.poses = poses
@@ -220,6 +228,10 @@ class ObstaclePublisher:
         self._components: set[int] = set()
         self._held_clouds: list[tuple[object, np.ndarray]] = []  # (scan, body points)
         self._held_points = None  # the newest surface-point scan, until publish_bulk
+        # What the receiver asked for (``command``): the messages built and sent.
+        self.points_wanted = True  # OBSTACLE_DISTANCE_3D: surface points and 3-D clouds
+        self.poses_wanted = True  # ODOMETRY
+        self.commands = 0
 
     def components(self) -> list[int]:
         """The component ids this publisher sends from (each with its heartbeat)."""
@@ -230,6 +242,27 @@ class ObstaclePublisher:
             n = min(len(self.world.obstacles), MAX_BODIES)
             comps.update(BODY_COMPID_BASE + b for b in range(n))
         return sorted(comps)
+
+    def command(self, msg) -> int:
+        """A COMMAND_LONG addressed to this system: its MAV_RESULT (module doc)."""
+        self.commands += 1
+        if msg.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        msg_id, interval = msg.param1, msg.param2
+        if not (math.isfinite(msg_id) and math.isfinite(interval)):
+            return mavlink.MAV_RESULT_DENIED
+        on = interval >= 0
+        if int(msg_id) == _OD3D_ID:
+            self.points_wanted = on
+            if interval > 0:
+                self.point_period = interval * 1e-6
+            elif interval == 0:
+                self.point_period = self._default_point_period
+        elif int(msg_id) == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+            self.poses_wanted = on
+        else:
+            return mavlink.MAV_RESULT_DENIED
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _heartbeats(self, t: float) -> None:
         if t < self._next_hb:
@@ -260,10 +293,10 @@ class ObstaclePublisher:
                 self._send_scan(scan)
             for reading in obs.ranges:
                 self._send_ranges(reading)
-            if self.poses:
+            if self.poses and self.poses_wanted:
                 for pose in obs.poses:
                     self._send_pose(pose)
-            if self.points and obs.points and t >= self._next_points:
+            if self.points and self.points_wanted and obs.points and t >= self._next_points:
                 # From the due time, not the send: judged at tick times (40 ms ticks, a
                 # 100 ms period), t + period sent at 8.3 Hz. A late send (a stall, no
                 # scan at the tick) restarts the phase rather than bursting to catch up.
@@ -334,7 +367,7 @@ class ObstaclePublisher:
         horizontal = scan.kind == "lidar" and (len(pb) == 0 or np.all(np.abs(pb[:, 2]) < 1e-9))
         if self.sectors and horizontal:
             self._send_sectors(scan, pb)
-        if self.cloud and not horizontal and len(pb):
+        if self.cloud and self.points_wanted and not horizontal and len(pb):
             self._held_clouds.append((scan, pb))
 
     def _send_sectors(self, scan, pb: np.ndarray) -> None:

@@ -48,14 +48,18 @@ import select
 import time
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from flightvf.busy_poll import DEFAULT_BOUND_S, MODES, BusyPoll
 from flightvf.timeline import Timeline
 from sim.sitl import px4_modes as px4
 from sim.sitl.link import UdpLink
-from sim.sitl.obstacle_publisher import ObstaclePublisher
+from sim.sitl.obstacle_publisher import POINTS_COMPID, ObstaclePublisher
 from sim.sitl.vehicle_endpoint import VehicleEndpoint
 
 log = logging.getLogger(__name__)
+
+COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
 
 MAX_STEPS_PER_ROUND = 24  # physics steps between two looks at the network
 STALL_LOG_S = 0.5  # a lockstep wait this long (wall) gets its own log line
@@ -183,6 +187,10 @@ class SitlRuntime:
         for pub in publishers:
             if pub.link.fileno() not in self._link_owner:
                 self._links.append(pub.link)
+        # The obstacle systems a link carries: commands addressed to them go there.
+        self._publishers_on: dict[int, list[ObstaclePublisher]] = {}
+        for pub in publishers:
+            self._publishers_on.setdefault(pub.link.fileno(), []).append(pub)
         self._wall0 = time.perf_counter()
         self._sim0 = world.t
         self._lock_pending: set[int] = set()
@@ -221,8 +229,12 @@ class SitlRuntime:
             except InterruptedError:
                 pass
         t = self.world.t
-        for link, ep in self._link_owner.values():
+        for fd, (link, ep) in self._link_owner.items():
+            pubs = self._publishers_on.get(fd)
             for rx in link.receive():
+                if pubs and rx.msg.get_msgId() == COMMAND_LONG:
+                    if self._to_publisher(pubs, rx, ep.sysid):
+                        continue
                 try:
                     tick = ep.handle(rx, t)
                     ep.flush_pending()
@@ -238,6 +250,25 @@ class SitlRuntime:
                     self._fallen.discard(ep.index)
                     if self.pacing.guarded:
                         self._guard(ep, t)
+
+    def _to_publisher(self, pubs: list[ObstaclePublisher], rx, sysid: int) -> bool:
+        """A COMMAND_LONG for an obstacle system on this link: handled and acknowledged
+        there (from the component addressed, else the points' component)."""
+        msg = rx.msg
+        for pub in pubs:
+            # (a vehicle configured with the obstacle system's id keeps its commands)
+            if msg.target_system == pub.sysid != sysid:
+                try:
+                    result = pub.command(msg)
+                except Exception:  # a hostile command must never take the vehicle down
+                    self.handler_errors += 1
+                    log.exception("obstacle system %d: error handling a command", pub.sysid)
+                    return True
+                ack = mavlink.MAVLink_command_ack_message(msg.command, result)
+                comp = msg.target_component or POINTS_COMPID
+                rx.link.send(ack, pub.sysid, comp, rx.addr)
+                return True
+        return False
 
     @staticmethod
     def _in_offboard(ep: VehicleEndpoint) -> bool:
