@@ -290,7 +290,14 @@ def _timeline(directory: Path) -> dict:
     return {**critical_path(sim, cmd), "tail": tail_breakdown(sim, cmd)}
 
 
-def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool = False) -> dict:
+def flight(
+    out: Path,
+    scenario: str,
+    duration: float,
+    use: str,
+    timeline: bool = False,
+    point_rate: float | None = None,
+) -> dict:
     body = SCENARIO_MISSION.format(scenario=scenario, duration=duration, method="safe")
     body = body.replace('use = "poses"', f'use = "{use}"')
     load = os.getloadavg()[0]
@@ -299,7 +306,11 @@ def flight(out: Path, scenario: str, duration: float, use: str, timeline: bool =
         os.environ[ENV] = str(tl_dir)
     w0 = time.monotonic()
     try:
-        res = fly(out, scenario, body, lockstep=True, timeout=4 * duration + 120, name=scenario)
+        sim_args = [] if point_rate is None else ["--point-rate", f"{point_rate:g}"]
+        res = fly(
+            out, scenario, body, lockstep=True, timeout=4 * duration + 120, name=scenario,
+            sim_args=sim_args,
+        )  # fmt: skip
     finally:
         os.environ.pop(ENV, None)
     wall = time.monotonic() - w0
@@ -362,6 +373,8 @@ def _tree_flight(tree: Path, out: Path, args, busy_poll: str | None = None) -> d
            str(args.duration), "--use", args.use, "--out", str(out)]  # fmt: skip
     if args.timeline:
         cmd.append("--timeline")
+    if args.point_rate is not None and tree == Path(__file__).resolve().parents[1]:
+        cmd += ["--point-rate", f"{args.point_rate:g}"]  # this checkout only
     text = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
     f = json.loads(text.stdout.strip().splitlines()[-1])
     if args.timeline:
@@ -477,6 +490,11 @@ def main(argv=None) -> int:
         "--compare-busy-poll", action="store_true",
         help="the A/B of this checkout with busy-polling off against --busy-poll (auto)",
     )  # fmt: skip
+    ap.add_argument(
+        "--point-rate", type=float, default=None,
+        help="the simulator's --point-rate (this checkout's flights only): 8 gives the scans "
+        "per second that 10 gave before the rate fix (d94e818) at 25 Hz lockstep ticks",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.baseline or args.compare_busy_poll:
         return _ab(args)
@@ -486,7 +504,10 @@ def main(argv=None) -> int:
         Path(args.profile).mkdir(parents=True, exist_ok=True)
         processes.python_module = _profiled(Path(args.profile).resolve())
     for k in range(args.repeat):
-        f = flight(Path(args.out) / f"{k}", args.scenario, args.duration, args.use, args.timeline)
+        f = flight(
+            Path(args.out) / f"{k}", args.scenario, args.duration, args.use, args.timeline,
+            args.point_rate,
+        )  # fmt: skip
         print(json.dumps(f), flush=True)
     return 0
 

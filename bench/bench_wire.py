@@ -1,14 +1,22 @@
 """The obstacle point stream's wire costs, per 1 000-point scan: packing in the simulator
 and parsing in the commander, each against the previous implementation in the same run.
 
-Run: ``python bench/bench_wire.py`` (a few seconds). Prints medians of the per-scan
-times; the figures go into docs/results/sitl.md.
+Run: ``python bench/bench_wire.py [--baseline REV]`` (a few seconds). Prints medians of
+the per-scan times; the figures go into docs/results/sitl.md. ``--baseline REV`` also
+times the packing of a lockstep tick's state messages (``sim.sitl.link.pack_frame``) by
+the code of commit REV (its link.py, loaded from ``git show``) against this checkout's,
+interleaved, with the ratio.
 """
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,7 +50,60 @@ def _median_ms(fn, repeats: int) -> float:
     return statistics.median(fn() for _ in range(repeats)) * 1e3
 
 
+def _link_module_at(rev: str):
+    """sim/sitl/link.py as of commit ``rev``, imported under another name."""
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "show", f"{rev}:sim/sitl/link.py"], cwd=root, check=True,
+                         capture_output=True).stdout  # fmt: skip
+    with tempfile.NamedTemporaryFile("wb", suffix=".py", delete=False) as f:
+        f.write(src)
+    try:
+        spec = importlib.util.spec_from_file_location("_baseline_link", f.name)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = mod  # its dataclasses look their module up there
+        spec.loader.exec_module(mod)
+    finally:
+        os.unlink(f.name)
+    return mod
+
+
+def tick_state_packing(rev: str) -> None:
+    """The state messages of a lockstep tick packed by ``rev``'s pack_frame and by this
+    checkout's, alternately (medians of 200 rounds of 200 ticks each)."""
+    from sim.sitl.link import pack_frame
+
+    old = _link_module_at(rev).pack_frame
+    msgs = [
+        mavlink.MAVLink_local_position_ned_message(1040, 0.1, -0.2, -1.0, 0.5, 0.4, -0.01),
+        mavlink.MAVLink_attitude_quaternion_message(1040, 0.99, 0.01, -0.02, 0.1, 0.1, 0.2, 0.3),
+        mavlink.MAVLink_system_time_message(1_765_000_000_000_000, 1040),
+        mavlink.MAVLink_attitude_message(1040, 0.01, -0.02, 0.2, 0.1, 0.2, 0.3),
+        mavlink.MAVLink_global_position_int_message(
+            1040, 473977420, 85455940, 489000, 1000, 50, 40, -1, 1200
+        ),
+    ]
+    for m in msgs:
+        assert pack_frame(m, 7, 1, 1) == old(m, 7, 1, 1), m.get_type()
+
+    def timed(fn) -> float:
+        t = time.perf_counter()
+        for _ in range(200):
+            for m in msgs:
+                fn(m, 7, 1, 1)
+        return (time.perf_counter() - t) / 200
+
+    pairs = [(timed(old), timed(pack_frame)) for _ in range(200)]
+    a = statistics.median(p[0] for p in pairs) * 1e6
+    b = statistics.median(p[1] for p in pairs) * 1e6
+    print(f"pack a tick's 5 state messages: {rev} {a:6.2f} us, now {b:6.2f} us, ratio {b / a:.3f}")
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--baseline", default=None, help="also time the tick's packing of this commit")
+    args = ap.parse_args()
+    if args.baseline:
+        tick_state_packing(args.baseline)
     rng = np.random.default_rng(0)
     ids = np.arange(N)
     xyz = rng.normal(size=(N, 3)) * 5.0

@@ -13,6 +13,7 @@ import socket
 import struct
 import time
 from dataclasses import dataclass, field
+from operator import attrgetter
 from time import perf_counter_ns
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -39,20 +40,26 @@ MAX_PEERS = 4
 
 
 _HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, flags x2, seq, ids, msgid
+_CRC = struct.Struct("<H")
 _pack_plans: dict[type, tuple | None] = {}
 
 
 def _pack_plan(cls) -> tuple | None:
-    """(struct, crc extra, wire-ordered fields with their array length, id) of a message
-    class; None for one with text fields, or not the dialect's own class for its id (a
-    subclass with its own ``pack``, e.g. TIMESYNC with its extension fields): those keep
-    pymavlink's packer."""
+    """(struct, crc extra byte, wire-ordered fields with their array length, id, getter)
+    of a message class; None for one with text fields, or not the dialect's own class for
+    its id (a subclass with its own ``pack``, e.g. TIMESYNC with its extension fields):
+    those keep pymavlink's packer. ``getter(msg)``: the wire-ordered values at once for a
+    class without arrays (the tick's state messages), else None."""
     if cls not in _pack_plans:
         plan = None
         if "char" not in cls.fieldtypes and mavlink.mavlink_map.get(cls.id) is cls:
             lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
             names = tuple((name, lengths[name]) for name in cls.ordered_fieldnames)
-            plan = (cls.unpacker, cls.crc_extra, names, cls.id)
+            getter = None
+            if not any(length for _name, length in names):
+                one = attrgetter(*cls.ordered_fieldnames)
+                getter = one if len(names) > 1 else (lambda m, one=one: (one(m),))
+            plan = (cls.unpacker, bytes((cls.crc_extra,)), names, cls.id, getter)
         _pack_plans[cls] = plan
     return _pack_plans[cls]
 
@@ -65,23 +72,25 @@ def pack_frame(msg: mavlink.MAVLink_message, seq: int, sysid: int, compid: int) 
     every lockstep tick sends about eight: struct, the trailing-zero trim of MAVLink 2
     and the same C CRC (fastcrc's mcrf4xx, with the message's CRC extra) do the same.
     """
-    plan = _pack_plan(type(msg))
+    plan = _pack_plans.get(type(msg)) or _pack_plan(type(msg))
     if plan is None:
         return None
-    unpacker, crc_extra, names, msgid = plan  # the class's id: a field may be named "id"
-    values: list = []
-    for name, length in names:
-        v = getattr(msg, name)
-        if length:
-            values.extend(v)
-        else:
-            values.append(v)
-    payload = unpacker.pack(*values)
+    unpacker, crc_extra, names, msgid, getter = plan  # the class's id: a field may be "id"
+    if getter is not None:
+        payload = unpacker.pack(*getter(msg))
+    else:
+        values: list = []
+        for name, length in names:
+            v = getattr(msg, name)
+            if length:
+                values.extend(v)
+            else:
+                values.append(v)
+        payload = unpacker.pack(*values)
     payload = payload.rstrip(b"\x00") or payload[:1]
     head = _HEADER.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
     body = head + payload
-    crc = mavlink.mcrf4xx(body[1:] + bytes((crc_extra,)), 0xFFFF)
-    return body + struct.pack("<H", crc)
+    return body + _CRC.pack(mavlink.mcrf4xx(body[1:] + crc_extra, 0xFFFF))
 
 
 class _ByteSink:
