@@ -123,3 +123,36 @@ def test_the_commander_says_what_it_reads_and_nothing_else_is_built(use):
     assert (poses > 0) == (use != "points"), (use, poses)
     assert (pub.sent_points > 0) == (use != "poses")
     assert (pub.sent_poses > 0) == (use != "points")
+
+
+def test_commands_the_publisher_does_not_know_are_refused_not_raised(rig):
+    """NaN or infinite parameters, a message id it does not send, another command:
+    refused with a MAV_RESULT, the switches left as they were."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    world, link, _rx = rig
+    pub = ObstaclePublisher(world, 0, link)
+    interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    od3d, odometry = mavlink.MAVLINK_MSG_ID_OBSTACLE_DISTANCE_3D, mavlink.MAVLINK_MSG_ID_ODOMETRY
+    cases = [
+        (interval, float("nan"), -1.0, mavlink.MAV_RESULT_DENIED),
+        (interval, float(od3d), float("inf"), mavlink.MAV_RESULT_DENIED),
+        (interval, 1e30, -1.0, mavlink.MAV_RESULT_DENIED),
+        (interval, float(mavlink.MAVLINK_MSG_ID_HEARTBEAT), -1.0, mavlink.MAV_RESULT_DENIED),
+        (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, mavlink.MAV_RESULT_UNSUPPORTED),
+    ]
+    for command, p1, p2, result in cases:
+        msg = mavlink.MAVLink_command_long_message(200, 0, command, 0, p1, p2, 0, 0, 0, 0, 0)
+        assert pub.command(msg) == result
+    assert pub.points_wanted and pub.poses_wanted
+    stop = mavlink.MAVLink_command_long_message(200, 0, interval, 0, float(od3d), -1, 0, 0, 0, 0, 0)
+    assert pub.command(stop) == mavlink.MAV_RESULT_ACCEPTED and not pub.points_wanted
+    every = mavlink.MAVLink_command_long_message(
+        200, 0, interval, 0, float(od3d), 2e5, 0, 0, 0, 0, 0
+    )
+    assert pub.command(every) == mavlink.MAV_RESULT_ACCEPTED and pub.points_wanted
+    assert pub.point_period == pytest.approx(0.2)
+    off = mavlink.MAVLink_command_long_message(
+        200, 0, interval, 0, float(odometry), -1, 0, 0, 0, 0, 0
+    )
+    assert pub.command(off) == mavlink.MAV_RESULT_ACCEPTED and not pub.poses_wanted
