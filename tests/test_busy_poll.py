@@ -118,3 +118,34 @@ def test_default_mode_from_the_environment(monkeypatch):
     assert bp.default_mode() == "auto"
     monkeypatch.delenv(bp.ENV)
     assert bp.default_mode() == "auto"
+
+
+@pytest.mark.sitl
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("mode", ["on", "off"])
+def test_a_lockstep_flight_with_busy_poll_forced_on_or_off(tmp_path, mode):
+    """The simulator and the commander as processes over 127.0.0.1, strict lockstep, the
+    busy-poll forced by their flags: the flight is flown either way, each side reports
+    the mode it ran, and off never spins (on spins at least at the first hand-over)."""
+    from tests.flight_harness import fly
+
+    sc = tmp_path / "open-circle.toml"
+    sc.write_text(
+        'name = "open-circle"\ndimension = 2\naltitude = 1.0\nduration = 30.0\n'
+        'start = [0.2, -0.3]\n[curve]\nkind = "circle"\nradius = 1.0\n[params]\nv_r = 1.0\n'
+    )
+    mission = (
+        f'scenario = "{sc}"\ntakeoff_altitude = 1.0\nduration = 3.0\n[obstacles]\nsource = "none"\n'
+    )
+    flags = ["--busy-poll", mode]
+    res = fly(tmp_path, str(sc), mission, lockstep=True, sim_args=flags, cmd_args=flags)
+    assert res.rc == 0, res.text
+    sim, cmd = res.sim_stats["busy_poll"], res.summary["busy_poll"]
+    for side in (sim, cmd):
+        assert side["mode"] == mode and side["enabled"] == (mode == "on"), side
+        assert side["hits"] <= side["spins"]
+        if mode == "off":
+            assert side["spins"] == side["skipped"] == 0, side
+        else:
+            assert side["spins"] >= 1, side
+    assert res.lockstep["strict_steps"] > 0 and res.lockstep["fallbacks"] == 0
