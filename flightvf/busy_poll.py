@@ -119,12 +119,12 @@ class BusyPoll:
         """Spin until a descriptor is readable (True) or ``until`` (perf_counter s)."""
         if not self.enabled or not self._fds:
             return False
+        t0 = time.perf_counter()
+        if t0 >= until:
+            return False  # not a wait that would spin: the back-off counts those only
         if self._skip > 0:
             self._skip -= 1
             self.stats.skipped += 1
-            return False
-        t0 = time.perf_counter()
-        if t0 >= until:
             return False
         c0 = time.thread_time()
         poll, clock, yield_cpu = self._poll.poll, time.perf_counter, os.sched_yield

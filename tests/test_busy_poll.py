@@ -149,3 +149,16 @@ def test_a_lockstep_flight_with_busy_poll_forced_on_or_off(tmp_path, mode):
         else:
             assert side["spins"] >= 1, side
     assert res.lockstep["strict_steps"] > 0 and res.lockstep["fallbacks"] == 0
+
+
+def test_a_wait_past_its_deadline_does_not_use_up_the_back_off(pair):
+    """The back-off counts the waits that would have spun; the simulator's rounds far
+    from a hand-over (deadline passed) leave it as it was."""
+    rx, _tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="on", bound=0.0002)
+    busy._bad_spin()
+    for _ in range(100):
+        assert not busy.wait(time.perf_counter() - 1.0)
+    assert busy.stats.skipped == 0
+    skipped = [busy.wait(time.perf_counter() + 0.0002) for _ in range(bp.MIN_SKIP)]
+    assert not any(skipped) and busy.stats.skipped == bp.MIN_SKIP and busy.stats.spins == 0
