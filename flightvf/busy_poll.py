@@ -16,10 +16,11 @@ Spinning burns a core, so it must never run where the cores are contended:
 - every poll is followed by ``sched_yield``: a task waiting for this core (the peer
   itself, when both share one) runs at once, not at the end of the spinner's slice;
 - a spin that was descheduled (its wall time exceeds its CPU time by more than
-  ``PREEMPTED_FRACTION`` of it) means another task wanted the core: the next waits
-  block at once, for a number of waits that doubles with each such spin (from
-  ``MIN_SKIP`` to ``MAX_SKIP``) and halves after each ``CLEAN_RUN`` clean spins in a
-  row;
+  ``PREEMPTED_FRACTION`` of it) means another task wanted the core: waits block at
+  once for a pause that doubles with each such spin (``MIN_BACKOFF_S`` to
+  ``MAX_BACKOFF_S`` of wall time, so at most one spin a ``MAX_BACKOFF_S`` under
+  lasting contention, and the spin is back within that once it ends) and halves after
+  each ``CLEAN_RUN`` clean spins in a row;
 - spins that rarely see data in time (the peer's turn-around longer than the bound)
   back off the same way, judged on a moving hit rate.
 
@@ -40,8 +41,8 @@ ENV = "FLIGHTVF_BUSY_POLL"  # the default mode of both processes' CLI flags
 DEFAULT_BOUND_S = 0.002  # about a lockstep turn-around of either side, scans included
 PREEMPTED_FRACTION = 0.25  # of a spin's wall time spent off the CPU: the core is wanted
 PREEMPTED_MIN_S = 100e-6  # below this, off-CPU time is the clocks' noise
-MIN_SKIP = 8  # waits that block at once after a bad spin ...
-MAX_SKIP = 512  # ... doubling to this after repeated ones (~20 s of ticks at 25 Hz)
+MIN_BACKOFF_S = 0.05  # wall s of blocking at once after a bad spin ...
+MAX_BACKOFF_S = 1.0  # ... doubling to this after repeated ones
 CLEAN_RUN = 32  # clean spins in a row before the back-off halves
 HIT_RATE_MIN = 0.25  # a moving hit rate below this: the spins are not worth their CPU
 HIT_RATE_GAIN = 1.0 / 16.0
@@ -98,8 +99,8 @@ class BusyPoll:
         self.stats = BusyPollStats()
         self._poll = select.poll()
         self._fds: set[int] = set()
-        self._skip = 0
-        self._backoff = 0
+        self._resume = 0.0  # perf_counter s: waits before this block at once
+        self._backoff = 0.0  # the pause the next bad spin doubles (s)
         self._clean = 0
         self._hit_rate = 1.0
         for fd in fds:
@@ -111,8 +112,8 @@ class BusyPoll:
             self._fds.add(fd)
 
     def _bad_spin(self) -> None:
-        self._backoff = min(max(2 * self._backoff, MIN_SKIP), MAX_SKIP)
-        self._skip = self._backoff
+        self._backoff = min(max(2.0 * self._backoff, MIN_BACKOFF_S), MAX_BACKOFF_S)
+        self._resume = time.perf_counter() + self._backoff
         self._clean = 0
 
     def wait(self, until: float) -> bool:
@@ -121,9 +122,8 @@ class BusyPoll:
             return False
         t0 = time.perf_counter()
         if t0 >= until:
-            return False  # not a wait that would spin: the back-off counts those only
-        if self._skip > 0:
-            self._skip -= 1
+            return False  # not a wait that would spin: not counted as skipped either
+        if t0 < self._resume:
             self.stats.skipped += 1
             return False
         c0 = time.thread_time()
@@ -152,6 +152,6 @@ class BusyPoll:
         elif hit and self._backoff:
             self._clean += 1
             if self._clean >= CLEAN_RUN:
-                self._backoff //= 2
+                self._backoff = 0.0 if self._backoff <= MIN_BACKOFF_S else self._backoff / 2
                 self._clean = 0
         return hit

@@ -102,8 +102,9 @@ def test_a_spin_that_shares_its_core_backs_off(pair):
         busy = bp.BusyPoll([rx.fileno()], mode="on", bound=0.2)
         assert not busy.wait(time.perf_counter() + 0.2)
         assert busy.stats.preempted == 1
-        skipped = [busy.wait(time.perf_counter() + 0.2) for _ in range(bp.MIN_SKIP)]
-        assert not any(skipped) and busy.stats.skipped == bp.MIN_SKIP
+        # inside the pause (MIN_BACKOFF_S of wall time: these waits take microseconds)
+        skipped = [busy.wait(time.perf_counter() + 0.2) for _ in range(8)]
+        assert not any(skipped) and busy.stats.skipped == 8
         assert busy.stats.spins == 1
     finally:
         os.sched_setaffinity(0, before)
@@ -152,13 +153,28 @@ def test_a_lockstep_flight_with_busy_poll_forced_on_or_off(tmp_path, mode):
 
 
 def test_a_wait_past_its_deadline_does_not_use_up_the_back_off(pair):
-    """The back-off counts the waits that would have spun; the simulator's rounds far
-    from a hand-over (deadline passed) leave it as it was."""
+    """``skipped`` counts the waits that would have spun; the simulator's rounds far
+    from a hand-over (deadline passed) are not among them."""
     rx, _tx = pair
     busy = bp.BusyPoll([rx.fileno()], mode="on", bound=0.0002)
     busy._bad_spin()
     for _ in range(100):
         assert not busy.wait(time.perf_counter() - 1.0)
     assert busy.stats.skipped == 0
-    skipped = [busy.wait(time.perf_counter() + 0.0002) for _ in range(bp.MIN_SKIP)]
-    assert not any(skipped) and busy.stats.skipped == bp.MIN_SKIP and busy.stats.spins == 0
+    skipped = [busy.wait(time.perf_counter() + 0.0002) for _ in range(8)]
+    assert not any(skipped) and busy.stats.skipped == 8 and busy.stats.spins == 0
+
+
+def test_after_a_burst_of_contention_the_spin_comes_back_within_the_longest_back_off(pair):
+    """The back-off is a wall-clock pause: contention at a flight's start (imports, the
+    other helpers' work) made eight spins in a row descheduled, and a back-off counted
+    in waits (512 at most, about one a tick) kept the spin off for the rest of the
+    flight, the cores long free again."""
+    rx, tx = pair
+    busy = bp.BusyPoll([rx.fileno()], mode="on")
+    for _ in range(12):
+        busy._bad_spin()
+    time.sleep(bp.MAX_BACKOFF_S * 1.05)
+    tx.sendto(b"x", rx.getsockname())
+    assert busy.wait(time.perf_counter() + 1.0)
+    assert busy.stats.spins == 1
