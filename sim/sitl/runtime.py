@@ -48,13 +48,18 @@ import select
 import time
 from dataclasses import dataclass, field
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from flightvf.busy_poll import DEFAULT_BOUND_S, MODES, BusyPoll
 from flightvf.timeline import Timeline
 from sim.sitl import px4_modes as px4
 from sim.sitl.link import UdpLink
-from sim.sitl.obstacle_publisher import ObstaclePublisher
+from sim.sitl.obstacle_publisher import POINTS_COMPID, ObstaclePublisher
 from sim.sitl.vehicle_endpoint import VehicleEndpoint
 
 log = logging.getLogger(__name__)
+
+COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
 
 MAX_STEPS_PER_ROUND = 24  # physics steps between two looks at the network
 STALL_LOG_S = 0.5  # a lockstep wait this long (wall) gets its own log line
@@ -83,6 +88,10 @@ class Pacing:
     offboard_timeout: float | None = None
     setpoint_rate: float | None = None  # Hz of vehicle time asked of the commander (guard)
     strict_from: str = "offboard"  # "offboard" | "armed": when the strict wait begins
+    # After a lockstep tick, poll the sockets without blocking for up to busy_poll_bound
+    # wall s before blocking (flightvf.busy_poll): "auto" | "on" | "off".
+    busy_poll: str = "auto"
+    busy_poll_bound: float = DEFAULT_BOUND_S
 
     def __post_init__(self) -> None:
         if self.speed is not None and not self.speed > 0.0:
@@ -97,6 +106,10 @@ class Pacing:
             raise ValueError("setpoint_rate must be > 0")
         if self.strict_from not in ("offboard", "armed"):
             raise ValueError(f"strict_from must be 'offboard' or 'armed', got {self.strict_from!r}")
+        if self.busy_poll not in MODES:
+            raise ValueError(f"busy_poll must be one of {', '.join(MODES)}, got {self.busy_poll!r}")
+        if not self.busy_poll_bound >= 0.0:
+            raise ValueError("busy_poll_bound must be >= 0")
 
     @property
     def strict_timeout(self) -> float:
@@ -174,6 +187,10 @@ class SitlRuntime:
         for pub in publishers:
             if pub.link.fileno() not in self._link_owner:
                 self._links.append(pub.link)
+        # The obstacle systems a link carries: commands addressed to them go there.
+        self._publishers_on: dict[int, list[ObstaclePublisher]] = {}
+        for pub in publishers:
+            self._publishers_on.setdefault(pub.link.fileno(), []).append(pub)
         self._wall0 = time.perf_counter()
         self._sim0 = world.t
         self._lock_pending: set[int] = set()
@@ -195,18 +212,29 @@ class SitlRuntime:
         self.truth = None  # a sim.sitl.truth.TruthRecorder, updated every physics step
         # FLIGHTVF_TIMELINE: when each tick's setpoint came and its telemetry went out
         self.timeline = Timeline.from_env("sim")
+        self.busy = BusyPoll(self._fds, pacing.busy_poll, pacing.busy_poll_bound)
+        self._spin_until = 0.0  # perf_counter s: a wait before this spins first
 
     # ------------------------------------------------------------ network
     def poll(self, timeout: float) -> None:
-        """Wait at most ``timeout`` wall seconds for traffic, then dispatch all of it."""
+        """Wait at most ``timeout`` wall seconds for traffic, then dispatch all of it.
+        Within the busy-poll's bound after a lockstep tick the wait spins first: the
+        commander's setpoint is then read as it lands, not after a wake-up."""
+        if timeout > 0.0 and self._spin_until > 0.0:
+            if self.busy.wait(min(self._spin_until, time.perf_counter() + timeout)):
+                timeout = 0.0
         if timeout > 0.0:
             try:
                 select.select(self._fds, [], [], timeout)
             except InterruptedError:
                 pass
         t = self.world.t
-        for link, ep in self._link_owner.values():
+        for fd, (link, ep) in self._link_owner.items():
+            pubs = self._publishers_on.get(fd)
             for rx in link.receive():
+                if pubs and rx.msg.get_msgId() == COMMAND_LONG:
+                    if self._to_publisher(pubs, rx, ep.sysid):
+                        continue
                 try:
                     tick = ep.handle(rx, t)
                     ep.flush_pending()
@@ -222,6 +250,25 @@ class SitlRuntime:
                     self._fallen.discard(ep.index)
                     if self.pacing.guarded:
                         self._guard(ep, t)
+
+    def _to_publisher(self, pubs: list[ObstaclePublisher], rx, sysid: int) -> bool:
+        """A COMMAND_LONG for an obstacle system on this link: handled and acknowledged
+        there (from the component addressed, else the points' component)."""
+        msg = rx.msg
+        for pub in pubs:
+            # (a vehicle configured with the obstacle system's id keeps its commands)
+            if msg.target_system == pub.sysid != sysid:
+                try:
+                    result = pub.command(msg)
+                except Exception:  # a hostile command must never take the vehicle down
+                    self.handler_errors += 1
+                    log.exception("obstacle system %d: error handling a command", pub.sysid)
+                    return True
+                ack = mavlink.MAVLink_command_ack_message(msg.command, result)
+                comp = msg.target_component or POINTS_COMPID
+                rx.link.send(ack, pub.sysid, comp, rx.addr)
+                return True
+        return False
 
     @staticmethod
     def _in_offboard(ep: VehicleEndpoint) -> bool:
@@ -465,6 +512,7 @@ class SitlRuntime:
         # The world now waits for the next setpoints (measured from here: the commander's
         # processing of this tick is part of each wait).
         self._wait_since = time.perf_counter()
+        self._spin_until = self._wait_since + self.pacing.busy_poll_bound
         self.poll(0.0)
         if timeline is not None:
             timeline.mark("idle")
@@ -574,6 +622,11 @@ class SitlRuntime:
                 "guard": self.guard,
             },
             "lockstep": self.lock.as_dict(),
+            "busy_poll": {
+                "mode": p.busy_poll,
+                "enabled": self.busy.enabled,
+                **self.busy.stats.as_dict(),
+            },  # fmt: skip
             "vehicles": [],
         }
         for ep in self.endpoints:
