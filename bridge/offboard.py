@@ -102,7 +102,14 @@ class Offboard:
         self.last_error: str | None = None
 
     def send(self, sp: Setpoint, t_vehicle: float) -> Setpoint:
-        """Send ``sp`` (speed-limited); NaN/inf becomes zero velocity. Returns what went out."""
+        """Send ``sp`` (speed-limited); NaN/inf becomes zero velocity. Returns what went out.
+
+        ``t_vehicle`` is its time_boot_ms: the vehicle stamp of the state it answers
+        (a lockstep simulator steps once per state, ``sim.sitl.offboard``).
+        """
+        # round, not int: a stamp read as ms * 1e-3 comes back 1 ms short from int()
+        # for about one value in a hundred, and then names no state.
+        stamp_ms = round(t_vehicle * 1e3)
         try:
             if not np.all(np.isfinite(np.asarray(sp.velocity, dtype=float))):
                 raise SetpointError(f"non-finite velocity {sp.velocity!r}")
@@ -110,7 +117,7 @@ class Offboard:
                 clamp_norm(np.asarray(sp.velocity, float), self.max_speed), sp.yaw, sp.accel
             )
             msg = encode_setpoint(
-                self.link, self.target_system, self.target_component, int(t_vehicle * 1e3), sp
+                self.link, self.target_system, self.target_component, stamp_ms, sp
             )
         except SetpointError as exc:
             self.rejected += 1
@@ -118,7 +125,7 @@ class Offboard:
             yaw = self.last.yaw if self.last is not None else 0.0
             sp = Setpoint(np.zeros(3), yaw if math.isfinite(yaw) else 0.0)
             msg = encode_setpoint(
-                self.link, self.target_system, self.target_component, int(t_vehicle * 1e3), sp
+                self.link, self.target_system, self.target_component, stamp_ms, sp
             )
         self.link.send(msg)
         self.sent += 1

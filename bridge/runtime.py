@@ -44,7 +44,11 @@ class Runtime:
         self.hurry = False  # a second signal: skip the safe landing
         self.holds = HoldTracker(say=self.say)
         self._next_hb = 0.0
-        self._tick_seen: float | None = None  # the vehicle's newest timestamp at the last tick
+        # The vehicle's newest stamp at the last tick: the state its setpoints answer
+        # (their time_boot_ms), and how far it moved from the tick before (vehicle s; 0
+        # across a restart of the vehicle clock).
+        self.tick_seen: float | None = None
+        self.tick_moved = 0.0
         self._tick_restarts = 0
         self.still_ticks = 0  # ticks sent after STILL_RESEND_S without a move of the vehicle
         # FLIGHTVF_TIMELINE: when each tick's state came and its setpoint went out
@@ -119,7 +123,9 @@ class Runtime:
                 or self._moved_a_period(stamp, s.last_stream_seen)
                 or now - s.last_stream_wall >= period
             ):
-                s.offboard.hold(t, s.yaw)
+                # Stamped with the state it answers: a lockstep world steps once per
+                # state, so the hold sent again at the wall bound does not step it twice.
+                s.offboard.hold(stamp if valid else 0.0, s.yaw)
                 s.last_stream_t = t
                 s.last_stream_seen = stamp
                 s.last_stream_wall = now
@@ -138,10 +144,12 @@ class Runtime:
         So a tick waits for the vehicle's newest timestamp to pass the one it was computed
         on. The wall bound stays as a resend for a setpoint lost on the way (a lockstep
         world would wait for it) and for a vehicle whose telemetry stopped; it is longer
-        than a loaded lockstep tick, and well inside PX4's offboard-loss time.
+        than a loaded lockstep tick, and well inside PX4's offboard-loss time. A resend
+        answers the same state as the setpoint before it (:attr:`tick_seen`, its stamp):
+        a world that was only slow had stepped on that one, and does not step again.
         """
         clock = self.clock
-        seen, restarts = self._tick_seen, self._tick_restarts
+        seen, restarts = self.tick_seen, self._tick_restarts
         timeline = self.timeline
         if timeline is not None:
             timeline.mark("idle")
@@ -171,7 +179,10 @@ class Runtime:
             s.link.flush_points()  # everything read so far is this tick's to see
         if timeline is not None and clock.restarts != restarts:
             timeline.mark("clock_restart")
-        self._tick_seen, self._tick_restarts = clock.t_last, clock.restarts
+        stamp = clock.t_last
+        same = seen is not None and stamp is not None and clock.restarts == restarts
+        self.tick_moved = stamp - seen if same else 0.0
+        self.tick_seen, self._tick_restarts = stamp, clock.restarts
         if timeline is not None:
             timeline.mark("state_rx", self.sessions[0].tel.clock_rx_ns)
             timeline.mark("paced")

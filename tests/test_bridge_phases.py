@@ -150,6 +150,30 @@ def test_follow_tick_flies_the_field_and_logs_a_row(tmp_path):
     assert row["mode"] == "follow" and row["saturated"] == "0" and float(row["pz"]) == 1.0
 
 
+def test_a_resend_names_the_state_of_the_setpoint_before(tmp_path):
+    """Each tick's setpoint is stamped (time_boot_ms) with the vehicle stamp of the state
+    it was paced on, and the resend after STILL_RESEND_S without a newer state with the
+    same one: a lockstep world that had stepped on the first does not step on it again
+    (sim.sitl.offboard). Stamped with our extrapolated clock, the resend named no state,
+    the world stepped twice for one, and a later tick saw the vehicle two ticks on."""
+    m, rt, s, link, _ = _runtime(tmp_path)
+    link.deliver(_heartbeat())
+    link.deliver(_position(5.0))
+    f = _follow(m, rt)
+    time.sleep(0.05)  # our clock extrapolates past the state's stamp meanwhile
+    rt.pace(rt.clock.now(), time.monotonic())
+    f.tick()
+    rt.pace(rt.clock.now() + rt.period, time.monotonic() - 1.0)  # the wall bound, nothing new
+    assert rt.still_ticks == 1 and rt.tick_moved == 0.0
+    f.tick()
+    link.deliver(_position(5.25))
+    rt.pace(rt.clock.now(), time.monotonic())
+    assert rt.tick_moved == 0.25
+    f.tick()
+    stamps = [m.time_boot_ms for m in link.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert stamps == [5000, 5000, 5250]
+
+
 def test_follow_tick_holds_when_the_vehicle_clock_restarts(tmp_path):
     m, rt, s, link, said = _runtime(tmp_path)
     link.deliver(_heartbeat())
@@ -385,7 +409,7 @@ def test_pace_ticks_once_the_vehicle_moved_a_period_whatever_its_clock_estimate(
     for k in range(11):  # 0.2 vehicle s in the last wall second: rate 0.2
         clock.observe(5.0 + 0.02 * k, wall=w - 1.0 + 0.1 * k)
     seen = clock.t_last
-    rt._tick_seen, rt._tick_restarts = seen, clock.restarts
+    rt.tick_seen, rt._tick_restarts = seen, clock.restarts
     next_t = clock.now(wall=w + 0.5) + 2 * rt.period  # our clock, ahead of the vehicle
     clock.observe(seen + rt.period, wall=time.monotonic())  # the world's next tick
     assert clock.t_last > seen and clock.now() < next_t

@@ -100,6 +100,12 @@ def test_paper_scenario_safe_field(tmp_path, scenario, duration, request):
     f = figures(res)
     print(scenario, f)
     assert f["follow_s"] >= duration - 0.5
+    # A lockstep world waits for every setpoint: no tick can be missed. Counted before:
+    # the commander's clock, extrapolated while the world waited, ran past the next tick
+    # after a slow one (16-17 a 20 s flight, counted apart since); and a resend to a
+    # world that was only slow stepped it twice for one state (1 a flight in CI: each
+    # setpoint now names its state, tests/test_sitl_lockstep.py).
+    assert res.summary["missed_ticks"] == 0, res.summary
     assert f["collisions"] == 0, res.truth["collision_events"]  # while following
     assert f["min_center"] >= f["radius"] + MARGIN, f
     assert f["min_body"] > 0.0

@@ -287,3 +287,54 @@ def test_state_telemetry_is_stamped_with_the_estimate_sample_time():
         link.close()
         rx.close()
         world.close()
+
+
+def test_a_setpoint_repeated_for_a_state_already_stepped_on_is_not_a_tick():
+    """A lockstep world steps once per setpoint that ticks it. The commander stamps each
+    setpoint with the vehicle time of the state it answers (SYSTEM_TIME's time_boot_ms)
+    and sends it again after STILL_RESEND_S when no newer state came: if the world had
+    stepped on the first, stepping on the resend too put it a tick ahead of the
+    commander (a missed tick). Flown, counted, and not a tick. 0 names no state (the
+    tests' clients send it): every such setpoint ticks, as before."""
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES]
+        )
+        sink = _Sink()
+        enc = mavlink.MAVLink(sink, srcSystem=255, srcComponent=190)
+
+        def setpoint(stamp_ms: int, vn: float = 0.0) -> bool:
+            enc.send(
+                mavlink.MAVLink_set_position_target_local_ned_message(
+                    stamp_ms, 1, 1, 1, MASK_VELOCITY, 0, 0, 0, vn, 0, 0, 0, 0, 0, 0, 0
+                )
+            )
+            (rx,) = link.decode_datagram(sink.data, ("127.0.0.1", 9))
+            return ep.handle(rx, world.t)
+
+        def step() -> int:
+            """One lockstep tick: the steps, then the state out (SYSTEM_TIME's stamp)."""
+            world.step(10)
+            ep.update(world.t)
+            ep.stream(world.t)
+            return ep.build("SYSTEM_TIME", link).time_boot_ms
+
+        state = step()
+        assert state > 0
+        assert setpoint(state) is True  # the answer to this state: a tick
+        assert setpoint(state) is True  # again before the world stepped: the same tick
+        newer = step()
+        assert setpoint(state, vn=0.5) is False  # a resend for a state stepped on
+        assert ep.stats.repeated_setpoints == 1 and ep.stats.setpoints == 3
+        assert ep.last_setpoint.vector[1] == 0.5  # flown (PX4 flies every setpoint)
+        assert setpoint(newer) is True
+        assert setpoint(0) is True and setpoint(0) is True  # no state named
+        step()
+        assert setpoint(0) is True
+        assert setpoint(newer + 1) is True  # another clock's stamp: not a repeat
+        assert ep.stats.repeated_setpoints == 1
+    finally:
+        link.close()
+        world.close()

@@ -104,6 +104,50 @@ def test_strict_lockstep_waits_for_a_paused_commander(tmp_path):
     assert res.truth["collisions"] == 0
 
 
+HOLDS = 4  # times the telemetry is held back while the commander follows
+HOLD_S = 0.35  # wall s each time: past the commander's resend bound (STILL_RESEND_S)
+
+
+def test_a_resend_to_a_slow_world_does_not_step_it_twice(tmp_path):
+    """The vehicle's telemetry held back 0.35 s wall (a proxy), four times while the
+    commander follows: to the commander the world looks slow, and after STILL_RESEND_S
+    it sends its setpoint again on the same state. The world had stepped on the first
+    one; stepping on the resend too put it a tick ahead, and a later tick saw the
+    vehicle's stamp move two periods (a missed tick; 1 each in two CI flights of the
+    paper's dynamic scenarios, 0-3 in flights with the simulator SIGSTOPped). The resend
+    names the state it was computed on, and the world steps once per state."""
+    proxy_stats = {}
+
+    def slow_world(f):
+        assert f.commander.wait_for("following the field", 60), f.commander.text
+        time.sleep(0.2)
+        for _ in range(HOLDS):
+            f.proxies[0].hold_down(HOLD_S)
+            time.sleep(HOLD_S + 0.15)
+        proxy_stats["held"] = HOLDS
+
+    sc = _open_circle(tmp_path)
+    mission = MISSION.format(scenario=sc, duration=20.0, state_timeout=2.0)
+    res = fly(tmp_path, sc, mission, lockstep=True, during=slow_world, proxy={}, timeout=120)
+    assert proxy_stats.get("held") == HOLDS and res.rc == 0, res.text
+    sm = res.summary
+    print("commander", {k: sm[k] for k in ("ticks", "missed_ticks", "still_ticks")})
+    print("lockstep", res.lockstep, "vehicle", res.sim_stats["vehicles"][0])
+    assert sm["outcome"] == "completed (duration)", sm
+    assert sm["still_ticks"] >= HOLDS, sm  # the commander did resend on each hold
+    # The vehicle time of the state each tick computed on (the row's time less the
+    # state's age): one world tick (10 physics steps, 1.04 periods) from tick to tick,
+    # or none for a resend; two (measured 2.07-2.08, five a flight) was a world that
+    # had stepped on a resend, whether or not the late tick counted as missed.
+    rows = [r for r in res.follow_rows() if r["mode"] == "follow"]
+    state_t = np.array([float(r["t"]) - float(r["state_age"]) for r in rows])
+    moved = np.diff(state_t) / PERIOD
+    assert moved.max() < 1.5, np.sort(moved)[-8:]
+    assert sm["missed_ticks"] == 0, sm
+    # Each resend reached a world that had stepped on the first setpoint of its state.
+    assert res.sim_stats["vehicles"][0]["repeated_setpoints"] >= HOLDS, res.sim_stats
+
+
 def test_dead_commander_in_strict_lockstep_gets_the_offboard_failsafe(tmp_path):
     """SIGKILL while following: the world waits LOCKSTEP_OFFBOARD_TIMEOUT wall seconds
     for a setpoint (standing still), then runs free at real time; after COM_OF_LOSS_T

@@ -70,6 +70,7 @@ class UdpProxy:
         self._client_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._client_side.bind((host, 0))
         self._outage_until = 0.0
+        self._down_until = 0.0
         self._queue: list[tuple[float, int, str, bytes]] = []
         self._seq = 0
         self._stop = threading.Event()
@@ -96,6 +97,12 @@ class UdpProxy:
         """Drop every datagram, both directions, for ``duration`` seconds from now."""
         self._outage_until = time.monotonic() + duration
 
+    def hold_down(self, duration: float) -> None:
+        """Keep every vehicle -> client datagram from now until ``duration`` seconds on,
+        then deliver them in order: to the client the vehicle looks slow (a world still
+        stepping on a loaded machine), while its setpoints still reach the vehicle."""
+        self._down_until = time.monotonic() + duration
+
     def _admit(self, direction: str, data: bytes, now: float) -> None:
         if now < self._outage_until:
             self.stats.dropped_outage += 1
@@ -109,8 +116,11 @@ class UdpProxy:
             self.stats.dropped_loss += 1
             return
         delay = self._rng.uniform(0.0, self.jitter) if self.jitter else 0.0
+        due = now + delay
+        if direction == "down" and now < self._down_until:
+            due = max(due, self._down_until)
         self._seq += 1
-        heapq.heappush(self._queue, (now + delay, self._seq, direction, data))
+        heapq.heappush(self._queue, (due, self._seq, direction, data))
 
     def _deliver_due(self, now: float) -> None:
         while self._queue and self._queue[0][0] <= now:

@@ -160,7 +160,6 @@ class Follow:
         restarts = clock.restarts
         last_tick_wall = time.monotonic()
         next_report = st.elapsed + PROGRESS_EVERY
-        vehicle_t = clock.t_last or 0.0  # the vehicle's newest timestamp at the last tick
         while True:
             now_t = self.advance()
             if clock.restarts != restarts:
@@ -197,9 +196,6 @@ class Follow:
             rt.pace(next_t, last_tick_wall)
             self.tick()
             last_tick_wall = time.monotonic()
-            prev_vehicle_t, vehicle_t = vehicle_t, clock.t_last or 0.0
-            if clock.restarts != restarts:
-                prev_vehicle_t = vehicle_t
             if st.elapsed >= next_report:
                 self._progress()
                 next_report += PROGRESS_EVERY
@@ -214,7 +210,7 @@ class Follow:
                 # if the vehicle's own time says they passed. A lockstep world waits for
                 # each setpoint (its time moves one tick per setpoint): only our
                 # extrapolated clock ran ahead of it.
-                if vehicle_t - prev_vehicle_t > MOVED_ON_PERIODS * period:
+                if rt.tick_moved > MOVED_ON_PERIODS * period:
                     st.missed += int(behind / period)
                 else:
                     st.ahead += int(behind / period)
@@ -358,7 +354,7 @@ class Follow:
         for i, s in enumerate(rt.sessions):
             out = outs[i]
             flying = reason is None and out is not None and out.velocity is not None
-            sent = self._send(s, out if flying else None, t_now)
+            sent = self._send(s, out if flying else None)
             if rt.timeline is not None:
                 rt.timeline.mark("sp_sent", s.link.tx_ns)
             values = dict(
@@ -378,13 +374,16 @@ class Follow:
         if rt.timeline is not None:
             rt.timeline.mark("tick_done")
 
-    def _send(self, s: VehicleSession, out: LoopOutput | None, t_now: float) -> Setpoint:
+    def _send(self, s: VehicleSession, out: LoopOutput | None) -> Setpoint:
+        # Every vehicle's setpoint names the state the tick was paced on (one world's
+        # time): a lockstep world steps once per state (sim.sitl.offboard).
+        stamp = self.rt.tick_seen or 0.0
         if out is None:
-            return s.offboard.hold(t_now, s.yaw)
+            return s.offboard.hold(stamp, s.yaw)
         v = out.velocity
         if self.rt.m.yaw == "velocity" and float(np.hypot(v[0], v[1])) > 0.2:
             s.yaw = math.atan2(v[1], v[0])
-        return s.offboard.send(Setpoint(v, s.yaw, out.accel), t_now)
+        return s.offboard.send(Setpoint(v, s.yaw, out.accel), stamp)
 
     def _measure(self, t_now: float, out: LoopOutput) -> None:
         st, ft = self.stats, out.terms

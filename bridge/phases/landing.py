@@ -86,13 +86,14 @@ class SafeLanding:
         rt, m = self.rt, self.rt.m
         n = m.dimension
         t_now = rt.now()
+        stamp = rt.tick_seen or 0.0  # the state these setpoints answer (Runtime.pace)
         wall0 = time.perf_counter()
         pts, vel, blind = self.obstacles_now(t_now)
         for s in rt.sessions:
             st = s.tel.state
             age = s.tel.state_age()
             if st is None or age > m.state_timeout:
-                sent = s.offboard.hold(t_now, s.yaw)
+                sent = s.offboard.hold(stamp, s.yaw)
                 rt.log.tick(TickRow(t=t_now, wall=time.time(), vehicle=s.spec.system_id,
                                     mode="land", reason="state", state_age=age,
                                     **command_fields(sent.velocity)))  # fmt: skip
@@ -114,7 +115,7 @@ class SafeLanding:
             v = clamp_norm(v, m.max_speed)
             if m.geofence is not None:  # horizontal fence only: landing leaves the floor
                 v, _ = geofence(st.pos, v, m.geofence, 2)
-            sent = s.offboard.send(Setpoint(v, s.yaw, None), t_now)
+            sent = s.offboard.send(Setpoint(v, s.yaw, None), stamp)
             if math.isfinite(c.D_h):
                 # Theorem 1's barrier for the user's λ; c.B is for λ + δ (the margin).
                 B_user = c.D_h - 0.5 * m.params.lam**2

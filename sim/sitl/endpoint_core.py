@@ -55,6 +55,8 @@ class EndpointStats:
     commands: int = 0
     setpoints: int = 0
     rejected_setpoints: int = 0
+    # Flown but no lockstep tick: sent again for a state the world had stepped on.
+    repeated_setpoints: int = 0
     wrong_target: int = 0
     command_errors: int = 0
     last_reject_reason: str = ""
@@ -109,6 +111,7 @@ class EndpointCore:
         self.failsafe_action_done = False
         self.sp_last: float | None = None
         self.sp_stream_start = 0.0
+        self.sp_stepped_ms: int | None = None  # the state (time_boot_ms) the last tick left
         self.last_setpoint: Setpoint | None = None
         self.setpoint_applied_t: float | None = None
         self.takeoff_z: float | None = None

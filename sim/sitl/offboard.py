@@ -31,6 +31,25 @@ class OffboardSetpoints:
         self.sp_last = t
         self.last_setpoint = sp
         self.accept_setpoint(sp)
+        return self._ticks(int(msg.time_boot_ms))
+
+    def _ticks(self, stamp_ms: int) -> bool:
+        """Does a setpoint stamped ``stamp_ms`` tick a lockstep world?
+
+        The commander stamps a setpoint with the vehicle time of the state it answers
+        (SYSTEM_TIME's time_boot_ms), and sends it again when no newer state came for a
+        while (a setpoint lost on the way would stop a strict world). When the world was
+        only slow, it had stepped on the first already: stepping on the resend too put
+        it a tick ahead of the commander, whose next tick saw the vehicle two ticks on
+        (a missed tick). So a setpoint naming the state the last tick left, after the
+        world published a newer one, is flown (as PX4 flies every setpoint) and counted,
+        but steps nothing. 0 names no state (clients that do not stamp): it always ticks.
+        """
+        state_ms = self._snap.time_boot_ms
+        if stamp_ms and stamp_ms == self.sp_stepped_ms and state_ms != stamp_ms:
+            self.stats.repeated_setpoints += 1
+            return False
+        self.sp_stepped_ms = state_ms
         return True
 
     def offboard_available(self) -> bool:

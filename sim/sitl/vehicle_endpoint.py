@@ -102,7 +102,8 @@ class VehicleEndpoint(
     # ---------------------------------------------------------------- inbound
 
     def handle(self, rx: Received, t: float) -> bool:
-        """Act on one message; True when it was an accepted setpoint (a lockstep tick)."""
+        """Act on one message; True when it was an accepted setpoint that ticks a
+        lockstep world (not one sent again for a state already stepped on)."""
         self.t = t
         msg = rx.msg
         kind = msg.get_type()
@@ -201,5 +202,6 @@ class VehicleEndpoint(
             "pos_ned": [round(float(x), 3) for x in s.pos_ned],
             "setpoints": self.stats.setpoints,
             "rejected_setpoints": self.stats.rejected_setpoints,
+            "repeated_setpoints": self.stats.repeated_setpoints,
             "mission": dict(self.mission.stats),
         }
