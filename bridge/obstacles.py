@@ -118,10 +118,10 @@ class MavlinkObstacles:
         self.tracker = ObstacleTracker(TrackerConfig(**cfg))
         self.body_ids = [o.id for o in bodies]
         self._origins: list[np.ndarray] = []
-        # t -> (ids, local NED rows, origin index per row): converted in one batch at flush.
-        self._pending: dict[float, tuple[list[int], list[tuple], list[int]]] = defaultdict(
-            lambda: ([], [], [])
-        )
+        # t -> the scan's parts in arrival order, each (ids, local NED rows, link index):
+        # arrays as a decoded batch gives them (turned into lists and back, a scan of 390
+        # points cost ~70 us more), lists from the one-point handler. See :meth:`_scan`.
+        self._pending: dict[float, list[tuple]] = defaultdict(list)
         # obstacle id (uint16) -> vehicle time of its newest point taken
         self._last_point_t = np.full(1 << 16, -np.inf)
         self._last_body_t: dict[int, float] = {}
@@ -185,10 +185,12 @@ class MavlinkObstacles:
         if t <= self._last_point_t[pid]:
             return  # the same observation on a second vehicle's link
         self._last_point_t[pid] = t
-        ids, ned, org = self._pending[t]
+        parts = self._pending[t]
+        if not parts or not isinstance(parts[-1][0], list) or parts[-1][2] != k:
+            parts.append(([], [], k))
+        ids, ned, _ = parts[-1]
         ids.append(pid)
         ned.append((x, y, z))
-        org.append(k)
         self.point_messages += 1
 
     def _point_batch(self, b, k: int) -> None:
@@ -219,10 +221,7 @@ class MavlinkObstacles:
             if len(fresh) == 0:
                 continue
             last[pids[fresh]] = t
-            ids, ned, org = self._pending[t]
-            ids.extend(pids[fresh].tolist())
-            ned.extend(b.xyz[run[fresh]].tolist())
-            org.extend([k] * len(fresh))
+            self._pending[t].append((pids[fresh], b.xyz[run[fresh]], k))
             self.point_messages += len(fresh)
 
     def _pose(self, msg: object, origin: np.ndarray) -> None:
@@ -253,6 +252,16 @@ class MavlinkObstacles:
         if self.last_data_t is None or t > self.last_data_t:
             self.last_data_t = t
 
+    def _scan(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points pending at ``t``: (ids (M,), local NED rows (M, 3), link index (M,))."""
+        parts = self._pending[t]
+        ids = [np.asarray(p[0], dtype=np.int64) for p in parts]
+        ned = [np.asarray(p[1], dtype=float).reshape(-1, 3) for p in parts]
+        org = [np.full(len(p[0]), p[2], dtype=np.intp) for p in parts]
+        if len(parts) == 1:
+            return ids[0], ned[0], org[0]
+        return np.concatenate(ids), np.concatenate(ned), np.concatenate(org)
+
     def flush(self) -> None:
         """Hand the pending point batches to the tracker, oldest first."""
         if not self._pending:
@@ -260,8 +269,8 @@ class MavlinkObstacles:
         self._cache = None
         origins = np.array(self._origins).reshape(-1, 3)
         for t in sorted(self._pending):
-            ids, ned, org = self._pending[t]
-            world = ned_to_enu(np.array(ned, dtype=float).reshape(-1, 3)) + origins[org]
+            ids, ned, org = self._scan(t)
+            world = ned_to_enu(ned) + origins[org]
             rep = self.tracker.update_points(t, ids, world[:, : self.n])
             if rep.accepted:
                 self._seen(t)

@@ -793,7 +793,9 @@ def test_obstacle_points_batch_handler_matches_the_point_handler():
                 one._point_tuple(p, k)
             many._point_batch(PointBatch.from_tuples(pts[a : a + 5]), k)
     assert (one.point_messages, one.ignored) == (many.point_messages, many.ignored)
-    norm = {t: (i, [tuple(p) for p in n], o) for t, (i, n, o) in many._pending.items()}
-    assert dict(one._pending) == norm
+    assert sorted(one._pending) == sorted(many._pending)
+    for t in one._pending:
+        for a, b in zip(one._scan(t), many._scan(t)):
+            np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(one._last_point_t, many._last_point_t)
     assert one.point_messages > 0

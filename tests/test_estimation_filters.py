@@ -1,6 +1,8 @@
 """Point filters against synthetic truth: accuracy bounds derived from the noise, and
 consistency (NEES inside the χ² 95 % interval over Monte Carlo runs)."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -231,6 +233,83 @@ def test_compiled_batched_estimate_equals_the_numpy_reference(model, n, M, seed,
     # a state that is not C-contiguous (the kernel's layout) is read through a copy
     tr.x = np.asfortranarray(tr.x)
     np.testing.assert_allclose(tr.estimate(t)[1], tr.estimate(t, compiled=False)[1], rtol=1e-12)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.sampled_from(["cv", "ca"]),
+    st.integers(2, 3),
+    st.integers(1, 40),
+    st.integers(0, 2**31 - 1),
+    st.booleans(),
+    st.sampled_from([math.inf, 2.0, 0.3]),
+)
+def test_compiled_batched_update_equals_the_numpy_reference(model, n, M, seed, mixed, vmax):
+    """BatchedPointTracks.update's compiled pass gives the numpy path's masks exactly
+    and its states to rounding: tracks measured together (one dt) or at different times
+    (a dt per row), outliers the gate refuses, updates the speed gate refuses, refusals
+    in a row that restart a track, and a measurement of no time since the last one."""
+    from flightvf.estimation import BatchedPointTracks
+
+    rng = np.random.default_rng(seed)
+    km = KinematicModel.named(model, float(rng.uniform(0.1, 5.0)))
+    gate = float(chi2.ppf(0.99, n))
+    fast = BatchedPointTracks(n, km, 0.01, 5.0, 10.0, gate, 2, max_speed=vmax)
+    ref = BatchedPointTracks(n, km, 0.01, 5.0, 10.0, gate, 2, max_speed=vmax)
+    ids = list(range(M))
+    z0 = rng.normal(size=(M, n))
+    fast.initiate(0.0, ids, z0)
+    ref.initiate(0.0, ids, z0)
+    t = 0.0
+    seen = np.zeros(3, dtype=int)
+    for _ in range(6):
+        t += float(rng.choice([0.0, rng.uniform(0.01, 0.05)]))
+        some = [i for i in ids if not mixed or rng.random() > 0.4] or ids[:1]
+        z = rng.normal(size=(len(some), n)) * 0.01 + 0.2 * t
+        z[rng.random(len(some)) < 0.2] += rng.normal(size=n) * 3.0  # outliers
+        a = fast.update(t, some, z)
+        b = ref.update(t, some, z, compiled=False)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+        seen += [int((~b[0]).sum()), int(b[1].sum()), int(b[2].sum())]
+        for name in ("x", "P"):
+            # To rounding of the array's scale: BLAS may fuse the numpy path's products,
+            # and a CA track's acceleration (a second difference of positions over a
+            # few 10 ms) carries that rounding ~1e3 times (1.6e-12 relative seen).
+            want = getattr(ref, name)
+            np.testing.assert_allclose(getattr(fast, name), want, rtol=1e-12,
+                                       atol=1e-12 * float(np.abs(want).max()))  # fmt: skip
+        np.testing.assert_array_equal(fast.t, ref.t)
+        np.testing.assert_array_equal(fast.rejections, ref.rejections)
+        assert fast.oldest() == ref.oldest()
+        assert np.isfinite(fast.x).all() and np.isfinite(fast.P).all()
+    assert seen.min() >= 0
+
+
+def test_compiled_batched_update_exercises_every_branch():
+    """The refusals of the property test do happen: gated, speed gated, restarted."""
+    from flightvf.estimation import BatchedPointTracks
+
+    km = KinematicModel.named("cv", 1.0)
+    tracks = {c: BatchedPointTracks(3, km, 0.01, 5.0, 10.0, 16.0, 2, max_speed=2.0)
+              for c in (True, False)}  # fmt: skip
+    out = {}
+    for c, tr in tracks.items():
+        tr.initiate(0.0, [0, 1, 2], np.zeros((3, 3)))
+        tr.update(0.02, [0, 1], np.array([[0.001, 0, 0], [0.0, 0, 0]]), compiled=c)
+        # 1: far (gated); 2, never updated (its velocity prior wide): 0.3 m in 40 ms
+        # passes the gate but makes a 7 m/s track (speed gated); twice: a restart
+        z = np.array([[0.002, 0, 0], [50.0, 0, 0], [0.3, 0, 0]])
+        first = tr.update(0.04, [0, 1, 2], z, compiled=c)
+        second = tr.update(0.06, [0, 1, 2], z, compiled=c)
+        out[c] = (first, second, tr.x.copy(), tr.P.copy())
+    (f1, f2, fx, fP), (r1, r2, rx, rP) = out[True], out[False]
+    for a, b in zip(f1 + f2, r1 + r2):
+        np.testing.assert_array_equal(a, b)
+    assert r1[0].tolist() == [True, False, False] and r1[2].tolist() == [False, False, True]
+    assert r2[1].tolist() == [False, True, True]  # the second refusal in a row restarts
+    np.testing.assert_allclose(fx, rx, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(fP, rP, rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize("batched", [True, False])

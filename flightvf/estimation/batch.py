@@ -51,6 +51,28 @@ def _joint_cov(P1: np.ndarray, n: int) -> np.ndarray:
     return out.reshape(M, 2 * n, 2 * n)
 
 
+def _transition_noise(dt, q, F, Q):
+    """F1(dt) and Q1(max(dt, 0)) of the k-th order model into ``F`` and ``Q`` (k, k):
+    ``KinematicModel.F1`` and ``Q1_batch``'s closed forms for one step, for the compiled
+    passes (no process noise backwards in time)."""
+    k = F.shape[0]
+    for a in range(k):
+        for b in range(k):
+            F[a, b] = 0.0
+        F[a, a] = 1.0
+    F[0, 1] = dt
+    if k == 3:
+        F[1, 2] = dt
+        F[0, 2] = 0.5 * dt * dt
+    d = max(dt, 0.0)
+    for a in range(k):
+        for b in range(k):
+            e = 2 * k - 1 - a - b
+            fa = 2.0 if k - 1 - a == 2 else 1.0
+            fb = 2.0 if k - 1 - b == 2 else 1.0
+            Q[a, b] = q * (d**e / (fa * fb * e))
+
+
 def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
     """Every track predicted to ``t``: positions and velocities (M, n) into ``pos`` and
     ``vel`` and, unless ``cov`` is empty, the joint [position, velocity] covariance
@@ -67,7 +89,7 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
     M, n, k = x.shape
     want_cov = cov.shape[0] == M
     want_ages = ages.shape[0] == M
-    F = np.zeros((k, k))
+    F = np.empty((k, k))
     Q = np.empty((k, k))
     A = np.empty((k, k))
     Pp = np.empty((k, k))
@@ -80,11 +102,7 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
                 pos[m, i] = x[m, i, 0] + dt * x[m, i, 1]
                 vel[m, i] = x[m, i, 1]
         else:
-            for a in range(k):
-                F[a, a] = 1.0
-            F[0, 1] = dt
-            F[1, 2] = dt
-            F[0, 2] = 0.5 * dt * dt
+            _transition_noise(dt, q, F, Q)
             for i in range(n):
                 xp0 = 0.0
                 xp1 = 0.0
@@ -108,12 +126,6 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
             p10 = (P[m, 1, 0] + P[m, 1, 1] * dt) + q01
             p11 = P[m, 1, 1] + q * d
         else:
-            for a in range(k):  # KinematicModel.Q1_batch's closed form
-                for b in range(k):
-                    e = 2 * k - 1 - a - b
-                    fa = 2.0 if k - 1 - a == 2 else 1.0
-                    fb = 2.0 if k - 1 - b == 2 else 1.0
-                    Q[a, b] = q * (d**e / (fa * fb * e))
             for a in range(k):
                 for c in range(k):
                     s = 0.0
@@ -138,12 +150,122 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
                 cov[m, n + i, n + i] = p11
 
 
+def _update_rows(x, P, t_last, rejections, rows, z, t, q, r, gate, max_speed2, max_rejections,
+                 P0, ok, restart, too_fast):  # fmt: skip
+    """:meth:`BatchedPointTracks.update`'s numpy expressions, one row at a time: the
+    prior, the gate, the Joseph-form update, the speed gate, and the refusal count and
+    restart, written into ``x``, ``P``, ``t_last``, ``rejections`` in place and the
+    masks into ``ok``, ``restart``, ``too_fast``.
+
+    The numpy path builds a dozen (M, k, k) stacks a scan (~200 us for 390 points, most
+    of it the calls and the temporaries); here each row's k x k products stay in a few
+    scratch arrays. The products are numpy's, in its order ((F P) Fᵀ + Q, (A P⁻) Aᵀ +
+    σ² K Kᵀ), so the numbers agree to rounding (BLAS may fuse its multiply-adds); the
+    numpy path stays the reference (tests/test_estimation_filters.py).
+    """
+    m_rows = rows.shape[0]
+    n = x.shape[1]
+    k = x.shape[2]
+    F = np.empty((k, k))
+    Q = np.empty((k, k))
+    FP = np.empty((k, k))
+    Pp = np.empty((k, k))
+    AP = np.empty((k, k))
+    Kg = np.empty(k)
+    xp = np.empty((n, k))
+    y = np.empty(n)
+    for j in range(m_rows):
+        m = rows[j]
+        _transition_noise(t - t_last[m], q, F, Q)
+        for i in range(n):
+            for a in range(k):
+                s = 0.0
+                for b in range(k):
+                    s += x[m, i, b] * F[a, b]
+                xp[i, a] = s
+        for a in range(k):
+            for c in range(k):
+                s = 0.0
+                for b in range(k):
+                    s += F[a, b] * P[m, b, c]
+                FP[a, c] = s
+        for a in range(k):
+            for c in range(k):
+                s = 0.0
+                for b in range(k):
+                    s += FP[a, b] * F[c, b]
+                Pp[a, c] = s + Q[a, c]
+        S = Pp[0, 0] + r
+        yy = 0.0
+        for i in range(n):
+            y[i] = z[j, i] - xp[i, 0]
+            yy += y[i] * y[i]
+        accept = yy / S <= gate
+        for a in range(k):
+            Kg[a] = Pp[a, 0] / S
+        # posterior velocity: the speed gate reads it whether or not the gate passed
+        v2 = 0.0
+        for i in range(n):
+            vi = xp[i, 1] + y[i] * Kg[1]
+            v2 += vi * vi
+        fast = accept and not v2 <= max_speed2
+        accept = accept and not fast
+        ok[j] = accept
+        too_fast[j] = fast
+        restart[j] = False
+        if accept:
+            # A = I − K e₀ᵀ: A P⁻ row a is P⁻[a] − K[a] P⁻[0]
+            for a in range(k):
+                for c in range(k):
+                    s = 0.0
+                    for b in range(k):
+                        A_ab = (1.0 if a == b else 0.0) - (Kg[a] if b == 0 else 0.0)
+                        s += A_ab * Pp[b, c]
+                    AP[a, c] = s
+            for a in range(k):
+                for c in range(k):
+                    s = 0.0
+                    for b in range(k):
+                        A_cb = (1.0 if c == b else 0.0) - (Kg[c] if b == 0 else 0.0)
+                        s += AP[a, b] * A_cb
+                    P[m, a, c] = s + (r * Kg[a]) * Kg[c]
+            for i in range(n):
+                for a in range(k):
+                    x[m, i, a] = xp[i, a] + y[i] * Kg[a]
+            t_last[m] = t
+            rejections[m] = 0
+            continue
+        rejections[m] += 1
+        if rejections[m] >= max_rejections:
+            restart[j] = True
+            for i in range(n):
+                x[m, i, 0] = z[j, i]
+                for a in range(1, k):
+                    x[m, i, a] = 0.0
+            for a in range(k):
+                for c in range(k):
+                    P[m, a, c] = P0[a, c]
+            t_last[m] = t
+            rejections[m] = 0
+
+
 if numba is not None:
     from numba import types as _t
 
     _R1 = _t.Array(_t.float64, 1, "C", readonly=True)
     _R3 = _t.Array(_t.float64, 3, "C", readonly=True)
     # Eager (at import, cached on disk): never a compilation inside a control loop.
+    _transition_noise = numba.njit(
+        _t.void(_t.float64, _t.float64, _t.float64[:, ::1], _t.float64[:, ::1]),
+        cache=True, nogil=True, error_model="numpy",
+    )(_transition_noise)  # fmt: skip
+    _update_rows = numba.njit(
+        _t.void(_t.float64[:, :, ::1], _t.float64[:, :, ::1], _t.float64[::1], _t.int64[::1],
+                _t.Array(_t.intp, 1, "C", readonly=True), _R1.copy(ndim=2), _t.float64,
+                _t.float64, _t.float64, _t.float64, _t.float64, _t.int64,
+                _R1.copy(ndim=2), _t.boolean[::1], _t.boolean[::1], _t.boolean[::1]),
+        cache=True, nogil=True, error_model="numpy",
+    )(_update_rows)  # fmt: skip
     _estimate_rows = numba.njit(
         _t.void(_R1.copy(ndim=3), _R3, _R1, _t.float64, _t.float64, _t.float64[:, ::1],
                 _t.float64[:, ::1], _t.float64[:, :, ::1], _t.float64[::1]),
@@ -269,7 +391,7 @@ class BatchedPointTracks:
         return xp, Pp
 
     def update(
-        self, t: float, ids: Sequence[Hashable], z: np.ndarray
+        self, t: float, ids: Sequence[Hashable], z: np.ndarray, *, compiled: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One measurement per id at time ``t`` (later than each track's state).
 
@@ -277,8 +399,13 @@ class BatchedPointTracks:
         gated measurement, or one whose update would make the track faster than
         ``max_speed`` (``too_fast``), leaves its track untouched unless it is the
         ``max_rejections``-th refusal in a row, which restarts the track there.
+
+        ``compiled``: one compiled pass over the rows (``_update_rows``); False runs the
+        numpy expressions below, the reference it is tested against.
         """
         rows = self.rows(ids)
+        if compiled and COMPILED and len(rows):
+            return self._update_compiled(float(t), rows, z)
         dt = t - self.t[rows]
         xp, Pp = self._predict(rows, dt)
         y = z - xp[:, :, 0]
@@ -316,6 +443,27 @@ class BatchedPointTracks:
             self.P[r] = self.P0
             self.t[r] = t
             self.rejections[r] = 0
+        self._times_changed()
+        return ok, restart, too_fast
+
+    def _update_compiled(
+        self, t: float, rows: np.ndarray, z: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        m = len(rows)
+        ok, restart, too_fast = np.empty(m, bool), np.empty(m, bool), np.empty(m, bool)
+        # The kernel writes the state in place, in its layout (kept so: concatenate and
+        # boolean indexing give C-contiguous arrays); a view that is not is made one.
+        for name in ("x", "P", "t", "rejections"):
+            a = getattr(self, name)
+            if not a.flags.c_contiguous or not a.flags.writeable:
+                setattr(self, name, np.array(a, order="C"))
+        if self.rejections.dtype != np.int64:
+            self.rejections = self.rejections.astype(np.int64)
+        _update_rows(
+            self.x, self.P, self.t, self.rejections, rows, np.ascontiguousarray(z, dtype=float),
+            t, self.model.q, self.r, self.gate, self.max_speed**2, self.max_rejections,
+            np.ascontiguousarray(self.P0, dtype=float), ok, restart, too_fast,
+        )  # fmt: skip
         self._times_changed()
         return ok, restart, too_fast
 
