@@ -204,9 +204,13 @@ class MavlinkObstacles:
             return
         ms = b.time_boot_ms[rows]
         # One scan a batch as a rule: ask the rate limit once per run of equal times.
-        starts = np.flatnonzero(np.r_[True, ms[1:] != ms[:-1]])
+        if ms[0] == ms[-1] and bool((ms == ms[0]).all()):
+            runs = [(0, len(rows))]  # np.r_ twice cost ~20 us of a 390-point scan
+        else:
+            starts = [0, *(np.flatnonzero(ms[1:] != ms[:-1]) + 1).tolist()]
+            runs = list(zip(starts, [*starts[1:], len(rows)]))
         last = self._last_point_t
-        for a, e in zip(starts.tolist(), np.r_[starts[1:], len(rows)].tolist()):
+        for a, e in runs:
             ms_run = int(ms[a])
             if not self._want_scan(ms_run):
                 continue

@@ -246,3 +246,47 @@ def test_garbage_streams_lose_no_measurement_and_never_give_nan(frames, batched)
         assert np.all(np.isfinite(e.cov)) and np.all(np.linalg.eigvalsh(e.cov) > -1e-12)
     s = tr.stats
     assert s["accepted"] + sum(s[r] for r in REASONS) == total
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_a_routine_scan_takes_the_general_path_s_update(seed):
+    """update_points skips its masks for a routine scan (all finite, in range, tracked,
+    fresh, no id twice): the same reports, stats, rejections and tracks as the general
+    path, to the bit, over scans routine or not (NaN, far, repeated, new, late ids)."""
+    rng = np.random.default_rng(seed)
+    cfg = TrackerConfig(dimension=3, max_silence=10.0, max_speed=3.0, max_abs_position=50.0)
+    fast, general = ObstacleTracker(cfg), ObstacleTracker(cfg)
+    general._routine = lambda t, ids, z: False
+    routine = fast._routine
+    taken = []
+    fast._routine = lambda t, ids, z: taken.append(routine(t, ids, z)) or taken[-1]
+    t = 0.0
+    for k in range(12):
+        t += 0.04
+        ids = list(range(20))
+        z = rng.normal(size=(20, 3)) * 0.02 + np.array([1.0, 0.0, 1.0]) + 0.1 * t
+        fault = rng.integers(0, 7) if k > 1 else 6
+        if fault == 0:
+            z[3, 1] = np.nan
+        elif fault == 1:
+            z[5] = 1e3
+        elif fault == 2:
+            ids[7] = ids[8]
+        elif fault == 3:
+            ids = ids + [99]
+            z = np.vstack([z, [[2.0, 0.0, 1.0]]])
+        elif fault == 4:
+            z[9] += 2.0  # gated
+        tt = t - 0.5 if fault == 5 else t  # late: out of order for every id
+        ra = fast.update_points(tt, np.array(ids), z)
+        rb = general.update_points(tt, ids, z)
+        assert (ra.accepted, ra.created, ra.restarted) == (rb.accepted, rb.created, rb.restarted)
+        assert ra.rejected == rb.rejected
+    assert any(taken) and not all(taken)  # both paths were taken
+    assert fast.stats == general.stats
+    assert list(fast.rejections) == list(general.rejections)
+    ea, eb = fast.estimate(t + 0.02), general.estimate(t + 0.02)
+    assert ea.ids == eb.ids
+    for a, b in ((ea.points, eb.points), (ea.velocities, eb.velocities), (ea.cov, eb.cov)):
+        np.testing.assert_array_equal(a, b)

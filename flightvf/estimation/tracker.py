@@ -353,6 +353,9 @@ class ObstacleTracker:
             self._reject(t, ids, NON_FINITE_TIME, report)
             return report
         self.prune(t)
+        if self._routine(t, ids, z):
+            self._update_tracked(t, ids, z, report)
+            return report
 
         finite = np.isfinite(z).all(axis=1)
         keep = finite.copy()
@@ -389,18 +392,7 @@ class ObstacleTracker:
                 upd[np.flatnonzero(upd)[~fresh]] = False
                 uid = [i for i, f in zip(uid, fresh) if f]
             if uid:
-                ok, restart, fast = self.points.update(t, uid, z if upd.all() else z[upd])
-                n_ok = int(ok.sum())
-                report.accepted += n_ok
-                self._stats["accepted"] += n_ok
-                if n_ok < len(uid):
-                    gated = ~ok & ~fast
-                    self._reject(t, [i for i, g in zip(uid, gated) if g], GATED, report)
-                    self._reject(t, [i for i, f in zip(uid, fast) if f], SPEED_GATED, report)
-                if restart.any():
-                    r = [i for i, s in zip(uid, restart) if s]
-                    self._stats["restarted"] += len(r)
-                    report.restarted.extend(r)
+                self._update_tracked(t, uid, z if upd.all() else z[upd], report)
         if new.any():
             nid = [i for i, u in zip(ids, new) if u]
             self.points.initiate(t, nid, z[new])
@@ -409,6 +401,36 @@ class ObstacleTracker:
             report.accepted += len(nid)
             self._stats["accepted"] += len(nid)
         return report
+
+    def _routine(self, t: float, ids: list, z: np.ndarray) -> bool:
+        """A scan none of :meth:`update_points`' refusals before the filter can touch: every
+        position finite and in range, no id twice, every id tracked and last measured
+        before ``t``. One reduction each, where the masks of the general path cost a
+        scan of 390 points ~50 us in small numpy calls."""
+        pts = self.points
+        if not ids or type(pts) is not BatchedPointTracks:
+            return False
+        if not float(np.abs(z).max()) <= self.config.max_abs_position:  # NaN: not routine
+            return False
+        if len(set(ids)) != len(ids):
+            return False
+        rows = pts.lookup(ids)
+        return bool(rows.min() >= 0) and float(pts.t[rows].max()) < t
+
+    def _update_tracked(self, t: float, uid: list, z: np.ndarray, report: UpdateReport) -> None:
+        """The filter step of tracks ``uid`` (tracked, fresh), counted into ``report``."""
+        ok, restart, fast = self.points.update(t, uid, z)
+        n_ok = int(ok.sum())
+        report.accepted += n_ok
+        self._stats["accepted"] += n_ok
+        if n_ok < len(uid):
+            gated = ~ok & ~fast
+            self._reject(t, [i for i, g in zip(uid, gated) if g], GATED, report)
+            self._reject(t, [i for i, f in zip(uid, fast) if f], SPEED_GATED, report)
+        if restart.any():
+            r = [i for i, s in zip(uid, restart) if s]
+            self._stats["restarted"] += len(r)
+            report.restarted.extend(r)
 
     def update_pose(
         self, t: float, body_id: Hashable, position: np.ndarray, quat_xyzw: np.ndarray
