@@ -9,7 +9,9 @@ One tick, as ``bridge.controller.Commander.tick`` does it, without the network:
 
 Also timed apart: ingesting one frame of 1 000 OBSTACLE_DISTANCE_3D messages
 (parse, dispatch, one batched tracker update) -- that work happens once per
-observation frame, not per tick.
+observation frame, not per tick -- and a lockstep scan of ``--scan-points`` (390, the
+paper-3d-dynamic lidar-like point scan) through the commander's own path: the scan's
+datagram decoded at once (``decode_point_datagram``), ``_point_batch``, the tracker.
 
     .venv/bin/python bench/bench_commander.py [--ticks 2000] [--points 1000]
     .venv/bin/python bench/bench_commander.py --flight 60   # + a real-time SITL flight
@@ -80,6 +82,7 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--flight", type=float, default=None, help="also fly S s of SITL at 1x")
     ap.add_argument("--cold", type=int, default=0, help="also N ticks each after 9 ms asleep")
+    ap.add_argument("--scan-points", type=int, default=390, help="points of the scan path")
     args = ap.parse_args()
 
     mission = loads_mission(
@@ -141,6 +144,7 @@ def main() -> None:
         return time.perf_counter() - w0
 
     fast = [fast_frame(k / 30.0) for k in range(100)]
+    scan = scan_path(args.scan_points, body_seed=3)
 
     # Warm the tracks up (a few frames), then alternate ticks and frames at 30 Hz of data.
     t = 0.0
@@ -264,11 +268,43 @@ def main() -> None:
     print(f"  ratio previous / compiled (medians): {np.median(exact_ref) / np.median(exact):.1f}x")
     fmt(f"ingest {args.points} OBSTACLE_DISTANCE_3D, pymavlink", frames)
     fmt(f"ingest {args.points} OBSTACLE_DISTANCE_3D, fast path", fast)
+    fmt(f"scan of {args.scan_points}: decode + _point_batch + tracker", scan)
     budget = 1.0 / args.rate
     share = np.median(ticks) / budget + np.median(fast) * 30.0
     print(f"CPU share of one core at {args.rate:g} Hz ticks + 30 Hz frames: {100 * share:.1f} %")
     if args.flight:
         flight(args.flight, args.rate)
+
+
+def scan_path(n_points: int, body_seed: int, scans: int = 300) -> list[float]:
+    """Wall s of each scan through the commander's path: one datagram of ``n_points``
+    OBSTACLE_DISTANCE_3D (ids stable, the body moving) decoded at once, handed to
+    ``MavlinkObstacles._point_batch`` and flushed into the tracker."""
+    from bridge.framing import decode_point_datagram
+    from sim.sitl.obstacle_publisher import pack_obstacle_distance_3d_batch
+
+    rng = np.random.default_rng(body_seed)
+    body = rng.normal(size=(n_points, 3)) * 0.3 + np.array([1.0, 0.0, 1.0])
+    ids = np.arange(n_points, dtype=np.uint16)
+    obs = MavlinkObstacles(3, [], tracker={"max_speed": 3.0}, use="points")
+    obs.attach(_FastSink(), np.zeros(3))
+    grams = []
+    for k in range(scans + 10):
+        ms = 1000 + 125 * k
+        pts = body + np.array([0.0, 0.0, 0.5 * np.sin(ms / 4000)])
+        pts = pts + rng.normal(size=pts.shape) * 0.005
+        grams.append(pack_obstacle_distance_3d_batch(
+            0, 200, 196, ms, 0, mavlink.MAV_FRAME_LOCAL_NED, ids, enu_to_ned(pts), 0.0, 50.0
+        ))  # fmt: skip
+    out = []
+    for k, g in enumerate(grams):
+        w0 = time.perf_counter()
+        obs._point_batch(decode_point_datagram(g, gate=obs._want_scan), 0)
+        obs.flush()
+        if k >= 10:  # the tracks started
+            out.append(time.perf_counter() - w0)
+    assert obs.tracker.stats["accepted"] > scans * n_points // 2, obs.tracker.stats
+    return out
 
 
 def flight(seconds: float, rate: float) -> None:

@@ -50,6 +50,10 @@ def run(tree: Path, ticks: int, cold: int = 0, script: Path | None = None) -> di
         extra = {"cold_median": float(c[1]), "cold_p99": float(c[2])}
     else:
         extra = {}
+    scan_line = next((x for x in lines if x.startswith("scan of ")), None)
+    if scan_line is not None:  # the lockstep point scan's path (bench_commander.scan_path)
+        c = _LINE.search(scan_line)
+        extra |= {"scan_median": float(c[1]), "scan_p99": float(c[2])}
     return extra | {
         "median": float(wall[1]), "p99": float(wall[2]),
         "cpu_median": float(cpu[1]), "cpu_p99": float(cpu[2]),
@@ -81,10 +85,17 @@ def main() -> None:
                 f"CPU median {r['cpu_median']:.3f} p99 {r['cpu_p99']:.3f} ms; after a frame "
                 f"{r['after_median']:.3f} / {r['after_p99']:.3f} ms"
                 + (f"; cold {r['cold_median']:.3f} / {r['cold_p99']:.3f} ms" if args.cold else "")
+                + (
+                    f"; scan {r['scan_median']:.3f} / {r['scan_p99']:.3f} ms"
+                    if "scan_median" in r
+                    else ""
+                )
                 + f"  load {_load()}",
                 flush=True,
             )
     keys = ["median", "p99", "cpu_median", "cpu_p99", "after_median", "after_p99"]
+    if all("scan_median" in r for r in res["A"] + res["B"]):
+        keys += ["scan_median", "scan_p99"]
     for key in keys + (["cold_median", "cold_p99"] if args.cold else []):
         a = statistics.median(r[key] for r in res["A"])
         b = statistics.median(r[key] for r in res["B"])

@@ -267,7 +267,7 @@ class Follow:
         for s in sessions:
             if s.tel.implausible is not None:
                 return "position", f"{s.name} {s.tel.implausible}: commanding zero velocity"
-        worst = int(np.argmax(ages))
+        worst = max(range(len(ages)), key=ages.__getitem__)  # np.argmax's first, no array
         if ages[worst] > m.state_timeout:
             return "state", (f"{sessions[worst].name} state is {ages[worst]:.2f} s old "
                              f"(> {m.state_timeout:g} s): commanding zero velocity")  # fmt: skip
@@ -290,10 +290,10 @@ class Follow:
         self.coasting = coasting
 
     def _field(self, t_field: float, pts: np.ndarray, vel: np.ndarray) -> list[LoopOutput]:
-        positions = np.array([s.tel.state.pos for s in self.rt.sessions])
         st = self.stats
         if self.joint is not None:
             sessions = self.rt.sessions
+            positions = np.array([s.tel.state.pos for s in sessions])
             vels = np.array([s.tel.state.vel for s in sessions])
             age = max(s.tel.state_age() for s in sessions)
             outs = self.joint.compute(
@@ -305,7 +305,7 @@ class Follow:
             outs = [
                 self.controllers[0].compute(
                     t_field,
-                    positions[0],
+                    s0.tel.state.pos,
                     pts,
                     vel,
                     s0.tel.state.vel,
