@@ -220,8 +220,12 @@ class MavlinkObstacles:
             # The same observation on a second vehicle's link (or twice in one scan): the
             # first one counts.
             fresh = np.flatnonzero(t > last[pids])
-            _, first = np.unique(pids[fresh], return_index=True)
-            fresh = fresh[np.sort(first)]
+            seen = pids[fresh]
+            if len(seen) > 1 and not bool((seen[1:] > seen[:-1]).all()):
+                # Increasing ids (a scan in its stable point order) are unique as they
+                # are: np.unique's sort only where they are not.
+                _, first = np.unique(seen, return_index=True)
+                fresh = fresh[np.sort(first)]
             if len(fresh) == 0:
                 continue
             last[pids[fresh]] = t

@@ -780,8 +780,10 @@ def test_obstacle_points_batch_handler_matches_the_point_handler():
 
     rng = np.random.default_rng(9)
     pts = []
-    for ms in (1000, 1000, 1010, 1040, 1040, 1100):
-        for pid in rng.integers(0, 6, 4).tolist():
+    for ms in (1000, 1000, 1010, 1040, 1040, 1100, 1200):
+        # the last scan in its stable point order (increasing ids: np.unique skipped)
+        pids = rng.integers(0, 6, 4).tolist() if ms < 1200 else [0, 2, 3, 5]
+        for pid in pids:
             src = (200, 196) if rng.uniform() > 0.1 else (201, 196)
             frame = 1 if rng.uniform() > 0.1 else 12
             pts.append((*src, ms, pid, frame, *(float(v) for v in rng.normal(size=3))))

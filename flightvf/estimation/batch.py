@@ -174,9 +174,13 @@ def _update_rows(x, P, t_last, rejections, rows, z, t, q, r, gate, max_speed2, m
     Kg = np.empty(k)
     xp = np.empty((n, k))
     y = np.empty(n)
+    dt_FQ = np.nan  # the dt of F and Q: a scan's rows mostly share one
     for j in range(m_rows):
         m = rows[j]
-        _transition_noise(t - t_last[m], q, F, Q)
+        dt = t - t_last[m]
+        if dt != dt_FQ:
+            _transition_noise(dt, q, F, Q)
+            dt_FQ = dt
         for i in range(n):
             for a in range(k):
                 s = 0.0
