@@ -127,7 +127,7 @@ def test_a_resend_to_a_slow_world_does_not_step_it_twice(tmp_path):
         proxy_stats["held"] = HOLDS
 
     sc = _open_circle(tmp_path)
-    mission = MISSION.format(scenario=sc, duration=20.0, state_timeout=2.0)
+    mission = MISSION.format(scenario=sc, duration=30.0, state_timeout=2.0)
     res = fly(tmp_path, sc, mission, lockstep=True, during=slow_world, proxy={}, timeout=120)
     assert proxy_stats.get("held") == HOLDS and res.rc == 0, res.text
     sm = res.summary
