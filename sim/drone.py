@@ -315,6 +315,25 @@ class Vehicle:
         self._hold_here()
         return True
 
+    def hold_setpoint(self) -> bool:
+        """Position hold at the position setpoint being flown (e.g. a takeoff's target).
+
+        PX4 loiters at the takeoff setpoint once the climb is within its acceptance
+        radius (navigator/takeoff.cpp, ``setLoiterItemFromCurrentPositionSetpoint``), and
+        ArduCopter holds its takeoff target: a hold *here* would stop short of the
+        altitude asked by that radius.
+        """
+        if not self.armed:
+            log.warning("vehicle %d: hold rejected, not armed", self.index)
+            return False
+        self._read()
+        self.control.v_up_limit = self.control.v_up_max
+        self.control.v_down_limit = self.control.v_down_max
+        sp = self.control.pos_sp
+        self._set_position((float(sp[0]), float(sp[1]), float(sp[2])), None)
+        self.mode = "hold"
+        return True
+
     def set_position_setpoint(self, p_enu, yaw: float | None = None) -> bool:
         """Fly to a world position (ENU); returns False (and logs) on a bad setpoint."""
         pos = _finite(p_enu, 3, "position")

@@ -287,3 +287,40 @@ def test_state_telemetry_is_stamped_with_the_estimate_sample_time():
         link.close()
         rx.close()
         world.close()
+
+
+@pytest.mark.parametrize("cls", [VehicleEndpoint, ArduPilotEndpoint])
+def test_takeoff_holds_the_altitude_asked_not_where_it_was_judged_reached(cls):
+    """PX4 (navigator/takeoff.cpp, rotary wing) loiters at the takeoff *setpoint* once the
+    climb is within the acceptance radius; ArduCopter holds its takeoff target. The
+    simulator held where the vehicle was when judged reached (0.1 m short): it settled at
+    0.889 m for a 1 m takeoff, under the commander's 90 % wait, and a lossy flight whose
+    telemetry missed the overshoot's peak never saw the climb done (CI, 1788d5c)."""
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = cls(world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES])
+
+        def run(seconds):
+            for _ in range(int(seconds * 240)):
+                world.step(1)
+                ep.update(world.t)
+
+        run(1.2)  # pre-arm checks pass after 1 s
+        z0 = float(world.vehicles[0].true_state.pos[2])
+        if cls is ArduPilotEndpoint:
+            guided = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            assert ep.set_mode_request(guided, 4) == 0  # GUIDED
+            assert ep.arm_request() == 0
+            assert ep.takeoff_request(1.0) == 0  # ArduPilot: metres above home
+        else:
+            assert ep.arm_request() == 0
+            assert ep.takeoff_request(ep.home.alt + ep.home_enu[2] + 1.0) == 0  # AMSL
+        run(12.0)
+        assert not ep.is_taking_off()
+        climbed = float(world.vehicles[0].true_state.pos[2]) - z0
+        assert climbed >= 0.97, climbed
+        assert climbed <= 1.03, climbed
+    finally:
+        link.close()
+        world.close()

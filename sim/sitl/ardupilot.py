@@ -180,7 +180,7 @@ class ArduPilotEndpoint(VehicleEndpoint):
         self.takeoff_z = None
         self.mode = px4.OFFBOARD
         self.last_setpoint = None
-        self.vehicle.hold()
+        self.vehicle.hold_setpoint()
 
     def is_taking_off(self) -> bool:
         return self._mode == px4.AUTO_TAKEOFF and self.takeoff_z is not None

@@ -211,7 +211,7 @@ class FlightModes:
         self.check_failsafe_action(t)
 
     def takeoff_done(self) -> None:
-        """PX4 holds (AUTO.LOITER) once the takeoff altitude is reached."""
+        """PX4 loiters (AUTO.LOITER) at the takeoff setpoint once within its acceptance."""
         self.takeoff_z = None
         self.mode = px4.AUTO_LOITER
-        self.vehicle.hold()
+        self.vehicle.hold_setpoint()
