@@ -43,6 +43,11 @@ def command_name(command: int) -> str:
     return entry.name if entry is not None else f"MAV_CMD {command}"
 
 
+# HEARTBEAT (1 Hz) is the only message that carries the mode and the armed flag, so a
+# wait for it of N vehicle seconds is N chances: at 20 % loss three in a row are lost
+# 0.8 % of the time (a 3 s wait failed an acked OFFBOARD so), eight in a row 3e-6.
+HEARTBEAT_WAIT_S = 8.0
+
 Spin = Callable[[float], None]  # wait up to dt wall seconds, pumping links and keepalives
 Say = Callable[[str], None]
 
@@ -58,7 +63,9 @@ class Action:
         say: Say = print,
         *,
         ack_timeout: float = 1.0,
-        retries: int = 6,  # 7 tries: 20 % loss each way fails a round trip 36 % of the time
+        # 10 tries: 20 % loss each way fails a round trip 36 % of the time, all ten 4e-5
+        # (seven, 8e-4 a command: a few a flight)
+        retries: int = 9,
     ) -> None:
         self.link = link
         self.tel = telemetry
@@ -164,14 +171,14 @@ class Action:
             # The vehicle has the last word: ask it, and report its answer (and reason).
             self.say(f"pre-arm checks still failing ({exc}); asking the vehicle to arm anyway")
 
-    def arm(self, timeout: float = 5.0) -> None:
+    def arm(self, timeout: float = HEARTBEAT_WAIT_S) -> None:
         self.command("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         self.wait_until("arm (HEARTBEAT armed flag)", lambda: self.tel.armed, timeout)
 
     def disarm(self, force: bool = False) -> None:
         self.command("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0 if force else 0.0)
 
-    def set_mode(self, mode: int, sub: int = 0, timeout: float = 3.0) -> None:
+    def set_mode(self, mode: int, sub: int = 0, timeout: float = HEARTBEAT_WAIT_S) -> None:
         """DO_SET_MODE with the custom mode (PX4: main, sub; ArduPilot: the mode number)."""
         fl = flavour(self.tel.flavour)
         what = f"switch to {fl.NAME} mode {fl.mode_name(fl.custom_mode(mode, sub))}"

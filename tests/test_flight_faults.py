@@ -199,6 +199,57 @@ def test_packet_loss_and_jitter_still_safe(tmp_path):
     _landed(res)
 
 
+class _LoseHeartbeatsAfter:
+    """Proxy transform: once the commander asks for OFFBOARD (DO_SET_MODE, main mode 6),
+    the vehicle's next ``n`` HEARTBEATs are lost; everything else passes byte for byte.
+    At 20 % loss three in a row go 0.8 % of the time, at each mode switch."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.armed = False
+        self.dropped = 0
+        self.up = mavlink.MAVLink(None)
+        self.down = mavlink.MAVLink(None)
+        self.up.robust_parsing = self.down.robust_parsing = True
+
+    def __call__(self, direction: str, data: bytes) -> bytes | None:
+        if direction == "up":
+            for m in self.up.parse_buffer(data) or []:
+                if (
+                    m.get_type() == "COMMAND_LONG"
+                    and m.command == mavlink.MAV_CMD_DO_SET_MODE
+                    and int(m.param2) == 6
+                ):
+                    self.armed = True
+            return data
+        if not self.armed or self.dropped >= self.n:
+            return data
+        msgs = self.down.parse_buffer(data) or []
+        beat = [m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1]
+        if not beat:
+            return data
+        self.dropped += 1
+        out = b"".join(m.get_msgbuf() for m in msgs if m is not beat[0])
+        return out or None
+
+
+def test_heartbeats_lost_after_a_mode_switch_do_not_fail_it(tmp_path):
+    """The vehicle acked OFFBOARD but its next 4 HEARTBEATs (the only message carrying
+    the mode) are lost: the commander still waits for one that shows it, and flies."""
+    lose = _LoseHeartbeatsAfter(4)
+    res = fly(
+        tmp_path,
+        str(_open_circle(tmp_path)),
+        _mission(str(_open_circle(tmp_path)), 3.0, source="none"),
+        speed=2.0,
+        proxy=dict(transform=lose),
+    )
+    assert lose.dropped == 4
+    assert res.rc == 0, res.text
+    assert res.summary["outcome"] == "completed (duration)", res.summary
+    _landed(res)
+
+
 class _NoisyPoses:
     """Proxy transform: ODOMETRY from the obstacle system gets Gaussian position noise and
     is lost with probability ``dropout``; everything else passes byte for byte."""
