@@ -26,7 +26,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FieldParams", "ParameterError", "default_skew"]
+__all__ = ["FieldParams", "ParameterError", "default_skew", "MARGIN_MODES"]
+
+# The vehicle margin's modes (flightvf.vehicle_model.MarginPolicy): here, beside the other
+# validated parameters, so that a file naming one (a campaign, a mission) is checked
+# without importing the vehicle model and its compiled kernels.
+MARGIN_MODES = ("none", "approach", "worst")
 
 
 class ParameterError(ValueError):

@@ -85,7 +85,7 @@ import numpy as np
 
 from flightvf.coverage import blind_gaps, covered_degrees, hiding_distance
 from flightvf.margin_kernel import displaced, point_margins, radial_variances
-from flightvf.params import FieldParams
+from flightvf.params import MARGIN_MODES, FieldParams
 
 __all__ = [
     "VehicleResponse",
@@ -107,8 +107,6 @@ __all__ = [
     "EnvelopeCheck",
     "check_envelope",
 ]
-
-MARGIN_MODES = ("none", "approach", "worst")
 
 
 def _positive(name: str, value: float, *, zero_ok: bool = False) -> float:

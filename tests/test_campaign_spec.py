@@ -168,3 +168,20 @@ def test_overrides_keep_the_source(tmp_path):
     path.write_text('name = "x"\nruns = 10\n')
     spec = load_campaign(path).with_overrides(runs=3)
     assert spec.source == str(path) and spec.runs == 3
+
+
+def test_a_kinematic_campaign_imports_no_vehicle_model():
+    """Loading a kinematic campaign and flying one of its runs needs the field, not the
+    vehicle model: its compiled margin kernels (loaded at import, ~0.1-0.2 s) and the
+    quadrotor stay out of the process."""
+    code = (
+        "import sys; from flightlab.campaign.spec import load_campaign; "
+        "spec = load_campaign('paper-family'); "
+        "loaded = [m for m in ('flightvf.vehicle_model', 'flightvf.margin_kernel') "
+        "if m in sys.modules]; "
+        "from flightlab.campaign.execute import execute_run; execute_run(spec, 0); "
+        "loaded += [m for m in ('flightvf.vehicle_model', 'flightvf.margin_kernel', "
+        "'flightvf.outer_loop', 'sim', 'pybullet') if m in sys.modules]; print(loaded)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

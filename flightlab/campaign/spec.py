@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from flightvf.params import MARGIN_MODES
 from flightvf.tomlfile import TomlError, read_toml
 
 MODES = ("kinematic", "sitl")
@@ -366,8 +367,6 @@ def parse_campaign(data: dict, source: str = "<campaign>") -> CampaignSpec:
             else:
                 parsed[key] = parse_dist(value, where, **kwargs)
         dists[section] = parsed
-
-    from flightvf.vehicle_model import MARGIN_MODES
 
     if dists["sitl"]["margin"] not in MARGIN_MODES:
         raise CampaignError("sitl.margin", f"one of {list(MARGIN_MODES)}")
