@@ -207,3 +207,32 @@ def test_fork_pool_loads_the_lazy_sampling_kernel_before_forking():
     for i in range(6):  # 1-3 obstacles: whole arrays and stacked slices
         assert execute_run(spec, i)["status"] == "ok"
     assert set(motion_kernel._rigid_samples.signatures) == warmed
+
+
+def _report_blas_threads(queue) -> None:
+    from flightlab.campaign.backends import set_blas_threads
+
+    queue.put([previous for _, previous in set_blas_threads(1)])
+
+
+def test_a_worker_forked_after_the_parent_limited_blas_inherits_one_thread():
+    """What lets a forked pool worker skip setting its BLAS threads again."""
+    import multiprocessing
+
+    from flightlab.campaign.backends import restore_blas_threads, set_blas_threads
+
+    ctx = multiprocessing.get_context("fork")
+    mine = set_blas_threads(2)
+    try:
+        if not mine:
+            pytest.skip("no OpenBLAS loaded")
+        for count in (2, 1):  # 2: inherited, not read again from OPENBLAS_NUM_THREADS
+            set_blas_threads(count)
+            queue = ctx.Queue()
+            proc = ctx.Process(target=_report_blas_threads, args=(queue,))
+            proc.start()
+            counts = queue.get(timeout=30)
+            proc.join(10)
+            assert counts and all(c == count for c in counts), (count, counts)
+    finally:
+        restore_blas_threads(mine)

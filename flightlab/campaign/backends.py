@@ -138,16 +138,18 @@ def _worker_init() -> None:
     _limit_threads()
 
 
-def _limit_threads() -> None:
+def _limit_threads(blas: bool = True) -> None:
     """One BLAS thread per worker: the pool already uses every core.
 
     The environment variables only act on a library loaded after them (the fork
-    server's); a forked worker inherits the parent's OpenBLAS, so it is also told
-    directly, through its ``*_set_num_threads`` entry point, when one is loaded.
+    server's); a process with OpenBLAS loaded is also told directly, through its
+    ``*_set_num_threads`` entry point (``blas=False``: a worker forked after its parent
+    did that inherits the count).
     """
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
-    set_blas_threads(1)
+    if blas:
+        set_blas_threads(1)
 
 
 # (set, get) entry points of the OpenBLAS builds numpy and scipy ship
@@ -305,7 +307,10 @@ def _fork_worker(spec: CampaignSpec, indices, counter, lock, conn, parent: int) 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the CLI's inherited handler
     _die_with_parent(parent)
-    _limit_threads()
+    # The parent set its OpenBLAS to one thread before forking us and we inherit it:
+    # setting it again (a scan of /proc/self/maps, a dlopen per library) cost ~1.5 ms
+    # before our first run. The variables still cover a library loaded from here on.
+    _limit_threads(blas=False)
     buffers = worker_buffers(spec)
     for i in _claims(indices, counter, lock):
         conn.send(execute_run(spec, i, buffers=buffers))
