@@ -324,3 +324,21 @@ def test_takeoff_holds_the_altitude_asked_not_where_it_was_judged_reached(cls):
     finally:
         link.close()
         world.close()
+
+
+def test_exit_stats_report_link_send_errors():
+    """A send the OS refuses (here: port 0) is counted by the link and said at exit."""
+    from sim.sitl.runtime import Pacing, SitlRuntime
+
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES]
+        )
+        rt = SitlRuntime(world, [ep], [], Pacing())
+        link.send(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), 1, 1, ("127.0.0.1", 0))
+        assert rt.stats()["vehicles"][0]["links"]["api0"]["send_errors"] == 1
+    finally:
+        link.close()
+        world.close()

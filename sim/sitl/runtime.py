@@ -584,6 +584,7 @@ class SitlRuntime:
                     "truncated": link.stats.truncated,
                     "rejected_signature": link.stats.rejected_signature,
                     "sent": link.stats.sent,
+                    "send_errors": link.stats.send_errors,
                     "signing": dict(link.signing.counters),
                 }
                 for link in ep.links
