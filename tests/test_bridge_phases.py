@@ -420,3 +420,30 @@ def test_hold_stream_follows_the_vehicle_stamps_in_lockstep(tmp_path):
     assert holds() == 2
     rt.spin(0.0)  # nothing moved: no second hold for the same state
     assert holds() == 2
+
+
+@pytest.mark.parametrize("z_enu", [0.0125, 0.4567, 1.0, 3.21])
+def test_home_from_global_position_is_the_simulators_home_to_the_millimetre(z_enu):
+    """Without HOME_POSITION (lost, 0.5 Hz) the commander's home AMSL for PX4's takeoff
+    param 7 is GLOBAL_POSITION_INT's alt - relative_alt: both in mm from one sample, so
+    it is the simulator's home to within 1 mm (rounding), wherever the vehicle is."""
+    from sim.sitl import telemetry as tm
+
+    home_enu = np.array([-2.2, -0.3, 0.0125])
+    state = SimpleNamespace(
+        pos=np.array([-2.0, -0.1, z_enu]),
+        vel=np.array([0.1, -0.2, 0.3]),
+        quat_xyzw=np.array([0.0, 0.0, 0.0, 1.0]),
+        omega_body=np.zeros(3),
+        t=4.0,
+    )
+    snap = tm.snapshot(4.0, state, home_enu)
+    home = tm.Home()
+    link = RecordingLink()
+    tel = Telemetry(link, 1, "px4")
+    link.deliver(tm.global_position_int(snap, home))
+    assert tel.home_amsl is None  # no HOME_POSITION: the estimate is used
+    sim_home = home.alt + home_enu[2]  # where the simulator measures param 7 from
+    assert abs(tel.home_altitude_amsl - sim_home) <= 1e-3 + 1e-9
+    link.deliver(tm.home_position(snap, home))
+    assert abs(tel.home_altitude_amsl - sim_home) <= 0.5e-3 + 1e-9
