@@ -289,14 +289,17 @@ def test_state_telemetry_is_stamped_with_the_estimate_sample_time():
         world.close()
 
 
+@pytest.mark.parametrize("airframe", ["cf2x", "generic_quad"])
 @pytest.mark.parametrize("cls", [VehicleEndpoint, ArduPilotEndpoint])
-def test_takeoff_holds_the_altitude_asked_not_where_it_was_judged_reached(cls):
+def test_takeoff_holds_the_altitude_asked_not_where_it_was_judged_reached(cls, airframe):
     """PX4 (navigator/takeoff.cpp, rotary wing) loiters at the takeoff *setpoint* once the
     climb is within the acceptance radius; ArduCopter holds its takeoff target. The
     simulator held where the vehicle was when judged reached (0.1 m short): it settled at
     0.889 m for a 1 m takeoff, under the commander's 90 % wait, and a lossy flight whose
-    telemetry missed the overshoot's peak never saw the climb done (CI, 1788d5c)."""
-    world = World(None, n_vehicles=1)
+    telemetry missed the overshoot's peak never saw the climb done (CI, 1788d5c). The
+    altitude is above home, where the vehicle stood (param 7 AMSL on PX4), not above
+    the ground its body rests over (generic_quad: 0.05 m below home)."""
+    world = World(None, n_vehicles=1, airframe=airframe)
     link = UdpLink("api0", ("127.0.0.1", 0), None)
     try:
         ep = cls(world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES])
@@ -319,8 +322,7 @@ def test_takeoff_holds_the_altitude_asked_not_where_it_was_judged_reached(cls):
         run(12.0)
         assert not ep.is_taking_off()
         climbed = float(world.vehicles[0].true_state.pos[2]) - z0
-        assert climbed >= 0.97, climbed
-        assert climbed <= 1.03, climbed
+        assert abs(climbed - 1.0) <= 0.02, climbed
     finally:
         link.close()
         world.close()

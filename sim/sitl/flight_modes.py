@@ -79,10 +79,13 @@ class FlightModes:
         return ACCEPTED
 
     def _start_takeoff(self, rel_alt: float) -> None:
-        # The simulator's takeoff altitude is the body height above the ground.
+        # ``rel_alt`` is above home (PX4: param 7 AMSL less home's; ArduPilot: above
+        # home), and home is where the body stood, its rest height above the ground;
+        # the simulator's takeoff altitude is the body height above the ground.
         self.takeoff_pending_alt = None
-        self.takeoff_z = self.ground_z + rel_alt
-        self.vehicle.takeoff(rel_alt)
+        above_ground = rel_alt + float(self.home_enu[2]) - self.ground_z
+        self.takeoff_z = self.ground_z + above_ground
+        self.vehicle.takeoff(above_ground)
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Takeoff to {rel_alt:.1f} m")
 
     def land_request(self) -> int:
