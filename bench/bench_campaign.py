@@ -5,6 +5,7 @@
     python bench/bench_campaign.py --history             # + the pools and sampling of issue 17
     python bench/bench_campaign.py --big 10000           # + the 10 000-run campaign (resumable)
     python bench/bench_campaign.py --ceiling             # what two processes reach here at all
+    python bench/bench_campaign.py --startup --baseline a4134fd   # where the start-up goes
 
 Every trial runs in a fresh process (the pool, the imports and the fork server are
 per process), and the cases alternate within each repeat, so that the machine's load
@@ -24,6 +25,12 @@ runs/bench-paper-family and resumes if interrupted.
 ``--bytecode`` lets the trials write and read ``__pycache__`` where the environment
 forbids it (PYTHONDONTWRITEBYTECODE): without, every process compiles the project's
 sources when it imports them, which an installed package does not.
+
+``--startup`` measures, in fresh processes (CPU and wall, medians), what comes before
+the runs: ``load_campaign``, the serial window a fork pool's parent spends before it
+forks (the imports and numba cache loads a run needs), and the first run; per tree,
+so with ``--baseline`` it says where the start-up moved. CPU time is what to compare on
+a loaded machine, wall what a user waits.
 
 ``--ceiling`` measures what any pool of two can reach on this machine: the campaign's
 run loop (``execute_run`` over the same indices, split in two by alternation) in two
@@ -202,6 +209,70 @@ def _ceiling_process(campaign: str, indices: list[int], kind: str) -> None:
     print(json.dumps({"start": t0, "end": t1, "cpu": c1 - c0, "units": len(indices)}))
 
 
+def _startup_process(campaign: str) -> dict:
+    """The start-up phases of a kinematic campaign in this (fresh) process."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    from flightlab.campaign.spec import load_campaign
+
+    spec = load_campaign(campaign)
+    w1, c1 = time.perf_counter(), time.process_time()
+    from flightlab.campaign import backends
+
+    # What the fork pool's parent does before it forks: everything here is serial.
+    backends._pool_context(spec.mode, teams=spec.agents.high > 1)
+    w2, c2 = time.perf_counter(), time.process_time()
+    from flightlab.campaign.execute import execute_run
+
+    execute_run(spec, 0, buffers=backends.worker_buffers(spec))
+    w3, c3 = time.perf_counter(), time.process_time()
+    return {
+        "load_campaign": (c1 - c0, w1 - w0),
+        "before_fork": (c2 - c1, w2 - w1),
+        "first_run": (c3 - c2, w3 - w2),
+        "total": (c3 - c0, w3 - w0),
+    }
+
+
+def startup(args, roots: dict) -> None:
+    """Start-up phases per tree, fresh processes, the trees alternating in each repeat."""
+    print(f"start: {load()}")
+    for name in args.campaign or ["paper-family"]:
+        for root in roots.values():  # numba caches of a fresh tree: untimed
+            trial(name, 2, 1, "current", root)
+        results: dict = {code: [] for code in roots}
+        loads = []
+        for _ in range(args.repeats):
+            for code, root in roots.items():
+                out = subprocess.run(
+                    [sys.executable, __file__, "--_startup", name],
+                    check=True,
+                    capture_output=True,
+                    text=True,
+                    cwd=root,
+                    env=dict(os.environ, PYTHONPATH=str(root)),
+                )
+                results[code].append(json.loads(out.stdout.strip().splitlines()[-1]))
+                loads.append(os.getloadavg()[0])
+        print(f"campaign {name}: start-up phases, medians of {args.repeats} fresh processes")
+        for code, rs in results.items():
+            parts = []
+            for phase in rs[0]:
+                cpu = statistics.median(r[phase][0] for r in rs) * 1e3
+                wall = statistics.median(r[phase][1] for r in rs) * 1e3
+                parts.append(f"{phase} {cpu:.0f} ms CPU / {wall:.0f} ms wall")
+            print(f"  {code:9s} " + "; ".join(parts))
+        if len(roots) > 1:
+            base = list(roots)[1]
+            for phase in results["current"][0]:
+                pairs = [
+                    a[phase][0] / b[phase][0]
+                    for a, b in zip(results["current"], results[base])
+                    if b[phase][0] > 0
+                ]
+                print(f"  {phase}, CPU current / {base} (paired): {_pairs(pairs)}")
+        print(f"  load {', '.join(f'{x:.1f}' for x in loads)}; {load()}")
+
+
 def ceiling_trial(campaign: str, runs: int, kind: str, processes: int) -> dict:
     """``runs`` units in ``processes`` independent processes released at once (CLOCK_MONOTONIC
     is one clock for all processes, so their start and end times compare)."""
@@ -323,6 +394,12 @@ def main() -> None:
         action="store_true",
         help="instead: the whole `campaign run` command (process start to exit, the report too)",
     )
+    ap.add_argument(
+        "--startup",
+        action="store_true",
+        help="instead: the start-up phases (load, the pool's serial window, first run)",
+    )
+    ap.add_argument("--_startup", help=argparse.SUPPRESS)
     ap.add_argument("--_trial", help=argparse.SUPPRESS)
     ap.add_argument("--_ceiling", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -331,6 +408,9 @@ def main() -> None:
         return
     if args._ceiling:
         _ceiling_process(*json.loads(args._ceiling))
+        return
+    if args._startup:
+        print(json.dumps(_startup_process(args._startup)))
         return
     if args.bytecode:
         # As an installed package has them: the untimed first trial of each tree writes
@@ -348,7 +428,10 @@ def main() -> None:
         tree, sha = baseline_tree(args.baseline)
         roots[sha] = tree
     try:
-        (measure_command if args.command else measure)(args, roots, workers)
+        if args.startup:
+            startup(args, roots)
+        else:
+            (measure_command if args.command else measure)(args, roots, workers)
     finally:
         for code, root in roots.items():
             if code != "current":
