@@ -22,6 +22,13 @@ arrived and the steady rate (runs after the first quarter), the CPU time of a ru
 one process, and the load average with every figure. The big campaign is stored in
 runs/bench-paper-family and resumes if interrupted.
 
+A trial's clock starts after ``load_campaign``. Since that no longer imports numba (a
+kinematic campaign file is checked without the vehicle model's kernels), numba's import
+and its first-compile set-up (~0.45 s CPU at load 2) fall inside a trial's window, in
+the fork pool's serial part before it forks: trials of code before that change (e.g.
+a4134fd) started their clock with it done, so compare their ``first row`` and ratios
+with that in mind (``--startup`` shows where the time went).
+
 ``--bytecode`` lets the trials write and read ``__pycache__`` where the environment
 forbids it (PYTHONDONTWRITEBYTECODE): without, every process compiles the project's
 sources when it imports them, which an installed package does not.
