@@ -401,3 +401,60 @@ def test_a_setpoint_repeated_for_a_state_already_stepped_on_is_not_a_tick():
     finally:
         link.close()
         world.close()
+
+
+@pytest.mark.parametrize("airframe", ["cf2x", "generic_quad"])
+@pytest.mark.parametrize("cls", [VehicleEndpoint, ArduPilotEndpoint])
+def test_takeoff_holds_the_altitude_asked_not_where_it_was_judged_reached(cls, airframe):
+    """PX4 (navigator/takeoff.cpp, rotary wing) loiters at the takeoff *setpoint* once the
+    climb is within the acceptance radius; ArduCopter holds its takeoff target. The
+    simulator held where the vehicle was when judged reached (0.1 m short): it settled at
+    0.889 m for a 1 m takeoff, under the commander's 90 % wait, and a lossy flight whose
+    telemetry missed the overshoot's peak never saw the climb done (CI, 1788d5c). The
+    altitude is above home, where the vehicle stood (param 7 AMSL on PX4), not above
+    the ground its body rests over (generic_quad: 0.05 m below home)."""
+    world = World(None, n_vehicles=1, airframe=airframe)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = cls(world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES])
+
+        def run(seconds):
+            for _ in range(int(seconds * 240)):
+                world.step(1)
+                ep.update(world.t)
+
+        run(1.2)  # pre-arm checks pass after 1 s
+        z0 = float(world.vehicles[0].true_state.pos[2])
+        if cls is ArduPilotEndpoint:
+            guided = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            assert ep.set_mode_request(guided, 4) == 0  # GUIDED
+            assert ep.arm_request() == 0
+            assert ep.takeoff_request(1.0) == 0  # ArduPilot: metres above home
+        else:
+            assert ep.arm_request() == 0
+            assert ep.takeoff_request(ep.home.alt + ep.home_enu[2] + 1.0) == 0  # AMSL
+        run(12.0)
+        assert not ep.is_taking_off()
+        climbed = float(world.vehicles[0].true_state.pos[2]) - z0
+        assert abs(climbed - 1.0) <= 0.02, climbed
+    finally:
+        link.close()
+        world.close()
+
+
+def test_exit_stats_report_link_send_errors():
+    """A send the OS refuses (here: port 0) is counted by the link and said at exit."""
+    from sim.sitl.runtime import Pacing, SitlRuntime
+
+    world = World(None, n_vehicles=1)
+    link = UdpLink("api0", ("127.0.0.1", 0), None)
+    try:
+        ep = VehicleEndpoint(
+            world.vehicles[0], index=0, sysid=1, links=[link], rates=[tm.ONBOARD_RATES]
+        )
+        rt = SitlRuntime(world, [ep], [], Pacing())
+        link.send(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), 1, 1, ("127.0.0.1", 0))
+        assert rt.stats()["vehicles"][0]["links"]["api0"]["send_errors"] == 1
+    finally:
+        link.close()
+        world.close()
