@@ -130,14 +130,23 @@ class Action:
     def wait_until(
         self, what: str, predicate: Callable[[], bool], timeout: float, *, vehicle_time: bool = True
     ) -> None:
-        """Spin until ``predicate()``; ``timeout`` in vehicle seconds (or wall seconds)."""
+        """Spin until ``predicate()``; ``timeout`` in vehicle seconds (or wall seconds).
+
+        Vehicle seconds are those its own stamps say have passed (``clock.t_last``), not
+        the clock's extrapolation: a strict lockstep world stands still while it waits
+        for a setpoint, and at 13x a 250 ms wait extrapolated to 3.3 s. A vehicle silent
+        for ``timeout`` wall seconds has not done it either (nor will it say so)."""
         clock = self.tel.clock
         use_vehicle = vehicle_time and clock.valid
-        start = clock.now() if use_vehicle else time.monotonic()
+        start = clock.t_last if use_vehicle else time.monotonic()
         wall_cap = time.monotonic() + max(timeout * 3.0, timeout + 10.0)
         while not predicate():
-            now = clock.now() if use_vehicle else time.monotonic()
-            if now - start > timeout or time.monotonic() > wall_cap:
+            wall = time.monotonic()
+            if use_vehicle:
+                late = clock.t_last - start > timeout or wall - clock.wall_last > timeout
+            else:
+                late = wall - start > timeout
+            if late or wall > wall_cap:
                 text = self.tel.last_refusal_text()
                 why = f"; vehicle says: {text!r}" if text else ""
                 raise VehicleRefused(f"{what}: not done within {timeout:.1f} s{why}")

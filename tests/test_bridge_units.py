@@ -281,6 +281,32 @@ def test_vehicle_clock_steps_back_to_a_vehicle_that_stood_still():
     assert f.now(wall=wall + 0.5) >= ahead and f.overshoots == 0
 
 
+def test_a_wait_in_vehicle_seconds_counts_the_vehicles_own_stamps():
+    """A wait in vehicle seconds (a mode switch, arming) ends on the time the vehicle's
+    own stamps say has passed, not on the clock's extrapolation: in a strict lockstep
+    world at 13x, a 250 ms silence (its state stood still, waiting for a resent setpoint)
+    extrapolated to 3.3 vehicle seconds and failed a 3 s OFFBOARD wait the vehicle was
+    about to confirm. Silent for the whole timeout in wall seconds, it is not done."""
+    from types import SimpleNamespace
+
+    from bridge.action import Action, VehicleRefused
+    from bridge.clock import VehicleClock
+
+    clock = VehicleClock()
+    wall0 = time.monotonic()
+    for k in range(30):  # 13x real time, then silence
+        clock.observe(13.0 * 0.02 * k, wall0 - 0.6 + 0.02 * k)
+    tel = SimpleNamespace(clock=clock, last_refusal_text=lambda: None)
+    action = Action(SimpleNamespace(on=lambda *a: None), tel, lambda dt: time.sleep(dt))
+    done_at = time.monotonic() + 0.4
+    action.wait_until("switch", lambda: time.monotonic() > done_at, 3.0)
+
+    start = time.monotonic()
+    with pytest.raises(VehicleRefused, match="not done within 0.3 s"):
+        action.wait_until("switch", lambda: False, 0.3)
+    assert time.monotonic() - start < 5.0  # the silence bound, not the 10 s wall cap
+
+
 def test_landing_field_keeps_a_hovering_vehicle_safe_from_an_approaching_obstacle():
     """The landing field (nominal "stay here") flown exactly: a disc of points driven
     straight at the vehicle at 0.6 m/s; B never goes below 0 and the vehicle steps aside."""
