@@ -73,6 +73,24 @@ def _transition_noise(dt, q, F, Q):
             Q[a, b] = q * (d**e / (fa * fb * e))
 
 
+def _prior_cov(F, P, m, Q, A, Pp):
+    """Row ``m``'s prior covariance F P[m] Fᵀ + Q into ``Pp`` (k, k), through ``A`` = F P[m]:
+    numpy's order of the products, for both compiled passes."""
+    k = F.shape[0]
+    for a in range(k):
+        for c in range(k):
+            s = 0.0
+            for b in range(k):
+                s += F[a, b] * P[m, b, c]
+            A[a, c] = s
+    for a in range(k):
+        for c in range(k):
+            s = 0.0
+            for b in range(k):
+                s += A[a, b] * F[c, b]
+            Pp[a, c] = s + Q[a, c]
+
+
 def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
     """Every track predicted to ``t``: positions and velocities (M, n) into ``pos`` and
     ``vel`` and, unless ``cov`` is empty, the joint [position, velocity] covariance
@@ -126,18 +144,7 @@ def _estimate_rows(x, P, t_last, t, q, pos, vel, cov, ages):
             p10 = (P[m, 1, 0] + P[m, 1, 1] * dt) + q01
             p11 = P[m, 1, 1] + q * d
         else:
-            for a in range(k):
-                for c in range(k):
-                    s = 0.0
-                    for b in range(k):
-                        s += F[a, b] * P[m, b, c]
-                    A[a, c] = s
-            for a in range(k):
-                for c in range(k):
-                    s = 0.0
-                    for b in range(k):
-                        s += A[a, b] * F[c, b]
-                    Pp[a, c] = s + Q[a, c]
+            _prior_cov(F, P, m, Q, A, Pp)
             p00, p01, p10, p11 = Pp[0, 0], Pp[0, 1], Pp[1, 0], Pp[1, 1]
         # [position, velocity] blocks, each the per-axis value on its diagonal (the axes
         # are independent filters); ``cov`` comes zeroed; width n: the position block only
@@ -187,18 +194,7 @@ def _update_rows(x, P, t_last, rejections, rows, z, t, q, r, gate, max_speed2, m
                 for b in range(k):
                     s += x[m, i, b] * F[a, b]
                 xp[i, a] = s
-        for a in range(k):
-            for c in range(k):
-                s = 0.0
-                for b in range(k):
-                    s += F[a, b] * P[m, b, c]
-                FP[a, c] = s
-        for a in range(k):
-            for c in range(k):
-                s = 0.0
-                for b in range(k):
-                    s += FP[a, b] * F[c, b]
-                Pp[a, c] = s + Q[a, c]
+        _prior_cov(F, P, m, Q, FP, Pp)
         S = Pp[0, 0] + r
         yy = 0.0
         for i in range(n):
@@ -263,6 +259,11 @@ if numba is not None:
         _t.void(_t.float64, _t.float64, _t.float64[:, ::1], _t.float64[:, ::1]),
         cache=True, nogil=True, error_model="numpy",
     )(_transition_noise)  # fmt: skip
+    _M2 = _t.float64[:, ::1]
+    _prior_cov = numba.njit(
+        [_t.void(_M2, P3, _t.intp, _M2, _M2, _M2) for P3 in (_t.float64[:, :, ::1], _R3)],
+        cache=True, nogil=True, error_model="numpy",
+    )(_prior_cov)  # fmt: skip
     _update_rows = numba.njit(
         _t.void(_t.float64[:, :, ::1], _t.float64[:, :, ::1], _t.float64[::1], _t.int64[::1],
                 _t.Array(_t.intp, 1, "C", readonly=True), _R1.copy(ndim=2), _t.float64,
