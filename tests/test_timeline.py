@@ -53,15 +53,23 @@ def test_marks_carry_cpu_time_and_collections_are_marked(tmp_path):
     assert data["gc2_start"][0] <= data["gc2_stop"][0]
 
 
-def test_critical_path_splits_each_cycle():
+def _five_cycles(split: bool) -> tuple[dict[str, list[int]], dict[str, list[int]]]:
+    """Two timelines of five strict cycles: the simulator 800 us (with ``split``, the
+    setpoint read 30 us before the tick, stepping 450, telemetry 320), the wake-up 50,
+    the commander 400 (its pacing 100), the wake-up back 60."""
     us = 1000  # ns
-    sim: dict[str, list[int]] = {"sp_rx": [], "sent": [], "idle": []}
+    sim: dict[str, list[int]] = {k: [] for k in ("sp_rx", "tick", "stepped", "sent", "idle")}
+    if not split:
+        del sim["tick"], sim["stepped"]
     cmd: dict[str, list[int]] = {
         k: [] for k in ("idle", "state_rx", "paced", "sp_sent", "tick_done")
     }
     t = 0
-    for _ in range(5):  # sim 800 us, wake 50, commander 400 (pace 100), wake 60
+    for _ in range(5):
         sim["sp_rx"].append(t)
+        if split:
+            sim["tick"].append(t + 30 * us)
+            sim["stepped"].append(t + 480 * us)
         sim["sent"].append(t + 800 * us)
         sim["idle"].append(t + 900 * us)
         cmd["state_rx"].append(t + 850 * us)
@@ -71,7 +79,11 @@ def test_critical_path_splits_each_cycle():
         cmd["idle"].append(t + 1310 * us)
         t += 1310 * us
     sim["sp_rx"].append(t)
-    cp = _bench().critical_path(sim, cmd)
+    return sim, cmd
+
+
+def test_critical_path_splits_each_cycle():
+    cp = _bench().critical_path(*_five_cycles(split=False))
     assert cp["cycles"] == 5 and cp["left_out"] == 0
     assert cp["sim_path"] == 800 and cp["wake_cmd"] == 50 and cp["cmd_path"] == 400
     assert cp["cmd_pace"] == 100 and cp["wake_sim"] == 60 and cp["cycle"] == 1310
@@ -80,26 +92,7 @@ def test_critical_path_splits_each_cycle():
 
 
 def test_critical_path_splits_the_simulators_part_where_it_is_marked():
-    us = 1000  # ns
-    sim: dict[str, list[int]] = {k: [] for k in ("sp_rx", "tick", "stepped", "sent", "idle")}
-    cmd: dict[str, list[int]] = {
-        k: [] for k in ("idle", "state_rx", "paced", "sp_sent", "tick_done")
-    }
-    t = 0
-    for _ in range(5):  # setpoint read 30 us before the tick, stepping 450, telemetry 320
-        sim["sp_rx"].append(t)
-        sim["tick"].append(t + 30 * us)
-        sim["stepped"].append(t + 480 * us)
-        sim["sent"].append(t + 800 * us)
-        sim["idle"].append(t + 900 * us)
-        cmd["state_rx"].append(t + 850 * us)
-        cmd["paced"].append(t + 950 * us)
-        cmd["sp_sent"].append(t + 1250 * us)
-        cmd["tick_done"].append(t + 1300 * us)
-        cmd["idle"].append(t + 1310 * us)
-        t += 1310 * us
-    sim["sp_rx"].append(t)
-    cp = _bench().critical_path(sim, cmd)
+    cp = _bench().critical_path(*_five_cycles(split=True))
     assert cp["cycles"] == 5 and cp["sim_path"] == 800
     assert cp["sim_rx"] == 30 and cp["sim_step"] == 450 and cp["sim_tx"] == 320
 
