@@ -290,11 +290,18 @@ class Vehicle:
         self.mode = "disarmed"
         return True
 
-    def _hold_here(self) -> None:
+    def _hold_here(self, at_setpoint: bool = False) -> None:
+        """Position hold where the vehicle is (or, ``at_setpoint``, at the position
+        setpoint being flown)."""
         self._read()
-        self.control.v_up_limit = self.control.v_up_max
-        self.control.v_down_limit = self.control.v_down_max
-        self._set_position(self._pos, None)
+        c = self.control
+        c.v_up_limit = c.v_up_max
+        c.v_down_limit = c.v_down_max
+        if at_setpoint:
+            sp = c.pos_sp
+            self._set_position((float(sp[0]), float(sp[1]), float(sp[2])), None)
+        else:
+            self._set_position(self._pos, None)
         self.mode = "hold"
 
     def _set_position(self, pos, yaw) -> None:
@@ -309,10 +316,13 @@ class Vehicle:
 
     def hold(self) -> bool:
         """Position hold at the current position and heading."""
+        return self._hold(at_setpoint=False)
+
+    def _hold(self, at_setpoint: bool) -> bool:
         if not self.armed:
             log.warning("vehicle %d: hold rejected, not armed", self.index)
             return False
-        self._hold_here()
+        self._hold_here(at_setpoint)
         return True
 
     def hold_setpoint(self) -> bool:
@@ -323,16 +333,7 @@ class Vehicle:
         ArduCopter holds its takeoff target: a hold *here* would stop short of the
         altitude asked by that radius.
         """
-        if not self.armed:
-            log.warning("vehicle %d: hold rejected, not armed", self.index)
-            return False
-        self._read()
-        self.control.v_up_limit = self.control.v_up_max
-        self.control.v_down_limit = self.control.v_down_max
-        sp = self.control.pos_sp
-        self._set_position((float(sp[0]), float(sp[1]), float(sp[2])), None)
-        self.mode = "hold"
-        return True
+        return self._hold(at_setpoint=True)
 
     def set_position_setpoint(self, p_enu, yaw: float | None = None) -> bool:
         """Fly to a world position (ENU); returns False (and logs) on a bad setpoint."""

@@ -14,9 +14,13 @@ log = logging.getLogger("sim.sitl.vehicle_endpoint")
 class OffboardFailsafe:
     """In OFFBOARD, armed, no valid setpoint for COM_OF_LOSS_T: failsafe."""
 
+    def offboard_stream_lost(self, t: float) -> bool:
+        """No setpoint yet, or none for COM_OF_LOSS_T vehicle seconds at ``t``."""
+        return self.sp_last is None or t - self.sp_last > self.param("COM_OF_LOSS_T")
+
     def check_offboard_loss(self, t: float) -> None:
         if self.mode == px4.OFFBOARD and self.failsafe is None:
-            if self.sp_last is None or t - self.sp_last > self.param("COM_OF_LOSS_T"):
+            if self.offboard_stream_lost(t):
                 self._trigger_offboard_failsafe(t)
 
     def check_failsafe_action(self, t: float) -> None:

@@ -162,18 +162,17 @@ class VehicleEndpoint(
     def update(self, t: float) -> None:
         """Mode logic after a physics step at simulated time ``t``."""
         self.t = t
-        # Armed and airborne in OFFBOARD, no failsafe, the stream fresh (what
-        # check_offboard_loss tests, the same float comparison): nothing below changes
-        # anything (has_taken_off is set, landed_since None, auto_disarm needs landed).
-        # This is most steps of a flight, 240 a second; the full logic cost ~4 us each.
+        # Armed and airborne in OFFBOARD, no failsafe, the stream fresh (check_offboard_loss's
+        # own test): nothing below changes anything (has_taken_off is set, landed_since
+        # None, auto_disarm needs landed). This is most steps of a flight, 240 a second;
+        # the full logic cost ~4 us each.
         if (
             self.failsafe is None
             and self.landed_since is None
             and self.has_taken_off
             and self._quiet_offboard
             and self.mode == px4.OFFBOARD
-            and self.sp_last is not None
-            and not t - self.sp_last > self.param("COM_OF_LOSS_T")
+            and not self.offboard_stream_lost(t)
         ):
             v = self.vehicle
             if v.armed and not v.landed:
